@@ -1,0 +1,265 @@
+"""The ``stabcli`` command line: parse options, call the library, map errors.
+
+Exit codes: 0 success, 1 a stabcli error (one line on stderr naming the file
+and the problem), 2 usage error (click), 130 interrupted (Ctrl-C) and 143
+terminated (SIGTERM), in both cases after the temporaries were removed.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, TypeVar
+
+import click
+
+from . import __version__
+from .config import (
+    BORDERS,
+    FAILURE_POLICIES,
+    FEATURES,
+    RANSAC_VARIANTS,
+    CompensationConfig,
+    EncoderConfig,
+    EstimationConfig,
+    FilterConfig,
+    StabilizerConfig,
+)
+from .errors import StabcliError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+InputFile = click.Path(exists=True, dir_okay=False, readable=True, path_type=Path)
+
+
+class Terminated(Exception):
+    """SIGTERM received (raised from the signal handler)."""
+
+
+@contextmanager
+def _signals() -> Iterator[None]:
+    def on_term(signum: int, frame: object) -> None:
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run(fn: Callable[[], Any]) -> Any:
+    """Run a library call with stabcli's error -> exit code mapping."""
+    try:
+        with _signals():
+            return fn()
+    except StabcliError as exc:
+        raise click.ClickException(str(exc)) from None
+    except KeyboardInterrupt:
+        click.echo("stabcli: interrupted, partial outputs removed", err=True)
+        sys.exit(130)
+    except Terminated:
+        click.echo("stabcli: terminated, partial outputs removed", err=True)
+        sys.exit(143)
+
+
+def estimation_options(fn: F) -> F:
+    """Options of the inter-frame motion estimation (paper section 2)."""
+    d = EstimationConfig()
+    opts = [
+        click.option("--features", type=click.Choice(FEATURES), default=d.features, show_default=True,
+                     help="Feature type: klt (GFTT corners + pyramidal Lucas-Kanade), orb or sift "
+                          "(nearest neighbour with cross-check / ratio test). SURF is not in the OpenCV wheels."),
+        click.option("--ransac", type=click.Choice(RANSAC_VARIANTS), default=d.ransac, show_default=True,
+                     help="photometric: the paper's Algorithm 1 (minimum grey-level cost); "
+                          "inliers: OpenCV's inlier-count RANSAC."),
+        click.option("--hypotheses", type=click.IntRange(1, 100000), default=d.hypotheses, show_default=True,
+                     help="Number of 4-point homography hypotheses of the photometric RANSAC."),
+        click.option("--analysis-scale", type=click.FloatRange(0.05, 1.0), default=None,
+                     help="Scale of the frames the features are computed on "
+                          "[default: 1.0 for klt, 0.5 for orb and sift; at most 1280 px wide]."),
+        click.option("--seed", type=int, default=d.seed, show_default=True,
+                     help="Seed of RANSAC's sampling (the same input gives the same output)."),
+    ]
+    for opt in reversed(opts):
+        fn = opt(fn)
+    return fn
+
+
+def compensation_options(fn: F) -> F:
+    """Options of the motion compensation (crop budget and borders)."""
+    d = CompensationConfig()
+    opts = [
+        click.option("--margin", type=click.FloatRange(0.0, 0.3), default=d.margin, show_default=True,
+                     help="Crop budget: largest shift correction as a fraction of the width (x) and height (y)."),
+        click.option("--max-shift", type=click.FloatRange(0.0, 10000.0), default=None,
+                     help="Largest shift correction in pixels for both axes (overrides --margin)."),
+        click.option("--max-rotation", type=click.FloatRange(0.0, 30.0), default=d.max_rotation_deg,
+                     show_default=True, help="Largest rotation correction, degrees."),
+        click.option("--max-zoom", type=click.FloatRange(0.0, 0.3), default=d.max_zoom, show_default=True,
+                     help="Largest scale correction as a fraction (0.03 = 3 %)."),
+        click.option("--border", type=click.Choice(BORDERS), default=d.border, show_default=True,
+                     help="Uncovered borders: crop (one fixed zoom that hides them within the budget; its factor "
+                          "is in the summary), black, replicate or reflect."),
+    ]
+    for opt in reversed(opts):
+        fn = opt(fn)
+    return fn
+
+
+def encoder_options(fn: F) -> F:
+    """Options of the video encoder."""
+    d = EncoderConfig()
+    opts = [
+        click.option("--codec", default=d.codec, show_default=True,
+                     help="Video encoder of the PyAV/FFmpeg build (libx264, libx265, libvpx-vp9, mpeg4, ...)."),
+        click.option("--crf", type=click.IntRange(0, 63), default=d.crf, show_default=True,
+                     help="Constant rate factor (lower is better quality)."),
+        click.option("--preset", default=d.preset, show_default=True, help="Encoder preset (x264/x265)."),
+        click.option("--side-by-side/--no-side-by-side", default=d.side_by_side, show_default=True,
+                     help="Also write <stem>.side_by_side.mp4 (original | stabilized)."),
+        click.option("--side-by-side-scale", type=click.FloatRange(0.1, 1.0), default=d.side_by_side_scale,
+                     show_default=True, help="Size of each half of the side-by-side video relative to the input."),
+    ]
+    for opt in reversed(opts):
+        fn = opt(fn)
+    return fn
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="stabcli")
+def cli() -> None:
+    """Stabilize drone video with the pilot's control commands (Aguilar & Angulo).
+
+    Run `stabcli COMMAND --help` for the options of each command.
+    """
+
+
+@cli.command()
+@click.argument("video", type=InputFile)
+@click.option("--controls", type=InputFile, default=None,
+              help="CSV of control commands (header time,roll,pitch,yaw,altitude; time in s from the first frame; "
+                   "commands in [-1, 1]). Without it the no-input filter runs.")
+@click.option("--controls-offset", type=float, default=0.0, show_default=True,
+              help="Seconds added to the log's times (log time t is video time t + offset).")
+@click.option("--model", "model_path", type=InputFile, default=None,
+              help="Vehicle model JSON [default: the generic model shipped with stabcli].")
+@click.option("--fallback/--no-fallback", default=True, show_default=True,
+              help="Lower the command model's weight on a channel while it keeps disagreeing with the measured motion.")
+@click.option("--on-failure", type=click.Choice(FAILURE_POLICIES), default="predict", show_default=True,
+              help="Policy for frames whose motion cannot be estimated: predict (use the filter's prediction) or "
+                   "identity (assume no motion). Either way the frame's status is in the params CSV.")
+@estimation_options
+@compensation_options
+@encoder_options
+@click.option("-o", "--output-dir", type=click.Path(file_okay=False, path_type=Path), default=Path("stabilized"),
+              show_default=True, help="Folder for <stem>.stabilized.mp4, .side_by_side.mp4, .params.csv, .summary.json.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar and no final line.")
+def stabilize(video: Path, controls: Path | None, controls_offset: float, model_path: Path | None, fallback: bool,
+              on_failure: str, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
+              margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str,
+              codec: str, crf: int, preset: str, side_by_side: bool, side_by_side_scale: float,
+              output_dir: Path, quiet: bool) -> None:
+    """Stabilize VIDEO, using the pilot's commands when --controls is given.
+
+    Writes <stem>.stabilized.mp4 (same frame count and timestamps, audio
+    copied), <stem>.side_by_side.mp4, <stem>.params.csv (one row per frame) and
+    <stem>.summary.json into --output-dir.
+    """
+    from .controls import read_controls_csv
+    from .run import StabilizeJob, stabilize_file
+    from .vehicle import default_model, load_model
+
+    def job() -> dict[str, Any]:
+        series = read_controls_csv(controls, controls_offset) if controls is not None else None
+        model = None
+        source = "none"
+        if series is not None:
+            model = load_model(model_path) if model_path is not None else default_model()
+            source = str(model_path) if model_path is not None else "default (generic, not identified)"
+        config = StabilizerConfig(
+            estimation=EstimationConfig(features=features, ransac=ransac, hypotheses=hypotheses,  # type: ignore[arg-type]
+                                        analysis_scale=analysis_scale, seed=seed),
+            filter=FilterConfig(fallback=fallback),
+            compensation=CompensationConfig(margin=margin, max_shift_px=max_shift, max_rotation_deg=max_rotation,
+                                            max_zoom=max_zoom, border=border),  # type: ignore[arg-type]
+            on_failure=on_failure,  # type: ignore[arg-type]
+            use_controls=series is not None,
+        )
+        encoder = EncoderConfig(codec=codec, crf=crf, preset=preset, side_by_side=side_by_side,
+                                side_by_side_scale=side_by_side_scale)
+        j = StabilizeJob(video=video, output_dir=output_dir, config=config, encoder=encoder, controls=series,
+                         model=model, model_source=source, controls_offset_s=controls_offset)
+        return _with_progress(j, quiet, stabilize_file)
+
+    summary = _run(job)
+    if not quiet:
+        fr = summary["frames"]
+        click.echo(f"{video}: {fr['total']} frames, {fr['failed']} failed, crop factor {summary['crop_factor']:.3f} "
+                   f"-> {summary['outputs']['stabilized']}", err=True)
+        if summary["frames"].get("commands_outside_log"):
+            click.echo(f"warning: {fr['commands_outside_log']} frames outside the control log used zero commands",
+                       err=True)
+
+
+def _with_progress(job: Any, quiet: bool, fn: Callable[..., dict[str, Any]]) -> dict[str, Any]:
+    show = not quiet and sys.stderr.isatty()
+    if not show:
+        return fn(job)
+    from tqdm import tqdm
+
+    from .video_io import VideoReader
+
+    with VideoReader(job.video) as r:
+        total = r.info.frames or None
+    with tqdm(total=total, unit="frame", desc=job.video.name, file=sys.stderr, leave=False) as bar:
+        return fn(job, progress=bar.update)
+
+
+@cli.command()
+@click.argument("outdir", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--seconds", type=click.FloatRange(0.2, 3600.0), default=10.0, show_default=True, help="Duration.")
+@click.option("--fps", type=click.FloatRange(1.0, 240.0), default=30.0, show_default=True, help="Frame rate.")
+@click.option("--width", type=click.IntRange(32, 7680), default=640, show_default=True, help="Frame width (even).")
+@click.option("--height", type=click.IntRange(32, 4320), default=360, show_default=True, help="Frame height (even).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed (commands, jitter, noise).")
+@click.option("--moving-objects", type=click.IntRange(0, 20), default=0, show_default=True,
+              help="Number of independently moving objects in the scene.")
+@click.option("--jitter", type=click.FloatRange(0.0, 10.0), default=1.0, show_default=True,
+              help="Multiplier on the jitter amplitudes (0 = none).")
+@click.option("--commands", type=click.Choice(["pilot", "rich", "none"]), default="pilot", show_default=True,
+              help="pilot: sparse teleoperation; rich: dense excitation for model identification; none: hover.")
+@click.option("--crf", type=click.IntRange(0, 51), default=18, show_default=True, help="x264 quality of flight.mp4.")
+@click.option("--vehicle", type=InputFile, default=None,
+              help="Vehicle model JSON that flies the synthetic vehicle [default: the generic model].")
+def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, seed: int, moving_objects: int,
+          jitter: float, commands: str, crf: int, vehicle: Path | None) -> None:
+    """Render a synthetic flight with ground truth into OUTDIR.
+
+    Writes flight.mp4, controls.csv, truth.csv (true and intended pose of every
+    frame) and synth.json.
+    """
+    from .synth import SynthConfig, write_synthetic_flight
+    from .vehicle import load_model
+
+    def job() -> Any:
+        cfg = SynthConfig(seconds=seconds, fps=fps, width=width, height=height, seed=seed,
+                          moving_objects=moving_objects, jitter=jitter, commands=commands,  # type: ignore[arg-type]
+                          crf=crf)
+        model = load_model(vehicle) if vehicle is not None else None
+        outdir.mkdir(parents=True, exist_ok=True)
+        return write_synthetic_flight(outdir, cfg, model)
+
+    out = _run(job)
+    click.echo(f"wrote {out.video}, {out.controls}, {out.truth}", err=True)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    cli()
+
+
+__all__ = ["cli", "main"]

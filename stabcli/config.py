@@ -1,0 +1,241 @@
+"""Frozen, validated settings: the single source of stabcli's defaults."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+from .errors import ConfigError
+
+FeatureName = Literal["klt", "orb", "sift"]
+RansacName = Literal["photometric", "inliers"]
+FailurePolicy = Literal["predict", "identity"]
+BorderName = Literal["crop", "black", "replicate", "reflect"]
+
+FEATURES: tuple[str, ...] = ("klt", "orb", "sift")
+RANSAC_VARIANTS: tuple[str, ...] = ("photometric", "inliers")
+FAILURE_POLICIES: tuple[str, ...] = ("predict", "identity")
+BORDERS: tuple[str, ...] = ("crop", "black", "replicate", "reflect")
+
+#: Analysis scale per feature type when none is given: chosen by measured
+#: accumulated drift on synthetic flights (benchmarks/bench_features.py).
+DEFAULT_ANALYSIS_SCALE: dict[str, float] = {"klt": 1.0, "orb": 0.5, "sift": 0.5}
+#: The analysis frame is never wider than this (4K is analysed downscaled).
+MAX_ANALYSIS_WIDTH = 1280
+
+
+@dataclass(frozen=True)
+class EstimationConfig:
+    """Inter-frame motion estimation (paper section 2).
+
+    Attributes
+    ----------
+    features : {"klt", "orb", "sift"}
+        Feature detector / matcher.
+    ransac : {"photometric", "inliers"}
+        ``photometric``: Algorithm 1 (minimum grey-level cost);
+        ``inliers``: OpenCV's inlier-count RANSAC.
+    hypotheses : int
+        Number of 4-point homography hypotheses of the photometric RANSAC.
+    analysis_scale : float or None
+        Scale of the frame the features are computed on (None: per-feature
+        default, capped so the analysis frame is at most 1280 px wide).
+    cost_width : int
+        Width of the downscaled grey pair the photometric cost is evaluated on.
+    max_features : int
+        Upper bound on detected features per frame.
+    min_matches : int
+        Fewer matched pairs than this is a ``few_matches`` failure.
+    inlier_threshold_px : float
+        Reprojection threshold (analysis pixels) for inliers and refinement.
+    seed : int
+        Seed of RANSAC's random sampling (reset at every run: byte-identical output).
+    """
+
+    features: FeatureName = "klt"
+    ransac: RansacName = "photometric"
+    hypotheses: int = 64
+    analysis_scale: float | None = None
+    cost_width: int = 160
+    max_features: int = 400
+    min_matches: int = 12
+    inlier_threshold_px: float = 2.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.features not in FEATURES:
+            raise ConfigError(f"unknown feature type {self.features!r} (choose from {', '.join(FEATURES)})")
+        if self.ransac not in RANSAC_VARIANTS:
+            raise ConfigError(f"unknown RANSAC variant {self.ransac!r}")
+        if not 1 <= self.hypotheses <= 100000:
+            raise ConfigError("hypotheses must be between 1 and 100000")
+        if self.analysis_scale is not None and not 0.05 <= self.analysis_scale <= 1.0:
+            raise ConfigError("analysis scale must be in [0.05, 1]")
+        if not 32 <= self.cost_width <= 4096:
+            raise ConfigError("cost width must be in [32, 4096] px")
+        if self.min_matches < 4:
+            raise ConfigError("min_matches must be at least 4 (a homography needs 4 pairs)")
+        if self.max_features < self.min_matches:
+            raise ConfigError("max_features must be at least min_matches")
+
+    def effective_scale(self, width: int) -> float:
+        """Analysis scale for a frame ``width`` pixels wide."""
+        base = self.analysis_scale if self.analysis_scale is not None else DEFAULT_ANALYSIS_SCALE[self.features]
+        return min(base, MAX_ANALYSIS_WIDTH / width) if width > 0 else base
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Motion intention (paper section 3): Kalman filter noise levels.
+
+    Noise levels are resolution- and frame-rate-free: translations in
+    fractions of the frame width, rates per second.
+
+    Attributes
+    ----------
+    jitter_xy : float
+        Std of the translational jitter (measurement noise), frame widths.
+    jitter_angle_deg : float
+        Std of the roll jitter, degrees.
+    jitter_log_scale : float
+        Std of the scale jitter, log units.
+    drift_xy : float
+        Random-walk rate of the drift/unmodelled state, frame widths / sqrt(s).
+    drift_angle_deg, drift_log_scale : float
+        Same for the angle and the scale.
+    model_xy, model_log_scale : float
+        Process noise on the commanded velocity (model error), per sqrt(s).
+    free_accel_xy, free_accel_angle_deg, free_accel_log_scale : float
+        Acceleration noise of the no-input constant-velocity filter, per s^1.5.
+    fallback : bool
+        Watch innovations and lower the command model's weight when it keeps
+        disagreeing with the measured motion.
+    fallback_ratio_low, fallback_ratio_high : float
+        Innovation-energy ratio (model filter / no-input filter) below which
+        the model is fully trusted and above which it is dropped.
+    innovation_window_s : float
+        Time constant of the innovation-energy averages.
+    """
+
+    jitter_xy: float = 0.004
+    jitter_angle_deg: float = 0.6
+    jitter_log_scale: float = 0.004
+    drift_xy: float = 0.002
+    drift_angle_deg: float = 0.15
+    drift_log_scale: float = 0.002
+    model_xy: float = 0.01
+    model_log_scale: float = 0.01
+    free_accel_xy: float = 0.05
+    free_accel_angle_deg: float = 2.0
+    free_accel_log_scale: float = 0.03
+    fallback: bool = True
+    fallback_ratio_low: float = 1.5
+    fallback_ratio_high: float = 3.0
+    innovation_window_s: float = 1.5
+
+    def __post_init__(self) -> None:
+        for key, value in asdict(self).items():
+            if isinstance(value, float) and not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"filter setting {key} must be a positive number")
+        if self.fallback_ratio_high <= self.fallback_ratio_low:
+            raise ConfigError("fallback_ratio_high must exceed fallback_ratio_low")
+
+
+@dataclass(frozen=True)
+class CompensationConfig:
+    """Motion compensation: the crop budget and the border.
+
+    Attributes
+    ----------
+    margin : float
+        Crop budget per axis as a fraction of the frame size: the correction
+        may shift the picture by at most ``margin * width`` horizontally and
+        ``margin * height`` vertically.
+    max_shift_px : float or None
+        Overrides ``margin`` with one bound in pixels for both axes.
+    max_rotation_deg : float
+        Largest rotation correction.
+    max_zoom : float
+        Largest scale correction, as a fraction (0.03 = 3 %).
+    border : {"crop", "black", "replicate", "reflect"}
+        ``crop`` applies one fixed zoom that hides the borders within the budget.
+    knee : float
+        Fraction of each bound up to which the correction passes unchanged;
+        beyond it the correction eases smoothly into the bound.
+    """
+
+    margin: float = 0.04
+    max_shift_px: float | None = None
+    max_rotation_deg: float = 1.5
+    max_zoom: float = 0.03
+    border: BorderName = "crop"
+    knee: float = 0.6
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.margin <= 0.3:
+            raise ConfigError("margin must be in [0, 0.3]")
+        if self.max_shift_px is not None and not 0.0 <= self.max_shift_px <= 10000:
+            raise ConfigError("max shift must be in [0, 10000] px")
+        if not 0.0 <= self.max_rotation_deg <= 30.0:
+            raise ConfigError("max rotation must be in [0, 30] degrees")
+        if not 0.0 <= self.max_zoom <= 0.3:
+            raise ConfigError("max zoom must be in [0, 0.3]")
+        if self.border not in BORDERS:
+            raise ConfigError(f"unknown border mode {self.border!r}")
+        if not 0.0 <= self.knee < 1.0:
+            raise ConfigError("knee must be in [0, 1)")
+
+    def shift_bounds_px(self, width: int, height: int) -> tuple[float, float]:
+        """Largest |tx|, |ty| correction for a frame size."""
+        if self.max_shift_px is not None:
+            return (self.max_shift_px, self.max_shift_px)
+        return (self.margin * width, self.margin * height)
+
+
+@dataclass(frozen=True)
+class StabilizerConfig:
+    """Everything the causal stabilizer needs (no I/O settings)."""
+
+    estimation: EstimationConfig = field(default_factory=EstimationConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    compensation: CompensationConfig = field(default_factory=CompensationConfig)
+    on_failure: FailurePolicy = "predict"
+    use_controls: bool = True
+
+    def __post_init__(self) -> None:
+        if self.on_failure not in FAILURE_POLICIES:
+            raise ConfigError(f"unknown failure policy {self.on_failure!r}")
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """Video output settings.
+
+    Attributes
+    ----------
+    codec : str
+        Encoder name in the PyAV/FFmpeg build (libx264 by default).
+    crf : int
+        Constant rate factor (x264/x265 meaning; mapped to qscale for mpeg4).
+    preset : str
+        Encoder preset (x264/x265).
+    side_by_side : bool
+    side_by_side_scale : float
+        Size of each half of the comparison video relative to the input.
+    """
+
+    codec: str = "libx264"
+    crf: int = 18
+    preset: str = "medium"
+    side_by_side: bool = True
+    side_by_side_scale: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.crf <= 63:
+            raise ConfigError("crf must be in [0, 63]")
+        if not 0.1 <= self.side_by_side_scale <= 1.0:
+            raise ConfigError("side-by-side scale must be in [0.1, 1]")

@@ -1,0 +1,276 @@
+"""Robust homography estimation and the inter-frame similarity (paper section 2).
+
+Two RANSAC variants share one signature (registry :data:`RANSAC`):
+
+* ``photometric`` -- Algorithm 1 of the paper: every hypothesis is a
+  homography from 4 random matched pairs; it warps the current frame onto the
+  reference frame and its cost is the mean absolute grey-level difference
+  (eq. 3). The hypothesis of minimum cost wins. The cost is evaluated on a
+  downscaled grey pair (``cost_width`` px wide) so it stays fast. The winner is
+  then re-estimated by least squares on the matches it explains (its consensus
+  set), and the re-estimate is kept when its photometric cost is no worse.
+* ``inliers`` -- OpenCV's classic RANSAC that maximises the inlier count.
+
+:class:`MotionEstimator` chains matcher -> RANSAC -> similarity and turns every
+expected failure into a falsy :class:`~stabcli.types.MotionEstimate`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import EstimationConfig
+from .features import make_matcher
+from .geometry import Similarity, similarity_from_homography
+from .types import GreyImage, Matches, MotionEstimate, Status
+
+#: A frame whose grey standard deviation is below this is blank (black, fade, flat).
+BLANK_STD = 4.0
+
+
+@dataclass(frozen=True)
+class HomographyFit:
+    """A selected homography (current -> reference, analysis pixels)."""
+
+    homography: NDArray[np.float64]
+    inliers: int
+    cost: float
+
+
+def plausible_homography(h: NDArray[np.float64], width: int, height: int) -> bool:
+    """Reject homographies no real inter-frame motion produces.
+
+    Checks: finite, orientation preserved, scale of the linear part in
+    [0.5, 2], and the perspective terms moving the frame corners by less than
+    a quarter of the frame's diagonal relative to the affine part.
+    """
+    if not np.all(np.isfinite(h)) or abs(h[2, 2]) < 1e-12:
+        return False
+    hn = h / h[2, 2]
+    det = hn[0, 0] * hn[1, 1] - hn[0, 1] * hn[1, 0]
+    if not 0.25 < det < 4.0:
+        return False
+    # Perspective denominators at the corners must stay close to 1.
+    corners = np.array([[0, 0], [width, 0], [0, height], [width, height]], dtype=np.float64)
+    den = corners @ hn[2, :2] + 1.0
+    return bool(np.all(den > 0.8) and np.all(den < 1.25))
+
+
+def photometric_cost(
+    warped: NDArray[np.uint8], reference: NDArray[np.uint8], margin: int
+) -> float:
+    """Mean absolute grey difference over the interior (``margin`` px inset)."""
+    if margin > 0:
+        warped = warped[margin:-margin, margin:-margin]
+        reference = reference[margin:-margin, margin:-margin]
+    return float(cv2.absdiff(warped, reference).mean())
+
+
+def _small_pair(ref: GreyImage, cur: GreyImage, cost_width: int) -> tuple[GreyImage, GreyImage, float]:
+    h, w = ref.shape
+    f = min(1.0, cost_width / w)
+    if f >= 1.0:
+        return ref, cur, 1.0
+    size = (max(8, int(round(w * f))), max(8, int(round(h * f))))
+    return (
+        cv2.resize(ref, size, interpolation=cv2.INTER_AREA),
+        cv2.resize(cur, size, interpolation=cv2.INTER_AREA),
+        size[0] / w,
+    )
+
+
+def _to_small(h: NDArray[np.float64], f: float) -> NDArray[np.float64]:
+    # Pixel-centre convention of cv2.resize: p_s = f (p + 0.5) - 0.5.
+    d = np.array([[f, 0.0, 0.5 * f - 0.5], [0.0, f, 0.5 * f - 0.5], [0.0, 0.0, 1.0]])
+    return d @ h @ np.linalg.inv(d)
+
+
+def _inlier_mask(h: NDArray[np.float64], cur: NDArray[np.float32], ref: NDArray[np.float32], thr: float) -> NDArray[np.bool_]:
+    proj = cv2.perspectiveTransform(cur.reshape(-1, 1, 2).astype(np.float64), h).reshape(-1, 2)
+    return np.asarray(np.linalg.norm(proj - ref, axis=1) < thr)
+
+
+def ransac_photometric(
+    matches: Matches,
+    ref: GreyImage,
+    cur: GreyImage,
+    *,
+    hypotheses: int,
+    cost_width: int,
+    threshold_px: float,
+    rng: np.random.Generator,
+) -> HomographyFit | None:
+    """Algorithm 1: the 4-point homography of minimum photometric cost.
+
+    Parameters
+    ----------
+    matches : Matches
+        Correspondences reference (previous) <- current, analysis pixels.
+    ref, cur : array, shape (H, W), uint8
+        Reference and current analysis frames.
+    hypotheses : int
+        Number of random 4-point hypotheses ``N``.
+    cost_width : int
+        Width of the grey pair the cost ``J_j`` is evaluated on.
+    threshold_px : float
+        Reprojection threshold defining the winner's consensus set.
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    HomographyFit or None
+        None when no hypothesis is plausible.
+    """
+    n = len(matches)
+    if n < 4:
+        return None
+    h_img, w_img = ref.shape
+    ref_s, cur_s, f = _small_pair(ref, cur, cost_width)
+    size = (ref_s.shape[1], ref_s.shape[0])
+    margin = max(1, int(round(0.06 * size[0])))
+    src, dst = matches.cur_pts, matches.ref_pts
+    best: tuple[float, NDArray[np.float64]] | None = None
+
+    def cost_of(h: NDArray[np.float64]) -> float:
+        warped = cv2.warpPerspective(cur_s, _to_small(h, f), size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return photometric_cost(warped, ref_s, margin)
+
+    for _ in range(hypotheses):
+        idx = rng.choice(n, size=4, replace=False)
+        try:
+            h = cv2.getPerspectiveTransform(src[idx], dst[idx])
+        except cv2.error:
+            continue
+        if not plausible_homography(h, w_img, h_img):
+            continue
+        c = cost_of(h)
+        if best is None or c < best[0]:
+            best = (c, h)
+    if best is None:
+        return None
+    cost, h = best
+    mask = _inlier_mask(h, src, dst, threshold_px)
+    inliers = int(mask.sum())
+    if inliers >= 8:
+        refined, _ = cv2.findHomography(src[mask], dst[mask], 0)
+        if refined is not None and plausible_homography(refined, w_img, h_img):
+            rc = cost_of(refined)
+            if rc <= cost * 1.02:
+                mask2 = _inlier_mask(refined, src, dst, threshold_px)
+                return HomographyFit(refined, int(mask2.sum()), rc)
+    return HomographyFit(h, inliers, cost)
+
+
+def ransac_inliers(
+    matches: Matches,
+    ref: GreyImage,
+    cur: GreyImage,
+    *,
+    hypotheses: int,
+    cost_width: int,
+    threshold_px: float,
+    rng: np.random.Generator,
+) -> HomographyFit | None:
+    """OpenCV's inlier-count RANSAC (``cv2.findHomography(..., cv2.RANSAC)``).
+
+    Same signature as :func:`ransac_photometric`; ``hypotheses`` caps the
+    iterations. OpenCV seeds its own RNG, reset here from ``rng`` so the
+    result is reproducible.
+    """
+    if len(matches) < 4:
+        return None
+    cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
+    h, mask = cv2.findHomography(
+        matches.cur_pts, matches.ref_pts, cv2.RANSAC, threshold_px, maxIters=max(hypotheses, 10), confidence=0.995
+    )
+    if h is None or not plausible_homography(h, ref.shape[1], ref.shape[0]):
+        return None
+    ref_s, cur_s, f = _small_pair(ref, cur, cost_width)
+    size = (ref_s.shape[1], ref_s.shape[0])
+    warped = cv2.warpPerspective(cur_s, _to_small(h, f), size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return HomographyFit(h, int(mask.sum()), photometric_cost(warped, ref_s, max(1, int(round(0.06 * size[0])))))
+
+
+RansacFunction = Callable[..., HomographyFit | None]
+RANSAC: dict[str, RansacFunction] = {"photometric": ransac_photometric, "inliers": ransac_inliers}
+
+
+def analysis_frame(grey: GreyImage, scale: float) -> GreyImage:
+    """Downscale a full-resolution grey frame for analysis (INTER_AREA)."""
+    if scale >= 1.0:
+        return grey
+    h, w = grey.shape
+    size = (max(16, int(round(w * scale))), max(16, int(round(h * scale))))
+    return cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
+
+
+def is_blank(grey: GreyImage) -> bool:
+    """A black, faded-out or uniform frame (grey std below :data:`BLANK_STD`)."""
+    small = grey[::4, ::4]
+    return float(small.std()) < BLANK_STD
+
+
+class MotionEstimator:
+    """Matcher + RANSAC + similarity, one frame at a time.
+
+    ``step(grey_full)`` takes the full-resolution grey (luma) frame and returns
+    the :class:`MotionEstimate` of its motion to the previous frame. The first
+    frame after construction or :meth:`reset` returns status ``reference``.
+    A blank frame is not used as the next reference: the next frame is
+    compared with the last good one.
+    """
+
+    def __init__(self, config: EstimationConfig, width: int, height: int) -> None:
+        self.config = config
+        self.width, self.height = width, height
+        self.scale = config.effective_scale(width)
+        self._matcher = make_matcher(config.features, config.max_features)
+        self._ransac = RANSAC[config.ransac]
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous frame and reseed the RANSAC sampler."""
+        self._matcher.reset()
+        self._rng = np.random.default_rng(self.config.seed)
+        self._prev: GreyImage | None = None
+
+    def step(self, grey_full: GreyImage) -> MotionEstimate:
+        cfg = self.config
+        grey = analysis_frame(grey_full, self.scale)
+        if is_blank(grey):
+            return MotionEstimate(Status.BLANK, reason="blank or textureless frame")
+        prev = self._prev
+        matches = self._matcher.step(grey)
+        self._prev = grey
+        if matches is None or prev is None:
+            return MotionEstimate(Status.REFERENCE)
+        if matches.n_features < cfg.min_matches:
+            return MotionEstimate(Status.FEW_FEATURES, features=matches.n_features, matches=len(matches),
+                                  reason=f"{matches.n_features} features")
+        if len(matches) < cfg.min_matches:
+            return MotionEstimate(Status.FEW_MATCHES, features=matches.n_features, matches=len(matches),
+                                  reason=f"{len(matches)} matches")
+        fit = self._ransac(matches, prev, grey, hypotheses=cfg.hypotheses, cost_width=cfg.cost_width,
+                           threshold_px=cfg.inlier_threshold_px, rng=self._rng)
+        if fit is None or fit.inliers < max(4, cfg.min_matches // 2):
+            return MotionEstimate(Status.DEGENERATE, features=matches.n_features, matches=len(matches),
+                                  inliers=0 if fit is None else fit.inliers, reason="no plausible homography")
+        ah, aw = grey.shape
+        try:
+            sim = similarity_from_homography(fit.homography, aw, ah)
+        except (ValueError, np.linalg.LinAlgError):
+            return MotionEstimate(Status.DEGENERATE, features=matches.n_features, matches=len(matches),
+                                  inliers=fit.inliers, reason="degenerate homography")
+        # Back to full-resolution pixels (translations scale by the size ratio).
+        fx, fy = aw / self.width, ah / self.height
+        full = Similarity(sim.angle_rad, sim.log_scale, sim.tx_px / fx, sim.ty_px / fy)
+        if not all(math.isfinite(v) for v in full.as_array()):
+            return MotionEstimate(Status.DEGENERATE, reason="non-finite motion")
+        return MotionEstimate(Status.OK, similarity=full, homography=fit.homography, features=matches.n_features,
+                              matches=len(matches), inliers=fit.inliers, cost=fit.cost)

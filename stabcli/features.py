@@ -1,0 +1,162 @@
+"""Feature detection and matching between consecutive frames (paper section 2.1).
+
+Each matcher is a small stateful class: it keeps what it computed on the
+previous frame (keypoints and descriptors, or corners) so every frame is
+analysed once. ``step(grey)`` returns the correspondences between the previous
+frame and ``grey`` (``None`` for the first frame after a reset).
+
+Registry: :data:`MATCHERS` maps the names accepted by ``--features`` to classes.
+SURF is not offered: the opencv-python(-headless) wheels do not include the
+non-free contrib module that has it.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .types import GreyImage, Matches
+
+_EMPTY = np.zeros((0, 2), np.float32)
+
+
+class FeatureMatcher(Protocol):
+    """Protocol of the matchers in :data:`MATCHERS`."""
+
+    name: str
+
+    def reset(self) -> None: ...
+
+    def step(self, grey: GreyImage) -> Matches | None: ...
+
+
+def _min_distance(width: int, height: int) -> int:
+    return max(4, int(round(min(width, height) / 60)))
+
+
+class KltMatcher:
+    """GFTT corners on the previous frame tracked by pyramidal Lucas-Kanade.
+
+    A forward-backward check (track back and require the round trip to land
+    within 1 px) rejects corners lost to occlusion or moving objects.
+    """
+
+    name = "klt"
+
+    def __init__(self, max_features: int = 400) -> None:
+        self.max_features = max_features
+        self._prev: GreyImage | None = None
+        self._lk = dict(winSize=(21, 21), maxLevel=3, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+
+    def reset(self) -> None:
+        self._prev = None
+
+    def step(self, grey: GreyImage) -> Matches | None:
+        prev, self._prev = self._prev, grey
+        if prev is None:
+            return None
+        h, w = grey.shape
+        corners = cv2.goodFeaturesToTrack(
+            prev, maxCorners=self.max_features, qualityLevel=0.01, minDistance=_min_distance(w, h), blockSize=7
+        )
+        if corners is None or len(corners) == 0:
+            return Matches(_EMPTY, _EMPTY, 0)
+        p0 = corners.reshape(-1, 1, 2).astype(np.float32)
+        p1, st1, _ = cv2.calcOpticalFlowPyrLK(prev, grey, p0, None, **self._lk)  # type: ignore[call-overload]
+        p0r, st2, _ = cv2.calcOpticalFlowPyrLK(grey, prev, p1, None, **self._lk)  # type: ignore[call-overload]
+        fb = np.linalg.norm((p0 - p0r).reshape(-1, 2), axis=1)
+        good = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < 1.0)
+        return Matches(p0.reshape(-1, 2)[good], p1.reshape(-1, 2)[good], int(len(p0)))
+
+
+class _DescriptorMatcher:
+    """Shared logic of descriptor-based matchers (detect once per frame)."""
+
+    name = "descriptor"
+
+    def __init__(self) -> None:
+        self._prev_kp: NDArray[np.float32] | None = None
+        self._prev_desc: NDArray[np.generic] | None = None
+
+    def reset(self) -> None:
+        self._prev_kp = None
+        self._prev_desc = None
+
+    def _detect(self, grey: GreyImage) -> tuple[NDArray[np.float32], NDArray[np.generic] | None]:
+        raise NotImplementedError
+
+    def _match(self, d_prev: NDArray[np.generic], d_cur: NDArray[np.generic]) -> list[tuple[int, int]]:
+        raise NotImplementedError
+
+    def step(self, grey: GreyImage) -> Matches | None:
+        kp, desc = self._detect(grey)
+        prev_kp, prev_desc = self._prev_kp, self._prev_desc
+        first = prev_kp is None
+        self._prev_kp, self._prev_desc = kp, desc
+        if first:
+            return None
+        n = int(kp.shape[0])
+        if desc is None or prev_desc is None or n < 2 or prev_kp is None or prev_kp.shape[0] < 2:
+            return Matches(_EMPTY, _EMPTY, n)
+        pairs = self._match(prev_desc, desc)
+        if not pairs:
+            return Matches(_EMPTY, _EMPTY, n)
+        idx = np.array(pairs, dtype=np.int64)
+        return Matches(prev_kp[idx[:, 0]], kp[idx[:, 1]], n)
+
+
+class OrbMatcher(_DescriptorMatcher):
+    """ORB keypoints, Hamming nearest neighbour with a cross-check."""
+
+    name = "orb"
+
+    def __init__(self, max_features: int = 400) -> None:
+        super().__init__()
+        self._orb = cv2.ORB_create(nfeatures=max(2 * max_features, 500))
+        self._bf = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
+
+    def _detect(self, grey: GreyImage) -> tuple[NDArray[np.float32], NDArray[np.generic] | None]:
+        kps, desc = self._orb.detectAndCompute(grey, None)
+        pts = np.array([k.pt for k in kps], dtype=np.float32).reshape(-1, 2)
+        return pts, desc
+
+    def _match(self, d_prev: NDArray[np.generic], d_cur: NDArray[np.generic]) -> list[tuple[int, int]]:
+        return [(m.queryIdx, m.trainIdx) for m in self._bf.match(d_prev, d_cur)]
+
+
+class SiftMatcher(_DescriptorMatcher):
+    """SIFT keypoints, L2 nearest neighbour with Lowe's ratio test (0.75)."""
+
+    name = "sift"
+
+    def __init__(self, max_features: int = 400) -> None:
+        super().__init__()
+        self._sift = cv2.SIFT_create(nfeatures=max(2 * max_features, 500))
+        self._bf = cv2.BFMatcher(cv2.NORM_L2)
+
+    def _detect(self, grey: GreyImage) -> tuple[NDArray[np.float32], NDArray[np.generic] | None]:
+        kps, desc = self._sift.detectAndCompute(grey, None)
+        pts = np.array([k.pt for k in kps], dtype=np.float32).reshape(-1, 2)
+        return pts, desc
+
+    def _match(self, d_prev: NDArray[np.generic], d_cur: NDArray[np.generic]) -> list[tuple[int, int]]:
+        out = []
+        for pair in self._bf.knnMatch(d_prev, d_cur, k=2):
+            if len(pair) == 2 and pair[0].distance < 0.75 * pair[1].distance:
+                out.append((pair[0].queryIdx, pair[0].trainIdx))
+        return out
+
+
+MATCHERS: dict[str, type[KltMatcher] | type[OrbMatcher] | type[SiftMatcher]] = {
+    "klt": KltMatcher,
+    "orb": OrbMatcher,
+    "sift": SiftMatcher,
+}
+
+
+def make_matcher(name: str, max_features: int = 400) -> FeatureMatcher:
+    """Instantiate the matcher registered under ``name``."""
+    return MATCHERS[name](max_features)

@@ -1,0 +1,194 @@
+"""The causal stabilizer: one frame in, one corrected frame out.
+
+:class:`CausalStabilizer` chains the three phases of the paper (Fig. 8):
+inter-frame motion estimation (:mod:`stabcli.estimation`), motion intention
+with the pilot's commands (:mod:`stabcli.smoothing`) and motion compensation
+(:mod:`stabcli.warping`). ``step`` sees frame ``k`` and the command at frame
+``k``'s time and returns frame ``k``'s complete :class:`FrameResult` and warp
+matrix at once: the output depends only on frames ``0..k`` and commands up to
+``t_k`` (no look-ahead; the only lag is the previous frame used as reference).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import StabilizerConfig
+from .estimation import MotionEstimator
+from .geometry import IDENTITY, Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
+from .smoothing import IntentionEstimator
+from .types import FrameResult, GreyImage, MotionEstimate, Status
+from .vehicle import VehicleModel
+from .warping import Bounds, bound_correction, crop_zoom, output_matrix
+
+_ZERO_COMMAND = np.zeros(4)
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """What :meth:`CausalStabilizer.step` returns for one frame.
+
+    Attributes
+    ----------
+    result : FrameResult
+    matrix : array, shape (3, 3)
+        Source -> output pixel transform (correction, then the crop zoom).
+    """
+
+    result: FrameResult
+    matrix: NDArray[np.float64]
+
+
+class CausalStabilizer:
+    """Stream frames through the paper's pipeline (see module docstring).
+
+    Parameters
+    ----------
+    config : StabilizerConfig
+    width, height : int
+        Frame size (full resolution) of the frames given to :meth:`step`.
+    nominal_dt_s : float
+        Nominal frame interval (the model is discretised at it; each step uses
+        the actual interval between timestamps).
+    model : VehicleModel or None
+        Vehicle model; None (or ``config.use_controls`` False) runs the
+        no-input filter only.
+    """
+
+    def __init__(
+        self,
+        config: StabilizerConfig,
+        width: int,
+        height: int,
+        nominal_dt_s: float,
+        model: VehicleModel | None = None,
+    ) -> None:
+        self.config = config
+        self.width, self.height = width, height
+        self.nominal_dt_s = nominal_dt_s
+        self.model = model if config.use_controls else None
+        self.centre = image_centre(width, height)
+        self.bounds = Bounds.from_config(config.compensation, width, height)
+        self.zoom = crop_zoom(self.bounds, width, height) if config.compensation.border == "crop" else 1.0
+        self.estimator = MotionEstimator(config.estimation, width, height)
+        self.intention = IntentionEstimator(config.filter, width, nominal_dt_s, self.model)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything: the next frame starts a new path."""
+        self.estimator.reset()
+        self.intention.reset()
+        self._index = 0
+        self._t_prev_us: int | None = None
+        self._m_ref = np.eye(3)
+        self._m_prev = np.eye(3)
+        self._angle_prev = 0.0
+        self._started = False
+
+    def _pose(self, m: NDArray[np.float64]) -> Similarity:
+        p = matrix_similarity(m, self.centre)
+        # Keep the accumulated angle continuous across +-pi.
+        angle = self._angle_prev + math.remainder(p.angle_rad - self._angle_prev, 2 * math.pi)
+        return Similarity(angle, p.log_scale, p.tx_px, p.ty_px)
+
+    def step(
+        self,
+        grey: GreyImage,
+        timestamp_us: int,
+        command: NDArray[np.float64] | None = None,
+        command_in_log: bool = True,
+    ) -> StepOutput:
+        """Stabilize one frame.
+
+        Parameters
+        ----------
+        grey : array, shape (H, W), uint8
+            The frame's luma at full resolution.
+        timestamp_us : int
+            Its presentation time, microseconds.
+        command : array, shape (4,), optional
+            Commands (roll, pitch, yaw, altitude) at ``timestamp_us``;
+            zeros when None.
+        command_in_log : bool
+            Whether the command came from the log (recorded only).
+        """
+        cmd = _ZERO_COMMAND if command is None else np.asarray(command, dtype=np.float64)
+        est = self.estimator.step(grey)
+        k = self._index
+        if not self._started:
+            # The first usable frame defines the origin of the path.
+            m = np.eye(3)
+            pose = IDENTITY
+            intended = self.intention.start(pose, cmd)
+            raw = IDENTITY
+            status = est.status if est.status is Status.BLANK else Status.REFERENCE
+            if est.status is not Status.BLANK:
+                self._m_ref = m
+            self._started = True
+        else:
+            dt_s = self._dt(timestamp_us)
+            predicted = self.intention.predict(dt_s)
+            status = est.status
+            if est and est.similarity is not None:
+                m = self._m_ref @ similarity_matrix(est.similarity, self.centre)
+                pose = self._pose(m)
+                intended = self.intention.update(pose, cmd, dt_s)
+            else:
+                if status is Status.REFERENCE:
+                    # The matcher had no previous frame (after blank frames).
+                    status = Status.FEW_MATCHES
+                    est = MotionEstimate(Status.FEW_MATCHES, reason="no previous frame to compare with")
+                if self.config.on_failure == "predict":
+                    m = similarity_matrix(predicted, self.centre)
+                else:  # "identity": the camera is assumed not to have moved
+                    m = self._m_prev.copy()
+                pose = self._pose(m)
+                intended = self.intention.update(None, cmd, dt_s)
+            raw = matrix_similarity(invert_similarity(self._m_prev) @ m, self.centre)
+            if status is not Status.BLANK:
+                self._m_ref = m
+        self._angle_prev = pose.angle_rad
+        self._m_prev = m
+        self._t_prev_us = timestamp_us
+        self._index += 1
+        corr_m = invert_similarity(similarity_matrix(intended, self.centre)) @ m
+        corr, bounded = bound_correction(matrix_similarity(corr_m, self.centre), self.bounds)
+        result = FrameResult(
+            index=k,
+            timestamp_us=timestamp_us,
+            status=status,
+            estimate=est,
+            raw=raw,
+            accumulated=pose,
+            intended=intended,
+            correction=corr,
+            command=cmd.copy(),
+            command_in_log=command_in_log,
+            control_weight=dict(self.intention.weight),
+            bounded=bounded,
+        )
+        return StepOutput(result, output_matrix(corr, self.width, self.height, self.zoom))
+
+    def _dt(self, timestamp_us: int) -> float:
+        if self._t_prev_us is None:
+            return self.nominal_dt_s
+        dt = (timestamp_us - self._t_prev_us) / 1e6
+        # Non-increasing timestamps (broken pts): fall back to the nominal interval.
+        return dt if dt > 0 else self.nominal_dt_s
+
+
+def stabilize_arrays(
+    stabilizer: CausalStabilizer,
+    greys: Iterable[GreyImage],
+    timestamps_us: Iterable[int],
+    commands: Iterable[NDArray[np.float64]] | None = None,
+) -> Iterator[StepOutput]:
+    """Run a stabilizer over in-memory frames (tests, notebooks)."""
+    cmds = iter(commands) if commands is not None else None
+    for grey, t in zip(greys, timestamps_us):
+        yield stabilizer.step(grey, int(t), None if cmds is None else next(cmds))

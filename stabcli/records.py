@@ -1,0 +1,105 @@
+"""Per-frame records: the params CSV columns (defined once) and their writer.
+
+Angles are written in degrees and scales as factors (1 = no zoom) for people
+reading the CSV; the library works in radians and log-scale.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+from .geometry import Similarity
+from .types import FrameResult
+
+CHANNELS = ("scale", "x", "y")
+
+
+@dataclass(frozen=True)
+class Column:
+    """One CSV column: its name, unit and meaning, and how to get it."""
+
+    name: str
+    unit: str
+    doc: str
+    get: Callable[[FrameResult], object]
+
+
+def _sim_columns(prefix: str, what: str, get: Callable[[FrameResult], Similarity]) -> list[Column]:
+    return [
+        Column(f"{prefix}_angle_deg", "deg", f"{what}: rotation, positive clockwise on screen", lambda r: _f(math.degrees(get(r).angle_rad))),
+        Column(f"{prefix}_scale", "factor", f"{what}: scale factor (1 = none)", lambda r: _f(math.exp(get(r).log_scale), 6)),
+        Column(f"{prefix}_x_px", "px", f"{what}: x translation of the image centre (right +)", lambda r: _f(get(r).tx_px)),
+        Column(f"{prefix}_y_px", "px", f"{what}: y translation of the image centre (down +)", lambda r: _f(get(r).ty_px)),
+    ]
+
+
+def _f(value: float, digits: int = 4) -> str:
+    if not math.isfinite(value):
+        return "nan"
+    text = f"{value:.{digits}f}"
+    return "0" + text[2:] if text.startswith("-0") and float(text) == 0 else text
+
+
+PARAMS_COLUMNS: list[Column] = [
+    Column("frame", "", "frame index in decoding order, from 0", lambda r: r.index),
+    Column("time_s", "s", "presentation time from the container's pts, from the first frame", lambda r: f"{r.timestamp_us / 1e6:.6f}"),
+    Column("status", "", "motion estimation outcome: ok, reference, blank, few_features, few_matches, degenerate", lambda r: r.status.value),
+    Column("features", "count", "features detected (or tracked) in the analysis frame", lambda r: r.estimate.features),
+    Column("matches", "count", "matched feature pairs with the previous frame", lambda r: r.estimate.matches),
+    Column("inliers", "count", "matches consistent with the selected homography", lambda r: r.estimate.inliers),
+    Column("cost", "grey level", "photometric cost of the selected homography (mean |difference|, 0-255)", lambda r: _f(r.estimate.cost, 3)),
+    *_sim_columns("raw", "inter-frame motion, current -> previous frame (substitute when status is a failure)", lambda r: r.raw),
+    *_sim_columns("acc", "accumulated path: camera pose in frame-0 pixels", lambda r: r.accumulated),
+    *_sim_columns("intended", "intended pose (motion intention) in frame-0 pixels", lambda r: r.intended),
+    *_sim_columns("corr", "correction applied to the frame (after the crop budget)", lambda r: r.correction),
+    Column("bounded", "0/1", "1 when the crop budget limited the correction", lambda r: int(r.bounded)),
+    Column("cmd_roll", "[-1,1]", "roll command used for this frame (zero-order hold)", lambda r: _f(float(r.command[0]))),
+    Column("cmd_pitch", "[-1,1]", "pitch command used", lambda r: _f(float(r.command[1]))),
+    Column("cmd_yaw", "[-1,1]", "yaw command used", lambda r: _f(float(r.command[2]))),
+    Column("cmd_altitude", "[-1,1]", "altitude command used", lambda r: _f(float(r.command[3]))),
+    Column("cmd_in_log", "0/1", "0 when the frame's time is outside the control log (zeros used)", lambda r: int(r.command_in_log)),
+    *[
+        Column(f"weight_{ch}", "[0,1]", f"weight of the command model on the {ch} channel (0 = no-input filter)",
+               lambda r, ch=ch: _f(r.control_weight.get(ch, math.nan), 3))
+        for ch in CHANNELS
+    ],
+]
+
+PARAMS_HEADER = [c.name for c in PARAMS_COLUMNS]
+
+
+def params_row(result: FrameResult) -> list[object]:
+    """The CSV row of one frame."""
+    return [c.get(result) for c in PARAMS_COLUMNS]
+
+
+class ParamsWriter:
+    """Writes the params CSV row by row (streaming) to an open text file."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self._w = csv.writer(stream, lineterminator="\n")
+        self._w.writerow(PARAMS_HEADER)
+
+    def write(self, result: FrameResult) -> None:
+        self._w.writerow(params_row(result))
+
+
+def params_markdown_table() -> str:
+    """The column reference (README and man page are checked against it)."""
+    out = io.StringIO()
+    out.write("| column | unit | meaning |\n|---|---|---|\n")
+    for c in PARAMS_COLUMNS:
+        out.write(f"| `{c.name}` | {c.unit} | {c.doc} |\n")
+    return out.getvalue()
+
+
+def read_params_csv(path: Path) -> list[dict[str, str]]:
+    """Read a params CSV back (tests and compare)."""
+    with path.open(newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))

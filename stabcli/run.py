@@ -1,0 +1,277 @@
+"""One stabilization job end to end: files in, files out, a summary back.
+
+This is the only place where the pipeline meets the file system: it opens the
+video and the control log, streams frames through :class:`CausalStabilizer`,
+writes the stabilized video, the side-by-side comparison, the params CSV and
+the summary JSON, each under a temporary name in the output folder, and
+renames them all only when everything succeeded.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import platform
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import av
+import cv2
+import numpy as np
+
+from . import __version__
+from .config import EncoderConfig, StabilizerConfig
+from .controls import ControlSeries
+from .errors import InputError, OutputError
+from .pipeline import CausalStabilizer
+from .records import ParamsWriter
+from .types import Status
+from .vehicle import VehicleModel
+from .video_io import DecodedFrame, Planes, VideoReader, VideoWriter, clean_stale_temporaries, temporary_path
+from .warping import warp_yuv420
+
+logger = logging.getLogger(__name__)
+
+ProgressCallback = Callable[[int], None]
+
+
+@dataclass(frozen=True)
+class OutputPaths:
+    """Final output names for one input (``<stem>.*`` in the output folder)."""
+
+    stabilized: Path
+    side_by_side: Path
+    params: Path
+    summary: Path
+
+    @classmethod
+    def for_input(cls, video: Path, output_dir: Path) -> OutputPaths:
+        stem = video.stem
+        return cls(
+            output_dir / f"{stem}.stabilized.mp4",
+            output_dir / f"{stem}.side_by_side.mp4",
+            output_dir / f"{stem}.params.csv",
+            output_dir / f"{stem}.summary.json",
+        )
+
+    def all(self) -> list[Path]:
+        return [self.stabilized, self.side_by_side, self.params, self.summary]
+
+
+@dataclass(frozen=True)
+class StabilizeJob:
+    """Everything one run needs."""
+
+    video: Path
+    output_dir: Path
+    config: StabilizerConfig = field(default_factory=StabilizerConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    controls: ControlSeries | None = None
+    model: VehicleModel | None = None
+    model_source: str = "none"
+    controls_offset_s: float = 0.0
+
+
+def versions() -> dict[str, str]:
+    """Versions of stabcli and the libraries that shape its output."""
+    return {
+        "stabcli": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "opencv": cv2.__version__,
+        "pyav": av.__version__,
+        "ffmpeg_libavcodec": ".".join(str(x) for x in av.library_versions.get("libavcodec", ())),
+    }
+
+
+def side_by_side_planes(original: Planes, stabilized: Planes, scale: float) -> Planes:
+    """``original | stabilized`` at ``scale`` each, labelled, as yuv420p planes."""
+    h, w = original[0].shape
+    hw = max(2, int(round(w * scale / 2)) * 2)
+    hh = max(2, int(round(h * scale / 2)) * 2)
+    halves = []
+    for planes, label in ((original, "original"), (stabilized, "stabilized")):
+        y = cv2.resize(planes[0], (hw, hh), interpolation=cv2.INTER_AREA)
+        u = cv2.resize(planes[1], (hw // 2, hh // 2), interpolation=cv2.INTER_AREA)
+        v = cv2.resize(planes[2], (hw // 2, hh // 2), interpolation=cv2.INTER_AREA)
+        font_scale = max(0.35, hh / 600)
+        thick = max(1, int(round(font_scale * 2)))
+        (tw, th), base = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, font_scale, thick)
+        pad = max(2, th // 3)
+        x1, y1 = min(hw, tw + 2 * pad), min(hh, th + base + 2 * pad)
+        y[:y1, :x1] = 16
+        u[: (y1 + 1) // 2, : (x1 + 1) // 2] = 128
+        v[: (y1 + 1) // 2, : (x1 + 1) // 2] = 128
+        cv2.putText(y, label, (pad, pad + th), cv2.FONT_HERSHEY_SIMPLEX, font_scale, 235, thick, cv2.LINE_AA)
+        halves.append((y, u, v))
+    return (
+        np.hstack([halves[0][0], halves[1][0]]),
+        np.hstack([halves[0][1], halves[1][1]]),
+        np.hstack([halves[0][2], halves[1][2]]),
+    )
+
+
+def check_outputs(job: StabilizeJob, paths: OutputPaths) -> None:
+    """Refuse jobs that would overwrite the input or cannot write."""
+    src = job.video.resolve()
+    for p in paths.all():
+        if p.resolve() == src:
+            raise OutputError(f"{p}: output would overwrite the input video")
+    out = job.output_dir
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: output folder is a file")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot create output folder ({exc.strerror})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise OutputError(f"{out}: output folder is not writable")
+
+
+def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) -> dict[str, Any]:
+    """Run one job; returns the summary (also written as ``<stem>.summary.json``).
+
+    Raises
+    ------
+    StabcliError
+        On broken input or output; no file is left under a final name.
+    KeyboardInterrupt
+        Re-raised after the temporaries were removed.
+    """
+    paths = OutputPaths.for_input(job.video, job.output_dir)
+    check_outputs(job, paths)
+    clean_stale_temporaries(job.output_dir)
+    t_start = time.perf_counter()
+    enc = job.encoder
+    tmp_params = temporary_path(paths.params)
+    tmp_summary = temporary_path(paths.summary)
+    writers: list[VideoWriter] = []
+    timings = {"decode_s": 0.0, "analysis_s": 0.0, "warp_s": 0.0, "encode_s": 0.0, "side_by_side_s": 0.0}
+    statuses: Counter[str] = Counter()
+    outside_log = 0
+    bounded = 0
+    n = 0
+    try:
+        with VideoReader(job.video) as reader:
+            info = reader.info
+            w, h = info.out_width, info.out_height
+            stab = CausalStabilizer(job.config, w, h, info.nominal_dt_s, job.model)
+            meta = {"comment": f"stabilized by stabcli {__version__}"}
+            main = VideoWriter(paths.stabilized, w, h, info.time_base, info.rate, enc.codec, enc.crf, enc.preset,
+                               audio_template=reader.audio, metadata=meta)
+            writers.append(main)
+            sbs = None
+            if enc.side_by_side:
+                sw = max(2, int(round(w * enc.side_by_side_scale / 2)) * 2) * 2
+                sh = max(2, int(round(h * enc.side_by_side_scale / 2)) * 2)
+                sbs = VideoWriter(paths.side_by_side, sw, sh, info.time_base, info.rate, enc.codec, enc.crf,
+                                  "veryfast", audio_template=None, metadata=meta)
+                writers.append(sbs)
+            with tmp_params.open("w", newline="", encoding="utf-8") as fh:
+                params = ParamsWriter(fh)
+                t0 = time.perf_counter()
+                for item in reader.items(audio=True):
+                    if not isinstance(item, DecodedFrame):
+                        main.mux_audio(item)
+                        continue
+                    t1 = time.perf_counter()
+                    timings["decode_s"] += t1 - t0
+                    if job.controls is not None:
+                        sample = job.controls.at(item.timestamp_us)
+                        cmd = sample.command.as_array()
+                        in_log = sample.in_log
+                    else:
+                        cmd, in_log = np.zeros(4), False
+                    out = stab.step(item.planes[0], item.timestamp_us, cmd, in_log)
+                    t2 = time.perf_counter()
+                    warped = warp_yuv420(item.planes, out.matrix, job.config.compensation.border)
+                    t3 = time.perf_counter()
+                    main.write(warped, item.pts)
+                    t4 = time.perf_counter()
+                    if sbs is not None:
+                        sbs.write(side_by_side_planes(item.planes, warped, enc.side_by_side_scale), item.pts)
+                    t5 = time.perf_counter()
+                    params.write(out.result)
+                    timings["analysis_s"] += t2 - t1
+                    timings["warp_s"] += t3 - t2
+                    timings["encode_s"] += t4 - t3
+                    timings["side_by_side_s"] += t5 - t4
+                    r = out.result
+                    statuses[r.status.value] += 1
+                    outside_log += int(job.controls is not None and not r.command_in_log)
+                    bounded += int(r.bounded)
+                    n += 1
+                    if progress is not None:
+                        progress(1)
+                    t0 = time.perf_counter()
+            if n == 0:
+                raise InputError(f"{job.video}: no video frames could be decoded"
+                                 + (f" ({reader.decode_error})" if reader.decode_error else ""))
+            for wr in writers:
+                wr.finish()
+            decode_error = reader.decode_error
+        failed = sum(c for s, c in statuses.items() if Status(s).failed)
+        intention = stab.intention
+        fallback = {
+            ch: {
+                "final_weight": round(intention.weight[ch], 4),
+                "frames_below_half": intention.frames_dropped[ch],
+                "first_frame_below_half": intention.first_drop_frame[ch],
+            }
+            for ch in intention.weight
+        }
+        summary: dict[str, Any] = {
+            "input": str(job.video),
+            "outputs": {
+                "stabilized": str(paths.stabilized),
+                "side_by_side": str(paths.side_by_side) if enc.side_by_side else None,
+                "params": str(paths.params),
+                "summary": str(paths.summary),
+            },
+            "complete": decode_error is None,
+            "decode_error": decode_error,
+            "video": {
+                "width": info.width, "height": info.height, "output_width": w, "output_height": h,
+                "codec": info.codec, "pix_fmt": info.pix_fmt, "output_pix_fmt": "yuv420p",
+                "time_base": str(info.time_base), "average_rate": str(info.rate),
+                "frames_in_container": info.frames, "audio": main.audio_note if info.has_audio else "none in input",
+            },
+            "frames": {
+                "total": n, "failed": failed, "by_status": dict(sorted(statuses.items())),
+                "bounded_by_crop_budget": bounded,
+                "commands_outside_log": outside_log if job.controls is not None else None,
+            },
+            "controls": None if job.controls is None else {
+                "source": job.controls.source, "offset_s": job.controls_offset_s, "offset_method": "given",
+            },
+            "model": {"source": job.model_source if stab.model is not None else "none (no-input filter)",
+                      "fallback": fallback},
+            "crop_factor": round(stab.zoom, 6),
+            "analysis_scale": round(stab.estimator.scale, 6),
+            "settings": {"stabilizer": job.config.to_json(), "encoder": vars(enc)},
+            "versions": versions(),
+            "timings": {k: round(v, 3) for k, v in timings.items()} | {
+                "total_s": round(time.perf_counter() - t_start, 3),
+                "frames_per_s": round(n / max(1e-9, time.perf_counter() - t_start), 2),
+            },
+        }
+        tmp_summary.write_text(json.dumps(summary, indent=2, default=str) + "\n", encoding="utf-8")
+        # Everything is written: publish all outputs.
+        for wr in writers:
+            wr.commit()
+        os.replace(tmp_params, paths.params)
+        os.replace(tmp_summary, paths.summary)
+        if not enc.side_by_side:
+            paths.side_by_side.unlink(missing_ok=True)
+        return summary
+    except BaseException:
+        for wr in writers:
+            wr.abort()
+        tmp_params.unlink(missing_ok=True)
+        tmp_summary.unlink(missing_ok=True)
+        raise

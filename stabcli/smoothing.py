@@ -1,0 +1,421 @@
+"""Motion intention: Kalman filters per motion channel (paper section 3.5).
+
+Channels and their states (all causal, one frame at a time):
+
+* **Commanded channels** (``scale`` <- pitch, ``x`` <- roll and yaw, ``y`` <-
+  altitude, Table 1) use :func:`control_model`: the state-space form of the
+  MAV model ``x_k = A x_{k-1} + B u_{k-1}``, ``z_k = C x_k`` with
+
+  - ``p``: intended pose from the commands (integral of the velocity),
+  - ``b``: a slowly varying drift / unmodelled-motion state (random walk), so
+    the intended path follows the slow drift of the measured path (estimation
+    errors add up, the model does not know the wind) instead of showing it,
+  - per command ``i``: its velocity ``v_i`` (the FOPDT output) and a delay
+    line of its past inputs ``u_{k-1} .. u_{k-d-1}`` (the dead time as
+    extra states, exact for whole and fractional frame delays),
+
+  measured as ``z = p + b``; the intended pose is ``p + b`` after the update.
+  ``u = f(q)`` is the command ``q`` passed through the static nonlinearity.
+* The **no-input filter** (:func:`free_model`) for the same channels is a
+  constant-velocity model (what Kalman stabilizers without commands do); it is
+  used when no commands are given and as the fallback.
+* The **angle** has no intentional part (Table 1): its intention is a slowly
+  varying drift (:func:`drift_model`, a random walk).
+
+Pure functions build the matrices and run a whole array (the reference the
+streaming class is tested against); :class:`ChannelFilter` wraps filterpy's
+``KalmanFilter`` for streaming; :class:`IntentionEstimator` runs all channels,
+blends the commanded and no-input filters by their innovations and reports
+when the model had to be dropped.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+from numpy.typing import NDArray
+
+from .config import FilterConfig
+from .geometry import Similarity
+from .vehicle import CHANNEL_INPUTS, VehicleModel
+
+Array = NDArray[np.float64]
+CHANNEL_ORDER: tuple[str, ...] = ("angle", "scale", "x", "y")
+_COMMANDS = ("roll", "pitch", "yaw", "altitude")
+
+
+@dataclass(frozen=True)
+class StateModel:
+    """Matrices of one linear-Gaussian channel model at one sample interval.
+
+    Attributes
+    ----------
+    F : array, shape (n, n)
+    B : array, shape (n, m)
+        Input matrix for the inputs ``u_{k-1}`` (one per command of the channel).
+    H : array, shape (1, n)
+    Q : array, shape (n, n)
+    R : array, shape (1, 1)
+    """
+
+    F: Array
+    B: Array
+    H: Array
+    Q: Array
+    R: Array
+
+
+@dataclass(frozen=True)
+class InputDynamics:
+    """Discretised FOPDT of one input, in channel units per second."""
+
+    a: float
+    g0: float
+    g1: float
+    delay: int
+
+
+def drift_model(dt_s: float, drift: float, jitter: float) -> StateModel:
+    """Random walk ``b_k = b_{k-1} + w``, ``z = b``; ``drift`` per sqrt(s)."""
+    return StateModel(
+        F=np.eye(1), B=np.zeros((1, 0)), H=np.ones((1, 1)),
+        Q=np.array([[drift**2 * dt_s]]), R=np.array([[jitter**2]]),
+    )
+
+
+def free_model(dt_s: float, accel: float, jitter: float) -> StateModel:
+    """Constant velocity ``[p, v]`` with white-noise acceleration ``accel``."""
+    dt = dt_s
+    q = accel**2
+    return StateModel(
+        F=np.array([[1.0, dt], [0.0, 1.0]]), B=np.zeros((2, 0)), H=np.array([[1.0, 0.0]]),
+        Q=q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]), R=np.array([[jitter**2]]),
+    )
+
+
+def control_model(
+    dt_s: float, inputs: list[InputDynamics], drift: float, model_noise: float, jitter: float
+) -> StateModel:
+    """The MAV model with control input (see module docstring for the state).
+
+    Layout: ``[p, b, v_1, L_1[0..d_1], v_2, L_2[0..d_2], ...]`` where ``L_i[j]``
+    holds ``u_{i, k-2-j}`` at step ``k - 1``.
+    """
+    n = 2 + sum(2 + inp.delay for inp in inputs)
+    m = len(inputs)
+    F = np.zeros((n, n))
+    B = np.zeros((n, m))
+    Q = np.zeros((n, n))
+    F[0, 0] = 1.0
+    F[1, 1] = 1.0
+    Q[1, 1] = drift**2 * dt_s
+    pos = 2
+    for i, inp in enumerate(inputs):
+        iv, line = pos, pos + 1
+        length = inp.delay + 1
+        # v_k = a v_{k-1} + g0 u_{k-1-d} + g1 u_{k-2-d}
+        F[iv, iv] = inp.a
+        if inp.delay == 0:
+            B[iv, i] += inp.g0
+        else:
+            F[iv, line + inp.delay - 1] += inp.g0
+        F[iv, line + inp.delay] += inp.g1
+        # p_k = p_{k-1} + dt/2 (v_{k-1} + v_k)  (trapezoid)
+        F[0, :] += 0.5 * dt_s * F[iv, :]
+        B[0, :] += 0.5 * dt_s * B[iv, :]
+        F[0, iv] += 0.5 * dt_s
+        # delay line shift: L_k[0] = u_{k-1}, L_k[j] = L_{k-1}[j-1]
+        B[line, i] = 1.0
+        for j in range(1, length):
+            F[line + j, line + j - 1] = 1.0
+        Q[iv, iv] = model_noise**2 * dt_s
+        pos += 1 + length
+    H = np.zeros((1, n))
+    H[0, 0] = 1.0
+    H[0, 1] = 1.0
+    return StateModel(F=F, B=B, H=H, Q=Q, R=np.array([[jitter**2]]))
+
+
+def initial_covariance(model: StateModel, jitter: float) -> Array:
+    """Initial P: the first frame defines the origin, so positions start known
+    to within the jitter; velocities start at rest but uncertain."""
+    n = model.F.shape[0]
+    P = np.eye(n) * (jitter**2) * 1e-2
+    return P
+
+
+def run_filter(model_at: "callable[[float], StateModel]", z: Array, u: Array, dt: Array, valid: NDArray[np.bool_], jitter: float) -> tuple[Array, Array]:  # type: ignore[valid-type]
+    """Whole-array reference of :class:`ChannelFilter` (filterpy's functional API).
+
+    Parameters
+    ----------
+    model_at : callable
+        ``dt_s -> StateModel``.
+    z : array, shape (n,)
+        Measurements (accumulated channel value); ``z[0]`` initialises.
+    u : array, shape (n, m)
+        Inputs ``u_k`` sampled at each frame (row ``k-1`` drives step ``k``).
+    dt : array, shape (n,)
+        ``dt[k]`` = interval from frame ``k-1`` to ``k`` (``dt[0]`` unused).
+    valid : array of bool, shape (n,)
+        False: no measurement at that frame (predict only).
+
+    Returns
+    -------
+    intended : array, shape (n,)
+        ``H x`` after each update.
+    innovations : array, shape (n,)
+        ``z - H x_prior`` (NaN where not valid).
+    """
+    from filterpy.kalman import predict, update
+
+    m0 = model_at(float(dt[1]) if len(dt) > 1 else 1.0)
+    x = np.zeros(m0.F.shape[0])
+    x[0] = z[0]
+    P = initial_covariance(m0, jitter)
+    out = np.empty_like(z)
+    innov = np.full_like(z, np.nan)
+    out[0] = float((m0.H @ x)[0])
+    for k in range(1, len(z)):
+        m = model_at(float(dt[k]))
+        x, P = predict(x, P, m.F, m.Q, u=u[k - 1] if m.B.shape[1] else 0, B=m.B if m.B.shape[1] else None)
+        if valid[k]:
+            innov[k] = z[k] - float((m.H @ x)[0])
+            x, P = update(x, P, z[k], m.R, m.H)
+        out[k] = float((m.H @ x)[0])
+    return out, innov
+
+
+class ChannelFilter:
+    """Streaming Kalman filter of one channel (wraps ``filterpy.KalmanFilter``).
+
+    The matrices are rebuilt when the frame interval changes by more than
+    0.5 % (variable frame rate), otherwise reused.
+    """
+
+    def __init__(self, model_at: "callable[[float], StateModel]", jitter: float, nominal_dt_s: float) -> None:  # type: ignore[valid-type]
+        self._model_at = model_at
+        self._jitter = jitter
+        self._dt: float | None = None
+        self._model = model_at(nominal_dt_s)
+        n, m = self._model.F.shape[0], self._model.B.shape[1]
+        self.kf = KalmanFilter(dim_x=n, dim_z=1, dim_u=max(m, 1))
+        self.n_inputs = m
+        self.started = False
+
+    def _set_dt(self, dt_s: float) -> None:
+        if self._dt is None or abs(dt_s - self._dt) > 0.005 * self._dt:
+            self._dt = dt_s
+            self._model = self._model_at(dt_s)
+            self.kf.F, self.kf.H, self.kf.Q, self.kf.R = self._model.F, self._model.H, self._model.Q, self._model.R
+            self.kf.B = self._model.B if self.n_inputs else None
+
+    def start(self, z0: float) -> float:
+        """Initialise on the first frame's measurement."""
+        self.kf.x = np.zeros((self._model.F.shape[0], 1))
+        self.kf.x[0, 0] = z0
+        self.kf.P = initial_covariance(self._model, self._jitter)
+        self.started = True
+        return self.value()
+
+    def predict(self, dt_s: float, u_prev: Array) -> float:
+        """Time update from the previous frame using its inputs ``u_{k-1}``."""
+        self._set_dt(dt_s)
+        if self.n_inputs:
+            self.kf.predict(u=np.asarray(u_prev, dtype=np.float64).reshape(-1, 1))
+        else:
+            self.kf.predict()
+        return self.value()
+
+    def update(self, z: float) -> float:
+        """Measurement update; returns the innovation ``z - H x_prior``."""
+        innovation = z - self.value()
+        self.kf.update(np.array([[z]]))
+        return innovation
+
+    def value(self) -> float:
+        return float((self.kf.H @ self.kf.x)[0, 0])
+
+
+@dataclass(frozen=True)
+class ChannelSetup:
+    """How one channel is filtered, in pixel / radian / log units."""
+
+    name: str
+    jitter: float
+    controlled: bool
+    input_commands: tuple[str, ...]
+
+
+class IntentionEstimator:
+    """All four channels; the commanded filter blended with the no-input one.
+
+    Per commanded channel, both filters run on the same measurements. The
+    exponentially weighted mean of their squared innovations (time constant
+    ``innovation_window_s``) measures how well each predicts the measured
+    motion. With ``r = E_model / E_free``, the model's target weight is 1 for
+    ``r <= fallback_ratio_low``, 0 for ``r >= fallback_ratio_high`` and
+    linear between; the weight moves toward its target by at most
+    ``dt / innovation_window_s`` per frame so the output never jumps. The
+    intended pose is ``w * model + (1 - w) * free``. A model that does not fit
+    the vehicle is thereby never worse than the no-input filter for long.
+    """
+
+    def __init__(
+        self,
+        config: FilterConfig,
+        width: int,
+        nominal_dt_s: float,
+        model: VehicleModel | None,
+    ) -> None:
+        self.config = config
+        self.width = width
+        self.model = model
+        c = config
+        w = float(width)
+        self._jitter = {
+            "angle": math.radians(c.jitter_angle_deg), "scale": c.jitter_log_scale,
+            "x": c.jitter_xy * w, "y": c.jitter_xy * w,
+        }
+        self._drift = {
+            "angle": math.radians(c.drift_angle_deg), "scale": c.drift_log_scale,
+            "x": c.drift_xy * w, "y": c.drift_xy * w,
+        }
+        self._accel = {"scale": c.free_accel_log_scale, "x": c.free_accel_xy * w, "y": c.free_accel_xy * w}
+        self._model_noise = {"scale": c.model_log_scale, "x": c.model_xy * w, "y": c.model_xy * w}
+        self.nominal_dt_s = nominal_dt_s
+        self.reset()
+
+    def _dynamics(self, channel: str, dt_s: float) -> list[InputDynamics]:
+        assert self.model is not None
+        unit = 1.0 if channel == "scale" else float(self.width)
+        out = []
+        for inp in self.model.channels[channel].inputs:
+            fo = inp.dynamics
+            # Whole frames of delay at the nominal interval (the delay line's
+            # length); the remainder at the actual interval (variable frame rate).
+            d = fo.discretise(self.nominal_dt_s)[3]
+            theta = min(max(0.0, fo.td_s - d * dt_s), dt_s * (1.0 - 1e-9))
+            a, g0, g1, _ = _fractional(fo.kp, fo.tp_s, dt_s, theta)
+            out.append(InputDynamics(a, g0 * unit, g1 * unit, d))
+        return out
+
+    def reset(self) -> None:
+        """Start over (the next :meth:`start` defines the origin)."""
+        self.filters_free: dict[str, ChannelFilter] = {}
+        self.filters_model: dict[str, ChannelFilter] = {}
+        self.inputs: dict[str, tuple[str, ...]] = {}
+        dt0 = self.nominal_dt_s
+        for ch in CHANNEL_ORDER:
+            j = self._jitter[ch]
+            if ch == "angle":
+                self.filters_free[ch] = ChannelFilter(
+                    lambda dt, d=self._drift[ch], j=j: drift_model(dt, d, j), j, dt0)
+                continue
+            self.filters_free[ch] = ChannelFilter(
+                lambda dt, a=self._accel[ch], j=j: free_model(dt, a, j), j, dt0)
+            if self.model is not None and ch in self.model.channels and self.model.channels[ch].inputs:
+                self.inputs[ch] = tuple(i.command for i in self.model.channels[ch].inputs)
+                self.filters_model[ch] = ChannelFilter(
+                    lambda dt, ch=ch, j=j: control_model(dt, self._dynamics(ch, dt), self._drift[ch], self._model_noise[ch], j),
+                    j, dt0)
+        self.weight = {ch: 1.0 for ch in self.filters_model}
+        self._energy_model = {ch: 0.0 for ch in self.filters_model}
+        self._energy_free = {ch: 0.0 for ch in self.filters_model}
+        self.frames_dropped = {ch: 0 for ch in self.filters_model}
+        self.first_drop_frame: dict[str, int | None] = {ch: None for ch in self.filters_model}
+        self._u_prev: NDArray[np.float64] | None = None
+        self._k = 0
+
+    def _static_inputs(self, command: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
+        assert self.model is not None
+        out = {}
+        for ch, cmds in self.inputs.items():
+            vals = [
+                float(inp.static(np.array(command[_COMMANDS.index(inp.command)])))
+                for inp in self.model.channels[ch].inputs
+            ]
+            out[ch] = np.array(vals)
+        return out
+
+    def start(self, pose: Similarity, command: NDArray[np.float64]) -> Similarity:
+        """First frame: the measured pose is the origin."""
+        z = _pose_values(pose)
+        for ch, f in self.filters_free.items():
+            f.start(z[ch])
+        for ch, f in self.filters_model.items():
+            f.start(z[ch])
+        self._u_prev = command.copy()
+        self._k = 0
+        return self._output()
+
+    def predict(self, dt_s: float) -> Similarity:
+        """Time update to the current frame; returns the predicted intended pose."""
+        assert self._u_prev is not None, "start() first"
+        self._k += 1
+        u = self._static_inputs(self._u_prev) if self.model is not None else {}
+        for ch, f in self.filters_free.items():
+            f.predict(dt_s, np.zeros(0))
+        for ch, f in self.filters_model.items():
+            f.predict(dt_s, u[ch])
+        return self._output()
+
+    def update(self, pose: Similarity | None, command: NDArray[np.float64], dt_s: float) -> Similarity:
+        """Measurement update with the measured pose (None: no measurement)."""
+        if pose is not None:
+            z = _pose_values(pose)
+            alpha = min(1.0, dt_s / self.config.innovation_window_s)
+            for ch, f in self.filters_free.items():
+                e_free = f.update(z[ch])
+                if ch in self.filters_model:
+                    e_model = self.filters_model[ch].update(z[ch])
+                    self._energy_model[ch] += alpha * (e_model**2 - self._energy_model[ch])
+                    self._energy_free[ch] += alpha * (e_free**2 - self._energy_free[ch])
+            if self.config.fallback:
+                self._adapt_weights(alpha)
+        self._u_prev = command.copy()
+        return self._output()
+
+    def _adapt_weights(self, alpha: float) -> None:
+        c = self.config
+        for ch in self.filters_model:
+            floor = (0.25 * self._jitter[ch]) ** 2  # ignore ratios of tiny energies
+            ratio = (self._energy_model[ch] + floor) / (self._energy_free[ch] + floor)
+            target = float(np.clip((c.fallback_ratio_high - ratio) / (c.fallback_ratio_high - c.fallback_ratio_low), 0.0, 1.0))
+            w = self.weight[ch]
+            w += float(np.clip(target - w, -alpha, alpha))
+            self.weight[ch] = w
+            if w < 0.5:
+                self.frames_dropped[ch] += 1
+                if self.first_drop_frame[ch] is None:
+                    self.first_drop_frame[ch] = self._k
+
+    def _output(self) -> Similarity:
+        vals = {}
+        for ch in CHANNEL_ORDER:
+            free = self.filters_free[ch].value()
+            if ch in self.filters_model:
+                w = self.weight[ch]
+                vals[ch] = w * self.filters_model[ch].value() + (1.0 - w) * free
+            else:
+                vals[ch] = free
+        return Similarity(vals["angle"], vals["scale"], vals["x"], vals["y"])
+
+
+def _fractional(kp: float, tp_s: float, dt_s: float, theta: float) -> tuple[float, float, float, int]:
+    tp = max(tp_s, 1e-6)
+    a = math.exp(-dt_s / tp)
+    e = math.exp(-(dt_s - theta) / tp)
+    return a, kp * (1.0 - e), kp * (e - a), 0
+
+
+def _pose_values(pose: Similarity) -> dict[str, float]:
+    return {"angle": pose.angle_rad, "scale": pose.log_scale, "x": pose.tx_px, "y": pose.ty_px}
+
+
+def channel_inputs(channel: str) -> tuple[str, ...]:
+    """Commands that drive ``channel`` intentionally (Table 1)."""
+    return CHANNEL_INPUTS.get(channel, ())

@@ -1,0 +1,145 @@
+"""Data that flows between the stages: per-frame statuses, estimates and results."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .geometry import Similarity
+
+GreyImage = NDArray[np.uint8]  # shape (H, W)
+Points = NDArray[np.float32]  # shape (n, 2), pixel coordinates (x, y)
+
+
+class Status(str, Enum):
+    """Outcome of the inter-frame motion estimation of one frame.
+
+    Every value but ``OK`` and ``REFERENCE`` is a failure handled by the
+    configured failure policy (``StabilizerConfig.on_failure``).
+    """
+
+    OK = "ok"
+    #: The first frame: nothing to compare with, the path starts here.
+    REFERENCE = "reference"
+    #: Black, uniform or textureless frame (too few features detected).
+    BLANK = "blank"
+    FEW_FEATURES = "few_features"
+    FEW_MATCHES = "few_matches"
+    #: RANSAC found no plausible homography (degenerate, implausible scale or
+    #: perspective, or too few inliers).
+    DEGENERATE = "degenerate"
+
+    @property
+    def failed(self) -> bool:
+        """True when no inter-frame motion was measured for this frame."""
+        return self not in (Status.OK, Status.REFERENCE)
+
+
+@dataclass(frozen=True)
+class Matches:
+    """Point correspondences between the reference (previous) and current frame.
+
+    Attributes
+    ----------
+    ref_pts, cur_pts : array, shape (n, 2), float32
+        Matched positions in the previous and the current analysis frame.
+    n_features : int
+        Features detected (before matching) in the current frame, or tracked
+        from the previous one for KLT.
+    """
+
+    ref_pts: Points
+    cur_pts: Points
+    n_features: int
+
+    def __len__(self) -> int:
+        return int(self.cur_pts.shape[0])
+
+
+@dataclass(frozen=True)
+class MotionEstimate:
+    """Result of estimating the motion of the current frame to the previous one.
+
+    Falsy when the estimation failed (scikit-image's habit); ``reason`` then
+    says why and ``similarity`` is ``None``.
+
+    Attributes
+    ----------
+    status : Status
+    similarity : Similarity or None
+        Inter-frame similarity (current -> previous frame), full-resolution pixels.
+    homography : array, shape (3, 3), or None
+        The selected homography in analysis pixels.
+    features, matches, inliers : int
+    cost : float
+        Photometric cost of the selected homography (mean absolute grey
+        difference, 0-255), NaN when not computed.
+    reason : str
+        Human-readable detail for failures ("" when OK).
+    """
+
+    status: Status
+    similarity: Similarity | None = None
+    homography: NDArray[np.float64] | None = None
+    features: int = 0
+    matches: int = 0
+    inliers: int = 0
+    cost: float = float("nan")
+    reason: str = ""
+
+    def __bool__(self) -> bool:
+        return self.status is Status.OK
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """Everything stabcli knows about one frame once it has been stabilized.
+
+    This is the single per-frame record: the params CSV writer and the tests
+    read it, never private state. Poses are in frame-0 pixels (see
+    :mod:`stabcli.geometry` for the conventions).
+
+    Attributes
+    ----------
+    index : int
+        Frame number in decoding order, from 0.
+    timestamp_us : int
+        Presentation time from the container's pts, microseconds from the first frame.
+    status : Status
+    estimate : MotionEstimate
+    raw : Similarity
+        The inter-frame motion used for this frame (measured, or the
+        substitute chosen by the failure policy when ``status.failed``).
+    accumulated : Similarity
+        Measured camera pose ``M_k`` in frame-0 coordinates.
+    intended : Similarity
+        Estimated intended pose ``N_k``.
+    correction : Similarity
+        Correction ``C_k = N_k^{-1} M_k`` after the crop-budget bound, as
+        applied to the frame (about the frame centre).
+    command : array, shape (4,)
+        Commands used for this frame (roll, pitch, yaw, altitude).
+    command_in_log : bool
+        False when the frame's time is outside the control log (zeros used).
+    control_weight : dict of str to float
+        Weight of the command model per channel (1 = model trusted fully,
+        0 = fallen back to the no-input filter).
+    bounded : bool
+        True when the crop budget limited the correction.
+    """
+
+    index: int
+    timestamp_us: int
+    status: Status
+    estimate: MotionEstimate
+    raw: Similarity
+    accumulated: Similarity
+    intended: Similarity
+    correction: Similarity
+    command: NDArray[np.float64]
+    command_in_log: bool
+    control_weight: dict[str, float] = field(default_factory=dict)
+    bounded: bool = False

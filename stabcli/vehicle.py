@@ -1,0 +1,353 @@
+"""The MAV model of the paper (section 3): static nonlinearity + FOPDT per input.
+
+Each intentional motion channel of Table 1 (``scale`` <- pitch, ``x`` <- roll
+and yaw, ``y`` <- altitude) is driven by one or more commands. For each command:
+
+1. A static nonlinear part (section 3.3), ``u = f(q)``: the command amplitude
+   ``q`` in [-1, 1] mapped to the steady-state motion it produces, as a small
+   feed-forward network (one hidden layer, tanh) or the fifth-degree
+   polynomial of eq. 6. Its output is dimensionless (``f(q) ~ q`` for small q).
+2. A dynamic linear part (section 3.4, eq. 7),
+   ``G(s) = Kp exp(-Td s) / (1 + Tp s)``, from ``u`` to the **rate** of the
+   channel (the camera velocity). The channel's pose is its integral.
+
+Units of ``Kp`` (resolution- and frame-rate-free, so a model transfers):
+
+* ``x``, ``y``: frame widths per second per unit ``u`` (multiply by the frame
+  width in pixels for px/s),
+* ``scale``: natural-log scale per second per unit ``u``.
+
+``Tp`` and ``Td`` are in seconds. The sign conventions of the commands are
+those of the CSV (README): roll > 0 moves right, pitch > 0 forward, yaw > 0
+turns right (clockwise seen from above), altitude > 0 climbs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ModelError
+
+MODEL_FORMAT = "stabcli-model"
+MODEL_VERSION = 1
+CHANNELS: tuple[str, ...] = ("scale", "x", "y")
+ChannelName = Literal["scale", "x", "y"]
+#: Channel -> commands that drive it intentionally (paper Table 1).
+CHANNEL_INPUTS: dict[str, tuple[str, ...]] = {
+    "scale": ("pitch",),
+    "x": ("roll", "yaw"),
+    "y": ("altitude",),
+}
+_COMMANDS = ("roll", "pitch", "yaw", "altitude")
+
+
+class StaticNonlinearity(Protocol):
+    """``u = f(q)``: command amplitude to dimensionless steady-state motion."""
+
+    def __call__(self, q: NDArray[np.float64]) -> NDArray[np.float64]: ...
+
+    def to_json(self) -> dict[str, Any]: ...
+
+
+@dataclass(frozen=True)
+class MlpStatic:
+    """One hidden layer of tanh neurons: ``f(q) = w2 . tanh(w1 q + b1) + b2``."""
+
+    w1: tuple[float, ...]
+    b1: tuple[float, ...]
+    w2: tuple[float, ...]
+    b2: float
+
+    def __call__(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        qa = np.asarray(q, dtype=np.float64)
+        hidden = np.tanh(np.multiply.outer(qa, np.asarray(self.w1)) + np.asarray(self.b1))
+        return np.asarray(hidden @ np.asarray(self.w2) + self.b2, dtype=np.float64)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"type": "mlp", "w1": list(self.w1), "b1": list(self.b1), "w2": list(self.w2), "b2": self.b2}
+
+
+@dataclass(frozen=True)
+class PolynomialStatic:
+    """Eq. 6: ``P(q) = a q^5 + b q^4 + c q^3 + d q^2 + e q + f`` (highest first)."""
+
+    coefficients: tuple[float, ...]
+
+    def __call__(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.asarray(np.polyval(np.asarray(self.coefficients), np.asarray(q, dtype=np.float64)))
+
+    def to_json(self) -> dict[str, Any]:
+        return {"type": "polynomial", "coefficients": list(self.coefficients)}
+
+
+def saturation_mlp(limit: float) -> MlpStatic:
+    """A single-neuron network ``limit * tanh(q / limit)``: unit slope at 0,
+    saturating at ``+-limit`` (the saturation of the angle controller, 3.3)."""
+    return MlpStatic(w1=(1.0 / limit,), b1=(0.0,), w2=(limit,), b2=0.0)
+
+
+@dataclass(frozen=True)
+class Fopdt:
+    """First order plus dead time, eq. 7: ``Kp exp(-Td s) / (1 + Tp s)``."""
+
+    kp: float
+    tp_s: float
+    td_s: float
+
+    def discretise(self, dt_s: float) -> tuple[float, float, float, int]:
+        """Exact zero-order-hold discretisation at sample interval ``dt_s``.
+
+        With ``Td = d dt + theta`` (``0 <= theta < dt``) and ``a = exp(-dt/Tp)``
+        the output (velocity) obeys the modified z-transform recursion
+
+        ``v_{k+1} = a v_k + g0 u_{k-d} + g1 u_{k-d-1}``,
+        ``g0 = Kp (1 - exp(-(dt - theta)/Tp))``, ``g1 = Kp (exp(-(dt - theta)/Tp) - a)``.
+
+        Returns
+        -------
+        a, g0, g1 : float
+        d : int
+            Whole samples of delay.
+        """
+        if dt_s <= 0:
+            raise ValueError("dt_s must be positive")
+        d = int(math.floor(self.td_s / dt_s + 1e-9))
+        theta = max(0.0, self.td_s - d * dt_s)
+        tp = max(self.tp_s, 1e-6)
+        a = math.exp(-dt_s / tp)
+        e = math.exp(-(dt_s - theta) / tp)
+        return a, self.kp * (1.0 - e), self.kp * (e - a), d
+
+    def simulate(self, u: NDArray[np.float64], dt_s: float) -> NDArray[np.float64]:
+        """Response ``v`` (shape like ``u``) from rest to the sampled input ``u``."""
+        a, g0, g1, d = self.discretise(dt_s)
+        uu = np.asarray(u, dtype=np.float64)
+        v = np.zeros_like(uu)
+        for k in range(1, uu.shape[0]):
+            i0, i1 = k - 1 - d, k - 2 - d
+            v[k] = a * v[k - 1] + (g0 * uu[i0] if i0 >= 0 else 0.0) + (g1 * uu[i1] if i1 >= 0 else 0.0)
+        return v
+
+
+@dataclass(frozen=True)
+class InputModel:
+    """How one command drives one channel."""
+
+    command: str
+    static: MlpStatic | PolynomialStatic
+    dynamics: Fopdt
+
+
+@dataclass(frozen=True)
+class ChannelModel:
+    """All commands that drive one channel (their velocities add)."""
+
+    name: str
+    inputs: tuple[InputModel, ...]
+
+
+@dataclass(frozen=True)
+class VehicleModel:
+    """A versioned vehicle model (what ``--model`` reads)."""
+
+    channels: dict[str, ChannelModel]
+    description: str = ""
+    identified_fps: float | None = None
+    identified_width: int | None = None
+    identified_height: int | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def channel_rate(self, channel: str, commands: NDArray[np.float64], dt_s: float) -> NDArray[np.float64]:
+        """Open-loop channel velocity for a sampled command history.
+
+        Parameters
+        ----------
+        commands : array, shape (n, 4)
+            Columns roll, pitch, yaw, altitude; one row per sample.
+        Returns
+        -------
+        array, shape (n,)
+            Velocity in model units per second (see module docstring).
+        """
+        cm = self.channels[channel]
+        out = np.zeros(commands.shape[0])
+        for inp in cm.inputs:
+            u = inp.static(commands[:, _COMMANDS.index(inp.command)])
+            out += inp.dynamics.simulate(u, dt_s)
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": MODEL_FORMAT,
+            "version": MODEL_VERSION,
+            "description": self.description,
+            "identified_at": {
+                "fps": self.identified_fps,
+                "width": self.identified_width,
+                "height": self.identified_height,
+            },
+            "units": {"x": "frame widths per second", "y": "frame widths per second", "scale": "log-scale per second", "tp_s": "s", "td_s": "s"},
+            "channels": {
+                name: {
+                    "inputs": [
+                        {
+                            "command": i.command,
+                            "static": i.static.to_json(),
+                            "kp": i.dynamics.kp,
+                            "tp_s": i.dynamics.tp_s,
+                            "td_s": i.dynamics.td_s,
+                        }
+                        for i in ch.inputs
+                    ]
+                }
+                for name, ch in self.channels.items()
+            },
+            **({"extra": self.extra} if self.extra else {}),
+        }
+
+
+def _finite(value: Any, where: str, source: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ModelError(f"{source}: {where} must be a number, got {type(value).__name__}")
+    f = float(value)
+    if not math.isfinite(f):
+        raise ModelError(f"{source}: {where} is not finite")
+    return f
+
+
+def _numbers(value: Any, where: str, source: str, max_len: int = 64) -> tuple[float, ...]:
+    if not isinstance(value, list) or not value or len(value) > max_len:
+        raise ModelError(f"{source}: {where} must be a non-empty list of at most {max_len} numbers")
+    return tuple(_finite(v, f"{where}[{i}]", source) for i, v in enumerate(value))
+
+
+def _static_from_json(obj: Any, where: str, source: str) -> MlpStatic | PolynomialStatic:
+    if not isinstance(obj, dict) or "type" not in obj:
+        raise ModelError(f"{source}: {where} must be an object with a 'type'")
+    kind = obj["type"]
+    if kind == "mlp":
+        for key in ("w1", "b1", "w2", "b2"):
+            if key not in obj:
+                raise ModelError(f"{source}: {where} lacks '{key}'")
+        w1 = _numbers(obj["w1"], f"{where}.w1", source)
+        b1 = _numbers(obj["b1"], f"{where}.b1", source)
+        w2 = _numbers(obj["w2"], f"{where}.w2", source)
+        if not len(w1) == len(b1) == len(w2):
+            raise ModelError(f"{source}: {where}: w1, b1 and w2 must have the same length")
+        return MlpStatic(w1, b1, w2, _finite(obj["b2"], f"{where}.b2", source))
+    if kind == "polynomial":
+        if "coefficients" not in obj:
+            raise ModelError(f"{source}: {where} lacks 'coefficients'")
+        return PolynomialStatic(_numbers(obj["coefficients"], f"{where}.coefficients", source, max_len=16))
+    raise ModelError(f"{source}: {where}.type must be 'mlp' or 'polynomial', got {kind!r}")
+
+
+def model_from_json(obj: Any, source: str = "model") -> VehicleModel:
+    """Validate a parsed model JSON document and build a :class:`VehicleModel`.
+
+    Only plain JSON data is read: nothing is executed or unpickled.
+    """
+    if not isinstance(obj, dict):
+        raise ModelError(f"{source}: top level must be a JSON object")
+    if obj.get("format") != MODEL_FORMAT:
+        raise ModelError(f"{source}: not a stabcli model (\"format\" must be {MODEL_FORMAT!r})")
+    version = obj.get("version")
+    if version != MODEL_VERSION:
+        raise ModelError(f"{source}: unsupported model version {version!r} (this stabcli reads version {MODEL_VERSION})")
+    chans = obj.get("channels")
+    if not isinstance(chans, dict):
+        raise ModelError(f"{source}: 'channels' must be an object")
+    channels: dict[str, ChannelModel] = {}
+    for name, ch in chans.items():
+        if name not in CHANNELS:
+            raise ModelError(f"{source}: unknown channel {name!r} (expected one of {', '.join(CHANNELS)})")
+        if not isinstance(ch, dict) or not isinstance(ch.get("inputs"), list):
+            raise ModelError(f"{source}: channels.{name}.inputs must be a list")
+        inputs = []
+        for i, inp in enumerate(ch["inputs"]):
+            where = f"channels.{name}.inputs[{i}]"
+            if not isinstance(inp, dict):
+                raise ModelError(f"{source}: {where} must be an object")
+            for key in ("command", "static", "kp", "tp_s", "td_s"):
+                if key not in inp:
+                    raise ModelError(f"{source}: {where} lacks '{key}'")
+            cmd = inp["command"]
+            if cmd not in _COMMANDS:
+                raise ModelError(f"{source}: {where}.command must be one of {', '.join(_COMMANDS)}, got {cmd!r}")
+            kp = _finite(inp["kp"], f"{where}.kp", source)
+            tp = _finite(inp["tp_s"], f"{where}.tp_s", source)
+            td = _finite(inp["td_s"], f"{where}.td_s", source)
+            if not 0.0 < tp <= 60.0:
+                raise ModelError(f"{source}: {where}.tp_s must be in (0, 60] s, got {tp}")
+            if not 0.0 <= td <= 10.0:
+                raise ModelError(f"{source}: {where}.td_s must be in [0, 10] s, got {td}")
+            inputs.append(InputModel(cmd, _static_from_json(inp["static"], f"{where}.static", source), Fopdt(kp, tp, td)))
+        channels[name] = ChannelModel(name, tuple(inputs))
+    ident = obj.get("identified_at", {}) or {}
+    if not isinstance(ident, dict):
+        raise ModelError(f"{source}: 'identified_at' must be an object")
+    fps = ident.get("fps")
+    width = ident.get("width")
+    height = ident.get("height")
+    desc = obj.get("description", "")
+    if not isinstance(desc, str):
+        raise ModelError(f"{source}: 'description' must be a string")
+    extra = obj.get("extra", {})
+    return VehicleModel(
+        channels=channels,
+        description=desc,
+        identified_fps=None if fps is None else _finite(fps, "identified_at.fps", source),
+        identified_width=None if width is None else int(_finite(width, "identified_at.width", source)),
+        identified_height=None if height is None else int(_finite(height, "identified_at.height", source)),
+        extra=extra if isinstance(extra, dict) else {},
+    )
+
+
+MAX_MODEL_BYTES = 4 * 1024 * 1024
+
+
+def load_model(path: Path) -> VehicleModel:
+    """Read and validate a model JSON file (see :func:`model_from_json`)."""
+    try:
+        if path.is_dir():
+            raise ModelError(f"{path}: is a directory, not a model JSON file")
+        size = path.stat().st_size
+        if size > MAX_MODEL_BYTES:
+            raise ModelError(f"{path}: too large for a model file ({size} bytes)")
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise ModelError(f"{path}: no such file") from None
+    except UnicodeDecodeError:
+        raise ModelError(f"{path}: not valid UTF-8 text") from None
+    except OSError as exc:
+        raise ModelError(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        obj = json.loads(text, parse_constant=_reject_constant)
+    except json.JSONDecodeError as exc:
+        raise ModelError(f"{path} line {exc.lineno}: invalid JSON ({exc.msg})") from None
+    except (ValueError, RecursionError) as exc:
+        raise ModelError(f"{path}: invalid JSON ({exc})") from None
+    return model_from_json(obj, str(path))
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not allowed in a model file")
+
+
+def save_model(model: VehicleModel, path: Path) -> None:
+    """Write ``model`` as indented JSON."""
+    path.write_text(json.dumps(model.to_json(), indent=2) + "\n", encoding="utf-8")
+
+
+def default_model() -> VehicleModel:
+    """The generic model shipped with stabcli (``stabcli/data/default_model.json``)."""
+    text = resources.files("stabcli").joinpath("data/default_model.json").read_text(encoding="utf-8")
+    return model_from_json(json.loads(text), "default model")

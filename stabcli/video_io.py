@@ -1,0 +1,400 @@
+"""Video in and out with PyAV: streaming decode, yuv420p planes, encode, audio remux.
+
+Frames travel as yuv420p planes (Y full size, U and V half size): the luma
+plane is the grey image the analysis needs, and warping three planes costs
+half of warping BGR. Odd widths or heights are padded by one replicated
+row/column to the even size yuv420p requires (as ``pad=ceil(iw/2)*2`` would);
+the padded size is the output size and is reported in the summary.
+
+Timestamps are the container's pts in the stream's time base; the output
+keeps every frame's pts (and so variable frame rates), in the same order and
+count as decoded.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+from typing import Any
+
+import av
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import OutputError, VideoError
+
+logger = logging.getLogger(__name__)
+
+Planes = tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]]
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    """What the input stream says about itself.
+
+    Attributes
+    ----------
+    width, height : int
+        Decoded size.
+    out_width, out_height : int
+        Even size used for analysis and output.
+    time_base : Fraction
+    rate : Fraction
+        Average frame rate (nominal; real times come from the pts).
+    frames : int
+        Frame count from the container (0 when unknown).
+    duration_s : float or None
+    codec, pix_fmt : str
+    has_audio : bool
+    """
+
+    path: Path
+    width: int
+    height: int
+    out_width: int
+    out_height: int
+    time_base: Fraction
+    rate: Fraction
+    frames: int
+    duration_s: float | None
+    codec: str
+    pix_fmt: str
+    has_audio: bool
+    audio_codec: str | None
+
+    @property
+    def nominal_dt_s(self) -> float:
+        return float(1 / self.rate) if self.rate else 1 / 30
+
+
+@dataclass(frozen=True)
+class DecodedFrame:
+    """One decoded frame: its pts and its yuv420p planes (even size)."""
+
+    index: int
+    pts: int
+    timestamp_us: int
+    planes: Planes
+
+
+def _plane_array(plane: Any) -> NDArray[np.uint8]:
+    buf = np.frombuffer(memoryview(plane), dtype=np.uint8)
+    return buf.reshape(plane.height, plane.line_size)[:, : plane.width]
+
+
+def frame_planes(frame: av.VideoFrame, out_w: int, out_h: int) -> Planes:
+    """yuv420p planes of ``frame``, padded to the even size ``out_w`` x ``out_h``."""
+    if frame.format.name != "yuv420p":
+        frame = frame.reformat(format="yuv420p")
+    y = _plane_array(frame.planes[0])
+    u = _plane_array(frame.planes[1])
+    v = _plane_array(frame.planes[2])
+    if y.shape != (out_h, out_w):
+        y = np.pad(y, ((0, out_h - y.shape[0]), (0, out_w - y.shape[1])), mode="edge")
+    cu = (out_h // 2, out_w // 2)
+    if u.shape != cu:
+        u = np.ascontiguousarray(u[: cu[0], : cu[1]])
+        v = np.ascontiguousarray(v[: cu[0], : cu[1]])
+    return (np.ascontiguousarray(y), u, v)
+
+
+def planes_frame(planes: Planes) -> av.VideoFrame:
+    """A yuv420p ``av.VideoFrame`` from three planes (even size)."""
+    y, u, v = planes
+    h, w = y.shape
+    frame = av.VideoFrame(w, h, "yuv420p")
+    for plane, arr in zip(frame.planes, (y, u, v)):
+        ls = plane.line_size
+        if arr.shape[1] != ls:
+            arr = np.pad(arr, ((0, 0), (0, ls - arr.shape[1])))
+        plane.update(np.ascontiguousarray(arr).tobytes())
+    return frame
+
+
+class VideoReader:
+    """Streaming reader of one video file (use as a context manager).
+
+    Iterating yields :class:`DecodedFrame` objects and, when ``audio=True``,
+    the audio ``av.Packet`` objects in demux order (for remuxing). Memory does
+    not grow with the video's length.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        if not path.exists():
+            raise VideoError(f"{path}: no such file")
+        if path.is_dir():
+            raise VideoError(f"{path}: is a directory, not a video file")
+        if path.stat().st_size == 0:
+            raise VideoError(f"{path}: empty file")
+        try:
+            self.container = av.open(str(path), mode="r")
+        except (av.error.FFmpegError, UnicodeDecodeError, ValueError) as exc:
+            raise VideoError(f"{path}: not a readable video ({_reason(exc)})") from None
+        if not self.container.streams.video:
+            self.container.close()
+            raise VideoError(f"{path}: contains no video stream")
+        self.stream = self.container.streams.video[0]
+        self.stream.thread_type = "AUTO"
+        self.audio = self.container.streams.audio[0] if self.container.streams.audio else None
+        cc = self.stream.codec_context
+        w, h = int(cc.width), int(cc.height)
+        if w <= 0 or h <= 0:
+            self.container.close()
+            raise VideoError(f"{path}: video stream has no frame size")
+        rate = self.stream.average_rate or self.stream.guessed_rate or Fraction(30, 1)
+        tb = self.stream.time_base or Fraction(1, 90000)
+        dur = None
+        if self.stream.duration is not None:
+            dur = float(self.stream.duration * tb)
+        elif self.container.duration is not None:
+            dur = self.container.duration / 1e6
+        self.info = VideoInfo(
+            path=path, width=w, height=h, out_width=w + (w % 2), out_height=h + (h % 2),
+            time_base=Fraction(tb), rate=Fraction(rate), frames=int(self.stream.frames or 0), duration_s=dur,
+            codec=cc.name, pix_fmt=str(cc.pix_fmt), has_audio=self.audio is not None,
+            audio_codec=self.audio.codec_context.name if self.audio is not None else None,
+        )
+        self.decode_error: str | None = None
+
+    def __enter__(self) -> VideoReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.container.close()
+
+    def _to_us(self, pts: int, first: int) -> int:
+        return int(round((pts - first) * self.info.time_base * 1_000_000))
+
+    def items(self, audio: bool = True) -> Iterator[DecodedFrame | av.Packet]:
+        """Decoded video frames and (optionally) audio packets, in demux order."""
+        streams = [self.stream] + ([self.audio] if (audio and self.audio is not None) else [])
+        index = 0
+        first_pts: int | None = None
+        last_pts: int | None = None
+        default_step = max(1, int(round(1 / (self.info.rate * self.info.time_base)))) if self.info.rate else 1
+        info = self.info
+        try:
+            for packet in self.container.demux(*streams):
+                if packet.stream.type == "audio":
+                    if packet.dts is not None:
+                        yield packet
+                    continue
+                for frame in packet.decode():
+                    pts = frame.pts
+                    if pts is None:
+                        pts = (last_pts + default_step) if last_pts is not None else 0
+                    if first_pts is None:
+                        first_pts = pts
+                    last_pts = pts
+                    yield DecodedFrame(index, pts, self._to_us(pts, first_pts),
+                                       frame_planes(frame, info.out_width, info.out_height))
+                    index += 1
+        except av.error.FFmpegError as exc:
+            # Damaged data: keep what was decoded, report where it stopped.
+            self.decode_error = f"decoding stopped after frame {index}: {_reason(exc)}"
+            logger.warning("%s: %s", self.path, self.decode_error)
+
+    def frames(self) -> Iterator[DecodedFrame]:
+        """Only the decoded video frames."""
+        for item in self.items(audio=False):
+            if isinstance(item, DecodedFrame):
+                yield item
+
+
+def _reason(exc: BaseException) -> str:
+    msg = getattr(exc, "strerror", None) or str(exc)
+    return str(msg).strip().rstrip(".") or type(exc).__name__
+
+
+def encoder_options(codec: str, crf: int, preset: str) -> dict[str, str]:
+    """Encoder options for a quality/speed request, per encoder family."""
+    if codec in ("libx264", "libx265"):
+        return {"crf": str(crf), "preset": preset}
+    if codec in ("libvpx-vp9", "libvpx"):
+        return {"crf": str(crf), "b": "0", "row-mt": "1"}
+    if codec in ("libaom-av1", "libsvtav1"):
+        return {"crf": str(crf)}
+    if codec == "mpeg4":
+        return {"qscale": str(max(1, min(31, round(crf / 2))))}
+    return {}
+
+
+def available_encoders() -> set[str]:
+    """Video encoders of the PyAV build that stabcli can drive."""
+    out = set()
+    for name in ("libx264", "libx265", "libvpx-vp9", "libaom-av1", "libsvtav1", "mpeg4", "libopenh264"):
+        try:
+            codec = av.Codec(name, "w")
+        except (av.error.FFmpegError, ValueError):
+            continue
+        if codec.type == "video":
+            out.add(name)
+    return out
+
+
+class VideoWriter:
+    """Encodes yuv420p planes (and remuxes audio) into a temporary file.
+
+    ``commit()`` renames the temporary file to the final name; ``abort()``
+    (and leaving the ``with`` block on an exception) removes it. Nothing ever
+    appears under the final name unless the whole file was written.
+    """
+
+    def __init__(
+        self,
+        final_path: Path,
+        width: int,
+        height: int,
+        time_base: Fraction,
+        rate: Fraction,
+        codec: str = "libx264",
+        crf: int = 18,
+        preset: str = "medium",
+        audio_template: Any = None,
+        metadata: dict[str, str] | None = None,
+    ) -> None:
+        self.final_path = final_path
+        self.tmp_path = temporary_path(final_path)
+        fmt = "mp4" if final_path.suffix.lower() in (".mp4", ".m4v", ".mov") else None
+        try:
+            self.container = av.open(str(self.tmp_path), mode="w", format=fmt or final_path.suffix.lstrip(".") or "mp4",
+                                     options={"movflags": "+faststart"} if fmt == "mp4" else {})
+        except (av.error.FFmpegError, ValueError, OSError) as exc:
+            raise OutputError(f"{final_path}: cannot create output ({_reason(exc)})") from None
+        try:
+            self.stream = self.container.add_stream(codec, rate=rate, options=encoder_options(codec, crf, preset))
+        except (av.error.FFmpegError, ValueError) as exc:
+            self._discard()
+            raise OutputError(f"{final_path}: encoder {codec!r} not available ({_reason(exc)})") from None
+        self.stream.width = width
+        self.stream.height = height
+        self.stream.pix_fmt = "yuv420p"
+        self.stream.time_base = time_base
+        self.stream.codec_context.time_base = time_base
+        self.time_base = time_base
+        for key, value in (metadata or {}).items():
+            self.container.metadata[key] = value
+        self.audio_out = None
+        self.audio_note = "none in input" if audio_template is None else "remuxed"
+        if audio_template is not None:
+            try:
+                self.audio_out = self.container.add_stream_from_template(audio_template)
+            except (av.error.FFmpegError, ValueError) as exc:
+                self.audio_note = f"dropped: {_reason(exc)}"
+                logger.warning("%s: audio not copied (%s)", final_path, self.audio_note)
+        self.frames_written = 0
+        self._closed = False
+
+    def __enter__(self) -> VideoWriter:
+        return self
+
+    def __exit__(self, exc_type: object, *rest: object) -> None:
+        if exc_type is not None or not self._closed:
+            self.abort()
+
+    def write(self, planes: Planes, pts: int) -> None:
+        frame = planes_frame(planes)
+        frame.pts = pts
+        frame.time_base = self.time_base
+        try:
+            for packet in self.stream.encode(frame):
+                self.container.mux(packet)
+        except (av.error.FFmpegError, OSError) as exc:
+            raise OutputError(f"{self.final_path}: cannot write ({_reason(exc)})") from None
+        self.frames_written += 1
+
+    def mux_audio(self, packet: av.Packet) -> None:
+        if self.audio_out is None:
+            return
+        packet.stream = self.audio_out
+        try:
+            self.container.mux(packet)
+        except av.error.FFmpegError as exc:
+            if "dropped" not in self.audio_note:
+                self.audio_note = f"dropped: {_reason(exc)}"
+                logger.warning("%s: audio packet not muxed (%s)", self.final_path, self.audio_note)
+            self.audio_out = None
+
+    def finish(self) -> None:
+        """Flush the encoder and close the temporary file (not yet renamed)."""
+        try:
+            for packet in self.stream.encode(None):
+                self.container.mux(packet)
+            self.container.close()
+        except (av.error.FFmpegError, OSError) as exc:
+            self.abort()
+            raise OutputError(f"{self.final_path}: cannot write ({_reason(exc)})") from None
+        self._closed = True
+
+    def commit(self) -> None:
+        """Rename the finished temporary file to its final name."""
+        os.replace(self.tmp_path, self.final_path)
+
+    def _discard(self) -> None:
+        try:
+            self.container.close()
+        except Exception:  # noqa: BLE001 - closing a broken container may fail any way
+            pass
+        self.tmp_path.unlink(missing_ok=True)
+
+    def abort(self) -> None:
+        """Close and delete the temporary file."""
+        if not self._closed:
+            self._closed = True
+            self._discard()
+        else:
+            self.tmp_path.unlink(missing_ok=True)
+
+
+TMP_PREFIX = ".stabcli-tmp-"
+
+
+def temporary_path(final_path: Path) -> Path:
+    """A temporary name in the target folder, recognisable for clean-up."""
+    return final_path.with_name(f"{TMP_PREFIX}{os.getpid()}-{final_path.name}")
+
+
+def clean_stale_temporaries(folder: Path) -> list[Path]:
+    """Remove temporaries left by killed stabcli processes (pid no longer alive)."""
+    removed = []
+    if not folder.is_dir():
+        return removed
+    for p in folder.glob(f"{TMP_PREFIX}*"):
+        try:
+            pid = int(p.name[len(TMP_PREFIX):].split("-", 1)[0])
+        except ValueError:
+            continue
+        if pid == os.getpid() or _pid_alive(pid):
+            continue
+        p.unlink(missing_ok=True)
+        removed.append(p)
+    return removed
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def probe_timestamps(path: Path) -> list[float]:
+    """Presentation times (s) of every frame of ``path``, in decode order (for tests)."""
+    out = []
+    with av.open(str(path)) as c:
+        s = c.streams.video[0]
+        for f in c.decode(s):
+            out.append(float(f.pts * s.time_base) if f.pts is not None else math.nan)
+    return out

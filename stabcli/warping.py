@@ -1,0 +1,160 @@
+"""Motion compensation: bound the correction, choose the crop zoom, warp.
+
+The correction is one similarity about the image centre (see
+:mod:`stabcli.geometry`). Each of its parameters passes unchanged up to
+``knee`` times its bound and then eases smoothly into the bound
+(:func:`soft_limit`), so at the edge of the crop budget the view slows down
+and stops instead of jumping or flying off the frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import CompensationConfig
+from .geometry import Similarity, apply_points, image_centre, invert_similarity, similarity_matrix
+
+_BORDER_MODES = {
+    "black": cv2.BORDER_CONSTANT,
+    "crop": cv2.BORDER_CONSTANT,
+    "replicate": cv2.BORDER_REPLICATE,
+    "reflect": cv2.BORDER_REFLECT_101,
+}
+
+
+def soft_limit(value: float, bound: float, knee: float) -> float:
+    """Identity up to ``knee * bound``, then a tanh ease into ``+-bound``.
+
+    Continuous with a continuous first derivative; never exceeds ``bound``.
+
+    >>> soft_limit(0.5, 1.0, 0.6), round(soft_limit(100.0, 1.0, 0.6), 6)
+    (0.5, 1.0)
+    """
+    if bound <= 0.0:
+        return 0.0
+    a = abs(value)
+    k = knee * bound
+    if a <= k:
+        return value
+    room = bound - k
+    return math.copysign(k + room * math.tanh((a - k) / room), value)
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """Correction bounds in pixels / radians / log units for one frame size."""
+
+    shift_x_px: float
+    shift_y_px: float
+    angle_rad: float
+    log_scale: float
+    knee: float
+
+    @classmethod
+    def from_config(cls, cfg: CompensationConfig, width: int, height: int) -> Bounds:
+        sx, sy = cfg.shift_bounds_px(width, height)
+        return cls(sx, sy, math.radians(cfg.max_rotation_deg), math.log1p(cfg.max_zoom), cfg.knee)
+
+
+def bound_correction(corr: Similarity, bounds: Bounds) -> tuple[Similarity, bool]:
+    """Limit a correction to the crop budget; returns (bounded, was_limited)."""
+    k = bounds.knee
+    out = Similarity(
+        soft_limit(corr.angle_rad, bounds.angle_rad, k),
+        soft_limit(corr.log_scale, bounds.log_scale, k),
+        soft_limit(corr.tx_px, bounds.shift_x_px, k),
+        soft_limit(corr.ty_px, bounds.shift_y_px, k),
+    )
+    limited = (
+        abs(corr.angle_rad) > k * bounds.angle_rad
+        or abs(corr.log_scale) > k * bounds.log_scale
+        or abs(corr.tx_px) > k * bounds.shift_x_px
+        or abs(corr.ty_px) > k * bounds.shift_y_px
+    )
+    return out, bool(limited)
+
+
+def crop_zoom(bounds: Bounds, width: int, height: int) -> float:
+    """Smallest fixed zoom that hides the borders for every correction in bounds.
+
+    The view (the output frame shrunk by ``1/zoom`` about the centre) must lie
+    inside the warped input for all corrections with ``|tx| <= shift_x``,
+    ``|ty| <= shift_y``, ``|angle| <= angle``, ``|log_scale| <= log_scale``.
+    Checked on the extreme corrections (a grid over the angle), solved by
+    bisection on the zoom.
+    """
+    centre = image_centre(width, height)
+    corners = np.array([[0, 0], [width - 1, 0], [0, height - 1], [width - 1, height - 1]], dtype=np.float64)
+    extremes = []
+    for angle in np.linspace(-bounds.angle_rad, bounds.angle_rad, 9):
+        for ls in (-bounds.log_scale, bounds.log_scale):
+            for sx in (-bounds.shift_x_px, bounds.shift_x_px):
+                for sy in (-bounds.shift_y_px, bounds.shift_y_px):
+                    extremes.append(invert_similarity(similarity_matrix(Similarity(float(angle), ls, sx, sy), centre)))
+
+    def covered(zoom: float) -> bool:
+        z = similarity_matrix(Similarity(0.0, -math.log(zoom), 0.0, 0.0), centre)
+        view = apply_points(z, corners)
+        for inv in extremes:
+            src = apply_points(inv, view)
+            if np.any(src[:, 0] < -0.5) or np.any(src[:, 0] > width - 0.5) or np.any(src[:, 1] < -0.5) or np.any(src[:, 1] > height - 0.5):
+                return False
+        return True
+
+    lo, hi = 1.0, 4.0
+    if covered(lo):
+        return 1.0
+    if not covered(hi):
+        return hi
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if covered(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def output_matrix(correction: Similarity, width: int, height: int, zoom: float) -> NDArray[np.float64]:
+    """3x3 matrix applied to the frame: the zoom about the centre after the correction."""
+    centre = image_centre(width, height)
+    m = similarity_matrix(correction, centre)
+    if zoom != 1.0:
+        m = similarity_matrix(Similarity(0.0, math.log(zoom), 0.0, 0.0), centre) @ m
+    return m
+
+
+def warp_plane(
+    plane: NDArray[np.uint8], matrix: NDArray[np.float64], border: str, fill: int = 0
+) -> NDArray[np.uint8]:
+    """Warp one image plane with a 3x3 affine matrix (source -> destination)."""
+    h, w = plane.shape[:2]
+    return cv2.warpAffine(
+        plane, matrix[:2], (w, h), flags=cv2.INTER_LINEAR, borderMode=_BORDER_MODES[border], borderValue=fill
+    )
+
+
+def chroma_matrix(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The same motion expressed on a 2x2-subsampled chroma plane.
+
+    With chroma sample ``q`` at luma position ``2 q + 0.5`` (MPEG-2/H.264
+    default siting ignored; centre siting), ``q' = D M D^{-1} q``.
+    """
+    d = np.array([[0.5, 0.0, -0.25], [0.0, 0.5, -0.25], [0.0, 0.0, 1.0]])
+    return d @ matrix @ np.linalg.inv(d)
+
+
+def warp_yuv420(
+    planes: tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]],
+    matrix: NDArray[np.float64],
+    border: str,
+) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]]:
+    """Warp the Y, U, V planes of a yuv420p frame (black = Y 16, U = V = 128)."""
+    y, u, v = planes
+    cm = chroma_matrix(matrix)
+    return (warp_plane(y, matrix, border, 16), warp_plane(u, cm, border, 128), warp_plane(v, cm, border, 128))
