@@ -126,13 +126,13 @@ class FilterConfig:
     drift_log_scale: float = 0.002
     model_xy: float = 0.01
     model_log_scale: float = 0.01
-    free_accel_xy: float = 0.05
+    free_accel_xy: float = 0.015
     free_accel_angle_deg: float = 2.0
-    free_accel_log_scale: float = 0.03
+    free_accel_log_scale: float = 0.01
     fallback: bool = True
     fallback_ratio_low: float = 1.5
     fallback_ratio_high: float = 3.0
-    innovation_window_s: float = 1.5
+    innovation_window_s: float = 0.5
 
     def __post_init__(self) -> None:
         for key, value in asdict(self).items():

@@ -38,10 +38,14 @@ def _min_distance(width: int, height: int) -> int:
 
 
 class KltMatcher:
-    """GFTT corners on the previous frame tracked by pyramidal Lucas-Kanade.
+    """GFTT corners tracked by pyramidal Lucas-Kanade from frame to frame.
 
-    A forward-backward check (track back and require the round trip to land
-    within 1 px) rejects corners lost to occlusion or moving objects.
+    Corners found on a frame are tracked into the next frame, and the tracked
+    positions are tracked on again (the classic KLT tracker); new corners are
+    detected, away from the surviving ones, only when fewer than 70 % of
+    ``max_features`` survive. A forward-backward check (track back and require
+    the round trip to land within 1 px) rejects corners lost to occlusion or
+    moving objects.
     """
 
     name = "klt"
@@ -49,27 +53,48 @@ class KltMatcher:
     def __init__(self, max_features: int = 400) -> None:
         self.max_features = max_features
         self._prev: GreyImage | None = None
-        self._lk = dict(winSize=(21, 21), maxLevel=3, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+        self._pts: NDArray[np.float32] = _EMPTY
+        self._lk = dict(winSize=(15, 15), maxLevel=3, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
 
     def reset(self) -> None:
         self._prev = None
+        self._pts = _EMPTY
+
+    def _top_up(self, grey: GreyImage, pts: NDArray[np.float32]) -> NDArray[np.float32]:
+        if len(pts) >= 0.7 * self.max_features:
+            return pts
+        h, w = grey.shape
+        md = _min_distance(w, h)
+        mask = np.full((h, w), 255, np.uint8)
+        for x, y in pts:
+            cv2.circle(mask, (int(round(x)), int(round(y))), md, 0, -1)
+        new = cv2.goodFeaturesToTrack(
+            grey, maxCorners=self.max_features - len(pts), qualityLevel=0.01, minDistance=md, blockSize=7, mask=mask
+        )
+        if new is None or len(new) == 0:
+            return pts
+        return np.vstack([pts, new.reshape(-1, 2).astype(np.float32)])
 
     def step(self, grey: GreyImage) -> Matches | None:
         prev, self._prev = self._prev, grey
         if prev is None:
+            self._pts = self._top_up(grey, _EMPTY)
             return None
-        h, w = grey.shape
-        corners = cv2.goodFeaturesToTrack(
-            prev, maxCorners=self.max_features, qualityLevel=0.01, minDistance=_min_distance(w, h), blockSize=7
-        )
-        if corners is None or len(corners) == 0:
+        p0 = self._pts.reshape(-1, 1, 2)
+        if len(p0) == 0:
+            self._pts = self._top_up(grey, _EMPTY)
             return Matches(_EMPTY, _EMPTY, 0)
-        p0 = corners.reshape(-1, 1, 2).astype(np.float32)
         p1, st1, _ = cv2.calcOpticalFlowPyrLK(prev, grey, p0, None, **self._lk)  # type: ignore[call-overload]
         p0r, st2, _ = cv2.calcOpticalFlowPyrLK(grey, prev, p1, None, **self._lk)  # type: ignore[call-overload]
         fb = np.linalg.norm((p0 - p0r).reshape(-1, 2), axis=1)
-        good = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < 1.0)
-        return Matches(p0.reshape(-1, 2)[good], p1.reshape(-1, 2)[good], int(len(p0)))
+        h, w = grey.shape
+        q = p1.reshape(-1, 2)
+        inside = (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)
+        good = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < 1.0) & inside
+        n = int(len(p0))
+        ref, cur = p0.reshape(-1, 2)[good], q[good]
+        self._pts = self._top_up(grey, np.ascontiguousarray(cur, dtype=np.float32))
+        return Matches(ref, cur, n)
 
 
 class _DescriptorMatcher:

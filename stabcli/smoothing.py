@@ -181,7 +181,10 @@ def run_filter(model_at: "callable[[float], StateModel]", z: Array, u: Array, dt
     out[0] = float((m0.H @ x)[0])
     for k in range(1, len(z)):
         m = model_at(float(dt[k]))
-        x, P = predict(x, P, m.F, m.Q, u=u[k - 1] if m.B.shape[1] else 0, B=m.B if m.B.shape[1] else None)
+        if m.B.shape[1]:
+            x, P = predict(x, P, m.F, m.Q, u=u[k - 1], B=m.B)
+        else:
+            x, P = predict(x, P, m.F, m.Q)
         if valid[k]:
             innov[k] = z[k] - float((m.H @ x)[0])
             x, P = update(x, P, z[k], m.R, m.H)
@@ -204,6 +207,7 @@ class ChannelFilter:
         n, m = self._model.F.shape[0], self._model.B.shape[1]
         self.kf = KalmanFilter(dim_x=n, dim_z=1, dim_u=max(m, 1))
         self.n_inputs = m
+        self._set_dt(nominal_dt_s)
         self.started = False
 
     def _set_dt(self, dt_s: float) -> None:
@@ -386,7 +390,9 @@ class IntentionEstimator:
             ratio = (self._energy_model[ch] + floor) / (self._energy_free[ch] + floor)
             target = float(np.clip((c.fallback_ratio_high - ratio) / (c.fallback_ratio_high - c.fallback_ratio_low), 0.0, 1.0))
             w = self.weight[ch]
-            w += float(np.clip(target - w, -alpha, alpha))
+            # Drop fast, recover slowly: a model caught disagreeing is trusted
+            # again only after a long stretch of agreement.
+            w += float(np.clip(target - w, -4.0 * alpha, alpha / 10.0))
             self.weight[ch] = w
             if w < 0.5:
                 self.frames_dropped[ch] += 1
