@@ -121,7 +121,7 @@ class FilterConfig:
     jitter_xy: float = 0.004
     jitter_angle_deg: float = 0.6
     jitter_log_scale: float = 0.004
-    drift_xy: float = 0.002
+    drift_xy: float = 0.001
     drift_angle_deg: float = 0.15
     drift_log_scale: float = 0.002
     model_xy: float = 0.01

@@ -52,6 +52,7 @@ from typing import Any, Literal, TextIO
 import av
 import cv2
 import numpy as np
+from av.video.reformatter import Interpolation
 from numpy.typing import NDArray
 
 from .errors import ConfigError, OutputError
@@ -108,9 +109,9 @@ class SynthConfig:
     seconds : float
         Duration, s. The flight has ``floor(seconds * fps)`` frames.
     fps : float
-        Frame rate, Hz. Non-integer rates are stored in the video as the
-        nearest fraction with denominator <= 1001 (29.97 -> 30000/1001), and
-        frame times use that exact rate.
+        Frame rate, Hz. Non-integer rates are stored in the video as a
+        fraction with denominator <= 1001 (29.97 -> 30000/1001, see
+        :attr:`frame_rate`), and frame times use that exact rate.
     width, height : int
         Frame size, pixels; even (H.264 4:2:0) and at least 32.
     seed : int
@@ -157,9 +158,7 @@ class SynthConfig:
         _check_int("moving_objects", self.moving_objects, 0, _MAX_OBJECTS)
         _check_int("crf", self.crf, 0, 51)
         if self.commands not in ("pilot", "rich", "none"):
-            raise ConfigError(
-                f"synthetic flight: commands must be 'pilot', 'rich' or 'none', got {self.commands!r}"
-            )
+            raise ConfigError(f"synthetic flight: commands must be 'pilot', 'rich' or 'none', got {self.commands!r}")
         if self.n_frames < 2:
             raise ConfigError(
                 f"synthetic flight: {self.seconds} s at {self.fps} fps gives {self.n_frames} frame(s); need at least 2"
@@ -167,13 +166,25 @@ class SynthConfig:
 
     @property
     def frame_rate(self) -> Fraction:
-        """The frame rate as stored in the video (denominator <= 1001)."""
-        return Fraction(self.fps).limit_denominator(1001)
+        """The frame rate as stored in the video (denominator <= 1001).
+
+        Integers stay integers; NTSC-style rates (``fps * 1.001`` within
+        0.005 of an integer ``N``: 23.976, 29.97, 59.94 ...) become
+        ``1000 N / 1001``; anything else is the nearest fraction with
+        denominator <= 1001 (12.5 -> 25/2).
+        """
+        fps = float(self.fps)
+        if fps == round(fps):
+            return Fraction(round(fps))
+        ntsc = round(fps * 1.001)
+        if ntsc >= 1 and abs(fps * 1.001 - ntsc) < 0.005:
+            return Fraction(1000 * ntsc, 1001)
+        return Fraction(fps).limit_denominator(1001)
 
     @property
     def n_frames(self) -> int:
         """Number of frames, ``floor(seconds * fps)``."""
-        return int(math.floor(self.seconds * float(self.frame_rate) + 1e-9))
+        return math.floor(self.seconds * float(self.frame_rate) + 1e-9)
 
 
 def _check_real(name: str, value: object, low: float, high: float, low_open: bool = False) -> None:
@@ -287,15 +298,15 @@ def generate_commands(cfg: SynthConfig, rng: np.random.Generator) -> tuple[Float
         Roll, pitch, yaw, altitude in ``[-1, 1]``, rounded to 4 decimals
         (exactly what ``controls.csv`` holds).
     """
-    m = int(math.floor(cfg.seconds * cfg.control_rate_hz + 1e-9)) + 1
+    m = math.floor(cfg.seconds * cfg.control_rate_hz + 1e-9) + 1
     times = np.arange(m, dtype=np.float64) / cfg.control_rate_hz
     values = np.zeros((m, 4))
     if cfg.commands == "pilot":
         _pilot_commands(times, cfg.seconds, rng, values)
     elif cfg.commands == "rich":
         _rich_commands(times, cfg.seconds, rng, values)
-    values = np.round(np.clip(values, -1.0, 1.0), 4) + 0.0  # + 0.0 turns -0.0 into 0.0
-    return times, values
+    rounded = np.asarray(np.round(np.clip(values, -1.0, 1.0), 4) + 0.0, dtype=np.float64)  # -0.0 -> 0.0
+    return times, rounded
 
 
 def _biased_sign(rng: np.random.Generator, proxy: float, spread: float) -> float:
@@ -401,7 +412,7 @@ def _linear_recurrence(a: float, w: FloatArray, v_prev: float) -> FloatArray:
     lam = -math.log(a)
     powers_next = np.exp(-lam * np.arange(1, n + 1, dtype=np.float64))  # a^(k+1)
     if lam >= 1.0:
-        taps = int(math.ceil(40.0 / lam)) + 1
+        taps = math.ceil(40.0 / lam) + 1
         v = np.array(w, dtype=np.float64)
         for i in range(1, min(taps, n)):
             v[i:] += a**i * w[:-i]
@@ -474,7 +485,7 @@ def intended_pose(
         fps = 1.0 / float(np.median(np.diff(times))) if times.shape[0] > 1 else 30.0
         dt_s = _fine_step(rate, fps)
     dt = float(dt_s)
-    n_grid = int(math.ceil(float(times[-1]) / dt - 1e-9)) + 1
+    n_grid = math.ceil(float(times[-1]) / dt - 1e-9) + 1
     # Per input: static part at the command samples and the FOPDT coefficients.
     chan_col = {"scale": 1, "x": 2, "y": 3}
     units = {"scale": 1.0, "x": float(width), "y": float(width)}
@@ -734,7 +745,7 @@ def scene_for(cfg: SynthConfig) -> tuple[NDArray[np.uint8], Matrix]:
     photo = load_scene_photo()
     ph, pw = photo.shape[:2]
     factor = SCENE_MARGIN * max(cfg.width / pw, cfg.height / ph)
-    size = (max(2, int(round(pw * factor))), max(2, int(round(ph * factor))))
+    size = (max(2, round(pw * factor)), max(2, round(ph * factor)))
     interp = cv2.INTER_AREA if factor < 1.0 else cv2.INTER_CUBIC
     scene = np.asarray(cv2.resize(photo, size, interpolation=interp), dtype=np.uint8)
     sc = image_centre(size[0], size[1])
@@ -743,7 +754,6 @@ def scene_for(cfg: SynthConfig) -> tuple[NDArray[np.uint8], Matrix]:
     base[0, 2] = sc[0] - oc[0]
     base[1, 2] = sc[1] - oc[1]
     return scene, base
-
 
 
 @dataclass(frozen=True)
@@ -788,7 +798,7 @@ def _make_objects(
         patch = np.ascontiguousarray(scene[y0 : y0 + h, x0 : x0 + w][::-1, ::-1])
         hue = int(rng.integers(0, 180))
         colour = cv2.cvtColor(np.array([[[hue, 255, 255]]], dtype=np.uint8), cv2.COLOR_HSV2BGR)[0, 0]
-        border = max(1, int(round(0.08 * min(w, h))))
+        border = max(1, round(0.08 * min(w, h)))
         patch[:border, :] = colour
         patch[-border:, :] = colour
         patch[:, :border] = colour
@@ -823,7 +833,9 @@ def _bounce_path(
     return position
 
 
-def _circle_path(centre: FloatArray, radius: float, omega: float, phase: float) -> Callable[[float], tuple[float, float]]:
+def _circle_path(
+    centre: FloatArray, radius: float, omega: float, phase: float
+) -> Callable[[float], tuple[float, float]]:
     cx, cy = float(centre[0]), float(centre[1])
 
     def position(t: float) -> tuple[float, float]:
@@ -835,8 +847,8 @@ def _circle_path(centre: FloatArray, radius: float, omega: float, phase: float) 
 def _paste(frame: NDArray[np.uint8], patch: NDArray[np.uint8], cx: float, cy: float) -> None:
     """Draw ``patch`` centred at ``(cx, cy)`` (nearest pixel), clipped."""
     h, w = patch.shape[:2]
-    x0 = int(math.floor(cx - (w - 1) / 2.0 + 0.5))
-    y0 = int(math.floor(cy - (h - 1) / 2.0 + 0.5))
+    x0 = math.floor(cx - (w - 1) / 2.0 + 0.5)
+    y0 = math.floor(cy - (h - 1) / 2.0 + 0.5)
     fx0, fy0 = max(x0, 0), max(y0, 0)
     fx1, fy1 = min(x0 + w, frame.shape[1]), min(y0 + h, frame.shape[0])
     if fx1 <= fx0 or fy1 <= fy0:
@@ -892,12 +904,15 @@ def render_frames(cfg: SynthConfig, truth: FlightTruth) -> Iterator[NDArray[np.u
     n_bytes = cfg.width * cfg.height * 3
     for k in range(n):
         pose = base @ similarity_matrix(Similarity.from_array(truth.true[k]), centre)
-        frame = cv2.warpAffine(
-            scene,
-            pose[:2],
-            size,
-            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-            borderMode=cv2.BORDER_REFLECT_101,
+        frame = np.asarray(
+            cv2.warpAffine(
+                scene,
+                pose[:2],
+                size,
+                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                borderMode=cv2.BORDER_REFLECT_101,
+            ),
+            dtype=np.uint8,
         )
         if objects:
             to_frame = invert_similarity(pose)
@@ -910,8 +925,8 @@ def render_frames(cfg: SynthConfig, truth: FlightTruth) -> Iterator[NDArray[np.u
         if table is not None:
             raw = np.frombuffer(rng_noise.bytes(n_bytes), dtype=np.uint8).reshape(cfg.height, cfg.width, 3)
             noise = cv2.LUT(raw, table)
-            frame = cv2.add(frame, noise, dtype=cv2.CV_8U)
-        yield np.asarray(frame, dtype=np.uint8)
+            frame = np.asarray(cv2.add(frame, noise, dtype=cv2.CV_8U), dtype=np.uint8)
+        yield frame
 
 
 # --------------------------------------------------------------------------- files
@@ -975,19 +990,30 @@ def _write_metadata(path: Path, cfg: SynthConfig, model: VehicleModel) -> None:
         fh.write(json.dumps(doc, indent=2) + "\n")
 
 
+#: swscale flags for BGR -> yuv420p: the default (inexact rounding) darkens
+#: by about 1.5 grey levels and tints; accurate rounding is unbiased.
+_ACCURATE_SWS = int(Interpolation.BILINEAR | Interpolation.ACCURATE_RND)
+
+
 def _write_video(path: Path, cfg: SynthConfig, frames: Iterator[NDArray[np.uint8]]) -> None:
+    """Encode ``frames`` (BGR, (height, width, 3) uint8) as H.264 into ``path``."""
     rate = cfg.frame_rate
     time_base = Fraction(rate.denominator, rate.numerator)
     with av.open(str(path), mode="w", format="mp4") as container:
-        stream = container.add_stream(
-            "libx264", rate=rate, options={"crf": str(cfg.crf), "preset": "veryfast"}
-        )
+        stream = container.add_stream("libx264", rate=rate, options={"crf": str(cfg.crf), "preset": "veryfast"})
         stream.width = cfg.width
         stream.height = cfg.height
         stream.pix_fmt = "yuv420p"
         stream.codec_context.time_base = time_base
+        # BT.601 limited range, what the conversion below produces.
+        stream.codec_context.color_range = 1  # MPEG (limited)
+        stream.codec_context.colorspace = 6  # SMPTE 170M (BT.601)
+        stream.codec_context.color_primaries = 6
+        stream.codec_context.color_trc = 6
         for k, img in enumerate(frames):
-            frame = av.VideoFrame.from_ndarray(img, format="bgr24")
+            frame = av.VideoFrame.from_ndarray(img, format="bgr24").reformat(
+                format="yuv420p", interpolation=_ACCURATE_SWS
+            )
             frame.pts = k
             frame.time_base = time_base
             container.mux(stream.encode(frame))

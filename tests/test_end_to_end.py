@@ -1,0 +1,75 @@
+"""stabcli stabilize on a synthetic flight: accuracy against the truth, ITF, outputs."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import av
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from stabcli.cli import cli
+from stabcli.metrics import intended_path_error, itf
+from stabcli.records import PARAMS_HEADER, read_params_poses, read_truth_csv
+from stabcli.video_io import probe_timestamps
+
+
+def _greys(path: Path) -> Iterator[np.ndarray]:
+    with av.open(str(path)) as c:
+        for f in c.decode(video=0):
+            yield f.to_ndarray(format="gray")
+
+
+@pytest.fixture(scope="module")
+def stabilized(small_flight: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("stab")
+    res = CliRunner().invoke(cli, ["stabilize", str(small_flight / "flight.mp4"), "--controls",
+                                   str(small_flight / "controls.csv"), "-o", str(out), "-q"])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def test_error_against_intended_path_and_itf(small_flight: Path, stabilized: Path) -> None:
+    true, intended = read_truth_csv(small_flight / "truth.csv")
+    corr = read_params_poses(stabilized / "flight.params.csv")
+    err_in = intended_path_error(true, intended, None, 480, 270)
+    err_out = intended_path_error(true, intended, corr, 480, 270)
+    assert err_out <= 0.3 * err_in, (err_out, err_in)
+    itf_in = itf(_greys(small_flight / "flight.mp4"))
+    itf_out = itf(_greys(stabilized / "flight.stabilized.mp4"))
+    assert itf_out >= itf_in + 3.0, (itf_in, itf_out)
+
+
+def test_commands_beat_the_no_input_filter(small_flight: Path, stabilized: Path, tmp_path: Path) -> None:
+    res = CliRunner().invoke(cli, ["stabilize", str(small_flight / "flight.mp4"), "-o", str(tmp_path), "-q",
+                                   "--no-side-by-side"])
+    assert res.exit_code == 0, res.output
+    true, intended = read_truth_csv(small_flight / "truth.csv")
+    with_cmd = intended_path_error(true, intended, read_params_poses(stabilized / "flight.params.csv"), 480, 270)
+    without = intended_path_error(true, intended, read_params_poses(tmp_path / "flight.params.csv"), 480, 270)
+    assert with_cmd < 0.7 * without
+    assert not (tmp_path / "flight.side_by_side.mp4").exists()
+
+
+def test_outputs_frames_timestamps_and_files(small_flight: Path, stabilized: Path) -> None:
+    src_ts = probe_timestamps(small_flight / "flight.mp4")
+    assert probe_timestamps(stabilized / "flight.stabilized.mp4") == pytest.approx(src_ts, abs=1e-6)
+    assert probe_timestamps(stabilized / "flight.side_by_side.mp4") == pytest.approx(src_ts, abs=1e-6)
+    with av.open(str(stabilized / "flight.side_by_side.mp4")) as c:
+        s = c.streams.video[0]
+        assert (s.codec_context.width, s.codec_context.height) == (480, 136)
+    lines = (stabilized / "flight.params.csv").read_text().splitlines()
+    assert lines[0].split(",") == PARAMS_HEADER
+    assert len(lines) == 1 + len(src_ts)
+    summary = json.loads((stabilized / "flight.summary.json").read_text())
+    assert summary["frames"]["total"] == len(src_ts)
+    assert summary["frames"]["failed"] == 0
+    assert summary["frames"]["commands_outside_log"] == 0
+    assert summary["crop_factor"] > 1.0
+    assert set(summary["versions"]) >= {"stabcli", "opencv", "pyav", "ffmpeg_libavcodec"}
+    assert summary["model"]["fallback"]["x"]["frames_below_half"] == 0
+    leftovers = [p.name for p in stabilized.iterdir() if p.name.startswith(".")]
+    assert leftovers == []

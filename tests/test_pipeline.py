@@ -1,0 +1,76 @@
+"""The causal stabilizer: causality, failure policies, determinism."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import av
+import numpy as np
+import pytest
+
+from stabcli.config import StabilizerConfig
+from stabcli.controls import read_controls_csv
+from stabcli.pipeline import CausalStabilizer, stabilize_arrays
+from stabcli.records import params_row
+from stabcli.types import Status
+from stabcli.vehicle import default_model
+
+
+def _frames(path: Path) -> tuple[list[np.ndarray], list[int]]:
+    greys, ts = [], []
+    with av.open(str(path)) as c:
+        s = c.streams.video[0]
+        for f in c.decode(s):
+            greys.append(f.to_ndarray(format="gray"))
+            ts.append(int(round(f.pts * s.time_base * 1e6)))
+    return greys, ts
+
+
+def _run(greys: list[np.ndarray], ts: list[int], cmds: list[np.ndarray]) -> list[list[object]]:
+    h, w = greys[0].shape
+    st = CausalStabilizer(StabilizerConfig(), w, h, 1 / 30, default_model())
+    return [params_row(o.result) for o in stabilize_arrays(st, greys, ts, cmds)]
+
+
+def test_first_k_results_do_not_depend_on_later_frames_or_commands(small_flight: Path) -> None:
+    greys, ts = _frames(small_flight / "flight.mp4")
+    series = read_controls_csv(small_flight / "controls.csv")
+    cmds = [series.at(t).command.as_array() for t in ts]
+    k = 60
+    full = _run(greys, ts, cmds)
+    prefix = _run(greys[:k], ts[:k], cmds[:k])
+    assert prefix == full[:k]
+    # Different future frames (reversed) and different future commands change nothing before k.
+    rng = np.random.default_rng(0)
+    other_cmds = cmds[:k] + [rng.uniform(-1, 1, 4) for _ in cmds[k:]]
+    other = _run(greys[:k] + greys[k:][::-1], ts, other_cmds)
+    assert other[:k] == full[:k]
+    assert other[k:] != full[k:]
+
+
+def test_same_input_twice_gives_identical_rows(small_flight: Path) -> None:
+    greys, ts = _frames(small_flight / "flight.mp4")
+    greys, ts = greys[:30], ts[:30]
+    cmds = [np.zeros(4)] * 30
+    assert _run(greys, ts, cmds) == _run(greys, ts, cmds)
+
+
+@pytest.mark.parametrize("policy", ["predict", "identity"])
+def test_failed_frames_get_status_and_policy(small_flight: Path, policy: str) -> None:
+    greys, ts = _frames(small_flight / "flight.mp4")
+    greys = greys[:40]
+    ts = ts[:40]
+    greys[20] = np.zeros_like(greys[20])  # a black frame
+    greys[21] = np.full_like(greys[21], 128)  # a flat frame
+    h, w = greys[0].shape
+    st = CausalStabilizer(StabilizerConfig(on_failure=policy), w, h, 1 / 30, None)  # type: ignore[arg-type]
+    out = [o.result for o in stabilize_arrays(st, greys, ts)]
+    assert out[0].status is Status.REFERENCE
+    assert out[20].status is Status.BLANK and out[21].status is Status.BLANK
+    assert all(r.status is Status.OK for r in out[22:])
+    if policy == "identity":
+        assert out[20].accumulated == out[19].accumulated
+    # The path continues smoothly after the gap: frame 22 is compared with frame 19.
+    jump = abs(out[22].accumulated.tx_px - out[19].accumulated.tx_px)
+    assert jump < 30
+    assert all(np.isfinite(r.correction.as_array()).all() for r in out)
