@@ -55,9 +55,9 @@ class EstimationConfig:
 
     features: FeatureName = "klt"
     ransac: RansacName = "photometric"
-    hypotheses: int = 64
+    hypotheses: int = 32
     analysis_scale: float | None = None
-    cost_width: int = 160
+    cost_width: int = 128
     max_features: int = 400
     min_matches: int = 12
     inlier_threshold_px: float = 2.0

@@ -8,7 +8,8 @@ Two RANSAC variants share one signature (registry :data:`RANSAC`):
   (eq. 3). The hypothesis of minimum cost wins. The cost is evaluated on a
   downscaled grey pair (``cost_width`` px wide) so it stays fast. The winner is
   then re-estimated by least squares on the matches it explains (its consensus
-  set), and the re-estimate is kept when its photometric cost is no worse.
+  set, twice), and the re-estimate is kept unless its photometric cost is
+  clearly worse.
 * ``inliers`` -- OpenCV's classic RANSAC that maximises the inlier count.
 
 :class:`MotionEstimator` chains matcher -> RANSAC -> similarity and turns every
@@ -41,25 +42,28 @@ class HomographyFit:
     homography: NDArray[np.float64]
     inliers: int
     cost: float
+    mask: NDArray[np.bool_] | None = None
 
 
 def plausible_homography(h: NDArray[np.float64], width: int, height: int) -> bool:
     """Reject homographies no real inter-frame motion produces.
 
     Checks: finite, orientation preserved, scale of the linear part in
-    [0.5, 2], and the perspective terms moving the frame corners by less than
-    a quarter of the frame's diagonal relative to the affine part.
+    [0.5, 2] (determinant in (0.25, 4)), and the perspective denominators at
+    the frame corners within [0.8, 1.25] (mild projective distortion only).
+    Written with Python scalars: it runs for every RANSAC hypothesis.
     """
-    if not np.all(np.isfinite(h)) or abs(h[2, 2]) < 1e-12:
+    (a, b, _c), (d, e, _f), (g, k, m) = h.tolist()
+    if not all(math.isfinite(v) for v in (a, b, d, e, g, k, m, _c, _f)) or abs(m) < 1e-12:
         return False
-    hn = h / h[2, 2]
-    det = hn[0, 0] * hn[1, 1] - hn[0, 1] * hn[1, 0]
+    det = (a * e - b * d) / (m * m)
     if not 0.25 < det < 4.0:
         return False
-    # Perspective denominators at the corners must stay close to 1.
-    corners = np.array([[0, 0], [width, 0], [0, height], [width, height]], dtype=np.float64)
-    den = corners @ hn[2, :2] + 1.0
-    return bool(np.all(den > 0.8) and np.all(den < 1.25))
+    gx, gy = g / m, k / m
+    for den in (1.0, 1.0 + gx * width, 1.0 + gy * height, 1.0 + gx * width + gy * height):
+        if not 0.8 < den < 1.25:
+            return False
+    return True
 
 
 def photometric_cost(
@@ -69,7 +73,7 @@ def photometric_cost(
     if margin > 0:
         warped = warped[margin:-margin, margin:-margin]
         reference = reference[margin:-margin, margin:-margin]
-    return float(cv2.absdiff(warped, reference).mean())
+    return float(cv2.norm(warped, reference, cv2.NORM_L1)) / reference.size
 
 
 def _small_pair(ref: GreyImage, cur: GreyImage, cost_width: int) -> tuple[GreyImage, GreyImage, float]:
@@ -86,9 +90,12 @@ def _small_pair(ref: GreyImage, cur: GreyImage, cost_width: int) -> tuple[GreyIm
 
 
 def _to_small(h: NDArray[np.float64], f: float) -> NDArray[np.float64]:
-    # Pixel-centre convention of cv2.resize: p_s = f (p + 0.5) - 0.5.
-    d = np.array([[f, 0.0, 0.5 * f - 0.5], [0.0, f, 0.5 * f - 0.5], [0.0, 0.0, 1.0]])
-    return d @ h @ np.linalg.inv(d)
+    # Pixel-centre convention of cv2.resize: p_s = f (p + 0.5) - 0.5, i.e. D p;
+    # the small-image homography is D H D^-1.
+    o = 0.5 * f - 0.5
+    d = np.array([[f, 0.0, o], [0.0, f, o], [0.0, 0.0, 1.0]])
+    d_inv = np.array([[1 / f, 0.0, -o / f], [0.0, 1 / f, -o / f], [0.0, 0.0, 1.0]])
+    return d @ h @ d_inv
 
 
 def _inlier_mask(h: NDArray[np.float64], cur: NDArray[np.float32], ref: NDArray[np.float32], thr: float) -> NDArray[np.bool_]:
@@ -141,8 +148,9 @@ def ransac_photometric(
         warped = cv2.warpPerspective(cur_s, _to_small(h, f), size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         return photometric_cost(warped, ref_s, margin)
 
-    for _ in range(hypotheses):
-        idx = rng.choice(n, size=4, replace=False)
+    # All samples drawn at once: 4 distinct indices per hypothesis.
+    samples = np.argsort(rng.random((hypotheses, n)), axis=1)[:, :4] if n <= 64 else _draw_quads(rng, n, hypotheses)
+    for idx in samples:
         try:
             h = cv2.getPerspectiveTransform(src[idx], dst[idx])
         except cv2.error:
@@ -155,16 +163,41 @@ def ransac_photometric(
     if best is None:
         return None
     cost, h = best
+    # Re-estimate on the winner's consensus set (least squares, twice, as in
+    # locally optimised RANSAC): the 4-point winner selects *which* motion,
+    # the consensus set gives it sub-pixel precision. The re-estimate is kept
+    # unless it explains the picture clearly worse (it slid to another motion).
     mask = _inlier_mask(h, src, dst, threshold_px)
     inliers = int(mask.sum())
-    if inliers >= 8:
+    best_h = h
+    # The threshold shrinks while refining (threshold, /2, /4): matches on
+    # slowly moving objects pass the first test but not the tight ones, so
+    # they do not bias the least-squares fit.
+    for shrink in (1.0, 0.5, 0.25):
+        if int(mask.sum()) < 8:
+            break
         refined, _ = cv2.findHomography(src[mask], dst[mask], 0)
-        if refined is not None and plausible_homography(refined, w_img, h_img):
-            rc = cost_of(refined)
-            if rc <= cost * 1.02:
-                mask2 = _inlier_mask(refined, src, dst, threshold_px)
-                return HomographyFit(refined, int(mask2.sum()), rc)
-    return HomographyFit(h, inliers, cost)
+        if refined is None or not plausible_homography(refined, w_img, h_img):
+            break
+        tight = _inlier_mask(refined, src, dst, max(0.3, threshold_px * shrink * 0.5))
+        if int(tight.sum()) < 8:
+            break
+        best_h = refined
+        mask = tight
+    if best_h is not h:
+        rc = cost_of(best_h)
+        if rc <= cost * 1.1 + 0.05:
+            return HomographyFit(best_h, int(mask.sum()), rc, mask)
+    return HomographyFit(h, inliers, cost, _inlier_mask(h, src, dst, threshold_px))
+
+
+def _draw_quads(rng: np.random.Generator, n: int, count: int) -> NDArray[np.int64]:
+    """``count`` rows of 4 distinct indices in ``range(n)`` (rejection sampling)."""
+    out = rng.integers(0, n, size=(count, 4))
+    for row in out:
+        while len(set(row.tolist())) < 4:
+            row[:] = rng.integers(0, n, size=4)
+    return out
 
 
 def ransac_inliers(
@@ -194,7 +227,8 @@ def ransac_inliers(
     ref_s, cur_s, f = _small_pair(ref, cur, cost_width)
     size = (ref_s.shape[1], ref_s.shape[0])
     warped = cv2.warpPerspective(cur_s, _to_small(h, f), size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return HomographyFit(h, int(mask.sum()), photometric_cost(warped, ref_s, max(1, int(round(0.06 * size[0])))))
+    return HomographyFit(h, int(mask.sum()), photometric_cost(warped, ref_s, max(1, int(round(0.06 * size[0])))),
+                         mask.ravel().astype(bool))
 
 
 RansacFunction = Callable[..., HomographyFit | None]
@@ -258,6 +292,10 @@ class MotionEstimator:
                                   reason=f"{len(matches)} matches")
         fit = self._ransac(matches, prev, grey, hypotheses=cfg.hypotheses, cost_width=cfg.cost_width,
                            threshold_px=cfg.inlier_threshold_px, rng=self._rng)
+        if fit is not None and fit.mask is not None:
+            # Points that do not follow the dominant motion (moving objects)
+            # are not tracked on: they would crowd out the background.
+            self._matcher.keep(fit.mask)
         if fit is None or fit.inliers < max(4, cfg.min_matches // 2):
             return MotionEstimate(Status.DEGENERATE, features=matches.n_features, matches=len(matches),
                                   inliers=0 if fit is None else fit.inliers, reason="no plausible homography")

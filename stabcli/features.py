@@ -32,6 +32,9 @@ class FeatureMatcher(Protocol):
 
     def step(self, grey: GreyImage) -> Matches | None: ...
 
+    def keep(self, mask: NDArray[np.bool_]) -> None:
+        """Keep only the current points flagged True (the last matches' inliers)."""
+
 
 def _min_distance(width: int, height: int) -> int:
     return max(4, int(round(min(width, height) / 60)))
@@ -53,12 +56,12 @@ class KltMatcher:
     def __init__(self, max_features: int = 400) -> None:
         self.max_features = max_features
         self._prev: GreyImage | None = None
-        self._pts: NDArray[np.float32] = _EMPTY
+        self._tracked: NDArray[np.float32] = _EMPTY
         self._lk = dict(winSize=(15, 15), maxLevel=3, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
 
     def reset(self) -> None:
         self._prev = None
-        self._pts = _EMPTY
+        self._tracked = _EMPTY
 
     def _top_up(self, grey: GreyImage, pts: NDArray[np.float32]) -> NDArray[np.float32]:
         if len(pts) >= 0.7 * self.max_features:
@@ -78,11 +81,12 @@ class KltMatcher:
     def step(self, grey: GreyImage) -> Matches | None:
         prev, self._prev = self._prev, grey
         if prev is None:
-            self._pts = self._top_up(grey, _EMPTY)
+            self._tracked = _EMPTY
             return None
-        p0 = self._pts.reshape(-1, 1, 2)
+        # Corners live on the previous frame: the survivors, topped up.
+        p0 = self._top_up(prev, self._tracked).reshape(-1, 1, 2)
         if len(p0) == 0:
-            self._pts = self._top_up(grey, _EMPTY)
+            self._tracked = _EMPTY
             return Matches(_EMPTY, _EMPTY, 0)
         p1, st1, _ = cv2.calcOpticalFlowPyrLK(prev, grey, p0, None, **self._lk)  # type: ignore[call-overload]
         p0r, st2, _ = cv2.calcOpticalFlowPyrLK(grey, prev, p1, None, **self._lk)  # type: ignore[call-overload]
@@ -91,10 +95,14 @@ class KltMatcher:
         q = p1.reshape(-1, 2)
         inside = (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)
         good = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < 1.0) & inside
-        n = int(len(p0))
         ref, cur = p0.reshape(-1, 2)[good], q[good]
-        self._pts = self._top_up(grey, np.ascontiguousarray(cur, dtype=np.float32))
-        return Matches(ref, cur, n)
+        self._tracked = np.ascontiguousarray(cur, dtype=np.float32)
+        return Matches(ref, cur, int(len(p0)))
+
+    def keep(self, mask: NDArray[np.bool_]) -> None:
+        """Stop tracking the current points outside ``mask`` (e.g. on moving objects)."""
+        if len(mask) == len(self._tracked):
+            self._tracked = self._tracked[mask]
 
 
 class _DescriptorMatcher:
@@ -109,6 +117,9 @@ class _DescriptorMatcher:
     def reset(self) -> None:
         self._prev_kp = None
         self._prev_desc = None
+
+    def keep(self, mask: NDArray[np.bool_]) -> None:
+        """Descriptors are re-detected on every frame: nothing to drop."""
 
     def _detect(self, grey: GreyImage) -> tuple[NDArray[np.float32], NDArray[np.generic] | None]:
         raise NotImplementedError

@@ -13,6 +13,8 @@ import json
 import logging
 import os
 import platform
+import queue
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -116,6 +118,50 @@ def side_by_side_planes(original: Planes, stabilized: Planes, scale: float) -> P
     )
 
 
+class _EncodeThread:
+    """Encodes and muxes in a background thread while the next frame is analysed.
+
+    PyAV releases the GIL while encoding, so analysis (OpenCV, also GIL-free)
+    and encoding overlap. The queue is bounded: memory does not grow with the
+    video. The container is touched only by this thread (video and audio), and
+    the first exception raised here is re-raised in the caller.
+    """
+
+    def __init__(self, work: Callable[..., None], maxsize: int = 4) -> None:
+        self._work = work
+        self._queue: queue.Queue[tuple[Any, ...] | None] = queue.Queue(maxsize=maxsize)
+        self.error: BaseException | None = None
+        self.busy_s = 0.0
+        self._thread = threading.Thread(target=self._loop, name="stabcli-encode", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self.error is not None:
+                continue  # drain after a failure
+            t = time.perf_counter()
+            try:
+                self._work(*item)
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
+                self.error = exc
+            self.busy_s += time.perf_counter() - t
+
+    def put(self, *item: Any) -> None:
+        if self.error is not None:
+            raise self.error
+        self._queue.put(item)
+
+    def close(self) -> None:
+        """Wait for the queued work; re-raise its first error."""
+        self._queue.put(None)
+        self._thread.join()
+        if self.error is not None:
+            raise self.error
+
+
 def check_outputs(job: StabilizeJob, paths: OutputPaths) -> None:
     """Refuse jobs that would overwrite the input or cannot write."""
     src = job.video.resolve()
@@ -172,43 +218,55 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
                 sbs = VideoWriter(paths.side_by_side, sw, sh, info.time_base, info.rate, enc.codec, enc.crf,
                                   "veryfast", audio_template=None, metadata=meta)
                 writers.append(sbs)
-            with tmp_params.open("w", newline="", encoding="utf-8") as fh:
-                params = ParamsWriter(fh)
-                t0 = time.perf_counter()
-                for item in reader.items(audio=True):
-                    if not isinstance(item, DecodedFrame):
-                        main.mux_audio(item)
-                        continue
-                    t1 = time.perf_counter()
-                    timings["decode_s"] += t1 - t0
-                    if job.controls is not None:
-                        sample = job.controls.at(item.timestamp_us)
-                        cmd = sample.command.as_array()
-                        in_log = sample.in_log
-                    else:
-                        cmd, in_log = np.zeros(4), False
-                    out = stab.step(item.planes[0], item.timestamp_us, cmd, in_log)
-                    t2 = time.perf_counter()
-                    warped = warp_yuv420(item.planes, out.matrix, job.config.compensation.border)
-                    t3 = time.perf_counter()
-                    main.write(warped, item.pts)
-                    t4 = time.perf_counter()
-                    if sbs is not None:
-                        sbs.write(side_by_side_planes(item.planes, warped, enc.side_by_side_scale), item.pts)
-                    t5 = time.perf_counter()
-                    params.write(out.result)
-                    timings["analysis_s"] += t2 - t1
-                    timings["warp_s"] += t3 - t2
-                    timings["encode_s"] += t4 - t3
-                    timings["side_by_side_s"] += t5 - t4
-                    r = out.result
-                    statuses[r.status.value] += 1
-                    outside_log += int(job.controls is not None and not r.command_in_log)
-                    bounded += int(r.bounded)
-                    n += 1
-                    if progress is not None:
-                        progress(1)
+            sbs_scale = enc.side_by_side_scale
+
+            def encode(kind: str, payload: Any, original: Planes | None = None, pts: int = 0) -> None:
+                if kind == "audio":
+                    main.mux_audio(payload)
+                    return
+                t = time.perf_counter()
+                main.write(payload, pts)
+                t2 = time.perf_counter()
+                timings["encode_s"] += t2 - t
+                if sbs is not None and original is not None:
+                    sbs.write(side_by_side_planes(original, payload, sbs_scale), pts)
+                    timings["side_by_side_s"] += time.perf_counter() - t2
+
+            encoder = _EncodeThread(encode)
+            try:
+                with tmp_params.open("w", newline="", encoding="utf-8") as fh:
+                    params = ParamsWriter(fh)
                     t0 = time.perf_counter()
+                    for item in reader.items(audio=True):
+                        if not isinstance(item, DecodedFrame):
+                            encoder.put("audio", item)
+                            continue
+                        t1 = time.perf_counter()
+                        timings["decode_s"] += t1 - t0
+                        if job.controls is not None:
+                            sample = job.controls.at(item.timestamp_us)
+                            cmd = sample.command.as_array()
+                            in_log = sample.in_log
+                        else:
+                            cmd, in_log = np.zeros(4), False
+                        out = stab.step(item.planes[0], item.timestamp_us, cmd, in_log)
+                        t2 = time.perf_counter()
+                        warped = warp_yuv420(item.planes, out.matrix, job.config.compensation.border)
+                        t3 = time.perf_counter()
+                        encoder.put("video", warped, item.planes if sbs is not None else None, item.pts)
+                        params.write(out.result)
+                        timings["analysis_s"] += t2 - t1
+                        timings["warp_s"] += t3 - t2
+                        r = out.result
+                        statuses[r.status.value] += 1
+                        outside_log += int(job.controls is not None and not r.command_in_log)
+                        bounded += int(r.bounded)
+                        n += 1
+                        if progress is not None:
+                            progress(1)
+                        t0 = time.perf_counter()
+            finally:
+                encoder.close()
             if n == 0:
                 raise InputError(f"{job.video}: no video frames could be decoded"
                                  + (f" ({reader.decode_error})" if reader.decode_error else ""))

@@ -55,7 +55,7 @@ import numpy as np
 from av.video.reformatter import Interpolation
 from numpy.typing import NDArray
 
-from .errors import ConfigError, OutputError
+from .errors import ConfigError, InputError, OutputError
 from .geometry import Similarity, image_centre, invert_similarity, similarity_matrix
 from .vehicle import VehicleModel, default_model
 
@@ -384,6 +384,13 @@ def _fine_step(control_rate_hz: float, fps: float) -> float:
     return 1.0 / (control_rate_hz * per_control)
 
 
+def _default_step(control_times_s: FloatArray, time_s: FloatArray) -> float:
+    """:func:`_fine_step` for the median command interval and frame rate."""
+    interval = float(np.median(np.diff(control_times_s))) if control_times_s.shape[0] > 1 else 0.02
+    fps = 1.0 / float(np.median(np.diff(time_s))) if time_s.shape[0] > 1 else 30.0
+    return _fine_step(1.0 / interval if interval > 0 else 50.0, fps)
+
+
 def _linear_recurrence(a: float, w: FloatArray, v_prev: float) -> FloatArray:
     """``v[k] = a v[k-1] + w[k]`` with ``v[-1] = v_prev``, vectorised.
 
@@ -410,12 +417,12 @@ def _linear_recurrence(a: float, w: FloatArray, v_prev: float) -> FloatArray:
     if n == 0 or a <= 0.0:
         return np.array(w, dtype=np.float64)
     lam = -math.log(a)
-    powers_next = np.exp(-lam * np.arange(1, n + 1, dtype=np.float64))  # a^(k+1)
     if lam >= 1.0:
         taps = math.ceil(40.0 / lam) + 1
         v = np.array(w, dtype=np.float64)
         for i in range(1, min(taps, n)):
             v[i:] += a**i * w[:-i]
+        powers_next = np.exp(-lam * np.arange(1, n + 1, dtype=np.float64))  # a^(k+1)
         return np.asarray(v + v_prev * powers_next, dtype=np.float64)
     block = max(1, int(10.0 / lam))
     n_blocks = -(-n // block)
@@ -479,12 +486,7 @@ def intended_pose(
     out = np.zeros((times.shape[0], 4))
     if times.shape[0] == 0:
         return out
-    if dt_s is None:
-        interval = float(np.median(np.diff(ctimes))) if ctimes.shape[0] > 1 else 1e-2
-        rate = 1.0 / interval if interval > 0 else 100.0
-        fps = 1.0 / float(np.median(np.diff(times))) if times.shape[0] > 1 else 30.0
-        dt_s = _fine_step(rate, fps)
-    dt = float(dt_s)
+    dt = _default_step(ctimes, times) if dt_s is None else float(dt_s)
     n_grid = math.ceil(float(times[-1]) / dt - 1e-9) + 1
     # Per input: static part at the command samples and the FOPDT coefficients.
     chan_col = {"scale": 1, "x": 2, "y": 3}
@@ -664,7 +666,7 @@ def invert_poses(poses: FloatArray) -> FloatArray:
 def frame_times(cfg: SynthConfig) -> FloatArray:
     """Times of the frames, ``k / fps`` s, shape (n_frames,)."""
     rate = cfg.frame_rate
-    return np.arange(cfg.n_frames, dtype=np.float64) * (rate.denominator / rate.numerator)
+    return np.arange(cfg.n_frames, dtype=np.float64) * rate.denominator / rate.numerator
 
 
 def simulate_flight(
@@ -703,7 +705,10 @@ def simulate_flight(
         if not (np.all(np.isfinite(ctimes)) and np.all(np.isfinite(ctrl)) and np.all(np.diff(ctimes) > 0)):
             raise ConfigError("synthetic flight: command times must be finite and increasing, values finite")
     times = frame_times(cfg)
-    dt = _fine_step(cfg.control_rate_hz, float(cfg.frame_rate))
+    if commands is None:
+        dt = _fine_step(cfg.control_rate_hz, float(cfg.frame_rate))
+    else:
+        dt = _default_step(ctimes, times)
     intended_world = intended_pose(ctimes, ctrl, times, cfg.width, vehicle, dt_s=dt)
     jitter = jitter_pose(cfg, rng_jitter, times)
     true_world = compose_poses(intended_world, jitter)
@@ -725,7 +730,7 @@ def load_scene_photo() -> NDArray[np.uint8]:
     data = resources.files("stabcli").joinpath("data/scene.jpg").read_bytes()
     img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     if img is None:
-        raise OutputError("stabcli/data/scene.jpg cannot be decoded (broken installation)")
+        raise InputError("stabcli/data/scene.jpg cannot be decoded (broken installation)")
     return np.asarray(img, dtype=np.uint8)
 
 
@@ -771,7 +776,7 @@ def _triangle(u: float, length: float) -> float:
 
 
 def _make_objects(
-    cfg: SynthConfig, truth: FlightTruth, scene: NDArray[np.uint8], base: Matrix, rng: np.random.Generator
+    cfg: SynthConfig, truth: FlightTruth, scene: NDArray[np.uint8], rng: np.random.Generator
 ) -> list[_MovingObject]:
     """Moving patches: crops of the scene, turned over and framed in a
     saturated colour; even ones bounce on straight lines, odd ones circle.
@@ -897,7 +902,7 @@ def render_frames(cfg: SynthConfig, truth: FlightTruth) -> Iterator[NDArray[np.u
         )
     _, _, rng_objects, rng_noise = _streams(cfg.seed)
     scene, base = scene_for(cfg)
-    objects = _make_objects(cfg, truth, scene, base, rng_objects)
+    objects = _make_objects(cfg, truth, scene, rng_objects)
     table = _noise_table(cfg.noise) if cfg.noise > 0 else None
     centre = image_centre(cfg.width, cfg.height)
     size = (cfg.width, cfg.height)

@@ -197,6 +197,14 @@ def test_command_signs(command: str, column: int, sign: float) -> None:
     assert not truth.intended[:, others].any()
 
 
+def test_bad_command_override_is_config_error() -> None:
+    times, values = _step_commands(1.0, 50.0, roll=(0.1, 0.5))
+    with pytest.raises(ConfigError):
+        synth.simulate_flight(_cfg(), commands=(times, values[:, :3]))
+    with pytest.raises(ConfigError):
+        synth.simulate_flight(_cfg(), commands=(times[::-1].copy(), values))
+
+
 def test_roll_step_follows_vehicle_model() -> None:
     """x(t) = v_ss (tau - Tp (1 - exp(-tau / Tp))), tau = t - t0 - Td."""
     cfg = _cfg(seconds=3.0, jitter=0.0)
