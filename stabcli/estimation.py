@@ -187,7 +187,8 @@ def ransac_photometric(
     if best_h is not h:
         rc = cost_of(best_h)
         if rc <= cost * 1.1 + 0.05:
-            return HomographyFit(best_h, int(mask.sum()), rc, mask)
+            final = _inlier_mask(best_h, src, dst, threshold_px)
+            return HomographyFit(best_h, int(final.sum()), rc, final)
     return HomographyFit(h, inliers, cost, _inlier_mask(h, src, dst, threshold_px))
 
 
