@@ -4,7 +4,9 @@ On a 1280x720, 30 fps, 10 s synthetic flight (``stabcli synth``), measures in
 one script:
 
 * analysis alone (estimation + filter, frames already decoded): frames/s;
-* the whole ``stabilize`` with and without the side-by-side video: frames/s;
+* the whole ``stabilize`` job (library call, in this process) with and
+  without the side-by-side video: frames/s; and the CLI in a child process
+  (adds the interpreter's start-up);
 * a plain PyAV decode + encode of the same video with the same encoder
   settings (libx264, crf 18, preset medium, yuv420p) -- the reference;
 * the ratio of ``stabilize`` wall time to the reference (target <= 1.3
@@ -12,6 +14,7 @@ one script:
 * peak memory (max RSS of a child process) of ``stabilize`` on 10 s and on
   60 s of the same kind of flight (target: does not grow with length).
 
+Runs are interleaved and repeated (``--repeat``), the fastest of each kept.
 Usage: ``python benchmarks/bench_stabilize.py [--workdir DIR] [--repeat N]``.
 Prints a table and writes ``bench_stabilize.json`` in the work dir.
 """
@@ -20,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import subprocess
 import sys
 import tempfile
@@ -49,17 +51,27 @@ def reference_transcode(src: Path, dst: Path, crf: int = 18, preset: str = "medi
     return time.perf_counter() - t
 
 
-def run_stabilize(flight: Path, out: Path, extra: list[str]) -> tuple[float, int, dict]:
-    """Run the CLI in a child process; (wall s, peak RSS KiB, summary)."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+def run_stabilize(flight: Path, out: Path, side_by_side: bool) -> float:
+    """The library's whole stabilize job in this process (same as the CLI minus
+    interpreter start-up); wall seconds."""
+    from stabcli.config import EncoderConfig
+    from stabcli.controls import read_controls_csv
+    from stabcli.run import StabilizeJob, stabilize_file
+    from stabcli.vehicle import default_model
+
     t = time.perf_counter()
-    cmd = [sys.executable, "-m", "stabcli", "stabilize", str(flight / "flight.mp4"), "--controls",
-           str(flight / "controls.csv"), "-o", str(out), "-q", *extra]
-    subprocess.run(cmd, check=True)
-    wall = time.perf_counter() - t
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    summary = json.loads((out / "flight.summary.json").read_text())
-    return wall, max(peak, before), summary
+    job = StabilizeJob(flight / "flight.mp4", out, encoder=EncoderConfig(side_by_side=side_by_side),
+                       controls=read_controls_csv(flight / "controls.csv"), model=default_model())
+    stabilize_file(job)
+    return time.perf_counter() - t
+
+
+def run_cli(flight: Path, out: Path) -> float:
+    """The CLI in a child process (includes interpreter start-up); wall seconds."""
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "stabcli", "stabilize", str(flight / "flight.mp4"), "--controls",
+                    str(flight / "controls.csv"), "-o", str(out), "-q", "--no-side-by-side"], check=True)
+    return time.perf_counter() - t
 
 
 def peak_rss_child(cmd: list[str]) -> int:
@@ -74,8 +86,6 @@ def peak_rss_child(cmd: list[str]) -> int:
 
 
 def analysis_fps(flight: Path) -> float:
-    import numpy as np
-
     from stabcli.config import StabilizerConfig
     from stabcli.controls import read_controls_csv
     from stabcli.pipeline import CausalStabilizer
@@ -92,14 +102,13 @@ def analysis_fps(flight: Path) -> float:
     t = time.perf_counter()
     for g, ts in frames:
         st.step(g, ts, series.at(ts).command.as_array())
-    del np
     return len(frames) / (time.perf_counter() - t)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--workdir", type=Path, default=None)
-    ap.add_argument("--repeat", type=int, default=2, help="repeat timed runs, keep the fastest")
+    ap.add_argument("--repeat", type=int, default=3, help="repeat timed runs, keep the fastest")
     ap.add_argument("--long-seconds", type=float, default=60.0)
     args = ap.parse_args()
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench_stabilize_"))
@@ -111,9 +120,14 @@ def main() -> None:
             subprocess.run([py, "-m", "stabcli", "synth", str(d), "--seconds", str(secs), "--width", "1280",
                             "--height", "720", "--fps", "30", "--seed", "11"], check=True)
     n = 300
-    ref = min(reference_transcode(short / "flight.mp4", work / "reference.mp4") for _ in range(args.repeat))
-    no_sbs = min(run_stabilize(short, work / "out_nosbs", ["--no-side-by-side"])[0] for _ in range(args.repeat))
-    with_sbs = min(run_stabilize(short, work / "out_sbs", [])[0] for _ in range(args.repeat))
+    # Interleaved repeats (the machine is shared and noisy); the fastest of each is kept.
+    refs, no_sbs_runs, sbs_runs, cli_runs = [], [], [], []
+    for _ in range(args.repeat):
+        refs.append(reference_transcode(short / "flight.mp4", work / "reference.mp4"))
+        no_sbs_runs.append(run_stabilize(short, work / "out_nosbs", side_by_side=False))
+        sbs_runs.append(run_stabilize(short, work / "out_sbs", side_by_side=True))
+        cli_runs.append(run_cli(short, work / "out_cli"))
+    ref, no_sbs, with_sbs, cli_wall = min(refs), min(no_sbs_runs), min(sbs_runs), min(cli_runs)
     a_fps = analysis_fps(short)
     cmd = [py, "-m", "stabcli", "stabilize", "--controls", "CTRL", "-o", "OUT", "-q", "--no-side-by-side", "VIDEO"]
 
@@ -132,7 +146,9 @@ def main() -> None:
         "stabilize_no_side_by_side_fps": round(n / no_sbs, 2),
         "stabilize_with_side_by_side_s": round(with_sbs, 3),
         "stabilize_with_side_by_side_fps": round(n / with_sbs, 2),
+        "cli_no_side_by_side_s": round(cli_wall, 3),
         "ratio_no_side_by_side": round(no_sbs / ref, 3),
+        "ratio_cli_no_side_by_side": round(cli_wall / ref, 3),
         "ratio_with_side_by_side": round(with_sbs / ref, 3),
         "peak_rss_10s_mib": round(m10 / 1024, 1),
         f"peak_rss_{int(args.long_seconds)}s_mib": round(m60 / 1024, 1),

@@ -46,15 +46,19 @@ class KltMatcher:
     Corners found on a frame are tracked into the next frame, and the tracked
     positions are tracked on again (the classic KLT tracker); new corners are
     detected, away from the surviving ones, only when fewer than 70 % of
-    ``max_features`` survive. A forward-backward check (track back and require
-    the round trip to land within 1 px) rejects corners lost to occlusion or
-    moving objects.
+    ``max_features`` survive. Corners that the estimator finds outside the
+    dominant motion (:meth:`keep`) are dropped, so moving objects do not
+    crowd out the background. An optional forward-backward check (track back,
+    require the round trip within 1 px) is off by default: with inlier-only
+    tracking it did not change the accumulated drift on synthetic flights with
+    moving objects (benchmarks/bench_features.py) and it doubles the cost.
     """
 
     name = "klt"
 
-    def __init__(self, max_features: int = 400) -> None:
+    def __init__(self, max_features: int = 400, forward_backward: bool = False) -> None:
         self.max_features = max_features
+        self.forward_backward = forward_backward
         self._prev: GreyImage | None = None
         self._tracked: NDArray[np.float32] = _EMPTY
         self._lk = dict(winSize=(15, 15), maxLevel=3, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
@@ -89,12 +93,14 @@ class KltMatcher:
             self._tracked = _EMPTY
             return Matches(_EMPTY, _EMPTY, 0)
         p1, st1, _ = cv2.calcOpticalFlowPyrLK(prev, grey, p0, None, **self._lk)  # type: ignore[call-overload]
-        p0r, st2, _ = cv2.calcOpticalFlowPyrLK(grey, prev, p1, None, **self._lk)  # type: ignore[call-overload]
-        fb = np.linalg.norm((p0 - p0r).reshape(-1, 2), axis=1)
         h, w = grey.shape
         q = p1.reshape(-1, 2)
         inside = (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)
-        good = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < 1.0) & inside
+        good = (st1.ravel() == 1) & inside
+        if self.forward_backward:
+            p0r, st2, _ = cv2.calcOpticalFlowPyrLK(grey, prev, p1, None, **self._lk)  # type: ignore[call-overload]
+            fb = np.linalg.norm((p0 - p0r).reshape(-1, 2), axis=1)
+            good &= (st2.ravel() == 1) & (fb < 1.0)
         ref, cur = p0.reshape(-1, 2)[good], q[good]
         self._tracked = np.ascontiguousarray(cur, dtype=np.float32)
         return Matches(ref, cur, int(len(p0)))
