@@ -168,7 +168,7 @@ class CompensationConfig:
     margin: float = 0.04
     max_shift_px: float | None = None
     max_rotation_deg: float = 1.5
-    max_zoom: float = 0.03
+    max_zoom: float = 0.02
     border: BorderName = "crop"
     knee: float = 0.6
 

@@ -8,8 +8,9 @@ Two RANSAC variants share one signature (registry :data:`RANSAC`):
   (eq. 3). The hypothesis of minimum cost wins. The cost is evaluated on a
   downscaled grey pair (``cost_width`` px wide) so it stays fast. The winner is
   then re-estimated by least squares on the matches it explains (its consensus
-  set, twice), and the re-estimate is kept unless its photometric cost is
-  clearly worse.
+  set, with a shrinking threshold) for sub-pixel precision, and the
+  re-estimate is kept when it explains at least as many matches or the
+  picture about as well.
 * ``inliers`` -- OpenCV's classic RANSAC that maximises the inlier count.
 
 :class:`MotionEstimator` chains matcher -> RANSAC -> similarity and turns every
@@ -176,7 +177,7 @@ def ransac_photometric(
     for shrink in (1.0, 0.5, 0.25):
         if int(mask.sum()) < 8:
             break
-        refined, _ = cv2.findHomography(src[mask], dst[mask], 0)
+        refined = fit_affine(src[mask], dst[mask])
         if refined is None or not plausible_homography(refined, w_img, h_img):
             break
         tight = _inlier_mask(refined, src, dst, max(0.3, threshold_px * shrink * 0.5))
@@ -185,11 +186,35 @@ def ransac_photometric(
         best_h = refined
         mask = tight
     if best_h is not h:
+        # At the cost's resolution a sub-pixel background error weighs less
+        # than partly aligning a moving object, so the winner may be slightly
+        # off; its refinement is kept when it explains at least as many
+        # matches, or the picture about as well.
         rc = cost_of(best_h)
-        if rc <= cost * 1.1 + 0.05:
-            final = _inlier_mask(best_h, src, dst, threshold_px)
+        final = _inlier_mask(best_h, src, dst, threshold_px)
+        if int(final.sum()) >= inliers or rc <= cost * 1.1 + 0.05:
             return HomographyFit(best_h, int(final.sum()), rc, final)
     return HomographyFit(h, inliers, cost, _inlier_mask(h, src, dst, threshold_px))
+
+
+def fit_affine(src: NDArray[np.float32], dst: NDArray[np.float32]) -> NDArray[np.float64] | None:
+    """Least-squares affine ``dst ~ A src`` as a 3x3 matrix (None if degenerate).
+
+    Used to refine the RANSAC winner on its consensus set. Between consecutive
+    frames the projective part of the motion is tiny, and when the features
+    cover only part of the frame (sky, walls) a least-squares homography's
+    perspective terms fit noise and tilt the far reference points of Fig. 2;
+    the affine refinement keeps them well conditioned.
+    """
+    if len(src) < 3:
+        return None
+    design = np.hstack([src.astype(np.float64), np.ones((len(src), 1))])
+    sol, _, rank, _ = np.linalg.lstsq(design, dst.astype(np.float64), rcond=None)
+    if rank < 3:
+        return None
+    out = np.eye(3)
+    out[:2, :] = sol.T
+    return out
 
 
 def _draw_quads(rng: np.random.Generator, n: int, count: int) -> NDArray[np.int64]:
