@@ -7,6 +7,7 @@ terminated (SIGTERM), in both cases after the temporaries were removed.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from collections.abc import Callable, Iterator
@@ -203,6 +204,68 @@ def stabilize(video: Path, controls: Path | None, controls_offset: float, model_
         if summary["frames"].get("commands_outside_log"):
             click.echo(f"warning: {fr['commands_outside_log']} frames outside the control log used zero commands",
                        err=True)
+
+
+@cli.command()
+@click.argument("video", type=InputFile)
+@click.option("--controls", type=InputFile, required=True,
+              help="CSV of the flight's control commands (as for stabilize).")
+@click.option("--controls-offset", type=float, default=0.0, show_default=True,
+              help="Seconds added to the log's times (log time t is video time t + offset).")
+@click.option("-o", "--output", "output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Model JSON to write (read by stabilize --model).")
+@click.option("--plot", "plot_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder for PNG figures like the paper's Fig. 4 (static model) and Fig. 6 (measured vs model).")
+@estimation_options
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar and no fit report.")
+def identify(video: Path, controls: Path, controls_offset: float, output: Path, plot_dir: Path | None,
+             features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
+             quiet: bool) -> None:
+    """Learn a vehicle model from one flight (VIDEO + its commands).
+
+    Measures the camera path exactly as stabilize does, then fits per channel
+    (scale <- pitch, x <- roll and yaw, y <- altitude) the static nonlinearity
+    (a 5-neuron network and the paper's 5th-degree polynomial) and the first
+    order plus dead time dynamics (Kp, Tp, Td), and writes the model JSON.
+    """
+    from .controls import read_controls_csv
+    from .identify import format_report, identify_model
+    from .run import measure_flight
+    from .vehicle import save_model
+
+    def job() -> Any:
+        series = read_controls_csv(controls, controls_offset)
+        config = StabilizerConfig(estimation=EstimationConfig(features=features, ransac=ransac,  # type: ignore[arg-type]
+                                                              hypotheses=hypotheses, analysis_scale=analysis_scale,
+                                                              seed=seed))
+        show = not quiet and sys.stderr.isatty()
+        if show:
+            from tqdm import tqdm
+
+            with tqdm(unit="frame", desc=video.name, file=sys.stderr, leave=False) as bar:
+                log = measure_flight(video, series, config, progress=bar.update)
+        else:
+            log = measure_flight(video, series, config)
+        model, fits = identify_model(log, str(video), seed=seed)
+        output.parent.mkdir(parents=True, exist_ok=True)
+        tmp = output.with_name(f".stabcli-tmp-{os.getpid()}-{output.name}")
+        try:
+            save_model(model, tmp)
+            if plot_dir is not None:
+                from .plots import plot_identification
+
+                plot_identification(fits, plot_dir)
+            os.replace(tmp, output)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return fits
+
+    fits = _run(job)
+    if not quiet:
+        from .identify import format_report as fmt
+
+        click.echo(fmt(fits), err=True)
+        click.echo(f"wrote {output}", err=True)
 
 
 def _with_progress(job: Any, quiet: bool, fn: Callable[..., dict[str, Any]]) -> dict[str, Any]:

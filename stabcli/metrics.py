@@ -1,44 +1,135 @@
-"""Pure metrics on arrays (no I/O): ITF and the error against the intended path."""
+"""Pure metrics on arrays (no I/O).
+
+* Aguilar & Angulo, section 4.1: ITF (eq. 8-9, :func:`itf`, and a variant
+  that ignores black borders, :func:`itf_masked`) and the RMSE of eq. 10
+  exactly as printed (:func:`rmse_eq10`), plus a plain RMSE of the view
+  centre (:func:`rmse_centre`) and the error against the intended path
+  (:func:`intended_path_error`).
+* Liu, Yuan, Tan & Sun, "Bundled camera paths for video stabilization",
+  SIGGRAPH 2013, section 7 (quantitative evaluation): cropping ratio
+  (:func:`cropping_ratio`), distortion score (:func:`distortion_score`) and
+  stability score (:func:`stability_score`), implemented from the paper's
+  definitions (see each docstring for the exact definition chosen).
+* A lag estimate between two paths (:func:`latency_frames`) that exposes
+  phantom delays of a smoother.
+
+Transforms
+----------
+The transform metrics accept per-frame transforms in any of these forms:
+
+* ``(n, 4)`` similarity poses ``[angle_rad, log_scale, tx_px, ty_px]`` about
+  the image centre (:mod:`stabcli.geometry`);
+* ``(n, 2, 3)`` affine matrices (the ``cv2.warpAffine`` form);
+* ``(n, 3, 3)`` affine or projective matrices (normalised so ``M[2, 2] = 1``).
+
+Pixel coordinates follow :mod:`stabcli.geometry` (OpenCV, y down). A frame
+covers the pixel-edge rectangle ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``, which
+is symmetric about the image centre ``((W - 1) / 2, (H - 1) / 2)``.
+"""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from typing import Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .geometry import Similarity, image_centre, invert_similarity, similarity_matrix
+from .geometry import (
+    Similarity,
+    accumulate,
+    image_centre,
+    invert_similarity,
+    matrix_similarity,
+    similarity_matrix,
+)
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+#: PSNR given to a pair of identical frames (instead of infinity), dB.
+PSNR_CAP_DB = 100.0
 
 
-def psnr(a: NDArray[np.uint8], b: NDArray[np.uint8], peak: float = 255.0) -> float:
-    """Eq. 9: PSNR between two grey frames (``inf`` for identical frames)."""
+# ---------------------------------------------------------------------------
+# ITF (eq. 8-9)
+# ---------------------------------------------------------------------------
+
+
+def psnr(
+    a: NDArray[np.uint8],
+    b: NDArray[np.uint8],
+    peak: float = 255.0,
+    mask: BoolArray | None = None,
+) -> float:
+    """Eq. 9: PSNR between two grey frames (``inf`` for identical frames).
+
+    Parameters
+    ----------
+    a, b : arrays, shape (H, W), uint8
+        The two frames.
+    peak : float
+        ``I_MAX``, grey levels (255 for 8-bit video).
+    mask : array, shape (H, W), bool, optional
+        Pixels over which the MSE is averaged (True = counted). ``None`` counts
+        every pixel. An empty mask gives ``inf`` (nothing differs).
+
+    Returns
+    -------
+    float
+        ``10 log10(peak^2 / MSE)``, dB.
+    """
     diff = a.astype(np.float64) - b.astype(np.float64)
+    if mask is not None:
+        diff = diff[np.asarray(mask, dtype=bool)]
+        if diff.size == 0:
+            return math.inf
     mse = float(np.mean(diff * diff))
     return math.inf if mse == 0.0 else 10.0 * math.log10(peak * peak / mse)
 
 
-def itf(greys: Iterable[NDArray[np.uint8]], crop: float = 0.0) -> float:
+def _crop(frame: NDArray[np.generic], crop: float) -> NDArray[np.generic]:
+    if crop <= 0:
+        return frame
+    h, w = frame.shape[:2]
+    dy, dx = round(h * crop), round(w * crop)
+    return frame[dy: h - dy, dx: w - dx]
+
+
+def itf(greys: Iterable[NDArray[np.uint8]], crop: float = 0.0, *, cap: float = PSNR_CAP_DB) -> float:
     """Eq. 8: Inter-frame Transformation Fidelity, mean PSNR of consecutive frames.
+
+    ``ITF = 1 / (N_f - 1) * sum_{k=1}^{N_f - 1} PSNR(k)`` with ``PSNR(k)``
+    (eq. 9, peak 255) between frames ``k - 1`` and ``k`` over **every** pixel.
+
+    Border handling: none. Black borders left by the warp count as picture,
+    exactly as in the paper; a static black border in both frames matches
+    perfectly and therefore *raises* the ITF. Use ``crop`` to drop a fixed
+    margin, or :func:`itf_masked` to drop the border pixels themselves.
 
     Parameters
     ----------
     greys : iterable of arrays, shape (H, W), uint8
-        Luma frames in order (streamed; not kept in memory).
+        Luma frames in order (streamed; only the previous frame is kept).
     crop : float
         Fraction of the width/height ignored on every side (0 = whole frame,
-        as in the paper; black borders then count as picture). Identical
-        consecutive frames contribute 100 dB (capped) instead of infinity.
+        as in the paper).
+    cap : float
+        PSNR given to identical consecutive frames instead of infinity, dB
+        (100 dB by default), so a static video has ITF = ``cap``.
+
+    Returns
+    -------
+    float
+        ITF, dB.
     """
     prev: NDArray[np.uint8] | None = None
     total, n = 0.0, 0
     for g in greys:
-        if crop > 0:
-            h, w = g.shape
-            dy, dx = int(round(h * crop)), int(round(w * crop))
-            g = g[dy: h - dy, dx: w - dx]
+        g = _crop(g, crop)  # type: ignore[assignment]
         if prev is not None:
-            total += min(100.0, psnr(prev, g))
+            total += min(cap, psnr(prev, g))
             n += 1
         prev = g
     if n == 0:
@@ -46,12 +137,141 @@ def itf(greys: Iterable[NDArray[np.uint8]], crop: float = 0.0) -> float:
     return total / n
 
 
-def view_centres(
-    true_poses: NDArray[np.float64],
-    corrections: NDArray[np.float64] | None,
+def itf_masked(
+    greys: Iterable[NDArray[np.uint8]],
+    black_level: int | None = 16,
+    *,
+    masks: Iterable[BoolArray] | None = None,
+    exclude: Literal["both", "either"] = "both",
+    crop: float = 0.0,
+    cap: float = PSNR_CAP_DB,
+) -> float:
+    """ITF (eq. 8-9) with the PSNR of each pair computed over picture pixels only.
+
+    Border handling
+    ---------------
+    Each frame ``k`` gets a per-pixel validity ``V_k`` (True = picture):
+
+    * ``V_k = G_k > black_level`` from the grey levels (the warp fills the
+      border with 0; the threshold absorbs coding noise around black);
+    * ``V_k = masks[k]`` when explicit masks are given (e.g. the warped
+      all-ones image of the pipeline);
+    * ``V_k = masks[k] & (G_k > black_level)`` when both are given. Pass
+      ``black_level=None`` to use the explicit masks alone.
+
+    The pixels counted in ``PSNR(k)`` (frames ``k - 1``, ``k``) are
+
+    * ``exclude="both"`` (default): ``V_{k-1} | V_k``, i.e. a pixel is dropped
+      only if it is border in **both** frames. This removes exactly the
+      inflation by a border that stays black in both frames, while a border
+      that moves (picture in one frame, black in the other) still counts as a
+      visible change. Dark scene content (``<= black_level`` in both frames)
+      is dropped too; it contributes almost nothing to the MSE anyway.
+    * ``exclude="either"``: ``V_{k-1} & V_k``, only pixels that are picture in
+      both frames (the fidelity of the overlapping picture alone; a moving
+      border is ignored, and dark scene pixels are dropped more readily).
+
+    A pair with no counted pixel, or with identical counted pixels, scores
+    ``cap``. With no black pixel and no mask this equals :func:`itf`.
+
+    Parameters
+    ----------
+    greys : iterable of arrays, shape (H, W), uint8
+        Luma frames in order (streamed; only the previous frame is kept).
+    black_level : int or None
+        Grey levels ``<= black_level`` are border (16 = nominal black of
+        limited-range video). ``None`` disables the grey-level test.
+    masks : iterable of arrays, shape (H, W), bool, optional
+        Explicit per-frame validity, same length and order as ``greys``
+        (streamed alongside; a length mismatch raises ``ValueError``).
+    exclude : {"both", "either"}
+        How the two frames' validities combine (see above).
+    crop : float
+        Fraction of width/height dropped on every side first, as in :func:`itf`.
+    cap : float
+        PSNR of an identical (or empty) pair, dB.
+
+    Returns
+    -------
+    float
+        Masked ITF, dB.
+    """
+    if exclude not in ("both", "either"):
+        raise ValueError("exclude must be 'both' or 'either'")
+    frames: Iterator[tuple[NDArray[np.uint8], BoolArray | None]]
+    if masks is None:
+        frames = ((g, None) for g in greys)
+    else:
+        frames = zip(greys, masks, strict=True)
+    prev_g: NDArray[np.uint8] | None = None
+    prev_v: BoolArray | None = None
+    total, n = 0.0, 0
+    for g, m in frames:
+        g = _crop(g, crop)  # type: ignore[assignment]
+        valid = np.ones(g.shape, dtype=bool)
+        if m is not None:
+            m = np.asarray(_crop(np.asarray(m, dtype=bool), crop), dtype=bool)
+            if m.shape != g.shape:
+                raise ValueError("mask and frame shapes differ")
+            valid &= m
+        if black_level is not None:
+            valid &= g > black_level
+        if prev_g is not None and prev_v is not None:
+            counted = (prev_v | valid) if exclude == "both" else (prev_v & valid)
+            total += min(cap, psnr(prev_g, g, mask=counted))
+            n += 1
+        prev_g, prev_v = g, valid
+    if n == 0:
+        raise ValueError("ITF needs at least two frames")
+    return total / n
+
+
+# ---------------------------------------------------------------------------
+# View-centre paths and their errors (eq. 10)
+# ---------------------------------------------------------------------------
+
+
+def output_poses(
+    true_poses: FloatArray,
+    corrections: FloatArray | None,
     width: int,
     height: int,
-) -> NDArray[np.float64]:
+) -> FloatArray:
+    """Camera path of the output video: the pose ``M_k C_k^{-1}`` of every output frame.
+
+    Parameters
+    ----------
+    true_poses : array, shape (n, 4)
+        True (or estimated) poses ``M_k`` mapping frame ``k`` to frame 0.
+    corrections : array, shape (n, 4) or None
+        Corrections ``C_k`` applied to each frame (None: the input video).
+    width, height : int
+        Frame size, pixels.
+
+    Returns
+    -------
+    array, shape (n, 4)
+        ``[angle_rad, log_scale, tx_px, ty_px]`` of the map from output frame
+        ``k`` to input frame 0 (equal to the intended pose ``N_k`` when the
+        correction was computed from exact poses).
+    """
+    c = image_centre(width, height)
+    poses = np.asarray(true_poses, dtype=np.float64)
+    out = np.empty((len(poses), 4))
+    for k, tp in enumerate(poses):
+        m = similarity_matrix(Similarity.from_array(tp), c)
+        if corrections is not None:
+            m = m @ invert_similarity(similarity_matrix(Similarity.from_array(corrections[k]), c))
+        out[k] = matrix_similarity(m, c).as_array()
+    return out
+
+
+def view_centres(
+    true_poses: FloatArray,
+    corrections: FloatArray | None,
+    width: int,
+    height: int,
+) -> FloatArray:
     """Where the centre of each output frame lies in frame-0 pixels.
 
     Parameters
@@ -77,9 +297,9 @@ def view_centres(
 
 
 def intended_path_error(
-    true_poses: NDArray[np.float64],
-    intended_poses: NDArray[np.float64],
-    corrections: NDArray[np.float64] | None,
+    true_poses: FloatArray,
+    intended_poses: FloatArray,
+    corrections: FloatArray | None,
     width: int,
     height: int,
 ) -> float:
@@ -95,12 +315,635 @@ def intended_path_error(
     float
         RMS of the normalised displacement (0 = the view follows the intended path).
     """
-    c = image_centre(width, height)
     view = view_centres(true_poses, corrections, width, height)
     intended = view_centres(intended_poses, None, width, height)
-    d = view - intended
-    d -= d.mean(axis=0)
-    d[:, 0] /= width
-    d[:, 1] /= height
-    del c
+    return rmse_centre(view, intended, width, height, remove_mean=True)
+
+
+def _normalised_diff(
+    estimated_xy: FloatArray, true_xy: FloatArray, width: float, height: float
+) -> FloatArray:
+    e = np.asarray(estimated_xy, dtype=np.float64)
+    t = np.asarray(true_xy, dtype=np.float64)
+    if e.ndim != 2 or e.shape[1] != 2 or e.shape != t.shape:
+        raise ValueError("paths must both have shape (n, 2)")
+    if e.shape[0] == 0:
+        raise ValueError("paths are empty")
+    if not (width > 0 and height > 0):
+        raise ValueError("width and height must be positive")
+    return np.asarray((e - t) / np.array([float(width), float(height)]), dtype=np.float64)
+
+
+def rmse_eq10(estimated_xy: FloatArray, true_xy: FloatArray, width: float, height: float) -> float:
+    """Eq. 10 exactly as printed in Aguilar & Angulo (section 4.1).
+
+    ``RMSE = 1 / (2F) * ( sqrt(sum_j (E_xj - T_xj)^2) + sqrt(sum_j (E_yj - T_yj)^2) )``
+
+    with ``E``, ``T`` normalised by the frame size: ``x / width`` and
+    ``y / height`` (so 1 = one frame width/height). ``F`` is the number of
+    rows (frames); the sums run over all ``F`` rows (the printed bounds
+    ``j = 0 .. F`` would be ``F + 1`` terms, an off-by-one of the print).
+    No mean offset is removed.
+
+    Note that, as printed, this is not a root *mean* square: a constant error
+    ``e`` on both axes gives ``e / sqrt(F)``, so values shrink with the
+    sequence length. Compare only sequences of equal length, or use
+    :func:`rmse_centre`.
+
+    Parameters
+    ----------
+    estimated_xy, true_xy : arrays, shape (F, 2)
+        Estimated and true positions ``(x, y)`` per frame, pixels.
+    width, height : float
+        Frame size, pixels.
+
+    Returns
+    -------
+    float
+        Eq. 10, in frame-size units.
+    """
+    d = _normalised_diff(estimated_xy, true_xy, width, height)
+    f = d.shape[0]
+    return float((math.sqrt(float(np.sum(d[:, 0] ** 2))) + math.sqrt(float(np.sum(d[:, 1] ** 2)))) / (2 * f))
+
+
+def rmse_centre(
+    estimated_xy: FloatArray,
+    true_xy: FloatArray,
+    width: float,
+    height: float,
+    *,
+    remove_mean: bool = False,
+) -> float:
+    """Plain RMS distance between two view-centre paths, in frame-size units.
+
+    ``sqrt( 1/F * sum_j ((dx_j / width)^2 + (dy_j / height)^2) )`` with
+    ``d = estimated - true``.
+
+    Parameters
+    ----------
+    estimated_xy, true_xy : arrays, shape (F, 2)
+        Positions ``(x, y)`` per frame, pixels.
+    width, height : float
+        Frame size, pixels (x is normalised by the width, y by the height).
+    remove_mean : bool
+        Subtract the mean of ``d`` over the sequence first (a constant offset
+        is then not an error).
+
+    Returns
+    -------
+    float
+        RMS distance (0 for identical paths).
+    """
+    d = _normalised_diff(estimated_xy, true_xy, width, height)
+    if remove_mean:
+        d = d - d.mean(axis=0)
     return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+
+
+# ---------------------------------------------------------------------------
+# Liu et al. 2013 metrics on per-frame transforms
+# ---------------------------------------------------------------------------
+
+
+def as_matrices(transforms: FloatArray, width: int | None = None, height: int | None = None) -> FloatArray:
+    """Per-frame transforms as 3x3 matrices.
+
+    Parameters
+    ----------
+    transforms : array, shape (n, 4), (n, 2, 3) or (n, 3, 3)
+        Similarity poses (about the image centre), affine or projective matrices.
+    width, height : int, optional
+        Frame size, pixels. Needed to place the centre of similarity poses;
+        without it poses are taken about the origin, which gives the right
+        linear part (all that scale, distortion and rotation use) but not the
+        right translation column.
+
+    Returns
+    -------
+    array, shape (n, 3, 3)
+        Matrices with ``M[2, 2] = 1``.
+    """
+    t = np.asarray(transforms, dtype=np.float64)
+    if t.ndim == 2 and t.shape[1] == 4:
+        centre = image_centre(width, height) if width is not None and height is not None else (0.0, 0.0)
+        if t.shape[0] == 0:
+            return np.empty((0, 3, 3))
+        return np.stack([similarity_matrix(Similarity.from_array(row), centre) for row in t])
+    if t.ndim == 3 and t.shape[1:] == (2, 3):
+        out = np.zeros((t.shape[0], 3, 3))
+        out[:, :2, :] = t
+        out[:, 2, 2] = 1.0
+        return out
+    if t.ndim == 3 and t.shape[1:] == (3, 3):
+        w = t[:, 2, 2]
+        if np.any(w == 0.0):
+            raise ValueError("projective matrix with M[2, 2] = 0")
+        return t / w[:, None, None]
+    raise ValueError(f"transforms must have shape (n, 4), (n, 2, 3) or (n, 3, 3), not {t.shape}")
+
+
+def _linear_parts(transforms: FloatArray, zoom: float = 1.0) -> FloatArray:
+    t = np.asarray(transforms, dtype=np.float64)
+    if t.ndim == 2 and t.shape[1] == 4:
+        s = zoom * np.exp(t[:, 1])
+        c, n = s * np.cos(t[:, 0]), s * np.sin(t[:, 0])
+        return np.stack([np.stack([c, -n], axis=-1), np.stack([n, c], axis=-1)], axis=-2)
+    return zoom * as_matrices(t)[:, :2, :2]
+
+
+def scale_factors(transforms: FloatArray, *, zoom: float = 1.0) -> FloatArray:
+    """Scale component ``s_k = sqrt(|det A_k|)`` of every frame's transform.
+
+    ``A_k`` is the linear (upper-left 2x2, after ``M[2, 2] = 1``) part of
+    ``Z M_k``, ``Z`` the fixed zoom ``zoom`` about the centre. For a
+    similarity ``s_k = zoom * exp(log_scale_k)``.
+
+    Returns
+    -------
+    array, shape (n,)
+        Area scale factor square-rooted (linear magnification), unitless.
+    """
+    lin = _linear_parts(transforms, zoom)
+    det = lin[:, 0, 0] * lin[:, 1, 1] - lin[:, 0, 1] * lin[:, 1, 0]
+    return np.asarray(np.sqrt(np.abs(det)), dtype=np.float64)
+
+
+def cropping_ratios(
+    transforms: FloatArray, *, zoom: float = 1.0, output_to_input: bool = False
+) -> FloatArray:
+    """Per-frame cropping ratio ``min(1, 1 / s_k)`` (see :func:`cropping_ratio`).
+
+    Returns
+    -------
+    array, shape (n,)
+        In (0, 1]; 1 = nothing cropped.
+    """
+    t = np.asarray(transforms, dtype=np.float64)
+    # s_k: input -> output linear magnification including the fixed zoom.
+    s = zoom / scale_factors(t) if output_to_input else scale_factors(t, zoom=zoom)
+    with np.errstate(divide="ignore"):
+        return np.asarray(np.minimum(1.0, 1.0 / s), dtype=np.float64)
+
+
+def cropping_ratio(transforms: FloatArray, *, zoom: float = 1.0, output_to_input: bool = False) -> float:
+    """Liu et al. 2013 cropping ratio: mean over frames of the per-frame scale component.
+
+    Definition (Liu et al., section 7: "fit a homography between the input
+    and output of each frame; its scale component is the cropping ratio;
+    average over all frames"), made precise as
+
+    ``crop_k = min(1, 1 / s_k)``, ``s_k = sqrt(|det A_k|)``, ``cropping = mean_k crop_k``
+
+    where ``A_k`` is the linear part of the transform mapping **input** pixels
+    of frame ``k`` to **output** pixels (our correction ``C_k`` followed by
+    the fixed crop zoom ``zoom``; this is the matrix passed to
+    ``cv2.warpAffine``). ``1 / s_k`` is the linear fraction of the input
+    frame that fits in the output (a zoom ``z`` keeps ``1 / z`` of the width
+    and height). It is 1 with no stabilization and decreases with the zoom;
+    a transform that shrinks the picture (``s_k < 1``) crops nothing and
+    scores 1 (it leaves borders instead, see :func:`output_coverage`).
+    Translations and rotations do not enter, as in the paper; the area
+    actually kept is :func:`retained_area`.
+
+    Parameters
+    ----------
+    transforms : array, shape (n, 4), (n, 2, 3) or (n, 3, 3)
+        Per-frame input -> output transforms (similarity poses are corrections).
+    zoom : float
+        Fixed zoom about the centre applied after each transform (the crop
+        zoom of ``border="crop"``; 1 = none).
+    output_to_input : bool
+        The transforms map output pixels to input pixels instead (e.g. a
+        homography fitted from the output frame to the input frame); ``s_k``
+        is inverted. ``zoom`` still multiplies the input -> output scale.
+
+    Returns
+    -------
+    float
+        Cropping ratio in (0, 1].
+    """
+    crops = cropping_ratios(transforms, zoom=zoom, output_to_input=output_to_input)
+    if crops.size == 0:
+        raise ValueError("no frames")
+    return float(np.mean(crops))
+
+
+def distortions(transforms: FloatArray) -> FloatArray:
+    """Per-frame anisotropy ``sigma_min / sigma_max`` of the linear part (see :func:`distortion_score`).
+
+    Returns
+    -------
+    array, shape (n,)
+        In [0, 1]; 1 for a similarity.
+    """
+    lin = _linear_parts(transforms)
+    if lin.shape[0] == 0:
+        return np.empty(0)
+    sv = np.linalg.svd(lin, compute_uv=False)  # (n, 2), descending
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(sv[:, 0] > 0, sv[:, 1] / sv[:, 0], 0.0)
+    return np.asarray(r, dtype=np.float64)
+
+
+def distortion_score(transforms: FloatArray) -> float:
+    """Liu et al. 2013 distortion score: the worst (minimum) per-frame anisotropy.
+
+    Definition (Liu et al., section 7: "the anisotropic scaling of the
+    homography between input and output frame, computed by the ratio of the
+    two largest eigenvalues of its affine part; the **minimum** over all
+    frames"):
+
+    ``dist_k = sigma_2(A_k) / sigma_1(A_k)``, ``distortion = min_k dist_k``
+
+    with ``sigma_1 >= sigma_2`` the singular values of the 2x2 linear part
+    ``A_k`` (for a rotation the eigenvalues are complex; the singular values
+    are the principal stretches, which is what "anisotropic scaling" means).
+    It is 1 for every similarity, whatever its zoom or rotation, and
+    independent of the direction (input -> output or its inverse).
+
+    Parameters
+    ----------
+    transforms : array, shape (n, 4), (n, 2, 3) or (n, 3, 3)
+        Per-frame input <-> output transforms.
+
+    Returns
+    -------
+    float
+        In [0, 1]; 1 = no distortion.
+    """
+    d = distortions(transforms)
+    if d.size == 0:
+        raise ValueError("no frames")
+    return float(np.min(d))
+
+
+def rotation_angles(transforms: FloatArray, *, unwrap: bool = True) -> FloatArray:
+    """Rotation of every transform, ``atan2(M[1, 0], M[0, 0])``, radians.
+
+    For ``M = s R(a)`` (``R(a) = [[cos a, -sin a], [sin a, cos a]]``, the
+    convention of :mod:`stabcli.geometry`; positive is clockwise on screen)
+    this is exactly ``a``. (``atan2(M00, M11)``, seen in some public scripts,
+    is wrong: it returns 45 degrees for every pure rotation with cos > 0.)
+    For similarity poses the stored angle is returned.
+
+    Parameters
+    ----------
+    transforms : array, shape (n, 4), (n, 2, 3) or (n, 3, 3)
+    unwrap : bool
+        Remove the 2 pi jumps along the sequence (``numpy.unwrap``).
+
+    Returns
+    -------
+    array, shape (n,)
+        Angles, radians.
+    """
+    t = np.asarray(transforms, dtype=np.float64)
+    if t.ndim == 2 and t.shape[1] == 4:
+        a = t[:, 0].copy()
+    else:
+        m = as_matrices(t)
+        a = np.arctan2(m[:, 1, 0], m[:, 0, 0])
+    return np.asarray(np.unwrap(a) if unwrap and a.size else a, dtype=np.float64)
+
+
+def translations(transforms: FloatArray, width: int | None = None, height: int | None = None) -> FloatArray:
+    """Translation of every transform, pixels.
+
+    Similarity poses: ``(tx, ty)``, the displacement of the image centre.
+    Matrices: the displacement ``M(c) - c`` of the image centre when the
+    frame size is given (the same quantity as for poses), else the
+    translation column ``M[:2, 2]`` (the displacement of the origin).
+
+    Returns
+    -------
+    array, shape (n, 2)
+        ``(x, y)`` per frame, pixels.
+    """
+    t = np.asarray(transforms, dtype=np.float64)
+    if t.ndim == 2 and t.shape[1] == 4:
+        return t[:, 2:4].copy()
+    m = as_matrices(t)
+    if width is None or height is None:
+        return m[:, :2, 2].copy()
+    cx, cy = image_centre(width, height)
+    c = np.array([cx, cy, 1.0])
+    p = m @ c
+    return np.asarray(p[:, :2] / p[:, 2:3] - c[:2], dtype=np.float64)
+
+
+def frequency_energy_ratio(signal: FloatArray, n_low: int = 5, *, still_tol: float = 1e-9) -> float:
+    """Share of a path's non-DC spectral energy in its ``n_low`` lowest frequencies.
+
+    With ``X_j`` the DFT of the path (``numpy.fft.rfft``) and
+    ``P_j = sum_components |X_j|^2``,
+
+    ``ratio = sum_{j=1}^{n_low} P_j / sum_{j=1}^{floor(n/2)} P_j``
+
+    i.e. DFT bins 1..5 ("the 2nd to 6th frequencies" counting the DC as the
+    1st) over all positive frequencies, DC excluded (a constant offset of
+    the path does not matter). A ``(n, d)`` signal pools the energy of its
+    ``d`` components (a 2-D translation is then scored independently of the
+    axes). A path that does not move (RMS deviation from its mean below
+    ``still_tol``) is perfectly stable: 1.
+
+    Parameters
+    ----------
+    signal : array, shape (n,) or (n, d)
+        Path samples per frame (pixels or radians), ``n >= 2 (n_low + 1)``.
+    n_low : int
+        Number of low frequencies counted (5 in Liu et al.).
+    still_tol : float
+        RMS motion below which the path counts as still, in the signal's units.
+
+    Returns
+    -------
+    float
+        In [0, 1]; 1 = all the motion is in the lowest frequencies.
+    """
+    x = np.asarray(signal, dtype=np.float64)
+    if x.ndim == 1:
+        x = x[:, None]
+    n = x.shape[0]
+    if n_low < 1 or n // 2 < n_low + 1:
+        raise ValueError(f"need at least {2 * (n_low + 1)} frames for {n_low} low frequencies")
+    dev = x - x.mean(axis=0)
+    if float(np.sqrt(np.mean(np.sum(dev * dev, axis=1)))) < still_tol:
+        return 1.0
+    spec = np.fft.rfft(x, axis=0)
+    power = np.sum(np.abs(spec) ** 2, axis=1)[1: n // 2 + 1]
+    total = float(np.sum(power))
+    if total <= 0.0:
+        return 1.0
+    return float(np.sum(power[:n_low]) / total)
+
+
+class StabilityScore(NamedTuple):
+    """Liu et al. 2013 stability score and its two parts (all in [0, 1])."""
+
+    translation: float
+    rotation: float
+    score: float
+
+
+def stability_score(
+    transforms: FloatArray,
+    width: int | None = None,
+    height: int | None = None,
+    *,
+    inter_frame: bool = False,
+    n_low: int = 5,
+    still_tol: float = 1e-9,
+) -> StabilityScore:
+    """Liu et al. 2013 stability score of an output camera path.
+
+    Definition (Liu et al., section 7: "frequency analysis of the camera path
+    of the output video: the translation and rotation components are taken
+    as 1-D temporal signals, and the ratio of the energy in the lowest (2nd
+    to 6th) frequencies over the full frequency is computed; the stability
+    score is the minimum of the two"):
+
+    * rotation signal: ``a_k = atan2(M_k[1, 0], M_k[0, 0])`` (unwrapped);
+    * translation signal: ``(x_k, y_k)`` from :func:`translations` (the image
+      centre's displacement for poses, or for matrices with the frame size);
+    * each part is :func:`frequency_energy_ratio` (bins 1..``n_low`` over
+      bins 1..n/2, DC excluded; x and y pooled into one translation energy);
+    * ``score = min(translation, rotation)``.
+
+    Parameters
+    ----------
+    transforms : array, shape (n, 4), (n, 2, 3) or (n, 3, 3)
+        The output video's accumulated path ``P_k`` (output frame ``k`` ->
+        output frame 0 or any fixed reference, e.g. :func:`output_poses`), or
+        with ``inter_frame=True`` its inter-frame motions (``transforms[k]``
+        maps frame ``k`` to ``k - 1``, ``transforms[0]`` the identity), which
+        are accumulated first (:func:`stabcli.geometry.accumulate`).
+    width, height : int, optional
+        Frame size, pixels (centre of poses and of the translation signal;
+        required to accumulate inter-frame similarity poses).
+    inter_frame : bool
+        The transforms are inter-frame motions, not the path.
+    n_low : int
+        Number of low frequencies (5: the 2nd to 6th DFT components).
+    still_tol : float
+        A component moving less than this (RMS, px or rad) scores 1.
+
+    Returns
+    -------
+    StabilityScore
+        ``(translation, rotation, score)``.
+    """
+    t = np.asarray(transforms, dtype=np.float64)
+    if inter_frame:
+        if t.ndim == 2 and t.shape[1] == 4 and (width is None or height is None):
+            raise ValueError("width and height are needed to accumulate similarity poses")
+        path: FloatArray = accumulate(as_matrices(t, width, height))
+    else:
+        path = t
+    tr = frequency_energy_ratio(translations(path, width, height), n_low, still_tol=still_tol)
+    rot = frequency_energy_ratio(rotation_angles(path), n_low, still_tol=still_tol)
+    return StabilityScore(tr, rot, min(tr, rot))
+
+
+# ---------------------------------------------------------------------------
+# Visible areas (complements to the cropping ratio)
+# ---------------------------------------------------------------------------
+
+
+def _frame_rect(width: int, height: int) -> FloatArray:
+    return np.array([[-0.5, -0.5], [width - 0.5, -0.5], [width - 0.5, height - 0.5], [-0.5, height - 0.5]])
+
+
+def _clip_to_rect(poly: FloatArray, x0: float, x1: float, y0: float, y1: float) -> FloatArray:
+    """Sutherland-Hodgman clip of a polygon (m, 2) to an axis-aligned rectangle."""
+    pts = [tuple(p) for p in poly]
+    for axis, bound, keep_less in ((0, x0, False), (0, x1, True), (1, y0, False), (1, y1, True)):
+        if not pts:
+            break
+
+        def inside(p: tuple[float, ...], axis: int = axis, bound: float = bound, keep_less: bool = keep_less) -> bool:
+            return p[axis] <= bound if keep_less else p[axis] >= bound
+
+        out: list[tuple[float, ...]] = []
+        for i, cur in enumerate(pts):
+            prev = pts[i - 1]
+            if inside(cur):
+                if not inside(prev):
+                    out.append(_cross(prev, cur, axis, bound))
+                out.append(cur)
+            elif inside(prev):
+                out.append(_cross(prev, cur, axis, bound))
+        pts = out
+    return np.array(pts, dtype=np.float64).reshape(-1, 2)
+
+
+def _cross(p: tuple[float, ...], q: tuple[float, ...], axis: int, bound: float) -> tuple[float, ...]:
+    f = (bound - p[axis]) / (q[axis] - p[axis])
+    return (p[0] + f * (q[0] - p[0]), p[1] + f * (q[1] - p[1]))
+
+
+def _area(poly: FloatArray) -> float:
+    if len(poly) < 3:
+        return 0.0
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def _warp_points(m: FloatArray, pts: FloatArray) -> FloatArray:
+    hom = np.hstack([pts, np.ones((len(pts), 1))]) @ m.T
+    if np.any(hom[:, 2] <= 0):
+        raise ValueError("transform sends a frame corner behind the camera")
+    return hom[:, :2] / hom[:, 2:3]
+
+
+def _zoomed(transforms: FloatArray, width: int, height: int, zoom: float) -> FloatArray:
+    m = as_matrices(transforms, width, height)
+    if zoom != 1.0:
+        z = similarity_matrix(Similarity(0.0, math.log(zoom), 0.0, 0.0), image_centre(width, height))
+        m = z @ m
+    return m
+
+
+def output_coverage(transforms: FloatArray, width: int, height: int, *, zoom: float = 1.0) -> FloatArray:
+    """Fraction of each output frame filled by picture (1 - black-border fraction).
+
+    ``area(O_k(R) & R) / area(R)``, ``R`` the frame rectangle (pixel edges),
+    ``O_k`` the input -> output transform (``transforms[k]`` then the fixed
+    ``zoom`` about the centre). Exact for affine transforms and for
+    homographies that keep the frame in front of the camera.
+
+    Parameters
+    ----------
+    transforms : array, shape (n, 4), (n, 2, 3) or (n, 3, 3)
+        Per-frame input -> output transforms (similarity poses are corrections).
+    width, height : int
+        Frame size, pixels (input and output alike).
+    zoom : float
+        Fixed zoom applied after each transform.
+
+    Returns
+    -------
+    array, shape (n,)
+        In [0, 1]; 1 = no border visible.
+    """
+    rect = _frame_rect(width, height)
+    x1, y1 = width - 0.5, height - 0.5
+    m = _zoomed(transforms, width, height, zoom)
+    full = float(width * height)
+    return np.array([_area(_clip_to_rect(_warp_points(mk, rect), -0.5, x1, -0.5, y1)) / full for mk in m])
+
+
+def retained_area(transforms: FloatArray, width: int, height: int, *, zoom: float = 1.0) -> FloatArray:
+    """Fraction of each input frame's area that is visible in the output.
+
+    ``area(O_k^{-1}(R) & R) / area(R)`` with the notation of
+    :func:`output_coverage`. A zoom ``z`` about the centre keeps ``1 / z^2``
+    (the square of :func:`cropping_ratio`'s ``1 / z``); unlike the cropping
+    ratio it also accounts for translation and rotation.
+
+    Returns
+    -------
+    array, shape (n,)
+        In [0, 1]; 1 = the whole input frame is shown.
+    """
+    rect = _frame_rect(width, height)
+    x1, y1 = width - 0.5, height - 0.5
+    m = _zoomed(transforms, width, height, zoom)
+    full = float(width * height)
+    return np.array(
+        [_area(_clip_to_rect(_warp_points(np.linalg.inv(mk), rect), -0.5, x1, -0.5, y1)) / full for mk in m]
+    )
+
+
+# ---------------------------------------------------------------------------
+# Latency
+# ---------------------------------------------------------------------------
+
+
+def _pearson(a: FloatArray, b: FloatArray) -> float:
+    a = a - a.mean()
+    b = b - b.mean()
+    den = math.sqrt(float(np.dot(a, a)) * float(np.dot(b, b)))
+    return float(np.dot(a, b)) / den if den > 0.0 else -math.inf
+
+
+def lag_correlations(reference_path: FloatArray, test_path: FloatArray, max_lag: int) -> FloatArray:
+    """Correlation of the two paths' velocities for every lag ``-max_lag .. max_lag``.
+
+    ``r(L) = corr(v_ref[t], v_test[t + L])`` (Pearson over the overlapping
+    samples), ``v = diff(path)``. ``-inf`` where a window does not move.
+
+    Returns
+    -------
+    array, shape (2 max_lag + 1,)
+        ``r(L)`` for ``L = -max_lag .. max_lag``.
+    """
+    ref = np.asarray(reference_path, dtype=np.float64)
+    test = np.asarray(test_path, dtype=np.float64)
+    if ref.ndim != 1 or ref.shape != test.shape:
+        raise ValueError("paths must be 1-D arrays of equal length")
+    vr, vt = np.diff(ref), np.diff(test)
+    m = vr.size
+    if max_lag < 0 or m - max_lag < 2:
+        raise ValueError("max_lag must be in [0, len(path) - 3]")
+    out = np.empty(2 * max_lag + 1)
+    for i, lag in enumerate(range(-max_lag, max_lag + 1)):
+        if lag >= 0:
+            out[i] = _pearson(vr[: m - lag], vt[lag:])
+        else:
+            out[i] = _pearson(vr[-lag:], vt[: m + lag])
+    return out
+
+
+def latency_frames(
+    reference_path: FloatArray,
+    test_path: FloatArray,
+    max_lag: int,
+    *,
+    subframe: bool = False,
+) -> float:
+    """Delay of ``test_path`` behind ``reference_path``, frames.
+
+    The lag ``L`` in ``-max_lag .. max_lag`` maximising the Pearson
+    correlation of the velocities (first differences; a constant offset or
+    drift of either path does not matter), ``r(L) = corr(v_ref[t],
+    v_test[t + L])`` over the overlapping samples. ``L > 0``: the test path
+    lags behind the reference (``test[t] = ref[t - L]``), e.g. the phantom
+    delay of a smoother's intended path against the truth; ``L < 0``: it
+    leads. Ties (within 1e-12) go to the smallest ``|L|``.
+
+    Parameters
+    ----------
+    reference_path, test_path : arrays, shape (n,)
+        One component of two paths sampled per frame (e.g. ``tx`` of the
+        true and of the intended poses).
+    max_lag : int
+        Largest lag searched, frames (``<= n - 3``).
+    subframe : bool
+        Refine by fitting a parabola through ``r(L - 1), r(L), r(L + 1)``
+        (not at the ends of the search range).
+
+    Returns
+    -------
+    float
+        Lag in frames (an integer value unless ``subframe``).
+    """
+    r = lag_correlations(reference_path, test_path, max_lag)
+    best = float(np.max(r))
+    if not math.isfinite(best):
+        raise ValueError("paths do not move: no lag can be measured")
+    lags = np.arange(-max_lag, max_lag + 1)
+    cand = lags[r >= best - 1e-12]
+    lag = int(cand[np.argmin(np.abs(cand))])
+    if not subframe:
+        return float(lag)
+    i = lag + max_lag
+    if i == 0 or i == len(r) - 1:
+        return float(lag)
+    y0, y1, y2 = r[i - 1], r[i], r[i + 1]
+    if not (math.isfinite(y0) and math.isfinite(y2)):
+        return float(lag)
+    den = y0 - 2.0 * y1 + y2
+    if den >= 0.0:
+        return float(lag)
+    return float(lag + 0.5 * (y0 - y2) / den)

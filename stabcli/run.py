@@ -30,6 +30,10 @@ from . import __version__
 from .config import EncoderConfig, StabilizerConfig
 from .controls import ControlSeries
 from .errors import InputError, OutputError
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .identify import FlightLog
 from .pipeline import CausalStabilizer
 from .records import ParamsWriter
 from .types import Status
@@ -333,3 +337,37 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
         tmp_params.unlink(missing_ok=True)
         tmp_summary.unlink(missing_ok=True)
         raise
+
+
+def measure_flight(
+    video: Path,
+    controls: ControlSeries,
+    config: StabilizerConfig | None = None,
+    progress: ProgressCallback | None = None,
+) -> "FlightLog":
+    """Measure a flight's camera path exactly as ``stabilize`` does (same
+    estimator and accumulation, no commands used) for :mod:`stabcli.identify`."""
+    from .identify import FlightLog
+
+    cfg = config or StabilizerConfig()
+    cfg = StabilizerConfig(estimation=cfg.estimation, filter=cfg.filter, compensation=cfg.compensation,
+                           on_failure=cfg.on_failure, use_controls=False)
+    times, poses, valid = [], [], []
+    with VideoReader(video) as reader:
+        info = reader.info
+        stab = CausalStabilizer(cfg, info.out_width, info.out_height, info.nominal_dt_s, None)
+        for frame in reader.frames():
+            r = stab.step(frame.planes[0], frame.timestamp_us).result
+            times.append(frame.timestamp_us / 1e6)
+            poses.append(r.accumulated.as_array())
+            valid.append(not r.status.failed)
+            if progress is not None:
+                progress(1)
+    if not times:
+        raise InputError(f"{video}: no video frames could be decoded")
+    t = np.array(times)
+    fps = float(1.0 / np.median(np.diff(t))) if len(t) > 1 else float(info.rate)
+    return FlightLog(
+        time_s=t, poses=np.array(poses), valid=np.array(valid), width=info.out_width, height=info.out_height,
+        fps=fps, command_times_s=controls.times_us / 1e6, commands=np.asarray(controls.values, dtype=np.float64),
+    )

@@ -13,7 +13,7 @@ A flight is built in three steps:
    stabcli, as :class:`~stabcli.geometry.Similarity` parameters mapping frame
    ``k`` to frame 0 (see :mod:`stabcli.geometry`).
 3. **Frames** (:func:`render_frames`): a planar scene (the shipped photo,
-   mirrored without end by ``BORDER_REFLECT_101``) seen through the true pose,
+   tiled without end by ``BORDER_WRAP``) seen through the true pose,
    optional moving textured patches, and Gaussian sensor noise.
 
 :func:`write_synthetic_flight` writes ``flight.mp4``, ``controls.csv``,
@@ -878,7 +878,9 @@ def render_frames(cfg: SynthConfig, truth: FlightTruth) -> Iterator[NDArray[np.u
     Frame ``k`` shows the scene through ``base @ M_k`` (``M_k`` the similarity
     matrix of ``truth.true[k]`` about the frame centre, ``base`` the frame-0
     placement of :func:`scene_for`): one ``cv2.warpAffine`` with bilinear
-    interpolation and ``BORDER_REFLECT_101``, so the scene never ends. Moving
+    interpolation and ``BORDER_WRAP``, so the scene never ends and the picture
+    always moves the way the camera does (a mirrored scene would reverse the
+    apparent motion past its edge and corrupt the ground truth). Moving
     objects are drawn at ``(base M_k)^{-1}`` of their scene positions, then
     Gaussian noise of ``cfg.noise`` grey levels is added per pixel and
     channel. Memory use does not depend on the flight length.
@@ -915,7 +917,7 @@ def render_frames(cfg: SynthConfig, truth: FlightTruth) -> Iterator[NDArray[np.u
                 pose[:2],
                 size,
                 flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                borderMode=cv2.BORDER_REFLECT_101,
+                borderMode=cv2.BORDER_WRAP,
             ),
             dtype=np.uint8,
         )

@@ -1,0 +1,64 @@
+"""PNG figures (matplotlib, optional: ``pip install 'stabcli[plot]'``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import ConfigError
+
+
+def _pyplot() -> Any:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ConfigError("plots need matplotlib: pip install 'stabcli[plot]' (or pip install matplotlib)") from None
+    return plt
+
+
+def plot_identification(fits: list[Any], folder: Path) -> list[Path]:
+    """Fig. 4-like static models and Fig. 6-like measured vs model velocity, one PNG each per channel."""
+    plt = _pyplot()
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for cf in fits:
+        fig, axes = plt.subplots(1, len(cf.inputs), figsize=(5 * len(cf.inputs), 4), squeeze=False)
+        for ax, f in zip(axes[0], cf.inputs):
+            q, v = f.static_points
+            ax.plot(q, v, "o", color="tab:green", label="steady-state data")
+            grid = np.linspace(-1, 1, 201)
+            if f.polynomial is not None:
+                ax.plot(grid, f.polynomial(grid), color="tab:red",
+                        label=f"polynomial (RMSE {f.polynomial_rmse:.4f})")
+            if f.network is not None:
+                ax.plot(grid, f.kp * f.network(grid), color="tab:blue",
+                        label=f"network (RMSE {f.network_rmse:.4f})")
+            ax.set_xlabel(f"{f.command} command")
+            ax.set_ylabel(f"{cf.channel} steady-state velocity")
+            ax.set_title(f"static model: {cf.channel} <- {f.command}")
+            ax.legend(fontsize=8)
+            ax.grid(alpha=0.3)
+        fig.tight_layout()
+        p = folder / f"static_{cf.channel}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+        fig, ax = plt.subplots(figsize=(10, 3.5))
+        ax.plot(cf.time_s, cf.measured_velocity, color="black", lw=1, label="measured (filtered)")
+        ax.plot(cf.time_s, cf.model_velocity, color="tab:blue", lw=1, label=f"model (R2 {cf.r2:.3f})")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel(f"{cf.channel} velocity")
+        ax.set_title(f"dynamic model: {cf.channel}")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        p = folder / f"dynamic_{cf.channel}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+    return written
