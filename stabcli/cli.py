@@ -67,6 +67,41 @@ def _run(fn: Callable[[], Any]) -> Any:
         sys.exit(143)
 
 
+ControlsPath = click.Path(exists=True, file_okay=True, dir_okay=True, readable=True, path_type=Path)
+
+
+def controls_options(required: bool) -> Callable[[F], F]:
+    """--controls, --controls-offset, --topic, --map (CSV, MCAP, ROS 1 bag, ROS 2 bag folder)."""
+
+    def deco(fn: F) -> F:
+        opts = [
+            click.option("--controls", type=ControlsPath, required=required, default=None,
+                         help="Control commands: a CSV (header time,roll,pitch,yaw,altitude; time in s from the "
+                              "first frame; commands in [-1, 1]), an MCAP file, a ROS 1 .bag or a ROS 2 bag folder."
+                              + ("" if required else " Without it the no-input filter runs.")),
+            click.option("--controls-offset", type=float, default=0.0, show_default=True,
+                         help="Seconds added to the log's times: CSV time t (or, for MCAP/bags, the time since the "
+                              "log's first message) is video time t + offset."),
+            click.option("--topic", default="/cmd_vel", show_default=True,
+                         help="Topic of the commands in an MCAP file or ROS bag (geometry_msgs Twist or TwistStamped)."),
+            click.option("--map", "mapping", default=None, metavar="SPEC",
+                         help="Where each command comes from, e.g. 'roll=-linear.y,pitch=linear.x,yaw=-angular.z,"
+                              "altitude=linear.z' (the default for ROS logs) or CSV column names "
+                              "('roll=ail,pitch=-ele,time=t'); an optional factor as in 'roll=-0.5*linear.y'."),
+        ]
+        for opt in reversed(opts):
+            fn = opt(fn)
+        return fn
+
+    return deco
+
+
+def _read_controls(path: Path, offset: float, topic: str, mapping: str | None) -> tuple[Any, dict[str, Any]]:
+    from .controls_ros import read_controls
+
+    return read_controls(path, topic=topic, mapping=mapping, offset_s=offset)
+
+
 def estimation_options(fn: F) -> F:
     """Options of the inter-frame motion estimation (paper section 2)."""
     d = EstimationConfig()
@@ -141,11 +176,7 @@ def cli() -> None:
 
 @cli.command()
 @click.argument("video", type=InputFile)
-@click.option("--controls", type=InputFile, default=None,
-              help="CSV of control commands (header time,roll,pitch,yaw,altitude; time in s from the first frame; "
-                   "commands in [-1, 1]). Without it the no-input filter runs.")
-@click.option("--controls-offset", type=float, default=0.0, show_default=True,
-              help="Seconds added to the log's times (log time t is video time t + offset).")
+@controls_options(required=False)
 @click.option("--model", "model_path", type=InputFile, default=None,
               help="Vehicle model JSON [default: the generic model shipped with stabcli].")
 @click.option("--fallback/--no-fallback", default=True, show_default=True,
@@ -159,7 +190,8 @@ def cli() -> None:
 @click.option("-o", "--output-dir", type=click.Path(file_okay=False, path_type=Path), default=Path("stabilized"),
               show_default=True, help="Folder for <stem>.stabilized.mp4, .side_by_side.mp4, .params.csv, .summary.json.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no final line.")
-def stabilize(video: Path, controls: Path | None, controls_offset: float, model_path: Path | None, fallback: bool,
+def stabilize(video: Path, controls: Path | None, controls_offset: float, topic: str, mapping: str | None,
+              model_path: Path | None, fallback: bool,
               on_failure: str, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
               margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str,
               codec: str, crf: int, preset: str, side_by_side: bool, side_by_side_scale: float,
@@ -170,12 +202,11 @@ def stabilize(video: Path, controls: Path | None, controls_offset: float, model_
     copied), <stem>.side_by_side.mp4, <stem>.params.csv (one row per frame) and
     <stem>.summary.json into --output-dir.
     """
-    from .controls import read_controls_csv
     from .run import StabilizeJob, stabilize_file
     from .vehicle import default_model, load_model
 
     def job() -> dict[str, Any]:
-        series = read_controls_csv(controls, controls_offset) if controls is not None else None
+        series, info = _read_controls(controls, controls_offset, topic, mapping) if controls is not None else (None, {})
         model = None
         source = "none"
         if series is not None:
@@ -193,7 +224,7 @@ def stabilize(video: Path, controls: Path | None, controls_offset: float, model_
         encoder = EncoderConfig(codec=codec, crf=crf, preset=preset, side_by_side=side_by_side,
                                 side_by_side_scale=side_by_side_scale)
         j = StabilizeJob(video=video, output_dir=output_dir, config=config, encoder=encoder, controls=series,
-                         model=model, model_source=source, controls_offset_s=controls_offset)
+                         model=model, model_source=source, controls_offset_s=controls_offset, controls_info=info)
         return _with_progress(j, quiet, stabilize_file)
 
     summary = _run(job)
@@ -208,17 +239,15 @@ def stabilize(video: Path, controls: Path | None, controls_offset: float, model_
 
 @cli.command()
 @click.argument("video", type=InputFile)
-@click.option("--controls", type=InputFile, required=True,
-              help="CSV of the flight's control commands (as for stabilize).")
-@click.option("--controls-offset", type=float, default=0.0, show_default=True,
-              help="Seconds added to the log's times (log time t is video time t + offset).")
+@controls_options(required=True)
 @click.option("-o", "--output", "output", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Model JSON to write (read by stabilize --model).")
 @click.option("--plot", "plot_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Folder for PNG figures like the paper's Fig. 4 (static model) and Fig. 6 (measured vs model).")
 @estimation_options
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no fit report.")
-def identify(video: Path, controls: Path, controls_offset: float, output: Path, plot_dir: Path | None,
+def identify(video: Path, controls: Path, controls_offset: float, topic: str, mapping: str | None, output: Path,
+             plot_dir: Path | None,
              features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
              quiet: bool) -> None:
     """Learn a vehicle model from one flight (VIDEO + its commands).
@@ -228,13 +257,12 @@ def identify(video: Path, controls: Path, controls_offset: float, output: Path, 
     (a 5-neuron network and the paper's 5th-degree polynomial) and the first
     order plus dead time dynamics (Kp, Tp, Td), and writes the model JSON.
     """
-    from .controls import read_controls_csv
-    from .identify import format_report, identify_model
+    from .identify import identify_model
     from .run import measure_flight
     from .vehicle import save_model
 
     def job() -> Any:
-        series = read_controls_csv(controls, controls_offset)
+        series, _ = _read_controls(controls, controls_offset, topic, mapping)
         config = StabilizerConfig(estimation=EstimationConfig(features=features, ransac=ransac,  # type: ignore[arg-type]
                                                               hypotheses=hypotheses, analysis_scale=analysis_scale,
                                                               seed=seed))

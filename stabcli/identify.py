@@ -30,6 +30,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -139,7 +140,7 @@ def _mlp_forward(params: Array, q: Array, hidden: int) -> Array:
     return np.asarray(np.tanh(np.outer(q, w1) + b1) @ w2 + b2, dtype=np.float64)
 
 
-def fit_static_network(q: Array, v: Array, hidden: int = 5, restarts: int = 12, seed: int = 0) -> tuple[MlpStatic, float]:
+def fit_static_network(q: Array, v: Array, hidden: int = 5, restarts: int = 10, seed: int = 0) -> tuple[MlpStatic, float]:
     """One hidden layer of ``hidden`` tanh neurons, least squares, seeded restarts.
 
     Inputs are commands in [-1, 1]; hidden weights and biases are bounded to
@@ -164,10 +165,19 @@ def fit_static_network(q: Array, v: Array, hidden: int = 5, restarts: int = 12, 
     def residual(p: Array) -> Array:
         return np.concatenate([_mlp_forward(p, q, hidden) - v, decay * p[: 3 * hidden]])
 
+    reg = np.hstack([decay * np.eye(3 * hidden), np.zeros((3 * hidden, 1))])
+
+    def jacobian(p: Array) -> Array:
+        w1, b1, w2 = p[:hidden], p[hidden:2 * hidden], p[2 * hidden:3 * hidden]
+        h = np.tanh(np.outer(q, w1) + b1)
+        dh = (1.0 - h * h) * w2
+        jac = np.hstack([dh * q[:, None], dh, h, np.ones((len(q), 1))])
+        return np.vstack([jac, reg])
+
     for _ in range(restarts):
         p0 = np.concatenate([rng.uniform(-2.0, 2.0, hidden), rng.uniform(-1.0, 1.0, hidden),
                              rng.normal(0, scale, hidden), [0.0]])
-        res = optimize.least_squares(residual, p0, bounds=(lower, upper), max_nfev=3000)
+        res = optimize.least_squares(residual, p0, jac=jacobian, bounds=(lower, upper), max_nfev=500)
         rmse = float(np.sqrt(np.mean((_mlp_forward(res.x, q, hidden) - v) ** 2)))
         if best is None or rmse < best[0]:
             best = (rmse, res.x)
@@ -181,7 +191,9 @@ def fit_static_network(q: Array, v: Array, hidden: int = 5, restarts: int = 12, 
 def fit_static_polynomial(q: Array, v: Array, degree: int = 5) -> tuple[PolynomialStatic, float]:
     """Eq. 6: least-squares polynomial (highest power first) and its RMSE."""
     deg = min(degree, max(1, len(q) - 1))
-    coef = np.polyfit(q, v, deg)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", np.exceptions.RankWarning)
+        coef = np.polyfit(q, v, deg)
     coef = np.concatenate([np.zeros(degree - deg), coef])
     rmse = float(np.sqrt(np.mean((np.polyval(coef, q) - v) ** 2)))
     return PolynomialStatic(tuple(map(float, coef))), rmse

@@ -81,6 +81,7 @@ class StabilizeJob:
     model: VehicleModel | None = None
     model_source: str = "none"
     controls_offset_s: float = 0.0
+    controls_info: dict[str, Any] = field(default_factory=dict)
 
 
 def versions() -> dict[str, str]:
@@ -310,6 +311,7 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
             },
             "controls": None if job.controls is None else {
                 "source": job.controls.source, "offset_s": job.controls_offset_s, "offset_method": "given",
+                **{k: v for k, v in job.controls_info.items() if k not in ("path", "offset_s")},
             },
             "model": {"source": job.model_source if stab.model is not None else "none (no-input filter)",
                       "fallback": fallback},

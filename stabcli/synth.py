@@ -57,7 +57,7 @@ from numpy.typing import NDArray
 
 from .errors import ConfigError, InputError, OutputError
 from .geometry import Similarity, image_centre, invert_similarity, similarity_matrix
-from .vehicle import VehicleModel, default_model
+from .vehicle import VehicleModel, synthetic_vehicle
 
 logger = logging.getLogger(__name__)
 
@@ -681,7 +681,7 @@ def simulate_flight(
     ----------
     cfg : SynthConfig
     model : VehicleModel, optional
-        Vehicle model; default :func:`stabcli.vehicle.default_model`.
+        Vehicle model; default :func:`stabcli.vehicle.synthetic_vehicle`.
     commands : (times_s (m,), values (m, 4)), optional
         Use this command history instead of generating one (e.g. a single
         step for a test, or a real control log). Values are clipped to
@@ -691,7 +691,7 @@ def simulate_flight(
     -------
     FlightTruth
     """
-    vehicle = default_model() if model is None else model
+    vehicle = synthetic_vehicle() if model is None else model
     rng_commands, rng_jitter, _, _ = _streams(cfg.seed)
     if commands is None:
         ctimes, ctrl = generate_commands(cfg, rng_commands)
@@ -1045,7 +1045,7 @@ def write_synthetic_flight(outdir: Path, cfg: SynthConfig, model: VehicleModel |
         Folder, created if missing. Existing files of the same names are replaced.
     cfg : SynthConfig
     model : VehicleModel, optional
-        Default :func:`stabcli.vehicle.default_model`.
+        Default :func:`stabcli.vehicle.synthetic_vehicle`.
 
     Returns
     -------
@@ -1056,7 +1056,7 @@ def write_synthetic_flight(outdir: Path, cfg: SynthConfig, model: VehicleModel |
     OutputError
         If the folder or a file cannot be written.
     """
-    vehicle = default_model() if model is None else model
+    vehicle = synthetic_vehicle() if model is None else model
     truth = simulate_flight(cfg, vehicle)
     outputs = SynthOutputs(
         video=outdir / "flight.mp4",

@@ -348,6 +348,17 @@ def save_model(model: VehicleModel, path: Path) -> None:
 
 
 def default_model() -> VehicleModel:
-    """The generic model shipped with stabcli (``stabcli/data/default_model.json``)."""
+    """The generic model shipped with stabcli (``stabcli/data/default_model.json``).
+
+    It was identified by ``stabcli identify`` from a long synthetic excitation
+    flight of :func:`synthetic_vehicle` (README: "Default model"); it is not
+    the model of any real drone.
+    """
     text = resources.files("stabcli").joinpath("data/default_model.json").read_text(encoding="utf-8")
     return model_from_json(json.loads(text), "default model")
+
+
+def synthetic_vehicle() -> VehicleModel:
+    """The vehicle ``stabcli synth`` flies by default (``data/synthetic_vehicle.json``)."""
+    text = resources.files("stabcli").joinpath("data/synthetic_vehicle.json").read_text(encoding="utf-8")
+    return model_from_json(json.loads(text), "synthetic vehicle")

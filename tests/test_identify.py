@@ -1,0 +1,125 @@
+"""Model identification: FOPDT and static fits, JSON round trip, transfer, errors."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stabcli.errors import InputError
+from stabcli.identify import FlightLog, fit_static_network, fit_static_polynomial, identify_channel, identify_model
+from stabcli.synth import SynthConfig, generate_commands, intended_pose
+from stabcli.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, load_model, save_model, saturation_mlp
+
+TRUE = VehicleModel(channels={
+    "scale": ChannelModel("scale", (InputModel("pitch", saturation_mlp(0.7), Fopdt(-0.45, 0.3, 0.12)),)),
+    "x": ChannelModel("x", (InputModel("roll", saturation_mlp(0.6), Fopdt(0.4, 0.5, 0.15)),
+                            InputModel("yaw", saturation_mlp(0.9), Fopdt(-0.2, 0.2, 0.05)))),
+    "y": ChannelModel("y", (InputModel("altitude", saturation_mlp(0.8), Fopdt(-0.25, 0.45, 0.1)),)),
+})
+
+
+def _log(seconds: float = 40.0, fps: float = 30.0, width: int = 640, noise_px: float = 1.0, seed: int = 4,
+         commands: str = "rich") -> FlightLog:
+    """A flight's path straight from the vehicle model (no video), with measurement noise."""
+    cfg = SynthConfig(seconds=seconds, fps=fps, width=width, height=width * 9 // 16 // 2 * 2, seed=seed,
+                      commands=commands)  # type: ignore[arg-type]
+    ct, cv = generate_commands(cfg, np.random.default_rng(seed))
+    t = np.arange(int(seconds * fps)) / fps
+    poses = intended_pose(ct, cv, t, width, TRUE)
+    rng = np.random.default_rng(seed + 1)
+    poses[:, 2:] += rng.normal(0, noise_px, (len(t), 2))
+    poses[:, 1] += rng.normal(0, noise_px / width, len(t))
+    return FlightLog(t, poses, np.ones(len(t), bool), width, cfg.height, fps, ct, cv)
+
+
+@pytest.fixture(scope="module")
+def log30() -> FlightLog:
+    return _log()
+
+
+@pytest.fixture(scope="module")
+def model30(log30: FlightLog) -> VehicleModel:
+    return identify_model(log30, "flight")[0]
+
+
+@pytest.mark.parametrize("channel", ["scale", "x", "y"])
+def test_fopdt_fit_recovers_known_parameters(log30: FlightLog, channel: str) -> None:
+    fit = identify_channel(log30, channel)
+    for f, truth in zip(fit.inputs, TRUE.channels[channel].inputs):
+        d = truth.dynamics
+        assert f.kp == pytest.approx(d.kp, rel=0.05), (channel, f.command)
+        assert f.tp_s == pytest.approx(d.tp_s, rel=0.08), (channel, f.command)
+        assert f.td_s == pytest.approx(d.td_s, abs=0.015), (channel, f.command)
+        assert f.kp_std < 0.05 * abs(f.kp)
+    assert fit.r2 > 0.9
+
+
+def test_network_fits_a_saturation_better_than_the_polynomial() -> None:
+    rng = np.random.default_rng(0)
+    q = np.sort(np.concatenate([rng.uniform(-1, 1, 60), [0.0]]))
+    v = 0.3 * np.tanh(q / 0.3) + rng.normal(0, 0.003, q.shape)
+    _, net_rmse = fit_static_network(q, v)
+    _, poly_rmse = fit_static_polynomial(q, v)
+    assert net_rmse < 0.7 * poly_rmse
+    assert net_rmse < 0.006
+    # Reproducible: same seed, same network.
+    assert fit_static_network(q, v)[0] == fit_static_network(q, v)[0]
+
+
+def test_model_json_round_trip(model30: VehicleModel, tmp_path: Path) -> None:
+    model = model30
+    p = tmp_path / "m.json"
+    save_model(model, p)
+    back = load_model(p)
+    assert back.channels == model.channels
+    assert back.identified_fps == 30.0 and back.identified_width == 640
+    assert "identification" in back.extra
+
+
+def test_model_transfers_across_resolution_and_frame_rate(model30: VehicleModel) -> None:
+    other = _log(fps=15.0, width=320, noise_px=0.5)
+    a = model30
+    b, _ = identify_model(other, "b")
+    for ch in ("scale", "x", "y"):
+        for ia, ib in zip(a.channels[ch].inputs, b.channels[ch].inputs):
+            assert ia.dynamics.kp == pytest.approx(ib.dynamics.kp, rel=0.08)
+            assert ia.dynamics.tp_s == pytest.approx(ib.dynamics.tp_s, rel=0.12)
+            assert ia.dynamics.td_s == pytest.approx(ib.dynamics.td_s, abs=0.03)
+
+
+def test_filter_rescales_the_model_to_the_video() -> None:
+    from stabcli.config import FilterConfig
+    from stabcli.smoothing import IntentionEstimator
+
+    fo = TRUE.channels["x"].inputs[0].dynamics
+    small = IntentionEstimator(FilterConfig(), 320, 1 / 15, TRUE)._dynamics("x", 1 / 15)[0]
+    big = IntentionEstimator(FilterConfig(), 1280, 1 / 60, TRUE)._dynamics("x", 1 / 60)[0]
+    # px/s gains scale with the width; the delay in frames with the frame rate.
+    a15, g15, _, d15 = fo.discretise(1 / 15)
+    assert small.g0 == pytest.approx(g15 * 320) and small.delay == d15
+    assert big.delay == fo.discretise(1 / 60)[3] and big.delay > small.delay
+    assert math.isclose(big.a, math.exp(-(1 / 60) / fo.tp_s))
+
+
+def test_too_little_excitation_names_channel_and_command() -> None:
+    log = _log(seconds=20.0)
+    cmds = log.commands.copy()
+    cmds[:, 2] = 0.0  # yaw never used
+    bad = FlightLog(log.time_s, log.poses, log.valid, log.width, log.height, log.fps, log.command_times_s, cmds)
+    with pytest.raises(InputError, match=r"flight: too little excitation on channel x: command 'yaw'"):
+        identify_model(bad, "flight")
+
+
+def test_mismatched_durations_and_short_videos() -> None:
+    log = _log(seconds=20.0)
+    short_log = FlightLog(log.time_s, log.poses, log.valid, log.width, log.height, log.fps,
+                          log.command_times_s[:200], log.commands[:200])
+    with pytest.raises(InputError, match="covers only .* of the video"):
+        identify_model(short_log, "flight")
+    n = 100
+    with pytest.raises(InputError, match="video too short"):
+        identify_model(FlightLog(log.time_s[:n], log.poses[:n], log.valid[:n], log.width, log.height, log.fps,
+                                 log.command_times_s, log.commands), "flight")
