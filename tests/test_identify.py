@@ -123,3 +123,13 @@ def test_mismatched_durations_and_short_videos() -> None:
     with pytest.raises(InputError, match="video too short"):
         identify_model(FlightLog(log.time_s[:n], log.poses[:n], log.valid[:n], log.width, log.height, log.fps,
                                  log.command_times_s, log.commands), "flight")
+
+
+def test_plots_are_written(log30: FlightLog, tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    from stabcli.plots import plot_identification
+
+    fits = [identify_channel(log30, "y")]
+    written = plot_identification(fits, tmp_path / "plots")
+    assert sorted(p.name for p in written) == ["dynamic_y.png", "static_y.png"]
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in written)

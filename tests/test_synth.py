@@ -21,7 +21,7 @@ from stabcli import synth
 from stabcli.errors import ConfigError, OutputError
 from stabcli.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
 from stabcli.synth import FlightTruth, SynthConfig
-from stabcli.vehicle import Fopdt, default_model, model_from_json
+from stabcli.vehicle import Fopdt, model_from_json, synthetic_vehicle
 
 TINY = {"width": 160, "height": 96}
 
@@ -210,7 +210,7 @@ def test_roll_step_follows_vehicle_model() -> None:
     cfg = _cfg(seconds=3.0, jitter=0.0)
     t0, q = 0.5, 0.6
     truth = synth.simulate_flight(cfg, commands=_step_commands(3.0, 50.0, roll=(t0, q)))
-    model = default_model()
+    model = synthetic_vehicle()
     (inp,) = [i for i in model.channels["x"].inputs if i.command == "roll"]
     kp, tp, td = inp.dynamics.kp, inp.dynamics.tp_s, inp.dynamics.td_s
     v_ss = kp * float(inp.static(np.array([q]))[0]) * cfg.width
@@ -230,7 +230,7 @@ def test_intended_matches_vehicle_channel_rate_on_fine_grid() -> None:
     """Independent check with VehicleModel.channel_rate on a 1 ms grid."""
     cfg = _cfg(seconds=2.0, jitter=0.0, commands="rich", seed=5)
     truth = synth.simulate_flight(cfg)
-    model = default_model()
+    model = synthetic_vehicle()
     dt = 1e-3
     grid = np.arange(round(2.0 / dt) + 1) * dt
     idx = np.searchsorted(truth.control_times_s, grid + 1e-9, side="right") - 1
