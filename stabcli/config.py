@@ -130,9 +130,9 @@ class FilterConfig:
     free_accel_angle_deg: float = 2.0
     free_accel_log_scale: float = 0.01
     fallback: bool = True
-    fallback_ratio_low: float = 1.5
-    fallback_ratio_high: float = 3.0
-    innovation_window_s: float = 0.5
+    fallback_ratio_low: float = 1.2
+    fallback_ratio_high: float = 2.0
+    innovation_window_s: float = 0.3
 
     def __post_init__(self) -> None:
         for key, value in asdict(self).items():

@@ -88,6 +88,7 @@ class CausalStabilizer:
         self._m_ref = np.eye(3)
         self._m_prev = np.eye(3)
         self._angle_prev = 0.0
+        self._pose_prev = IDENTITY
         self._started = False
 
     def _pose(self, m: NDArray[np.float64]) -> Similarity:
@@ -145,14 +146,16 @@ class CausalStabilizer:
                     est = MotionEstimate(Status.FEW_MATCHES, reason="no previous frame to compare with")
                 if self.config.on_failure == "predict":
                     m = similarity_matrix(predicted, self.centre)
+                    pose = self._pose(m)
                 else:  # "identity": the camera is assumed not to have moved
                     m = self._m_prev.copy()
-                pose = self._pose(m)
+                    pose = self._pose_prev
                 intended = self.intention.update(None, cmd, dt_s)
             raw = matrix_similarity(invert_similarity(self._m_prev) @ m, self.centre)
             if status is not Status.BLANK:
                 self._m_ref = m
         self._angle_prev = pose.angle_rad
+        self._pose_prev = pose
         self._m_prev = m
         self._t_prev_us = timestamp_us
         self._index += 1

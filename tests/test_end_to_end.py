@@ -73,3 +73,42 @@ def test_outputs_frames_timestamps_and_files(small_flight: Path, stabilized: Pat
     assert summary["model"]["fallback"]["x"]["frames_below_half"] == 0
     leftovers = [p.name for p in stabilized.iterdir() if p.name.startswith(".")]
     assert leftovers == []
+
+
+def test_wrong_model_is_never_much_worse_than_no_commands(small_flight: Path, tmp_path: Path) -> None:
+    """A model with every sign wrong (as the generic model may be on an unknown drone)."""
+    from stabcli.vehicle import default_model
+
+    model = default_model().to_json()
+    for ch in model["channels"].values():
+        for inp in ch["inputs"]:
+            inp["kp"] = -inp["kp"]
+    wrong = tmp_path / "wrong.json"
+    wrong.write_text(json.dumps(model))
+    runner = CliRunner()
+    base = [str(small_flight / "flight.mp4"), "-q", "--no-side-by-side"]
+    assert runner.invoke(cli, ["stabilize", *base, "-o", str(tmp_path / "free")]).exit_code == 0
+    r = runner.invoke(cli, ["stabilize", *base, "--controls", str(small_flight / "controls.csv"), "--model",
+                            str(wrong), "-o", str(tmp_path / "wrong")])
+    assert r.exit_code == 0, r.output
+    true, intended = read_truth_csv(small_flight / "truth.csv")
+    free = intended_path_error(true, intended, read_params_poses(tmp_path / "free" / "flight.params.csv"), 480, 270)
+    bad = intended_path_error(true, intended, read_params_poses(tmp_path / "wrong" / "flight.params.csv"), 480, 270)
+    assert bad <= 1.15 * free, (bad, free)
+    summary = json.loads((tmp_path / "wrong" / "flight.summary.json").read_text())
+    dropped = [ch for ch, rep in summary["model"]["fallback"].items() if rep["frames_below_half"] > 0]
+    assert dropped, summary["model"]
+
+
+@pytest.mark.parametrize("border", ["crop", "black", "replicate", "reflect"])
+def test_border_modes(tiny_flight: Path, tmp_path: Path, border: str) -> None:
+    r = CliRunner().invoke(cli, ["stabilize", str(tiny_flight / "flight.mp4"), "--border", border, "-o",
+                                 str(tmp_path), "-q", "--no-side-by-side"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads((tmp_path / "flight.summary.json").read_text())
+    assert (summary["crop_factor"] > 1.0) == (border == "crop")
+    first = next(_greys(tmp_path / "flight.stabilized.mp4"))
+    # Black borders show up as (near) black pixels at the edges only when not cropped/filled.
+    edge = np.concatenate([first[0], first[-1], first[:, 0], first[:, -1]])
+    if border in ("crop", "replicate", "reflect"):
+        assert (edge < 20).mean() < 0.5
