@@ -7,6 +7,7 @@ terminated (SIGTERM), in both cases after the temporaries were removed.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sys
@@ -174,9 +175,82 @@ def cli() -> None:
     """
 
 
+def _stabilize_one(video: Path, opts: dict[str, Any], progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """One input of ``stabilize`` (top level, so worker processes can run it)."""
+    from .run import StabilizeJob, stabilize_file
+    from .vehicle import default_model, load_model
+
+    controls: Path | None = opts["controls"]
+    if opts["controls_pattern"] is not None:
+        controls = _pattern_path(opts["controls_pattern"], video)
+        if not controls.exists():
+            from .errors import ControlLogError
+
+            raise ControlLogError(f"{controls}: no such control log (from --controls-pattern for {video})")
+    series, info = (_read_controls(controls, opts["controls_offset"], opts["topic"], opts["mapping"])
+                    if controls is not None else (None, {}))
+    model = None
+    source = "none"
+    if series is not None:
+        mp = opts["model_path"]
+        model = load_model(mp) if mp is not None else default_model()
+        source = str(mp) if mp is not None else "default (generic, not identified)"
+    config = StabilizerConfig(
+        estimation=EstimationConfig(features=opts["features"], ransac=opts["ransac"], hypotheses=opts["hypotheses"],
+                                    analysis_scale=opts["analysis_scale"], seed=opts["seed"]),
+        filter=FilterConfig(fallback=opts["fallback"]),
+        compensation=CompensationConfig(margin=opts["margin"], max_shift_px=opts["max_shift"],
+                                        max_rotation_deg=opts["max_rotation"], max_zoom=opts["max_zoom"],
+                                        border=opts["border"]),
+        on_failure=opts["on_failure"],
+        use_controls=series is not None,
+    )
+    encoder = EncoderConfig(codec=opts["codec"], crf=opts["crf"], preset=opts["preset"],
+                            side_by_side=opts["side_by_side"], side_by_side_scale=opts["side_by_side_scale"])
+    job = StabilizeJob(video=video, output_dir=opts["output_dir"], config=config, encoder=encoder, controls=series,
+                       model=model, model_source=source, controls_offset_s=opts["controls_offset"],
+                       controls_info=info)
+    return stabilize_file(job, progress=progress)
+
+
+def _pattern_path(pattern: str, video: Path) -> Path:
+    """``{stem}``, ``{name}``, ``{dir}`` of the video; relative results are next to the video."""
+    try:
+        text = pattern.format(stem=video.stem, name=video.name, dir=str(video.parent))
+    except (KeyError, IndexError, ValueError) as exc:
+        raise click.UsageError(f"--controls-pattern {pattern!r}: {exc} (use {{stem}}, {{name}} or {{dir}})")
+    p = Path(text)
+    return p if p.is_absolute() else video.parent / p
+
+
+def _worker(video: Path, opts: dict[str, Any]) -> dict[str, Any]:
+    """Process-pool entry: a result record, never an exception for stabcli errors."""
+    try:
+        return {"input": str(video), "ok": True, "summary": _stabilize_one(video, opts)}
+    except StabcliError as exc:
+        return {"input": str(video), "ok": False, "error": str(exc)}
+
+
+def _result_line(res: dict[str, Any]) -> str:
+    if not res["ok"]:
+        return json.dumps({"input": res["input"], "ok": False, "error": res["error"]})
+    s = res["summary"]
+    if s.get("skipped"):
+        return json.dumps({"input": res["input"], "ok": True, "skipped": True, "summary": s["summary"]})
+    return json.dumps({
+        "input": res["input"], "ok": True, "complete": s["complete"], "frames": s["frames"]["total"],
+        "failed_frames": s["frames"]["failed"], "crop_factor": s["crop_factor"],
+        "stabilized": s["outputs"]["stabilized"], "summary": s["outputs"]["summary"],
+        "seconds": s["timings"]["total_s"],
+    })
+
+
 @cli.command()
-@click.argument("video", type=InputFile)
+@click.argument("videos", metavar="VIDEO...", nargs=-1, required=True, type=InputFile)
 @controls_options(required=False)
+@click.option("--controls-pattern", default=None, metavar="PATTERN",
+              help="Control log of each input from its name, e.g. '{stem}.mcap' or 'logs/{stem}.csv' "
+                   "(relative to the video's folder; {stem}, {name}, {dir} are replaced). For batch runs.")
 @click.option("--model", "model_path", type=InputFile, default=None,
               help="Vehicle model JSON [default: the generic model shipped with stabcli].")
 @click.option("--fallback/--no-fallback", default=True, show_default=True,
@@ -189,52 +263,117 @@ def cli() -> None:
 @encoder_options
 @click.option("-o", "--output-dir", type=click.Path(file_okay=False, path_type=Path), default=Path("stabilized"),
               show_default=True, help="Folder for <stem>.stabilized.mp4, .side_by_side.mp4, .params.csv, .summary.json.")
-@click.option("-q", "--quiet", is_flag=True, help="No progress bar and no final line.")
-def stabilize(video: Path, controls: Path | None, controls_offset: float, topic: str, mapping: str | None,
-              model_path: Path | None, fallback: bool,
+@click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, show_default=True,
+              help="Inputs processed in parallel (processes).")
+@click.option("--skip-existing", is_flag=True,
+              help="Skip inputs whose <stem>.summary.json already exists in the output folder (outputs are "
+                   "published together, so an existing summary means a finished run).")
+@click.option("--json-lines", is_flag=True,
+              help="Print one JSON line per input on stdout (input, ok, frames, outputs, or the error).")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar and no final lines.")
+def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: float, topic: str,
+              mapping: str | None, controls_pattern: str | None, model_path: Path | None, fallback: bool,
               on_failure: str, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
               margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str,
               codec: str, crf: int, preset: str, side_by_side: bool, side_by_side_scale: float,
-              output_dir: Path, quiet: bool) -> None:
-    """Stabilize VIDEO, using the pilot's commands when --controls is given.
+              output_dir: Path, jobs: int, skip_existing: bool, json_lines: bool, quiet: bool) -> None:
+    """Stabilize each VIDEO, using the pilot's commands when --controls (or --controls-pattern) is given.
 
     Writes <stem>.stabilized.mp4 (same frame count and timestamps, audio
     copied), <stem>.side_by_side.mp4, <stem>.params.csv (one row per frame) and
-    <stem>.summary.json into --output-dir.
+    <stem>.summary.json into --output-dir. With several inputs, a failing one
+    does not stop the others; the exit code is 1 if any failed.
     """
-    from .run import StabilizeJob, stabilize_file
-    from .vehicle import default_model, load_model
+    from .run import OutputPaths
 
-    def job() -> dict[str, Any]:
-        series, info = _read_controls(controls, controls_offset, topic, mapping) if controls is not None else (None, {})
-        model = None
-        source = "none"
-        if series is not None:
-            model = load_model(model_path) if model_path is not None else default_model()
-            source = str(model_path) if model_path is not None else "default (generic, not identified)"
-        config = StabilizerConfig(
-            estimation=EstimationConfig(features=features, ransac=ransac, hypotheses=hypotheses,  # type: ignore[arg-type]
-                                        analysis_scale=analysis_scale, seed=seed),
-            filter=FilterConfig(fallback=fallback),
-            compensation=CompensationConfig(margin=margin, max_shift_px=max_shift, max_rotation_deg=max_rotation,
-                                            max_zoom=max_zoom, border=border),  # type: ignore[arg-type]
-            on_failure=on_failure,  # type: ignore[arg-type]
-            use_controls=series is not None,
-        )
-        encoder = EncoderConfig(codec=codec, crf=crf, preset=preset, side_by_side=side_by_side,
-                                side_by_side_scale=side_by_side_scale)
-        j = StabilizeJob(video=video, output_dir=output_dir, config=config, encoder=encoder, controls=series,
-                         model=model, model_source=source, controls_offset_s=controls_offset, controls_info=info)
-        return _with_progress(j, quiet, stabilize_file)
+    if controls is not None and controls_pattern is not None:
+        raise click.UsageError("give --controls or --controls-pattern, not both")
+    if controls is not None and len(videos) > 1:
+        raise click.UsageError("--controls names one log; for several videos use --controls-pattern '{stem}.csv'")
+    stems: dict[str, Path] = {}
+    for v in videos:
+        if v.stem in stems and stems[v.stem].resolve() != v.resolve():
+            raise click.UsageError(f"{stems[v.stem]} and {v} would write the same outputs in {output_dir} "
+                                   f"(same name): run them into different --output-dir folders")
+        stems[v.stem] = v
+    opts = dict(controls=controls, controls_offset=controls_offset, topic=topic, mapping=mapping,
+                controls_pattern=controls_pattern, model_path=model_path, fallback=fallback, on_failure=on_failure,
+                features=features, ransac=ransac, hypotheses=hypotheses, analysis_scale=analysis_scale, seed=seed,
+                margin=margin, max_shift=max_shift, max_rotation=max_rotation, max_zoom=max_zoom, border=border,
+                codec=codec, crf=crf, preset=preset, side_by_side=side_by_side, side_by_side_scale=side_by_side_scale,
+                output_dir=output_dir)
+    todo: list[Path] = []
+    results: list[dict[str, Any]] = []
+    for v in dict.fromkeys(videos):
+        summary_path = OutputPaths.for_input(v, output_dir).summary
+        if skip_existing and summary_path.exists():
+            results.append({"input": str(v), "ok": True, "summary": {"skipped": True, "summary": str(summary_path)}})
+            if json_lines:
+                click.echo(_result_line(results[-1]))
+            continue
+        todo.append(v)
 
-    summary = _run(job)
-    if not quiet:
-        fr = summary["frames"]
-        click.echo(f"{video}: {fr['total']} frames, {fr['failed']} failed, crop factor {summary['crop_factor']:.3f} "
-                   f"-> {summary['outputs']['stabilized']}", err=True)
-        if summary["frames"].get("commands_outside_log"):
-            click.echo(f"warning: {fr['commands_outside_log']} frames outside the control log used zero commands",
-                       err=True)
+    def report(res: dict[str, Any]) -> None:
+        if json_lines:
+            click.echo(_result_line(res))
+        if not res["ok"]:
+            click.echo(f"Error: {res['error']}", err=True)
+        elif not quiet:
+            s = res["summary"]
+            fr = s["frames"]
+            click.echo(f"{res['input']}: {fr['total']} frames, {fr['failed']} failed, crop factor "
+                       f"{s['crop_factor']:.3f} -> {s['outputs']['stabilized']}", err=True)
+            if fr.get("commands_outside_log"):
+                click.echo(f"warning: {fr['commands_outside_log']} frames outside the control log used zero commands",
+                           err=True)
+            if not s["complete"]:
+                click.echo(f"warning: {res['input']}: {s['decode_error']}", err=True)
+
+    def run_all() -> None:
+        if jobs == 1 or len(todo) <= 1:
+            for v in todo:
+                try:
+                    show = not quiet and sys.stderr.isatty()
+                    if show:
+                        from tqdm import tqdm
+
+                        from .video_io import VideoReader
+
+                        with VideoReader(v) as r:
+                            total = r.info.frames or None
+                        with tqdm(total=total, unit="frame", desc=v.name, file=sys.stderr, leave=False) as bar:
+                            res = {"input": str(v), "ok": True, "summary": _stabilize_one(v, opts, bar.update)}
+                    else:
+                        res = {"input": str(v), "ok": True, "summary": _stabilize_one(v, opts)}
+                except StabcliError as exc:
+                    res = {"input": str(v), "ok": False, "error": str(exc)}
+                results.append(res)
+                report(res)
+            return
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = [pool.submit(_worker, v, opts) for v in todo]
+            try:
+                for fut in as_completed(futures):
+                    res = fut.result()
+                    results.append(res)
+                    report(res)
+            except BaseException:
+                # Interrupted: stop the workers; each removes its temporaries
+                # (SIGTERM raises Terminated in them, as in this process).
+                for f in futures:
+                    f.cancel()
+                for proc in list(getattr(pool, "_processes", {}).values()):
+                    proc.terminate()
+                raise
+
+    _run(run_all)
+    failed = [r for r in results if not r["ok"]]
+    if failed:
+        if len(videos) > 1 and not quiet:
+            click.echo(f"{len(failed)} of {len(results)} inputs failed", err=True)
+        sys.exit(1)
 
 
 @cli.command()
@@ -294,20 +433,6 @@ def identify(video: Path, controls: Path, controls_offset: float, topic: str, ma
 
         click.echo(fmt(fits), err=True)
         click.echo(f"wrote {output}", err=True)
-
-
-def _with_progress(job: Any, quiet: bool, fn: Callable[..., dict[str, Any]]) -> dict[str, Any]:
-    show = not quiet and sys.stderr.isatty()
-    if not show:
-        return fn(job)
-    from tqdm import tqdm
-
-    from .video_io import VideoReader
-
-    with VideoReader(job.video) as r:
-        total = r.info.frames or None
-    with tqdm(total=total, unit="frame", desc=job.video.name, file=sys.stderr, leave=False) as bar:
-        return fn(job, progress=bar.update)
 
 
 @cli.command()
