@@ -127,7 +127,7 @@ class FilterConfig:
     model_xy: float = 0.01
     model_log_scale: float = 0.01
     free_accel_xy: float = 0.015
-    free_accel_angle_deg: float = 2.0
+    free_accel_angle_deg: float = 1.0
     free_accel_log_scale: float = 0.01
     fallback: bool = True
     fallback_ratio_low: float = 1.2

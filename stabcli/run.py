@@ -278,6 +278,8 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
             for wr in writers:
                 wr.finish()
             decode_error = reader.decode_error
+            pts_note = ("rebuilt from the frame rate (AVI has no presentation times)" if reader.synthesize_pts
+                        else f"{reader.pts_repaired} repaired" if reader.pts_repaired else "from the container")
         failed = sum(c for s, c in statuses.items() if Status(s).failed)
         intention = stab.intention
         fallback = {
@@ -303,6 +305,7 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
                 "codec": info.codec, "pix_fmt": info.pix_fmt, "output_pix_fmt": "yuv420p",
                 "time_base": str(info.time_base), "average_rate": str(info.rate),
                 "frames_in_container": info.frames, "audio": main.audio_note if info.has_audio else "none in input",
+                "timestamps": pts_note,
             },
             "frames": {
                 "total": n, "failed": failed, "by_status": dict(sorted(statuses.items())),

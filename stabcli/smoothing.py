@@ -289,6 +289,7 @@ class IntentionEstimator:
             "x": c.drift_xy * w, "y": c.drift_xy * w,
         }
         self._accel = {"scale": c.free_accel_log_scale, "x": c.free_accel_xy * w, "y": c.free_accel_xy * w}
+        self._accel_angle = math.radians(c.free_accel_angle_deg)
         self._model_noise = {"scale": c.model_log_scale, "x": c.model_xy * w, "y": c.model_xy * w}
         self.nominal_dt_s = nominal_dt_s
         self.reset()
@@ -316,8 +317,12 @@ class IntentionEstimator:
         for ch in CHANNEL_ORDER:
             j = self._jitter[ch]
             if ch == "angle":
+                # No intentional part (Table 1), but the camera's roll does
+                # wander (banked turns, a hand): constant velocity, so a slow
+                # rotation is followed without lag instead of saturating the
+                # rotation budget.
                 self.filters_free[ch] = ChannelFilter(
-                    lambda dt, d=self._drift[ch], j=j: drift_model(dt, d, j), j, dt0)
+                    lambda dt, a=self._accel_angle, j=j: free_model(dt, a, j), j, dt0)
                 continue
             self.filters_free[ch] = ChannelFilter(
                 lambda dt, a=self._accel[ch], j=j: free_model(dt, a, j), j, dt0)

@@ -8,7 +8,10 @@ the padded size is the output size and is reported in the summary.
 
 Timestamps are the container's pts in the stream's time base; the output
 keeps every frame's pts (and so variable frame rates), in the same order and
-count as decoded.
+count as decoded. AVI files carry no presentation times, so their frame
+times are rebuilt from the frame rate; a missing or non-increasing pts in
+other containers is replaced by the previous one plus one frame interval and
+counted (summary ``video.pts_repaired``).
 """
 
 from __future__ import annotations
@@ -161,6 +164,11 @@ class VideoReader:
             audio_codec=self.audio.codec_context.name if self.audio is not None else None,
         )
         self.decode_error: str | None = None
+        #: AVI stores no presentation times (FFmpeg's guesses come out of
+        #: order with B-frames): frame times are rebuilt from the frame rate.
+        self.synthesize_pts = self.container.format.name == "avi"
+        #: Frames whose pts was missing or not increasing and was repaired.
+        self.pts_repaired = 0
 
     def __enter__(self) -> VideoReader:
         return self
@@ -190,8 +198,12 @@ class VideoReader:
                     continue
                 for frame in packet.decode():
                     pts = frame.pts
-                    if pts is None:
+                    if self.synthesize_pts:
+                        pts = index * default_step
+                    elif pts is None or (last_pts is not None and pts <= last_pts):
+                        # Missing or non-increasing pts: keep order and count.
                         pts = (last_pts + default_step) if last_pts is not None else 0
+                        self.pts_repaired += 1
                     if first_pts is None:
                         first_pts = pts
                     last_pts = pts
