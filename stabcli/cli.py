@@ -8,6 +8,7 @@ terminated (SIGTERM), in both cases after the temporaries were removed.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import sys
@@ -68,6 +69,26 @@ def _run(fn: Callable[[], Any]) -> Any:
         sys.exit(143)
 
 
+class OffsetType(click.ParamType):
+    """Seconds, ``auto`` (cross-correlation) or ``creation-time`` (absolute clocks)."""
+
+    name = "SECONDS|auto|creation-time"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> float | str:
+        if isinstance(value, (int, float)):
+            return float(value)
+        text = str(value).strip().lower()
+        if text in ("auto", "creation-time"):
+            return text
+        try:
+            f = float(text)
+        except ValueError:
+            self.fail(f"{value!r} is not a number of seconds, 'auto' or 'creation-time'", param, ctx)
+        if not math.isfinite(f) or abs(f) > 1e7:
+            self.fail(f"{value!r} is not a finite offset", param, ctx)
+        return f
+
+
 ControlsPath = click.Path(exists=True, file_okay=True, dir_okay=True, readable=True, path_type=Path)
 
 
@@ -80,9 +101,14 @@ def controls_options(required: bool) -> Callable[[F], F]:
                          help="Control commands: a CSV (header time,roll,pitch,yaw,altitude; time in s from the "
                               "first frame; commands in [-1, 1]), an MCAP file, a ROS 1 .bag or a ROS 2 bag folder."
                               + ("" if required else " Without it the no-input filter runs.")),
-            click.option("--controls-offset", type=float, default=0.0, show_default=True,
+            click.option("--controls-offset", type=OffsetType(), default=0.0, show_default=True,
                          help="Seconds added to the log's times: CSV time t (or, for MCAP/bags, the time since the "
-                              "log's first message) is video time t + offset."),
+                              "log's first message) is video time t + offset. 'auto': found by cross-correlating the "
+                              "motion the model predicts from the commands with the motion measured in the video "
+                              "(refused when the correlation is too weak); 'creation-time': from the MP4's "
+                              "creation_time and the log's absolute clock (MCAP/bags)."),
+            click.option("--sync-window", type=click.FloatRange(0.1, 3600.0), default=10.0, show_default=True,
+                         help="With --controls-offset auto: search offsets within +-this many seconds."),
             click.option("--topic", default="/cmd_vel", show_default=True,
                          help="Topic of the commands in an MCAP file or ROS bag (geometry_msgs Twist or TwistStamped)."),
             click.option("--map", "mapping", default=None, metavar="SPEC",
@@ -187,8 +213,9 @@ def _stabilize_one(video: Path, opts: dict[str, Any], progress: Callable[[int], 
             from .errors import ControlLogError
 
             raise ControlLogError(f"{controls}: no such control log (from --controls-pattern for {video})")
-    series, info = (_read_controls(controls, opts["controls_offset"], opts["topic"], opts["mapping"])
-                    if controls is not None else (None, {}))
+    offset = opts["controls_offset"]
+    series, info = (_read_controls(controls, offset if isinstance(offset, float) else 0.0, opts["topic"],
+                                   opts["mapping"]) if controls is not None else (None, {}))
     model = None
     source = "none"
     if series is not None:
@@ -207,10 +234,58 @@ def _stabilize_one(video: Path, opts: dict[str, Any], progress: Callable[[int], 
     )
     encoder = EncoderConfig(codec=opts["codec"], crf=opts["crf"], preset=opts["preset"],
                             side_by_side=opts["side_by_side"], side_by_side_scale=opts["side_by_side_scale"])
+    offset_s = offset if isinstance(offset, float) else 0.0
+    if series is not None and model is not None:
+        info["offset_method"] = "given"
+        if offset == "auto":
+            series, offset_s, info = _auto_offset(video, controls, series, model, config, opts["sync_window"], info)
+        elif offset == "creation-time":
+            series, offset_s, info = _creation_time_offset(video, controls, series, info)
     job = StabilizeJob(video=video, output_dir=opts["output_dir"], config=config, encoder=encoder, controls=series,
-                       model=model, model_source=source, controls_offset_s=opts["controls_offset"],
-                       controls_info=info)
+                       model=model, model_source=source, controls_offset_s=offset_s, controls_info=info)
     return stabilize_file(job, progress=progress)
+
+
+def _auto_offset(video: Path, controls: Path | None, series: Any, model: Any, config: StabilizerConfig,
+                 window: float, info: dict[str, Any]) -> tuple[Any, float, dict[str, Any]]:
+    """--controls-offset auto: one analysis pass, then cross-correlation (stabcli.sync)."""
+    from .run import measure_flight
+    from .sync import estimate_offset
+
+    log = measure_flight(video, series, config)
+    res = estimate_offset(log.time_s, log.poses, log.width, log.command_times_s, log.commands, model,
+                          window_s=(-window, window), source=str(controls), valid=log.valid)
+    info = dict(info, offset_method="auto (cross-correlation of predicted and measured motion)",
+                offset_confidence=round(res.confidence, 4), offset_correlation=round(res.correlation, 4),
+                offset_channels=list(res.channels), sync_window_s=window)
+    return series.shifted(res.offset_s), res.offset_s, info
+
+
+def _creation_time_offset(video: Path, controls: Path | None, series: Any,
+                          info: dict[str, Any]) -> tuple[Any, float, dict[str, Any]]:
+    """--controls-offset creation-time: the MP4's creation_time against the log's absolute start."""
+    from datetime import datetime
+
+    import av
+
+    from .errors import ControlLogError, VideoError
+    from .sync import offset_from_creation_time
+
+    start_ns = info.get("start_ns")
+    if not start_ns:
+        raise ControlLogError(f"{controls}: --controls-offset creation-time needs a log with an absolute clock "
+                              f"(MCAP or ROS bag), not a CSV")
+    with av.open(str(video)) as c:
+        tag = c.metadata.get("creation_time") or c.streams.video[0].metadata.get("creation_time")
+    if not tag:
+        raise VideoError(f"{video}: no creation_time tag; give --controls-offset SECONDS or auto")
+    try:
+        created = datetime.fromisoformat(tag.replace("Z", "+00:00"))
+    except ValueError:
+        raise VideoError(f"{video}: unreadable creation_time {tag!r}") from None
+    offset = offset_from_creation_time(created, int(start_ns))
+    info = dict(info, offset_method=f"creation-time ({tag})")
+    return series.shifted(offset), offset, info
 
 
 def _pattern_path(pattern: str, video: Path) -> Path:
@@ -271,7 +346,8 @@ def _result_line(res: dict[str, Any]) -> str:
 @click.option("--json-lines", is_flag=True,
               help="Print one JSON line per input on stdout (input, ok, frames, outputs, or the error).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no final lines.")
-def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: float, topic: str,
+def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: float | str, sync_window: float,
+              topic: str,
               mapping: str | None, controls_pattern: str | None, model_path: Path | None, fallback: bool,
               on_failure: str, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
               margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str,
@@ -296,7 +372,8 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
             raise click.UsageError(f"{stems[v.stem]} and {v} would write the same outputs in {output_dir} "
                                    f"(same name): run them into different --output-dir folders")
         stems[v.stem] = v
-    opts = dict(controls=controls, controls_offset=controls_offset, topic=topic, mapping=mapping,
+    opts = dict(controls=controls, controls_offset=controls_offset, sync_window=sync_window, topic=topic,
+                mapping=mapping,
                 controls_pattern=controls_pattern, model_path=model_path, fallback=fallback, on_failure=on_failure,
                 features=features, ransac=ransac, hypotheses=hypotheses, analysis_scale=analysis_scale, seed=seed,
                 margin=margin, max_shift=max_shift, max_rotation=max_rotation, max_zoom=max_zoom, border=border,
@@ -385,7 +462,8 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
               help="Folder for PNG figures like the paper's Fig. 4 (static model) and Fig. 6 (measured vs model).")
 @estimation_options
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no fit report.")
-def identify(video: Path, controls: Path, controls_offset: float, topic: str, mapping: str | None, output: Path,
+def identify(video: Path, controls: Path, controls_offset: float | str, sync_window: float, topic: str,
+             mapping: str | None, output: Path,
              plot_dir: Path | None,
              features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
              quiet: bool) -> None:
@@ -399,6 +477,10 @@ def identify(video: Path, controls: Path, controls_offset: float, topic: str, ma
     from .identify import identify_model
     from .run import measure_flight
     from .vehicle import save_model
+
+    if not isinstance(controls_offset, float):
+        raise click.UsageError("identify needs --controls-offset SECONDS (find it once with stabilize "
+                               "--controls-offset auto; its summary has controls.offset_s)")
 
     def job() -> Any:
         series, _ = _read_controls(controls, controls_offset, topic, mapping)

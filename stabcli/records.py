@@ -79,15 +79,27 @@ def params_row(result: FrameResult) -> list[object]:
     return [c.get(result) for c in PARAMS_COLUMNS]
 
 
-class ParamsWriter:
-    """Writes the params CSV row by row (streaming) to an open text file."""
+#: Per-run columns appended to every row (the same value on each).
+RUN_COLUMNS: list[tuple[str, str, str]] = [
+    ("controls_offset_s", "s", "offset added to the control log's times (empty without commands)"),
+    ("offset_method", "", "how the offset was found: given, auto (cross-correlation) or creation-time"),
+]
 
-    def __init__(self, stream: TextIO) -> None:
+
+class ParamsWriter:
+    """Writes the params CSV row by row (streaming) to an open text file.
+
+    ``constants`` fills the :data:`RUN_COLUMNS` (one value per run).
+    """
+
+    def __init__(self, stream: TextIO, constants: dict[str, str] | None = None) -> None:
         self._w = csv.writer(stream, lineterminator="\n")
-        self._w.writerow(PARAMS_HEADER)
+        consts = constants or {}
+        self._tail = [consts.get(name, "") for name, _, _ in RUN_COLUMNS]
+        self._w.writerow(PARAMS_HEADER + [name for name, _, _ in RUN_COLUMNS])
 
     def write(self, result: FrameResult) -> None:
-        self._w.writerow(params_row(result))
+        self._w.writerow(params_row(result) + self._tail)
 
 
 def params_markdown_table() -> str:

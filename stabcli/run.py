@@ -240,7 +240,11 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
             encoder = _EncodeThread(encode)
             try:
                 with tmp_params.open("w", newline="", encoding="utf-8") as fh:
-                    params = ParamsWriter(fh)
+                    params = ParamsWriter(fh, {
+                    "controls_offset_s": "" if job.controls is None else f"{job.controls_offset_s:.6f}",
+                    "offset_method": "" if job.controls is None else
+                    str(job.controls_info.get("offset_method", "given")).split(" ")[0],
+                })
                     t0 = time.perf_counter()
                     for item in reader.items(audio=True):
                         if not isinstance(item, DecodedFrame):

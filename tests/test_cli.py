@@ -43,7 +43,7 @@ def test_stabilize_writes_all_outputs(tiny_flight: Path, tmp_path: Path) -> None
     assert r.exit_code == 0, r.output
     names = sorted(p.name for p in out.iterdir())
     assert names == ["flight.params.csv", "flight.side_by_side.mp4", "flight.stabilized.mp4", "flight.summary.json"]
-    assert (out / "flight.params.csv").read_text().splitlines()[0] == ",".join(PARAMS_HEADER)
+    assert (out / "flight.params.csv").read_text().splitlines()[0] == ",".join(PARAMS_HEADER + ["controls_offset_s", "offset_method"])
     summary = json.loads((out / "flight.summary.json").read_text())
     assert summary["settings"]["stabilizer"]["estimation"]["features"] == "klt"
     assert summary["controls"]["source"].endswith("controls.csv")

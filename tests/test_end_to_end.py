@@ -62,7 +62,7 @@ def test_outputs_frames_timestamps_and_files(small_flight: Path, stabilized: Pat
         s = c.streams.video[0]
         assert (s.codec_context.width, s.codec_context.height) == (480, 136)
     lines = (stabilized / "flight.params.csv").read_text().splitlines()
-    assert lines[0].split(",") == PARAMS_HEADER
+    assert lines[0].split(",")[: len(PARAMS_HEADER)] == PARAMS_HEADER
     assert len(lines) == 1 + len(src_ts)
     summary = json.loads((stabilized / "flight.summary.json").read_text())
     assert summary["frames"]["total"] == len(src_ts)
