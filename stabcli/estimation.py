@@ -34,6 +34,9 @@ from .types import GreyImage, Matches, MotionEstimate, Status
 
 #: A frame whose grey standard deviation is below this is blank (black, fade, flat).
 BLANK_STD = 4.0
+#: Mean absolute grey difference (downscaled pair) above which a frame whose
+#: motion cannot be estimated is taken as a scene cut.
+CUT_DIFFERENCE = 30.0
 
 
 @dataclass(frozen=True)
@@ -300,6 +303,10 @@ class MotionEstimator:
         self._rng = np.random.default_rng(self.config.seed)
         self._prev: GreyImage | None = None
 
+    def _is_cut(self, prev: GreyImage, cur: GreyImage) -> bool:
+        ref_s, cur_s, _ = _small_pair(prev, cur, self.config.cost_width)
+        return float(cv2.absdiff(ref_s, cur_s).mean()) > CUT_DIFFERENCE
+
     def step(self, grey_full: GreyImage) -> MotionEstimate:
         cfg = self.config
         grey = analysis_frame(grey_full, self.scale)
@@ -314,6 +321,9 @@ class MotionEstimator:
             return MotionEstimate(Status.FEW_FEATURES, features=matches.n_features, matches=len(matches),
                                   reason=f"{matches.n_features} features")
         if len(matches) < cfg.min_matches:
+            if self._is_cut(prev, grey):
+                return MotionEstimate(Status.CUT, features=matches.n_features, matches=len(matches),
+                                      reason="scene cut")
             return MotionEstimate(Status.FEW_MATCHES, features=matches.n_features, matches=len(matches),
                                   reason=f"{len(matches)} matches")
         fit = self._ransac(matches, prev, grey, hypotheses=cfg.hypotheses, cost_width=cfg.cost_width,
@@ -323,6 +333,9 @@ class MotionEstimator:
             # are not tracked on: they would crowd out the background.
             self._matcher.keep(fit.mask)
         if fit is None or fit.inliers < max(4, cfg.min_matches // 2):
+            if self._is_cut(prev, grey):
+                return MotionEstimate(Status.CUT, features=matches.n_features, matches=len(matches),
+                                      reason="scene cut")
             return MotionEstimate(Status.DEGENERATE, features=matches.n_features, matches=len(matches),
                                   inliers=0 if fit is None else fit.inliers, reason="no plausible homography")
         ah, aw = grey.shape

@@ -367,7 +367,11 @@ def identify_channel(log: FlightLog, channel: str, *, lowpass_hz: float = 2.0, s
         if len(q_arr) >= 6 and abs(kp) > 1e-12:
             net, f.network_rmse = fit_static_network(q_arr, v_arr, seed=seed)
             f.polynomial, f.polynomial_rmse = fit_static_polynomial(q_arr, v_arr)
-            f.network, _ = fit_static_network(q_arr, v_arr / kp, seed=seed)
+            static, _ = fit_static_network(q_arr, v_arr / kp, seed=seed)
+            # No command, no motion: pin f(0) = 0 (a bias would make the
+            # model fly the camera with the sticks centred).
+            f.network = MlpStatic(static.w1, static.b1, static.w2,
+                                  static.b2 - float(static(np.zeros(1))[0]))
         else:
             lim = float(p[4 * i + 3])
             f.network = MlpStatic((1.0 / lim,), (0.0,), (lim,), 0.0)

@@ -144,13 +144,20 @@ class CausalStabilizer:
                     # The matcher had no previous frame (after blank frames).
                     status = Status.FEW_MATCHES
                     est = MotionEstimate(Status.FEW_MATCHES, reason="no previous frame to compare with")
-                if self.config.on_failure == "predict":
+                if status is Status.CUT:
+                    # A new shot: its path starts at the current intended pose,
+                    # and the filter restarts there (no dragging across the cut).
                     m = similarity_matrix(predicted, self.centre)
                     pose = self._pose(m)
+                    intended = self.intention.restart(pose, cmd)
+                elif self.config.on_failure == "predict":
+                    m = similarity_matrix(predicted, self.centre)
+                    pose = self._pose(m)
+                    intended = self.intention.update(None, cmd, dt_s)
                 else:  # "identity": the camera is assumed not to have moved
                     m = self._m_prev.copy()
                     pose = self._pose_prev
-                intended = self.intention.update(None, cmd, dt_s)
+                    intended = self.intention.update(None, cmd, dt_s)
             raw = matrix_similarity(invert_similarity(self._m_prev) @ m, self.centre)
             if status is not Status.BLANK:
                 self._m_ref = m

@@ -45,6 +45,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import cv2
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter1d
@@ -414,7 +415,8 @@ class ButterworthSmoother(_Base):
         fs = track.fps
         wn = self.cutoff_hz / (0.5 * fs)
         if not wn < 1.0:
-            raise ConfigError(f"butterworth cut-off {self.cutoff_hz:g} Hz is not below half the frame rate ({fs:g} fps)")
+            raise ConfigError(
+                f"butterworth cut-off {self.cutoff_hz:g} Hz is not below half the frame rate ({fs:g} fps)")
         b, a = butter(2, wn)
         out = np.empty((n, 4))
         if self.gate and track.commands is None:
@@ -460,7 +462,7 @@ def centred_moving_average(x: FloatArray, half: int) -> FloatArray:
     if n == 0 or half <= 0:
         return arr.copy()
     d = arr - arr[0]  # exact for constants, better conditioned cumulative sums
-    csum = np.concatenate([np.zeros((1,) + d.shape[1:]), np.cumsum(d, axis=0)], axis=0)
+    csum = np.concatenate([np.zeros((1, *d.shape[1:])), np.cumsum(d, axis=0)], axis=0)
     k = np.arange(n)
     h = np.minimum(np.minimum(k, n - 1 - k), half)
     count = (2 * h + 1).reshape((n,) + (1,) * (arr.ndim - 1))
@@ -484,7 +486,7 @@ class MovingAverageSmoother(_Base):
         self.description = f"centred moving average over {self.window_s:g} s (offline, window shrinks at the ends)"
 
     def latency_at(self, fps: float) -> int:
-        return int(round(self.window_s * fps / 2.0))
+        return round(self.window_s * fps / 2.0)
 
     def smooth(self, track: MotionTrack) -> FloatArray:
         return centred_moving_average(track.poses, self.latency_at(track.fps))
@@ -544,7 +546,7 @@ def l1_optimal_path(
 
     with ``scipy.optimize.linprog(method="highs")`` on sparse matrices. The
     path is written ``P = x + c`` with the correction split into non-negative
-    slacks ``c = c+ - c-`` (``0 <= c+-  <= bound``: the crop constraint), and
+    slacks ``c = c+ - c-`` (``0 <= c+, c- <= bound``: the crop constraint), and
     each difference likewise, ``D^j P = p_j - n_j`` with ``p_j, n_j >= 0`` and
     cost ``w_j (p_j + n_j)`` (equality rows ``D^j (c+ - c-) - p_j + n_j =
     -D^j x``). At the optimum ``p_j + n_j = |D^j P|``. The L1 norms favour
@@ -655,7 +657,8 @@ class L1OptimalSmoother(_Base):
         self.weights = (float(weights[0]), float(weights[1]), float(weights[2]))
         self.proximity = float(proximity)
         self.description = (
-            f"L1-optimal camera path (Grundmann et al. 2011), weights {self.weights}, per parameter (offline, whole clip)"
+            f"L1-optimal camera path (Grundmann et al. 2011), weights {self.weights}, "
+            "per parameter (offline, whole clip)"
         )
 
     def bounds(self, width: int, height: int) -> FloatArray:
@@ -720,17 +723,19 @@ def track_features(
     histories: list[tuple[int, list[tuple[float, float]]]] = []  # (first frame, positions)
     pts = np.zeros((0, 1, 2), dtype=np.float32)
     ids: list[int] = []
-    prev: NDArray[np.uint8] | None = None
-    lk = dict(winSize=(win_size, win_size), maxLevel=max_level,
-              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+    prev: NDArray[Any] | None = None
+    lk: dict[str, Any] = {
+        "winSize": (win_size, win_size), "maxLevel": max_level,
+        "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+    }
     n_frames = 0
     for f, frame in enumerate(greys):
         cur = np.ascontiguousarray(frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY))
         h, w = cur.shape[:2]
         n_frames = f + 1
         if prev is not None and len(ids):
-            nxt, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, pts, None, **lk)  # type: ignore[call-overload]
-            back, st_b, _ = cv2.calcOpticalFlowPyrLK(cur, prev, nxt, None, **lk)  # type: ignore[call-overload]
+            nxt, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, pts, None, **lk)
+            back, st_b, _ = cv2.calcOpticalFlowPyrLK(cur, prev, nxt, None, **lk)
             fb = np.linalg.norm((back - pts).reshape(-1, 2), axis=1)
             p = nxt.reshape(-1, 2)
             keep = ((st.ravel() == 1) & (st_b.ravel() == 1) & (fb < fb_threshold_px)
@@ -742,7 +747,7 @@ def track_features(
         if len(ids) < redetect_fraction * max_corners:
             mask = np.full((h, w), 255, dtype=np.uint8)
             for q in pts.reshape(-1, 2):
-                cv2.circle(mask, (int(round(float(q[0]))), int(round(float(q[1])))), int(math.ceil(min_distance_px)), 0, -1)
+                cv2.circle(mask, (round(float(q[0])), round(float(q[1]))), math.ceil(min_distance_px), 0, -1)
             want = max_corners - len(ids)
             new = cv2.goodFeaturesToTrack(cur, want, quality, min_distance_px, mask=mask)
             if new is not None and len(new):
@@ -872,9 +877,9 @@ def subspace_from_tracks(
         comp = np.flatnonzero(complete)
         m_c = disp[:, comp, :].transpose(1, 2, 0).reshape(2 * comp.size, k)  # rows: x0, y0, x1, y1, ...
         r = min(rank, k, m_c.shape[0])
-        gram = m_c.T @ m_c
-        _, vecs = np.linalg.eigh(gram)
-        e = vecs[:, ::-1][:, :r].T  # (r, k) orthonormal eigen-trajectories
+        # Top-r right singular vectors of m_c from its k x k Gram matrix.
+        _, vecs = scipy.linalg.eigh(m_c.T @ m_c, subset_by_index=[k - r, k - 1])
+        e = vecs[:, ::-1].T  # (r, k) orthonormal eigen-trajectories
         j = np.arange(-h, h + 1, dtype=np.float64)
         g = np.exp(-0.5 * (j / sigma) ** 2) if sigma > 0 else (j == 0).astype(np.float64)
         g /= g.sum()
@@ -957,7 +962,8 @@ class SubspaceSmoother(_Base):
         self.ransac_threshold_px = float(ransac_threshold_px)
         self.latency_frames = self.window // 2
         self.description = (
-            f"subspace stabilization (Liu et al. 2011, simplified): rank {self.rank}, window {self.window} frames (offline)"
+            f"subspace stabilization (Liu et al. 2011, simplified): rank {self.rank}, "
+            f"window {self.window} frames (offline)"
         )
 
     def latency_at(self, fps: float) -> int:

@@ -361,6 +361,18 @@ class IntentionEstimator:
         self._k = 0
         return self._output()
 
+    def restart(self, pose: Similarity, command: NDArray[np.float64]) -> Similarity:
+        """Start over at ``pose`` (a scene cut), keeping the fallback weights."""
+        weight = dict(self.weight)
+        dropped = dict(self.frames_dropped)
+        first = dict(self.first_drop_frame)
+        k = self._k
+        self.reset()
+        self.weight, self.frames_dropped, self.first_drop_frame = weight, dropped, first
+        out = self.start(pose, command)
+        self._k = k
+        return out
+
     def predict(self, dt_s: float) -> Similarity:
         """Time update to the current frame; returns the predicted intended pose."""
         assert self._u_prev is not None, "start() first"

@@ -31,6 +31,9 @@ class Status(str, Enum):
     #: RANSAC found no plausible homography (degenerate, implausible scale or
     #: perspective, or too few inliers).
     DEGENERATE = "degenerate"
+    #: A scene cut: no usable match and the picture changed wholesale; the
+    #: path starts a new segment here (the filter restarts, the view is not dragged).
+    CUT = "cut"
 
     @property
     def failed(self) -> bool:

@@ -231,7 +231,10 @@ def test_l1_optimal_respects_the_crop_budget_and_is_piecewise_linear() -> None:
     assert np.all(d2[100:200] < 1e-6 * bound[2])
     assert np.mean(d3 < 1e-6 * bound[2]) > 0.95
     # Much smoother than the measured path.
-    assert np.all(np.sum(np.abs(np.diff(out, 2, axis=0)), axis=0) < 0.05 * np.sum(np.abs(np.diff(poses, 2, axis=0)), axis=0))
+    def roughness(p: np.ndarray) -> np.ndarray:
+        return np.asarray(np.sum(np.abs(np.diff(p, 2, axis=0)), axis=0))
+
+    assert np.all(roughness(out) < 0.05 * roughness(poses))
 
 
 def test_l1_optimal_budget_shrinks_the_bounds() -> None:
@@ -279,7 +282,13 @@ def test_kalman_skips_invalid_frames() -> None:
 # --------------------------------------------------------------------------- subspace
 
 
-def _synthetic_tracks(n: int = 150, n_pts: int = 60, seed: int = 7) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _pose_matrix(pose: np.ndarray) -> np.ndarray:
+    return similarity_matrix(Similarity.from_array(pose), image_centre(W, H))
+
+
+def _synthetic_tracks(
+    n: int = 150, n_pts: int = 60, seed: int = 7
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Points on a plane seen by a camera on a smooth path N times jitter J.
 
     Returns tracks (n, n_pts, 2), N and J (n, 4 each; the camera N_k J_k maps
@@ -288,12 +297,12 @@ def _synthetic_tracks(n: int = 150, n_pts: int = 60, seed: int = 7) -> tuple[np.
     rng = np.random.default_rng(seed)
     t = np.arange(n) / FPS
     smooth = np.column_stack([0.05 * np.sin(0.6 * t), 0.02 * np.sin(0.4 * t), 30.0 * np.sin(0.5 * t), 15.0 * t])
-    jitter = np.column_stack([rng.normal(0, 0.004, n), rng.normal(0, 0.003, n), rng.normal(0, 3.0, n), rng.normal(0, 3.0, n)])
-    centre = image_centre(W, H)
+    jitter = np.column_stack([rng.normal(0, 0.004, n), rng.normal(0, 0.003, n),
+                              rng.normal(0, 3.0, n), rng.normal(0, 3.0, n)])
     world = _scene_points(n_pts, rng)
     tracks = np.empty((n, n_pts, 2))
     for k in range(n):
-        m = similarity_matrix(Similarity.from_array(smooth[k]), centre) @ similarity_matrix(Similarity.from_array(jitter[k]), centre)
+        m = _pose_matrix(smooth[k]) @ _pose_matrix(jitter[k])
         tracks[k] = apply_points(invert_similarity(m), world) + rng.normal(0, 0.1, (n_pts, 2))
     # Tracks appear and disappear (contiguous spans), a third of them partial.
     for j in range(0, n_pts, 3):
@@ -303,7 +312,9 @@ def _synthetic_tracks(n: int = 150, n_pts: int = 60, seed: int = 7) -> tuple[np.
     return tracks, smooth, jitter, world
 
 
-def _residual(corrections: np.ndarray, tracks: np.ndarray, smooth: np.ndarray, world: np.ndarray, sl: slice) -> tuple[float, float]:
+def _residual(
+    corrections: np.ndarray, tracks: np.ndarray, smooth: np.ndarray, world: np.ndarray, sl: slice
+) -> tuple[float, float]:
     """RMS distance of original and stabilized points from the jitter-free view."""
     centre = image_centre(W, H)
     before, after = [], []
@@ -326,10 +337,9 @@ def test_subspace_removes_most_of_the_jitter() -> None:
 
 
 def test_subspace_smoother_corrections_round_trip() -> None:
-    tracks, smooth, jitter, world = _synthetic_tracks(n=100)
+    tracks, smooth, jitter, _ = _synthetic_tracks(n=100)
     centre = image_centre(W, H)
-    mats = [similarity_matrix(Similarity.from_array(s), centre) @ similarity_matrix(Similarity.from_array(j), centre)
-            for s, j in zip(smooth, jitter)]
+    mats = [_pose_matrix(s) @ _pose_matrix(j) for s, j in zip(smooth, jitter)]
     m0_inv = invert_similarity(mats[0])
     poses = np.array([matrix_similarity(m0_inv @ m, centre).as_array() for m in mats])
     sm = make_smoother("subspace")
@@ -358,8 +368,11 @@ def test_track_features_follow_a_translating_texture() -> None:
     base = cv2.GaussianBlur(rng.integers(0, 256, (240, 320), dtype=np.uint8), (0, 0), 2.0)
     base = cv2.normalize(base, None, 0, 255, cv2.NORM_MINMAX)
     shifts = [(1.5 * k, -0.75 * k) for k in range(8)]
-    frames = [cv2.warpAffine(base, np.float32([[1, 0, dx], [0, 1, dy]]), (320, 240), borderMode=cv2.BORDER_REFLECT)
-              for dx, dy in shifts]
+    frames = [
+        np.asarray(cv2.warpAffine(base, np.array([[1, 0, dx], [0, 1, dy]], dtype=np.float32), (320, 240),
+                                  borderMode=cv2.BORDER_REFLECT), dtype=np.uint8)
+        for dx, dy in shifts
+    ]
     tracks = track_features(frames, max_corners=100)
     assert tracks.shape[0] == 8 and tracks.shape[2] == 2
     full = np.all(np.isfinite(tracks[:, :, 0]), axis=0)
