@@ -37,6 +37,8 @@ BLANK_STD = 4.0
 #: Mean absolute grey difference (downscaled pair) above which a frame whose
 #: motion cannot be estimated is taken as a scene cut.
 CUT_DIFFERENCE = 30.0
+#: Mean absolute grey difference (downscaled pair) below which a frame repeats the previous one.
+DUPLICATE_DIFFERENCE = 0.3
 
 
 @dataclass(frozen=True)
@@ -302,6 +304,7 @@ class MotionEstimator:
         self._matcher.reset()
         self._rng = np.random.default_rng(self.config.seed)
         self._prev: GreyImage | None = None
+        self._prev_small: GreyImage | None = None
 
     def _is_cut(self, prev: GreyImage, cur: GreyImage) -> bool:
         ref_s, cur_s, _ = _small_pair(prev, cur, self.config.cost_width)
@@ -313,6 +316,15 @@ class MotionEstimator:
         if is_blank(grey):
             return MotionEstimate(Status.BLANK, reason="blank or textureless frame")
         prev = self._prev
+        if prev is not None:
+            small = _small_pair(grey, grey, cfg.cost_width)[0]
+            prev_small, self._prev_small = self._prev_small, small
+            if prev_small is not None and prev_small.shape == small.shape and \
+                    float(cv2.absdiff(prev_small, small).mean()) < DUPLICATE_DIFFERENCE:
+                # A repeated picture: keep the previous frame as the reference.
+                return MotionEstimate(Status.DUPLICATE, similarity=Similarity(), reason="repeated frame")
+        else:
+            self._prev_small = _small_pair(grey, grey, cfg.cost_width)[0]
         matches = self._matcher.step(grey)
         self._prev = grey
         if matches is None or prev is None:

@@ -135,6 +135,22 @@ class CausalStabilizer:
             dt_s = self._dt(timestamp_us)
             predicted = self.intention.predict(dt_s)
             status = est.status
+            if status is Status.DUPLICATE:
+                # Same picture as the previous frame: same pose, same output.
+                m = self._m_prev
+                pose = self._pose_prev
+                intended = self.intention.update(None, cmd, dt_s)
+                self._t_prev_us = timestamp_us
+                self._index += 1
+                prev = self._last
+                result = FrameResult(
+                    index=k, timestamp_us=timestamp_us, status=status, estimate=est, raw=IDENTITY,
+                    accumulated=pose, intended=prev.result.intended, correction=prev.result.correction,
+                    command=cmd.copy(), command_in_log=command_in_log, control_weight=dict(self.intention.weight),
+                    bounded=prev.result.bounded,
+                )
+                self._last = StepOutput(result, prev.matrix)
+                return self._last
             if est and est.similarity is not None:
                 m = self._m_ref @ similarity_matrix(est.similarity, self.centre)
                 pose = self._pose(m)
@@ -182,7 +198,8 @@ class CausalStabilizer:
             control_weight=dict(self.intention.weight),
             bounded=bounded,
         )
-        return StepOutput(result, output_matrix(corr, self.width, self.height, self.zoom))
+        self._last = StepOutput(result, output_matrix(corr, self.width, self.height, self.zoom))
+        return self._last
 
     def _dt(self, timestamp_us: int) -> float:
         if self._t_prev_us is None:

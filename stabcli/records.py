@@ -49,7 +49,7 @@ def _f(value: float, digits: int = 4) -> str:
 PARAMS_COLUMNS: list[Column] = [
     Column("frame", "", "frame index in decoding order, from 0", lambda r: r.index),
     Column("time_s", "s", "presentation time from the container's pts, from the first frame", lambda r: f"{r.timestamp_us / 1e6:.6f}"),
-    Column("status", "", "motion estimation outcome: ok, reference, blank, few_features, few_matches, degenerate, cut", lambda r: r.status.value),
+    Column("status", "", "motion estimation outcome: ok, reference, blank, few_features, few_matches, degenerate, cut, duplicate", lambda r: r.status.value),
     Column("features", "count", "features detected (or tracked) in the analysis frame", lambda r: r.estimate.features),
     Column("matches", "count", "matched feature pairs with the previous frame", lambda r: r.estimate.matches),
     Column("inliers", "count", "matches consistent with the selected homography", lambda r: r.estimate.inliers),

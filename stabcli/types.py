@@ -34,11 +34,14 @@ class Status(str, Enum):
     #: A scene cut: no usable match and the picture changed wholesale; the
     #: path starts a new segment here (the filter restarts, the view is not dragged).
     CUT = "cut"
+    #: The same picture as the previous frame (a repeated frame from the
+    #: camera or a frame-rate conversion): shown with the previous correction.
+    DUPLICATE = "duplicate"
 
     @property
     def failed(self) -> bool:
         """True when no inter-frame motion was measured for this frame."""
-        return self not in (Status.OK, Status.REFERENCE)
+        return self not in (Status.OK, Status.REFERENCE, Status.DUPLICATE)
 
 
 @dataclass(frozen=True)
