@@ -128,7 +128,7 @@ class FilterConfig:
     model_log_scale: float = 0.01
     free_accel_xy: float = 0.015
     free_accel_angle_deg: float = 1.0
-    free_accel_log_scale: float = 0.01
+    free_accel_log_scale: float = 0.03
     fallback: bool = True
     fallback_ratio_low: float = 1.2
     fallback_ratio_high: float = 2.0

@@ -151,7 +151,17 @@ class CausalStabilizer:
                 )
                 self._last = StepOutput(result, prev.matrix)
                 return self._last
-            if est and est.similarity is not None:
+            if est and est.similarity is not None and _abrupt(est.similarity, self.width):
+                # A jump no smooth camera motion makes (a cut the matcher
+                # bridged, a flash zoom): a new segment, as for a cut.
+                status = Status.CUT
+                est = MotionEstimate(Status.CUT, similarity=est.similarity, homography=est.homography,
+                                     features=est.features, matches=est.matches, inliers=est.inliers,
+                                     cost=est.cost, reason="abrupt motion")
+                m = self._m_ref @ similarity_matrix(est.similarity, self.centre)
+                pose = self._pose(m)
+                intended = self.intention.restart(pose, cmd)
+            elif est and est.similarity is not None:
                 m = self._m_ref @ similarity_matrix(est.similarity, self.centre)
                 pose = self._pose(m)
                 intended = self.intention.update(pose, cmd, dt_s)
@@ -207,6 +217,18 @@ class CausalStabilizer:
         dt = (timestamp_us - self._t_prev_us) / 1e6
         # Non-increasing timestamps (broken pts): fall back to the nominal interval.
         return dt if dt > 0 else self.nominal_dt_s
+
+
+#: Inter-frame motion beyond these is a discontinuity, not camera motion:
+#: |log scale| (about 8 % zoom), |angle| (rad, 8 degrees), shift (fraction of the width).
+ABRUPT_LOG_SCALE = 0.08
+ABRUPT_ANGLE_RAD = math.radians(8.0)
+ABRUPT_SHIFT = 0.2
+
+
+def _abrupt(sim: Similarity, width: int) -> bool:
+    return (abs(sim.log_scale) > ABRUPT_LOG_SCALE or abs(sim.angle_rad) > ABRUPT_ANGLE_RAD
+            or math.hypot(sim.tx_px, sim.ty_px) > ABRUPT_SHIFT * width)
 
 
 def stabilize_arrays(

@@ -74,3 +74,21 @@ def test_failed_frames_get_status_and_policy(small_flight: Path, policy: str) ->
     jump = abs(out[22].accumulated.tx_px - out[19].accumulated.tx_px)
     assert jump < 30
     assert all(np.isfinite(r.correction.as_array()).all() for r in out)
+
+
+def test_scene_cut_restarts_the_path_and_duplicates_hold(small_flight: Path) -> None:
+    greys, ts = _frames(small_flight / "flight.mp4")
+    greys, ts = greys[:60], ts[:60]
+    other = [np.ascontiguousarray(g[::-1, ::-1]) for g in greys]  # another "shot"
+    seq = greys[:30] + other[30:]
+    seq[45] = seq[44].copy()  # a repeated frame
+    h, w = seq[0].shape
+    st = CausalStabilizer(StabilizerConfig(), w, h, 1 / 30, None)
+    out = list(stabilize_arrays(st, seq, ts))
+    res = [o.result for o in out]
+    assert res[30].status is Status.CUT
+    assert res[30].correction.as_array() == pytest.approx(np.zeros(4), abs=1e-9)
+    assert all(r.status is Status.OK for r in res[31:45])
+    assert res[45].status is Status.DUPLICATE and not res[45].status.failed
+    np.testing.assert_array_equal(out[45].matrix, out[44].matrix)
+    assert res[46].status is Status.OK

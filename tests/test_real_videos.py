@@ -1,0 +1,63 @@
+"""Every real video in ../shared/videos stabilizes (optional: skipped when the folder is absent).
+
+Each keeps its frame count, timestamps and audio, and gets an ITF at least as
+high as the input's (the static tripod clip: no worse than 0.5 dB, since a
+stabilizer must not add motion to it).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import av
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from stabcli.cli import cli
+from stabcli.metrics import itf
+from stabcli.video_io import probe_timestamps
+
+from .conftest import SHARED_VIDEOS
+
+VIDEOS = sorted(p for p in SHARED_VIDEOS.rglob("*") if p.suffix.lower() in (".mp4", ".avi", ".mov")) \
+    if SHARED_VIDEOS.is_dir() else []
+
+pytestmark = [pytest.mark.slow, pytest.mark.realvideo,
+              pytest.mark.skipif(not VIDEOS, reason="../shared/videos is not present")]
+
+
+def _greys(path: Path) -> Iterator[np.ndarray]:
+    with av.open(str(path)) as c:
+        for f in c.decode(video=0):
+            yield f.to_ndarray(format="gray")
+
+
+def _has_audio(path: Path) -> bool:
+    with av.open(str(path)) as c:
+        return bool(c.streams.audio)
+
+
+@pytest.mark.parametrize("video", VIDEOS, ids=[p.name for p in VIDEOS])
+def test_real_video(video: Path, tmp_path: Path) -> None:
+    r = CliRunner().invoke(cli, ["stabilize", str(video), "-o", str(tmp_path), "-q", "--no-side-by-side"])
+    assert r.exit_code == 0, r.output
+    out = tmp_path / f"{video.stem}.stabilized.mp4"
+    summary = json.loads((tmp_path / f"{video.stem}.summary.json").read_text())
+    ts_out = probe_timestamps(out)
+    if video.suffix.lower() == ".avi":  # AVI has no presentation times: rebuilt from the rate
+        rate = float(av.open(str(video)).streams.video[0].average_rate)
+        expected = [k / rate for k in range(summary["frames"]["total"])]
+    else:
+        expected = probe_timestamps(video)
+    assert len(ts_out) == len(expected) == summary["frames"]["total"]
+    assert ts_out == pytest.approx(expected, abs=2e-3)
+    assert _has_audio(out) == _has_audio(video)
+    before, after = itf(_greys(video)), itf(_greys(out))
+    print(f"{video.name}: ITF {before:.2f} -> {after:.2f} dB")
+    if "static" in video.name:
+        assert after >= before - 0.5
+    else:
+        assert after >= before
