@@ -74,15 +74,32 @@ def run_cli(flight: Path, out: Path) -> float:
     return time.perf_counter() - t
 
 
+_HWM_WRAPPER = """
+import atexit, os, sys
+def _report():
+    with open('/proc/self/status') as fh:
+        hwm = [l for l in fh if l.startswith('VmHWM:')][0].split()[1]
+    with open(os.environ['STABCLI_HWM_FILE'], 'w') as out:
+        out.write(hwm)
+atexit.register(_report)
+from stabcli.cli import main
+sys.argv = ['stabcli'] + sys.argv[1:]
+main()
+"""
+
+
 def peak_rss_child(cmd: list[str]) -> int:
-    """Max RSS (KiB) of one child process, measured with /usr/bin/time-free wait4."""
+    """Peak resident memory (KiB) of a stabcli child process.
+
+    Read from the child's own ``VmHWM`` at exit: ``ru_maxrss`` of a child
+    would include the pages it shared with this (large) process at fork.
+    """
     import os
 
-    proc = subprocess.Popen(cmd)
-    _, status, usage = os.wait4(proc.pid, 0)
-    if status != 0:
-        raise SystemExit(f"failed: {' '.join(cmd)}")
-    return int(usage.ru_maxrss)
+    with tempfile.NamedTemporaryFile("r", suffix=".hwm") as fh:
+        env = dict(os.environ, STABCLI_HWM_FILE=fh.name)
+        subprocess.run([sys.executable, "-c", _HWM_WRAPPER, *cmd], check=True, env=env)
+        return int(open(fh.name).read())
 
 
 def analysis_fps(flight: Path) -> float:
@@ -129,7 +146,7 @@ def main() -> None:
         cli_runs.append(run_cli(short, work / "out_cli"))
     ref, no_sbs, with_sbs, cli_wall = min(refs), min(no_sbs_runs), min(sbs_runs), min(cli_runs)
     a_fps = analysis_fps(short)
-    cmd = [py, "-m", "stabcli", "stabilize", "--controls", "CTRL", "-o", "OUT", "-q", "--no-side-by-side", "VIDEO"]
+    cmd = ["stabilize", "--controls", "CTRL", "-o", "OUT", "-q", "--no-side-by-side", "VIDEO"]
 
     def mem(d: Path) -> int:
         c = [x.replace("CTRL", str(d / "controls.csv")).replace("OUT", str(work / f"mem_{d.name}"))

@@ -517,6 +517,100 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
         click.echo(f"wrote {output}", err=True)
 
 
+def _method_names() -> list[str]:
+    from .smoothers import SMOOTHERS
+
+    return list(SMOOTHERS)
+
+
+@cli.command()
+@click.argument("videos", metavar="VIDEO...", nargs=-1, required=True, type=InputFile)
+@controls_options(required=False)
+@click.option("--controls-pattern", default=None, metavar="PATTERN",
+              help="Control log of each input from its name, e.g. '{stem}.csv' (relative to the video's folder).")
+@click.option("--model", "model_path", type=InputFile, default=None,
+              help="Vehicle model JSON for kalman-control [default: the generic model].")
+@click.option("--truth", type=InputFile, default=None,
+              help="truth.csv of a stabcli synth flight: adds RMSE (eq. 10 and view centre) and latency.")
+@click.option("--truth-pattern", default=None, metavar="PATTERN",
+              help="truth.csv of each input from its name, e.g. '{dir}/truth.csv' or '{stem}.truth.csv'.")
+@click.option("--methods", default=None, metavar="A,B,...",
+              help="Comma-separated smoothing methods [default: all: none, kalman-control, kalman, butterworth, "
+                   "moving-average, gaussian, l1-optimal, subspace].")
+@estimation_options
+@compensation_options
+@click.option("--plots/--no-plots", default=True, show_default=True,
+              help="Write PNG plots of every method's intended path and correction per input (needs matplotlib).")
+@click.option("-o", "--output-dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Folder for compare.csv, compare.json, compare.md and the plots.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress lines and no table on stderr.")
+def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: float | str, sync_window: float,
+            topic: str, mapping: str | None, controls_pattern: str | None, model_path: Path | None,
+            truth: Path | None, truth_pattern: str | None, methods: str | None, features: str, ransac: str,
+            hypotheses: int, analysis_scale: float | None, seed: int, margin: float, max_shift: float | None,
+            max_rotation: float, max_zoom: float, border: str, plots: bool, output_dir: Path, quiet: bool) -> None:
+    """Compare smoothing methods on the same estimated motion (the paper's Tables 2-4).
+
+    Estimates each VIDEO's motion once, smooths it with every method, bounds the
+    corrections by the same crop budget and measures ITF, RMSE against the
+    truth (with --truth), latency, stability, cropping, distortion and speed.
+    Writes compare.csv, compare.json and compare.md (one row per method;
+    several inputs give one table across videos) and PNG plots.
+    """
+    from .compare import evaluate, plot_paths, write_reports
+    from .records import read_truth_csv
+    from .vehicle import default_model, load_model
+
+    names = _method_names()
+    chosen = names if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
+    unknown = [m for m in chosen if m not in names]
+    if unknown or not chosen:
+        raise click.BadParameter(f"unknown method(s) {', '.join(unknown) or '(none)'}; choose from {', '.join(names)}",
+                                 param_hint="--methods")
+    if controls is not None and (len(videos) > 1 or controls_pattern):
+        raise click.UsageError("--controls names one log; for several videos use --controls-pattern")
+    if truth is not None and len(videos) > 1:
+        raise click.UsageError("--truth names one file; for several videos use --truth-pattern")
+    if not isinstance(controls_offset, float):
+        raise click.UsageError("compare needs --controls-offset SECONDS (stabilize --controls-offset auto finds it)")
+
+    def job() -> Any:
+        config = StabilizerConfig(
+            estimation=EstimationConfig(features=features, ransac=ransac, hypotheses=hypotheses,  # type: ignore[arg-type]
+                                        analysis_scale=analysis_scale, seed=seed),
+            compensation=CompensationConfig(margin=margin, max_shift_px=max_shift, max_rotation_deg=max_rotation,
+                                            max_zoom=max_zoom, border=border),  # type: ignore[arg-type]
+        )
+        model = load_model(model_path) if model_path is not None else default_model()
+        all_results, facts = [], []
+        for video in videos:
+            log = controls if controls is not None else (
+                _pattern_path(controls_pattern, video) if controls_pattern else None)
+            series = _read_controls(log, controls_offset, topic, mapping)[0] if log is not None else None
+            tpath = truth if truth is not None else (_pattern_path(truth_pattern, video) if truth_pattern else None)
+            tr = read_truth_csv(tpath) if tpath is not None else None
+            if not quiet:
+                click.echo(f"{video}: estimating motion", err=True)
+            try:
+                results, fact, track = evaluate(video, methods=chosen, controls=series, model=model, truth=tr, config=config,
+                                         progress=None if quiet else (lambda m: click.echo(f"  {m}", err=True)))
+            except ValueError as exc:
+                from .errors import InputError
+
+                raise InputError(f"{tpath or video}: {exc}") from None
+            all_results += results
+            facts.append(fact)
+            if plots:
+                output_dir.mkdir(parents=True, exist_ok=True)
+                plot_paths(output_dir, results, track.poses, track.time_s, tr[1] if tr is not None else None,
+                           video.stem)
+        return write_reports(output_dir, all_results, facts)
+
+    paths = _run(job)
+    if not quiet:
+        click.echo(paths[2].read_text(), err=True)
+
+
 @cli.command()
 @click.argument("outdir", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--seconds", type=click.FloatRange(0.2, 3600.0), default=10.0, show_default=True, help="Duration.")

@@ -1,0 +1,36 @@
+"""stabcli compare: one estimate, many methods, reports with the right shape and sane numbers."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+from click.testing import CliRunner
+
+from stabcli.cli import cli
+
+
+def test_compare_reports(small_flight: Path, tmp_path: Path) -> None:
+    methods = "none,kalman-control,kalman,butterworth,gaussian,l1-optimal"
+    r = CliRunner().invoke(cli, ["compare", str(small_flight / "flight.mp4"), "--controls",
+                                 str(small_flight / "controls.csv"), "--truth", str(small_flight / "truth.csv"),
+                                 "--methods", methods, "-o", str(tmp_path), "-q", "--no-plots"])
+    assert r.exit_code == 0, r.output
+    rows = list(csv.DictReader((tmp_path / "compare.csv").open()))
+    assert [x["method"] for x in rows] == methods.split(",")
+    by = {x["method"]: x for x in rows}
+    # The paper's claim on a flight its model fits: lower RMSE than every other causal method and L1.
+    for other in ("none", "kalman", "butterworth", "l1-optimal"):
+        assert float(by["kalman-control"]["rmse_eq10"]) < float(by[other]["rmse_eq10"]), other
+    assert float(by["kalman-control"]["itf_db"]) > float(by["none"]["itf_db"]) + 3
+    assert float(by["none"]["distortion"]) == 1.0
+    doc = json.loads((tmp_path / "compare.json").read_text())
+    assert doc["videos"][0]["frames"] == 120
+    assert "| kalman-control | yes |" in (tmp_path / "compare.md").read_text()
+
+
+def test_unknown_method_is_a_usage_error(small_flight: Path, tmp_path: Path) -> None:
+    r = CliRunner().invoke(cli, ["compare", str(small_flight / "flight.mp4"), "--methods", "magic", "-o",
+                                 str(tmp_path)])
+    assert r.exit_code == 2 and "unknown method(s) magic" in r.output
