@@ -1,8 +1,10 @@
 """The ``stabcli`` command line: parse options, call the library, map errors.
 
 Exit codes: 0 success, 1 a stabcli error (one line on stderr naming the file
-and the problem), 2 usage error (click), 130 interrupted (Ctrl-C) and 143
-terminated (SIGTERM), in both cases after the temporaries were removed.
+and the problem), 2 usage error (click), 3 done but an input was incomplete
+(truncated: what could be decoded was stabilized, the summary says where it
+stopped), 130 interrupted (Ctrl-C) and 143 terminated (SIGTERM), in both cases
+after the temporaries were removed.
 """
 
 from __future__ import annotations
@@ -38,6 +40,11 @@ F = TypeVar("F", bound=Callable[..., Any])
 InputFile = click.Path(exists=True, dir_okay=False, readable=True, path_type=Path)
 
 
+#: Exit code when every input was processed but some input was cut short
+#: (a truncated file): the frames before the damage were stabilized and written.
+EXIT_INCOMPLETE = 3
+
+
 class Terminated(Exception):
     """SIGTERM received (raised from the signal handler)."""
 
@@ -48,10 +55,15 @@ def _signals() -> Iterator[None]:
         raise Terminated()
 
     previous = signal.signal(signal.SIGTERM, on_term)
+    # A file-size limit (ulimit -f) must fail the write with a clear error,
+    # not kill the process and leave the temporaries behind.
+    previous_xfsz = signal.signal(signal.SIGXFSZ, signal.SIG_IGN) if hasattr(signal, "SIGXFSZ") else None
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if previous_xfsz is not None:
+            signal.signal(signal.SIGXFSZ, previous_xfsz)
 
 
 def _run(fn: Callable[[], Any]) -> Any:
@@ -403,8 +415,6 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
             if fr.get("commands_outside_log"):
                 click.echo(f"warning: {fr['commands_outside_log']} frames outside the control log used zero commands",
                            err=True)
-            if not s["complete"]:
-                click.echo(f"warning: {res['input']}: {s['decode_error']}", err=True)
 
     def run_all() -> None:
         if jobs == 1 or len(todo) <= 1:
@@ -451,6 +461,8 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         if len(videos) > 1 and not quiet:
             click.echo(f"{len(failed)} of {len(results)} inputs failed", err=True)
         sys.exit(1)
+    if any(not r["summary"].get("complete", True) for r in results):
+        sys.exit(EXIT_INCOMPLETE)
 
 
 @cli.command()
@@ -650,7 +662,10 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
 
 
 def main() -> None:
-    """Console-script entry point."""
+    """Console-script entry point (the library only logs; here warnings reach stderr)."""
+    import logging
+
+    logging.basicConfig(level=logging.WARNING, format="warning: %(message)s")
     cli()
 
 

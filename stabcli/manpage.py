@@ -35,6 +35,8 @@ _EXIT = [
     ("0", "success"),
     ("1", "a stabcli error: one line naming the file and the problem; no output left under its final name"),
     ("2", "usage error (bad option or argument)"),
+    ("3", "done, but an input was incomplete (truncated): the frames before the damage were stabilized and "
+          "written, and the summary says where decoding stopped"),
     ("130", "interrupted (Ctrl-C); temporaries removed"),
     ("143", "terminated (SIGTERM); temporaries removed"),
 ]

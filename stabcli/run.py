@@ -340,6 +340,12 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
         if not enc.side_by_side:
             paths.side_by_side.unlink(missing_ok=True)
         return summary
+    except OSError as exc:
+        for wr in writers:
+            wr.abort()
+        tmp_params.unlink(missing_ok=True)
+        tmp_summary.unlink(missing_ok=True)
+        raise OutputError(f"{job.output_dir}: cannot write the outputs ({exc.strerror or exc})") from None
     except BaseException:
         for wr in writers:
             wr.abort()

@@ -214,6 +214,13 @@ class VideoReader:
             # Damaged data: keep what was decoded, report where it stopped.
             self.decode_error = f"decoding stopped after frame {index}: {_reason(exc)}"
             logger.warning("%s: %s", self.path, self.decode_error)
+            return
+        expected = self.info.frames
+        if expected and index < expected:
+            # The container promised more frames than the data held (a cut-off file).
+            self.decode_error = (f"input ends after {index} of the {expected} frames its header announces "
+                                 f"(truncated file?)")
+            logger.warning("%s: %s", self.path, self.decode_error)
 
     def frames(self) -> Iterator[DecodedFrame]:
         """Only the decoded video frames."""

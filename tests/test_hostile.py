@@ -1,0 +1,114 @@
+"""Hostile and broken input: one clear line, the right exit code, nothing half-written."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from fractions import Fraction
+from pathlib import Path
+
+import av
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from stabcli.cli import cli
+
+from .videos import make_video
+
+
+def _stab(*args: str) -> tuple[int, str]:
+    r = CliRunner().invoke(cli, ["stabilize", *args, "-q", "--no-side-by-side"])
+    return r.exit_code, r.output
+
+
+def _final_outputs(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir()) if folder.exists() else []
+
+
+def _faststart_copy(src: Path, dst: Path) -> None:
+    with av.open(str(src)) as inp, av.open(str(dst), "w", options={"movflags": "+faststart"}) as out:
+        s = inp.streams.video[0]
+        o = out.add_stream_from_template(s)
+        for pkt in inp.demux(s):
+            if pkt.dts is None:
+                continue
+            pkt.stream = o
+            out.mux(pkt)
+
+
+def test_truncated_mp4_without_index_is_a_clear_error(tiny_flight: Path, tmp_path: Path) -> None:
+    data = (tiny_flight / "flight.mp4").read_bytes()
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(data[: len(data) // 2])
+    code, out = _stab(str(cut), "-o", str(tmp_path / "o"))
+    assert code == 1 and f"{cut}: not a readable video" in out
+    assert _final_outputs(tmp_path / "o") == []
+
+
+def test_truncated_faststart_mp4_keeps_the_good_part(tiny_flight: Path, tmp_path: Path) -> None:
+    fs = tmp_path / "fs.mp4"
+    _faststart_copy(tiny_flight / "flight.mp4", fs)
+    data = fs.read_bytes()
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    code, out = _stab(str(cut), "-o", str(tmp_path / "o"))
+    assert code == 3, out
+    summary = json.loads((tmp_path / "o" / "cut.summary.json").read_text())
+    assert summary["complete"] is False and "truncated" in summary["decode_error"]
+    assert 0 < summary["frames"]["total"] < summary["video"]["frames_in_container"]
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_one_and_two_frame_videos(tmp_path: Path, n: int) -> None:
+    src = tmp_path / f"v{n}.mp4"
+    make_video(src, n=n)
+    code, out = _stab(str(src), "-o", str(tmp_path / "o"))
+    assert code == 0, out
+    with av.open(str(tmp_path / "o" / f"v{n}.stabilized.mp4")) as c:
+        assert sum(1 for _ in c.decode(video=0)) == n
+
+
+def test_audio_only_file(tmp_path: Path) -> None:
+    p = tmp_path / "audio.m4a"
+    with av.open(str(p), "w", format="mp4") as out:
+        s = out.add_stream("aac", rate=16000)
+        s.layout = "mono"
+        for i in range(10):
+            f = av.AudioFrame.from_ndarray(np.zeros((1, 1024), np.float32), format="fltp", layout="mono")
+            f.sample_rate, f.pts, f.time_base = 16000, i * 1024, Fraction(1, 16000)
+            for pk in s.encode(f):
+                out.mux(pk)
+        for pk in s.encode(None):
+            out.mux(pk)
+    code, out = _stab(str(p), "-o", str(tmp_path / "o"))
+    assert code == 1 and f"{p}: contains no video stream" in out
+
+
+def test_output_folder_that_cannot_be_created(tiny_flight: Path) -> None:
+    code, out = _stab(str(tiny_flight / "flight.mp4"), "-o", "/proc/stabcli-cannot-exist")
+    assert code == 1 and "/proc/stabcli-cannot-exist: cannot create output folder" in out
+
+
+@pytest.mark.parametrize("pix_fmt", ["yuv420p10le", "yuv422p", "yuv444p"])
+def test_high_bit_depth_and_chroma_formats(tmp_path: Path, pix_fmt: str) -> None:
+    src = tmp_path / f"{pix_fmt}.mp4"
+    make_video(src, n=6, width=160, height=96, pix_fmt=pix_fmt)
+    with av.open(str(src)) as c:
+        assert c.streams.video[0].codec_context.pix_fmt == pix_fmt
+    code, out = _stab(str(src), "-o", str(tmp_path / "o"))
+    assert code == 0, out
+    summary = json.loads((tmp_path / "o" / f"{pix_fmt}.summary.json").read_text())
+    assert summary["video"]["pix_fmt"] == pix_fmt and summary["video"]["output_pix_fmt"] == "yuv420p"
+
+
+def test_file_size_limit_is_a_clear_error_and_leaves_nothing(tiny_flight: Path, tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    code = ("import resource, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (20000, 20000)); "
+            "from stabcli.cli import main; sys.argv = ['stabcli'] + sys.argv[1:]; main()")
+    r = subprocess.run([sys.executable, "-c", code, "stabilize", str(tiny_flight / "flight.mp4"), "-o", str(out),
+                        "-q"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1, r.stderr
+    assert "cannot write" in r.stderr and r.stderr.count("\n") <= 3
+    assert _final_outputs(out) == []
