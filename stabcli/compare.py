@@ -15,7 +15,6 @@ from __future__ import annotations
 import csv
 import json
 import logging
-import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -29,7 +28,6 @@ from . import metrics as M
 from .config import CompensationConfig, StabilizerConfig
 from .controls import ControlSeries
 from .geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
-from .pipeline import CausalStabilizer
 from .smoothers import SMOOTHERS, MotionTrack, make_smoother, track_features
 from .vehicle import VehicleModel
 from .video_io import VideoReader
@@ -55,30 +53,21 @@ class MethodResult:
 
 def measure_track(video: Path, controls: ControlSeries | None, config: StabilizerConfig,
                   with_tracks: bool) -> tuple[MotionTrack, float]:
-    """Estimate the motion of ``video`` once; returns the track and the seconds it took."""
+    """Estimate the motion of ``video`` once (:func:`stabcli.run.measure_path`); returns
+    the track (with the commands at each frame time, and KLT tracks for subspace) and
+    the seconds the estimation took."""
+    from .run import measure_path
+
     t0 = time.perf_counter()
-    cfg = StabilizerConfig(estimation=config.estimation, filter=config.filter, compensation=config.compensation,
-                           on_failure=config.on_failure, use_controls=False)
-    times, poses, valid, cmds = [], [], [], []
     greys: list[NDArray[np.uint8]] = []
-    with VideoReader(video) as reader:
-        info = reader.info
-        stab = CausalStabilizer(cfg, info.out_width, info.out_height, info.nominal_dt_s, None)
-        for frame in reader.frames():
-            r = stab.step(frame.planes[0], frame.timestamp_us).result
-            times.append(frame.timestamp_us / 1e6)
-            poses.append(r.accumulated.as_array())
-            valid.append(not r.status.failed)
-            cmds.append(controls.at(frame.timestamp_us).command.as_array() if controls is not None else np.zeros(4))
-            if with_tracks:
-                greys.append(frame.planes[0].copy())
+    path = measure_path(video, config, (lambda f: greys.append(f.planes[0].copy())) if with_tracks else None)
     elapsed = time.perf_counter() - t0
-    tracks = None
-    if with_tracks and greys:
-        tracks = track_features(iter(greys))
-    track = MotionTrack(time_s=np.array(times), poses=np.array(poses), valid=np.array(valid, dtype=bool),
-                        commands=np.array(cmds) if controls is not None else None,
-                        width=info.out_width, height=info.out_height, tracks=tracks)
+    cmds = None
+    if controls is not None:
+        cmds, _ = controls.values_at(np.round(path.time_s * 1e6).astype(np.int64))
+    tracks = track_features(iter(greys)) if with_tracks and greys else None
+    track = MotionTrack(time_s=path.time_s, poses=path.poses, valid=path.valid, commands=cmds,
+                        width=path.width, height=path.height, tracks=tracks)
     return track, elapsed
 
 

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
+import numpy as np
+
 from .geometry import Similarity
 from .types import FrameResult
 
@@ -117,9 +119,7 @@ def read_params_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def _poses(rows: list[dict[str, str]], prefix: str, source: Path) -> "np.ndarray":
-    import numpy as np
-
+def _poses(rows: list[dict[str, str]], prefix: str, source: Path) -> np.ndarray:
     try:
         return np.array([
             [math.radians(float(r[f"{prefix}_angle_deg"])), math.log(float(r[f"{prefix}_scale"])),
@@ -132,13 +132,13 @@ def _poses(rows: list[dict[str, str]], prefix: str, source: Path) -> "np.ndarray
         raise InputError(f"{source}: not a stabcli {prefix} CSV ({exc})") from None
 
 
-def read_params_poses(path: Path, prefix: str = "corr") -> "np.ndarray":
+def read_params_poses(path: Path, prefix: str = "corr") -> np.ndarray:
     """Poses of one kind (``corr``, ``acc``, ``intended``, ``raw``) from a params CSV,
     as an (n, 4) array ``[angle_rad, log_scale, tx_px, ty_px]``."""
     return _poses(read_params_csv(path), prefix, path)
 
 
-def read_truth_csv(path: Path) -> tuple["np.ndarray", "np.ndarray"]:
+def read_truth_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """``(true, intended)`` poses, each (n, 4), from a ``stabcli synth`` truth.csv."""
     rows = read_params_csv(path)
     return _poses(rows, "true", path), _poses(rows, "intended", path)

@@ -354,16 +354,39 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
         raise
 
 
-def measure_flight(
-    video: Path,
-    controls: ControlSeries,
-    config: StabilizerConfig | None = None,
-    progress: ProgressCallback | None = None,
-) -> "FlightLog":
-    """Measure a flight's camera path exactly as ``stabilize`` does (same
-    estimator and accumulation, no commands used) for :mod:`stabcli.identify`."""
-    from .identify import FlightLog
+@dataclass(frozen=True)
+class MeasuredPath:
+    """The camera path of a video as ``stabilize`` measures it (no commands used).
 
+    Attributes
+    ----------
+    time_s : array, shape (n,)
+    poses : array, shape (n, 4)
+        Accumulated pose ``[angle_rad, log_scale, tx_px, ty_px]`` per frame.
+    valid : array of bool, shape (n,)
+        False where the motion estimation failed.
+    width, height : int
+        Analysis/output frame size.
+    rate : float
+        Nominal frame rate of the container.
+    """
+
+    time_s: np.ndarray
+    poses: np.ndarray
+    valid: np.ndarray
+    width: int
+    height: int
+    rate: float
+
+
+def measure_path(
+    video: Path,
+    config: StabilizerConfig | None = None,
+    on_frame: Callable[[DecodedFrame], None] | None = None,
+) -> MeasuredPath:
+    """One analysis pass with the same estimator and accumulation as ``stabilize``
+    (used by identify, the automatic time sync and compare); ``on_frame`` sees
+    every decoded frame (progress, keeping frames for tracks)."""
     cfg = config or StabilizerConfig()
     cfg = StabilizerConfig(estimation=cfg.estimation, filter=cfg.filter, compensation=cfg.compensation,
                            on_failure=cfg.on_failure, use_controls=False)
@@ -376,13 +399,27 @@ def measure_flight(
             times.append(frame.timestamp_us / 1e6)
             poses.append(r.accumulated.as_array())
             valid.append(not r.status.failed)
-            if progress is not None:
-                progress(1)
+            if on_frame is not None:
+                on_frame(frame)
     if not times:
         raise InputError(f"{video}: no video frames could be decoded")
-    t = np.array(times)
-    fps = float(1.0 / np.median(np.diff(t))) if len(t) > 1 else float(info.rate)
+    return MeasuredPath(np.array(times), np.array(poses), np.array(valid, dtype=bool), info.out_width,
+                        info.out_height, float(info.rate))
+
+
+def measure_flight(
+    video: Path,
+    controls: ControlSeries,
+    config: StabilizerConfig | None = None,
+    progress: ProgressCallback | None = None,
+) -> "FlightLog":
+    """The measured path and the commands, for :mod:`stabcli.identify` and :mod:`stabcli.sync`."""
+    from .identify import FlightLog
+
+    path = measure_path(video, config, None if progress is None else (lambda _frame: progress(1)))
+    t = path.time_s
+    fps = float(1.0 / np.median(np.diff(t))) if len(t) > 1 else path.rate
     return FlightLog(
-        time_s=t, poses=np.array(poses), valid=np.array(valid), width=info.out_width, height=info.out_height,
+        time_s=t, poses=path.poses, valid=path.valid, width=path.width, height=path.height,
         fps=fps, command_times_s=controls.times_us / 1e6, commands=np.asarray(controls.values, dtype=np.float64),
     )
