@@ -214,14 +214,14 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
             stab = CausalStabilizer(job.config, w, h, info.nominal_dt_s, job.model)
             meta = {"comment": f"stabilized by stabcli {__version__}"}
             main = VideoWriter(paths.stabilized, w, h, info.time_base, info.rate, enc.codec, enc.crf, enc.preset,
-                               audio_template=reader.audio, metadata=meta)
+                               audio_template=reader.audio, metadata=meta, rotation_deg=info.rotation_deg)
             writers.append(main)
             sbs = None
             if enc.side_by_side:
                 sw = max(2, int(round(w * enc.side_by_side_scale / 2)) * 2) * 2
                 sh = max(2, int(round(h * enc.side_by_side_scale / 2)) * 2)
                 sbs = VideoWriter(paths.side_by_side, sw, sh, info.time_base, info.rate, enc.codec, enc.crf,
-                                  "veryfast", audio_template=None, metadata=meta)
+                                  "veryfast", audio_template=None, metadata=meta, rotation_deg=info.rotation_deg)
                 writers.append(sbs)
             sbs_scale = enc.side_by_side_scale
 
@@ -310,6 +310,7 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
                 "time_base": str(info.time_base), "average_rate": str(info.rate),
                 "frames_in_container": info.frames, "audio": main.audio_note if info.has_audio else "none in input",
                 "timestamps": pts_note,
+                "display_rotation_deg": info.rotation_deg,
             },
             "frames": {
                 "total": n, "failed": failed, "by_status": dict(sorted(statuses.items())),

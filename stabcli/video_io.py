@@ -11,7 +11,10 @@ keeps every frame's pts (and so variable frame rates), in the same order and
 count as decoded. AVI files carry no presentation times, so their frame
 times are rebuilt from the frame rate; a missing or non-increasing pts in
 other containers is replaced by the previous one plus one frame interval and
-counted (summary ``video.pts_repaired``).
+counted (summary ``video.timestamps``). A display rotation (phone videos'
+display matrix) is carried over to the outputs, so players show them turned
+as they show the input; the pixels, and every coordinate in the CSVs, stay in
+the coded orientation.
 """
 
 from __future__ import annotations
@@ -69,6 +72,7 @@ class VideoInfo:
     pix_fmt: str
     has_audio: bool
     audio_codec: str | None
+    rotation_deg: int = 0
 
     @property
     def nominal_dt_s(self) -> float:
@@ -162,6 +166,7 @@ class VideoReader:
             time_base=Fraction(tb), rate=Fraction(rate), frames=int(self.stream.frames or 0), duration_s=dur,
             codec=cc.name, pix_fmt=str(cc.pix_fmt), has_audio=self.audio is not None,
             audio_codec=self.audio.codec_context.name if self.audio is not None else None,
+            rotation_deg=_probe_rotation(path),
         )
         self.decode_error: str | None = None
         #: AVI stores no presentation times (FFmpeg's guesses come out of
@@ -229,6 +234,17 @@ class VideoReader:
                 yield item
 
 
+def _probe_rotation(path: Path) -> int:
+    """Display rotation (degrees counter-clockwise) of the first frame, 0 if none or unreadable."""
+    try:
+        with av.open(str(path)) as c:
+            for frame in c.decode(video=0):
+                return int(round(frame.rotation or 0))
+    except (av.error.FFmpegError, StopIteration, ValueError, AttributeError):
+        return 0
+    return 0
+
+
 def _reason(exc: BaseException) -> str:
     msg = getattr(exc, "strerror", None) or str(exc)
     return str(msg).strip().rstrip(".") or type(exc).__name__
@@ -280,6 +296,7 @@ class VideoWriter:
         preset: str = "medium",
         audio_template: Any = None,
         metadata: dict[str, str] | None = None,
+        rotation_deg: int = 0,
     ) -> None:
         self.final_path = final_path
         self.tmp_path = temporary_path(final_path)
@@ -299,6 +316,10 @@ class VideoWriter:
         self.stream.pix_fmt = "yuv420p"
         self.stream.time_base = time_base
         self.stream.codec_context.time_base = time_base
+        if rotation_deg:
+            # Carry the input's display matrix over: players show the output
+            # turned as they show the input (the pixels stay as coded).
+            self.stream.set_display_rotation(rotation_deg)
         self.time_base = time_base
         for key, value in (metadata or {}).items():
             self.container.metadata[key] = value

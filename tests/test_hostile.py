@@ -112,3 +112,42 @@ def test_file_size_limit_is_a_clear_error_and_leaves_nothing(tiny_flight: Path, 
     assert r.returncode == 1, r.stderr
     assert "cannot write" in r.stderr and r.stderr.count("\n") <= 3
     assert _final_outputs(out) == []
+
+
+def test_display_rotation_is_carried_over(tmp_path: Path) -> None:
+    src = tmp_path / "phone.mp4"
+    with av.open(str(src), "w") as out:
+        s = out.add_stream("libx264", rate=25)
+        s.width, s.height, s.pix_fmt = 160, 96, "yuv420p"
+        s.set_display_rotation(90)
+        rng = np.random.default_rng(0)
+        base = rng.integers(0, 255, (120, 200, 3), dtype=np.uint8)
+        for i in range(8):
+            f = av.VideoFrame.from_ndarray(np.ascontiguousarray(base[i:i + 96, i:i + 160]), format="rgb24")
+            f.pts = i
+            for p in s.encode(f):
+                out.mux(p)
+        for p in s.encode(None):
+            out.mux(p)
+    code, out = _stab(str(src), "-o", str(tmp_path / "o"))
+    assert code == 0, out
+    with av.open(str(tmp_path / "o" / "phone.stabilized.mp4")) as c:
+        f = next(c.decode(video=0))
+        assert f.rotation == 90 and (f.width, f.height) == (160, 96)
+    summary = json.loads((tmp_path / "o" / "phone.summary.json").read_text())
+    assert summary["video"]["display_rotation_deg"] == 90
+
+
+@pytest.mark.parametrize("fill", [b"\x00", b"\xff", b"A"])
+def test_one_gigabyte_garbage_control_log(tmp_path: Path, fill: bytes) -> None:
+    """A 1 GB file (sparse or a few MB written) is refused quickly with stabcli's own error."""
+    from stabcli.controls import read_controls_csv
+    from stabcli.errors import ControlLogError
+
+    p = tmp_path / "garbage.csv"
+    with p.open("wb") as fh:
+        fh.write(fill * (4 * 1024 * 1024))
+        fh.truncate(1024**3)
+    with pytest.raises(ControlLogError) as info:
+        read_controls_csv(p)
+    assert str(info.value).startswith(str(p))
