@@ -101,6 +101,11 @@ class OffsetType(click.ParamType):
         return f
 
 
+#: Smoothing methods (the registry of stabcli.smoothers, listed here so --help
+#: does not import it).
+METHODS: tuple[str, ...] = ("kalman-control", "kalman", "none", "butterworth", "moving-average", "gaussian",
+                            "l1-optimal", "subspace")
+
 ControlsPath = click.Path(exists=True, file_okay=True, dir_okay=True, readable=True, path_type=Path)
 
 
@@ -253,8 +258,14 @@ def _stabilize_one(video: Path, opts: dict[str, Any], progress: Callable[[int], 
             series, offset_s, info = _auto_offset(video, controls, series, model, config, opts["sync_window"], info)
         elif offset == "creation-time":
             series, offset_s, info = _creation_time_offset(video, controls, series, info)
+    method = opts["method"] or ("kalman-control" if series is not None else "kalman")
+    if method == "kalman-control" and series is None:
+        from .errors import ConfigError
+
+        raise ConfigError(f"{video}: --method kalman-control needs --controls")
     job = StabilizeJob(video=video, output_dir=opts["output_dir"], config=config, encoder=encoder, controls=series,
-                       model=model, model_source=source, controls_offset_s=offset_s, controls_info=info)
+                       model=model, model_source=source, controls_offset_s=offset_s, controls_info=info,
+                       method=method)
     return stabilize_file(job, progress=progress)
 
 
@@ -345,6 +356,9 @@ def _result_line(res: dict[str, Any]) -> str:
 @click.option("--on-failure", type=click.Choice(FAILURE_POLICIES), default="predict", show_default=True,
               help="Policy for frames whose motion cannot be estimated: predict (use the filter's prediction) or "
                    "identity (assume no motion). Either way the frame's status is in the params CSV.")
+@click.option("--method", type=click.Choice(METHODS), default=None,
+              help="Smoothing method [default: kalman-control with commands, kalman without]. The Kalman filters "
+                   "run in one causal pass; the others (as in compare) read the whole motion first.")
 @estimation_options
 @compensation_options
 @encoder_options
@@ -361,7 +375,7 @@ def _result_line(res: dict[str, Any]) -> str:
 def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: float | str, sync_window: float,
               topic: str,
               mapping: str | None, controls_pattern: str | None, model_path: Path | None, fallback: bool,
-              on_failure: str, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
+              on_failure: str, method: str | None, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
               margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str,
               codec: str, crf: int, preset: str, side_by_side: bool, side_by_side_scale: float,
               output_dir: Path, jobs: int, skip_existing: bool, json_lines: bool, quiet: bool) -> None:
@@ -387,6 +401,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
     opts = dict(controls=controls, controls_offset=controls_offset, sync_window=sync_window, topic=topic,
                 mapping=mapping,
                 controls_pattern=controls_pattern, model_path=model_path, fallback=fallback, on_failure=on_failure,
+                method=method,
                 features=features, ransac=ransac, hypotheses=hypotheses, analysis_scale=analysis_scale, seed=seed,
                 margin=margin, max_shift=max_shift, max_rotation=max_rotation, max_zoom=max_zoom, border=border,
                 codec=codec, crf=crf, preset=preset, side_by_side=side_by_side, side_by_side_scale=side_by_side_scale,

@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from .identify import FlightLog
-from .pipeline import CausalStabilizer
+from .pipeline import CausalStabilizer, StepOutput
 from .records import ParamsWriter
 from .types import Status
 from .vehicle import VehicleModel
@@ -82,6 +82,97 @@ class StabilizeJob:
     model_source: str = "none"
     controls_offset_s: float = 0.0
     controls_info: dict[str, Any] = field(default_factory=dict)
+    #: Smoothing method (registry of :mod:`stabcli.smoothers`). The Kalman
+    #: filters run streaming; the others read the whole motion first.
+    method: str = "kalman-control"
+
+
+STREAMING_METHODS = ("kalman-control", "kalman")
+
+
+class _OfflinePlan:
+    """Replays a two-pass result with the interface of :class:`CausalStabilizer`.
+
+    Pass 1 measures the motion (the same estimator, no commands), the chosen
+    smoother turns the whole path into the intended path, and the bounded
+    corrections are stored; pass 2 (the normal encoding loop) calls
+    :meth:`step` frame by frame and gets the precomputed outputs.
+    """
+
+    def __init__(self, job: StabilizeJob, width: int, height: int, nominal_dt_s: float) -> None:
+        from dataclasses import replace
+
+        from .compare import corrections_for
+        from .smoothers import MotionTrack, make_smoother, track_features
+
+        cfg = StabilizerConfig(estimation=job.config.estimation, filter=job.config.filter,
+                               compensation=job.config.compensation, on_failure=job.config.on_failure,
+                               use_controls=False)
+        stab = CausalStabilizer(cfg, width, height, nominal_dt_s, None)
+        results, cmds, greys = [], [], []
+        smoother = make_smoother(job.method, **_smoother_options(job))
+        with VideoReader(job.video) as reader:
+            for frame in reader.frames():
+                results.append(stab.step(frame.planes[0], frame.timestamp_us).result)
+                if job.controls is not None:
+                    cmds.append(job.controls.at(frame.timestamp_us).command.as_array())
+                if smoother.needs_tracks:
+                    greys.append(frame.planes[0].copy())
+        if not results:
+            raise InputError(f"{job.video}: no video frames could be decoded")
+        if smoother.needs_commands and job.controls is None:
+            from .errors import ConfigError
+
+            raise ConfigError(f"method {job.method} needs --controls")
+        track = MotionTrack(
+            time_s=np.array([r.timestamp_us / 1e6 for r in results]),
+            poses=np.array([r.accumulated.as_array() for r in results]),
+            valid=np.array([not r.status.failed for r in results], dtype=bool),
+            commands=np.array(cmds) if cmds else None, width=width, height=height,
+            tracks=track_features(iter(greys)) if greys else None,
+        )
+        intended = smoother.smooth(track)
+        corrections = corrections_for(track, intended, job.config.compensation)
+        from .geometry import Similarity as _S
+        from .warping import output_matrix
+
+        self.zoom = stab.zoom
+        self.estimator = stab.estimator
+        self.intention = stab.intention
+        self.model = None
+        self.latency_frames = smoother.latency_at(track.fps)
+        self.causal = smoother.causal
+        self._outputs = []
+        for r, it, c in zip(results, intended, corrections):
+            corr = _S.from_array(c)
+            res = replace(r, intended=_S.from_array(it), correction=corr, control_weight={})
+            self._outputs.append(StepOutput(res, output_matrix(corr, width, height, self.zoom)))
+        self._k = 0
+
+    def step(self, grey: Any, timestamp_us: int, command: Any = None, command_in_log: bool = True) -> StepOutput:
+        if self._k >= len(self._outputs):
+            raise InputError("the video decoded differently on the second pass")
+        out = self._outputs[self._k]
+        self._k += 1
+        return replace_command(out, command, command_in_log)
+
+
+def replace_command(out: StepOutput, command: Any, in_log: bool) -> StepOutput:
+    """The pass-2 output with the command actually looked up for the frame."""
+    from dataclasses import replace
+
+    cmd = np.zeros(4) if command is None else np.asarray(command, dtype=np.float64)
+    return StepOutput(replace(out.result, command=cmd.copy(), command_in_log=in_log), out.matrix)
+
+
+def _smoother_options(job: StabilizeJob) -> dict[str, Any]:
+    if job.method == "l1-optimal":
+        return {"compensation": job.config.compensation, "budget": job.config.compensation.knee}
+    if job.method == "kalman-control":
+        return {"model": job.model, "config": job.config.filter}
+    if job.method == "kalman":
+        return {"config": job.config.filter}
+    return {}
 
 
 def versions() -> dict[str, str]:
@@ -211,7 +302,13 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
         with VideoReader(job.video) as reader:
             info = reader.info
             w, h = info.out_width, info.out_height
-            stab = CausalStabilizer(job.config, w, h, info.nominal_dt_s, job.model)
+            if job.method in STREAMING_METHODS:
+                cfg = job.config if job.method == "kalman-control" else StabilizerConfig(
+                    estimation=job.config.estimation, filter=job.config.filter,
+                    compensation=job.config.compensation, on_failure=job.config.on_failure, use_controls=False)
+                stab: Any = CausalStabilizer(cfg, w, h, info.nominal_dt_s, job.model)
+            else:
+                stab = _OfflinePlan(job, w, h, info.nominal_dt_s)
             meta = {"comment": f"stabilized by stabcli {__version__}"}
             main = VideoWriter(paths.stabilized, w, h, info.time_base, info.rate, enc.codec, enc.crf, enc.preset,
                                audio_template=reader.audio, metadata=meta, rotation_deg=info.rotation_deg)
@@ -323,6 +420,7 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
             },
             "model": {"source": job.model_source if stab.model is not None else "none (no-input filter)",
                       "fallback": fallback},
+            "method": job.method,
             "crop_factor": round(stab.zoom, 6),
             "analysis_scale": round(stab.estimator.scale, 6),
             "settings": {"stabilizer": job.config.to_json(), "encoder": vars(enc)},

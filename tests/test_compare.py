@@ -34,3 +34,30 @@ def test_unknown_method_is_a_usage_error(small_flight: Path, tmp_path: Path) -> 
     r = CliRunner().invoke(cli, ["compare", str(small_flight / "flight.mp4"), "--methods", "magic", "-o",
                                  str(tmp_path)])
     assert r.exit_code == 2 and "unknown method(s) magic" in r.output
+
+
+def test_stabilize_method_choices_are_the_registry() -> None:
+    from stabcli.cli import METHODS
+    from stabcli.smoothers import SMOOTHERS
+
+    assert set(METHODS) == set(SMOOTHERS)
+
+
+def test_stabilize_with_offline_methods(tiny_flight: Path, tmp_path: Path) -> None:
+    from stabcli.records import read_params_poses
+
+    for method in ("none", "gaussian", "l1-optimal", "butterworth"):
+        out = tmp_path / method
+        r = CliRunner().invoke(cli, ["stabilize", str(tiny_flight / "flight.mp4"), "--method", method, "-o", str(out),
+                                     "-q", "--no-side-by-side"])
+        assert r.exit_code == 0, r.output
+        summary = json.loads((out / "flight.summary.json").read_text())
+        assert summary["method"] == method and summary["frames"]["total"] == 30
+        corr = read_params_poses(out / "flight.params.csv")
+        if method == "none":
+            assert abs(corr).max() < 1e-6
+        else:
+            assert abs(corr).max() > 0.01
+    r = CliRunner().invoke(cli, ["stabilize", str(tiny_flight / "flight.mp4"), "--method", "kalman-control",
+                                 "-o", str(tmp_path / "x"), "-q"])
+    assert r.exit_code == 1 and "needs --controls" in r.output
