@@ -639,6 +639,77 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
 
 
 @cli.command()
+@click.argument("videos", metavar="VIDEO...", nargs=-1, required=True, type=InputFile)
+@click.option("--truth", type=InputFile, default=None,
+              help="truth.csv of the stabcli synth flight the video(s) come from: adds RMSE (eq. 10 and view centre).")
+@click.option("--json", "as_json", is_flag=True, help="One JSON line per video instead of a table.")
+def metrics(videos: tuple[Path, ...], truth: Path | None, as_json: bool) -> None:
+    """Quality metrics of videos: ITF (eq. 8-9, and ignoring black borders).
+
+    For a stabcli output (<stem>.stabilized.mp4 next to its <stem>.params.csv
+    and .summary.json) also Liu et al.'s stability, cropping and distortion
+    from the corrections, and with --truth the RMSE against the intended path.
+    """
+    from . import metrics as M
+    from .records import read_params_poses, read_truth_csv
+    from .video_io import VideoReader
+
+    def greys(v: Path) -> Any:
+        with VideoReader(v) as r:
+            for f in r.frames():
+                yield f.planes[0]
+
+    def job() -> list[dict[str, Any]]:
+        tr = read_truth_csv(truth) if truth is not None else None
+        rows = []
+        for v in videos:
+            row: dict[str, Any] = {"video": str(v), "itf_db": round(M.itf(greys(v)), 3),
+                                   "itf_masked_db": round(M.itf_masked(greys(v)), 3)}
+            stem = v.name[: -len(".stabilized.mp4")] if v.name.endswith(".stabilized.mp4") else None
+            params = v.with_name(f"{stem}.params.csv") if stem else None
+            if params is not None and params.exists():
+                corr = read_params_poses(params)
+                summary_path = v.with_name(f"{stem}.summary.json")
+                zoom = json.loads(summary_path.read_text()).get("crop_factor", 1.0) if summary_path.exists() else 1.0
+                with VideoReader(v) as r:
+                    w, h = r.info.out_width, r.info.out_height
+                acc = read_params_poses(params, "acc")
+                row.update(stability=round(M.stability_score(M.output_poses(acc, corr, w, h), w, h).score, 4),
+                           cropping=round(M.cropping_ratio(corr, zoom=zoom), 4),
+                           distortion=round(M.distortion_score(corr), 4))
+                if tr is not None:
+                    true, intended = tr
+                    if len(true) != len(corr):
+                        from .errors import InputError
+
+                        raise InputError(f"{truth}: {len(true)} frames, {params} has {len(corr)}")
+                    view = M.view_centres(true, corr, w, h)
+                    row.update(rmse_eq10=round(M.rmse_eq10(view, M.view_centres(intended, None, w, h), w, h), 6),
+                               rmse_centre=round(M.intended_path_error(true, intended, corr, w, h), 6))
+            elif tr is not None:
+                true, intended = tr
+                with VideoReader(v) as r:
+                    w, h = r.info.out_width, r.info.out_height
+                if len(true) == sum(1 for _ in greys(v)):
+                    row.update(rmse_eq10=round(M.rmse_eq10(M.view_centres(true, None, w, h),
+                                                           M.view_centres(intended, None, w, h), w, h), 6),
+                               rmse_centre=round(M.intended_path_error(true, intended, None, w, h), 6))
+            rows.append(row)
+        return rows
+
+    rows = _run(job)
+    if as_json:
+        for row in rows:
+            click.echo(json.dumps(row))
+        return
+    cols = ["itf_db", "itf_masked_db", "rmse_eq10", "rmse_centre", "stability", "cropping", "distortion"]
+    click.echo("| video | " + " | ".join(cols) + " |")
+    click.echo("|---|" + "---|" * len(cols))
+    for row in rows:
+        click.echo(f"| {Path(row['video']).name} | " + " | ".join(str(row.get(c, "")) for c in cols) + " |")
+
+
+@cli.command()
 @click.argument("outdir", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--seconds", type=click.FloatRange(0.2, 3600.0), default=10.0, show_default=True, help="Duration.")
 @click.option("--fps", type=click.FloatRange(1.0, 240.0), default=30.0, show_default=True, help="Frame rate.")

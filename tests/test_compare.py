@@ -61,3 +61,17 @@ def test_stabilize_with_offline_methods(tiny_flight: Path, tmp_path: Path) -> No
     r = CliRunner().invoke(cli, ["stabilize", str(tiny_flight / "flight.mp4"), "--method", "kalman-control",
                                  "-o", str(tmp_path / "x"), "-q"])
     assert r.exit_code == 1 and "needs --controls" in r.output
+
+
+def test_metrics_command(small_flight: Path, tmp_path: Path) -> None:
+    r = CliRunner().invoke(cli, ["stabilize", str(small_flight / "flight.mp4"), "--controls",
+                                 str(small_flight / "controls.csv"), "-o", str(tmp_path), "-q", "--no-side-by-side"])
+    assert r.exit_code == 0
+    r = CliRunner().invoke(cli, ["metrics", str(small_flight / "flight.mp4"), str(tmp_path / "flight.stabilized.mp4"),
+                                 "--truth", str(small_flight / "truth.csv"), "--json"])
+    assert r.exit_code == 0, r.output
+    rows = [json.loads(x) for x in r.output.splitlines()]
+    src, out = rows
+    assert out["itf_db"] > src["itf_db"] + 3
+    assert out["rmse_centre"] < 0.3 * src["rmse_centre"]
+    assert out["distortion"] == 1.0 and 0 < out["cropping"] < 1 and "stability" in out
