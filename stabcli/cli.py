@@ -568,6 +568,8 @@ def _method_names() -> list[str]:
 @compensation_options
 @click.option("--plots/--no-plots", default=True, show_default=True,
               help="Write PNG plots of every method's intended path and correction per input (needs matplotlib).")
+@click.option("--videos", "write_videos", is_flag=True,
+              help="Also write each method's stabilized video (and params CSV) into DIR/videos/METHOD/.")
 @click.option("-o", "--output-dir", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Folder for compare.csv, compare.json, compare.md and the plots.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress lines and no table on stderr.")
@@ -575,7 +577,8 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
             topic: str, mapping: str | None, controls_pattern: str | None, model_path: Path | None,
             truth: Path | None, truth_pattern: str | None, methods: str | None, features: str, ransac: str,
             hypotheses: int, analysis_scale: float | None, seed: int, margin: float, max_shift: float | None,
-            max_rotation: float, max_zoom: float, border: str, plots: bool, output_dir: Path, quiet: bool) -> None:
+            max_rotation: float, max_zoom: float, border: str, plots: bool, write_videos: bool, output_dir: Path,
+            quiet: bool) -> None:
     """Compare smoothing methods on the same estimated motion (the paper's Tables 2-4).
 
     Estimates each VIDEO's motion once, smooths it with every method, bounds the
@@ -627,6 +630,19 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
                 raise InputError(f"{tpath or video}: {exc}") from None
             all_results += results
             facts.append(fact)
+            if write_videos:
+                from .run import StabilizeJob, stabilize_file
+
+                for res in results:
+                    if res.error:
+                        continue
+                    if not quiet:
+                        click.echo(f"  writing {res.method} video", err=True)
+                    stabilize_file(StabilizeJob(
+                        video=video, output_dir=output_dir / "videos" / res.method, config=config,
+                        encoder=EncoderConfig(side_by_side=False), controls=series, model=model,
+                        model_source=str(model_path) if model_path else "default", controls_offset_s=controls_offset,
+                        method=res.method))
             if plots:
                 output_dir.mkdir(parents=True, exist_ok=True)
                 plot_paths(output_dir, results, track.poses, track.time_s, tr[1] if tr is not None else None,

@@ -75,3 +75,12 @@ def test_metrics_command(small_flight: Path, tmp_path: Path) -> None:
     assert out["itf_db"] > src["itf_db"] + 3
     assert out["rmse_centre"] < 0.3 * src["rmse_centre"]
     assert out["distortion"] == 1.0 and 0 < out["cropping"] < 1 and "stability" in out
+
+
+def test_compare_writes_videos(tiny_flight: Path, tmp_path: Path) -> None:
+    r = CliRunner().invoke(cli, ["compare", str(tiny_flight / "flight.mp4"), "--methods", "none,kalman,gaussian",
+                                 "--videos", "--no-plots", "-o", str(tmp_path), "-q"])
+    assert r.exit_code == 0, r.output
+    for m in ("none", "kalman", "gaussian"):
+        assert (tmp_path / "videos" / m / "flight.stabilized.mp4").exists()
+        assert json.loads((tmp_path / "videos" / m / "flight.summary.json").read_text())["method"] == m
