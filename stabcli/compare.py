@@ -15,6 +15,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -167,11 +168,31 @@ def evaluate(
             target = M.view_centres(intended_truth, None, w, h)
             mt["rmse_eq10"] = round(M.rmse_eq10(view, target, w, h), 6)
             mt["rmse_centre"] = round(M.intended_path_error(true, intended_truth, res.corrections, w, h), 6)
+            mt["latency_frames"] = _latency(target, M.view_centres(res.intended, None, w, h), track.fps)
         results.append(res)
     return results, facts, track
 
 
-COLUMNS = ["itf_db", "itf_masked_db", "rmse_eq10", "rmse_centre", "stability", "cropping",
+def _latency(target: Array, estimate: Array, fps: float) -> float:
+    """Lag (frames) of a method's intended path behind the true intended path.
+
+    On the axis where the true intended path moves most, both smoothed by the
+    same ~0.3 s moving average (the lag is a property of the slow motion; jitter
+    left in an intended path would otherwise decide the cross-correlation of
+    velocities). Positive: the method lags (a phantom delay).
+    """
+    axis = int(np.argmax(np.var(np.diff(target, axis=0), axis=0)))
+    k = max(1, int(round(0.3 * fps)) | 1)
+    kernel = np.ones(k) / k
+    a = np.convolve(target[:, axis], kernel, mode="same")[k:-k]
+    b = np.convolve(estimate[:, axis], kernel, mode="same")[k:-k]
+    try:
+        return round(M.latency_frames(a, b, max_lag=max(1, min(20, len(a) // 4)), subframe=True), 2)
+    except ValueError:
+        return math.nan
+
+
+COLUMNS = ["itf_db", "itf_masked_db", "rmse_eq10", "rmse_centre", "latency_frames", "stability", "cropping",
            "distortion", "smoothing_ms_per_frame"]
 
 
@@ -218,7 +239,9 @@ def write_reports(out_dir: Path, results: list[MethodResult], facts: list[dict[s
                     md.append(f"| {method} | {c} | " + " | ".join(cells) + " |")
     md += ["", "Metrics: ITF = mean PSNR of consecutive grey frames (eq. 8-9; `itf_masked_db` ignores black "
            "border pixels); RMSE eq. 10 of the output view centre against the intended path (x / width, "
-           "y / height); `rmse_centre` the plain RMSE after removing the mean offset; stability, cropping and "
+           "y / height); `rmse_centre` the plain RMSE after removing the mean offset; `latency_frames` the lag of "
+           "the method's intended path behind the true one (cross-correlation of the smoothed velocities, on "
+           "the axis that moves most; positive = a phantom delay); stability, cropping and "
            "distortion as in Liu et al. 2013 (see stabcli.metrics)."]
     paths[2].write_text("\n".join(md) + "\n")
     return paths

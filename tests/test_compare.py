@@ -84,3 +84,15 @@ def test_compare_writes_videos(tiny_flight: Path, tmp_path: Path) -> None:
     for m in ("none", "kalman", "gaussian"):
         assert (tmp_path / "videos" / m / "flight.stabilized.mp4").exists()
         assert json.loads((tmp_path / "videos" / m / "flight.summary.json").read_text())["method"] == m
+
+
+def test_latency_column_exposes_phantom_delays(small_flight: Path, tmp_path: Path) -> None:
+    r = CliRunner().invoke(cli, ["compare", str(small_flight / "flight.mp4"), "--controls",
+                                 str(small_flight / "controls.csv"), "--truth", str(small_flight / "truth.csv"),
+                                 "--methods", "kalman-control,butterworth,gaussian", "-o", str(tmp_path), "-q",
+                                 "--no-plots"])
+    assert r.exit_code == 0, r.output
+    by = {x["method"]: x for x in csv.DictReader((tmp_path / "compare.csv").open())}
+    assert abs(float(by["kalman-control"]["latency_frames"])) < 1.5
+    assert abs(float(by["gaussian"]["latency_frames"])) < 1.5
+    assert float(by["butterworth"]["latency_frames"]) > 3
