@@ -82,17 +82,25 @@ def photometric_cost(
     return float(cv2.norm(warped, reference, cv2.NORM_L1)) / reference.size
 
 
-def _small_pair(ref: GreyImage, cur: GreyImage, cost_width: int) -> tuple[GreyImage, GreyImage, float]:
-    h, w = ref.shape
+def downscale(grey: GreyImage, cost_width: int) -> tuple[GreyImage, float]:
+    """The grey image the photometric cost is evaluated on, and its scale factor."""
+    h, w = grey.shape
     f = min(1.0, cost_width / w)
     if f >= 1.0:
-        return ref, cur, 1.0
+        return grey, 1.0
     size = (max(8, int(round(w * f))), max(8, int(round(h * f))))
-    return (
-        cv2.resize(ref, size, interpolation=cv2.INTER_AREA),
-        cv2.resize(cur, size, interpolation=cv2.INTER_AREA),
-        size[0] / w,
-    )
+    return cv2.resize(grey, size, interpolation=cv2.INTER_AREA), size[0] / w
+
+
+SmallPair = tuple[GreyImage, GreyImage, float]
+
+
+def _small_pair(ref: GreyImage, cur: GreyImage, cost_width: int, small: SmallPair | None = None) -> SmallPair:
+    if small is not None:
+        return small
+    ref_s, f = downscale(ref, cost_width)
+    cur_s, _ = downscale(cur, cost_width)
+    return ref_s, cur_s, f
 
 
 def _to_small(h: NDArray[np.float64], f: float) -> NDArray[np.float64]:
@@ -118,6 +126,7 @@ def ransac_photometric(
     cost_width: int,
     threshold_px: float,
     rng: np.random.Generator,
+    small: SmallPair | None = None,
 ) -> HomographyFit | None:
     """Algorithm 1: the 4-point homography of minimum photometric cost.
 
@@ -134,6 +143,8 @@ def ransac_photometric(
     threshold_px : float
         Reprojection threshold defining the winner's consensus set.
     rng : numpy.random.Generator
+    small : (ref_small, cur_small, factor), optional
+        The downscaled pair, when the caller already has it.
 
     Returns
     -------
@@ -144,7 +155,7 @@ def ransac_photometric(
     if n < 4:
         return None
     h_img, w_img = ref.shape
-    ref_s, cur_s, f = _small_pair(ref, cur, cost_width)
+    ref_s, cur_s, f = _small_pair(ref, cur, cost_width, small)
     size = (ref_s.shape[1], ref_s.shape[0])
     margin = max(1, int(round(0.06 * size[0])))
     src, dst = matches.cur_pts, matches.ref_pts
@@ -240,6 +251,7 @@ def ransac_inliers(
     cost_width: int,
     threshold_px: float,
     rng: np.random.Generator,
+    small: SmallPair | None = None,
 ) -> HomographyFit | None:
     """OpenCV's inlier-count RANSAC (``cv2.findHomography(..., cv2.RANSAC)``).
 
@@ -255,7 +267,7 @@ def ransac_inliers(
     )
     if h is None or not plausible_homography(h, ref.shape[1], ref.shape[0]):
         return None
-    ref_s, cur_s, f = _small_pair(ref, cur, cost_width)
+    ref_s, cur_s, f = _small_pair(ref, cur, cost_width, small)
     size = (ref_s.shape[1], ref_s.shape[0])
     warped = cv2.warpPerspective(cur_s, _to_small(h, f), size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return HomographyFit(h, int(mask.sum()), photometric_cost(warped, ref_s, max(1, int(round(0.06 * size[0])))),
@@ -306,9 +318,10 @@ class MotionEstimator:
         self._prev: GreyImage | None = None
         self._prev_small: GreyImage | None = None
 
-    def _is_cut(self, prev: GreyImage, cur: GreyImage) -> bool:
-        ref_s, cur_s, _ = _small_pair(prev, cur, self.config.cost_width)
-        return float(cv2.absdiff(ref_s, cur_s).mean()) > CUT_DIFFERENCE
+    @staticmethod
+    def _is_cut(small: SmallPair) -> bool:
+        ref_s, cur_s, _ = small
+        return ref_s.shape == cur_s.shape and float(cv2.absdiff(ref_s, cur_s).mean()) > CUT_DIFFERENCE
 
     def step(self, grey_full: GreyImage) -> MotionEstimate:
         cfg = self.config
@@ -316,15 +329,16 @@ class MotionEstimator:
         if is_blank(grey):
             return MotionEstimate(Status.BLANK, reason="blank or textureless frame")
         prev = self._prev
-        if prev is not None:
-            small = _small_pair(grey, grey, cfg.cost_width)[0]
-            prev_small, self._prev_small = self._prev_small, small
-            if prev_small is not None and prev_small.shape == small.shape and \
-                    float(cv2.absdiff(prev_small, small).mean()) < DUPLICATE_DIFFERENCE:
+        # The grey pair of the photometric cost, downscaled once per frame and
+        # shared by the duplicate and cut tests and the RANSAC.
+        small, factor = downscale(grey, cfg.cost_width)
+        prev_small, self._prev_small = self._prev_small, small
+        pair: SmallPair | None = None
+        if prev is not None and prev_small is not None and prev_small.shape == small.shape:
+            pair = (prev_small, small, factor)
+            if float(cv2.absdiff(prev_small, small).mean()) < DUPLICATE_DIFFERENCE:
                 # A repeated picture: keep the previous frame as the reference.
                 return MotionEstimate(Status.DUPLICATE, similarity=Similarity(), reason="repeated frame")
-        else:
-            self._prev_small = _small_pair(grey, grey, cfg.cost_width)[0]
         matches = self._matcher.step(grey)
         self._prev = grey
         if matches is None or prev is None:
@@ -333,19 +347,19 @@ class MotionEstimator:
             return MotionEstimate(Status.FEW_FEATURES, features=matches.n_features, matches=len(matches),
                                   reason=f"{matches.n_features} features")
         if len(matches) < cfg.min_matches:
-            if self._is_cut(prev, grey):
+            if pair is not None and self._is_cut(pair):
                 return MotionEstimate(Status.CUT, features=matches.n_features, matches=len(matches),
                                       reason="scene cut")
             return MotionEstimate(Status.FEW_MATCHES, features=matches.n_features, matches=len(matches),
                                   reason=f"{len(matches)} matches")
         fit = self._ransac(matches, prev, grey, hypotheses=cfg.hypotheses, cost_width=cfg.cost_width,
-                           threshold_px=cfg.inlier_threshold_px, rng=self._rng)
+                           threshold_px=cfg.inlier_threshold_px, rng=self._rng, small=pair)
         if fit is not None and fit.mask is not None:
             # Points that do not follow the dominant motion (moving objects)
             # are not tracked on: they would crowd out the background.
             self._matcher.keep(fit.mask)
         if fit is None or fit.inliers < max(4, cfg.min_matches // 2):
-            if self._is_cut(prev, grey):
+            if pair is not None and self._is_cut(pair):
                 return MotionEstimate(Status.CUT, features=matches.n_features, matches=len(matches),
                                       reason="scene cut")
             return MotionEstimate(Status.DEGENERATE, features=matches.n_features, matches=len(matches),
