@@ -27,10 +27,10 @@ import csv
 import itertools
 import logging
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -395,17 +395,7 @@ def read_controls_csv(path: Path, offset_s: float = 0.0) -> ControlSeries:
     """
     offset_us = _offset_to_us(offset_s)
     name = str(path)
-    try:
-        with open(path, "rb") as fh:
-            times, flat = _parse(fh, name)
-    except FileNotFoundError:
-        raise ControlLogError(f"{name}: no such file") from None
-    except IsADirectoryError:
-        raise ControlLogError(f"{name}: is a directory") from None
-    except PermissionError:
-        raise ControlLogError(f"{name}: permission denied") from None
-    except OSError as exc:
-        raise ControlLogError(f"{name}: cannot read ({exc.strerror or exc})") from None
+    times, flat = _read_log(path, lambda fh: _parse(fh, name))
     times_us = np.frombuffer(times, dtype=np.int64) + np.int64(offset_us)
     values = np.frombuffer(flat, dtype=np.float64).reshape(-1, len(COMMAND_NAMES))
     series = ControlSeries(times_us, values, name)
@@ -522,6 +512,25 @@ def _parse(fh: BinaryIO, name: str) -> tuple[array.array[int], array.array[float
     if not times:
         raise ControlLogError(f"{name}: no data rows")
     return times, flat
+
+
+_T = TypeVar("_T")
+
+
+def _read_log(path: Path, parse: Callable[[BinaryIO], _T]) -> _T:
+    """Open a control log in binary and parse it; OS errors become one-line ControlLogErrors."""
+    name = str(path)
+    try:
+        with open(path, "rb") as fh:
+            return parse(fh)
+    except FileNotFoundError:
+        raise ControlLogError(f"{name}: no such file") from None
+    except IsADirectoryError:
+        raise ControlLogError(f"{name}: is a directory") from None
+    except PermissionError:
+        raise ControlLogError(f"{name}: permission denied") from None
+    except OSError as exc:
+        raise ControlLogError(f"{name}: cannot read ({exc.strerror or exc})") from None
 
 
 def _column_indices(header: list[str], name: str, line_no: int) -> list[int]:

@@ -114,6 +114,7 @@ from stabcli.controls import (
     _Lines,
     _number,
     _offset_to_us,
+    _read_log,
     _show_name,
     read_controls_csv,
 )
@@ -1111,17 +1112,7 @@ def _read_csv_mapped(
     if mapping.time is not None and mapping.time.field is None:  # pragma: no cover - parse_mapping forbids it
         raise ConfigError("control mapping: time must come from a column")
     name = str(path)
-    try:
-        with open(path, "rb") as fh:
-            times, flat = _parse_mapped(fh, name, mapping)
-    except FileNotFoundError:
-        raise ControlLogError(f"{name}: no such file") from None
-    except IsADirectoryError:
-        raise ControlLogError(f"{name}: is a directory") from None
-    except PermissionError:
-        raise ControlLogError(f"{name}: permission denied") from None
-    except OSError as exc:
-        raise ControlLogError(f"{name}: cannot read ({exc.strerror or exc})") from None
+    times, flat = _read_log(path, lambda fh: _parse_mapped(fh, name, mapping))
     times_us = np.frombuffer(times, dtype=np.int64) + np.int64(offset_us)
     values = np.frombuffer(flat, dtype=np.float64).reshape(-1, len(COMMAND_NAMES))
     values, clipped = _clip_values(values, name)

@@ -286,14 +286,9 @@ def view_centres(
     array, shape (n, 2)
         ``T_k C_k^{-1} (c)`` for every frame (a zoom about the centre does not move it).
     """
-    c = image_centre(width, height)
-    out = np.empty((len(true_poses), 2))
-    for k, tp in enumerate(true_poses):
-        m = similarity_matrix(Similarity.from_array(tp), c)
-        if corrections is not None:
-            m = m @ invert_similarity(similarity_matrix(Similarity.from_array(corrections[k]), c))
-        out[k] = (m @ np.array([c[0], c[1], 1.0]))[:2]
-    return out
+    # A similarity about the centre moves the centre by exactly its (tx, ty).
+    c = np.array(image_centre(width, height))
+    return np.asarray(output_poses(true_poses, corrections, width, height)[:, 2:] + c, dtype=np.float64)
 
 
 def intended_path_error(
