@@ -28,8 +28,8 @@ import av
 import numpy as np
 
 from stabcli.config import EstimationConfig, StabilizerConfig
-from stabcli.pipeline import CausalStabilizer
-from stabcli.records import read_truth_csv
+from stabcli.stabilizer import CausalStabilizer
+from stabcli.io.records import read_truth_csv
 
 OPTIONS = [
     ("klt", 1.0, "photometric"),

@@ -11,7 +11,7 @@ from the training flight only; the test flight is then stabilized with
 * no commands (the no-input filter),
 
 and the error of each output's view against the intended path is compared
-(``stabcli.metrics.intended_path_error``, normalised by the frame size). Also
+(``stabcli.evaluate.metrics.intended_path_error``, normalised by the frame size). Also
 reports the recovered Kp, Tp, Td against the truth.
 
 Usage: ``python benchmarks/bench_identify.py [--workdir DIR] [--train-seconds 60]``.
@@ -27,9 +27,9 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from stabcli.metrics import intended_path_error
-from stabcli.records import read_params_poses, read_truth_csv
-from stabcli.vehicle import (
+from stabcli.evaluate.metrics import intended_path_error
+from stabcli.io.records import read_params_poses, read_truth_csv
+from stabcli.intention.vehicle import (
     ChannelModel,
     Fopdt,
     InputModel,

@@ -55,9 +55,9 @@ def run_stabilize(flight: Path, out: Path, side_by_side: bool) -> float:
     """The library's whole stabilize job in this process (same as the CLI minus
     interpreter start-up); wall seconds."""
     from stabcli.config import EncoderConfig
-    from stabcli.controls import read_controls_csv
-    from stabcli.run import StabilizeJob, stabilize_file
-    from stabcli.vehicle import default_model
+    from stabcli.io.logs.series import read_controls_csv
+    from stabcli.jobs import StabilizeJob, stabilize_file
+    from stabcli.intention.vehicle import default_model
 
     t = time.perf_counter()
     job = StabilizeJob(flight / "flight.mp4", out, encoder=EncoderConfig(side_by_side=side_by_side),
@@ -104,9 +104,9 @@ def peak_rss_child(cmd: list[str]) -> int:
 
 def analysis_fps(flight: Path) -> float:
     from stabcli.config import StabilizerConfig
-    from stabcli.controls import read_controls_csv
-    from stabcli.pipeline import CausalStabilizer
-    from stabcli.vehicle import default_model
+    from stabcli.io.logs.series import read_controls_csv
+    from stabcli.stabilizer import CausalStabilizer
+    from stabcli.intention.vehicle import default_model
 
     frames = []
     with av.open(str(flight / "flight.mp4")) as c:

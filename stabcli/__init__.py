@@ -6,8 +6,8 @@ RANSAC homography, motion intention from a Kalman filter that includes the
 pilot's commands through a learned vehicle model, and one-frame-lag
 compensation.
 
-Library entry points: :class:`stabcli.pipeline.CausalStabilizer` (one frame at
-a time, arrays in and out) and :func:`stabcli.run.stabilize_file` (files).
+Library entry points: :class:`stabcli.stabilizer.CausalStabilizer` (one frame at
+a time, arrays in and out) and :func:`stabcli.jobs.stabilize_file` (files).
 """
 
 from importlib.metadata import PackageNotFoundError, version

@@ -1,6 +1,6 @@
 """``python -m stabcli``."""
 
-from .cli import main
+from stabcli.cli import main
 
 if __name__ == "__main__":
     main()

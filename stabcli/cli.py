@@ -21,8 +21,8 @@ from typing import Any, TypeVar
 
 import click
 
-from . import __version__
-from .config import (
+from stabcli import __version__
+from stabcli.config import (
     BORDERS,
     FAILURE_POLICIES,
     FEATURES,
@@ -33,7 +33,7 @@ from .config import (
     FilterConfig,
     StabilizerConfig,
 )
-from .errors import StabcliError
+from stabcli.errors import StabcliError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -101,7 +101,7 @@ class OffsetType(click.ParamType):
         return f
 
 
-#: Smoothing methods (the registry of stabcli.smoothers, listed here so --help
+#: Smoothing methods (the registry of stabcli.smoothers.all, listed here so --help
 #: does not import it).
 METHODS: tuple[str, ...] = ("kalman-control", "kalman", "none", "butterworth", "moving-average", "gaussian",
                             "l1-optimal", "subspace")
@@ -141,7 +141,7 @@ def controls_options(required: bool) -> Callable[[F], F]:
 
 
 def _read_controls(path: Path, offset: float, topic: str, mapping: str | None) -> tuple[Any, dict[str, Any]]:
-    from .controls_ros import read_controls
+    from stabcli.io.logs.ros import read_controls
 
     return read_controls(path, topic=topic, mapping=mapping, offset_s=offset)
 
@@ -220,14 +220,14 @@ def cli() -> None:
 
 def _stabilize_one(video: Path, opts: dict[str, Any], progress: Callable[[int], None] | None = None) -> dict[str, Any]:
     """One input of ``stabilize`` (top level, so worker processes can run it)."""
-    from .run import StabilizeJob, stabilize_file
-    from .vehicle import default_model, load_model
+    from stabcli.jobs import StabilizeJob, stabilize_file
+    from stabcli.intention.vehicle import default_model, load_model
 
     controls: Path | None = opts["controls"]
     if opts["controls_pattern"] is not None:
         controls = _pattern_path(opts["controls_pattern"], video)
         if not controls.exists():
-            from .errors import ControlLogError
+            from stabcli.errors import ControlLogError
 
             raise ControlLogError(f"{controls}: no such control log (from --controls-pattern for {video})")
     offset = opts["controls_offset"]
@@ -260,7 +260,7 @@ def _stabilize_one(video: Path, opts: dict[str, Any], progress: Callable[[int], 
             series, offset_s, info = _creation_time_offset(video, controls, series, info)
     method = opts["method"] or ("kalman-control" if series is not None else "kalman")
     if method == "kalman-control" and series is None:
-        from .errors import ConfigError
+        from stabcli.errors import ConfigError
 
         raise ConfigError(f"{video}: --method kalman-control needs --controls")
     job = StabilizeJob(video=video, output_dir=opts["output_dir"], config=config, encoder=encoder, controls=series,
@@ -271,9 +271,9 @@ def _stabilize_one(video: Path, opts: dict[str, Any], progress: Callable[[int], 
 
 def _auto_offset(video: Path, controls: Path | None, series: Any, model: Any, config: StabilizerConfig,
                  window: float, info: dict[str, Any]) -> tuple[Any, float, dict[str, Any]]:
-    """--controls-offset auto: one analysis pass, then cross-correlation (stabcli.sync)."""
-    from .run import measure_flight
-    from .sync import estimate_offset
+    """--controls-offset auto: one analysis pass, then cross-correlation (stabcli.intention.sync)."""
+    from stabcli.jobs import measure_flight
+    from stabcli.intention.sync import estimate_offset
 
     log = measure_flight(video, series, config)
     res = estimate_offset(log.time_s, log.poses, log.width, log.command_times_s, log.commands, model,
@@ -291,8 +291,8 @@ def _creation_time_offset(video: Path, controls: Path | None, series: Any,
 
     import av
 
-    from .errors import ControlLogError, VideoError
-    from .sync import offset_from_creation_time
+    from stabcli.errors import ControlLogError, VideoError
+    from stabcli.intention.sync import offset_from_creation_time
 
     start_ns = info.get("start_ns")
     if not start_ns:
@@ -386,7 +386,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
     <stem>.summary.json into --output-dir. With several inputs, a failing one
     does not stop the others; the exit code is 1 if any failed.
     """
-    from .run import OutputPaths
+    from stabcli.jobs import OutputPaths
 
     if controls is not None and controls_pattern is not None:
         raise click.UsageError("give --controls or --controls-pattern, not both")
@@ -439,7 +439,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
                     if show:
                         from tqdm import tqdm
 
-                        from .video_io import VideoReader
+                        from stabcli.io.video import VideoReader
 
                         with VideoReader(v) as r:
                             total = r.info.frames or None
@@ -501,9 +501,9 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
     (a 5-neuron network and the paper's 5th-degree polynomial) and the first
     order plus dead time dynamics (Kp, Tp, Td), and writes the model JSON.
     """
-    from .identify import identify_model
-    from .run import measure_flight
-    from .vehicle import save_model
+    from stabcli.intention.identify import identify_model
+    from stabcli.jobs import measure_flight
+    from stabcli.intention.vehicle import save_model
 
     if not isinstance(controls_offset, float):
         raise click.UsageError("identify needs --controls-offset SECONDS (find it once with stabilize "
@@ -528,7 +528,7 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
         try:
             save_model(model, tmp)
             if plot_dir is not None:
-                from .plots import plot_identification
+                from stabcli.evaluate.plots import plot_identification
 
                 plot_identification(fits, plot_dir)
             os.replace(tmp, output)
@@ -538,14 +538,14 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
 
     fits = _run(job)
     if not quiet:
-        from .identify import format_report as fmt
+        from stabcli.intention.identify import format_report as fmt
 
         click.echo(fmt(fits), err=True)
         click.echo(f"wrote {output}", err=True)
 
 
 def _method_names() -> list[str]:
-    from .smoothers import SMOOTHERS
+    from stabcli.smoothers.all import SMOOTHERS
 
     return list(SMOOTHERS)
 
@@ -587,9 +587,9 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
     Writes compare.csv, compare.json and compare.md (one row per method;
     several inputs give one table across videos) and PNG plots.
     """
-    from .compare import evaluate, plot_paths, write_reports
-    from .records import read_truth_csv
-    from .vehicle import default_model, load_model
+    from stabcli.evaluate.compare import evaluate, plot_paths, write_reports
+    from stabcli.io.records import read_truth_csv
+    from stabcli.intention.vehicle import default_model, load_model
 
     names = _method_names()
     chosen = names if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
@@ -625,13 +625,13 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
                 results, fact, track = evaluate(video, methods=chosen, controls=series, model=model, truth=tr, config=config,
                                          progress=None if quiet else (lambda m: click.echo(f"  {m}", err=True)))
             except ValueError as exc:
-                from .errors import InputError
+                from stabcli.errors import InputError
 
                 raise InputError(f"{tpath or video}: {exc}") from None
             all_results += results
             facts.append(fact)
             if write_videos:
-                from .run import StabilizeJob, stabilize_file
+                from stabcli.jobs import StabilizeJob, stabilize_file
 
                 for res in results:
                     if res.error:
@@ -666,9 +666,9 @@ def metrics(videos: tuple[Path, ...], truth: Path | None, as_json: bool) -> None
     and .summary.json) also Liu et al.'s stability, cropping and distortion
     from the corrections, and with --truth the RMSE against the intended path.
     """
-    from . import metrics as M
-    from .records import read_params_poses, read_truth_csv
-    from .video_io import VideoReader
+    from stabcli.evaluate import metrics as M
+    from stabcli.io.records import read_params_poses, read_truth_csv
+    from stabcli.io.video import VideoReader
 
     def greys(v: Path) -> Any:
         with VideoReader(v) as r:
@@ -696,7 +696,7 @@ def metrics(videos: tuple[Path, ...], truth: Path | None, as_json: bool) -> None
                 if tr is not None:
                     true, intended = tr
                     if len(true) != len(corr):
-                        from .errors import InputError
+                        from stabcli.errors import InputError
 
                         raise InputError(f"{truth}: {len(true)} frames, {params} has {len(corr)}")
                     view = M.view_centres(true, corr, w, h)
@@ -748,8 +748,8 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
     Writes flight.mp4, controls.csv, truth.csv (true and intended pose of every
     frame) and synth.json.
     """
-    from .synth import SynthConfig, write_synthetic_flight
-    from .vehicle import load_model
+    from stabcli.synth.flight import SynthConfig, write_synthetic_flight
+    from stabcli.intention.vehicle import load_model
 
     def job() -> Any:
         cfg = SynthConfig(seconds=seconds, fps=fps, width=width, height=height, seed=seed,

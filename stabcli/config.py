@@ -6,7 +6,7 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
-from .errors import ConfigError
+from stabcli.errors import ConfigError
 
 FeatureName = Literal["klt", "orb", "sift"]
 RansacName = Literal["photometric", "inliers"]

@@ -10,8 +10,8 @@ import inspect
 
 import click
 
-from . import __version__
-from .cli import cli
+from stabcli import __version__
+from stabcli.cli import cli
 
 _DESCRIPTION = """\
 stabcli stabilizes on-board video from micro aerial vehicles offline, in batch,

@@ -8,7 +8,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
-from .geometry import Similarity
+from stabcli.motion.geometry import Similarity
 
 GreyImage = NDArray[np.uint8]  # shape (H, W)
 Points = NDArray[np.float32]  # shape (n, 2), pixel coordinates (x, y)
@@ -106,7 +106,7 @@ class FrameResult:
 
     This is the single per-frame record: the params CSV writer and the tests
     read it, never private state. Poses are in frame-0 pixels (see
-    :mod:`stabcli.geometry` for the conventions).
+    :mod:`stabcli.motion.geometry` for the conventions).
 
     Attributes
     ----------

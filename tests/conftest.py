@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from stabcli.synth import SynthConfig, write_synthetic_flight
+from stabcli.synth.flight import SynthConfig, write_synthetic_flight
 
 SHARED_VIDEOS = Path(__file__).resolve().parents[1].parent / "shared" / "videos"
 

@@ -12,7 +12,7 @@ from click.testing import CliRunner
 
 from stabcli import __version__
 from stabcli.cli import cli
-from stabcli.records import PARAMS_COLUMNS, PARAMS_HEADER
+from stabcli.io.records import PARAMS_COLUMNS, PARAMS_HEADER
 
 ROOT = Path(__file__).resolve().parents[1]
 

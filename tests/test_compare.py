@@ -38,13 +38,13 @@ def test_unknown_method_is_a_usage_error(small_flight: Path, tmp_path: Path) -> 
 
 def test_stabilize_method_choices_are_the_registry() -> None:
     from stabcli.cli import METHODS
-    from stabcli.smoothers import SMOOTHERS
+    from stabcli.smoothers.all import SMOOTHERS
 
     assert set(METHODS) == set(SMOOTHERS)
 
 
 def test_stabilize_with_offline_methods(tiny_flight: Path, tmp_path: Path) -> None:
-    from stabcli.records import read_params_poses
+    from stabcli.io.records import read_params_poses
 
     for method in ("none", "gaussian", "l1-optimal", "butterworth"):
         out = tmp_path / method

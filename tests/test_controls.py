@@ -1,4 +1,4 @@
-"""Tests for :mod:`stabcli.controls`: CSV control logs and the zero-order hold."""
+"""Tests for :mod:`stabcli.io.logs.series`: CSV control logs and the zero-order hold."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from stabcli.controls import (
+from stabcli.io.logs.series import (
     COMMAND_NAMES,
     MAX_LINE_BYTES,
     ZERO_COMMAND,

@@ -1,4 +1,4 @@
-"""Tests for :mod:`stabcli.controls_ros`: control commands from ROS logs."""
+"""Tests for :mod:`stabcli.io.logs.ros`: control commands from ROS logs."""
 
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from stabcli.controls import read_controls_csv
-from stabcli.controls_ros import (
+from stabcli.io.logs.series import read_controls_csv
+from stabcli.io.logs.ros import (
     CSV_MAPPING,
     DEFAULT_MAPPING,
     Mapping,
@@ -236,7 +236,7 @@ def test_mcap_twist_stamped_zero_stamps_fall_back_to_log_time(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     path = write_mcap(tmp_path / "zero.mcap", stamped=True, stamps_ns=[0] * len(COMMANDS))
-    with caplog.at_level(logging.WARNING, logger="stabcli.controls_ros"):
+    with caplog.at_level(logging.WARNING, logger="stabcli.io.logs.ros"):
         ros = read_ros_controls(path)
     assert ros.time_source == "log time"
     assert ros.start_ns == EPOCH_NS
@@ -246,7 +246,7 @@ def test_mcap_twist_stamped_zero_stamps_fall_back_to_log_time(
 def test_mcap_stamped_out_of_order_is_sorted(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     stamps = [EPOCH_NS + k * STEP_NS for k in (0, 2, 1, 3, 4)]
     path = write_mcap(tmp_path / "order.mcap", stamped=True, stamps_ns=stamps)
-    with caplog.at_level(logging.WARNING, logger="stabcli.controls_ros"):
+    with caplog.at_level(logging.WARNING, logger="stabcli.io.logs.ros"):
         ros = read_ros_controls(path)
     assert ros.series.times_us.tolist() == expected_times_us(5)
     np.testing.assert_array_equal(ros.series.values, expected_default([COMMANDS[i] for i in (0, 2, 1, 3, 4)]))
@@ -279,7 +279,7 @@ def test_mcap_unknown_field_lists_fields(tmp_path: Path) -> None:
 def test_mcap_clipping_counted_and_logged(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     cmds = [(2.0, 0.0, 0.0, 0.0), (0.0, -3.0, 0.0, 1.5), (0.2, 0.0, 0.0, 0.0)]
     path = write_mcap(tmp_path / "clip.mcap", cmds)
-    with caplog.at_level(logging.WARNING, logger="stabcli.controls_ros"):
+    with caplog.at_level(logging.WARNING, logger="stabcli.io.logs.ros"):
         ros = read_ros_controls(path)
     assert ros.clipped == 3
     assert ros.clipped_by_command == {"roll": 1, "pitch": 1, "yaw": 1, "altitude": 0}

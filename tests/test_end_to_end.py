@@ -12,9 +12,9 @@ import pytest
 from click.testing import CliRunner
 
 from stabcli.cli import cli
-from stabcli.metrics import intended_path_error, itf
-from stabcli.records import PARAMS_HEADER, read_params_poses, read_truth_csv
-from stabcli.video_io import probe_timestamps
+from stabcli.evaluate.metrics import intended_path_error, itf
+from stabcli.io.records import PARAMS_HEADER, read_params_poses, read_truth_csv
+from stabcli.io.video import probe_timestamps
 
 
 def _greys(path: Path) -> Iterator[np.ndarray]:
@@ -77,7 +77,7 @@ def test_outputs_frames_timestamps_and_files(small_flight: Path, stabilized: Pat
 
 def test_wrong_model_is_never_much_worse_than_no_commands(small_flight: Path, tmp_path: Path) -> None:
     """A model with every sign wrong (as the generic model may be on an unknown drone)."""
-    from stabcli.vehicle import default_model
+    from stabcli.intention.vehicle import default_model
 
     model = default_model().to_json()
     for ch in model["channels"].values():

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from stabcli.config import EstimationConfig
-from stabcli.estimation import MotionEstimator, plausible_homography, ransac_inliers, ransac_photometric
-from stabcli.geometry import Similarity, image_centre, similarity_matrix
+from stabcli.motion.estimation import MotionEstimator, plausible_homography, ransac_inliers, ransac_photometric
+from stabcli.motion.geometry import Similarity, image_centre, similarity_matrix
 from stabcli.types import Matches, Status
 
 W, H = 480, 270

@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from stabcli.geometry import (
+from stabcli.motion.geometry import (
     IDENTITY,
     Similarity,
     accumulate,

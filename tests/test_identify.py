@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from stabcli.errors import InputError
-from stabcli.identify import FlightLog, fit_static_network, fit_static_polynomial, identify_channel, identify_model
-from stabcli.synth import SynthConfig, generate_commands, intended_pose
-from stabcli.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, load_model, save_model, saturation_mlp
+from stabcli.intention.identify import FlightLog, fit_static_network, fit_static_polynomial, identify_channel, identify_model
+from stabcli.synth.flight import SynthConfig, generate_commands, intended_pose
+from stabcli.intention.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, load_model, save_model, saturation_mlp
 
 TRUE = VehicleModel(channels={
     "scale": ChannelModel("scale", (InputModel("pitch", saturation_mlp(0.7), Fopdt(-0.45, 0.3, 0.12)),)),
@@ -92,7 +92,7 @@ def test_model_transfers_across_resolution_and_frame_rate(model30: VehicleModel)
 
 def test_filter_rescales_the_model_to_the_video() -> None:
     from stabcli.config import FilterConfig
-    from stabcli.smoothing import IntentionEstimator
+    from stabcli.intention.kalman import IntentionEstimator
 
     fo = TRUE.channels["x"].inputs[0].dynamics
     small = IntentionEstimator(FilterConfig(), 320, 1 / 15, TRUE)._dynamics("x", 1 / 15)[0]
@@ -127,7 +127,7 @@ def test_mismatched_durations_and_short_videos() -> None:
 
 def test_plots_are_written(log30: FlightLog, tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
-    from stabcli.plots import plot_identification
+    from stabcli.evaluate.plots import plot_identification
 
     fits = [identify_channel(log30, "y")]
     written = plot_identification(fits, tmp_path / "plots")

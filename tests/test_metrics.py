@@ -1,4 +1,4 @@
-"""Known-answer and property tests of stabcli.metrics."""
+"""Known-answer and property tests of stabcli.evaluate.metrics."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from stabcli.geometry import Similarity, image_centre, similarity_matrix
-from stabcli.metrics import (
+from stabcli.motion.geometry import Similarity, image_centre, similarity_matrix
+from stabcli.evaluate.metrics import (
     PSNR_CAP_DB,
     as_matrices,
     cropping_ratio,
@@ -204,7 +204,7 @@ def test_intended_path_error_and_output_poses() -> None:
          @ similarity_matrix(Similarity.from_array(mk), c))
         for nk, mk in zip(intended, true, strict=True)
     ])
-    from stabcli.geometry import matrix_similarity
+    from stabcli.motion.geometry import matrix_similarity
 
     corr_poses = np.array([matrix_similarity(m, c).as_array() for m in corr])
     assert intended_path_error(true, intended, corr_poses, W, H) == pytest.approx(0.0, abs=1e-9)

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from stabcli.errors import ModelError
-from stabcli.vehicle import default_model, load_model, model_from_json, save_model
+from stabcli.intention.vehicle import default_model, load_model, model_from_json, save_model
 
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=8),

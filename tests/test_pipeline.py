@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from stabcli.config import StabilizerConfig
-from stabcli.controls import read_controls_csv
-from stabcli.pipeline import CausalStabilizer, stabilize_arrays
-from stabcli.records import params_row
+from stabcli.io.logs.series import read_controls_csv
+from stabcli.stabilizer import CausalStabilizer, stabilize_arrays
+from stabcli.io.records import params_row
 from stabcli.types import Status
-from stabcli.vehicle import default_model
+from stabcli.intention.vehicle import default_model
 
 
 def _frames(path: Path) -> tuple[list[np.ndarray], list[int]]:

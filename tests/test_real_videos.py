@@ -17,8 +17,8 @@ import pytest
 from click.testing import CliRunner
 
 from stabcli.cli import cli
-from stabcli.metrics import itf
-from stabcli.video_io import probe_timestamps
+from stabcli.evaluate.metrics import itf
+from stabcli.io.video import probe_timestamps
 
 from .conftest import SHARED_VIDEOS
 

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from stabcli.synth import SynthConfig, write_synthetic_flight
-from stabcli.video_io import TMP_PREFIX, clean_stale_temporaries
+from stabcli.synth.flight import SynthConfig, write_synthetic_flight
+from stabcli.io.video import TMP_PREFIX, clean_stale_temporaries
 
 
 @pytest.fixture(scope="module")

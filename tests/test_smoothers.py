@@ -8,7 +8,7 @@ import pytest
 
 from stabcli.config import CompensationConfig
 from stabcli.errors import ConfigError
-from stabcli.geometry import (
+from stabcli.motion.geometry import (
     Similarity,
     apply_points,
     image_centre,
@@ -16,7 +16,7 @@ from stabcli.geometry import (
     matrix_similarity,
     similarity_matrix,
 )
-from stabcli.smoothers import (
+from stabcli.smoothers.all import (
     SMOOTHERS,
     WHOLE_SEQUENCE,
     MotionTrack,
@@ -29,8 +29,8 @@ from stabcli.smoothers import (
     subspace_from_tracks,
     track_features,
 )
-from stabcli.synth import intended_pose
-from stabcli.vehicle import synthetic_vehicle
+from stabcli.synth.flight import intended_pose
+from stabcli.intention.vehicle import synthetic_vehicle
 
 FPS = 30.0
 W, H = 640, 360

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from stabcli.config import FilterConfig
-from stabcli.geometry import Similarity
-from stabcli.smoothing import ChannelFilter, InputDynamics, IntentionEstimator, control_model, free_model, run_filter
-from stabcli.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, saturation_mlp
+from stabcli.motion.geometry import Similarity
+from stabcli.intention.kalman import ChannelFilter, InputDynamics, IntentionEstimator, control_model, free_model, run_filter
+from stabcli.intention.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, saturation_mlp
 
 FPS = 30.0
 DT = 1 / FPS

@@ -12,7 +12,7 @@ import pytest
 from click.testing import CliRunner
 
 from stabcli.cli import cli
-from stabcli.synth import SynthConfig, write_synthetic_flight
+from stabcli.synth.flight import SynthConfig, write_synthetic_flight
 
 from .test_controls_ros import write_bag1, write_mcap
 

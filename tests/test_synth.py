@@ -1,4 +1,4 @@
-"""Tests of stabcli.synth: synthetic flights with ground truth (tiny flights only)."""
+"""Tests of stabcli.synth.flight: synthetic flights with ground truth (tiny flights only)."""
 
 from __future__ import annotations
 
@@ -17,11 +17,11 @@ import pytest
 from av.video.reformatter import Interpolation
 from numpy.typing import NDArray
 
-from stabcli import synth
+from stabcli.synth import flight as synth
 from stabcli.errors import ConfigError, OutputError
-from stabcli.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
-from stabcli.synth import FlightTruth, SynthConfig
-from stabcli.vehicle import Fopdt, model_from_json, synthetic_vehicle
+from stabcli.motion.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
+from stabcli.synth.flight import FlightTruth, SynthConfig
+from stabcli.intention.vehicle import Fopdt, model_from_json, synthetic_vehicle
 
 TINY = {"width": 160, "height": 96}
 

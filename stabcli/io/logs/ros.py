@@ -11,9 +11,9 @@ Many drones flown through ROS log the pilot's (or the planner's) commands as
   ``metadata.yaml`` and ``.db3`` or ``.mcap`` files), read with ``rosbags``
   (pure Python);
 
-and turns them into a :class:`~stabcli.controls.ControlSeries`. The readers
+and turns them into a :class:`~stabcli.io.logs.series.ControlSeries`. The readers
 are optional: ``pip install 'stabcli[ros]'``. A ``.csv`` log is still read by
-:func:`stabcli.controls.read_controls_csv`; :func:`read_csv_mapped` reads CSV
+:func:`stabcli.io.logs.series.read_controls_csv`; :func:`read_csv_mapped` reads CSV
 files with other column names through a :class:`Mapping`, and
 :func:`read_controls` picks the right reader for any of these.
 
@@ -105,7 +105,7 @@ from typing import Any, BinaryIO, Literal
 import numpy as np
 import numpy.typing as npt
 
-from stabcli.controls import (
+from stabcli.io.logs.series import (
     COMMAND_NAMES,
     MAX_ABS_TIME_S,
     ControlSeries,
@@ -211,7 +211,7 @@ class Mapping:
     time: Source | None = None
 
     def commands(self) -> tuple[Source, Source, Source, Source]:
-        """Return the command sources in the order of :data:`~stabcli.controls.COMMAND_NAMES`."""
+        """Return the command sources in the order of :data:`~stabcli.io.logs.series.COMMAND_NAMES`."""
         return (self.roll, self.pitch, self.yaw, self.altitude)
 
     def spec(self) -> str:
@@ -480,7 +480,7 @@ def read_ros_controls(
 def read_csv_mapped(path: Path, mapping: Mapping | str, offset_s: float = 0.0) -> ControlSeries:
     """Read a CSV control log whose columns are named or scaled differently.
 
-    The file follows the format of :mod:`stabcli.controls` (comment lines
+    The file follows the format of :mod:`stabcli.io.logs.series` (comment lines
     before the header, extra columns ignored, the same limits and one-line
     errors) except that the columns are chosen by ``mapping`` and the mapped
     commands are clipped to ``[-1, 1]`` instead of rejected.
@@ -527,7 +527,7 @@ def read_controls(
     mapping : str or None, optional
         A mapping spec overriding :data:`DEFAULT_MAPPING` (ROS logs) or
         :data:`CSV_MAPPING` (CSV); ``None``: the default (for CSV, the
-        strict :func:`~stabcli.controls.read_controls_csv`).
+        strict :func:`~stabcli.io.logs.series.read_controls_csv`).
     offset_s : float, optional
         ROS logs: video time = time since the first message + ``offset_s``.
         CSV: added to the ``time`` column (already video time).
@@ -1122,7 +1122,7 @@ def _read_csv_mapped(
 
 
 def _parse_mapped(fh: BinaryIO, name: str, mapping: Mapping) -> tuple[array.array[int], array.array[float]]:
-    """Like :func:`stabcli.controls._parse`, with columns chosen by ``mapping``."""
+    """Like :func:`stabcli.io.logs.series._parse`, with columns chosen by ``mapping``."""
     time_src = mapping.time if mapping.time is not None else Source("time")
     sources = (time_src, *mapping.commands())
     labels = ("time", *COMMAND_NAMES)

@@ -1,7 +1,7 @@
 """Motion compensation: bound the correction, choose the crop zoom, warp.
 
 The correction is one similarity about the image centre (see
-:mod:`stabcli.geometry`). Each of its parameters passes unchanged up to
+:mod:`stabcli.motion.geometry`). Each of its parameters passes unchanged up to
 ``knee`` times its bound and then eases smoothly into the bound
 (:func:`soft_limit`), so at the edge of the crop budget the view slows down
 and stops instead of jumping or flying off the frame.
@@ -16,8 +16,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import CompensationConfig
-from .geometry import Similarity, apply_points, image_centre, invert_similarity, similarity_matrix
+from stabcli.config import CompensationConfig
+from stabcli.motion.geometry import Similarity, apply_points, image_centre, invert_similarity, similarity_matrix
 
 _BORDER_MODES = {
     "black": cv2.BORDER_CONSTANT,

@@ -21,7 +21,7 @@ Input: the measured camera path of a flight (the accumulated pose that
    reported, as the paper does.
 
 Steps 1 and 2 alternate three times. Units are those of
-:mod:`stabcli.vehicle` (frame widths per second, log-scale per second,
+:mod:`stabcli.intention.vehicle` (frame widths per second, log-scale per second,
 seconds), so the model transfers across resolutions and frame rates.
 """
 
@@ -38,8 +38,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize, signal
 
-from .errors import InputError
-from .vehicle import CHANNEL_INPUTS, ChannelModel, Fopdt, InputModel, MlpStatic, PolynomialStatic, VehicleModel
+from stabcli.errors import InputError
+from stabcli.intention.vehicle import CHANNEL_INPUTS, ChannelModel, Fopdt, InputModel, MlpStatic, PolynomialStatic, VehicleModel
 
 logger = logging.getLogger(__name__)
 
@@ -121,7 +121,7 @@ def held(times: Array, values: Array, t: Array) -> Array:
 
 def simulate_fopdt(u: Array, dt_s: float, kp: float, tp_s: float, td_s: float) -> Array:
     """FOPDT response from rest to the sampled input ``u`` (vectorised
-    :meth:`stabcli.vehicle.Fopdt.simulate`, via ``scipy.signal.lfilter``)."""
+    :meth:`stabcli.intention.vehicle.Fopdt.simulate`, via ``scipy.signal.lfilter``)."""
     a, g0, g1, d = Fopdt(kp, max(tp_s, 1e-4), max(td_s, 0.0)).discretise(dt_s)
     b = np.zeros(d + 3)
     b[d + 1] = g0

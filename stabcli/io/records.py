@@ -16,8 +16,8 @@ from typing import TextIO
 
 import numpy as np
 
-from .geometry import Similarity
-from .types import FrameResult
+from stabcli.motion.geometry import Similarity
+from stabcli.types import FrameResult
 
 CHANNELS = ("scale", "x", "y")
 
@@ -127,7 +127,7 @@ def _poses(rows: list[dict[str, str]], prefix: str, source: Path) -> np.ndarray:
             for r in rows
         ])
     except (KeyError, ValueError) as exc:
-        from .errors import InputError
+        from stabcli.errors import InputError
 
         raise InputError(f"{source}: not a stabcli {prefix} CSV ({exc})") from None
 

@@ -1,9 +1,9 @@
 """The causal stabilizer: one frame in, one corrected frame out.
 
 :class:`CausalStabilizer` chains the three phases of the paper (Fig. 8):
-inter-frame motion estimation (:mod:`stabcli.estimation`), motion intention
-with the pilot's commands (:mod:`stabcli.smoothing`) and motion compensation
-(:mod:`stabcli.warping`). ``step`` sees frame ``k`` and the command at frame
+inter-frame motion estimation (:mod:`stabcli.motion.estimation`), motion intention
+with the pilot's commands (:mod:`stabcli.intention.kalman`) and motion compensation
+(:mod:`stabcli.compensation.warping`). ``step`` sees frame ``k`` and the command at frame
 ``k``'s time and returns frame ``k``'s complete :class:`FrameResult` and warp
 matrix at once: the output depends only on frames ``0..k`` and commands up to
 ``t_k`` (no look-ahead; the only lag is the previous frame used as reference).
@@ -18,13 +18,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import StabilizerConfig
-from .estimation import MotionEstimator
-from .geometry import IDENTITY, Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
-from .smoothing import IntentionEstimator
-from .types import FrameResult, GreyImage, MotionEstimate, Status
-from .vehicle import VehicleModel
-from .warping import Bounds, bound_correction, crop_zoom, output_matrix
+from stabcli.config import StabilizerConfig
+from stabcli.motion.estimation import MotionEstimator
+from stabcli.motion.geometry import IDENTITY, Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
+from stabcli.intention.kalman import IntentionEstimator
+from stabcli.types import FrameResult, GreyImage, MotionEstimate, Status
+from stabcli.intention.vehicle import VehicleModel
+from stabcli.compensation.warping import Bounds, bound_correction, crop_zoom, output_matrix
 
 _ZERO_COMMAND = np.zeros(4)
 

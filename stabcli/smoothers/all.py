@@ -2,10 +2,10 @@
 
 The inter-frame motion of a video is estimated once into a :class:`MotionTrack`
 (the measured accumulated path ``M_k`` as similarity parameters, see
-:mod:`stabcli.geometry`); every :class:`Smoother` then turns that track into
+:mod:`stabcli.motion.geometry`); every :class:`Smoother` then turns that track into
 an *intended* path ``N_k`` of the same shape. The correction of frame ``k`` is
 ``C_k = N_k^{-1} M_k`` as everywhere in stabcli, bounded and warped by
-:mod:`stabcli.warping`.
+:mod:`stabcli.compensation.warping`.
 
 Registered methods (:data:`SMOOTHERS`, built with :func:`make_smoother`):
 
@@ -52,11 +52,11 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.optimize import linprog
 from scipy.signal import butter, lfilter, lfilter_zi
 
-from .config import CompensationConfig, FilterConfig
-from .errors import ConfigError
-from .geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
-from .smoothing import IntentionEstimator
-from .vehicle import CHANNEL_INPUTS, VehicleModel, default_model
+from stabcli.config import CompensationConfig, FilterConfig
+from stabcli.errors import ConfigError
+from stabcli.motion.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
+from stabcli.intention.kalman import IntentionEstimator
+from stabcli.intention.vehicle import CHANNEL_INPUTS, VehicleModel, default_model
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -66,7 +66,7 @@ NOMINAL_FPS = 30.0
 #: ``latency_frames`` of methods whose output can depend on the whole clip.
 WHOLE_SEQUENCE: int = sys.maxsize
 #: Pose columns: [angle_rad, log_scale, tx_px, ty_px] and their channel names
-#: in :mod:`stabcli.smoothing` / :data:`stabcli.vehicle.CHANNEL_INPUTS`.
+#: in :mod:`stabcli.intention.kalman` / :data:`stabcli.intention.vehicle.CHANNEL_INPUTS`.
 POSE_CHANNELS: tuple[str, ...] = ("angle", "scale", "x", "y")
 COMMAND_ORDER: tuple[str, ...] = ("roll", "pitch", "yaw", "altitude")
 
@@ -242,13 +242,13 @@ class NoSmoothing(_Base):
 
 
 class KalmanSmoother(_Base):
-    """``kalman-control`` / ``kalman``: :class:`~stabcli.smoothing.IntentionEstimator`
+    """``kalman-control`` / ``kalman``: :class:`~stabcli.intention.kalman.IntentionEstimator`
     run frame by frame over the track, exactly as the causal pipeline runs it.
 
     Parameters
     ----------
     model : VehicleModel or None
-        Vehicle model (``kalman-control``; default :func:`stabcli.vehicle.default_model`).
+        Vehicle model (``kalman-control``; default :func:`stabcli.intention.vehicle.default_model`).
         The no-input filter (``kalman``) uses none.
     config : FilterConfig
         Noise levels (default ``FilterConfig()``).
@@ -624,7 +624,7 @@ class L1OptimalSmoother(_Base):
     ``shift_y``, ``|angle diff| <= budget * max_rotation``,
     ``|log_scale diff| <= budget * log1p(max_zoom)``
 
-    with the bounds of :class:`~stabcli.warping.Bounds` for ``compensation``
+    with the bounds of :class:`~stabcli.compensation.warping.Bounds` for ``compensation``
     (see :meth:`bounds`). The parameter difference approximates the
     correction ``N^{-1} M`` for small corrections. The pipeline's soft limit
     is the identity only up to ``knee`` times the bound: pass

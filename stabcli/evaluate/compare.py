@@ -1,9 +1,9 @@
 """Compare smoothing methods on the same estimated motion (the paper's Tables 2-4).
 
 The inter-frame motion of a video is estimated **once** (the same estimator
-as ``stabilize``); every method of :data:`stabcli.smoothers.SMOOTHERS` then
+as ``stabilize``); every method of :data:`stabcli.smoothers.all.SMOOTHERS` then
 turns the same measured path into an intended path; the corrections are
-bounded by the same crop budget; the metrics of :mod:`stabcli.metrics` are
+bounded by the same crop budget; the metrics of :mod:`stabcli.evaluate.metrics` are
 computed for each: ITF of the stabilized frames (rendered in memory, not
 encoded), RMSE against the truth (eq. 10 and a plain view-centre RMSE) when a
 ``stabcli synth`` truth is given, Liu et al.'s
@@ -25,14 +25,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import metrics as M
-from .config import CompensationConfig, StabilizerConfig
-from .controls import ControlSeries
-from .geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
-from .smoothers import SMOOTHERS, MotionTrack, make_smoother, track_features
-from .vehicle import VehicleModel
-from .video_io import VideoReader
-from .warping import Bounds, bound_correction, crop_zoom, output_matrix, warp_plane
+from stabcli.evaluate import metrics as M
+from stabcli.config import CompensationConfig, StabilizerConfig
+from stabcli.io.logs.series import ControlSeries
+from stabcli.motion.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
+from stabcli.smoothers.all import SMOOTHERS, MotionTrack, make_smoother, track_features
+from stabcli.intention.vehicle import VehicleModel
+from stabcli.io.video import VideoReader
+from stabcli.compensation.warping import Bounds, bound_correction, crop_zoom, output_matrix, warp_plane
 
 logger = logging.getLogger(__name__)
 Array = NDArray[np.float64]
@@ -54,10 +54,10 @@ class MethodResult:
 
 def measure_track(video: Path, controls: ControlSeries | None, config: StabilizerConfig,
                   with_tracks: bool) -> tuple[MotionTrack, float]:
-    """Estimate the motion of ``video`` once (:func:`stabcli.run.measure_path`); returns
+    """Estimate the motion of ``video`` once (:func:`stabcli.jobs.measure_path`); returns
     the track (with the commands at each frame time, and KLT tracks for subspace) and
     the seconds the estimation took."""
-    from .run import measure_path
+    from stabcli.jobs import measure_path
 
     t0 = time.perf_counter()
     greys: list[NDArray[np.uint8]] = []
@@ -242,7 +242,7 @@ def write_reports(out_dir: Path, results: list[MethodResult], facts: list[dict[s
            "y / height); `rmse_centre` the plain RMSE after removing the mean offset; `latency_frames` the lag of "
            "the method's intended path behind the true one (cross-correlation of the smoothed velocities, on "
            "the axis that moves most; positive = a phantom delay); stability, cropping and "
-           "distortion as in Liu et al. 2013 (see stabcli.metrics)."]
+           "distortion as in Liu et al. 2013 (see stabcli.evaluate.metrics)."]
     paths[2].write_text("\n".join(md) + "\n")
     return paths
 
@@ -251,7 +251,7 @@ def plot_paths(out_dir: Path, results: list[MethodResult], track_poses: Array, t
                truth_intended: Array | None, stem: str) -> list[Path]:
     """Fig. 7/10-like plots: each parameter's measured path with every method's intended path,
     and the correction each applies."""
-    from .plots import _pyplot
+    from stabcli.evaluate.plots import _pyplot
 
     plt = _pyplot()
     names = ["angle (deg)", "scale", "x (px)", "y (px)"]

@@ -26,20 +26,20 @@ import av
 import cv2
 import numpy as np
 
-from . import __version__
-from .config import EncoderConfig, StabilizerConfig
-from .controls import ControlSeries
-from .errors import InputError, OutputError
+from stabcli import __version__
+from stabcli.config import EncoderConfig, StabilizerConfig
+from stabcli.io.logs.series import ControlSeries
+from stabcli.errors import InputError, OutputError
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .identify import FlightLog
-from .pipeline import CausalStabilizer, StepOutput
-from .records import ParamsWriter
-from .types import Status
-from .vehicle import VehicleModel
-from .video_io import DecodedFrame, Planes, VideoReader, VideoWriter, clean_stale_temporaries, temporary_path
-from .warping import warp_yuv420
+    from stabcli.intention.identify import FlightLog
+from stabcli.stabilizer import CausalStabilizer, StepOutput
+from stabcli.io.records import ParamsWriter
+from stabcli.types import Status
+from stabcli.intention.vehicle import VehicleModel
+from stabcli.io.video import DecodedFrame, Planes, VideoReader, VideoWriter, clean_stale_temporaries, temporary_path
+from stabcli.compensation.warping import warp_yuv420
 
 logger = logging.getLogger(__name__)
 
@@ -82,7 +82,7 @@ class StabilizeJob:
     model_source: str = "none"
     controls_offset_s: float = 0.0
     controls_info: dict[str, Any] = field(default_factory=dict)
-    #: Smoothing method (registry of :mod:`stabcli.smoothers`). The Kalman
+    #: Smoothing method (registry of :mod:`stabcli.smoothers.all`). The Kalman
     #: filters run streaming; the others read the whole motion first.
     method: str = "kalman-control"
 
@@ -102,8 +102,8 @@ class _OfflinePlan:
     def __init__(self, job: StabilizeJob, width: int, height: int, nominal_dt_s: float) -> None:
         from dataclasses import replace
 
-        from .compare import corrections_for
-        from .smoothers import MotionTrack, make_smoother, track_features
+        from stabcli.evaluate.compare import corrections_for
+        from stabcli.smoothers.all import MotionTrack, make_smoother, track_features
 
         cfg = StabilizerConfig(estimation=job.config.estimation, filter=job.config.filter,
                                compensation=job.config.compensation, on_failure=job.config.on_failure,
@@ -121,7 +121,7 @@ class _OfflinePlan:
         if not results:
             raise InputError(f"{job.video}: no video frames could be decoded")
         if smoother.needs_commands and job.controls is None:
-            from .errors import ConfigError
+            from stabcli.errors import ConfigError
 
             raise ConfigError(f"method {job.method} needs --controls")
         track = MotionTrack(
@@ -133,8 +133,8 @@ class _OfflinePlan:
         )
         intended = smoother.smooth(track)
         corrections = corrections_for(track, intended, job.config.compensation)
-        from .geometry import Similarity as _S
-        from .warping import output_matrix
+        from stabcli.motion.geometry import Similarity as _S
+        from stabcli.compensation.warping import output_matrix
 
         self.zoom = stab.zoom
         self.estimator = stab.estimator
@@ -512,8 +512,8 @@ def measure_flight(
     config: StabilizerConfig | None = None,
     progress: ProgressCallback | None = None,
 ) -> "FlightLog":
-    """The measured path and the commands, for :mod:`stabcli.identify` and :mod:`stabcli.sync`."""
-    from .identify import FlightLog
+    """The measured path and the commands, for :mod:`stabcli.intention.identify` and :mod:`stabcli.intention.sync`."""
+    from stabcli.intention.identify import FlightLog
 
     path = measure_path(video, config, None if progress is None else (lambda _frame: progress(1)))
     t = path.time_s

@@ -38,9 +38,9 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
-from .config import FilterConfig
-from .geometry import Similarity
-from .vehicle import CHANNEL_INPUTS, VehicleModel
+from stabcli.config import FilterConfig
+from stabcli.motion.geometry import Similarity
+from stabcli.intention.vehicle import CHANNEL_INPUTS, VehicleModel
 
 Array = NDArray[np.float64]
 CHANNEL_ORDER: tuple[str, ...] = ("angle", "scale", "x", "y")

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ConfigError
+from stabcli.errors import ConfigError
 
 
 def _pyplot() -> Any:

@@ -10,8 +10,8 @@ A flight is built in three steps:
    1 ms, aligned to the command samples), with no intentional roll. The *true*
    camera pose adds band-limited jitter (roll vibration, translational and
    scale shake) in the camera frame. Both are expressed, like every pose in
-   stabcli, as :class:`~stabcli.geometry.Similarity` parameters mapping frame
-   ``k`` to frame 0 (see :mod:`stabcli.geometry`).
+   stabcli, as :class:`~stabcli.motion.geometry.Similarity` parameters mapping frame
+   ``k`` to frame 0 (see :mod:`stabcli.motion.geometry`).
 3. **Frames** (:func:`render_frames`): a planar scene (the shipped photo,
    tiled without end by ``BORDER_WRAP``) seen through the true pose,
    optional moving textured patches, and Gaussian sensor noise.
@@ -55,9 +55,9 @@ import numpy as np
 from av.video.reformatter import Interpolation
 from numpy.typing import NDArray
 
-from .errors import ConfigError, InputError, OutputError
-from .geometry import Similarity, image_centre, invert_similarity, similarity_matrix
-from .vehicle import VehicleModel, synthetic_vehicle
+from stabcli.errors import ConfigError, InputError, OutputError
+from stabcli.motion.geometry import Similarity, image_centre, invert_similarity, similarity_matrix
+from stabcli.intention.vehicle import VehicleModel, synthetic_vehicle
 
 logger = logging.getLogger(__name__)
 
@@ -457,7 +457,7 @@ def intended_pose(
     roll + yaw, ``y`` <- altitude) the velocity is the sum over the channel's
     inputs of ``FOPDT(static(q))``, simulated from rest on a fine grid of step
     ``dt_s`` (exact zero-order-hold discretisation, the recursion of
-    :meth:`stabcli.vehicle.Fopdt.simulate`) and integrated (trapezoid) to a
+    :meth:`stabcli.intention.vehicle.Fopdt.simulate`) and integrated (trapezoid) to a
     position, then linearly interpolated at ``time_s``.
 
     Parameters
@@ -681,7 +681,7 @@ def simulate_flight(
     ----------
     cfg : SynthConfig
     model : VehicleModel, optional
-        Vehicle model; default :func:`stabcli.vehicle.synthetic_vehicle`.
+        Vehicle model; default :func:`stabcli.intention.vehicle.synthetic_vehicle`.
     commands : (times_s (m,), values (m, 4)), optional
         Use this command history instead of generating one (e.g. a single
         step for a test, or a real control log). Values are clipped to
@@ -1045,7 +1045,7 @@ def write_synthetic_flight(outdir: Path, cfg: SynthConfig, model: VehicleModel |
         Folder, created if missing. Existing files of the same names are replaced.
     cfg : SynthConfig
     model : VehicleModel, optional
-        Default :func:`stabcli.vehicle.synthetic_vehicle`.
+        Default :func:`stabcli.intention.vehicle.synthetic_vehicle`.
 
     Returns
     -------

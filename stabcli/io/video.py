@@ -32,7 +32,7 @@ import av
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import OutputError, VideoError
+from stabcli.errors import OutputError, VideoError
 
 logger = logging.getLogger(__name__)
 

@@ -27,10 +27,10 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import EstimationConfig
-from .features import make_matcher
-from .geometry import Similarity, similarity_from_homography
-from .types import GreyImage, Matches, MotionEstimate, Status
+from stabcli.config import EstimationConfig
+from stabcli.motion.features import make_matcher
+from stabcli.motion.geometry import Similarity, similarity_from_homography
+from stabcli.types import GreyImage, Matches, MotionEstimate, Status
 
 #: A frame whose grey standard deviation is below this is blank (black, fade, flat).
 BLANK_STD = 4.0

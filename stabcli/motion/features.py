@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .types import GreyImage, Matches
+from stabcli.types import GreyImage, Matches
 
 _EMPTY = np.zeros((0, 2), np.float32)
 

@@ -20,7 +20,7 @@ pitch, ``x`` <- roll and yaw, ``y`` <- altitude):
    clock (step ``<= 2 ms``, a whole fraction of the frame interval): for each
    input command, the model's static part at the command samples, zero-order
    held (zero before the first sample and after the last one plus one median
-   sample interval), then its FOPDT (:func:`stabcli.identify.simulate_fopdt`);
+   sample interval), then its FOPDT (:func:`stabcli.intention.identify.simulate_fopdt`);
    averaged over one frame interval (like the measured per-frame increment)
    and low-passed by the same filter.
 3. **Correlation.** Commands at log time ``t`` act at video time
@@ -77,9 +77,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize, signal
 
-from .errors import ConfigError, ControlLogError
-from .identify import simulate_fopdt
-from .vehicle import MlpStatic, PolynomialStatic, VehicleModel
+from stabcli.errors import ConfigError, ControlLogError
+from stabcli.intention.identify import simulate_fopdt
+from stabcli.intention.vehicle import MlpStatic, PolynomialStatic, VehicleModel
 
 __all__ = [
     "LOWPASS_HZ",

@@ -34,7 +34,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ModelError
+from stabcli.errors import ModelError
 
 MODEL_FORMAT = "stabcli-model"
 MODEL_VERSION = 1
