@@ -1,17 +1,36 @@
-"""Data that flows between the stages: per-frame statuses, estimates and results."""
+"""Names and data shared by every stage: commands, channels, statuses, per-frame results.
+
+Each of these is defined here once; every other module imports it.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from stabcli.motion.geometry import Similarity
 
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
 GreyImage = NDArray[np.uint8]  # shape (H, W)
 Points = NDArray[np.float32]  # shape (n, 2), pixel coordinates (x, y)
+
+CommandName = Literal["roll", "pitch", "yaw", "altitude"]
+#: The pilot's commands, in the column order of every command array (n, 4).
+COMMAND_NAMES: tuple[CommandName, ...] = ("roll", "pitch", "yaw", "altitude")
+
+ChannelName = Literal["angle", "scale", "x", "y"]
+#: The motion channels, in the column order of every pose array (n, 4):
+#: ``[angle_rad, log_scale, tx_px, ty_px]`` (see :mod:`stabcli.motion.geometry`).
+CHANNEL_NAMES: tuple[ChannelName, ...] = ("angle", "scale", "x", "y")
+#: Column of each channel in a pose array.
+POSE_COLUMN: dict[str, int] = {name: i for i, name in enumerate(CHANNEL_NAMES)}
+#: The channels a vehicle model can drive with commands (paper Table 1).
+COMMANDED_CHANNELS: tuple[ChannelName, ...] = ("scale", "x", "y")
 
 
 class Status(str, Enum):

@@ -39,13 +39,12 @@ from numpy.typing import NDArray
 from scipy import optimize, signal
 
 from stabcli.errors import InputError
+from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN
 from stabcli.intention.vehicle import CHANNEL_INPUTS, ChannelModel, Fopdt, InputModel, MlpStatic, PolynomialStatic, VehicleModel
 
 logger = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
-_COMMANDS = ("roll", "pitch", "yaw", "altitude")
-_POSE_COLUMN = {"scale": 1, "x": 2, "y": 3}
 #: Minimum flight length accepted, seconds.
 MIN_SECONDS = 8.0
 
@@ -236,11 +235,11 @@ class _ChannelProblem:
         t_end = float(log.time_s[-1])
         self.fine_t = np.arange(0.0, t_end + self.fine_dt, self.fine_dt)
         q_fine = held(log.command_times_s, log.commands, self.fine_t)
-        self.q = {c: q_fine[:, _COMMANDS.index(c)] for c in self.commands}
+        self.q = {c: q_fine[:, COMMAND_NAMES.index(c)] for c in self.commands}
         q_frames = held(log.command_times_s, log.commands, log.time_s)
-        self.q_frames = {c: q_frames[:, _COMMANDS.index(c)] for c in self.commands}
+        self.q_frames = {c: q_frames[:, COMMAND_NAMES.index(c)] for c in self.commands}
         unit = 1.0 if channel == "scale" else float(log.width)
-        pos = log.poses[:, _POSE_COLUMN[channel]] / unit
+        pos = log.poses[:, POSE_COLUMN[channel]] / unit
         self.time_s = log.time_s
         incr = np.diff(pos)
         dts = np.diff(log.time_s)
@@ -284,7 +283,7 @@ class _ChannelProblem:
 def _check_excitation(log: FlightLog, channel: str, source: str) -> None:
     q_frames = held(log.command_times_s, log.commands, log.time_s)
     for c in CHANNEL_INPUTS[channel]:
-        q = q_frames[:, _COMMANDS.index(c)]
+        q = q_frames[:, COMMAND_NAMES.index(c)]
         active = float(np.mean(np.abs(q) > 0.1))
         levels = len({round(float(x), 1) for x in q if abs(x) > 0.1})
         if active < 0.05 or levels < 3:
@@ -397,7 +396,7 @@ def identify_model(log: FlightLog, source: str = "flight", seed: int = 0) -> tup
     if log.valid.mean() < 0.7:
         raise InputError(f"{source}: motion could be measured on only {100 * log.valid.mean():.0f} % of the frames")
     fits = []
-    for channel in ("scale", "x", "y"):
+    for channel in COMMANDED_CHANNELS:
         _check_excitation(log, channel, source)
         fits.append(identify_channel(log, channel, seed=seed))
     channels = {}

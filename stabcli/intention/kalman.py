@@ -40,11 +40,10 @@ from numpy.typing import NDArray
 
 from stabcli.config import FilterConfig
 from stabcli.motion.geometry import Similarity
+from stabcli.types import CHANNEL_NAMES, COMMAND_NAMES
 from stabcli.intention.vehicle import CHANNEL_INPUTS, VehicleModel
 
 Array = NDArray[np.float64]
-CHANNEL_ORDER: tuple[str, ...] = ("angle", "scale", "x", "y")
-_COMMANDS = ("roll", "pitch", "yaw", "altitude")
 
 
 @dataclass(frozen=True)
@@ -314,7 +313,7 @@ class IntentionEstimator:
         self.filters_model: dict[str, ChannelFilter] = {}
         self.inputs: dict[str, tuple[str, ...]] = {}
         dt0 = self.nominal_dt_s
-        for ch in CHANNEL_ORDER:
+        for ch in CHANNEL_NAMES:
             j = self._jitter[ch]
             if ch == "angle":
                 # No intentional part (Table 1), but the camera's roll does
@@ -344,7 +343,7 @@ class IntentionEstimator:
         out = {}
         for ch, cmds in self.inputs.items():
             vals = [
-                float(inp.static(np.array(command[_COMMANDS.index(inp.command)])))
+                float(inp.static(np.array(command[COMMAND_NAMES.index(inp.command)])))
                 for inp in self.model.channels[ch].inputs
             ]
             out[ch] = np.array(vals)
@@ -418,7 +417,7 @@ class IntentionEstimator:
 
     def _output(self) -> Similarity:
         vals = {}
-        for ch in CHANNEL_ORDER:
+        for ch in CHANNEL_NAMES:
             free = self.filters_free[ch].value()
             if ch in self.filters_model:
                 w = self.weight[ch]

@@ -78,6 +78,7 @@ from numpy.typing import NDArray
 from scipy import optimize, signal
 
 from stabcli.errors import ConfigError, ControlLogError
+from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN
 from stabcli.intention.identify import simulate_fopdt
 from stabcli.intention.vehicle import MlpStatic, PolynomialStatic, VehicleModel
 
@@ -94,9 +95,6 @@ logger = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
 
-_COMMANDS: tuple[str, ...] = ("roll", "pitch", "yaw", "altitude")
-_POSE_COLUMN = {"scale": 1, "x": 2, "y": 3}
-_CHANNEL_ORDER = ("scale", "x", "y")
 
 #: Shortest video accepted for syncing, s.
 MIN_SYNC_SECONDS = 5.0
@@ -275,7 +273,7 @@ def estimate_offset(
     channels: list[_Channel] = []
     for name, chan_inputs in inputs.items():
         unit = 1.0 if name == "scale" else float(width)
-        pos = np.interp(t_uni, t, p[:, _POSE_COLUMN[name]] / unit)
+        pos = np.interp(t_uni, t, p[:, POSE_COLUMN[name]] / unit)
         vel = np.diff(pos) / dt
         if vel.shape[0] > 12:
             vel = np.asarray(signal.sosfiltfilt(sos_frames, vel), dtype=np.float64)
@@ -430,13 +428,13 @@ def _active_inputs(model: VehicleModel, commands: Array) -> dict[str, list[_Inpu
     """Model inputs whose command is active in the log, per channel (Table 1 order)."""
     active = np.max(np.abs(commands), axis=0) >= ACTIVITY_THRESHOLD
     out: dict[str, list[_Input]] = {}
-    for name in _CHANNEL_ORDER:
+    for name in COMMANDED_CHANNELS:
         chan = model.channels.get(name)
         if chan is None:
             continue
         ins = []
         for inp in chan.inputs:
-            col = _COMMANDS.index(inp.command)
+            col = COMMAND_NAMES.index(inp.command)
             if active[col]:
                 ins.append(_Input(col, inp.static, inp.dynamics.kp, inp.dynamics.tp_s, inp.dynamics.td_s))
         if ins:

@@ -29,24 +29,22 @@ import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from stabcli.errors import ModelError
+from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS
 
 MODEL_FORMAT = "stabcli-model"
 MODEL_VERSION = 1
-CHANNELS: tuple[str, ...] = ("scale", "x", "y")
-ChannelName = Literal["scale", "x", "y"]
 #: Channel -> commands that drive it intentionally (paper Table 1).
 CHANNEL_INPUTS: dict[str, tuple[str, ...]] = {
     "scale": ("pitch",),
     "x": ("roll", "yaw"),
     "y": ("altitude",),
 }
-_COMMANDS = ("roll", "pitch", "yaw", "altitude")
 
 
 class StaticNonlinearity(Protocol):
@@ -180,7 +178,7 @@ class VehicleModel:
         cm = self.channels[channel]
         out = np.zeros(commands.shape[0])
         for inp in cm.inputs:
-            u = inp.static(commands[:, _COMMANDS.index(inp.command)])
+            u = inp.static(commands[:, COMMAND_NAMES.index(inp.command)])
             out += inp.dynamics.simulate(u, dt_s)
         return out
 
@@ -267,8 +265,8 @@ def model_from_json(obj: Any, source: str = "model") -> VehicleModel:
         raise ModelError(f"{source}: 'channels' must be an object")
     channels: dict[str, ChannelModel] = {}
     for name, ch in chans.items():
-        if name not in CHANNELS:
-            raise ModelError(f"{source}: unknown channel {name!r} (expected one of {', '.join(CHANNELS)})")
+        if name not in COMMANDED_CHANNELS:
+            raise ModelError(f"{source}: unknown channel {name!r} (expected one of {', '.join(COMMANDED_CHANNELS)})")
         if not isinstance(ch, dict) or not isinstance(ch.get("inputs"), list):
             raise ModelError(f"{source}: channels.{name}.inputs must be a list")
         inputs = []
@@ -280,8 +278,8 @@ def model_from_json(obj: Any, source: str = "model") -> VehicleModel:
                 if key not in inp:
                     raise ModelError(f"{source}: {where} lacks '{key}'")
             cmd = inp["command"]
-            if cmd not in _COMMANDS:
-                raise ModelError(f"{source}: {where}.command must be one of {', '.join(_COMMANDS)}, got {cmd!r}")
+            if cmd not in COMMAND_NAMES:
+                raise ModelError(f"{source}: {where}.command must be one of {', '.join(COMMAND_NAMES)}, got {cmd!r}")
             kp = _finite(inp["kp"], f"{where}.kp", source)
             tp = _finite(inp["tp_s"], f"{where}.tp_s", source)
             td = _finite(inp["td_s"], f"{where}.td_s", source)

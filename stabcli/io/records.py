@@ -17,9 +17,9 @@ from typing import TextIO
 import numpy as np
 
 from stabcli.motion.geometry import Similarity
-from stabcli.types import FrameResult
+from stabcli.types import COMMANDED_CHANNELS, FrameResult
 
-CHANNELS = ("scale", "x", "y")
+
 
 
 @dataclass(frozen=True)
@@ -69,7 +69,7 @@ PARAMS_COLUMNS: list[Column] = [
     *[
         Column(f"weight_{ch}", "[0,1]", f"weight of the command model on the {ch} channel (0 = no-input filter)",
                lambda r, ch=ch: _f(r.control_weight.get(ch, math.nan), 3))
-        for ch in CHANNELS
+        for ch in COMMANDED_CHANNELS
     ],
 ]
 

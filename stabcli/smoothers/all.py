@@ -56,6 +56,7 @@ from stabcli.config import CompensationConfig, FilterConfig
 from stabcli.errors import ConfigError
 from stabcli.motion.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
 from stabcli.intention.kalman import IntentionEstimator
+from stabcli.types import CHANNEL_NAMES, COMMAND_NAMES
 from stabcli.intention.vehicle import CHANNEL_INPUTS, VehicleModel, default_model
 
 FloatArray = NDArray[np.float64]
@@ -67,8 +68,6 @@ NOMINAL_FPS = 30.0
 WHOLE_SEQUENCE: int = sys.maxsize
 #: Pose columns: [angle_rad, log_scale, tx_px, ty_px] and their channel names
 #: in :mod:`stabcli.intention.kalman` / :data:`stabcli.intention.vehicle.CHANNEL_INPUTS`.
-POSE_CHANNELS: tuple[str, ...] = ("angle", "scale", "x", "y")
-COMMAND_ORDER: tuple[str, ...] = ("roll", "pitch", "yaw", "altitude")
 
 
 # --------------------------------------------------------------------------- data
@@ -336,7 +335,7 @@ def control_gate(
     -------
     array of bool, shape (n,)
     """
-    cols = [COMMAND_ORDER.index(c) for c in inputs]
+    cols = [COMMAND_NAMES.index(c) for c in inputs]
     n = commands.shape[0]
     gate = np.zeros(n, dtype=bool)
     if not cols:
@@ -421,7 +420,7 @@ class ButterworthSmoother(_Base):
         out = np.empty((n, 4))
         if self.gate and track.commands is None:
             raise ConfigError("butterworth with gate=True needs the pilot's commands (the track has none)")
-        for j, ch in enumerate(POSE_CHANNELS):
+        for j, ch in enumerate(CHANNEL_NAMES):
             x = track.poses[:, j]
             if not self.gate or track.commands is None:
                 out[:, j] = self._filter(x, b, a)

@@ -56,6 +56,7 @@ from av.video.reformatter import Interpolation
 from numpy.typing import NDArray
 
 from stabcli.errors import ConfigError, InputError, OutputError
+from stabcli.types import COMMAND_NAMES
 from stabcli.motion.geometry import Similarity, image_centre, invert_similarity, similarity_matrix
 from stabcli.intention.vehicle import VehicleModel, synthetic_vehicle
 
@@ -66,7 +67,6 @@ Matrix = NDArray[np.float64]  # shape (3, 3)
 CommandKind = Literal["pilot", "rich", "none"]
 
 #: Column order of the command arrays and of ``controls.csv``.
-COMMAND_NAMES: tuple[str, ...] = ("roll", "pitch", "yaw", "altitude")
 CONTROLS_HEADER = "time,roll,pitch,yaw,altitude"
 TRUTH_HEADER = (
     "frame,time_s,true_angle_deg,true_scale,true_x_px,true_y_px,"

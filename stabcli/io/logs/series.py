@@ -36,6 +36,7 @@ import numpy as np
 import numpy.typing as npt
 
 from stabcli.errors import ConfigError, ControlLogError
+from stabcli.types import COMMAND_NAMES
 
 __all__ = [
     "COMMAND_NAMES",
@@ -51,7 +52,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-COMMAND_NAMES: tuple[str, ...] = ("roll", "pitch", "yaw", "altitude")
 """The command channels, in the order of :meth:`Command.as_array` and of the
 columns of :attr:`ControlSeries.values`."""
 
