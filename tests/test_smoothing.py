@@ -8,9 +8,17 @@ import numpy as np
 import pytest
 
 from stabcli.config import FilterConfig
-from stabcli.motion.geometry import Similarity
-from stabcli.intention.kalman import ChannelFilter, InputDynamics, IntentionEstimator, control_model, free_model, run_filter
+from stabcli.intention.kalman import (
+    ChannelFilter,
+    InputDynamics,
+    IntentionEstimator,
+    StateModel,
+    control_model,
+    free_model,
+    run_filter,
+)
 from stabcli.intention.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, saturation_mlp
+from stabcli.motion.geometry import Similarity
 
 FPS = 30.0
 DT = 1 / FPS
@@ -19,6 +27,12 @@ WIDTH = 640
 
 def _model(kp: float = 0.25, tp: float = 0.3, td: float = 0.1) -> VehicleModel:
     return VehicleModel(channels={"x": ChannelModel("x", (InputModel("roll", saturation_mlp(0.8), Fopdt(kp, tp, td)),))})
+
+
+def _scale_model(*fopdts: Fopdt) -> VehicleModel:
+    """A model of the scale channel (unit 1: no frame-width factor) driven by pitch."""
+    inputs = tuple(InputModel("pitch", saturation_mlp(0.8), fo) for fo in fopdts)
+    return VehicleModel(channels={"scale": ChannelModel("scale", inputs)})
 
 
 def _fine_response(model: VehicleModel, roll: np.ndarray, t_frames: np.ndarray) -> np.ndarray:
@@ -53,7 +67,7 @@ def _run(model: VehicleModel | None, roll: np.ndarray, z: np.ndarray) -> np.ndar
 
 
 def test_kalman_with_input_follows_a_commanded_step_without_lag() -> None:
-    t, roll, data = _step_flight()
+    _, roll, data = _step_flight()
     truth, z = data[:, 0], data[:, 1]
     with_input = _run(_model(), roll, z)
     without = _run(None, roll, z)
@@ -66,14 +80,14 @@ def test_kalman_with_input_follows_a_commanded_step_without_lag() -> None:
     # Lag by cross-correlation of the velocities: ~0 frames with input, > 1 without.
     def lag(sig: np.ndarray) -> int:
         a, b = np.diff(truth), np.diff(sig)
-        cc = [np.dot(a[: len(a) - s], b[s:]) for s in range(0, 15)]
+        cc = [np.dot(a[: len(a) - s], b[s:]) for s in range(15)]
         return int(np.argmax(cc))
     assert lag(with_input) <= 1
     assert lag(without) >= 1
 
 
 def test_wrong_model_falls_back_to_the_no_input_filter() -> None:
-    t, roll, data = _step_flight()
+    _, roll, data = _step_flight()
     truth, z = data[:, 0], data[:, 1]
     wrong = _model(kp=-0.25)  # wrong sign
     est_out = _run(wrong, roll, z)
@@ -134,20 +148,16 @@ def test_streaming_filter_matches_whole_array_reference(kind: str) -> None:
     dt[40:] = 1 / 25  # variable frame rate
     valid = np.ones(n, bool)
     valid[[10, 11, 50]] = False
-    fo = Fopdt(1.0, 0.3, 0.07)
+    # The production matrices: the estimator's per-interval FOPDT discretisation
+    # (the "scale" channel has unit 1, so the numbers stay O(1)).
+    est = IntentionEstimator(FilterConfig(), WIDTH, DT, _scale_model(Fopdt(1.0, 0.3, 0.07)))
 
-    def model_at(step: float):  # noqa: ANN202
+    def model_at(step: float) -> StateModel:
         if kind == "free":
             return free_model(step, 3.0, 1.5)
-        # The delay line keeps its nominal length when the interval changes.
-        d = fo.discretise(DT)[3]
-        theta = min(max(0.0, fo.td_s - d * step), step * (1 - 1e-9))
-        a = math.exp(-step / fo.tp_s)
-        e = math.exp(-(step - theta) / fo.tp_s)
-        g0, g1 = fo.kp * (1 - e), fo.kp * (e - a)
-        return control_model(step, [InputDynamics(a, g0, g1, d)], 0.5, 0.5, 1.5)
+        return control_model(step, est._dynamics("scale", step), 0.5, 0.5, 1.5)
 
-    ref, innov = run_filter(model_at, z, u if kind == "control" else np.zeros((n, 0)), dt, valid, 1.5)
+    ref, _ = run_filter(model_at, z, u if kind == "control" else np.zeros((n, 0)), dt, valid, 1.5)
     f = ChannelFilter(model_at, 1.5, DT)
     out = [f.start(z[0])]
     for k in range(1, n):
@@ -166,3 +176,96 @@ def test_constant_path_stays_constant() -> None:
         est.predict(DT)
         out = est.update(p, np.zeros(4), DT)
     assert math.isclose(out.tx_px, 5.0, abs_tol=1e-9) and math.isclose(out.angle_rad, 0.01, abs_tol=1e-12)
+
+
+@pytest.mark.parametrize(("channel", "unit"), [("scale", 1.0), ("x", float(WIDTH))])
+def test_dynamics_at_the_nominal_interval_is_the_exact_discretisation(channel: str, unit: float) -> None:
+    """``_dynamics`` at the nominal interval: ``Fopdt.discretise`` in channel units per input."""
+    fast, slow = Fopdt(0.25, 0.3, 0.1), Fopdt(-0.1, 0.8, 0.0)
+    inputs = (InputModel("roll", saturation_mlp(0.8), fast), InputModel("yaw", saturation_mlp(0.8), slow))
+    model = VehicleModel(channels={channel: ChannelModel(channel, inputs)})
+    got = IntentionEstimator(FilterConfig(), WIDTH, DT, model)._dynamics(channel, DT)
+    assert len(got) == 2
+    for dyn, fo in zip(got, (fast, slow), strict=True):
+        a, g0, g1, d = fo.discretise(DT)
+        assert dyn.delay == d
+        np.testing.assert_allclose([dyn.a, dyn.g0, dyn.g1], [a, g0 * unit, g1 * unit], rtol=1e-12, atol=0)
+    # Whole frames of delay: 0.1 s at 30 fps is 3 frames (no fractional part), 0 s none.
+    assert [dyn.delay for dyn in got] == [3, 0]
+    assert got[0].g1 == pytest.approx(0.0, abs=1e-9 * unit)
+
+
+@pytest.mark.parametrize(
+    ("fps", "td_s", "td_eff"),
+    [
+        # The dead time fits the nominal-length delay line at the actual interval: exact.
+        (25.0, 0.05, 0.05),
+        (30.0, 0.05, 0.05),
+        (40.0, 0.07, 0.07),
+        (28.0, 0.0, 0.0),
+        # It does not (2 whole frames at 30 fps): clipped to the line, [2 dt, 3 dt].
+        (20.0, 0.07, 0.10),
+        (60.0, 0.07, 0.05),
+    ],
+)
+def test_dynamics_at_another_interval_keeps_the_exact_step_response(fps: float, td_s: float, td_eff: float) -> None:
+    """Variable frame rate: the delay line keeps its nominal length, the remainder of
+    the dead time is taken at the actual interval (clipped to ``[0, dt)``), so the
+    filter's velocity state is the continuous FOPDT response with that dead time, sampled."""
+    kp, tp = 0.4, 0.25
+    est = IntentionEstimator(FilterConfig(), WIDTH, DT, _scale_model(Fopdt(kp, tp, td_s)))
+    dt = 1.0 / fps
+    (dyn,) = est._dynamics("scale", dt)
+    assert dyn.delay == Fopdt(kp, tp, td_s).discretise(DT)[3]  # nominal length
+    assert dyn.g0 >= 0 and dyn.g1 >= 0
+    assert dyn.g0 + dyn.g1 == pytest.approx(kp * (1 - dyn.a), rel=1e-12)  # steady-state gain kp
+    m = control_model(dt, [dyn], drift=1e-3, model_noise=1e-3, jitter=1.0)
+    n, on, off = 40, 4, 20
+    u = np.zeros(n)
+    u[on:off] = 1.0  # held from t = on * dt to off * dt
+    x = np.zeros(m.F.shape[0])
+    v = [0.0]
+    for k in range(1, n):
+        x = m.F @ x + m.B @ np.array([u[k - 1]])
+        v.append(x[2])
+    t = np.arange(n) * dt
+
+    def step(t0: float) -> np.ndarray:
+        tau = t - t0 - td_eff
+        return np.where(tau > 0, kp * (1.0 - np.exp(-np.maximum(tau, 0.0) / tp)), 0.0)
+
+    np.testing.assert_allclose(v, step(on * dt) - step(off * dt), atol=1e-9)
+    # The pose state integrates the velocity by the trapezoid rule.
+    assert x[0] == pytest.approx(float(np.sum(0.5 * (np.asarray(v[1:]) + np.asarray(v[:-1])) * dt)), abs=1e-12)
+
+
+def test_estimator_channel_matches_whole_array_reference_of_its_own_matrices() -> None:
+    """The streaming estimator (no fallback blending) is the reference filter run on the
+    matrices the production code builds: ``control_model`` of ``_dynamics``, with the
+    configured noise levels and the static nonlinearity applied to the held command."""
+    rng = np.random.default_rng(7)
+    n = 90
+    cfg = FilterConfig(fallback=False)
+    static = saturation_mlp(0.8)
+    est = IntentionEstimator(cfg, WIDTH, DT, _scale_model(Fopdt(0.5, 0.3, 0.07)))
+    z = np.cumsum(rng.normal(0, 0.01, n))
+    pitch = np.clip(np.cumsum(rng.normal(0, 0.2, n)), -1, 1)
+    dt = np.full(n, DT)
+    dt[40:] = 1 / 25
+    valid = np.ones(n, bool)
+    valid[[10, 11, 50]] = False
+    cmd = np.zeros((n, 4))
+    cmd[:, 1] = pitch
+
+    out = [est.start(Similarity(0, z[0], 0, 0), cmd[0]).log_scale]
+    for k in range(1, n):
+        est.predict(float(dt[k]))
+        out.append(est.update(Similarity(0, z[k], 0, 0) if valid[k] else None, cmd[k], float(dt[k])).log_scale)
+
+    j = cfg.jitter_log_scale
+    ref, _ = run_filter(
+        lambda step: control_model(step, est._dynamics("scale", step), cfg.drift_log_scale, cfg.model_log_scale, j),
+        z, static(pitch).reshape(-1, 1), dt, valid, j,
+    )
+    np.testing.assert_allclose(out, ref, rtol=0, atol=1e-12)
+    assert np.ptp(ref) > 0.05  # the input moved the intended path: not a trivially flat case
