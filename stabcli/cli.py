@@ -9,15 +9,13 @@ after the temporaries were removed.
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import signal
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 
@@ -33,7 +31,11 @@ from stabcli.config import (
     FilterConfig,
     StabilizerConfig,
 )
-from stabcli.errors import StabcliError
+from stabcli.errors import ConfigError, StabcliError
+from stabcli.smoothers.registry import METHOD_NAMES
+
+if TYPE_CHECKING:
+    from stabcli.jobs import ControlsOptions, InputResult
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -101,11 +103,6 @@ class OffsetType(click.ParamType):
         return f
 
 
-#: Smoothing methods (the registry of stabcli.smoothers.all, listed here so --help
-#: does not import it).
-METHODS: tuple[str, ...] = ("kalman-control", "kalman", "none", "butterworth", "moving-average", "gaussian",
-                            "l1-optimal", "subspace")
-
 ControlsPath = click.Path(exists=True, file_okay=True, dir_okay=True, readable=True, path_type=Path)
 
 
@@ -140,10 +137,53 @@ def controls_options(required: bool) -> Callable[[F], F]:
     return deco
 
 
-def _read_controls(path: Path, offset: float, topic: str, mapping: str | None) -> tuple[Any, dict[str, Any]]:
-    from stabcli.io.logs.ros import read_controls
+def _estimation(features: str, ransac: str, hypotheses: int, analysis_scale: float | None,
+                seed: int) -> EstimationConfig:
+    return EstimationConfig(features=features, ransac=ransac, hypotheses=hypotheses,  # type: ignore[arg-type]
+                            analysis_scale=analysis_scale, seed=seed)
 
-    return read_controls(path, topic=topic, mapping=mapping, offset_s=offset)
+
+def _compensation(margin: float, max_shift: float | None, max_rotation: float, max_zoom: float,
+                  border: str) -> CompensationConfig:
+    return CompensationConfig(margin=margin, max_shift_px=max_shift, max_rotation_deg=max_rotation,
+                              max_zoom=max_zoom, border=border)  # type: ignore[arg-type]
+
+
+def _controls(controls: Path | None, pattern: str | None, offset: float | str, sync_window: float, topic: str,
+              mapping: str | None, first_video: Path | None = None) -> ControlsOptions:
+    """The controls options; a pattern that cannot be formatted is a usage error."""
+    from stabcli.jobs import ControlsOptions, pattern_path
+
+    if pattern is not None and first_video is not None:
+        try:
+            pattern_path(pattern, first_video)
+        except ConfigError as exc:
+            raise click.UsageError(f"--controls-pattern {exc}") from None
+    return ControlsOptions(path=controls, pattern=pattern, offset=offset,  # type: ignore[arg-type]
+                           sync_window_s=sync_window, topic=topic, mapping=mapping)
+
+
+@contextmanager
+def _progress(label: str, quiet: bool, total: int | None = None) -> Iterator[Callable[[int], object] | None]:
+    """A tqdm frame counter on a terminal (stderr), nothing otherwise."""
+    if quiet or not sys.stderr.isatty():
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=total, unit="frame", desc=label, file=sys.stderr, leave=False) as bar:
+        yield bar.update
+
+
+def _frame_count(video: Path) -> int | None:
+    """The container's frame count for a progress bar (None when unknown or unreadable)."""
+    from stabcli.io.video import VideoReader
+
+    try:
+        with VideoReader(video) as r:
+            return r.info.frames or None
+    except StabcliError:
+        return None
 
 
 def estimation_options(fn: F) -> F:
@@ -218,131 +258,6 @@ def cli() -> None:
     """
 
 
-def _stabilize_one(video: Path, opts: dict[str, Any], progress: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """One input of ``stabilize`` (top level, so worker processes can run it)."""
-    from stabcli.jobs import StabilizeJob, stabilize_file
-    from stabcli.intention.vehicle import default_model, load_model
-
-    controls: Path | None = opts["controls"]
-    if opts["controls_pattern"] is not None:
-        controls = _pattern_path(opts["controls_pattern"], video)
-        if not controls.exists():
-            from stabcli.errors import ControlLogError
-
-            raise ControlLogError(f"{controls}: no such control log (from --controls-pattern for {video})")
-    offset = opts["controls_offset"]
-    series, info = (_read_controls(controls, offset if isinstance(offset, float) else 0.0, opts["topic"],
-                                   opts["mapping"]) if controls is not None else (None, {}))
-    model = None
-    source = "none"
-    if series is not None:
-        mp = opts["model_path"]
-        model = load_model(mp) if mp is not None else default_model()
-        source = str(mp) if mp is not None else "default (generic, not identified)"
-    config = StabilizerConfig(
-        estimation=EstimationConfig(features=opts["features"], ransac=opts["ransac"], hypotheses=opts["hypotheses"],
-                                    analysis_scale=opts["analysis_scale"], seed=opts["seed"]),
-        filter=FilterConfig(fallback=opts["fallback"]),
-        compensation=CompensationConfig(margin=opts["margin"], max_shift_px=opts["max_shift"],
-                                        max_rotation_deg=opts["max_rotation"], max_zoom=opts["max_zoom"],
-                                        border=opts["border"]),
-        on_failure=opts["on_failure"],
-        use_controls=series is not None,
-    )
-    encoder = EncoderConfig(codec=opts["codec"], crf=opts["crf"], preset=opts["preset"],
-                            side_by_side=opts["side_by_side"], side_by_side_scale=opts["side_by_side_scale"])
-    offset_s = offset if isinstance(offset, float) else 0.0
-    if series is not None and model is not None:
-        info["offset_method"] = "given"
-        if offset == "auto":
-            series, offset_s, info = _auto_offset(video, controls, series, model, config, opts["sync_window"], info)
-        elif offset == "creation-time":
-            series, offset_s, info = _creation_time_offset(video, controls, series, info)
-    method = opts["method"] or ("kalman-control" if series is not None else "kalman")
-    if method == "kalman-control" and series is None:
-        from stabcli.errors import ConfigError
-
-        raise ConfigError(f"{video}: --method kalman-control needs --controls")
-    job = StabilizeJob(video=video, output_dir=opts["output_dir"], config=config, encoder=encoder, controls=series,
-                       model=model, model_source=source, controls_offset_s=offset_s, controls_info=info,
-                       method=method)
-    return stabilize_file(job, progress=progress)
-
-
-def _auto_offset(video: Path, controls: Path | None, series: Any, model: Any, config: StabilizerConfig,
-                 window: float, info: dict[str, Any]) -> tuple[Any, float, dict[str, Any]]:
-    """--controls-offset auto: one analysis pass, then cross-correlation (stabcli.intention.sync)."""
-    from stabcli.jobs import measure_flight
-    from stabcli.intention.sync import estimate_offset
-
-    log = measure_flight(video, series, config)
-    res = estimate_offset(log.time_s, log.poses, log.width, log.command_times_s, log.commands, model,
-                          window_s=(-window, window), source=str(controls), valid=log.valid)
-    info = dict(info, offset_method="auto (cross-correlation of predicted and measured motion)",
-                offset_confidence=round(res.confidence, 4), offset_correlation=round(res.correlation, 4),
-                offset_channels=list(res.channels), sync_window_s=window)
-    return series.shifted(res.offset_s), res.offset_s, info
-
-
-def _creation_time_offset(video: Path, controls: Path | None, series: Any,
-                          info: dict[str, Any]) -> tuple[Any, float, dict[str, Any]]:
-    """--controls-offset creation-time: the MP4's creation_time against the log's absolute start."""
-    from datetime import datetime
-
-    import av
-
-    from stabcli.errors import ControlLogError, VideoError
-    from stabcli.intention.sync import offset_from_creation_time
-
-    start_ns = info.get("start_ns")
-    if not start_ns:
-        raise ControlLogError(f"{controls}: --controls-offset creation-time needs a log with an absolute clock "
-                              f"(MCAP or ROS bag), not a CSV")
-    with av.open(str(video)) as c:
-        tag = c.metadata.get("creation_time") or c.streams.video[0].metadata.get("creation_time")
-    if not tag:
-        raise VideoError(f"{video}: no creation_time tag; give --controls-offset SECONDS or auto")
-    try:
-        created = datetime.fromisoformat(tag.replace("Z", "+00:00"))
-    except ValueError:
-        raise VideoError(f"{video}: unreadable creation_time {tag!r}") from None
-    offset = offset_from_creation_time(created, int(start_ns))
-    info = dict(info, offset_method=f"creation-time ({tag})")
-    return series.shifted(offset), offset, info
-
-
-def _pattern_path(pattern: str, video: Path) -> Path:
-    """``{stem}``, ``{name}``, ``{dir}`` of the video; relative results are next to the video."""
-    try:
-        text = pattern.format(stem=video.stem, name=video.name, dir=str(video.parent))
-    except (KeyError, IndexError, ValueError) as exc:
-        raise click.UsageError(f"--controls-pattern {pattern!r}: {exc} (use {{stem}}, {{name}} or {{dir}})")
-    p = Path(text)
-    return p if p.is_absolute() else video.parent / p
-
-
-def _worker(video: Path, opts: dict[str, Any]) -> dict[str, Any]:
-    """Process-pool entry: a result record, never an exception for stabcli errors."""
-    try:
-        return {"input": str(video), "ok": True, "summary": _stabilize_one(video, opts)}
-    except StabcliError as exc:
-        return {"input": str(video), "ok": False, "error": str(exc)}
-
-
-def _result_line(res: dict[str, Any]) -> str:
-    if not res["ok"]:
-        return json.dumps({"input": res["input"], "ok": False, "error": res["error"]})
-    s = res["summary"]
-    if s.get("skipped"):
-        return json.dumps({"input": res["input"], "ok": True, "skipped": True, "summary": s["summary"]})
-    return json.dumps({
-        "input": res["input"], "ok": True, "complete": s["complete"], "frames": s["frames"]["total"],
-        "failed_frames": s["frames"]["failed"], "crop_factor": s["crop_factor"],
-        "stabilized": s["outputs"]["stabilized"], "summary": s["outputs"]["summary"],
-        "seconds": s["timings"]["total_s"],
-    })
-
-
 @cli.command()
 @click.argument("videos", metavar="VIDEO...", nargs=-1, required=True, type=InputFile)
 @controls_options(required=False)
@@ -356,7 +271,7 @@ def _result_line(res: dict[str, Any]) -> str:
 @click.option("--on-failure", type=click.Choice(FAILURE_POLICIES), default="predict", show_default=True,
               help="Policy for frames whose motion cannot be estimated: predict (use the filter's prediction) or "
                    "identity (assume no motion). Either way the frame's status is in the params CSV.")
-@click.option("--method", type=click.Choice(METHODS), default=None,
+@click.option("--method", type=click.Choice(METHOD_NAMES), default=None,
               help="Smoothing method [default: kalman-control with commands, kalman without]. The Kalman filters "
                    "run in one causal pass; the others (as in compare) read the whole motion first.")
 @estimation_options
@@ -386,7 +301,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
     <stem>.summary.json into --output-dir. With several inputs, a failing one
     does not stop the others; the exit code is 1 if any failed.
     """
-    from stabcli.jobs import OutputPaths
+    from stabcli.jobs import RunSettings, skipped_result, stabilize_input, stabilize_many
 
     if controls is not None and controls_pattern is not None:
         raise click.UsageError("give --controls or --controls-pattern, not both")
@@ -398,85 +313,62 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
             raise click.UsageError(f"{stems[v.stem]} and {v} would write the same outputs in {output_dir} "
                                    f"(same name): run them into different --output-dir folders")
         stems[v.stem] = v
-    opts = dict(controls=controls, controls_offset=controls_offset, sync_window=sync_window, topic=topic,
-                mapping=mapping,
-                controls_pattern=controls_pattern, model_path=model_path, fallback=fallback, on_failure=on_failure,
-                method=method,
-                features=features, ransac=ransac, hypotheses=hypotheses, analysis_scale=analysis_scale, seed=seed,
-                margin=margin, max_shift=max_shift, max_rotation=max_rotation, max_zoom=max_zoom, border=border,
-                codec=codec, crf=crf, preset=preset, side_by_side=side_by_side, side_by_side_scale=side_by_side_scale,
-                output_dir=output_dir)
-    todo: list[Path] = []
-    results: list[dict[str, Any]] = []
-    for v in dict.fromkeys(videos):
-        summary_path = OutputPaths.for_input(v, output_dir).summary
-        if skip_existing and summary_path.exists():
-            results.append({"input": str(v), "ok": True, "summary": {"skipped": True, "summary": str(summary_path)}})
-            if json_lines:
-                click.echo(_result_line(results[-1]))
-            continue
-        todo.append(v)
+    settings = RunSettings(
+        output_dir=output_dir,
+        config=StabilizerConfig(
+            estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed),
+            filter=FilterConfig(fallback=fallback),
+            compensation=_compensation(margin, max_shift, max_rotation, max_zoom, border),
+            on_failure=on_failure,  # type: ignore[arg-type]
+        ),
+        encoder=EncoderConfig(codec=codec, crf=crf, preset=preset, side_by_side=side_by_side,
+                              side_by_side_scale=side_by_side_scale),
+        controls=_controls(controls, controls_pattern, controls_offset, sync_window, topic, mapping, videos[0]),
+        model_path=model_path,
+        method=method,
+    )
+    results: list[InputResult] = []
 
-    def report(res: dict[str, Any]) -> None:
+    def report(res: InputResult) -> None:
+        results.append(res)
         if json_lines:
-            click.echo(_result_line(res))
-        if not res["ok"]:
-            click.echo(f"Error: {res['error']}", err=True)
-        elif not quiet:
-            s = res["summary"]
+            click.echo(res.json_line())
+        if res.skipped:
+            return
+        if not res.ok:
+            click.echo(f"Error: {res.error}", err=True)
+        elif not quiet and res.summary is not None:
+            s = res.summary
             fr = s["frames"]
-            click.echo(f"{res['input']}: {fr['total']} frames, {fr['failed']} failed, crop factor "
+            click.echo(f"{res.input}: {fr['total']} frames, {fr['failed']} failed, crop factor "
                        f"{s['crop_factor']:.3f} -> {s['outputs']['stabilized']}", err=True)
             if fr.get("commands_outside_log"):
                 click.echo(f"warning: {fr['commands_outside_log']} frames outside the control log used zero commands",
                            err=True)
 
     def run_all() -> None:
+        todo: list[Path] = []
+        for v in dict.fromkeys(videos):
+            done = skipped_result(v, settings) if skip_existing else None
+            if done is not None:
+                report(done)
+            else:
+                todo.append(v)
         if jobs == 1 or len(todo) <= 1:
             for v in todo:
-                try:
-                    show = not quiet and sys.stderr.isatty()
-                    if show:
-                        from tqdm import tqdm
-
-                        from stabcli.io.video import VideoReader
-
-                        with VideoReader(v) as r:
-                            total = r.info.frames or None
-                        with tqdm(total=total, unit="frame", desc=v.name, file=sys.stderr, leave=False) as bar:
-                            res = {"input": str(v), "ok": True, "summary": _stabilize_one(v, opts, bar.update)}
-                    else:
-                        res = {"input": str(v), "ok": True, "summary": _stabilize_one(v, opts)}
-                except StabcliError as exc:
-                    res = {"input": str(v), "ok": False, "error": str(exc)}
-                results.append(res)
-                report(res)
+                with _progress(v.name, quiet, _frame_count(v) if not quiet and sys.stderr.isatty() else None) as bar:
+                    report(stabilize_input(v, settings, bar))
             return
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(_worker, v, opts) for v in todo]
-            try:
-                for fut in as_completed(futures):
-                    res = fut.result()
-                    results.append(res)
-                    report(res)
-            except BaseException:
-                # Interrupted: stop the workers; each removes its temporaries
-                # (SIGTERM raises Terminated in them, as in this process).
-                for f in futures:
-                    f.cancel()
-                for proc in list(getattr(pool, "_processes", {}).values()):
-                    proc.terminate()
-                raise
+        for res in stabilize_many(todo, settings, jobs):
+            report(res)
 
     _run(run_all)
-    failed = [r for r in results if not r["ok"]]
+    failed = [r for r in results if not r.ok]
     if failed:
         if len(videos) > 1 and not quiet:
             click.echo(f"{len(failed)} of {len(results)} inputs failed", err=True)
         sys.exit(1)
-    if any(not r["summary"].get("complete", True) for r in results):
+    if any(r.summary is not None and not r.summary.get("complete", True) for r in results):
         sys.exit(EXIT_INCOMPLETE)
 
 
@@ -501,53 +393,34 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
     (a 5-neuron network and the paper's 5th-degree polynomial) and the first
     order plus dead time dynamics (Kp, Tp, Td), and writes the model JSON.
     """
-    from stabcli.intention.identify import identify_model
-    from stabcli.jobs import measure_flight
+    from stabcli.analysis import measure_motion
+    from stabcli.intention.identify import format_report, identify_model
     from stabcli.intention.vehicle import save_model
+    from stabcli.jobs import read_log
 
     if not isinstance(controls_offset, float):
         raise click.UsageError("identify needs --controls-offset SECONDS (find it once with stabilize "
                                "--controls-offset auto; its summary has controls.offset_s)")
+    options = _controls(controls, None, controls_offset, sync_window, topic, mapping)
 
     def job() -> Any:
-        series, _ = _read_controls(controls, controls_offset, topic, mapping)
-        config = StabilizerConfig(estimation=EstimationConfig(features=features, ransac=ransac,  # type: ignore[arg-type]
-                                                              hypotheses=hypotheses, analysis_scale=analysis_scale,
-                                                              seed=seed))
-        show = not quiet and sys.stderr.isatty()
-        if show:
-            from tqdm import tqdm
+        series, _ = read_log(controls, options, controls_offset)
+        config = StabilizerConfig(estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed))
+        with _progress(video.name, quiet) as bar:
+            track = measure_motion(video, config, controls=series, progress=bar).track
+        model, fits = identify_model(track, str(video), seed=seed)
+        if plot_dir is not None:
+            from stabcli.evaluate.plots import plot_identification
 
-            with tqdm(unit="frame", desc=video.name, file=sys.stderr, leave=False) as bar:
-                log = measure_flight(video, series, config, progress=bar.update)
-        else:
-            log = measure_flight(video, series, config)
-        model, fits = identify_model(log, str(video), seed=seed)
+            plot_identification(fits, plot_dir)
         output.parent.mkdir(parents=True, exist_ok=True)
-        tmp = output.with_name(f".stabcli-tmp-{os.getpid()}-{output.name}")
-        try:
-            save_model(model, tmp)
-            if plot_dir is not None:
-                from stabcli.evaluate.plots import plot_identification
-
-                plot_identification(fits, plot_dir)
-            os.replace(tmp, output)
-        finally:
-            tmp.unlink(missing_ok=True)
+        save_model(model, output)
         return fits
 
     fits = _run(job)
     if not quiet:
-        from stabcli.intention.identify import format_report as fmt
-
-        click.echo(fmt(fits), err=True)
+        click.echo(format_report(fits), err=True)
         click.echo(f"wrote {output}", err=True)
-
-
-def _method_names() -> list[str]:
-    from stabcli.smoothers.all import SMOOTHERS
-
-    return list(SMOOTHERS)
 
 
 @cli.command()
@@ -562,8 +435,7 @@ def _method_names() -> list[str]:
 @click.option("--truth-pattern", default=None, metavar="PATTERN",
               help="truth.csv of each input from its name, e.g. '{dir}/truth.csv' or '{stem}.truth.csv'.")
 @click.option("--methods", default=None, metavar="A,B,...",
-              help="Comma-separated smoothing methods [default: all: none, kalman-control, kalman, butterworth, "
-                   "moving-average, gaussian, l1-optimal, subspace].")
+              help=f"Comma-separated smoothing methods [default: all: {', '.join(METHOD_NAMES)}].")
 @estimation_options
 @compensation_options
 @click.option("--plots/--no-plots", default=True, show_default=True,
@@ -587,67 +459,32 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
     Writes compare.csv, compare.json and compare.md (one row per method;
     several inputs give one table across videos) and PNG plots.
     """
-    from stabcli.evaluate.compare import evaluate, plot_paths, write_reports
-    from stabcli.io.records import read_truth_csv
-    from stabcli.intention.vehicle import default_model, load_model
+    from stabcli.evaluate.compare import compare_videos
+    from stabcli.intention.vehicle import resolve_model
 
-    names = _method_names()
-    chosen = names if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
-    unknown = [m for m in chosen if m not in names]
+    chosen = list(METHOD_NAMES) if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
+    unknown = [m for m in chosen if m not in METHOD_NAMES]
     if unknown or not chosen:
-        raise click.BadParameter(f"unknown method(s) {', '.join(unknown) or '(none)'}; choose from {', '.join(names)}",
-                                 param_hint="--methods")
+        raise click.BadParameter(f"unknown method(s) {', '.join(unknown) or '(none)'}; "
+                                 f"choose from {', '.join(METHOD_NAMES)}", param_hint="--methods")
     if controls is not None and (len(videos) > 1 or controls_pattern):
         raise click.UsageError("--controls names one log; for several videos use --controls-pattern")
     if truth is not None and len(videos) > 1:
         raise click.UsageError("--truth names one file; for several videos use --truth-pattern")
     if not isinstance(controls_offset, float):
         raise click.UsageError("compare needs --controls-offset SECONDS (stabilize --controls-offset auto finds it)")
+    options = _controls(controls, controls_pattern, controls_offset, sync_window, topic, mapping, videos[0])
+    config = StabilizerConfig(
+        estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed),
+        compensation=_compensation(margin, max_shift, max_rotation, max_zoom, border),
+    )
 
-    def job() -> Any:
-        config = StabilizerConfig(
-            estimation=EstimationConfig(features=features, ransac=ransac, hypotheses=hypotheses,  # type: ignore[arg-type]
-                                        analysis_scale=analysis_scale, seed=seed),
-            compensation=CompensationConfig(margin=margin, max_shift_px=max_shift, max_rotation_deg=max_rotation,
-                                            max_zoom=max_zoom, border=border),  # type: ignore[arg-type]
-        )
-        model = load_model(model_path) if model_path is not None else default_model()
-        all_results, facts = [], []
-        for video in videos:
-            log = controls if controls is not None else (
-                _pattern_path(controls_pattern, video) if controls_pattern else None)
-            series = _read_controls(log, controls_offset, topic, mapping)[0] if log is not None else None
-            tpath = truth if truth is not None else (_pattern_path(truth_pattern, video) if truth_pattern else None)
-            tr = read_truth_csv(tpath) if tpath is not None else None
-            if not quiet:
-                click.echo(f"{video}: estimating motion", err=True)
-            try:
-                results, fact, track = evaluate(video, methods=chosen, controls=series, model=model, truth=tr, config=config,
-                                         progress=None if quiet else (lambda m: click.echo(f"  {m}", err=True)))
-            except ValueError as exc:
-                from stabcli.errors import InputError
-
-                raise InputError(f"{tpath or video}: {exc}") from None
-            all_results += results
-            facts.append(fact)
-            if write_videos:
-                from stabcli.jobs import StabilizeJob, stabilize_file
-
-                for res in results:
-                    if res.error:
-                        continue
-                    if not quiet:
-                        click.echo(f"  writing {res.method} video", err=True)
-                    stabilize_file(StabilizeJob(
-                        video=video, output_dir=output_dir / "videos" / res.method, config=config,
-                        encoder=EncoderConfig(side_by_side=False), controls=series, model=model,
-                        model_source=str(model_path) if model_path else "default", controls_offset_s=controls_offset,
-                        method=res.method))
-            if plots:
-                output_dir.mkdir(parents=True, exist_ok=True)
-                plot_paths(output_dir, results, track.poses, track.time_s, tr[1] if tr is not None else None,
-                           video.stem)
-        return write_reports(output_dir, all_results, facts)
+    def job() -> list[Path]:
+        model, source = resolve_model(model_path)
+        return compare_videos(list(videos), output_dir, methods=chosen, config=config, controls=options,
+                              model=model, model_source=source, truth=truth, truth_pattern=truth_pattern,
+                              plots=plots, write_videos=write_videos,
+                              progress=None if quiet else (lambda m: click.echo(f"  {m}", err=True)))
 
     paths = _run(job)
     if not quiet:
@@ -666,59 +503,21 @@ def metrics(videos: tuple[Path, ...], truth: Path | None, as_json: bool) -> None
     and .summary.json) also Liu et al.'s stability, cropping and distortion
     from the corrections, and with --truth the RMSE against the intended path.
     """
-    from stabcli.evaluate import metrics as M
-    from stabcli.io.records import read_params_poses, read_truth_csv
-    from stabcli.io.video import VideoReader
+    import json
 
-    def greys(v: Path) -> Any:
-        with VideoReader(v) as r:
-            for f in r.frames():
-                yield f.planes[0]
+    from stabcli.evaluate.compare import METRICS_COLUMNS, video_metrics
+    from stabcli.io.records import read_truth_csv
 
     def job() -> list[dict[str, Any]]:
         tr = read_truth_csv(truth) if truth is not None else None
-        rows = []
-        for v in videos:
-            row: dict[str, Any] = {"video": str(v), "itf_db": round(M.itf(greys(v)), 3),
-                                   "itf_masked_db": round(M.itf_masked(greys(v)), 3)}
-            stem = v.name[: -len(".stabilized.mp4")] if v.name.endswith(".stabilized.mp4") else None
-            params = v.with_name(f"{stem}.params.csv") if stem else None
-            if params is not None and params.exists():
-                corr = read_params_poses(params)
-                summary_path = v.with_name(f"{stem}.summary.json")
-                zoom = json.loads(summary_path.read_text()).get("crop_factor", 1.0) if summary_path.exists() else 1.0
-                with VideoReader(v) as r:
-                    w, h = r.info.out_width, r.info.out_height
-                acc = read_params_poses(params, "acc")
-                row.update(stability=round(M.stability_score(M.output_poses(acc, corr, w, h), w, h).score, 4),
-                           cropping=round(M.cropping_ratio(corr, zoom=zoom), 4),
-                           distortion=round(M.distortion_score(corr), 4))
-                if tr is not None:
-                    true, intended = tr
-                    if len(true) != len(corr):
-                        from stabcli.errors import InputError
-
-                        raise InputError(f"{truth}: {len(true)} frames, {params} has {len(corr)}")
-                    view = M.view_centres(true, corr, w, h)
-                    row.update(rmse_eq10=round(M.rmse_eq10(view, M.view_centres(intended, None, w, h), w, h), 6),
-                               rmse_centre=round(M.intended_path_error(true, intended, corr, w, h), 6))
-            elif tr is not None:
-                true, intended = tr
-                with VideoReader(v) as r:
-                    w, h = r.info.out_width, r.info.out_height
-                if len(true) == sum(1 for _ in greys(v)):
-                    row.update(rmse_eq10=round(M.rmse_eq10(M.view_centres(true, None, w, h),
-                                                           M.view_centres(intended, None, w, h), w, h), 6),
-                               rmse_centre=round(M.intended_path_error(true, intended, None, w, h), 6))
-            rows.append(row)
-        return rows
+        return [video_metrics(v, tr, str(truth)) for v in videos]
 
     rows = _run(job)
     if as_json:
         for row in rows:
             click.echo(json.dumps(row))
         return
-    cols = ["itf_db", "itf_masked_db", "rmse_eq10", "rmse_centre", "stability", "cropping", "distortion"]
+    cols = METRICS_COLUMNS
     click.echo("| video | " + " | ".join(cols) + " |")
     click.echo("|---|" + "---|" * len(cols))
     for row in rows:
@@ -748,7 +547,8 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
     Writes flight.mp4, controls.csv, truth.csv (true and intended pose of every
     frame) and synth.json.
     """
-    from stabcli.synth.flight import SynthConfig, write_synthetic_flight
+    from stabcli.synth.config import SynthConfig
+    from stabcli.synth.flight import write_synthetic_flight
     from stabcli.intention.vehicle import load_model
 
     def job() -> Any:

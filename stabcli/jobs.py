@@ -1,10 +1,13 @@
-"""One stabilization job end to end: files in, files out, a summary back.
+"""Files in, files out: one stabilization job, and a batch of them.
 
-This is the only place where the pipeline meets the file system: it opens the
-video and the control log, streams frames through :class:`CausalStabilizer`,
-writes the stabilized video, the side-by-side comparison, the params CSV and
-the summary JSON, each under a temporary name in the output folder, and
-renames them all only when everything succeeded.
+This is where the pipeline meets the file system. :func:`prepare_job` turns
+one input and the run's settings into a :class:`StabilizeJob` (its control
+log read and synchronised, its model chosen); :func:`stabilize_file` opens the
+video, streams frames through :class:`~stabcli.stabilizer.CausalStabilizer`
+(or replays an :class:`~stabcli.analysis.OfflinePlan`), writes the stabilized
+video, the side-by-side comparison, the params CSV and the summary JSON, each
+under a temporary name in the output folder, and renames them all only when
+everything succeeded. :func:`stabilize_many` runs inputs in worker processes.
 """
 
 from __future__ import annotations
@@ -13,37 +16,41 @@ import json
 import logging
 import os
 import platform
-import queue
-import threading
 import time
 from collections import Counter
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field, replace
+from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, Protocol
 
 import av
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from stabcli import __version__
-from stabcli.config import EncoderConfig, StabilizerConfig
-from stabcli.io.logs.series import ControlSeries
-from stabcli.errors import InputError, OutputError
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from stabcli.intention.identify import FlightLog
-from stabcli.stabilizer import CausalStabilizer, StepOutput
-from stabcli.io.records import ParamsWriter
-from stabcli.types import Status
-from stabcli.intention.vehicle import VehicleModel
-from stabcli.io.video import DecodedFrame, Planes, VideoReader, VideoWriter, clean_stale_temporaries, temporary_path
+from stabcli.analysis import OfflinePlan, measure_motion
+from stabcli.compensation.compositing import side_by_side_planes, side_by_side_size
 from stabcli.compensation.warping import warp_yuv420
+from stabcli.config import EncoderConfig, StabilizerConfig
+from stabcli.errors import ConfigError, ControlLogError, InputError, OutputError, StabcliError, VideoError
+from stabcli.intention.sync import estimate_offset, offset_from_creation_time
+from stabcli.intention.vehicle import VehicleModel, resolve_model
+from stabcli.io.files import clean_stale_temporaries, describe_os_error, temporary_path
+from stabcli.io.logs.reader import read_controls
+from stabcli.io.logs.series import ControlSeries
+from stabcli.io.records import ParamsWriter
+from stabcli.io.video import DecodedFrame, EncodeThread, Planes, VideoInfo, VideoReader, VideoWriter, creation_time_tag
+from stabcli.smoothers.registry import STREAMING_METHODS, build_smoother
+from stabcli.stabilizer import CausalStabilizer, StepOutput
+from stabcli.types import Status
 
 logger = logging.getLogger(__name__)
 
 ProgressCallback = Callable[[int], None]
+OffsetSpec = float | Literal["auto", "creation-time"]
 
 
 @dataclass(frozen=True)
@@ -70,6 +77,71 @@ class OutputPaths:
 
 
 @dataclass(frozen=True)
+class ControlsOptions:
+    """Where an input's control log is and how to read and align it.
+
+    Attributes
+    ----------
+    path : Path or None
+        One log for one video (``--controls``).
+    pattern : str or None
+        The log of each input from its name (``--controls-pattern``).
+    offset : float or "auto" or "creation-time"
+        Seconds added to the log's times, or how to find them.
+    sync_window_s : float
+        With ``offset="auto"``: offsets searched within +- this.
+    topic, mapping : str, str or None
+        MCAP/bag topic and the ``--map`` spec.
+    """
+
+    path: Path | None = None
+    pattern: str | None = None
+    offset: OffsetSpec = 0.0
+    sync_window_s: float = 10.0
+    topic: str = "/cmd_vel"
+    mapping: str | None = None
+
+    def log_for(self, video: Path) -> Path | None:
+        """The control log of ``video`` (None: no commands)."""
+        if self.pattern is None:
+            return self.path
+        log = pattern_path(self.pattern, video)
+        if not log.exists():
+            raise ControlLogError(f"{log}: no such control log (from --controls-pattern for {video})")
+        return log
+
+
+def pattern_path(pattern: str, video: Path) -> Path:
+    """``{stem}``, ``{name}``, ``{dir}`` of the video; relative results are next to the video."""
+    try:
+        text = pattern.format(stem=video.stem, name=video.name, dir=str(video.parent))
+    except (KeyError, IndexError, ValueError) as exc:
+        raise ConfigError(f"pattern {pattern!r}: {exc} (use {{stem}}, {{name}} or {{dir}})") from None
+    p = Path(text)
+    return p if p.is_absolute() else video.parent / p
+
+
+def read_log(path: Path, options: ControlsOptions, offset_s: float = 0.0) -> tuple[ControlSeries, dict[str, Any]]:
+    """Read a control log with the run's topic and mapping, shifted by ``offset_s``."""
+    return read_controls(path, topic=options.topic, mapping=options.mapping, offset_s=offset_s)
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """Everything a ``stabilize`` run applies to each of its inputs.
+
+    ``config.use_controls`` is decided per input (whether it has a log).
+    """
+
+    output_dir: Path
+    config: StabilizerConfig = field(default_factory=StabilizerConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    controls: ControlsOptions = field(default_factory=ControlsOptions)
+    model_path: Path | None = None
+    method: str | None = None
+
+
+@dataclass(frozen=True)
 class StabilizeJob:
     """Everything one run needs."""
 
@@ -82,97 +154,68 @@ class StabilizeJob:
     model_source: str = "none"
     controls_offset_s: float = 0.0
     controls_info: dict[str, Any] = field(default_factory=dict)
-    #: Smoothing method (registry of :mod:`stabcli.smoothers.all`). The Kalman
+    #: Smoothing method (:mod:`stabcli.smoothers.registry`). The Kalman
     #: filters run streaming; the others read the whole motion first.
     method: str = "kalman-control"
 
 
-STREAMING_METHODS = ("kalman-control", "kalman")
+def prepare_job(video: Path, settings: RunSettings) -> StabilizeJob:
+    """The job of one input: its log read and aligned (``--controls-offset``), its model and method."""
+    log = settings.controls.log_for(video)
+    offset = settings.controls.offset
+    offset_s = offset if isinstance(offset, float) else 0.0
+    series: ControlSeries | None = None
+    info: dict[str, Any] = {}
+    model: VehicleModel | None = None
+    source = "none"
+    config = replace(settings.config, use_controls=log is not None)
+    if log is not None:
+        series, info = read_log(log, settings.controls, offset_s)
+        model, source = resolve_model(settings.model_path)
+        info["offset_method"] = "given"
+        if offset == "auto":
+            series, offset_s, info = auto_offset(video, log, series, model, config, settings.controls.sync_window_s,
+                                                 info)
+        elif offset == "creation-time":
+            series, offset_s, info = creation_time_offset(video, log, series, info)
+    method = settings.method or ("kalman-control" if series is not None else "kalman")
+    if method == "kalman-control" and series is None:
+        raise ConfigError(f"{video}: --method kalman-control needs --controls")
+    return StabilizeJob(video=video, output_dir=settings.output_dir, config=config, encoder=settings.encoder,
+                        controls=series, model=model, model_source=source, controls_offset_s=offset_s,
+                        controls_info=info, method=method)
 
 
-class _OfflinePlan:
-    """Replays a two-pass result with the interface of :class:`CausalStabilizer`.
-
-    Pass 1 measures the motion (the same estimator, no commands), the chosen
-    smoother turns the whole path into the intended path, and the bounded
-    corrections are stored; pass 2 (the normal encoding loop) calls
-    :meth:`step` frame by frame and gets the precomputed outputs.
-    """
-
-    def __init__(self, job: StabilizeJob, width: int, height: int, nominal_dt_s: float) -> None:
-        from dataclasses import replace
-
-        from stabcli.evaluate.compare import corrections_for
-        from stabcli.smoothers.all import MotionTrack, make_smoother, track_features
-
-        cfg = StabilizerConfig(estimation=job.config.estimation, filter=job.config.filter,
-                               compensation=job.config.compensation, on_failure=job.config.on_failure,
-                               use_controls=False)
-        stab = CausalStabilizer(cfg, width, height, nominal_dt_s, None)
-        results, cmds, greys = [], [], []
-        smoother = make_smoother(job.method, **_smoother_options(job))
-        with VideoReader(job.video) as reader:
-            for frame in reader.frames():
-                results.append(stab.step(frame.planes[0], frame.timestamp_us).result)
-                if job.controls is not None:
-                    cmds.append(job.controls.at(frame.timestamp_us).command.as_array())
-                if smoother.needs_tracks:
-                    greys.append(frame.planes[0].copy())
-        if not results:
-            raise InputError(f"{job.video}: no video frames could be decoded")
-        if smoother.needs_commands and job.controls is None:
-            from stabcli.errors import ConfigError
-
-            raise ConfigError(f"method {job.method} needs --controls")
-        track = MotionTrack(
-            time_s=np.array([r.timestamp_us / 1e6 for r in results]),
-            poses=np.array([r.accumulated.as_array() for r in results]),
-            valid=np.array([not r.status.failed for r in results], dtype=bool),
-            commands=np.array(cmds) if cmds else None, width=width, height=height,
-            tracks=track_features(iter(greys)) if greys else None,
-        )
-        intended = smoother.smooth(track)
-        corrections = corrections_for(track, intended, job.config.compensation)
-        from stabcli.motion.geometry import Similarity as _S
-        from stabcli.compensation.warping import output_matrix
-
-        self.zoom = stab.zoom
-        self.estimator = stab.estimator
-        self.intention = stab.intention
-        self.model = None
-        self.latency_frames = smoother.latency_at(track.fps)
-        self.causal = smoother.causal
-        self._outputs = []
-        for r, it, c in zip(results, intended, corrections):
-            corr = _S.from_array(c)
-            res = replace(r, intended=_S.from_array(it), correction=corr, control_weight={})
-            self._outputs.append(StepOutput(res, output_matrix(corr, width, height, self.zoom)))
-        self._k = 0
-
-    def step(self, grey: Any, timestamp_us: int, command: Any = None, command_in_log: bool = True) -> StepOutput:
-        if self._k >= len(self._outputs):
-            raise InputError("the video decoded differently on the second pass")
-        out = self._outputs[self._k]
-        self._k += 1
-        return replace_command(out, command, command_in_log)
+def auto_offset(video: Path, log: Path, series: ControlSeries, model: VehicleModel, config: StabilizerConfig,
+                window_s: float, info: dict[str, Any]) -> tuple[ControlSeries, float, dict[str, Any]]:
+    """``--controls-offset auto``: one analysis pass, then cross-correlation (:mod:`stabcli.intention.sync`)."""
+    track = measure_motion(video, config, controls=series).track
+    assert track.log_times_s is not None and track.log_commands is not None
+    res = estimate_offset(track.time_s, track.poses, track.width, track.log_times_s, track.log_commands, model,
+                          window_s=(-window_s, window_s), source=str(log), valid=track.valid)
+    info = dict(info, offset_method="auto (cross-correlation of predicted and measured motion)",
+                offset_confidence=round(res.confidence, 4), offset_correlation=round(res.correlation, 4),
+                offset_channels=list(res.channels), sync_window_s=window_s)
+    return series.shifted(res.offset_s), res.offset_s, info
 
 
-def replace_command(out: StepOutput, command: Any, in_log: bool) -> StepOutput:
-    """The pass-2 output with the command actually looked up for the frame."""
-    from dataclasses import replace
-
-    cmd = np.zeros(4) if command is None else np.asarray(command, dtype=np.float64)
-    return StepOutput(replace(out.result, command=cmd.copy(), command_in_log=in_log), out.matrix)
-
-
-def _smoother_options(job: StabilizeJob) -> dict[str, Any]:
-    if job.method == "l1-optimal":
-        return {"compensation": job.config.compensation, "budget": job.config.compensation.knee}
-    if job.method == "kalman-control":
-        return {"model": job.model, "config": job.config.filter}
-    if job.method == "kalman":
-        return {"config": job.config.filter}
-    return {}
+def creation_time_offset(video: Path, log: Path, series: ControlSeries,
+                         info: dict[str, Any]) -> tuple[ControlSeries, float, dict[str, Any]]:
+    """``--controls-offset creation-time``: the MP4's creation_time against the log's absolute start."""
+    start_ns = info.get("start_ns")
+    if not start_ns:
+        raise ControlLogError(f"{log}: --controls-offset creation-time needs a log with an absolute clock "
+                              f"(MCAP or ROS bag), not a CSV")
+    tag = creation_time_tag(video)
+    if not tag:
+        raise VideoError(f"{video}: no creation_time tag; give --controls-offset SECONDS or auto")
+    try:
+        created = datetime.fromisoformat(tag.replace("Z", "+00:00"))
+    except ValueError:
+        raise VideoError(f"{video}: unreadable creation_time {tag!r}") from None
+    offset = offset_from_creation_time(created, int(start_ns))
+    info = dict(info, offset_method=f"creation-time ({tag})")
+    return series.shifted(offset), offset, info
 
 
 def versions() -> dict[str, str]:
@@ -185,77 +228,6 @@ def versions() -> dict[str, str]:
         "pyav": av.__version__,
         "ffmpeg_libavcodec": ".".join(str(x) for x in av.library_versions.get("libavcodec", ())),
     }
-
-
-def side_by_side_planes(original: Planes, stabilized: Planes, scale: float) -> Planes:
-    """``original | stabilized`` at ``scale`` each, labelled, as yuv420p planes."""
-    h, w = original[0].shape
-    hw = max(2, int(round(w * scale / 2)) * 2)
-    hh = max(2, int(round(h * scale / 2)) * 2)
-    halves = []
-    for planes, label in ((original, "original"), (stabilized, "stabilized")):
-        y = cv2.resize(planes[0], (hw, hh), interpolation=cv2.INTER_AREA)
-        u = cv2.resize(planes[1], (hw // 2, hh // 2), interpolation=cv2.INTER_AREA)
-        v = cv2.resize(planes[2], (hw // 2, hh // 2), interpolation=cv2.INTER_AREA)
-        font_scale = max(0.35, hh / 600)
-        thick = max(1, int(round(font_scale * 2)))
-        (tw, th), base = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, font_scale, thick)
-        pad = max(2, th // 3)
-        x1, y1 = min(hw, tw + 2 * pad), min(hh, th + base + 2 * pad)
-        y[:y1, :x1] = 16
-        u[: (y1 + 1) // 2, : (x1 + 1) // 2] = 128
-        v[: (y1 + 1) // 2, : (x1 + 1) // 2] = 128
-        cv2.putText(y, label, (pad, pad + th), cv2.FONT_HERSHEY_SIMPLEX, font_scale, 235, thick, cv2.LINE_AA)
-        halves.append((y, u, v))
-    return (
-        np.hstack([halves[0][0], halves[1][0]]),
-        np.hstack([halves[0][1], halves[1][1]]),
-        np.hstack([halves[0][2], halves[1][2]]),
-    )
-
-
-class _EncodeThread:
-    """Encodes and muxes in a background thread while the next frame is analysed.
-
-    PyAV releases the GIL while encoding, so analysis (OpenCV, also GIL-free)
-    and encoding overlap. The queue is bounded: memory does not grow with the
-    video. The container is touched only by this thread (video and audio), and
-    the first exception raised here is re-raised in the caller.
-    """
-
-    def __init__(self, work: Callable[..., None], maxsize: int = 4) -> None:
-        self._work = work
-        self._queue: queue.Queue[tuple[Any, ...] | None] = queue.Queue(maxsize=maxsize)
-        self.error: BaseException | None = None
-        self.busy_s = 0.0
-        self._thread = threading.Thread(target=self._loop, name="stabcli-encode", daemon=True)
-        self._thread.start()
-
-    def _loop(self) -> None:
-        while True:
-            item = self._queue.get()
-            if item is None:
-                return
-            if self.error is not None:
-                continue  # drain after a failure
-            t = time.perf_counter()
-            try:
-                self._work(*item)
-            except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
-                self.error = exc
-            self.busy_s += time.perf_counter() - t
-
-    def put(self, *item: Any) -> None:
-        if self.error is not None:
-            raise self.error
-        self._queue.put(item)
-
-    def close(self) -> None:
-        """Wait for the queued work; re-raise its first error."""
-        self._queue.put(None)
-        self._thread.join()
-        if self.error is not None:
-            raise self.error
 
 
 def check_outputs(job: StabilizeJob, paths: OutputPaths) -> None:
@@ -275,6 +247,171 @@ def check_outputs(job: StabilizeJob, paths: OutputPaths) -> None:
         raise OutputError(f"{out}: output folder is not writable")
 
 
+class FrameStepper(Protocol):
+    """What the encoding loop needs: :class:`CausalStabilizer` or :class:`OfflinePlan`."""
+
+    zoom: float
+    model: VehicleModel | None
+
+    @property
+    def analysis_scale(self) -> float: ...
+
+    def fallback_report(self) -> dict[str, dict[str, Any]]: ...
+
+    def step(self, grey: NDArray[np.uint8], timestamp_us: int, command: NDArray[np.float64] | None = None,
+             command_in_log: bool = True) -> StepOutput: ...
+
+
+def make_stepper(job: StabilizeJob, info: VideoInfo) -> FrameStepper:
+    """The causal stabilizer for the streaming methods, a two-pass plan for the others."""
+    w, h = info.out_width, info.out_height
+    if job.method in STREAMING_METHODS:
+        cfg = job.config if job.method == "kalman-control" else replace(job.config, use_controls=False)
+        return CausalStabilizer(cfg, w, h, info.nominal_dt_s, job.model)
+    smoother = build_smoother(job.method, model=job.model, filter_config=job.config.filter,
+                              compensation=job.config.compensation)
+    return OfflinePlan(job.video, smoother, job.config, job.controls)
+
+
+@dataclass
+class _Tally:
+    """Per-frame counts and stage timings of one run."""
+
+    statuses: Counter[str] = field(default_factory=Counter)
+    outside_log: int = 0
+    bounded: int = 0
+    frames: int = 0
+    timings: dict[str, float] = field(default_factory=lambda: {
+        "decode_s": 0.0, "analysis_s": 0.0, "warp_s": 0.0, "encode_s": 0.0, "side_by_side_s": 0.0})
+
+
+class _Writers:
+    """The two video writers of a job and the encode thread that feeds them."""
+
+    def __init__(self, job: StabilizeJob, paths: OutputPaths, reader: VideoReader, tally: _Tally) -> None:
+        enc, info = job.encoder, reader.info
+        w, h = info.out_width, info.out_height
+        meta = {"comment": f"stabilized by stabcli {__version__}"}
+        self.all: list[VideoWriter] = []
+        self.main = VideoWriter(paths.stabilized, w, h, info.time_base, info.rate, enc.codec, enc.crf, enc.preset,
+                                audio_template=reader.audio, metadata=meta, rotation_deg=info.rotation_deg)
+        self.all.append(self.main)
+        self.sbs: VideoWriter | None = None
+        if enc.side_by_side:
+            sw, sh = side_by_side_size(w, h, enc.side_by_side_scale)
+            self.sbs = VideoWriter(paths.side_by_side, sw, sh, info.time_base, info.rate, enc.codec, enc.crf,
+                                   "veryfast", audio_template=None, metadata=meta, rotation_deg=info.rotation_deg)
+            self.all.append(self.sbs)
+        self._scale = enc.side_by_side_scale
+        self._tally = tally
+        self.thread = EncodeThread(self._encode)
+
+    def _encode(self, kind: str, payload: Any, original: Planes | None = None, pts: int = 0) -> None:
+        if kind == "audio":
+            self.main.mux_audio(payload)
+            return
+        timings = self._tally.timings
+        t = time.perf_counter()
+        self.main.write(payload, pts)
+        t2 = time.perf_counter()
+        timings["encode_s"] += t2 - t
+        if self.sbs is not None and original is not None:
+            self.sbs.write(side_by_side_planes(original, payload, self._scale), pts)
+            timings["side_by_side_s"] += time.perf_counter() - t2
+
+    def abort(self) -> None:
+        """Stop the encode thread first, then delete every temporary."""
+        self.thread.cancel()
+        for wr in self.all:
+            wr.abort()
+
+
+def _encode_frames(job: StabilizeJob, reader: VideoReader, stab: FrameStepper, writers: _Writers,
+                   params: ParamsWriter, tally: _Tally, progress: ProgressCallback | None) -> None:
+    """The per-frame loop: decode, step, warp, queue for encoding, record."""
+    timings = tally.timings
+    t0 = time.perf_counter()
+    for item in reader.items(audio=True):
+        if not isinstance(item, DecodedFrame):
+            writers.thread.put("audio", item)
+            continue
+        t1 = time.perf_counter()
+        timings["decode_s"] += t1 - t0
+        if job.controls is not None:
+            sample = job.controls.at(item.timestamp_us)
+            cmd = sample.command.as_array()
+            in_log = sample.in_log
+        else:
+            cmd, in_log = np.zeros(4), False
+        out = stab.step(item.planes[0], item.timestamp_us, cmd, in_log)
+        t2 = time.perf_counter()
+        warped = warp_yuv420(item.planes, out.matrix, job.config.compensation.border)
+        t3 = time.perf_counter()
+        writers.thread.put("video", warped, item.planes if writers.sbs is not None else None, item.pts)
+        params.write(out.result)
+        timings["analysis_s"] += t2 - t1
+        timings["warp_s"] += t3 - t2
+        r = out.result
+        tally.statuses[r.status.value] += 1
+        tally.outside_log += int(job.controls is not None and not r.command_in_log)
+        tally.bounded += int(r.bounded)
+        tally.frames += 1
+        if progress is not None:
+            progress(1)
+        t0 = time.perf_counter()
+
+
+def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, writers: _Writers,
+                  stab: FrameStepper, tally: _Tally, t_start: float) -> dict[str, Any]:
+    """The summary JSON of a finished run (see the README's summary section)."""
+    info, enc = reader.info, job.encoder
+    n = tally.frames
+    pts_note = ("rebuilt from the frame rate (AVI has no presentation times)" if reader.synthesize_pts
+                else f"{reader.pts_repaired} repaired" if reader.pts_repaired else "from the container")
+    failed = sum(c for s, c in tally.statuses.items() if Status(s).failed)
+    elapsed = time.perf_counter() - t_start
+    return {
+        "input": str(job.video),
+        "outputs": {
+            "stabilized": str(paths.stabilized),
+            "side_by_side": str(paths.side_by_side) if enc.side_by_side else None,
+            "params": str(paths.params),
+            "summary": str(paths.summary),
+        },
+        "complete": reader.decode_error is None,
+        "decode_error": reader.decode_error,
+        "video": {
+            "width": info.width, "height": info.height, "output_width": info.out_width,
+            "output_height": info.out_height, "codec": info.codec, "pix_fmt": info.pix_fmt,
+            "output_pix_fmt": "yuv420p", "time_base": str(info.time_base), "average_rate": str(info.rate),
+            "frames_in_container": info.frames,
+            "audio": writers.main.audio_note if info.has_audio else "none in input",
+            "timestamps": pts_note,
+            "display_rotation_deg": info.rotation_deg,
+        },
+        "frames": {
+            "total": n, "failed": failed, "by_status": dict(sorted(tally.statuses.items())),
+            "bounded_by_crop_budget": tally.bounded,
+            "commands_outside_log": tally.outside_log if job.controls is not None else None,
+        },
+        "controls": None if job.controls is None else {
+            "source": job.controls.source, "offset_s": job.controls_offset_s, "offset_method": "given",
+            **{k: v for k, v in job.controls_info.items() if k not in ("path", "offset_s")},
+        },
+        "model": {"source": job.model_source if stab.model is not None else "none (no-input filter)",
+                  "fallback": stab.fallback_report()},
+        "method": job.method,
+        "crop_factor": round(stab.zoom, 6),
+        "analysis_scale": round(stab.analysis_scale, 6),
+        "settings": {"stabilizer": job.config.to_json(), "encoder": vars(enc)},
+        "versions": versions(),
+        "timings": {k: round(v, 3) for k, v in tally.timings.items()} | {
+            "total_s": round(elapsed, 3),
+            "frames_per_s": round(n / max(1e-9, elapsed), 2),
+        },
+    }
+
+
 def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) -> dict[str, Any]:
     """Run one job; returns the summary (also written as ``<stem>.summary.json``).
 
@@ -289,236 +426,110 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
     check_outputs(job, paths)
     clean_stale_temporaries(job.output_dir)
     t_start = time.perf_counter()
-    enc = job.encoder
     tmp_params = temporary_path(paths.params)
     tmp_summary = temporary_path(paths.summary)
-    writers: list[VideoWriter] = []
-    timings = {"decode_s": 0.0, "analysis_s": 0.0, "warp_s": 0.0, "encode_s": 0.0, "side_by_side_s": 0.0}
-    statuses: Counter[str] = Counter()
-    outside_log = 0
-    bounded = 0
-    n = 0
+    writers: _Writers | None = None
+    tally = _Tally()
     try:
         with VideoReader(job.video) as reader:
-            info = reader.info
-            w, h = info.out_width, info.out_height
-            if job.method in STREAMING_METHODS:
-                cfg = job.config if job.method == "kalman-control" else StabilizerConfig(
-                    estimation=job.config.estimation, filter=job.config.filter,
-                    compensation=job.config.compensation, on_failure=job.config.on_failure, use_controls=False)
-                stab: Any = CausalStabilizer(cfg, w, h, info.nominal_dt_s, job.model)
-            else:
-                stab = _OfflinePlan(job, w, h, info.nominal_dt_s)
-            meta = {"comment": f"stabilized by stabcli {__version__}"}
-            main = VideoWriter(paths.stabilized, w, h, info.time_base, info.rate, enc.codec, enc.crf, enc.preset,
-                               audio_template=reader.audio, metadata=meta, rotation_deg=info.rotation_deg)
-            writers.append(main)
-            sbs = None
-            if enc.side_by_side:
-                sw = max(2, int(round(w * enc.side_by_side_scale / 2)) * 2) * 2
-                sh = max(2, int(round(h * enc.side_by_side_scale / 2)) * 2)
-                sbs = VideoWriter(paths.side_by_side, sw, sh, info.time_base, info.rate, enc.codec, enc.crf,
-                                  "veryfast", audio_template=None, metadata=meta, rotation_deg=info.rotation_deg)
-                writers.append(sbs)
-            sbs_scale = enc.side_by_side_scale
-
-            def encode(kind: str, payload: Any, original: Planes | None = None, pts: int = 0) -> None:
-                if kind == "audio":
-                    main.mux_audio(payload)
-                    return
-                t = time.perf_counter()
-                main.write(payload, pts)
-                t2 = time.perf_counter()
-                timings["encode_s"] += t2 - t
-                if sbs is not None and original is not None:
-                    sbs.write(side_by_side_planes(original, payload, sbs_scale), pts)
-                    timings["side_by_side_s"] += time.perf_counter() - t2
-
-            encoder = _EncodeThread(encode)
-            try:
-                with tmp_params.open("w", newline="", encoding="utf-8") as fh:
-                    params = ParamsWriter(fh, {
+            stab = make_stepper(job, reader.info)
+            writers = _Writers(job, paths, reader, tally)
+            with tmp_params.open("w", newline="", encoding="utf-8") as fh:
+                params = ParamsWriter(fh, {
                     "controls_offset_s": "" if job.controls is None else f"{job.controls_offset_s:.6f}",
                     "offset_method": "" if job.controls is None else
                     str(job.controls_info.get("offset_method", "given")).split(" ")[0],
                 })
-                    t0 = time.perf_counter()
-                    for item in reader.items(audio=True):
-                        if not isinstance(item, DecodedFrame):
-                            encoder.put("audio", item)
-                            continue
-                        t1 = time.perf_counter()
-                        timings["decode_s"] += t1 - t0
-                        if job.controls is not None:
-                            sample = job.controls.at(item.timestamp_us)
-                            cmd = sample.command.as_array()
-                            in_log = sample.in_log
-                        else:
-                            cmd, in_log = np.zeros(4), False
-                        out = stab.step(item.planes[0], item.timestamp_us, cmd, in_log)
-                        t2 = time.perf_counter()
-                        warped = warp_yuv420(item.planes, out.matrix, job.config.compensation.border)
-                        t3 = time.perf_counter()
-                        encoder.put("video", warped, item.planes if sbs is not None else None, item.pts)
-                        params.write(out.result)
-                        timings["analysis_s"] += t2 - t1
-                        timings["warp_s"] += t3 - t2
-                        r = out.result
-                        statuses[r.status.value] += 1
-                        outside_log += int(job.controls is not None and not r.command_in_log)
-                        bounded += int(r.bounded)
-                        n += 1
-                        if progress is not None:
-                            progress(1)
-                        t0 = time.perf_counter()
-            finally:
-                encoder.close()
-            if n == 0:
+                _encode_frames(job, reader, stab, writers, params, tally, progress)
+            writers.thread.close()
+            if tally.frames == 0:
                 raise InputError(f"{job.video}: no video frames could be decoded"
                                  + (f" ({reader.decode_error})" if reader.decode_error else ""))
-            for wr in writers:
+            for wr in writers.all:
                 wr.finish()
-            decode_error = reader.decode_error
-            pts_note = ("rebuilt from the frame rate (AVI has no presentation times)" if reader.synthesize_pts
-                        else f"{reader.pts_repaired} repaired" if reader.pts_repaired else "from the container")
-        failed = sum(c for s, c in statuses.items() if Status(s).failed)
-        intention = stab.intention
-        fallback = {
-            ch: {
-                "final_weight": round(intention.weight[ch], 4),
-                "frames_below_half": intention.frames_dropped[ch],
-                "first_frame_below_half": intention.first_drop_frame[ch],
-            }
-            for ch in intention.weight
-        }
-        summary: dict[str, Any] = {
-            "input": str(job.video),
-            "outputs": {
-                "stabilized": str(paths.stabilized),
-                "side_by_side": str(paths.side_by_side) if enc.side_by_side else None,
-                "params": str(paths.params),
-                "summary": str(paths.summary),
-            },
-            "complete": decode_error is None,
-            "decode_error": decode_error,
-            "video": {
-                "width": info.width, "height": info.height, "output_width": w, "output_height": h,
-                "codec": info.codec, "pix_fmt": info.pix_fmt, "output_pix_fmt": "yuv420p",
-                "time_base": str(info.time_base), "average_rate": str(info.rate),
-                "frames_in_container": info.frames, "audio": main.audio_note if info.has_audio else "none in input",
-                "timestamps": pts_note,
-                "display_rotation_deg": info.rotation_deg,
-            },
-            "frames": {
-                "total": n, "failed": failed, "by_status": dict(sorted(statuses.items())),
-                "bounded_by_crop_budget": bounded,
-                "commands_outside_log": outside_log if job.controls is not None else None,
-            },
-            "controls": None if job.controls is None else {
-                "source": job.controls.source, "offset_s": job.controls_offset_s, "offset_method": "given",
-                **{k: v for k, v in job.controls_info.items() if k not in ("path", "offset_s")},
-            },
-            "model": {"source": job.model_source if stab.model is not None else "none (no-input filter)",
-                      "fallback": fallback},
-            "method": job.method,
-            "crop_factor": round(stab.zoom, 6),
-            "analysis_scale": round(stab.estimator.scale, 6),
-            "settings": {"stabilizer": job.config.to_json(), "encoder": vars(enc)},
-            "versions": versions(),
-            "timings": {k: round(v, 3) for k, v in timings.items()} | {
-                "total_s": round(time.perf_counter() - t_start, 3),
-                "frames_per_s": round(n / max(1e-9, time.perf_counter() - t_start), 2),
-            },
-        }
+            summary = build_summary(job, paths, reader, writers, stab, tally, t_start)
         tmp_summary.write_text(json.dumps(summary, indent=2, default=str) + "\n", encoding="utf-8")
         # Everything is written: publish all outputs.
-        for wr in writers:
+        for wr in writers.all:
             wr.commit()
         os.replace(tmp_params, paths.params)
         os.replace(tmp_summary, paths.summary)
-        if not enc.side_by_side:
+        if not job.encoder.side_by_side:
             paths.side_by_side.unlink(missing_ok=True)
         return summary
     except OSError as exc:
-        for wr in writers:
-            wr.abort()
-        tmp_params.unlink(missing_ok=True)
-        tmp_summary.unlink(missing_ok=True)
-        raise OutputError(f"{job.output_dir}: cannot write the outputs ({exc.strerror or exc})") from None
+        _discard(writers, tmp_params, tmp_summary)
+        raise OutputError(f"{job.output_dir}: cannot write the outputs ({describe_os_error(exc)})") from None
     except BaseException:
-        for wr in writers:
-            wr.abort()
-        tmp_params.unlink(missing_ok=True)
-        tmp_summary.unlink(missing_ok=True)
+        _discard(writers, tmp_params, tmp_summary)
         raise
 
 
+def _discard(writers: _Writers | None, *temporaries: Path) -> None:
+    if writers is not None:
+        writers.abort()
+    for tmp in temporaries:
+        tmp.unlink(missing_ok=True)
+
+
+# --------------------------------------------------------------------------- batch
+
+
 @dataclass(frozen=True)
-class MeasuredPath:
-    """The camera path of a video as ``stabilize`` measures it (no commands used).
+class InputResult:
+    """The outcome of one input of a batch: its summary, or the one-line error."""
 
-    Attributes
-    ----------
-    time_s : array, shape (n,)
-    poses : array, shape (n, 4)
-        Accumulated pose ``[angle_rad, log_scale, tx_px, ty_px]`` per frame.
-    valid : array of bool, shape (n,)
-        False where the motion estimation failed.
-    width, height : int
-        Analysis/output frame size.
-    rate : float
-        Nominal frame rate of the container.
+    input: str
+    ok: bool
+    summary: dict[str, Any] | None = None
+    error: str | None = None
+    skipped: bool = False
+
+    def json_line(self) -> str:
+        """The ``--json-lines`` record of this input."""
+        if not self.ok:
+            return json.dumps({"input": self.input, "ok": False, "error": self.error})
+        s = self.summary or {}
+        if self.skipped:
+            return json.dumps({"input": self.input, "ok": True, "skipped": True, "summary": s["summary"]})
+        return json.dumps({
+            "input": self.input, "ok": True, "complete": s["complete"], "frames": s["frames"]["total"],
+            "failed_frames": s["frames"]["failed"], "crop_factor": s["crop_factor"],
+            "stabilized": s["outputs"]["stabilized"], "summary": s["outputs"]["summary"],
+            "seconds": s["timings"]["total_s"],
+        })
+
+
+def stabilize_input(video: Path, settings: RunSettings, progress: ProgressCallback | None = None) -> InputResult:
+    """One input of a batch: a result, never an exception for stabcli errors."""
+    try:
+        return InputResult(str(video), True, stabilize_file(prepare_job(video, settings), progress))
+    except StabcliError as exc:
+        return InputResult(str(video), False, error=str(exc))
+
+
+def skipped_result(video: Path, settings: RunSettings) -> InputResult | None:
+    """With ``--skip-existing``: the result of an input whose summary exists, None otherwise."""
+    summary = OutputPaths.for_input(video, settings.output_dir).summary
+    if summary.exists():
+        return InputResult(str(video), True, {"skipped": True, "summary": str(summary)}, skipped=True)
+    return None
+
+
+def stabilize_many(videos: list[Path], settings: RunSettings, workers: int) -> Iterator[InputResult]:
+    """Inputs in ``workers`` processes; results in completion order.
+
+    On an interruption the workers are terminated (each removes its
+    temporaries: SIGTERM raises in them as in this process) and it re-raises.
     """
-
-    time_s: np.ndarray
-    poses: np.ndarray
-    valid: np.ndarray
-    width: int
-    height: int
-    rate: float
-
-
-def measure_path(
-    video: Path,
-    config: StabilizerConfig | None = None,
-    on_frame: Callable[[DecodedFrame], None] | None = None,
-) -> MeasuredPath:
-    """One analysis pass with the same estimator and accumulation as ``stabilize``
-    (used by identify, the automatic time sync and compare); ``on_frame`` sees
-    every decoded frame (progress, keeping frames for tracks)."""
-    cfg = config or StabilizerConfig()
-    cfg = StabilizerConfig(estimation=cfg.estimation, filter=cfg.filter, compensation=cfg.compensation,
-                           on_failure=cfg.on_failure, use_controls=False)
-    times, poses, valid = [], [], []
-    with VideoReader(video) as reader:
-        info = reader.info
-        stab = CausalStabilizer(cfg, info.out_width, info.out_height, info.nominal_dt_s, None)
-        for frame in reader.frames():
-            r = stab.step(frame.planes[0], frame.timestamp_us).result
-            times.append(frame.timestamp_us / 1e6)
-            poses.append(r.accumulated.as_array())
-            valid.append(not r.status.failed)
-            if on_frame is not None:
-                on_frame(frame)
-    if not times:
-        raise InputError(f"{video}: no video frames could be decoded")
-    return MeasuredPath(np.array(times), np.array(poses), np.array(valid, dtype=bool), info.out_width,
-                        info.out_height, float(info.rate))
-
-
-def measure_flight(
-    video: Path,
-    controls: ControlSeries,
-    config: StabilizerConfig | None = None,
-    progress: ProgressCallback | None = None,
-) -> "FlightLog":
-    """The measured path and the commands, for :mod:`stabcli.intention.identify` and :mod:`stabcli.intention.sync`."""
-    from stabcli.intention.identify import FlightLog
-
-    path = measure_path(video, config, None if progress is None else (lambda _frame: progress(1)))
-    t = path.time_s
-    fps = float(1.0 / np.median(np.diff(t))) if len(t) > 1 else path.rate
-    return FlightLog(
-        time_s=t, poses=path.poses, valid=path.valid, width=path.width, height=path.height,
-        fps=fps, command_times_s=controls.times_us / 1e6, commands=np.asarray(controls.values, dtype=np.float64),
-    )
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(stabilize_input, v, settings) for v in videos]
+        try:
+            for fut in as_completed(futures):
+                yield fut.result()
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
+            raise

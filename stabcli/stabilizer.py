@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,7 +25,7 @@ from stabcli.motion.geometry import IDENTITY, Similarity, image_centre, invert_s
 from stabcli.intention.kalman import IntentionEstimator
 from stabcli.types import FrameResult, GreyImage, MotionEstimate, Status
 from stabcli.intention.vehicle import VehicleModel
-from stabcli.compensation.warping import Bounds, bound_correction, crop_zoom, output_matrix
+from stabcli.compensation.warping import Bounds, bounded_correction, crop_zoom, output_matrix
 
 _ZERO_COMMAND = np.zeros(4)
 
@@ -78,6 +79,24 @@ class CausalStabilizer:
         self.estimator = MotionEstimator(config.estimation, width, height)
         self.intention = IntentionEstimator(config.filter, width, nominal_dt_s, self.model)
         self.reset()
+
+    @property
+    def analysis_scale(self) -> float:
+        """Scale of the frames the features are computed on."""
+        return float(self.estimator.scale)
+
+    def fallback_report(self) -> dict[str, dict[str, Any]]:
+        """Per commanded channel: the command model's final weight, the frames it
+        spent below 0.5 and the first of them (the summary's ``model.fallback``)."""
+        it = self.intention
+        return {
+            ch: {
+                "final_weight": round(it.weight[ch], 4),
+                "frames_below_half": it.frames_dropped[ch],
+                "first_frame_below_half": it.first_drop_frame[ch],
+            }
+            for ch in it.weight
+        }
 
     def reset(self) -> None:
         """Forget everything: the next frame starts a new path."""
@@ -192,8 +211,7 @@ class CausalStabilizer:
         self._m_prev = m
         self._t_prev_us = timestamp_us
         self._index += 1
-        corr_m = invert_similarity(similarity_matrix(intended, self.centre)) @ m
-        corr, bounded = bound_correction(matrix_similarity(corr_m, self.centre), self.bounds)
+        corr, bounded = bounded_correction(intended, m, self.bounds, self.centre)
         result = FrameResult(
             index=k,
             timestamp_us=timestamp_us,

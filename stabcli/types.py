@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,6 +31,9 @@ CHANNEL_NAMES: tuple[ChannelName, ...] = ("angle", "scale", "x", "y")
 POSE_COLUMN: dict[str, int] = {name: i for i, name in enumerate(CHANNEL_NAMES)}
 #: The channels a vehicle model can drive with commands (paper Table 1).
 COMMANDED_CHANNELS: tuple[ChannelName, ...] = ("scale", "x", "y")
+#: Frame rate assumed where a track is too short to tell its own, and at which
+#: smoothers state latencies of windows given in seconds.
+NOMINAL_FPS = 30.0
 
 
 class Status(str, Enum):
@@ -168,3 +171,106 @@ class FrameResult:
     command_in_log: bool
     control_weight: dict[str, float] = field(default_factory=dict)
     bounded: bool = False
+
+
+@dataclass(frozen=True)
+class MotionTrack:
+    """The measured motion of one video (and its commands): what smoothers, identify and sync read.
+
+    Attributes
+    ----------
+    time_s : array, shape (n,)
+        Frame times, s (increasing; non-increasing steps are replaced by the
+        median interval where an interval is needed).
+    poses : array, shape (n, 4)
+        Measured accumulated path ``M_k`` (frame ``k`` -> frame 0) as
+        ``[angle_rad, log_scale, tx_px, ty_px]`` about the image centre; the
+        angle must be continuous (unwrapped), as the pipeline records it.
+    valid : array of bool, shape (n,)
+        False where the estimation failed and ``poses[k]`` is a substitute.
+    commands : array, shape (n, 4), or None
+        Commands (roll, pitch, yaw, altitude) used at each frame's time,
+        or None when the flight has no command log.
+    width, height : int
+        Frame size, pixels (the pixels of ``poses`` and ``tracks``).
+    tracks : array, shape (n, n_tracks, 2), or None
+        Optional feature tracks in the same full-resolution pixels, NaN where
+        a track is not observed (:func:`stabcli.smoothers.subspace.track_features`);
+        only ``subspace`` needs them.
+    log_times_s, log_commands : array, shape (m,) and (m, 4), or None
+        The control log's own samples on the video's clock (s), held between
+        samples (zero-order hold); identification and time sync read these
+        rather than the per-frame ``commands``.
+    """
+
+    time_s: FloatArray
+    poses: FloatArray
+    valid: BoolArray
+    commands: FloatArray | None
+    width: int
+    height: int
+    tracks: NDArray[np.floating[Any]] | None = field(default=None)
+    log_times_s: FloatArray | None = None
+    log_commands: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.time_s, dtype=np.float64)
+        p = np.asarray(self.poses, dtype=np.float64)
+        v = np.asarray(self.valid, dtype=bool)
+        n = t.shape[0]
+        if t.ndim != 1:
+            raise ValueError("MotionTrack.time_s must have shape (n,)")
+        if p.shape != (n, 4):
+            raise ValueError(f"MotionTrack.poses must have shape ({n}, 4), got {p.shape}")
+        if v.shape != (n,):
+            raise ValueError(f"MotionTrack.valid must have shape ({n},), got {v.shape}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p))):
+            raise ValueError("MotionTrack: time_s and poses must be finite")
+        if self.width <= 0 or self.height <= 0:
+            raise ValueError("MotionTrack: width and height must be positive")
+        object.__setattr__(self, "time_s", t)
+        object.__setattr__(self, "poses", p)
+        object.__setattr__(self, "valid", v)
+        if self.commands is not None:
+            c = np.asarray(self.commands, dtype=np.float64)
+            if c.shape != (n, 4):
+                raise ValueError(f"MotionTrack.commands must have shape ({n}, 4), got {c.shape}")
+            object.__setattr__(self, "commands", c)
+        if self.tracks is not None:
+            tr = np.asarray(self.tracks)
+            if tr.ndim != 3 or tr.shape[0] != n or tr.shape[2] != 2:
+                raise ValueError(f"MotionTrack.tracks must have shape ({n}, n_tracks, 2), got {tr.shape}")
+            object.__setattr__(self, "tracks", tr)
+        if (self.log_times_s is None) != (self.log_commands is None):
+            raise ValueError("MotionTrack: log_times_s and log_commands go together")
+        if self.log_times_s is not None and self.log_commands is not None:
+            lt = np.asarray(self.log_times_s, dtype=np.float64)
+            lc = np.asarray(self.log_commands, dtype=np.float64)
+            if lt.ndim != 1 or lc.shape != (lt.shape[0], 4):
+                raise ValueError(f"MotionTrack: log_commands must have shape ({lt.shape[0]}, 4), got {lc.shape}")
+            object.__setattr__(self, "log_times_s", lt)
+            object.__setattr__(self, "log_commands", lc)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.time_s.shape[0])
+
+    @property
+    def fps(self) -> float:
+        """Mean frame rate ``(n - 1) / (t[-1] - t[0])``; :data:`NOMINAL_FPS` if undefined."""
+        n = self.n_frames
+        span = float(self.time_s[-1] - self.time_s[0]) if n >= 2 else 0.0
+        return (n - 1) / span if span > 0 else NOMINAL_FPS
+
+    def intervals(self) -> FloatArray:
+        """``dt[k] = t[k] - t[k-1]`` (``dt[0]`` = the nominal interval), shape (n,), s.
+
+        Non-positive intervals (broken timestamps) become the median positive one.
+        """
+        d = np.diff(self.time_s)
+        pos = d[d > 0]
+        nominal = float(np.median(pos)) if pos.size else 1.0 / NOMINAL_FPS
+        out = np.empty(self.n_frames)
+        out[0] = nominal
+        out[1:] = np.where(d > 0, d, nominal)
+        return out

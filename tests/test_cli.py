@@ -134,10 +134,16 @@ def _options() -> set[str]:
 
 
 def test_man_page_is_generated_from_the_cli() -> None:
-    from stabcli.manpage import render_man_page
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_manpage", ROOT / "man" / "make_manpage.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    render_man_page = module.render_man_page
 
     assert (ROOT / "man" / "stabcli.1").read_text() == render_man_page(), (
-        "man/stabcli.1 is stale: run python -m stabcli.manpage > man/stabcli.1")
+        "man/stabcli.1 is stale: run python man/make_manpage.py > man/stabcli.1")
 
 
 def test_man_page_and_readme_list_every_option() -> None:

@@ -37,10 +37,14 @@ def test_unknown_method_is_a_usage_error(small_flight: Path, tmp_path: Path) -> 
 
 
 def test_stabilize_method_choices_are_the_registry() -> None:
-    from stabcli.cli import METHODS
-    from stabcli.smoothers.all import SMOOTHERS
+    import click
 
-    assert set(METHODS) == set(SMOOTHERS)
+    from stabcli.cli import stabilize
+    from stabcli.smoothers.registry import SMOOTHERS
+
+    (method,) = [p for p in stabilize.params if p.name == "method"]
+    assert isinstance(method.type, click.Choice)
+    assert list(method.type.choices) == list(SMOOTHERS)
 
 
 def test_stabilize_with_offline_methods(tiny_flight: Path, tmp_path: Path) -> None:

@@ -9,8 +9,13 @@ import numpy as np
 import pytest
 
 from stabcli.errors import InputError
-from stabcli.intention.identify import FlightLog, fit_static_network, fit_static_polynomial, identify_channel, identify_model
-from stabcli.synth.flight import SynthConfig, generate_commands, intended_pose
+from dataclasses import replace
+
+from stabcli.types import MotionTrack
+from stabcli.intention.identify import fit_static_network, fit_static_polynomial, identify_channel, identify_model
+from stabcli.synth.commands import generate_commands
+from stabcli.synth.config import SynthConfig
+from stabcli.synth.simulate import intended_pose
 from stabcli.intention.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, load_model, save_model, saturation_mlp
 
 TRUE = VehicleModel(channels={
@@ -22,7 +27,7 @@ TRUE = VehicleModel(channels={
 
 
 def _log(seconds: float = 40.0, fps: float = 30.0, width: int = 640, noise_px: float = 1.0, seed: int = 4,
-         commands: str = "rich") -> FlightLog:
+         commands: str = "rich") -> MotionTrack:
     """A flight's path straight from the vehicle model (no video), with measurement noise."""
     cfg = SynthConfig(seconds=seconds, fps=fps, width=width, height=width * 9 // 16 // 2 * 2, seed=seed,
                       commands=commands)  # type: ignore[arg-type]
@@ -32,21 +37,21 @@ def _log(seconds: float = 40.0, fps: float = 30.0, width: int = 640, noise_px: f
     rng = np.random.default_rng(seed + 1)
     poses[:, 2:] += rng.normal(0, noise_px, (len(t), 2))
     poses[:, 1] += rng.normal(0, noise_px / width, len(t))
-    return FlightLog(t, poses, np.ones(len(t), bool), width, cfg.height, fps, ct, cv)
+    return MotionTrack(t, poses, np.ones(len(t), bool), None, width, cfg.height, log_times_s=ct, log_commands=cv)
 
 
 @pytest.fixture(scope="module")
-def log30() -> FlightLog:
+def log30() -> MotionTrack:
     return _log()
 
 
 @pytest.fixture(scope="module")
-def model30(log30: FlightLog) -> VehicleModel:
+def model30(log30: MotionTrack) -> VehicleModel:
     return identify_model(log30, "flight")[0]
 
 
 @pytest.mark.parametrize("channel", ["scale", "x", "y"])
-def test_fopdt_fit_recovers_known_parameters(log30: FlightLog, channel: str) -> None:
+def test_fopdt_fit_recovers_known_parameters(log30: MotionTrack, channel: str) -> None:
     fit = identify_channel(log30, channel)
     for f, truth in zip(fit.inputs, TRUE.channels[channel].inputs):
         d = truth.dynamics
@@ -106,26 +111,24 @@ def test_filter_rescales_the_model_to_the_video() -> None:
 
 def test_too_little_excitation_names_channel_and_command() -> None:
     log = _log(seconds=20.0)
-    cmds = log.commands.copy()
+    cmds = log.log_commands.copy()
     cmds[:, 2] = 0.0  # yaw never used
-    bad = FlightLog(log.time_s, log.poses, log.valid, log.width, log.height, log.fps, log.command_times_s, cmds)
+    bad = replace(log, log_commands=cmds)
     with pytest.raises(InputError, match=r"flight: too little excitation on channel x: command 'yaw'"):
         identify_model(bad, "flight")
 
 
 def test_mismatched_durations_and_short_videos() -> None:
     log = _log(seconds=20.0)
-    short_log = FlightLog(log.time_s, log.poses, log.valid, log.width, log.height, log.fps,
-                          log.command_times_s[:200], log.commands[:200])
+    short_log = replace(log, log_times_s=log.log_times_s[:200], log_commands=log.log_commands[:200])
     with pytest.raises(InputError, match="covers only .* of the video"):
         identify_model(short_log, "flight")
     n = 100
     with pytest.raises(InputError, match="video too short"):
-        identify_model(FlightLog(log.time_s[:n], log.poses[:n], log.valid[:n], log.width, log.height, log.fps,
-                                 log.command_times_s, log.commands), "flight")
+        identify_model(replace(log, time_s=log.time_s[:n], poses=log.poses[:n], valid=log.valid[:n]), "flight")
 
 
-def test_plots_are_written(log30: FlightLog, tmp_path: Path) -> None:
+def test_plots_are_written(log30: MotionTrack, tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
     from stabcli.evaluate.plots import plot_identification
 

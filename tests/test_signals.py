@@ -10,8 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from stabcli.synth.flight import SynthConfig, write_synthetic_flight
-from stabcli.io.video import TMP_PREFIX, clean_stale_temporaries
+from stabcli.synth.config import SynthConfig
+from stabcli.synth.flight import write_synthetic_flight
+from stabcli.io.files import TMP_PREFIX, clean_stale_temporaries
 
 
 @pytest.fixture(scope="module")

@@ -16,20 +16,12 @@ from stabcli.motion.geometry import (
     matrix_similarity,
     similarity_matrix,
 )
-from stabcli.smoothers.all import (
-    SMOOTHERS,
-    WHOLE_SEQUENCE,
-    MotionTrack,
-    Smoother,
-    centred_moving_average,
-    control_gate,
-    fit_similarity,
-    intended_from_corrections,
-    make_smoother,
-    subspace_from_tracks,
-    track_features,
-)
-from stabcli.synth.flight import intended_pose
+from stabcli.smoothers.base import WHOLE_SEQUENCE, Smoother
+from stabcli.smoothers.filters import centred_moving_average, control_gate
+from stabcli.smoothers.registry import SMOOTHERS, make_smoother
+from stabcli.smoothers.subspace import fit_similarity, intended_from_corrections, subspace_from_tracks, track_features
+from stabcli.types import MotionTrack
+from stabcli.synth.simulate import intended_pose
 from stabcli.intention.vehicle import synthetic_vehicle
 
 FPS = 30.0

@@ -17,7 +17,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stabcli.config import CompensationConfig
-from stabcli.motion.geometry import Similarity, apply_points, image_centre, invert_similarity, similarity_matrix
+from stabcli.motion.geometry import (
+    Similarity,
+    apply_points,
+    image_centre,
+    invert_similarity,
+    matrix_similarity,
+    similarity_matrix,
+)
+from stabcli.types import BoolArray, FloatArray
 
 _BORDER_MODES = {
     "black": cv2.BORDER_CONSTANT,
@@ -77,6 +85,53 @@ def bound_correction(corr: Similarity, bounds: Bounds) -> tuple[Similarity, bool
         or abs(corr.ty_px) > k * bounds.shift_y_px
     )
     return out, bool(limited)
+
+
+def bounded_correction(
+    intended: Similarity, measured: NDArray[np.float64], bounds: Bounds, centre: tuple[float, float]
+) -> tuple[Similarity, bool]:
+    """The correction ``C = N^{-1} M`` of one frame, limited to the crop budget.
+
+    Parameters
+    ----------
+    intended : Similarity
+        Intended pose ``N`` (frame -> frame 0).
+    measured : array, shape (3, 3)
+        Measured pose ``M`` as a matrix about ``centre``.
+
+    Returns
+    -------
+    (Similarity, bool)
+        The bounded correction and whether the budget limited it.
+    """
+    corr = invert_similarity(similarity_matrix(intended, centre)) @ measured
+    return bound_correction(matrix_similarity(corr, centre), bounds)
+
+
+def bounded_corrections(
+    poses: FloatArray, intended: FloatArray, bounds: Bounds, width: int, height: int
+) -> tuple[FloatArray, BoolArray]:
+    """:func:`bounded_correction` of every frame.
+
+    Parameters
+    ----------
+    poses, intended : array, shape (n, 4)
+        Measured and intended poses ``[angle_rad, log_scale, tx_px, ty_px]``.
+
+    Returns
+    -------
+    corrections : array, shape (n, 4)
+    bounded : array of bool, shape (n,)
+        Where the crop budget limited the correction.
+    """
+    centre = image_centre(width, height)
+    out = np.empty_like(np.asarray(intended, dtype=np.float64))
+    limited = np.zeros(out.shape[0], dtype=bool)
+    for k in range(out.shape[0]):
+        m = similarity_matrix(Similarity.from_array(poses[k]), centre)
+        corr, limited[k] = bounded_correction(Similarity.from_array(intended[k]), m, bounds, centre)
+        out[k] = corr.as_array()
+    return out, limited
 
 
 def crop_zoom(bounds: Bounds, width: int, height: int) -> float:

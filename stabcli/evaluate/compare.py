@@ -1,7 +1,7 @@
 """Compare smoothing methods on the same estimated motion (the paper's Tables 2-4).
 
 The inter-frame motion of a video is estimated **once** (the same estimator
-as ``stabilize``); every method of :data:`stabcli.smoothers.all.SMOOTHERS` then
+as ``stabilize``); every method of :data:`stabcli.smoothers.registry.SMOOTHERS` then
 turns the same measured path into an intended path; the corrections are
 bounded by the same crop budget; the metrics of :mod:`stabcli.evaluate.metrics` are
 computed for each: ITF of the stabilized frames (rendered in memory, not
@@ -25,14 +25,19 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from stabcli.analysis import corrections_of, measure_motion
+from stabcli.compensation.warping import Bounds, crop_zoom, output_matrix, warp_plane
+from stabcli.config import EncoderConfig, StabilizerConfig
+from stabcli.errors import InputError
 from stabcli.evaluate import metrics as M
-from stabcli.config import CompensationConfig, StabilizerConfig
-from stabcli.io.logs.series import ControlSeries
-from stabcli.motion.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
-from stabcli.smoothers.all import SMOOTHERS, MotionTrack, make_smoother, track_features
 from stabcli.intention.vehicle import VehicleModel
+from stabcli.io.logs.series import ControlSeries
+from stabcli.io.records import read_params_poses, read_truth_csv
 from stabcli.io.video import VideoReader
-from stabcli.compensation.warping import Bounds, bound_correction, crop_zoom, output_matrix, warp_plane
+from stabcli.jobs import ControlsOptions, StabilizeJob, pattern_path, read_log, stabilize_file
+from stabcli.motion.geometry import Similarity
+from stabcli.smoothers.registry import build_smoother
+from stabcli.types import MotionTrack
 
 logger = logging.getLogger(__name__)
 Array = NDArray[np.float64]
@@ -50,39 +55,6 @@ class MethodResult:
     corrections: Array
     metrics: dict[str, float] = field(default_factory=dict)
     error: str = ""
-
-
-def measure_track(video: Path, controls: ControlSeries | None, config: StabilizerConfig,
-                  with_tracks: bool) -> tuple[MotionTrack, float]:
-    """Estimate the motion of ``video`` once (:func:`stabcli.jobs.measure_path`); returns
-    the track (with the commands at each frame time, and KLT tracks for subspace) and
-    the seconds the estimation took."""
-    from stabcli.jobs import measure_path
-
-    t0 = time.perf_counter()
-    greys: list[NDArray[np.uint8]] = []
-    path = measure_path(video, config, (lambda f: greys.append(f.planes[0].copy())) if with_tracks else None)
-    elapsed = time.perf_counter() - t0
-    cmds = None
-    if controls is not None:
-        cmds, _ = controls.values_at(np.round(path.time_s * 1e6).astype(np.int64))
-    tracks = track_features(iter(greys)) if with_tracks and greys else None
-    track = MotionTrack(time_s=path.time_s, poses=path.poses, valid=path.valid, commands=cmds,
-                        width=path.width, height=path.height, tracks=tracks)
-    return track, elapsed
-
-
-def corrections_for(track: MotionTrack, intended: Array, compensation: CompensationConfig) -> Array:
-    """Bounded corrections ``C_k = N_k^{-1} M_k`` as poses (n, 4), as ``stabilize`` applies them."""
-    c = image_centre(track.width, track.height)
-    bounds = Bounds.from_config(compensation, track.width, track.height)
-    out = np.empty_like(intended)
-    for k in range(len(intended)):
-        m = similarity_matrix(Similarity.from_array(track.poses[k]), c)
-        n = similarity_matrix(Similarity.from_array(intended[k]), c)
-        corr, _ = bound_correction(matrix_similarity(invert_similarity(n) @ m, c), bounds)
-        out[k] = corr.as_array()
-    return out
 
 
 def _stabilized_greys(video: Path, corrections: Array, width: int, height: int, zoom: float,
@@ -111,7 +83,8 @@ def evaluate(
 ) -> tuple[list[MethodResult], dict[str, Any], MotionTrack]:
     """Run every method on one video; returns per-method results, video-level facts and the track."""
     cfg = config or StabilizerConfig()
-    track, est_s = measure_track(video, controls, cfg, with_tracks="subspace" in methods)
+    measurement = measure_motion(video, cfg, controls=controls, with_tracks="subspace" in methods)
+    track, est_s = measurement.track, measurement.seconds
     w, h = track.width, track.height
     comp = cfg.compensation
     bounds = Bounds.from_config(comp, w, h)
@@ -133,14 +106,7 @@ def evaluate(
     for name in methods:
         if progress is not None:
             progress(name)
-        options: dict[str, Any] = {}
-        if name == "kalman-control" and model is not None:
-            options["model"] = model
-        if name in ("kalman", "kalman-control"):
-            options["config"] = cfg.filter
-        if name == "l1-optimal":
-            options.update(compensation=comp, budget=comp.knee)
-        smoother = make_smoother(name, **options)
+        smoother = build_smoother(name, model=model, filter_config=cfg.filter, compensation=comp)
         res = MethodResult(str(video), name, smoother.causal, smoother.latency_at(track.fps),
                            np.zeros((0, 4)), np.zeros((0, 4)))
         if smoother.needs_commands and track.commands is None:
@@ -150,7 +116,7 @@ def evaluate(
         t0 = time.perf_counter()
         res.intended = smoother.smooth(track)
         smooth_s = time.perf_counter() - t0
-        res.corrections = corrections_for(track, res.intended, comp)
+        res.corrections = corrections_of(track, res.intended, cfg)[0]
         mt = res.metrics
         mt["smoothing_ms_per_frame"] = round(1000 * smooth_s / max(1, len(track.time_s)), 4)
         mt["itf_db"] = round(M.itf(_stabilized_greys(video, res.corrections, w, h, zoom, comp.border)), 3)
@@ -247,48 +213,102 @@ def write_reports(out_dir: Path, results: list[MethodResult], facts: list[dict[s
     return paths
 
 
-def plot_paths(out_dir: Path, results: list[MethodResult], track_poses: Array, time_s: Array,
-               truth_intended: Array | None, stem: str) -> list[Path]:
-    """Fig. 7/10-like plots: each parameter's measured path with every method's intended path,
-    and the correction each applies."""
-    from stabcli.evaluate.plots import _pyplot
+def compare_videos(
+    videos: list[Path],
+    output_dir: Path,
+    *,
+    methods: list[str],
+    config: StabilizerConfig,
+    controls: ControlsOptions,
+    model: VehicleModel,
+    model_source: str,
+    truth: Path | None = None,
+    truth_pattern: str | None = None,
+    plots: bool = True,
+    write_videos: bool = False,
+    progress: Callable[[str], None] | None = None,
+) -> list[Path]:
+    """``stabcli compare``: every method on each video, one report across them.
 
-    plt = _pyplot()
-    names = ["angle (deg)", "scale", "x (px)", "y (px)"]
-
-    def conv(a: Array, i: int) -> Array:
-        return np.degrees(a[:, i]) if i == 0 else (np.exp(a[:, i]) if i == 1 else a[:, i])
-
-    written = []
-    for kind in ("paths", "corrections"):
-        fig, axes = plt.subplots(4, 1, figsize=(11, 10), sharex=True)
-        for i, ax in enumerate(axes):
-            if kind == "paths":
-                ax.plot(time_s, conv(track_poses, i), color="black", lw=1.2, label="measured")
-                if truth_intended is not None:
-                    ax.plot(time_s, conv(truth_intended, i), color="red", lw=1,
-                            ls="--", label="true intended")
-            for r in results:
-                if r.error:
+    Each video's log comes from ``controls`` (one path, or a pattern), its
+    truth from ``truth`` or ``truth_pattern``. Returns the report paths
+    (``compare.csv``, ``compare.json``, ``compare.md``); writes the plots and,
+    with ``write_videos``, each method's stabilized video into
+    ``output_dir/videos/METHOD/``.
+    """
+    offset = controls.offset if isinstance(controls.offset, float) else 0.0
+    all_results: list[MethodResult] = []
+    facts: list[dict[str, Any]] = []
+    for video in videos:
+        log = controls.log_for(video)
+        series = read_log(log, controls, offset)[0] if log is not None else None
+        tpath = truth if truth is not None else (pattern_path(truth_pattern, video) if truth_pattern else None)
+        tr = read_truth_csv(tpath) if tpath is not None else None
+        if progress is not None:
+            progress(f"{video}: estimating motion")
+        try:
+            results, fact, track = evaluate(video, methods=methods, controls=series, model=model, truth=tr,
+                                            config=config, progress=progress)
+        except ValueError as exc:
+            raise InputError(f"{tpath or video}: {exc}") from None
+        all_results += results
+        facts.append(fact)
+        if write_videos:
+            for res in results:
+                if res.error:
                     continue
-                ax.plot(time_s, conv(r.intended if kind == "paths" else r.corrections, i), lw=0.9, label=r.method)
-            ax.set_ylabel(names[i])
-            ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=7, ncol=4)
-        axes[-1].set_xlabel("time (s)")
-        fig.suptitle(f"{stem}: {'intended paths' if kind == 'paths' else 'corrections'}")
-        fig.tight_layout()
-        p = out_dir / f"{stem}.{kind}.png"
-        fig.savefig(p, dpi=100)
-        plt.close(fig)
-        written.append(p)
-    return written
+                if progress is not None:
+                    progress(f"writing {res.method} video")
+                stabilize_file(StabilizeJob(
+                    video=video, output_dir=output_dir / "videos" / res.method, config=config,
+                    encoder=EncoderConfig(side_by_side=False), controls=series, model=model,
+                    model_source=model_source, controls_offset_s=offset, method=res.method))
+        if plots:
+            from stabcli.evaluate.plots import plot_paths
+
+            output_dir.mkdir(parents=True, exist_ok=True)
+            plot_paths(output_dir, results, track.poses, track.time_s, tr[1] if tr is not None else None, video.stem)
+    return write_reports(output_dir, all_results, facts)
 
 
-def all_methods() -> list[str]:
-    """Registry order."""
-    return list(SMOOTHERS)
+def video_metrics(video: Path, truth: tuple[Array, Array] | None = None, truth_source: str = "truth") -> dict[str, Any]:
+    """``stabcli metrics`` of one video.
+
+    ITF (eq. 8-9) and its border-masked variant; for a stabcli output
+    (``<stem>.stabilized.mp4`` next to its ``.params.csv`` and ``.summary.json``)
+    also Liu et al.'s stability, cropping and distortion from the recorded
+    corrections; with ``truth`` (true and intended poses of a ``stabcli synth``
+    flight) the RMSE against the intended path (eq. 10 and view centre).
+    """
+    row: dict[str, Any] = {"video": str(video), "itf_db": round(M.itf(_input_greys(video)), 3),
+                           "itf_masked_db": round(M.itf_masked(_input_greys(video)), 3)}
+    with VideoReader(video) as r:
+        w, h = r.info.out_width, r.info.out_height
+    stem = video.name[: -len(".stabilized.mp4")] if video.name.endswith(".stabilized.mp4") else None
+    params = video.with_name(f"{stem}.params.csv") if stem else None
+    if params is not None and params.exists():
+        corr = read_params_poses(params)
+        summary_path = video.with_name(f"{stem}.summary.json")
+        zoom = json.loads(summary_path.read_text()).get("crop_factor", 1.0) if summary_path.exists() else 1.0
+        acc = read_params_poses(params, "acc")
+        row.update(stability=round(M.stability_score(M.output_poses(acc, corr, w, h), w, h).score, 4),
+                   cropping=round(M.cropping_ratio(corr, zoom=zoom), 4),
+                   distortion=round(M.distortion_score(corr), 4))
+        if truth is not None:
+            true, intended = truth
+            if len(true) != len(corr):
+                raise InputError(f"{truth_source}: {len(true)} frames, {params} has {len(corr)}")
+            view = M.view_centres(true, corr, w, h)
+            row.update(rmse_eq10=round(M.rmse_eq10(view, M.view_centres(intended, None, w, h), w, h), 6),
+                       rmse_centre=round(M.intended_path_error(true, intended, corr, w, h), 6))
+    elif truth is not None:
+        true, intended = truth
+        if len(true) == sum(1 for _ in _input_greys(video)):
+            row.update(rmse_eq10=round(M.rmse_eq10(M.view_centres(true, None, w, h),
+                                                   M.view_centres(intended, None, w, h), w, h), 6),
+                       rmse_centre=round(M.intended_path_error(true, intended, None, w, h), 6))
+    return row
 
 
-__all__ = ["evaluate", "write_reports", "plot_paths", "all_methods", "MethodResult", "measure_track",
-           "corrections_for"]
+#: Columns of the ``stabcli metrics`` table.
+METRICS_COLUMNS = ["itf_db", "itf_masked_db", "rmse_eq10", "rmse_centre", "stability", "cropping", "distortion"]

@@ -8,9 +8,11 @@ from typing import Any
 import numpy as np
 
 from stabcli.errors import ConfigError
+from stabcli.types import FloatArray
 
 
-def _pyplot() -> Any:
+def pyplot() -> Any:
+    """matplotlib's pyplot with the file-only Agg backend, or a ConfigError saying how to install it."""
     try:
         import matplotlib
 
@@ -23,7 +25,7 @@ def _pyplot() -> Any:
 
 def plot_identification(fits: list[Any], folder: Path) -> list[Path]:
     """Fig. 4-like static models and Fig. 6-like measured vs model velocity, one PNG each per channel."""
-    plt = _pyplot()
+    plt = pyplot()
     folder.mkdir(parents=True, exist_ok=True)
     written = []
     for cf in fits:
@@ -59,6 +61,42 @@ def plot_identification(fits: list[Any], folder: Path) -> list[Path]:
         fig.tight_layout()
         p = folder / f"dynamic_{cf.channel}.png"
         fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+    return written
+
+
+def plot_paths(out_dir: Path, results: list[Any], track_poses: FloatArray, time_s: FloatArray,
+               truth_intended: FloatArray | None, stem: str) -> list[Path]:
+    """Fig. 7/10-like plots: each parameter's measured path with every method's intended path,
+    and the correction each applies."""
+    plt = pyplot()
+    names = ["angle (deg)", "scale", "x (px)", "y (px)"]
+
+    def conv(a: FloatArray, i: int) -> FloatArray:
+        return np.degrees(a[:, i]) if i == 0 else (np.exp(a[:, i]) if i == 1 else a[:, i])
+
+    written = []
+    for kind in ("paths", "corrections"):
+        fig, axes = plt.subplots(4, 1, figsize=(11, 10), sharex=True)
+        for i, ax in enumerate(axes):
+            if kind == "paths":
+                ax.plot(time_s, conv(track_poses, i), color="black", lw=1.2, label="measured")
+                if truth_intended is not None:
+                    ax.plot(time_s, conv(truth_intended, i), color="red", lw=1,
+                            ls="--", label="true intended")
+            for r in results:
+                if r.error:
+                    continue
+                ax.plot(time_s, conv(r.intended if kind == "paths" else r.corrections, i), lw=0.9, label=r.method)
+            ax.set_ylabel(names[i])
+            ax.grid(alpha=0.3)
+        axes[0].legend(fontsize=7, ncol=4)
+        axes[-1].set_xlabel("time (s)")
+        fig.suptitle(f"{stem}: {'intended paths' if kind == 'paths' else 'corrections'}")
+        fig.tight_layout()
+        p = out_dir / f"{stem}.{kind}.png"
+        fig.savefig(p, dpi=100)
         plt.close(fig)
         written.append(p)
     return written

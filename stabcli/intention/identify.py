@@ -39,8 +39,8 @@ from numpy.typing import NDArray
 from scipy import optimize, signal
 
 from stabcli.errors import InputError
-from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN
-from stabcli.intention.vehicle import CHANNEL_INPUTS, ChannelModel, Fopdt, InputModel, MlpStatic, PolynomialStatic, VehicleModel
+from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN, MotionTrack
+from stabcli.intention.vehicle import CHANNEL_INPUTS, ChannelModel, Fopdt, InputModel, MlpStatic, PolynomialStatic, VehicleModel, hold_samples
 
 logger = logging.getLogger(__name__)
 
@@ -49,34 +49,11 @@ Array = NDArray[np.float64]
 MIN_SECONDS = 8.0
 
 
-@dataclass(frozen=True)
-class FlightLog:
-    """A flight's measured path and commands, all at the frame times.
-
-    Attributes
-    ----------
-    time_s : array, shape (n,)
-        Frame times from the first frame, s.
-    poses : array, shape (n, 4)
-        Measured accumulated pose ``[angle_rad, log_scale, tx_px, ty_px]``.
-    valid : array of bool, shape (n,)
-        False where the motion estimation failed (excluded from the fit).
-    width, height : int
-    fps : float
-    command_times_s : array, shape (m,)
-        Command sample times on the video's clock, s.
-    commands : array, shape (m, 4)
-        Roll, pitch, yaw, altitude samples (zero-order hold between them).
-    """
-
-    time_s: Array
-    poses: Array
-    valid: NDArray[np.bool_]
-    width: int
-    height: int
-    fps: float
-    command_times_s: Array
-    commands: Array
+def _samples(log: MotionTrack) -> tuple[Array, Array]:
+    """The control log's samples (times on the video's clock, s; commands (m, 4))."""
+    if log.log_times_s is None or log.log_commands is None or not len(log.log_times_s):
+        raise InputError("identification needs the control log's samples (MotionTrack.log_times_s)")
+    return log.log_times_s, log.log_commands
 
 
 @dataclass
@@ -108,24 +85,6 @@ class ChannelFit:
     time_s: Array = field(default_factory=lambda: np.zeros(0))
     measured_velocity: Array = field(default_factory=lambda: np.zeros(0))
     model_velocity: Array = field(default_factory=lambda: np.zeros(0))
-
-
-def held(times: Array, values: Array, t: Array) -> Array:
-    """Zero-order hold of samples ``(times, values)`` at ``t`` (0 before the first)."""
-    idx = np.searchsorted(times, t, side="right") - 1
-    out = np.where(idx[:, None] >= 0, values[np.clip(idx, 0, None)], 0.0) if values.ndim == 2 else \
-        np.where(idx >= 0, values[np.clip(idx, 0, None)], 0.0)
-    return np.asarray(out, dtype=np.float64)
-
-
-def simulate_fopdt(u: Array, dt_s: float, kp: float, tp_s: float, td_s: float) -> Array:
-    """FOPDT response from rest to the sampled input ``u`` (vectorised
-    :meth:`stabcli.intention.vehicle.Fopdt.simulate`, via ``scipy.signal.lfilter``)."""
-    a, g0, g1, d = Fopdt(kp, max(tp_s, 1e-4), max(td_s, 0.0)).discretise(dt_s)
-    b = np.zeros(d + 3)
-    b[d + 1] = g0
-    b[d + 2] = g1
-    return np.asarray(signal.lfilter(b, [1.0, -a], u), dtype=np.float64)
 
 
 def _lowpass(x: Array, fps: float, cutoff_hz: float = 2.0) -> Array:
@@ -225,7 +184,7 @@ def _hold_segments(q: Array, t: Array, min_s: float) -> list[tuple[int, int]]:
 class _ChannelProblem:
     """The data of one channel on the fine grid and at the frames."""
 
-    def __init__(self, log: FlightLog, channel: str, lowpass_hz: float) -> None:
+    def __init__(self, log: MotionTrack, channel: str, lowpass_hz: float) -> None:
         self.channel = channel
         self.commands = CHANNEL_INPUTS[channel]
         self.fps = log.fps
@@ -234,9 +193,9 @@ class _ChannelProblem:
         self.fine_dt = self.dt / self.fine
         t_end = float(log.time_s[-1])
         self.fine_t = np.arange(0.0, t_end + self.fine_dt, self.fine_dt)
-        q_fine = held(log.command_times_s, log.commands, self.fine_t)
+        q_fine = hold_samples(*_samples(log), self.fine_t)
         self.q = {c: q_fine[:, COMMAND_NAMES.index(c)] for c in self.commands}
-        q_frames = held(log.command_times_s, log.commands, log.time_s)
+        q_frames = hold_samples(*_samples(log), log.time_s)
         self.q_frames = {c: q_frames[:, COMMAND_NAMES.index(c)] for c in self.commands}
         unit = 1.0 if channel == "scale" else float(log.width)
         pos = log.poses[:, POSE_COLUMN[channel]] / unit
@@ -267,7 +226,7 @@ class _ChannelProblem:
         for i, c in enumerate(self.commands if only is None else (only,)):
             kp, tp, td = params[3 * i: 3 * i + 3]
             u = statics[c](self.q[c])
-            v = simulate_fopdt(u, self.fine_dt, kp, tp, td)
+            v = Fopdt(kp, tp, td).simulate(u, self.fine_dt)
             pos = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * self.fine_dt)])
             p = pos[self.frame_idx]
             frame_v = np.diff(p) / np.diff(self.time_s)
@@ -280,8 +239,8 @@ class _ChannelProblem:
         return (model - self.measured)[self.valid]
 
 
-def _check_excitation(log: FlightLog, channel: str, source: str) -> None:
-    q_frames = held(log.command_times_s, log.commands, log.time_s)
+def _check_excitation(log: MotionTrack, channel: str, source: str) -> None:
+    q_frames = hold_samples(*_samples(log), log.time_s)
     for c in CHANNEL_INPUTS[channel]:
         q = q_frames[:, COMMAND_NAMES.index(c)]
         active = float(np.mean(np.abs(q) > 0.1))
@@ -298,7 +257,7 @@ def _saturation(limit: float) -> Any:
     return lambda q: limit * np.tanh(q / limit)
 
 
-def identify_channel(log: FlightLog, channel: str, *, lowpass_hz: float = 2.0, seed: int = 0) -> ChannelFit:
+def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0, seed: int = 0) -> ChannelFit:
     """Identify one channel (see the module docstring).
 
     1. Initial time constants from a grid (gains by linear least squares).
@@ -382,16 +341,17 @@ def identify_channel(log: FlightLog, channel: str, *, lowpass_hz: float = 2.0, s
     return ChannelFit(channel, fits, r2, nrmse, log.time_s[1:], prob.measured, model_v)
 
 
-def identify_model(log: FlightLog, source: str = "flight", seed: int = 0) -> tuple[VehicleModel, list[ChannelFit]]:
+def identify_model(log: MotionTrack, source: str = "flight", seed: int = 0) -> tuple[VehicleModel, list[ChannelFit]]:
     """Identify every channel and assemble a :class:`VehicleModel`."""
     duration = float(log.time_s[-1] - log.time_s[0]) if len(log.time_s) else 0.0
     if duration < MIN_SECONDS or len(log.time_s) < 60:
         raise InputError(f"{source}: video too short for identification ({duration:.1f} s, {len(log.time_s)} frames; "
                          f"needs at least {MIN_SECONDS:.0f} s)")
-    covered = (log.time_s >= log.command_times_s[0]) & (log.time_s <= log.command_times_s[-1] + 0.5)
+    log_t = _samples(log)[0]
+    covered = (log.time_s >= log_t[0]) & (log.time_s <= log_t[-1] + 0.5)
     if covered.mean() < 0.8:
         raise InputError(f"{source}: the control log covers only {100 * covered.mean():.0f} % of the video "
-                         f"(log {log.command_times_s[0]:.2f}-{log.command_times_s[-1]:.2f} s, video "
+                         f"(log {log_t[0]:.2f}-{log_t[-1]:.2f} s, video "
                          f"0-{duration:.2f} s): durations do not match (check --controls-offset)")
     if log.valid.mean() < 0.7:
         raise InputError(f"{source}: motion could be measured on only {100 * log.valid.mean():.0f} % of the frames")

@@ -20,7 +20,7 @@ pitch, ``x`` <- roll and yaw, ``y`` <- altitude):
    clock (step ``<= 2 ms``, a whole fraction of the frame interval): for each
    input command, the model's static part at the command samples, zero-order
    held (zero before the first sample and after the last one plus one median
-   sample interval), then its FOPDT (:func:`stabcli.intention.identify.simulate_fopdt`);
+   sample interval), then its FOPDT (:meth:`stabcli.intention.vehicle.Fopdt.simulate`);
    averaged over one frame interval (like the measured per-frame increment)
    and low-passed by the same filter.
 3. **Correlation.** Commands at log time ``t`` act at video time
@@ -79,8 +79,7 @@ from scipy import optimize, signal
 
 from stabcli.errors import ConfigError, ControlLogError
 from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN
-from stabcli.intention.identify import simulate_fopdt
-from stabcli.intention.vehicle import MlpStatic, PolynomialStatic, VehicleModel
+from stabcli.intention.vehicle import Fopdt, MlpStatic, PolynomialStatic, VehicleModel
 
 __all__ = [
     "LOWPASS_HZ",
@@ -468,7 +467,7 @@ def _predict(inp: _Input, ct: Array, cv: Array, tau0: float, h: float, f: int, l
     ic = np.clip(i, 0, None)
     integral = np.where(i >= 0, area[ic] + levels[ic] * (t_edges - edges[ic]), 0.0)
     u = np.diff(integral) / h
-    v = simulate_fopdt(u, h, inp.kp, inp.tp_s, inp.td_s)
+    v = Fopdt(inp.kp, inp.tp_s, inp.td_s).simulate(u, h)
     pos = np.concatenate([[0.0], np.cumsum(0.5 * h * (v[1:] + v[:-1]))])
     mean_v = (pos[n_pre + f:] - pos[n_pre:-f]) / dt
     return np.asarray(signal.sosfiltfilt(sos, mean_v), dtype=np.float64)

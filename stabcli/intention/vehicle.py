@@ -33,9 +33,11 @@ from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import signal
 
 from stabcli.errors import ModelError
-from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS
+from stabcli.io.files import atomic_write
+from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, FloatArray
 
 MODEL_FORMAT = "stabcli-model"
 MODEL_VERSION = 1
@@ -117,22 +119,82 @@ class Fopdt:
         """
         if dt_s <= 0:
             raise ValueError("dt_s must be positive")
-        d = int(math.floor(self.td_s / dt_s + 1e-9))
+        d = math.floor(self.td_s / dt_s + 1e-9)
         theta = max(0.0, self.td_s - d * dt_s)
         tp = max(self.tp_s, 1e-6)
         a = math.exp(-dt_s / tp)
         e = math.exp(-(dt_s - theta) / tp)
         return a, self.kp * (1.0 - e), self.kp * (e - a), d
 
-    def simulate(self, u: NDArray[np.float64], dt_s: float) -> NDArray[np.float64]:
-        """Response ``v`` (shape like ``u``) from rest to the sampled input ``u``."""
+    def filter_coefficients(self, dt_s: float) -> tuple[FloatArray, FloatArray]:
+        """The recursion of :meth:`discretise` as ``scipy.signal.lfilter`` coefficients.
+
+        Returns
+        -------
+        b : array, shape (d + 3,)
+            ``d + 1`` zeros (the whole-sample delay and the one-step lag of the
+            hold), then ``g0, g1``.
+        a : array, shape (2,)
+            ``[1, -a]``.
+        """
         a, g0, g1, d = self.discretise(dt_s)
-        uu = np.asarray(u, dtype=np.float64)
-        v = np.zeros_like(uu)
-        for k in range(1, uu.shape[0]):
-            i0, i1 = k - 1 - d, k - 2 - d
-            v[k] = a * v[k - 1] + (g0 * uu[i0] if i0 >= 0 else 0.0) + (g1 * uu[i1] if i1 >= 0 else 0.0)
-        return v
+        b = np.zeros(d + 3)
+        b[d + 1] = g0
+        b[d + 2] = g1
+        return b, np.array([1.0, -a])
+
+    def simulate(self, u: FloatArray, dt_s: float) -> FloatArray:
+        """Response ``v`` (shape like ``u``) from rest to the sampled input ``u``.
+
+        ``v[0] = 0`` and the input is zero before ``u[0]`` (the recursion of
+        :meth:`discretise`, run by ``scipy.signal.lfilter``).
+        """
+        return self.simulate_continued(u, dt_s, None)[0]
+
+    def simulate_continued(
+        self, u: FloatArray, dt_s: float, state: FloatArray | None
+    ) -> tuple[FloatArray, FloatArray]:
+        """Response to ``u`` continuing from ``state``, and the state after ``u``.
+
+        ``state`` is the ``lfilter`` state (``zi``, shape ``(d + 2,)``: the
+        pending delayed inputs and the pole's memory) returned by the previous
+        call, or ``None`` to start from rest as :meth:`simulate` does. Feeding
+        consecutive pieces of a long input through this, each with the state
+        of the one before, gives the response of one call on the whole input.
+        """
+        b, a = self.filter_coefficients(dt_s)
+        zi = np.zeros(b.shape[0] - 1) if state is None else state
+        v, zf = signal.lfilter(b, a, np.asarray(u, dtype=np.float64), zi=zi)
+        return np.asarray(v, dtype=np.float64), np.asarray(zf, dtype=np.float64)
+
+
+def hold_samples(times_s: FloatArray, values: FloatArray, t_s: FloatArray, *, tolerance_s: float = 0.0) -> FloatArray:
+    """Zero-order hold: samples ``values`` taken at ``times_s``, read at ``t_s``.
+
+    Each time in ``t_s`` gets the value of the last sample taken at or before
+    it, and 0 before the first sample.
+
+    Parameters
+    ----------
+    times_s : array, shape (m,)
+        Increasing sample times, s.
+    values : array, shape (m,) or (m, c)
+        Samples (one row per sample time).
+    t_s : array, shape (n,)
+        Times to read at, s.
+    tolerance_s : float
+        A sample counts from ``tolerance_s`` before its time on, so a grid time
+        computed as ``j * dt`` that rounds to just below a sample time still
+        reads that sample.
+
+    Returns
+    -------
+    array, shape (n,) or (n, c)
+    """
+    idx = np.searchsorted(times_s, np.asarray(t_s, dtype=np.float64) + tolerance_s, side="right") - 1
+    before = idx < 0
+    picked = values[np.clip(idx, 0, None)]
+    return np.asarray(np.where(before[:, None] if values.ndim == 2 else before, 0.0, picked), dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -341,8 +403,9 @@ def _reject_constant(name: str) -> float:
 
 
 def save_model(model: VehicleModel, path: Path) -> None:
-    """Write ``model`` as indented JSON."""
-    path.write_text(json.dumps(model.to_json(), indent=2) + "\n", encoding="utf-8")
+    """Write ``model`` as indented JSON (whole or not at all: a temporary file, then a rename)."""
+    with atomic_write(path) as fh:
+        fh.write(json.dumps(model.to_json(), indent=2) + "\n")
 
 
 def default_model() -> VehicleModel:
@@ -360,3 +423,15 @@ def synthetic_vehicle() -> VehicleModel:
     """The vehicle ``stabcli synth`` flies by default (``data/synthetic_vehicle.json``)."""
     text = resources.files("stabcli").joinpath("data/synthetic_vehicle.json").read_text(encoding="utf-8")
     return model_from_json(json.loads(text), "synthetic vehicle")
+
+
+#: How the summary names the generic model.
+DEFAULT_MODEL_SOURCE = "default (generic, not identified)"
+
+
+def resolve_model(path: Path | None) -> tuple[VehicleModel, str]:
+    """The model a run uses and how the summary names it: ``path``'s, or the generic default."""
+    if path is not None:
+        return load_model(path), str(path)
+    return default_model(), DEFAULT_MODEL_SOURCE
+

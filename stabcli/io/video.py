@@ -22,7 +22,10 @@ from __future__ import annotations
 import logging
 import math
 import os
-from collections.abc import Iterator
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -33,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stabcli.errors import OutputError, VideoError
+from stabcli.io.files import temporary_path
 
 logger = logging.getLogger(__name__)
 
@@ -395,41 +399,6 @@ class VideoWriter:
             self.tmp_path.unlink(missing_ok=True)
 
 
-TMP_PREFIX = ".stabcli-tmp-"
-
-
-def temporary_path(final_path: Path) -> Path:
-    """A temporary name in the target folder, recognisable for clean-up."""
-    return final_path.with_name(f"{TMP_PREFIX}{os.getpid()}-{final_path.name}")
-
-
-def clean_stale_temporaries(folder: Path) -> list[Path]:
-    """Remove temporaries left by killed stabcli processes (pid no longer alive)."""
-    removed = []
-    if not folder.is_dir():
-        return removed
-    for p in folder.glob(f"{TMP_PREFIX}*"):
-        try:
-            pid = int(p.name[len(TMP_PREFIX):].split("-", 1)[0])
-        except ValueError:
-            continue
-        if pid == os.getpid() or _pid_alive(pid):
-            continue
-        p.unlink(missing_ok=True)
-        removed.append(p)
-    return removed
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def probe_timestamps(path: Path) -> list[float]:
     """Presentation times (s) of every frame of ``path``, in decode order (for tests)."""
     out = []
@@ -438,3 +407,90 @@ def probe_timestamps(path: Path) -> list[float]:
         for f in c.decode(s):
             out.append(float(f.pts * s.time_base) if f.pts is not None else math.nan)
     return out
+
+
+class EncodeThread:
+    """Runs the encoders in a background thread while the next frame is analysed.
+
+    PyAV releases the GIL while encoding, so analysis (OpenCV, also GIL-free)
+    and encoding overlap. The queue is bounded: memory does not grow with the
+    video. The writers are touched only by this thread until :meth:`close` or
+    :meth:`cancel` returns, and the first exception raised here is re-raised in
+    the caller.
+
+    Parameters
+    ----------
+    work : callable
+        Called with each item given to :meth:`put`.
+    maxsize : int
+        Items queued at most (frames in flight).
+    """
+
+    def __init__(self, work: Callable[..., None], maxsize: int = 4) -> None:
+        self._work = work
+        self._queue: queue.Queue[tuple[Any, ...] | None] = queue.Queue(maxsize=maxsize)
+        self.error: BaseException | None = None
+        self._cancelled = False
+        self.busy_s = 0.0
+        self._thread = threading.Thread(target=self._loop, name="stabcli-encode", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self.error is not None or self._cancelled:
+                continue  # drain after a failure or a cancel
+            t = time.perf_counter()
+            try:
+                self._work(*item)
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
+                self.error = exc
+            self.busy_s += time.perf_counter() - t
+
+    def put(self, *item: Any) -> None:
+        """Queue one item (blocks while the queue is full); re-raises the thread's error."""
+        if self.error is not None:
+            raise self.error
+        self._queue.put(item)
+
+    def close(self) -> None:
+        """Wait for the queued work; re-raise its first error."""
+        self._queue.put(None)
+        self._thread.join()
+        if self.error is not None:
+            raise self.error
+
+    def cancel(self) -> None:
+        """Drop the queued work and wait until the thread has stopped.
+
+        Called on the way out of an error or a signal, before the writers are
+        aborted: closing a container while this thread still encodes into it
+        crashes FFmpeg. A second Ctrl-C or SIGTERM during the wait does not
+        cut it short (the wait is at most one frame's encoding).
+        """
+        self._cancelled = True
+        while self._thread.is_alive():
+            try:
+                while True:
+                    self._queue.get_nowait()
+            except queue.Empty:
+                pass
+            try:
+                self._queue.put_nowait(None)
+                self._thread.join()
+            except queue.Full:
+                continue
+            except BaseException:  # noqa: BLE001 - a signal while waiting: keep waiting
+                continue
+
+
+def creation_time_tag(path: Path) -> str | None:
+    """The container's (or the video stream's) ``creation_time`` tag, None if absent."""
+    try:
+        with av.open(str(path)) as c:
+            tag = c.metadata.get("creation_time") or c.streams.video[0].metadata.get("creation_time")
+    except (av.error.FFmpegError, IndexError, OSError) as exc:
+        raise VideoError(f"{path}: not a readable video ({_reason(exc)})") from None
+    return str(tag) if tag else None

@@ -1,0 +1,202 @@
+"""The analysis pass: a video's camera path measured once, the way ``stabilize`` measures it.
+
+:func:`measure_motion` runs the causal pipeline without commands over a whole
+video and returns the measured path as a :class:`~stabcli.types.MotionTrack`
+(with the commands at each frame's time and the raw log samples when a log is
+given, and KLT feature tracks when asked for). ``identify``, the automatic
+time sync, ``compare`` and the offline smoothing methods all use it, so they
+see exactly the motion ``stabilize`` sees.
+
+:class:`OfflinePlan` is the first pass of a two-pass (offline) method: it
+measures the path, smooths it with the method, bounds the corrections and
+then replays them frame by frame with the interface of
+:class:`~stabcli.stabilizer.CausalStabilizer`, so the encoding loop is the same
+for every method.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stabcli.compensation.warping import Bounds, bounded_corrections, output_matrix
+from stabcli.config import StabilizerConfig
+from stabcli.errors import ConfigError, InputError
+from stabcli.io.logs.series import ControlSeries
+from stabcli.io.video import VideoReader
+from stabcli.motion.geometry import Similarity
+from stabcli.smoothers.base import Smoother
+from stabcli.smoothers.subspace import track_features
+from stabcli.stabilizer import CausalStabilizer, StepOutput
+from stabcli.types import BoolArray, FloatArray, FrameResult, MotionTrack
+
+ProgressCallback = Callable[[int], None]
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What one analysis pass gives.
+
+    Attributes
+    ----------
+    track : MotionTrack
+        The measured path (and commands, log samples, feature tracks).
+    results : tuple of FrameResult
+        The no-input pipeline's record of every frame (status, estimate, poses).
+    zoom : float
+        The crop zoom of the pipeline's compensation settings.
+    analysis_scale : float
+        Scale of the frames the features were computed on.
+    seconds : float
+        Wall time of the pass (decode and estimation; feature tracks excluded).
+    """
+
+    track: MotionTrack
+    results: tuple[FrameResult, ...]
+    zoom: float
+    analysis_scale: float
+    seconds: float
+
+
+def measure_motion(
+    video: Path,
+    config: StabilizerConfig | None = None,
+    *,
+    controls: ControlSeries | None = None,
+    with_tracks: bool = False,
+    progress: ProgressCallback | None = None,
+) -> Measurement:
+    """Measure the camera path of ``video`` with the estimator and accumulation of ``stabilize``.
+
+    Parameters
+    ----------
+    config : StabilizerConfig, optional
+        Estimation and compensation settings (its filter is not used for the
+        path; commands never are).
+    controls : ControlSeries, optional
+        When given, the track carries the commands held at each frame's time
+        and the log's own samples (for identification and time sync).
+    with_tracks : bool
+        Also follow KLT feature tracks (the ``subspace`` method needs them);
+        keeps every grey frame in memory.
+    progress : callable, optional
+        Called with 1 after each frame.
+
+    Raises
+    ------
+    InputError
+        When no frame can be decoded.
+    """
+    cfg = replace(config or StabilizerConfig(), use_controls=False)
+    t0 = time.perf_counter()
+    times_us: list[int] = []
+    results: list[FrameResult] = []
+    greys: list[NDArray[np.uint8]] = []
+    with VideoReader(video) as reader:
+        info = reader.info
+        stab = CausalStabilizer(cfg, info.out_width, info.out_height, info.nominal_dt_s, None)
+        for frame in reader.frames():
+            results.append(stab.step(frame.planes[0], frame.timestamp_us).result)
+            times_us.append(frame.timestamp_us)
+            if with_tracks:
+                greys.append(frame.planes[0].copy())
+            if progress is not None:
+                progress(1)
+    seconds = time.perf_counter() - t0
+    if not results:
+        raise InputError(f"{video}: no video frames could be decoded")
+    t_us = np.array(times_us, dtype=np.int64)
+    commands = log_times_s = log_commands = None
+    if controls is not None:
+        commands, _ = controls.values_at(t_us)
+        log_times_s = controls.times_us / 1e6
+        log_commands = np.asarray(controls.values, dtype=np.float64)
+    track = MotionTrack(
+        time_s=t_us / 1e6,
+        poses=np.array([r.accumulated.as_array() for r in results]),
+        valid=np.array([not r.status.failed for r in results], dtype=bool),
+        commands=commands,
+        width=info.out_width,
+        height=info.out_height,
+        tracks=track_features(iter(greys)) if greys else None,
+        log_times_s=log_times_s,
+        log_commands=log_commands,
+    )
+    return Measurement(track, tuple(results), stab.zoom, stab.analysis_scale, seconds)
+
+
+def with_command(out: StepOutput, command: NDArray[np.float64] | None, in_log: bool) -> StepOutput:
+    """``out`` with the command actually looked up for the frame (recorded, not used)."""
+    cmd = np.zeros(4) if command is None else np.asarray(command, dtype=np.float64)
+    return StepOutput(replace(out.result, command=cmd.copy(), command_in_log=in_log), out.matrix)
+
+
+class OfflinePlan:
+    """A two-pass method's corrections, replayed with the interface of :class:`CausalStabilizer`.
+
+    Pass 1 (the constructor) measures the motion with :func:`measure_motion`,
+    turns the whole path into the intended path with ``smoother`` and bounds
+    the corrections ``C_k = N_k^{-1} M_k`` by the crop budget. Pass 2 (the
+    normal encoding loop) calls :meth:`step` frame by frame and gets the
+    precomputed outputs.
+
+    Parameters
+    ----------
+    video : Path
+    smoother : Smoother
+        Any registered method (:mod:`stabcli.smoothers.registry`).
+    config : StabilizerConfig
+        Estimation and compensation settings.
+    controls : ControlSeries, optional
+        Commands, for methods that need them.
+    """
+
+    def __init__(self, video: Path, smoother: Smoother, config: StabilizerConfig,
+                 controls: ControlSeries | None = None) -> None:
+        if smoother.needs_commands and controls is None:
+            raise ConfigError(f"method {smoother.name} needs --controls")
+        m = measure_motion(video, config, controls=controls, with_tracks=smoother.needs_tracks)
+        track = m.track
+        intended = smoother.smooth(track)
+        corrections, limited = corrections_of(track, intended, config)
+        self.zoom = m.zoom
+        self.analysis_scale = m.analysis_scale
+        #: Offline methods use no vehicle model.
+        self.model = None
+        self.latency_frames = smoother.latency_at(track.fps)
+        self.causal = smoother.causal
+        self._outputs = [
+            StepOutput(
+                replace(r, intended=Similarity.from_array(it), correction=Similarity.from_array(c),
+                        control_weight={}, bounded=bool(b)),
+                output_matrix(Similarity.from_array(c), track.width, track.height, self.zoom),
+            )
+            for r, it, c, b in zip(m.results, intended, corrections, limited)
+        ]
+        self._k = 0
+
+    def fallback_report(self) -> dict[str, dict[str, Any]]:
+        """No command model, no fallback: an empty report."""
+        return {}
+
+    def step(self, grey: NDArray[np.uint8], timestamp_us: int, command: NDArray[np.float64] | None = None,
+             command_in_log: bool = True) -> StepOutput:
+        """The precomputed output of the next frame (``grey`` is not looked at again)."""
+        if self._k >= len(self._outputs):
+            raise InputError("the video decoded differently on the second pass")
+        out = self._outputs[self._k]
+        self._k += 1
+        return with_command(out, command, command_in_log)
+
+
+def corrections_of(track: MotionTrack, intended: FloatArray, config: StabilizerConfig) -> tuple[FloatArray, BoolArray]:
+    """Bounded corrections (n, 4) of an intended path, as ``stabilize`` applies them, and
+    where the crop budget limited them (n,)."""
+    bounds = Bounds.from_config(config.compensation, track.width, track.height)
+    return bounded_corrections(track.poses, intended, bounds, track.width, track.height)
