@@ -55,7 +55,7 @@ def run_stabilize(flight: Path, out: Path, side_by_side: bool) -> float:
     """The library's whole stabilize job in this process (same as the CLI minus
     interpreter start-up); wall seconds."""
     from stabcli.config import EncoderConfig
-    from stabcli.io.logs.series import read_controls_csv
+    from stabcli.io.logs.csvlog import read_controls_csv
     from stabcli.jobs import StabilizeJob, stabilize_file
     from stabcli.intention.vehicle import default_model
 
@@ -104,7 +104,7 @@ def peak_rss_child(cmd: list[str]) -> int:
 
 def analysis_fps(flight: Path) -> float:
     from stabcli.config import StabilizerConfig
-    from stabcli.io.logs.series import read_controls_csv
+    from stabcli.io.logs.csvlog import read_controls_csv
     from stabcli.stabilizer import CausalStabilizer
     from stabcli.intention.vehicle import default_model
 

@@ -12,17 +12,16 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from stabcli.errors import ConfigError, ControlLogError
+from stabcli.io.logs.csvlog import MAX_LINE_BYTES, read_controls_csv
 from stabcli.io.logs.series import (
-    COMMAND_NAMES,
-    MAX_LINE_BYTES,
     ZERO_COMMAND,
     Command,
     CommandSample,
     ControlSeries,
     coverage,
-    read_controls_csv,
 )
-from stabcli.errors import ConfigError, ControlLogError
+from stabcli.types import COMMAND_NAMES
 
 HEADER = "time,roll,pitch,yaw,altitude\n"
 GOOD = HEADER + (

@@ -15,19 +15,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from stabcli.io.logs.series import read_controls_csv
-from stabcli.io.logs.ros import (
-    CSV_MAPPING,
-    DEFAULT_MAPPING,
-    Mapping,
-    Source,
-    detect_format,
-    parse_mapping,
-    read_controls,
-    read_csv_mapped,
-    read_ros_controls,
-)
 from stabcli.errors import ConfigError, ControlLogError
+from stabcli.io.logs.csvlog import read_controls_csv, read_csv_mapped
+from stabcli.io.logs.mapping import CSV_MAPPING, DEFAULT_MAPPING, Mapping, Source, parse_mapping
+from stabcli.io.logs.reader import detect_format, read_controls, read_ros_controls
 
 pytest.importorskip("mcap")
 pytest.importorskip("mcap_ros2")
@@ -279,7 +270,7 @@ def test_mcap_unknown_field_lists_fields(tmp_path: Path) -> None:
 def test_mcap_clipping_counted_and_logged(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     cmds = [(2.0, 0.0, 0.0, 0.0), (0.0, -3.0, 0.0, 1.5), (0.2, 0.0, 0.0, 0.0)]
     path = write_mcap(tmp_path / "clip.mcap", cmds)
-    with caplog.at_level(logging.WARNING, logger="stabcli.io.logs.ros"):
+    with caplog.at_level(logging.WARNING, logger="stabcli.io.logs.series"):
         ros = read_ros_controls(path)
     assert ros.clipped == 3
     assert ros.clipped_by_command == {"roll": 1, "pitch": 1, "yaw": 1, "altitude": 0}

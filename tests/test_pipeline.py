@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from stabcli.config import StabilizerConfig
-from stabcli.io.logs.series import read_controls_csv
+from stabcli.io.logs.csvlog import read_controls_csv
 from stabcli.stabilizer import CausalStabilizer, stabilize_arrays
 from stabcli.io.records import params_row
 from stabcli.types import Status

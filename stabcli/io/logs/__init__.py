@@ -1,1 +1,19 @@
-"""stabcli.io.logs."""
+"""Control logs: the pilot's commands read from CSV files, MCAP files and ROS bags.
+
+Modules, each importing only those listed before it:
+
+* :mod:`~stabcli.io.logs.messages`: pieces of the one-line error messages
+  (an unreadable file, a quoted value, a time in seconds).
+* :mod:`~stabcli.io.logs.series`: :class:`~stabcli.io.logs.series.ControlSeries`,
+  the commands as a zero-order hold over integer-microsecond times; no file parsing.
+* :mod:`~stabcli.io.logs.mapping`: the mapping language (which column or
+  message field, scaled how, gives each command and the time).
+* :mod:`~stabcli.io.logs.csvlog`: the CSV parser, columns chosen by a mapping.
+* :mod:`~stabcli.io.logs.ros`: the MCAP, ROS 1 bag and ROS 2 bag readers
+  (optional packages, imported when a log of that format is read).
+* :mod:`~stabcli.io.logs.reader`: :func:`~stabcli.io.logs.reader.detect_format`
+  and :func:`~stabcli.io.logs.reader.read_controls`, which reads a log of any
+  of these formats.
+
+This file imports nothing, so that importing one module does not import the others.
+"""

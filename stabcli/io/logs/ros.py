@@ -1,7 +1,8 @@
-"""Control commands from ROS logs (MCAP, ROS 1 bags, ROS 2 bag folders).
+"""Control commands from ROS logs: MCAP files, ROS 1 bags and ROS 2 bag folders.
 
 Many drones flown through ROS log the pilot's (or the planner's) commands as
-``geometry_msgs/Twist`` messages on ``/cmd_vel``. This module reads them from
+``geometry_msgs/Twist`` messages on ``/cmd_vel``. :func:`read_ros_log` reads
+them from
 
 * an ``.mcap`` file: ROS 2 CDR messages (decoded with ``mcap`` and
   ``mcap-ros2-support``), JSON-encoded messages (channels with message
@@ -11,67 +12,29 @@ Many drones flown through ROS log the pilot's (or the planner's) commands as
   ``metadata.yaml`` and ``.db3`` or ``.mcap`` files), read with ``rosbags``
   (pure Python);
 
-and turns them into a :class:`~stabcli.io.logs.series.ControlSeries`. The readers
-are optional: ``pip install 'stabcli[ros]'``. A ``.csv`` log is still read by
-:func:`stabcli.io.logs.series.read_controls_csv`; :func:`read_csv_mapped` reads CSV
-files with other column names through a :class:`Mapping`, and
-:func:`read_controls` picks the right reader for any of these.
+maps each message to the four commands through a
+:class:`~stabcli.io.logs.mapping.Mapping` (by default
+:data:`~stabcli.io.logs.mapping.DEFAULT_MAPPING`, the AR.Drone convention),
+clips them to ``[-1, 1]`` and returns a :class:`RosControls` holding a
+:class:`~stabcli.io.logs.series.ControlSeries`. The readers are optional:
+``pip install 'stabcli[ros]'``; their packages are imported only when a log
+of that format is read. Telling the format of a file, and reading CSV logs,
+is the job of :mod:`stabcli.io.logs.reader` and :mod:`stabcli.io.logs.csvlog`.
 
 Message types
 -------------
 ``geometry_msgs/msg/Twist`` (ROS 1: ``geometry_msgs/Twist``), timed by the log
 time (when the message was recorded), and ``geometry_msgs/msg/TwistStamped``,
 timed by its ``header.stamp`` (by the log time instead when any stamp is
-zero, i.e. unset). Other types on the topic are rejected.
-
-Default mapping
----------------
-The default follows the AR.Drone ROS driver (``ardrone_autonomy``,
-``teleop_twist.cpp``), which sends ``-linear.y``, ``-linear.x``, ``linear.z``
-and ``-angular.z`` to the SDK's roll (+ right), pitch (+ backward), vertical
-speed (+ up) and yaw (+ right). stabcli's convention is roll > 0 moves right,
-pitch > 0 flies forward, yaw > 0 turns right (clockwise seen from above) and
-altitude > 0 climbs; ROS (REP 103) has x forward, y left, z up and positive
-rotations counterclockwise seen from above:
-
-=========  ==============  ======================================================
-command    source          why
-=========  ==============  ======================================================
-roll       ``-linear.y``   ROS +y is to the left; roll > 0 moves right
-pitch      ``linear.x``    ROS +x is forward; pitch > 0 flies forward
-yaw        ``-angular.z``  ROS +z rotation is counterclockwise (a left turn);
-                           yaw > 0 turns right
-altitude   ``linear.z``    vertical speed, ROS +z is up; altitude > 0 climbs
-=========  ==============  ======================================================
-
-As a mapping spec: ``roll=-linear.y,pitch=linear.x,yaw=-angular.z,altitude=linear.z``.
-
-Mapping specs
--------------
-:func:`parse_mapping` reads comma-separated ``NAME=SOURCE`` items; ``NAME`` is
-``roll``, ``pitch``, ``yaw``, ``altitude`` or ``time``, and any subset
-overrides the base mapping (the default above for ROS logs, the columns of
-the same names for CSV files). A ``SOURCE`` is
-
-* a field path of the message (``linear.y``; in a ``TwistStamped`` both
-  ``linear.y`` and ``twist.linear.y`` work) or, for a CSV file, a column name;
-* optionally signed and scaled: ``-linear.y``, ``-0.5*linear.y``,
-  ``2*-Roll``;
-* or a number within ``[-1, 1]``, a constant command (``altitude=0``).
-
-(So a CSV column whose name is a number, or contains ``,``, ``=`` or ``*``,
-cannot be mapped.)
-
-``time`` names the time column of a CSV file (in seconds, optionally scaled:
-``time=0.001*t_ms``); for ROS logs it is ``log`` (the log time) or
-``header.stamp``. The mapped commands are clipped to ``[-1, 1]`` (the number
-clipped is logged as a warning and reported); a non-finite value is an error.
+zero, i.e. unset). The mapping's ``time`` forces one: ``log`` or
+``header.stamp``. Other types on the topic are rejected.
 
 Time
 ----
 ROS times are absolute (nanoseconds since the epoch). :class:`RosControls`
 keeps the absolute time of the first message (:attr:`RosControls.start_ns`)
-and a series whose time 0 is that first message; :func:`read_controls` then
+and a series whose time 0 is that first message, in integer microseconds
+(rounded to the nearest); :func:`stabcli.io.logs.reader.read_controls` then
 adds the offset, so video time = time since the first message + ``offset_s``.
 
 Errors
@@ -81,65 +44,47 @@ a one-line message that starts with the path, e.g.
 ``log.mcap: no topic '/cmd_vel' (topics: /imu [sensor_msgs/msg/Imu])``.
 Message indices in messages count from 0, in the order the log stores the
 messages of the topic (the series itself is sorted by time). Bad options (a bad
-mapping spec, an offset out of range, a missing optional package) raise
+mapping spec, a missing optional package) raise
 :class:`~stabcli.errors.ConfigError`.
 """
 
 from __future__ import annotations
 
 import array
-import csv
 import dataclasses
 import functools
-import itertools
 import json
 import logging
 import math
 import os
-import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, BinaryIO, Literal
+from typing import Any, Literal
 
 import numpy as np
-import numpy.typing as npt
 
-from stabcli.io.logs.series import (
-    COMMAND_NAMES,
-    MAX_ABS_TIME_S,
-    ControlSeries,
-    _clip,
-    _format_s,
-    _Lines,
-    _number,
-    _offset_to_us,
-    _read_log,
-    _show_name,
-    read_controls_csv,
-)
 from stabcli.errors import ConfigError, ControlLogError, StabcliError
+from stabcli.io.logs.mapping import DEFAULT_MAPPING, Mapping, Source, as_mapping
+from stabcli.io.logs.messages import clip_text, format_s, read_error, show_name
+from stabcli.io.logs.series import MAX_ABS_TIME_S, ControlSeries, clip_commands
+from stabcli.types import COMMAND_NAMES
 
 __all__ = [
-    "CSV_MAPPING",
-    "DEFAULT_MAPPING",
+    "BAG1_MAGIC",
     "DEFAULT_TOPIC",
+    "MCAP_MAGIC",
     "SUPPORTED_TYPES",
-    "LogFormat",
-    "Mapping",
     "RosControls",
-    "Source",
-    "detect_format",
-    "parse_mapping",
-    "read_controls",
-    "read_csv_mapped",
-    "read_ros_controls",
+    "RosFormat",
+    "read_ros_log",
+    "ros_mapping",
 ]
 
 log = logging.getLogger(__name__)
 
-LogFormat = Literal["csv", "mcap", "rosbag1", "rosbag2"]
-"""The kinds of control log :func:`detect_format` tells apart."""
+RosFormat = Literal["mcap", "rosbag1", "rosbag2"]
+"""The ROS log formats: an MCAP file, a ROS 1 bag, a ROS 2 bag folder."""
 
 DEFAULT_TOPIC = "/cmd_vel"
 """The topic read when none is given."""
@@ -147,245 +92,18 @@ DEFAULT_TOPIC = "/cmd_vel"
 SUPPORTED_TYPES: tuple[str, ...] = ("geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped")
 """Message types accepted on the topic (ROS 1 names without ``/msg/`` too)."""
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+"""The first (and last) bytes of an MCAP file."""
+
+BAG1_MAGIC = b"#ROSBAG V2.0\n"
+"""The first bytes of a ROS 1 bag (format version 2.0, the only one read)."""
+
 _INSTALL_HINT = "pip install 'stabcli[ros]'"
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
-_BAG1_MAGIC = b"#ROSBAG V2.0\n"
 _NS_PER_S = 1_000_000_000
 _NS_PER_US = 1_000
 _MAX_TOPICS_SHOWN = 20
 _TIME_LOG = "log"
 _TIME_STAMP = "header.stamp"
-_NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?")
-_MAPPING_KEYS = (*COMMAND_NAMES, "time")
-
-
-# ------------------------------------------------------------------ mappings
-
-
-@dataclass(frozen=True)
-class Source:
-    """Where one mapped value comes from: ``scale * field``, or a constant.
-
-    Parameters
-    ----------
-    field : str or None
-        A message field path (``"linear.y"``) or a CSV column name; ``None``
-        for a constant.
-    scale : float, optional
-        Factor applied to the field (its sign included); the constant itself
-        when ``field`` is ``None``.
-    """
-
-    field: str | None
-    scale: float = 1.0
-
-    def __str__(self) -> str:
-        """Return the source in mapping-spec syntax (it parses back to itself)."""
-        if self.field is None:
-            return repr(float(self.scale))
-        if self.scale == 1.0:
-            return self.field
-        if self.scale == -1.0:
-            return f"-{self.field}"
-        return f"{float(self.scale)!r}*{self.field}"
-
-
-@dataclass(frozen=True)
-class Mapping:
-    """How the four commands (and the time) are taken from a log.
-
-    Parameters
-    ----------
-    roll, pitch, yaw, altitude : Source
-        The source of each command.
-    time : Source or None, optional
-        CSV: the time column in seconds (``None``: the column ``time``).
-        ROS: ``Source("log")`` or ``Source("header.stamp")`` (``None``: the
-        header stamp for ``TwistStamped`` messages, else the log time).
-    """
-
-    roll: Source
-    pitch: Source
-    yaw: Source
-    altitude: Source
-    time: Source | None = None
-
-    def commands(self) -> tuple[Source, Source, Source, Source]:
-        """Return the command sources in the order of :data:`~stabcli.io.logs.series.COMMAND_NAMES`."""
-        return (self.roll, self.pitch, self.yaw, self.altitude)
-
-    def spec(self) -> str:
-        """Return the mapping as a spec string that :func:`parse_mapping` reads back.
-
-        Examples
-        --------
-        >>> DEFAULT_MAPPING.spec()
-        'roll=-linear.y,pitch=linear.x,yaw=-angular.z,altitude=linear.z'
-        """
-        items = [f"{n}={s}" for n, s in zip(COMMAND_NAMES, self.commands())]
-        if self.time is not None:
-            items.append(f"time={self.time}")
-        return ",".join(items)
-
-    def __str__(self) -> str:
-        return self.spec()
-
-
-DEFAULT_MAPPING = Mapping(
-    roll=Source("linear.y", -1.0),
-    pitch=Source("linear.x"),
-    yaw=Source("angular.z", -1.0),
-    altitude=Source("linear.z"),
-)
-"""The AR.Drone mapping of ``geometry_msgs/Twist`` (table in the module docstring)."""
-
-CSV_MAPPING = Mapping(
-    roll=Source("roll"), pitch=Source("pitch"), yaw=Source("yaw"), altitude=Source("altitude")
-)
-"""The identity mapping of a CSV log: the columns ``roll``, ``pitch``, ... as they are."""
-
-
-def parse_mapping(spec: str, *, base: Mapping = DEFAULT_MAPPING) -> Mapping:
-    """Parse a mapping spec such as ``"roll=-0.5*linear.y,yaw=angular.z"``.
-
-    Parameters
-    ----------
-    spec : str
-        Comma-separated ``NAME=SOURCE`` items (syntax in the module
-        docstring). Whitespace around names and sources is ignored.
-    base : Mapping, optional
-        The mapping whose entries the spec overrides; :data:`DEFAULT_MAPPING`
-        (ROS logs) unless given, :data:`CSV_MAPPING` for CSV files.
-
-    Returns
-    -------
-    Mapping
-
-    Raises
-    ------
-    ConfigError
-        If the spec is empty, an item is not ``NAME=SOURCE``, a name is
-        unknown or repeated, a scale is not a finite number, or a constant
-        command is outside ``[-1, 1]``.
-
-    Examples
-    --------
-    >>> parse_mapping("roll=-0.5*linear.y").roll
-    Source(field='linear.y', scale=-0.5)
-    """
-    if not spec.strip():
-        raise ConfigError("empty control mapping (expected NAME=SOURCE items, e.g. 'roll=-linear.y')")
-    overrides: dict[str, Source] = {}
-    for item in spec.split(","):
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ConfigError(f"control mapping item {_clip(item.strip())!r} is not NAME=SOURCE (in {spec!r})")
-        if key not in _MAPPING_KEYS:
-            raise ConfigError(
-                f"control mapping: unknown name {_clip(key)!r} (expected one of {', '.join(_MAPPING_KEYS)})"
-            )
-        if key in overrides:
-            raise ConfigError(f"control mapping: {key!r} is given more than once")
-        overrides[key] = _parse_source(key, text)
-    return dataclasses.replace(base, **overrides)
-
-
-def _parse_source(key: str, text: str) -> Source:
-    """One SOURCE of a mapping spec (``[factor*][sign](path|number)``)."""
-    where = f"control mapping {key}={_clip(text.strip())!r}"
-    body = text.strip()
-    scale = 1.0
-    if "*" in body:
-        left, _, body = body.partition("*")
-        left = left.strip()
-        body = body.strip()
-        if "*" in body:
-            raise ConfigError(f"{where}: at most one '*' (FACTOR*SOURCE)")
-        if not _NUMBER.fullmatch(left):
-            raise ConfigError(f"{where}: scale factor {_clip(left)!r} is not a number")
-        scale = float(left)
-        if not math.isfinite(scale):
-            raise ConfigError(f"{where}: scale factor is not finite")
-    if body[:1] in ("+", "-"):
-        if body[0] == "-":
-            scale = -scale
-        body = body[1:].strip()
-    if not body:
-        raise ConfigError(f"{where}: missing source (a field, column name or number)")
-    if body[0] in "+-":
-        raise ConfigError(f"{where}: more than one sign")
-    if any(not c.isprintable() for c in body):
-        raise ConfigError(f"{where}: source has non-printable characters")
-    if _NUMBER.fullmatch(body):
-        value = scale * float(body)
-        if key == "time":
-            raise ConfigError(f"{where}: time must come from a column or the log, not a constant")
-        if not math.isfinite(value) or abs(value) > 1.0:
-            raise ConfigError(f"{where}: a constant command must be within [-1, 1]")
-        return Source(None, value + 0.0)  # + 0.0: no negative zero
-    return Source(body, scale + 0.0)
-
-
-def _as_mapping(mapping: Mapping | str | None, base: Mapping) -> Mapping:
-    if mapping is None:
-        return base
-    if isinstance(mapping, str):
-        return parse_mapping(mapping, base=base)
-    return mapping
-
-
-# ------------------------------------------------------------------ formats
-
-
-def detect_format(path: Path) -> LogFormat:
-    """Tell what kind of control log ``path`` is.
-
-    Files are recognised by their first bytes (the MCAP magic, ``#ROSBAG
-    V2.0``), then by their suffix (``.mcap``, ``.bag``; ``.db3`` and
-    ``metadata.yaml`` inside a ROS 2 bag folder). A directory holding
-    ``metadata.yaml`` is a ROS 2 bag. Anything else is taken as CSV.
-
-    Parameters
-    ----------
-    path : pathlib.Path
-
-    Returns
-    -------
-    {"csv", "mcap", "rosbag1", "rosbag2"}
-
-    Raises
-    ------
-    ControlLogError
-        If the path does not exist, cannot be read, or is a directory that
-        is not a ROS 2 bag.
-    """
-    name = str(path)
-    try:
-        if path.is_dir():
-            if (path / "metadata.yaml").is_file():
-                return "rosbag2"
-            raise ControlLogError(f"{name}: is a directory, not a ROS 2 bag folder (no metadata.yaml in it)")
-        with open(path, "rb") as fh:
-            head = fh.read(len(_BAG1_MAGIC))
-    except FileNotFoundError:
-        raise ControlLogError(f"{name}: no such file") from None
-    except PermissionError:
-        raise ControlLogError(f"{name}: permission denied") from None
-    except OSError as exc:
-        raise ControlLogError(f"{name}: cannot read ({exc.strerror or exc})") from None
-    suffix = path.suffix.lower()
-    if head.startswith(_MCAP_MAGIC):
-        return "mcap"
-    if head.startswith(_BAG1_MAGIC):
-        return "rosbag1"
-    if suffix == ".mcap":
-        return "mcap"
-    if suffix == ".bag":
-        return "rosbag1"
-    if (suffix == ".db3" or path.name == "metadata.yaml") and (path.parent / "metadata.yaml").is_file():
-        return "rosbag2"
-    return "csv"
 
 
 # ------------------------------------------------------------------ results
@@ -430,23 +148,51 @@ class RosControls:
     format: str = "mcap"
 
 
-def read_ros_controls(
+def ros_mapping(mapping: Mapping | str | None) -> Mapping:
+    """Return the mapping to read a ROS log with, checking its time source.
+
+    Parameters
+    ----------
+    mapping : Mapping or str or None
+        A :class:`~stabcli.io.logs.mapping.Mapping`, a spec for
+        :func:`~stabcli.io.logs.mapping.parse_mapping` (overriding
+        :data:`~stabcli.io.logs.mapping.DEFAULT_MAPPING`), or ``None`` for
+        :data:`~stabcli.io.logs.mapping.DEFAULT_MAPPING`.
+
+    Returns
+    -------
+    Mapping
+
+    Raises
+    ------
+    ConfigError
+        If the spec is bad, or ``time`` is neither ``log`` nor ``header.stamp``.
+    """
+    maps = as_mapping(mapping, DEFAULT_MAPPING)
+    _check_ros_time(maps)
+    return maps
+
+
+def read_ros_log(
     path: Path,
+    fmt: RosFormat,
     *,
     topic: str = DEFAULT_TOPIC,
     mapping: Mapping | str | None = None,
 ) -> RosControls:
-    """Read control commands from an MCAP file, a ROS 1 bag or a ROS 2 bag folder.
+    """Read control commands from an MCAP file, a ROS 1 bag or a ROS 2 bag folder of a known format.
 
     Parameters
     ----------
     path : pathlib.Path
-        The log (see :func:`detect_format`).
+        The log: an MCAP file, a ROS 1 ``.bag``, or a ROS 2 bag folder (or
+        its ``metadata.yaml`` or a ``.db3`` file in it).
+    fmt : {"mcap", "rosbag1", "rosbag2"}
+        Its format (:func:`stabcli.io.logs.reader.detect_format` tells it).
     topic : str, optional
         The topic holding ``Twist`` or ``TwistStamped`` messages.
     mapping : Mapping or str or None, optional
-        A :class:`Mapping`, a spec for :func:`parse_mapping` (overriding
-        :data:`DEFAULT_MAPPING`), or ``None`` for :data:`DEFAULT_MAPPING`.
+        As for :func:`ros_mapping`.
 
     Returns
     -------
@@ -457,135 +203,20 @@ def read_ros_controls(
     Raises
     ------
     ControlLogError
-        If the log cannot be read, is truncated or corrupt, has no such
-        topic, no messages on it or an unsupported type on it, or holds a
-        non-finite or non-numeric value. The message starts with the path.
+        If the log cannot be read, is not of format ``fmt``, is truncated or
+        corrupt, has no such topic, no messages on it or an unsupported type
+        on it, or holds a non-finite or non-numeric value. The message starts
+        with the path.
     ConfigError
-        If the mapping spec is bad, the log is CSV, or the package needed for
-        the format is not installed.
+        If the mapping spec is bad or the package needed for the format is
+        not installed.
     """
-    maps = _as_mapping(mapping, DEFAULT_MAPPING)
-    _check_ros_time(maps)
-    fmt = detect_format(path)
-    if fmt == "csv":
-        raise ConfigError(f"{path}: not a ROS log (MCAP, .bag or ROS 2 bag folder); read CSV files with read_controls")
-    collector = _Collector(str(path), topic, maps)
+    collector = _Collector(str(path), topic, ros_mapping(mapping))
     if fmt == "mcap":
         _read_mcap(path, topic, collector)
     else:
         _read_rosbag(path, fmt, topic, collector)
     return collector.finish(fmt)
-
-
-def read_csv_mapped(path: Path, mapping: Mapping | str, offset_s: float = 0.0) -> ControlSeries:
-    """Read a CSV control log whose columns are named or scaled differently.
-
-    The file follows the format of :mod:`stabcli.io.logs.series` (comment lines
-    before the header, extra columns ignored, the same limits and one-line
-    errors) except that the columns are chosen by ``mapping`` and the mapped
-    commands are clipped to ``[-1, 1]`` instead of rejected.
-
-    Parameters
-    ----------
-    path : pathlib.Path
-    mapping : Mapping or str
-        Column sources; a spec string overrides :data:`CSV_MAPPING`, so
-        ``"roll=-Roll,time=t"`` keeps the columns ``pitch``, ``yaw`` and
-        ``altitude``.
-    offset_s : float, optional
-        Added to every (mapped) log time, in seconds.
-
-    Returns
-    -------
-    ControlSeries
-
-    Raises
-    ------
-    ControlLogError
-        If the file cannot be read or is malformed, or lacks a mapped column.
-    ConfigError
-        If the mapping spec or ``offset_s`` is invalid.
-    """
-    series, _ = _read_csv_mapped(path, _as_mapping(mapping, CSV_MAPPING), offset_s)
-    return series
-
-
-def read_controls(
-    path: Path,
-    *,
-    topic: str = DEFAULT_TOPIC,
-    mapping: str | None = None,
-    offset_s: float = 0.0,
-) -> tuple[ControlSeries, dict[str, Any]]:
-    """Read a control log of any supported format (CSV, MCAP, ROS 1/2 bag).
-
-    Parameters
-    ----------
-    path : pathlib.Path
-    topic : str, optional
-        ROS logs: the topic to read. Ignored for CSV.
-    mapping : str or None, optional
-        A mapping spec overriding :data:`DEFAULT_MAPPING` (ROS logs) or
-        :data:`CSV_MAPPING` (CSV); ``None``: the default (for CSV, the
-        strict :func:`~stabcli.io.logs.series.read_controls_csv`).
-    offset_s : float, optional
-        ROS logs: video time = time since the first message + ``offset_s``.
-        CSV: added to the ``time`` column (already video time).
-
-    Returns
-    -------
-    series : ControlSeries
-        With the offset applied.
-    info : dict
-        For the run summary: ``format``, ``path``, ``topic``,
-        ``message_type``, ``count``, ``time_source``, ``start_ns`` (``None``
-        for CSV), ``offset_s``, ``clipped``, ``clipped_by_command`` and
-        ``mapping`` (the spec string used).
-
-    Raises
-    ------
-    ControlLogError
-        If the log cannot be read or is malformed.
-    ConfigError
-        If ``mapping`` or ``offset_s`` is invalid, or an optional package is
-        missing.
-    """
-    _offset_to_us(offset_s)  # bad options fail before a long read
-    fmt = detect_format(path)
-    info: dict[str, Any] = {"format": fmt, "path": str(path), "offset_s": float(offset_s)}
-    if fmt == "csv":
-        if mapping is None:
-            series = read_controls_csv(path, offset_s)
-            maps = CSV_MAPPING
-            clipped = np.zeros(len(COMMAND_NAMES), dtype=np.int64)
-        else:
-            maps = parse_mapping(mapping, base=CSV_MAPPING)
-            series, clipped = _read_csv_mapped(path, maps, offset_s)
-        time_col = maps.time if maps.time is not None else Source("time")
-        info.update(
-            topic=None,
-            message_type=None,
-            count=len(series),
-            time_source=f"column {time_col}",
-            start_ns=None,
-            clipped=int(clipped.sum()),
-            clipped_by_command={n: int(c) for n, c in zip(COMMAND_NAMES, clipped)},
-            mapping=maps.spec() if maps.time is not None else f"{maps.spec()},time=time",
-        )
-        return series, info
-    ros = read_ros_controls(path, topic=topic, mapping=mapping)
-    info.update(
-        topic=ros.topic,
-        message_type=ros.message_type,
-        count=ros.count,
-        time_source=ros.time_source,
-        start_ns=ros.start_ns,
-        clipped=ros.clipped,
-        clipped_by_command=dict(ros.clipped_by_command),
-        mapping=ros.mapping.spec(),
-    )
-    series = ros.series.shifted(offset_s) if offset_s else ros.series
-    return series, info
 
 
 # ------------------------------------------------------------------ collecting ROS messages
@@ -701,14 +332,14 @@ class _Collector:
 
     @property
     def where(self) -> str:
-        return f"{self.name}: topic '{_show_name(self.topic)}'"
+        return f"{self.name}: topic '{show_name(self.topic)}'"
 
     def kind(self, msgtype: str) -> _Kind:
         """Check a type of the topic; raise for an unsupported one."""
         kind = _kind_of(msgtype)
         if kind is None:
             raise ControlLogError(
-                f"{self.where} has message type {_show_name(msgtype) if msgtype else '(unknown)'}, "
+                f"{self.where} has message type {show_name(msgtype) if msgtype else '(unknown)'}, "
                 f"which is not supported (supported: {', '.join(SUPPORTED_TYPES)})"
             )
         if msgtype not in self.types:
@@ -747,7 +378,7 @@ class _Collector:
             v = _as_number(raw)
             if v is None:
                 raise ControlLogError(
-                    f"{self.where} message {i}: {cname} ({'.'.join(parts)}) is not a number: {_clip(repr(raw))}"
+                    f"{self.where} message {i}: {cname} ({'.'.join(parts)}) is not a number: {clip_text(repr(raw))}"
                 )
             scaled = v * src.scale
             if not math.isfinite(v) or not math.isfinite(scaled):
@@ -784,9 +415,9 @@ class _Collector:
                     break
             else:
                 fields = _leaf_paths(msg)
-                shown = _clip(", ".join(fields), 200) if fields else "none"
+                shown = clip_text(", ".join(fields), 200) if fields else "none"
                 raise ControlLogError(
-                    f"{self.where} message {i}: no field '{_show_name(src.field)}' for {cname}={src} "
+                    f"{self.where} message {i}: no field '{show_name(src.field)}' for {cname}={src} "
                     f"(fields: {shown})"
                 )
         return out
@@ -830,11 +461,11 @@ class _Collector:
                 "%s: all %d messages have the same %s; the commands cover a single instant", self.where, n, source
             )
         rel_us = (rel_ns + _NS_PER_US // 2) // _NS_PER_US
-        values, clipped = _clip_values(values, self.where)
+        values, clipped = clip_commands(values, self.where)
         series = ControlSeries(rel_us, values, self.name)
         log.debug(
             "%s: read %d %s messages (%s, start %d ns, %s s long)",
-            self.where, n, type_text, source, start_ns, _format_s(int(rel_us[-1])),
+            self.where, n, type_text, source, start_ns, format_s(int(rel_us[-1])),
         )
         return RosControls(
             series=series,
@@ -850,25 +481,12 @@ class _Collector:
         )
 
 
-def _clip_values(
-    values: npt.NDArray[np.float64], where: str
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
-    """Clip commands to [-1, 1]; return them and the count clipped per command."""
-    over = np.abs(values) > 1.0
-    clipped = over.sum(axis=0).astype(np.int64)
-    if clipped.any():
-        per = ", ".join(f"{c} {int(k)}" for c, k in zip(COMMAND_NAMES, clipped) if k)
-        log.warning("%s: %d command values outside [-1, 1] clipped (%s)", where, int(clipped.sum()), per)
-        values = np.clip(values, -1.0, 1.0)
-    return values, clipped
-
-
 def _describe(exc: BaseException) -> str:
     """A library exception as a short single line."""
     text = " ".join(str(exc).split())
     text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
     name = type(exc).__name__
-    return _clip(f"{name}: {text}" if text else name, 160)
+    return clip_text(f"{name}: {text}" if text else name, 160)
 
 
 def _missing_package(what: str, packages: str) -> ConfigError:
@@ -879,7 +497,7 @@ def _topic_list(topics: dict[str, list[str]]) -> str:
     if not topics:
         return "the log has no topics"
     items = [
-        f"{_show_name(t)} [{', '.join(_show_name(x) for x in types) or 'unknown type'}]"
+        f"{show_name(t)} [{', '.join(show_name(x) for x in types) or 'unknown type'}]"
         for t, types in sorted(topics.items())
     ]
     more = len(items) - _MAX_TOPICS_SHOWN
@@ -888,15 +506,7 @@ def _topic_list(topics: dict[str, list[str]]) -> str:
 
 
 def _no_topic(name: str, topic: str, topics: dict[str, list[str]]) -> ControlLogError:
-    return ControlLogError(f"{name}: no topic '{_show_name(topic)}' ({_topic_list(topics)})")
-
-
-def _os_error(name: str, exc: OSError) -> ControlLogError:
-    if isinstance(exc, FileNotFoundError):
-        return ControlLogError(f"{name}: no such file")
-    if isinstance(exc, PermissionError):
-        return ControlLogError(f"{name}: permission denied")
-    return ControlLogError(f"{name}: cannot read ({exc.strerror or exc})")
+    return ControlLogError(f"{name}: no topic '{show_name(topic)}' ({_topic_list(topics)})")
 
 
 # ------------------------------------------------------------------ MCAP
@@ -927,10 +537,10 @@ def _read_mcap(path: Path, topic: str, col: _Collector) -> None:
             size = os.fstat(fh.fileno()).st_size
             if size == 0:
                 raise ControlLogError(f"{name}: empty file, not an MCAP file")
-            if fh.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+            if fh.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
                 raise ControlLogError(f"{name}: not an MCAP file (it does not start with the MCAP magic bytes)")
-            fh.seek(-len(_MCAP_MAGIC), os.SEEK_END)
-            if size < 2 * len(_MCAP_MAGIC) or fh.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+            fh.seek(-len(MCAP_MAGIC), os.SEEK_END)
+            if size < 2 * len(MCAP_MAGIC) or fh.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
                 raise ControlLogError(
                     f"{name}: truncated or incomplete MCAP file (no end magic; was the recording "
                     "interrupted? 'mcap recover' can salvage its messages)"
@@ -981,7 +591,7 @@ def _read_mcap(path: Path, topic: str, col: _Collector) -> None:
     except StabcliError:
         raise
     except OSError as exc:
-        raise _os_error(name, exc) from exc
+        raise read_error(name, exc) from exc
     except Exception as exc:  # mcap raises many kinds (struct, zstd, lz4, ...) on bad bytes
         raise ControlLogError(f"{name}: corrupt MCAP file ({_describe(exc)})") from exc
 
@@ -996,7 +606,7 @@ def _mcap_decoder(col: _Collector, channel: Any, schema: Any) -> tuple[str, Call
         return tname, _decode_json
     if not tname:
         raise ControlLogError(
-            f"{col.where}: channel with message encoding {_show_name(encoding)!r} has no schema (type unknown)"
+            f"{col.where}: channel with message encoding {show_name(encoding)!r} has no schema (type unknown)"
         )
     if encoding == "cdr":
         if schema.encoding == "ros2msg":
@@ -1019,14 +629,14 @@ def _mcap_decoder(col: _Collector, channel: Any, schema: Any) -> tuple[str, Call
         full1 = _ros2_name(tname)
         return tname, lambda data: store1.deserialize_ros1(data, full1)
     raise ControlLogError(
-        f"{col.where}: message encoding {_show_name(encoding)!r} is not supported (supported: cdr, json, ros1)"
+        f"{col.where}: message encoding {show_name(encoding)!r} is not supported (supported: cdr, json, ros1)"
     )
 
 
 # ------------------------------------------------------------------ rosbags
 
 
-def _read_rosbag(path: Path, fmt: LogFormat, topic: str, col: _Collector) -> None:
+def _read_rosbag(path: Path, fmt: RosFormat, topic: str, col: _Collector) -> None:
     """Feed the messages of ``topic`` in a ROS 1 bag or ROS 2 bag folder to ``col``.
 
     The messages are decoded with rosbags' built-in definitions of the
@@ -1045,12 +655,12 @@ def _read_rosbag(path: Path, fmt: LogFormat, topic: str, col: _Collector) -> Non
     if ros1:
         try:
             with open(path, "rb") as fh:
-                head = fh.read(len(_BAG1_MAGIC))
+                head = fh.read(len(BAG1_MAGIC))
         except OSError as exc:
-            raise _os_error(name, exc) from None
+            raise read_error(name, exc) from None
         if not head:
             raise ControlLogError(f"{name}: empty file, not a ROS bag")
-        if head != _BAG1_MAGIC:
+        if head != BAG1_MAGIC:
             version = " (a ROS bag of an old version; only V2.0 is supported)" if head.startswith(b"#ROSBAG") else ""
             raise ControlLogError(f"{name}: not a ROS 1 bag (it does not start with '#ROSBAG V2.0'){version}")
     what = "ROS 1 bag" if ros1 else "ROS 2 bag"
@@ -1098,116 +708,5 @@ def _check_digest(col: _Collector, store: Any, ros1: bool, msgtype: str, digest:
         log.warning(
             "%s: the bag's definition of %s differs from the standard one (hash %s, expected %s); "
             "decoding it as the standard type",
-            col.where, msgtype, _clip(digest, 80), have,
+            col.where, msgtype, clip_text(digest, 80), have,
         )
-
-
-# ------------------------------------------------------------------ mapped CSV
-
-
-def _read_csv_mapped(
-    path: Path, mapping: Mapping, offset_s: float
-) -> tuple[ControlSeries, npt.NDArray[np.int64]]:
-    offset_us = _offset_to_us(offset_s)
-    if mapping.time is not None and mapping.time.field is None:  # pragma: no cover - parse_mapping forbids it
-        raise ConfigError("control mapping: time must come from a column")
-    name = str(path)
-    times, flat = _read_log(path, lambda fh: _parse_mapped(fh, name, mapping))
-    times_us = np.frombuffer(times, dtype=np.int64) + np.int64(offset_us)
-    values = np.frombuffer(flat, dtype=np.float64).reshape(-1, len(COMMAND_NAMES))
-    values, clipped = _clip_values(values, name)
-    series = ControlSeries(times_us, values, name)
-    log.debug("read %d control samples from %s with mapping %s", len(series), name, mapping.spec())
-    return series, clipped
-
-
-def _parse_mapped(fh: BinaryIO, name: str, mapping: Mapping) -> tuple[array.array[int], array.array[float]]:
-    """Like :func:`stabcli.io.logs.series._parse`, with columns chosen by ``mapping``."""
-    time_src = mapping.time if mapping.time is not None else Source("time")
-    sources = (time_src, *mapping.commands())
-    labels = ("time", *COMMAND_NAMES)
-    lines = _Lines(fh, name)
-    first = ""
-    for line in lines:
-        stripped = line.strip()
-        if stripped and not stripped.startswith("#"):
-            first = line
-            break
-    else:
-        raise ControlLogError(f"{name}: empty file (no header)")
-    skipped = lines.line_no - 1
-    reader = csv.reader(itertools.chain([first], lines), strict=True)
-    times: array.array[int] = array.array("q")
-    flat: array.array[float] = array.array("d")
-    try:
-        header = [h.strip() for h in next(reader)]
-        columns = _mapped_columns(header, sources, labels, name, skipped + reader.line_num)
-        blank_line = 0
-        prev_us = 0
-        for row in reader:
-            line_no = skipped + reader.line_num
-            if not row or (len(row) == 1 and not row[0].strip()):
-                blank_line = blank_line or line_no
-                continue
-            where = f"{name} line {line_no}"
-            if blank_line:
-                raise ControlLogError(f"{name} line {blank_line}: blank line inside the data (allowed only at the end)")
-            if row[0].lstrip().startswith("#"):
-                raise ControlLogError(f"{where}: comment lines are allowed only before the header")
-            if len(row) != len(header):
-                raise ControlLogError(f"{where}: expected {len(header)} fields, found {len(row)}")
-            mapped: list[float] = []
-            for label, src, col in zip(labels, sources, columns):
-                if col is None:
-                    mapped.append(src.scale)
-                    continue
-                raw = _number(row[col], header[col], where)
-                v = raw * src.scale
-                if not math.isfinite(v):
-                    raise ControlLogError(f"{where}: {label} = {src.scale!r} * {raw!r} is not finite")
-                mapped.append(v)
-            time_s = mapped[0]
-            if abs(time_s) > MAX_ABS_TIME_S:
-                raise ControlLogError(
-                    f"{where}: time ({time_src}) = {time_s} s is out of range "
-                    f"(|time| must be <= {MAX_ABS_TIME_S:g} s)"
-                )
-            t_us = round(time_s * 1_000_000)
-            if times and t_us < prev_us:
-                raise ControlLogError(
-                    f"{where}: time goes backwards ({_format_s(t_us)} s after {_format_s(prev_us)} s)"
-                )
-            flat.extend(mapped[1:])
-            times.append(t_us)
-            prev_us = t_us
-    except csv.Error as exc:
-        where = f"{name} line {skipped + reader.line_num}"
-        if "field limit" in str(exc):
-            raise ControlLogError(f"{where}: field longer than {csv.field_size_limit()} characters") from None
-        raise ControlLogError(f"{where}: malformed CSV ({exc})") from None
-    if not times:
-        raise ControlLogError(f"{name}: no data rows")
-    return times, flat
-
-
-def _mapped_columns(
-    header: list[str], sources: Sequence[Source], labels: Sequence[str], name: str, line_no: int
-) -> list[int | None]:
-    """Column index of each source (``None`` for constants)."""
-    missing = [
-        f"'{_show_name(s.field)}' (for {label}={s})"
-        for label, s in zip(labels, sources)
-        if s.field is not None and s.field not in header
-    ]
-    if missing:
-        shown = _clip(", ".join(_show_name(h) for h in header), 200)
-        raise ControlLogError(f"{name}: missing column(s) {', '.join(missing)} (header has: {shown})")
-    out: list[int | None] = []
-    for s in sources:
-        if s.field is None:
-            out.append(None)
-            continue
-        if header.count(s.field) > 1:
-            raise ControlLogError(f"{name} line {line_no}: column '{_show_name(s.field)}' appears more than once")
-        out.append(header.index(s.field))
-    return out

@@ -1,72 +1,54 @@
-"""Control commands from a CSV log, held over time.
+"""Control commands held over time: the data every control-log reader returns.
 
-A control log is a CSV file with (at least) the columns ``time``, ``roll``,
-``pitch``, ``yaw`` and ``altitude``, in any order::
+A :class:`ControlSeries` holds the pilot's commands (roll, pitch, yaw and
+altitude, in the order of :data:`~stabcli.types.COMMAND_NAMES`, each
+normalised to ``[-1, 1]``) at integer-microsecond sample times, and reads them
+as a zero-order hold: the command at video time ``t`` is the last one logged
+at or before ``t``; outside the log's span it is :data:`ZERO_COMMAND`, and
+:func:`coverage` counts such timestamps.
 
-    # optional comment lines before the header
-    time,roll,pitch,yaw,altitude,battery
-    0.000,0.00,0.10,0.0,0.5,12.1
-    0.020,0.05,0.10,0.0,0.5,12.1
+The module parses no files: the readers in :mod:`stabcli.io.logs.csvlog`
+(CSV) and :mod:`stabcli.io.logs.ros` (MCAP, ROS bags), dispatched by
+:mod:`stabcli.io.logs.reader`, build the series. They share from here the time
+limits (:data:`MAX_ABS_TIME_S`, :func:`offset_to_us`) and :func:`clip_commands`,
+which clips mapped commands to ``[-1, 1]`` and logs how many it clipped.
 
-``time`` is in seconds from the first video frame; the four commands are
-normalised to ``[-1, 1]``. Extra columns are ignored, whitespace around names
-and values is tolerated, as are a UTF-8 byte-order mark and blank lines at the
-end of the file. Anything else that is wrong raises
-:class:`~stabcli.errors.ControlLogError` with a one-line message of the form
-``"<path> line <N>: <problem>"`` (``"<path>: <problem>"`` when no line applies).
-
-The commands are read as a zero-order hold (:class:`ControlSeries`): the
-command at video time ``t`` is the last one logged at or before ``t``. Times
-are integer microseconds, like every timestamp in stabcli.
+A series that is empty, unsorted or holds a command outside ``[-1, 1]`` raises
+:class:`~stabcli.errors.ControlLogError` with a one-line message that starts
+with its ``source`` (the path of the log).
 """
 
 from __future__ import annotations
 
-import array
-import csv
-import itertools
 import logging
 import math
-from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, BinaryIO, TypeVar
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from stabcli.errors import ConfigError, ControlLogError
+from stabcli.io.logs.messages import format_s
 from stabcli.types import COMMAND_NAMES
 
 __all__ = [
-    "COMMAND_NAMES",
     "MAX_ABS_TIME_S",
-    "MAX_LINE_BYTES",
+    "ZERO_COMMAND",
     "Command",
     "CommandSample",
     "ControlSeries",
-    "ZERO_COMMAND",
+    "clip_commands",
     "coverage",
-    "read_controls_csv",
+    "offset_to_us",
 ]
 
 log = logging.getLogger(__name__)
 
-"""The command channels, in the order of :meth:`Command.as_array` and of the
-columns of :attr:`ControlSeries.values`."""
-
-TIME_COLUMN = "time"
-"""Name of the time column (seconds from the first video frame)."""
-
 MAX_ABS_TIME_S = 1e7
-"""Largest accepted ``|time|`` in a log, in seconds (about 116 days)."""
-
-MAX_LINE_BYTES = 1 << 20
-"""Longest accepted line of a log, in bytes, without its line terminator."""
+"""Largest accepted ``|time|`` of a log (or offset), in seconds (about 116 days)."""
 
 _US_PER_S = 1_000_000
-_BOM = b"\xef\xbb\xbf"
-_SHOW_CHARS = 40  # longest piece of the file quoted in a message
 
 
 @dataclass(frozen=True)
@@ -90,7 +72,7 @@ class Command:
         Returns
         -------
         numpy.ndarray
-            Shape ``(4,)``, float64, in the order of :data:`COMMAND_NAMES`.
+            Shape ``(4,)``, float64, in the order of :data:`~stabcli.types.COMMAND_NAMES`.
 
         Examples
         --------
@@ -101,7 +83,7 @@ class Command:
 
     @classmethod
     def from_array(cls, values: npt.ArrayLike) -> Command:
-        """Build a command from an array in the order of :data:`COMMAND_NAMES`.
+        """Build a command from an array in the order of :data:`~stabcli.types.COMMAND_NAMES`.
 
         Parameters
         ----------
@@ -162,7 +144,7 @@ class ControlSeries:
         Shape ``(n,)``, integer sample times in microseconds, non-decreasing,
         ``n >= 1``.
     values : numpy.ndarray
-        Shape ``(n, 4)``, commands in the order of :data:`COMMAND_NAMES`,
+        Shape ``(n, 4)``, commands in the order of :data:`~stabcli.types.COMMAND_NAMES`,
         finite and within ``[-1, 1]``.
     source : str
         Where the commands came from (a file path or a description); starts
@@ -215,7 +197,7 @@ class ControlSeries:
             i = int(np.argmax(steps < 0)) + 1
             raise ControlLogError(
                 f"{source}: sample {i}: time goes backwards "
-                f"({_format_s(int(times[i]))} s after {_format_s(int(times[i - 1]))} s)"
+                f"({format_s(int(times[i]))} s after {format_s(int(times[i - 1]))} s)"
             )
         bad = ~np.isfinite(vals) | (np.abs(vals) > 1.0)
         if np.any(bad):
@@ -227,7 +209,7 @@ class ControlSeries:
         # The hold after the last sample is one typical sample interval: long
         # enough to cover a frame between the last two log rows, short enough
         # that a log which stopped early is not stretched over the video.
-        self._hold_us = int(round(float(np.median(positive)))) if positive.size else 0
+        self._hold_us = round(float(np.median(positive))) if positive.size else 0
         times.setflags(write=False)
         vals.setflags(write=False)
         self.times_us = times
@@ -282,7 +264,7 @@ class ControlSeries:
             If ``offset_s`` is not finite or ``|offset_s|`` exceeds
             :data:`MAX_ABS_TIME_S`.
         """
-        offset_us = _offset_to_us(offset_s)
+        offset_us = offset_to_us(offset_s)
         return ControlSeries(self.times_us + np.int64(offset_us), self.values, self.source)
 
     def at(self, timestamp_us: int) -> CommandSample:
@@ -365,227 +347,57 @@ def coverage(
     return int(np.count_nonzero(~in_log))
 
 
-def read_controls_csv(path: Path, offset_s: float = 0.0) -> ControlSeries:
-    """Read a control log CSV file.
+def clip_commands(
+    values: npt.NDArray[np.float64], where: str
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
+    """Clip commands to ``[-1, 1]`` and count the values clipped.
 
-    Reading is streaming and linear in the file size; lines longer than
-    :data:`MAX_LINE_BYTES` and fields longer than :func:`csv.field_size_limit`
-    (131072 characters by default) are rejected.
+    A warning names ``where`` and the count per command when any value is clipped.
 
     Parameters
     ----------
-    path : pathlib.Path
-        The CSV file (format in the module docstring).
-    offset_s : float, optional
-        Added to every log time, in seconds: log time ``t`` maps to video time
-        ``t + offset_s``.
+    values : numpy.ndarray
+        Shape ``(n, 4)``, float64, finite, in the order of
+        :data:`~stabcli.types.COMMAND_NAMES`.
+    where : str
+        What the commands came from (a path, or a path and topic), for the warning.
 
     Returns
     -------
-    ControlSeries
-        With ``source`` set to ``str(path)``.
+    values : numpy.ndarray
+        Shape ``(n, 4)``: ``values`` itself when nothing is out of range, else a clipped copy.
+    clipped : numpy.ndarray
+        Shape ``(4,)``, int64: the number of values clipped per command.
+    """
+    over = np.abs(values) > 1.0
+    clipped = over.sum(axis=0).astype(np.int64)
+    if clipped.any():
+        per = ", ".join(f"{c} {int(k)}" for c, k in zip(COMMAND_NAMES, clipped) if k)
+        log.warning("%s: %d command values outside [-1, 1] clipped (%s)", where, int(clipped.sum()), per)
+        values = np.clip(values, -1.0, 1.0)
+    return values, clipped
+
+
+def offset_to_us(offset_s: float) -> int:
+    """Convert a log time offset to whole microseconds, checking its range.
+
+    Parameters
+    ----------
+    offset_s : float
+        Offset in seconds.
+
+    Returns
+    -------
+    int
+        ``offset_s`` in microseconds, rounded to the nearest.
 
     Raises
     ------
-    ControlLogError
-        If the file cannot be read or is malformed; the message starts with
-        the path and, where one applies, the line number.
     ConfigError
-        If ``offset_s`` is not finite or too large.
+        If ``offset_s`` is not finite or ``|offset_s|`` exceeds :data:`MAX_ABS_TIME_S`.
     """
-    offset_us = _offset_to_us(offset_s)
-    name = str(path)
-    times, flat = _read_log(path, lambda fh: _parse(fh, name))
-    times_us = np.frombuffer(times, dtype=np.int64) + np.int64(offset_us)
-    values = np.frombuffer(flat, dtype=np.float64).reshape(-1, len(COMMAND_NAMES))
-    series = ControlSeries(times_us, values, name)
-    log.debug(
-        "read %d control samples from %s (%d us .. %d us, hold %d us)",
-        len(series), name, series.start_us, series.end_us, series.hold_us,
-    )
-    return series
-
-
-# ---------------------------------------------------------------- internals
-
-
-class _Lines:
-    """Physical lines of a binary file, decoded, counted and length-limited."""
-
-    def __init__(self, fh: BinaryIO, name: str) -> None:
-        self._fh = fh
-        self._name = name
-        self.line_no = 0
-
-    def __iter__(self) -> Iterator[str]:
-        return self
-
-    def __next__(self) -> str:
-        # readline with a limit: a file without newlines (or /dev/zero) is
-        # never read into memory whole.
-        raw = self._fh.readline(MAX_LINE_BYTES + 2)
-        if not raw:
-            raise StopIteration
-        self.line_no += 1
-        if self.line_no == 1 and raw.startswith(_BOM):
-            raw = raw[len(_BOM):]
-        body = raw[:-1] if raw.endswith(b"\n") else raw
-        if body.endswith(b"\r"):
-            body = body[:-1]
-        if len(body) > MAX_LINE_BYTES or (
-            len(raw) >= MAX_LINE_BYTES + 2 and not raw.endswith(b"\n")
-        ):
-            raise ControlLogError(
-                f"{self._name} line {self.line_no}: line too long "
-                f"(more than {MAX_LINE_BYTES} bytes)"
-            )
-        try:
-            return raw.decode("utf-8")
-        except UnicodeDecodeError:
-            raise ControlLogError(
-                f"{self._name} line {self.line_no}: not valid UTF-8 text"
-            ) from None
-
-
-def _parse(fh: BinaryIO, name: str) -> tuple[array.array[int], array.array[float]]:
-    """Parse an open log into flat arrays of times (us) and commands."""
-    lines = _Lines(fh, name)
-    first = ""
-    for line in lines:
-        stripped = line.strip()
-        if stripped and not stripped.startswith("#"):
-            first = line
-            break
-    else:
-        raise ControlLogError(f"{name}: empty file (no header)")
-    skipped = lines.line_no - 1  # comment and blank lines before the header
-    reader = csv.reader(itertools.chain([first], lines), strict=True)
-    try:
-        header = [h.strip() for h in next(reader)]
-        columns = _column_indices(header, name, skipped + reader.line_num)
-        times: array.array[int] = array.array("q")
-        flat: array.array[float] = array.array("d")
-        blank_line = 0  # first blank line since the last data row
-        prev_us = 0
-        for row in reader:
-            line_no = skipped + reader.line_num
-            if not row or (len(row) == 1 and not row[0].strip()):
-                blank_line = blank_line or line_no
-                continue
-            where = f"{name} line {line_no}"
-            if blank_line:
-                raise ControlLogError(
-                    f"{name} line {blank_line}: blank line inside the data "
-                    "(allowed only at the end)"
-                )
-            if row[0].lstrip().startswith("#"):
-                raise ControlLogError(f"{where}: comment lines are allowed only before the header")
-            if len(row) != len(header):
-                raise ControlLogError(f"{where}: expected {len(header)} fields, found {len(row)}")
-            time_s = _number(row[columns[0]], TIME_COLUMN, where)
-            if abs(time_s) > MAX_ABS_TIME_S:
-                raise ControlLogError(
-                    f"{where}: column 'time' = {time_s} s is out of range "
-                    f"(|time| must be <= {MAX_ABS_TIME_S:g} s)"
-                )
-            t_us = round(time_s * _US_PER_S)
-            if times and t_us < prev_us:
-                raise ControlLogError(
-                    f"{where}: time goes backwards "
-                    f"({_format_s(t_us)} s after {_format_s(prev_us)} s)"
-                )
-            for col, cname in zip(columns[1:], COMMAND_NAMES):
-                v = _number(row[col], cname, where)
-                if abs(v) > 1.0:
-                    raise ControlLogError(f"{where}: column '{cname}' = {v} is outside [-1, 1]")
-                flat.append(v)
-            times.append(t_us)
-            prev_us = t_us
-    except csv.Error as exc:
-        where = f"{name} line {skipped + reader.line_num}"
-        if "field limit" in str(exc):
-            # csv's limit is process-wide; a library must not raise it for everyone.
-            raise ControlLogError(
-                f"{where}: field longer than {csv.field_size_limit()} characters"
-            ) from None
-        raise ControlLogError(f"{where}: malformed CSV ({exc})") from None
-    if not times:
-        raise ControlLogError(f"{name}: no data rows")
-    return times, flat
-
-
-_T = TypeVar("_T")
-
-
-def _read_log(path: Path, parse: Callable[[BinaryIO], _T]) -> _T:
-    """Open a control log in binary and parse it; OS errors become one-line ControlLogErrors."""
-    name = str(path)
-    try:
-        with open(path, "rb") as fh:
-            return parse(fh)
-    except FileNotFoundError:
-        raise ControlLogError(f"{name}: no such file") from None
-    except IsADirectoryError:
-        raise ControlLogError(f"{name}: is a directory") from None
-    except PermissionError:
-        raise ControlLogError(f"{name}: permission denied") from None
-    except OSError as exc:
-        raise ControlLogError(f"{name}: cannot read ({exc.strerror or exc})") from None
-
-
-def _column_indices(header: list[str], name: str, line_no: int) -> list[int]:
-    """Indices of the time and command columns, in that order."""
-    required = (TIME_COLUMN, *COMMAND_NAMES)
-    missing = [c for c in required if c not in header]
-    if missing:
-        shown = _clip(", ".join(_show_name(h) for h in header), 200)
-        raise ControlLogError(
-            f"{name}: missing column(s) {', '.join(repr(c) for c in missing)} "
-            f"(header has: {shown})"
-        )
-    for c in required:
-        if header.count(c) > 1:
-            raise ControlLogError(f"{name} line {line_no}: column '{c}' appears more than once")
-    return [header.index(c) for c in required]
-
-
-def _number(text: str, column: str, where: str) -> float:
-    """Parse one finite number, or raise with the column named."""
-    s = text.strip()
-    try:
-        v = float(s)
-    except ValueError:
-        v = None
-    if v is not None and math.isnan(v):
-        raise ControlLogError(f"{where}: column '{column}' is NaN")
-    if v is not None and math.isinf(v):
-        raise ControlLogError(f"{where}: column '{column}' is not finite")
-    # float() also takes '1_000' and non-ASCII digits; a machine-written log
-    # with those is corrupt, so only plain ASCII decimal notation passes.
-    if v is None or not s.isascii() or "_" in s:
-        raise ControlLogError(f"{where}: column '{column}' is not a number: {_clip(s)!r}")
-    return v
-
-
-def _offset_to_us(offset_s: float) -> int:
     if not math.isfinite(offset_s) or abs(offset_s) > MAX_ABS_TIME_S:
         raise ConfigError(
             f"control log offset must be finite and at most {MAX_ABS_TIME_S:g} s, got {offset_s}"
         )
     return round(offset_s * _US_PER_S)
-
-
-def _format_s(t_us: int) -> str:
-    """Seconds with at least 2 and at most 6 decimals: 1.2 -> '1.20'."""
-    text = f"{t_us / _US_PER_S:.6f}".rstrip("0")
-    whole, _, frac = text.partition(".")
-    return f"{whole}.{frac.ljust(2, '0')}"
-
-
-def _clip(text: str, limit: int = _SHOW_CHARS) -> str:
-    return text if len(text) <= limit else text[:limit] + "..."
-
-
-def _show_name(name: str) -> str:
-    """A header name for a message: as is when printable, else quoted."""
-    return name if name.isprintable() and name else repr(name)

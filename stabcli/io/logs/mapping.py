@@ -1,0 +1,278 @@
+"""The mapping language: where each command (and the time) of a control log comes from.
+
+A :class:`Mapping` holds one :class:`Source` per command (roll, pitch, yaw,
+altitude) and optionally one for the time. The CSV reader
+(:mod:`stabcli.io.logs.csvlog`) reads a source as a column name, the ROS
+readers (:mod:`stabcli.io.logs.ros`) as a message field path. This module only
+parses and prints mappings; it reads no files.
+
+Mapping specs
+-------------
+:func:`parse_mapping` reads comma-separated ``NAME=SOURCE`` items; ``NAME`` is
+``roll``, ``pitch``, ``yaw``, ``altitude`` or ``time``, and any subset
+overrides the base mapping (:data:`DEFAULT_MAPPING` for ROS logs,
+:data:`CSV_MAPPING`, the columns of the same names, for CSV files). A
+``SOURCE`` is
+
+* a field path of the message (``linear.y``; in a ``TwistStamped`` both
+  ``linear.y`` and ``twist.linear.y`` work) or, for a CSV file, a column name;
+* optionally signed and scaled: ``-linear.y``, ``-0.5*linear.y``,
+  ``2*-Roll``;
+* or a number within ``[-1, 1]``, a constant command (``altitude=0``).
+
+(So a CSV column whose name is a number, or contains ``,``, ``=`` or ``*``,
+cannot be mapped.)
+
+``time`` names the time column of a CSV file (in seconds, optionally scaled:
+``time=0.001*t_ms``; without it the column :data:`TIME_COLUMN`); for ROS logs
+it is ``log`` (the log time) or ``header.stamp``. The readers clip the mapped
+commands to ``[-1, 1]`` (the number clipped is logged as a warning and
+reported); a non-finite value is an error.
+
+Default mapping
+---------------
+:data:`DEFAULT_MAPPING`, for ``geometry_msgs/Twist`` messages, follows the
+AR.Drone ROS driver (``ardrone_autonomy``, ``teleop_twist.cpp``), which sends
+``-linear.y``, ``-linear.x``, ``linear.z`` and ``-angular.z`` to the SDK's roll
+(+ right), pitch (+ backward), vertical speed (+ up) and yaw (+ right).
+stabcli's convention is roll > 0 moves right, pitch > 0 flies forward, yaw > 0
+turns right (clockwise seen from above) and altitude > 0 climbs; ROS (REP 103)
+has x forward, y left, z up and positive rotations counterclockwise seen from
+above:
+
+=========  ==============  ======================================================
+command    source          why
+=========  ==============  ======================================================
+roll       ``-linear.y``   ROS +y is to the left; roll > 0 moves right
+pitch      ``linear.x``    ROS +x is forward; pitch > 0 flies forward
+yaw        ``-angular.z``  ROS +z rotation is counterclockwise (a left turn);
+                           yaw > 0 turns right
+altitude   ``linear.z``    vertical speed, ROS +z is up; altitude > 0 climbs
+=========  ==============  ======================================================
+
+As a mapping spec: ``roll=-linear.y,pitch=linear.x,yaw=-angular.z,altitude=linear.z``.
+
+Errors
+------
+A bad spec raises :class:`~stabcli.errors.ConfigError` with a one-line
+message that quotes the item.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from dataclasses import dataclass
+
+from stabcli.errors import ConfigError
+from stabcli.io.logs.messages import clip_text
+from stabcli.types import COMMAND_NAMES
+
+__all__ = [
+    "CSV_MAPPING",
+    "DEFAULT_MAPPING",
+    "TIME_COLUMN",
+    "Mapping",
+    "Source",
+    "as_mapping",
+    "parse_mapping",
+]
+
+TIME_COLUMN = "time"
+"""The time column of a CSV log (seconds) when the mapping names none."""
+
+_NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?")
+_MAPPING_KEYS = (*COMMAND_NAMES, "time")
+
+
+@dataclass(frozen=True)
+class Source:
+    """Where one mapped value comes from: ``scale * field``, or a constant.
+
+    Parameters
+    ----------
+    field : str or None
+        A message field path (``"linear.y"``) or a CSV column name; ``None``
+        for a constant.
+    scale : float, optional
+        Factor applied to the field (its sign included); the constant itself
+        when ``field`` is ``None``.
+    """
+
+    field: str | None
+    scale: float = 1.0
+
+    def __str__(self) -> str:
+        """Return the source in mapping-spec syntax (it parses back to itself)."""
+        if self.field is None:
+            return repr(float(self.scale))
+        if self.scale == 1.0:
+            return self.field
+        if self.scale == -1.0:
+            return f"-{self.field}"
+        return f"{float(self.scale)!r}*{self.field}"
+
+
+@dataclass(frozen=True)
+class Mapping:
+    """How the four commands (and the time) are taken from a log.
+
+    Parameters
+    ----------
+    roll, pitch, yaw, altitude : Source
+        The source of each command.
+    time : Source or None, optional
+        CSV: the time column in seconds (``None``: the column
+        :data:`TIME_COLUMN`). ROS: ``Source("log")`` or
+        ``Source("header.stamp")`` (``None``: the header stamp for
+        ``TwistStamped`` messages, else the log time).
+    """
+
+    roll: Source
+    pitch: Source
+    yaw: Source
+    altitude: Source
+    time: Source | None = None
+
+    def commands(self) -> tuple[Source, Source, Source, Source]:
+        """Return the command sources in the order of :data:`~stabcli.types.COMMAND_NAMES`."""
+        return (self.roll, self.pitch, self.yaw, self.altitude)
+
+    def spec(self) -> str:
+        """Return the mapping as a spec string that :func:`parse_mapping` reads back.
+
+        Examples
+        --------
+        >>> DEFAULT_MAPPING.spec()
+        'roll=-linear.y,pitch=linear.x,yaw=-angular.z,altitude=linear.z'
+        """
+        items = [f"{n}={s}" for n, s in zip(COMMAND_NAMES, self.commands())]
+        if self.time is not None:
+            items.append(f"time={self.time}")
+        return ",".join(items)
+
+    def __str__(self) -> str:
+        return self.spec()
+
+
+DEFAULT_MAPPING = Mapping(
+    roll=Source("linear.y", -1.0),
+    pitch=Source("linear.x"),
+    yaw=Source("angular.z", -1.0),
+    altitude=Source("linear.z"),
+)
+"""The AR.Drone mapping of ``geometry_msgs/Twist`` (table in the module docstring)."""
+
+CSV_MAPPING = Mapping(
+    roll=Source("roll"), pitch=Source("pitch"), yaw=Source("yaw"), altitude=Source("altitude")
+)
+"""The identity mapping of a CSV log: the columns ``roll``, ``pitch``, ... as they are."""
+
+
+def parse_mapping(spec: str, *, base: Mapping = DEFAULT_MAPPING) -> Mapping:
+    """Parse a mapping spec such as ``"roll=-0.5*linear.y,yaw=angular.z"``.
+
+    Parameters
+    ----------
+    spec : str
+        Comma-separated ``NAME=SOURCE`` items (syntax in the module
+        docstring). Whitespace around names and sources is ignored.
+    base : Mapping, optional
+        The mapping whose entries the spec overrides; :data:`DEFAULT_MAPPING`
+        (ROS logs) unless given, :data:`CSV_MAPPING` for CSV files.
+
+    Returns
+    -------
+    Mapping
+
+    Raises
+    ------
+    ConfigError
+        If the spec is empty, an item is not ``NAME=SOURCE``, a name is
+        unknown or repeated, a scale is not a finite number, or a constant
+        command is outside ``[-1, 1]``.
+
+    Examples
+    --------
+    >>> parse_mapping("roll=-0.5*linear.y").roll
+    Source(field='linear.y', scale=-0.5)
+    """
+    if not spec.strip():
+        raise ConfigError("empty control mapping (expected NAME=SOURCE items, e.g. 'roll=-linear.y')")
+    overrides: dict[str, Source] = {}
+    for item in spec.split(","):
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ConfigError(f"control mapping item {clip_text(item.strip())!r} is not NAME=SOURCE (in {spec!r})")
+        if key not in _MAPPING_KEYS:
+            raise ConfigError(
+                f"control mapping: unknown name {clip_text(key)!r} (expected one of {', '.join(_MAPPING_KEYS)})"
+            )
+        if key in overrides:
+            raise ConfigError(f"control mapping: {key!r} is given more than once")
+        overrides[key] = _parse_source(key, text)
+    return dataclasses.replace(base, **overrides)
+
+
+def as_mapping(mapping: Mapping | str | None, base: Mapping) -> Mapping:
+    """Return ``mapping`` as a :class:`Mapping`: ``base`` for ``None``, a spec parsed over ``base``.
+
+    Parameters
+    ----------
+    mapping : Mapping or str or None
+        A mapping (returned as it is), a spec for :func:`parse_mapping`, or ``None``.
+    base : Mapping
+        The mapping a spec overrides, and the result for ``None``.
+
+    Returns
+    -------
+    Mapping
+
+    Raises
+    ------
+    ConfigError
+        If the spec is invalid.
+    """
+    if mapping is None:
+        return base
+    if isinstance(mapping, str):
+        return parse_mapping(mapping, base=base)
+    return mapping
+
+
+def _parse_source(key: str, text: str) -> Source:
+    """One SOURCE of a mapping spec (``[factor*][sign](path|number)``)."""
+    where = f"control mapping {key}={clip_text(text.strip())!r}"
+    body = text.strip()
+    scale = 1.0
+    if "*" in body:
+        left, _, body = body.partition("*")
+        left = left.strip()
+        body = body.strip()
+        if "*" in body:
+            raise ConfigError(f"{where}: at most one '*' (FACTOR*SOURCE)")
+        if not _NUMBER.fullmatch(left):
+            raise ConfigError(f"{where}: scale factor {clip_text(left)!r} is not a number")
+        scale = float(left)
+        if not math.isfinite(scale):
+            raise ConfigError(f"{where}: scale factor is not finite")
+    if body[:1] in ("+", "-"):
+        if body[0] == "-":
+            scale = -scale
+        body = body[1:].strip()
+    if not body:
+        raise ConfigError(f"{where}: missing source (a field, column name or number)")
+    if body[0] in "+-":
+        raise ConfigError(f"{where}: more than one sign")
+    if any(not c.isprintable() for c in body):
+        raise ConfigError(f"{where}: source has non-printable characters")
+    if _NUMBER.fullmatch(body):
+        value = scale * float(body)
+        if key == "time":
+            raise ConfigError(f"{where}: time must come from a column or the log, not a constant")
+        if not math.isfinite(value) or abs(value) > 1.0:
+            raise ConfigError(f"{where}: a constant command must be within [-1, 1]")
+        return Source(None, value + 0.0)  # + 0.0: no negative zero
+    return Source(body, scale + 0.0)
