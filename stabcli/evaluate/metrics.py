@@ -33,12 +33,14 @@ import math
 from collections.abc import Iterable, Iterator
 from typing import Literal, NamedTuple
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from stabcli.motion.geometry import (
     Similarity,
     accumulate,
+    apply_points,
     image_centre,
     invert_similarity,
     matrix_similarity,
@@ -749,46 +751,18 @@ def _frame_rect(width: int, height: int) -> FloatArray:
     return np.array([[-0.5, -0.5], [width - 0.5, -0.5], [width - 0.5, height - 0.5], [-0.5, height - 0.5]])
 
 
-def _clip_to_rect(poly: FloatArray, x0: float, x1: float, y0: float, y1: float) -> FloatArray:
-    """Sutherland-Hodgman clip of a polygon (m, 2) to an axis-aligned rectangle."""
-    pts = [tuple(p) for p in poly]
-    for axis, bound, keep_less in ((0, x0, False), (0, x1, True), (1, y0, False), (1, y1, True)):
-        if not pts:
-            break
-
-        def inside(p: tuple[float, ...], axis: int = axis, bound: float = bound, keep_less: bool = keep_less) -> bool:
-            return p[axis] <= bound if keep_less else p[axis] >= bound
-
-        out: list[tuple[float, ...]] = []
-        for i, cur in enumerate(pts):
-            prev = pts[i - 1]
-            if inside(cur):
-                if not inside(prev):
-                    out.append(_cross(prev, cur, axis, bound))
-                out.append(cur)
-            elif inside(prev):
-                out.append(_cross(prev, cur, axis, bound))
-        pts = out
-    return np.array(pts, dtype=np.float64).reshape(-1, 2)
+def _overlap(poly: FloatArray, rect: FloatArray) -> float:
+    """Area of the intersection of two convex polygons (m, 2) (``cv2.intersectConvexConvex``)."""
+    area, _ = cv2.intersectConvexConvex(poly.astype(np.float32), rect.astype(np.float32))
+    return float(area)
 
 
-def _cross(p: tuple[float, ...], q: tuple[float, ...], axis: int, bound: float) -> tuple[float, ...]:
-    f = (bound - p[axis]) / (q[axis] - p[axis])
-    return (p[0] + f * (q[0] - p[0]), p[1] + f * (q[1] - p[1]))
-
-
-def _area(poly: FloatArray) -> float:
-    if len(poly) < 3:
-        return 0.0
-    x, y = poly[:, 0], poly[:, 1]
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
-
-
-def _warp_points(m: FloatArray, pts: FloatArray) -> FloatArray:
-    hom = np.hstack([pts, np.ones((len(pts), 1))]) @ m.T
+def _warp_corners(m: FloatArray, pts: FloatArray) -> FloatArray:
+    """``pts`` through ``m``; a corner sent behind the camera is an error, not a wrong area."""
+    hom = np.hstack([pts, np.ones((len(pts), 1))]) @ np.asarray(m, dtype=np.float64).T
     if np.any(hom[:, 2] <= 0):
         raise ValueError("transform sends a frame corner behind the camera")
-    return hom[:, :2] / hom[:, 2:3]
+    return apply_points(m, pts)
 
 
 def _zoomed(transforms: FloatArray, width: int, height: int, zoom: float) -> FloatArray:
@@ -822,10 +796,9 @@ def output_coverage(transforms: FloatArray, width: int, height: int, *, zoom: fl
         In [0, 1]; 1 = no border visible.
     """
     rect = _frame_rect(width, height)
-    x1, y1 = width - 0.5, height - 0.5
     m = _zoomed(transforms, width, height, zoom)
     full = float(width * height)
-    return np.array([_area(_clip_to_rect(_warp_points(mk, rect), -0.5, x1, -0.5, y1)) / full for mk in m])
+    return np.array([_overlap(_warp_corners(mk, rect), rect) / full for mk in m])
 
 
 def retained_area(transforms: FloatArray, width: int, height: int, *, zoom: float = 1.0) -> FloatArray:
@@ -842,12 +815,9 @@ def retained_area(transforms: FloatArray, width: int, height: int, *, zoom: floa
         In [0, 1]; 1 = the whole input frame is shown.
     """
     rect = _frame_rect(width, height)
-    x1, y1 = width - 0.5, height - 0.5
     m = _zoomed(transforms, width, height, zoom)
     full = float(width * height)
-    return np.array(
-        [_area(_clip_to_rect(_warp_points(np.linalg.inv(mk), rect), -0.5, x1, -0.5, y1)) / full for mk in m]
-    )
+    return np.array([_overlap(_warp_corners(np.linalg.inv(mk), rect), rect) / full for mk in m])
 
 
 # ---------------------------------------------------------------------------

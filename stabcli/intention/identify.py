@@ -157,15 +157,6 @@ def fit_static_polynomial(q: Array, v: Array, degree: int = 5) -> tuple[Polynomi
     return PolynomialStatic(tuple(map(float, coef))), rmse
 
 
-def _slope_at_zero(fn: Any) -> float:
-    h = 1e-3
-    return float((fn(np.array([h])) - fn(np.array([-h])))[0] / (2 * h))
-
-
-def _scaled_network(net: MlpStatic, factor: float) -> MlpStatic:
-    return MlpStatic(net.w1, net.b1, tuple(w * factor for w in net.w2), net.b2 * factor)
-
-
 def _hold_segments(q: Array, t: Array, min_s: float) -> list[tuple[int, int]]:
     """Index ranges [i, j) where ``q`` stays constant for at least ``min_s``."""
     out = []

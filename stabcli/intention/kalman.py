@@ -19,8 +19,10 @@ Channels and their states (all causal, one frame at a time):
 * The **no-input filter** (:func:`free_model`) for the same channels is a
   constant-velocity model (what Kalman stabilizers without commands do); it is
   used when no commands are given and as the fallback.
-* The **angle** has no intentional part (Table 1): its intention is a slowly
-  varying drift (:func:`drift_model`, a random walk).
+* The **angle** has no command (Table 1), but the camera's roll does wander
+  (banked turns, a hand): it runs the same constant-velocity no-input filter
+  (:func:`free_model`, acceleration noise ``free_accel_angle_deg``), so a slow
+  rotation is followed instead of saturating the rotation budget.
 
 Pure functions build the matrices and run a whole array (the reference the
 streaming class is tested against); :class:`ChannelFilter` wraps filterpy's
@@ -35,13 +37,14 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
 from stabcli.config import FilterConfig
 from stabcli.motion.geometry import Similarity
 from stabcli.types import CHANNEL_NAMES, COMMAND_NAMES
-from stabcli.intention.vehicle import CHANNEL_INPUTS, VehicleModel
+from stabcli.intention.vehicle import VehicleModel
 
 Array = NDArray[np.float64]
 
@@ -77,21 +80,13 @@ class InputDynamics:
     delay: int
 
 
-def drift_model(dt_s: float, drift: float, jitter: float) -> StateModel:
-    """Random walk ``b_k = b_{k-1} + w``, ``z = b``; ``drift`` per sqrt(s)."""
-    return StateModel(
-        F=np.eye(1), B=np.zeros((1, 0)), H=np.ones((1, 1)),
-        Q=np.array([[drift**2 * dt_s]]), R=np.array([[jitter**2]]),
-    )
-
-
 def free_model(dt_s: float, accel: float, jitter: float) -> StateModel:
     """Constant velocity ``[p, v]`` with white-noise acceleration ``accel``."""
     dt = dt_s
-    q = accel**2
     return StateModel(
         F=np.array([[1.0, dt], [0.0, 1.0]]), B=np.zeros((2, 0)), H=np.array([[1.0, 0.0]]),
-        Q=q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]), R=np.array([[jitter**2]]),
+        Q=np.asarray(Q_continuous_white_noise(dim=2, dt=dt, spectral_density=accel**2), dtype=np.float64),
+        R=np.array([[jitter**2]]),
     )
 
 
@@ -207,7 +202,6 @@ class ChannelFilter:
         self.kf = KalmanFilter(dim_x=n, dim_z=1, dim_u=max(m, 1))
         self.n_inputs = m
         self._set_dt(nominal_dt_s)
-        self.started = False
 
     def _set_dt(self, dt_s: float) -> None:
         if self._dt is None or abs(dt_s - self._dt) > 0.005 * self._dt:
@@ -221,7 +215,6 @@ class ChannelFilter:
         self.kf.x = np.zeros((self._model.F.shape[0], 1))
         self.kf.x[0, 0] = z0
         self.kf.P = initial_covariance(self._model, self._jitter)
-        self.started = True
         return self.value()
 
     def predict(self, dt_s: float, u_prev: Array) -> float:
@@ -243,7 +236,6 @@ class ChannelFilter:
         return float((self.kf.H @ self.kf.x)[0, 0])
 
 
-@dataclass(frozen=True)
 class ChannelSetup:
     """How one channel is filtered, in pixel / radian / log units."""
 
@@ -436,8 +428,3 @@ def _fractional(kp: float, tp_s: float, dt_s: float, theta: float) -> tuple[floa
 
 def _pose_values(pose: Similarity) -> dict[str, float]:
     return {"angle": pose.angle_rad, "scale": pose.log_scale, "x": pose.tx_px, "y": pose.ty_px}
-
-
-def channel_inputs(channel: str) -> tuple[str, ...]:
-    """Commands that drive ``channel`` intentionally (Table 1)."""
-    return CHANNEL_INPUTS.get(channel, ())

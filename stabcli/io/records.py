@@ -7,7 +7,6 @@ reading the CSV; the library works in radians and log-scale.
 from __future__ import annotations
 
 import csv
-import io
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -18,8 +17,6 @@ import numpy as np
 
 from stabcli.motion.geometry import Similarity
 from stabcli.types import COMMANDED_CHANNELS, FrameResult
-
-
 
 
 @dataclass(frozen=True)
@@ -102,15 +99,6 @@ class ParamsWriter:
 
     def write(self, result: FrameResult) -> None:
         self._w.writerow(params_row(result) + self._tail)
-
-
-def params_markdown_table() -> str:
-    """The column reference (README and man page are checked against it)."""
-    out = io.StringIO()
-    out.write("| column | unit | meaning |\n|---|---|---|\n")
-    for c in PARAMS_COLUMNS:
-        out.write(f"| `{c.name}` | {c.unit} | {c.doc} |\n")
-    return out.getvalue()
 
 
 def read_params_csv(path: Path) -> list[dict[str, str]]:

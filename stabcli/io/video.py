@@ -24,7 +24,6 @@ import math
 import os
 import queue
 import threading
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
@@ -431,7 +430,6 @@ class EncodeThread:
         self._queue: queue.Queue[tuple[Any, ...] | None] = queue.Queue(maxsize=maxsize)
         self.error: BaseException | None = None
         self._cancelled = False
-        self.busy_s = 0.0
         self._thread = threading.Thread(target=self._loop, name="stabcli-encode", daemon=True)
         self._thread.start()
 
@@ -442,12 +440,10 @@ class EncodeThread:
                 return
             if self.error is not None or self._cancelled:
                 continue  # drain after a failure or a cancel
-            t = time.perf_counter()
             try:
                 self._work(*item)
             except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
                 self.error = exc
-            self.busy_s += time.perf_counter() - t
 
     def put(self, *item: Any) -> None:
         """Queue one item (blocks while the queue is full); re-raises the thread's error."""

@@ -120,11 +120,6 @@ def matrix_similarity(matrix: Matrix3, centre: tuple[float, float]) -> Similarit
     return Similarity(angle, math.log(scale), px - cx, py - cy)
 
 
-def compose(first: Matrix3, second: Matrix3) -> Matrix3:
-    """``first @ second``: apply ``second`` then ``first``."""
-    return np.asarray(first, dtype=np.float64) @ np.asarray(second, dtype=np.float64)
-
-
 def invert_similarity(matrix: Matrix3) -> Matrix3:
     """Exact inverse of a 3x3 affine matrix (no general ``inv`` needed)."""
     m = np.asarray(matrix, dtype=np.float64)
@@ -221,14 +216,3 @@ def similarity_from_homography(
     centre = image_centre(width, height)
     moved = apply_points(h, np.array([centre]))[0]
     return Similarity(angle, math.log(scale), float(moved[0] - centre[0]), float(moved[1] - centre[1]))
-
-
-def rescale_similarity(sim: Similarity, factor: float) -> Similarity:
-    """Express a similarity estimated on an image resized by ``factor`` in the
-    pixels of the original image (translations divide by ``factor``)."""
-    return Similarity(sim.angle_rad, sim.log_scale, sim.tx_px / factor, sim.ty_px / factor)
-
-
-def wrap_angle(angle_rad: float) -> float:
-    """Wrap an angle to (-pi, pi]."""
-    return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
