@@ -6,21 +6,26 @@ Input: the measured camera path of a flight (the accumulated pose that
 
 1. **Dynamic linear part** (3.4): first order plus dead time
    ``Kp exp(-Td s) / (1 + Tp s)`` from the static output to the channel's
-   velocity, fitted by least squares on the whole log (all inputs of a channel
-   together: ``x`` fits roll and yaw jointly). The model is simulated on a grid
-   ten times finer than the frames from the zero-order-held commands and
-   compared with the measured per-frame **position increments** (the measured
-   velocity is a frame-averaged one), both low-passed by the same zero-phase
-   filter to tame the jitter. Standard errors come from the Jacobian.
-2. **Static nonlinear part** (3.3): steady-state points ``(q, v_ss)`` from the
-   settled parts of constant-command holds (other inputs' contributions
-   removed with the current dynamic model), fitted by a one-hidden-layer tanh
-   network (5 neurons, several seeded restarts, minimum RMSE) and by the
-   fifth-degree polynomial of eq. 6. The network, scaled to unit slope at 0,
-   is the model's static part (its slope becomes ``Kp``); both RMSEs are
-   reported, as the paper does.
+   velocity. Starting values come from a grid of time constants (gains by
+   linear least squares); then one joint nonlinear least-squares fit over the
+   whole log estimates every input's ``(Kp, Tp, Td, L)`` together (``x`` fits
+   roll and yaw jointly), with the saturation ``L tanh(q / L)`` (unit slope at
+   0, so ``Kp`` is the small-signal gain) as the static part during the fit.
+   The model is simulated on a grid ten times finer than the frames from the
+   zero-order-held commands and compared with the measured per-frame
+   **position increments** (the measured velocity is a frame-averaged one),
+   both low-passed by the same zero-phase filter to tame the jitter. Standard
+   errors come from the Jacobian (assuming independent residuals).
+2. **Static nonlinear part** (3.3), once, after the dynamic fit:
+   steady-state points ``(q, v_ss)`` from the settled parts of constant-command
+   holds (other inputs' contributions removed with the fitted dynamic model),
+   fitted by a one-hidden-layer tanh network (5 neurons, several seeded
+   restarts, minimum RMSE) and by the fifth-degree polynomial of eq. 6; both
+   RMSEs are reported, as the paper does. The network fitted to ``v_ss / Kp``,
+   shifted so that ``f(0) = 0``, becomes the model's static part. With fewer
+   than six points the fitted saturation is kept instead.
 
-Steps 1 and 2 alternate three times. Units are those of
+Units are those of
 :mod:`stabcli.intention.vehicle` (frame widths per second, log-scale per second,
 seconds), so the model transfers across resolutions and frame rates.
 """
