@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from stabcli.synth.flight import SynthConfig, write_synthetic_flight
+from stabcli.synth.config import SynthConfig
+from stabcli.synth.flight import write_synthetic_flight
 
 SHARED_VIDEOS = Path(__file__).resolve().parents[1].parent / "shared" / "videos"
 

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from stabcli.synth.flight import SynthConfig, write_synthetic_flight
+from stabcli.synth.config import SynthConfig
+from stabcli.synth.flight import write_synthetic_flight
 
 #: The bound stated in the README for 3840x2160 input.
 BOUND_MIB = 1500

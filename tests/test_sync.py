@@ -1,7 +1,7 @@
 """Tests of stabcli.intention.sync: log-to-video offset by cross-correlation.
 
 Measured paths are built without rendering video: the synthetic vehicle's
-intended path (:func:`stabcli.synth.flight.intended_pose`) for pilot commands plus the
+intended path (:func:`stabcli.synth.simulate.intended_pose`) for pilot commands plus the
 synthetic camera jitter and a pixel of Gaussian noise, on the video's clock;
 the command log is put on its own clock, shifted by a known offset.
 """
@@ -17,7 +17,9 @@ from numpy.typing import NDArray
 
 from stabcli.errors import ConfigError, ControlLogError
 from stabcli.intention.sync import SyncResult, estimate_offset, offset_from_creation_time
-from stabcli.synth.flight import SynthConfig, generate_commands, intended_pose, jitter_pose
+from stabcli.synth.commands import generate_commands
+from stabcli.synth.config import SynthConfig
+from stabcli.synth.simulate import intended_pose, jitter_pose
 from stabcli.intention.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, default_model, synthetic_vehicle
 
 Array = NDArray[np.float64]

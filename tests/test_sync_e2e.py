@@ -12,7 +12,8 @@ import pytest
 from click.testing import CliRunner
 
 from stabcli.cli import cli
-from stabcli.synth.flight import SynthConfig, write_synthetic_flight
+from stabcli.synth.config import SynthConfig
+from stabcli.synth.flight import write_synthetic_flight
 
 from .test_controls_ros import write_bag1, write_mcap
 

@@ -1,4 +1,4 @@
-"""Tests of stabcli.synth.flight: synthetic flights with ground truth (tiny flights only)."""
+"""Tests of stabcli.synth: synthetic flights with ground truth (tiny flights only)."""
 
 from __future__ import annotations
 
@@ -17,11 +17,26 @@ import pytest
 from av.video.reformatter import Interpolation
 from numpy.typing import NDArray
 
-from stabcli.synth import flight as synth
 from stabcli.errors import ConfigError, OutputError
-from stabcli.motion.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
-from stabcli.synth.flight import FlightTruth, SynthConfig
 from stabcli.intention.vehicle import Fopdt, model_from_json, synthetic_vehicle
+from stabcli.motion.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
+from stabcli.synth import flight, simulate
+from stabcli.synth.commands import generate_commands
+from stabcli.synth.config import SynthConfig
+from stabcli.synth.flight import TRUTH_HEADER, write_synthetic_flight
+from stabcli.synth.render import render_frames
+from stabcli.synth.simulate import (
+    ROLL_RMS_DEG,
+    SCALE_RMS_LOG,
+    SHAKE_RMS_WIDTHS,
+    FlightTruth,
+    compose_poses,
+    frame_times,
+    invert_poses,
+    jitter_pose,
+    simulate_flight,
+)
+from stabcli.types import COMMAND_NAMES
 
 TINY = {"width": 160, "height": 96}
 
@@ -39,13 +54,13 @@ def _step_commands(
     times = np.arange(round(seconds * rate) + 1) / rate
     values = np.zeros((times.shape[0], 4))
     for name, (start, value) in steps.items():
-        values[times >= start - 1e-9, synth.COMMAND_NAMES.index(name)] = value
+        values[times >= start - 1e-9, COMMAND_NAMES.index(name)] = value
     return times, values
 
 
 def _jitter_of(truth: FlightTruth) -> NDArray[np.float64]:
     """``J_k = intended_k^{-1} true_k``, shape (n, 4)."""
-    return synth.compose_poses(synth.invert_poses(truth.intended), truth.true)
+    return compose_poses(invert_poses(truth.intended), truth.true)
 
 
 # --------------------------------------------------------------------------- config
@@ -90,7 +105,7 @@ def test_frame_count_and_rate() -> None:
     cfg = _cfg(seconds=1.0, fps=29.97)
     assert cfg.frame_rate == Fraction(30000, 1001)
     assert cfg.n_frames == 29
-    times = synth.frame_times(cfg)
+    times = frame_times(cfg)
     assert times[1] == pytest.approx(1001 / 30000, abs=1e-12)
 
 
@@ -99,7 +114,7 @@ def test_frame_count_and_rate() -> None:
 
 def test_commands_none_is_zero() -> None:
     cfg = _cfg(seconds=2.0, commands="none")
-    times, values = synth.generate_commands(cfg, np.random.default_rng(0))
+    times, values = generate_commands(cfg, np.random.default_rng(0))
     assert times[0] == 0.0
     assert times.shape == (101,) and values.shape == (101, 4)
     np.testing.assert_allclose(np.diff(times), 1 / 50.0)
@@ -109,7 +124,7 @@ def test_commands_none_is_zero() -> None:
 def test_pilot_commands_look_like_teleoperation() -> None:
     cfg = _cfg(seconds=60.0, commands="pilot")
     for seed in range(3):
-        times, values = synth.generate_commands(cfg, np.random.default_rng(seed))
+        times, values = generate_commands(cfg, np.random.default_rng(seed))
         assert times[-1] == pytest.approx(60.0)
         assert np.all(np.abs(values) <= 0.9 + 1e-12)
         active = values != 0.0
@@ -122,7 +137,7 @@ def test_pilot_commands_look_like_teleoperation() -> None:
 
 def test_rich_commands_excite_everything() -> None:
     cfg = _cfg(seconds=60.0, commands="rich")
-    _, values = synth.generate_commands(cfg, np.random.default_rng(1))
+    _, values = generate_commands(cfg, np.random.default_rng(1))
     assert np.all(np.abs(values) <= 1.0)
     assert ((values != 0).mean(axis=0) > 0.5).all()
     assert (np.abs(values) == 1.0).any(axis=0).all()  # saturation on every channel
@@ -138,8 +153,8 @@ def test_pose_algebra_matches_geometry_matrices() -> None:
     a = rng.normal(size=(5, 4)) * [0.3, 0.2, 20.0, 20.0]
     b = rng.normal(size=(5, 4)) * [0.3, 0.2, 20.0, 20.0]
     c = image_centre(160, 96)
-    ab = synth.compose_poses(a, b)
-    inv = synth.invert_poses(a)
+    ab = compose_poses(a, b)
+    inv = invert_poses(a)
     for k in range(5):
         ma = similarity_matrix(Similarity.from_array(a[k]), c)
         mb = similarity_matrix(Similarity.from_array(b[k]), c)
@@ -147,41 +162,44 @@ def test_pose_algebra_matches_geometry_matrices() -> None:
         np.testing.assert_allclose(matrix_similarity(invert_similarity(ma), c).as_array(), inv[k], atol=1e-9)
 
 
-def test_linear_recurrence_matches_fopdt_simulate() -> None:
+def test_chunked_fopdt_matches_the_recursion() -> None:
+    """Fopdt.simulate is the recursion of Fopdt.discretise, and simulating in
+    pieces with the state carried over (as intended_pose does) changes nothing."""
     rng = np.random.default_rng(0)
     for tp in (0.3, 0.004, 5.0):
         dyn = Fopdt(0.8, tp, 0.05)
         u = rng.standard_normal(3000)
-        ref = dyn.simulate(u, 1e-3)
         a, g0, g1, d = dyn.discretise(1e-3)
-        shifted = np.concatenate([np.zeros(d + 2), u])
-        w = g0 * shifted[1 : 1 + u.size] + g1 * shifted[: u.size]
-        w[0] = 0.0
-        first = synth._linear_recurrence(a, w[:1000], 0.0)
-        rest = synth._linear_recurrence(a, w[1000:], float(first[-1]))
+        ref = np.zeros_like(u)
+        for k in range(1, u.size):
+            i0, i1 = k - 1 - d, k - 2 - d
+            ref[k] = a * ref[k - 1] + (g0 * u[i0] if i0 >= 0 else 0.0) + (g1 * u[i1] if i1 >= 0 else 0.0)
+        np.testing.assert_allclose(dyn.simulate(u, 1e-3), ref, atol=1e-12)
+        first, state = dyn.simulate_continued(u[:1000], 1e-3, None)
+        rest, _ = dyn.simulate_continued(u[1000:], 1e-3, state)
         np.testing.assert_allclose(np.concatenate([first, rest]), ref, atol=1e-12)
 
 
 def test_truth_frame0_is_zero_and_intended0_inverts_jitter() -> None:
     cfg = _cfg(seconds=1.0, seed=4)
-    truth = synth.simulate_flight(cfg)
+    truth = simulate_flight(cfg)
     assert truth.true.shape == (30, 4) and truth.intended.shape == (30, 4)
     assert np.all(truth.true[0] == 0.0)
     rng_jitter = np.random.default_rng(cfg.seed).spawn(4)[1]
-    jitter = synth.jitter_pose(cfg, rng_jitter, truth.time_s)
-    np.testing.assert_allclose(truth.intended[0], synth.invert_poses(jitter[:1])[0], atol=1e-12)
+    jitter = jitter_pose(cfg, rng_jitter, truth.time_s)
+    np.testing.assert_allclose(truth.intended[0], invert_poses(jitter[:1])[0], atol=1e-12)
     np.testing.assert_allclose(_jitter_of(truth), jitter, atol=1e-9)
     assert np.abs(truth.intended[0]).max() > 0
 
 
 def test_no_jitter_true_equals_intended() -> None:
     cfg = _cfg(seconds=2.0, jitter=0.0, commands="rich", seed=2)
-    truth = synth.simulate_flight(cfg)
+    truth = simulate_flight(cfg)
     np.testing.assert_allclose(truth.true, truth.intended, atol=1e-9)
     assert np.all(truth.intended[0] == 0.0)
     assert np.all(truth.intended[:, 0] == 0.0)  # no intentional roll
     assert np.abs(truth.intended[-1, 2:]).max() > 1.0  # it did move
-    still = synth.simulate_flight(_cfg(seconds=2.0, jitter=0.0, commands="none"))
+    still = simulate_flight(_cfg(seconds=2.0, jitter=0.0, commands="none"))
     assert not still.true.any() and not still.intended.any()
 
 
@@ -191,7 +209,7 @@ def test_no_jitter_true_equals_intended() -> None:
 )
 def test_command_signs(command: str, column: int, sign: float) -> None:
     cfg = _cfg(seconds=1.0, jitter=0.0)
-    truth = synth.simulate_flight(cfg, commands=_step_commands(1.0, 50.0, **{command: (0.1, 0.5)}))
+    truth = simulate_flight(cfg, commands=_step_commands(1.0, 50.0, **{command: (0.1, 0.5)}))
     assert sign * truth.intended[-1, column] > 0
     others = [c for c in range(4) if c != column]
     assert not truth.intended[:, others].any()
@@ -200,16 +218,16 @@ def test_command_signs(command: str, column: int, sign: float) -> None:
 def test_bad_command_override_is_config_error() -> None:
     times, values = _step_commands(1.0, 50.0, roll=(0.1, 0.5))
     with pytest.raises(ConfigError):
-        synth.simulate_flight(_cfg(), commands=(times, values[:, :3]))
+        simulate_flight(_cfg(), commands=(times, values[:, :3]))
     with pytest.raises(ConfigError):
-        synth.simulate_flight(_cfg(), commands=(times[::-1].copy(), values))
+        simulate_flight(_cfg(), commands=(times[::-1].copy(), values))
 
 
 def test_roll_step_follows_vehicle_model() -> None:
     """x(t) = v_ss (tau - Tp (1 - exp(-tau / Tp))), tau = t - t0 - Td."""
     cfg = _cfg(seconds=3.0, jitter=0.0)
     t0, q = 0.5, 0.6
-    truth = synth.simulate_flight(cfg, commands=_step_commands(3.0, 50.0, roll=(t0, q)))
+    truth = simulate_flight(cfg, commands=_step_commands(3.0, 50.0, roll=(t0, q)))
     model = synthetic_vehicle()
     (inp,) = [i for i in model.channels["x"].inputs if i.command == "roll"]
     kp, tp, td = inp.dynamics.kp, inp.dynamics.tp_s, inp.dynamics.td_s
@@ -229,7 +247,7 @@ def test_roll_step_follows_vehicle_model() -> None:
 def test_intended_matches_vehicle_channel_rate_on_fine_grid() -> None:
     """Independent check with VehicleModel.channel_rate on a 1 ms grid."""
     cfg = _cfg(seconds=2.0, jitter=0.0, commands="rich", seed=5)
-    truth = synth.simulate_flight(cfg)
+    truth = simulate_flight(cfg)
     model = synthetic_vehicle()
     dt = 1e-3
     grid = np.arange(round(2.0 / dt) + 1) * dt
@@ -245,9 +263,9 @@ def test_intended_matches_vehicle_channel_rate_on_fine_grid() -> None:
 
 def test_intended_pose_chunking_is_seamless(monkeypatch: pytest.MonkeyPatch) -> None:
     cfg = _cfg(seconds=2.0, jitter=0.0, commands="rich", seed=6)
-    whole = synth.simulate_flight(cfg)
-    monkeypatch.setattr(synth, "_CHUNK", 97)
-    pieces = synth.simulate_flight(cfg)
+    whole = simulate_flight(cfg)
+    monkeypatch.setattr(simulate, "_CHUNK", 97)
+    pieces = simulate_flight(cfg)
     np.testing.assert_allclose(pieces.intended, whole.intended, atol=1e-9)
 
 
@@ -258,30 +276,30 @@ def test_jitter_rms_near_nominal() -> None:
     rms = []
     for seed in range(4):
         cfg = _cfg(seconds=10.0, commands="none", seed=seed)
-        j = _jitter_of(synth.simulate_flight(cfg))
+        j = _jitter_of(simulate_flight(cfg))
         rms.append(np.sqrt(np.mean(j**2, axis=0)) / [math.radians(1.0), 1.0, cfg.width, cfg.width])
     r = np.array(rms)  # deg, log-scale, widths, widths
-    nominal = np.array([synth.ROLL_RMS_DEG, synth.SCALE_RMS_LOG, synth.SHAKE_RMS_WIDTHS, synth.SHAKE_RMS_WIDTHS])
+    nominal = np.array([ROLL_RMS_DEG, SCALE_RMS_LOG, SHAKE_RMS_WIDTHS, SHAKE_RMS_WIDTHS])
     assert np.all(r > 0.75 * nominal) and np.all(r < 1.25 * nominal)
     np.testing.assert_allclose(r.mean(axis=0), nominal, rtol=0.12)
 
 
 def test_jitter_multiplier_scales_one_realisation() -> None:
-    base = _jitter_of(synth.simulate_flight(_cfg(seconds=1.0, commands="none", jitter=1.0)))
-    double = _jitter_of(synth.simulate_flight(_cfg(seconds=1.0, commands="none", jitter=2.0)))
+    base = _jitter_of(simulate_flight(_cfg(seconds=1.0, commands="none", jitter=1.0)))
+    double = _jitter_of(simulate_flight(_cfg(seconds=1.0, commands="none", jitter=2.0)))
     np.testing.assert_allclose(double, 2.0 * base, atol=1e-9)
-    none = synth.simulate_flight(_cfg(seconds=1.0, jitter=0.0, commands="none"))
+    none = simulate_flight(_cfg(seconds=1.0, jitter=0.0, commands="none"))
     assert not none.true.any()
 
 
 def test_jitter_is_band_limited_and_frame_rate_free() -> None:
-    fast = synth.simulate_flight(_cfg(seconds=2.0, fps=240.0, commands="none"))
+    fast = simulate_flight(_cfg(seconds=2.0, fps=240.0, commands="none"))
     j = _jitter_of(fast)
     j = j - j.mean(axis=0)
     ratio = np.sqrt(np.mean(np.diff(j, axis=0) ** 2, axis=0)) / np.sqrt(np.mean(j**2, axis=0))
     assert np.all(ratio < 0.25)  # white noise per frame would give sqrt(2)
     # The same continuous shake, sampled at 30 fps.
-    slow = _jitter_of(synth.simulate_flight(_cfg(seconds=2.0, fps=30.0, commands="none")))
+    slow = _jitter_of(simulate_flight(_cfg(seconds=2.0, fps=30.0, commands="none")))
     np.testing.assert_allclose(slow, _jitter_of(fast)[::8], atol=1e-9)
 
 
@@ -297,8 +315,8 @@ def test_rendering_matches_truth_by_tracking() -> None:
     similarity between frame 0 and frame k: it must be the true pose."""
     cfg = SynthConfig(seconds=1.5, fps=30.0, width=320, height=192, jitter=3.0, noise=0.0, seed=7)
     commands = _step_commands(1.5, 50.0, roll=(0.1, 0.5), pitch=(0.2, 0.6), altitude=(0.3, 0.5))
-    truth = synth.simulate_flight(cfg, commands=commands)
-    frames = [_gray(f) for f in synth.render_frames(cfg, truth)]
+    truth = simulate_flight(cfg, commands=commands)
+    frames = [_gray(f) for f in render_frames(cfg, truth)]
     p0 = cv2.goodFeaturesToTrack(frames[0], maxCorners=300, qualityLevel=0.01, minDistance=6)
     assert p0 is not None and len(p0) > 80
     win, levels = (21, 21), 3
@@ -350,8 +368,8 @@ def test_rendering_matches_truth_by_tracking() -> None:
 
 def test_warping_back_by_truth_reproduces_frame0() -> None:
     cfg = SynthConfig(seconds=1.0, fps=30.0, width=192, height=128, noise=0.0, jitter=2.0, seed=3, commands="rich")
-    truth = synth.simulate_flight(cfg)
-    frames = list(synth.render_frames(cfg, truth))
+    truth = simulate_flight(cfg)
+    frames = list(render_frames(cfg, truth))
     centre = image_centre(cfg.width, cfg.height)
     inner = (slice(24, -24), slice(32, -32))
     for k in (10, 29):
@@ -377,11 +395,11 @@ def test_warping_back_by_truth_reproduces_frame0() -> None:
 
 def test_frames_shape_noise_and_streaming() -> None:
     cfg = _cfg(seconds=0.5, noise=2.0)
-    truth = synth.simulate_flight(cfg)
-    it = synth.render_frames(cfg, truth)
+    truth = simulate_flight(cfg)
+    it = render_frames(cfg, truth)
     first = next(it)
     assert first.shape == (96, 160, 3) and first.dtype == np.uint8
-    clean = next(synth.render_frames(synth.SynthConfig(**{**_asdict(cfg), "noise": 0.0}), truth))
+    clean = next(render_frames(SynthConfig(**{**_asdict(cfg), "noise": 0.0}), truth))
     diff = first.astype(float) - clean.astype(float)
     assert 1.6 < diff.std() < 2.4
     assert abs(diff.mean()) < 0.2
@@ -393,18 +411,18 @@ def _asdict(cfg: SynthConfig) -> dict[str, Any]:
 
 
 def test_render_rejects_mismatched_truth() -> None:
-    truth = synth.simulate_flight(_cfg(seconds=1.0))
+    truth = simulate_flight(_cfg(seconds=1.0))
     with pytest.raises(ConfigError):
-        next(synth.render_frames(_cfg(seconds=2.0), truth))
+        next(render_frames(_cfg(seconds=2.0), truth))
 
 
 def test_moving_objects_cover_little_and_move() -> None:
     cfg = _cfg(seconds=1.0, noise=0.0, moving_objects=3, seed=1)
-    truth = synth.simulate_flight(cfg)
-    plain = synth.SynthConfig(**{**_asdict(cfg), "moving_objects": 0})
+    truth = simulate_flight(cfg)
+    plain = SynthConfig(**{**_asdict(cfg), "moving_objects": 0})
     covered = []
     masks = []
-    for with_obj, without in zip(synth.render_frames(cfg, truth), synth.render_frames(plain, truth)):
+    for with_obj, without in zip(render_frames(cfg, truth), render_frames(plain, truth)):
         mask = np.any(with_obj != without, axis=2)
         covered.append(mask.mean())
         masks.append(mask)
@@ -419,7 +437,7 @@ def test_moving_objects_cover_little_and_move() -> None:
 @pytest.mark.parametrize("fps", [30.0, 29.97])
 def test_write_synthetic_flight_files(tmp_path: Path, fps: float) -> None:
     cfg = _cfg(seconds=0.7, fps=fps, moving_objects=1)
-    out = synth.write_synthetic_flight(tmp_path / "flight", cfg)
+    out = write_synthetic_flight(tmp_path / "flight", cfg)
     folder = tmp_path / "flight"
     assert sorted(os.listdir(folder)) == ["controls.csv", "flight.mp4", "synth.json", "truth.csv"]
     assert out.video == folder / "flight.mp4" and out.metadata == folder / "synth.json"
@@ -429,7 +447,7 @@ def test_write_synthetic_flight_files(tmp_path: Path, fps: float) -> None:
     assert len(controls) == 1 + math.floor(0.7 * 50 + 1e-9) + 1
     assert controls[1].startswith("0.000000,")
     truth_lines = out.truth.read_text().splitlines()
-    assert truth_lines[0] == synth.TRUTH_HEADER
+    assert truth_lines[0] == TRUTH_HEADER
     assert len(truth_lines) == 1 + n
     row0 = truth_lines[1].split(",")
     assert row0[:6] == ["0", "0.000000", "0.000000", "1.00000000", "0.0000", "0.0000"]
@@ -448,7 +466,7 @@ def test_write_synthetic_flight_files(tmp_path: Path, fps: float) -> None:
         times, np.arange(n) * float(cfg.frame_rate.denominator / cfg.frame_rate.numerator), atol=1e-6
     )
     # The decoded video is the rendered one (up to compression).
-    rendered = next(synth.render_frames(cfg, synth.simulate_flight(cfg))).astype(float)
+    rendered = next(render_frames(cfg, simulate_flight(cfg))).astype(float)
     exact = Interpolation.BILINEAR | Interpolation.ACCURATE_RND | Interpolation.FULL_CHR_H_INT
     decoded = frames[0].reformat(format="bgr24", interpolation=exact).to_ndarray().astype(float)
     assert np.all(np.abs((decoded - rendered).mean(axis=(0, 1))) < 0.5)  # no colour shift
@@ -457,14 +475,14 @@ def test_write_synthetic_flight_files(tmp_path: Path, fps: float) -> None:
 
 def test_write_is_deterministic(tmp_path: Path) -> None:
     cfg = _cfg(seconds=0.5, moving_objects=2, commands="rich", seed=11)
-    a = synth.write_synthetic_flight(tmp_path / "a", cfg)
-    b = synth.write_synthetic_flight(tmp_path / "b", cfg)
+    a = write_synthetic_flight(tmp_path / "a", cfg)
+    b = write_synthetic_flight(tmp_path / "b", cfg)
     for name in ("controls", "truth", "metadata"):
         assert getattr(a, name).read_bytes() == getattr(b, name).read_bytes()
-    truth = synth.simulate_flight(cfg)
-    for fa, fb in zip(synth.render_frames(cfg, truth), synth.render_frames(cfg, truth)):
+    truth = simulate_flight(cfg)
+    for fa, fb in zip(render_frames(cfg, truth), render_frames(cfg, truth)):
         np.testing.assert_array_equal(fa, fb)
-    other = synth.write_synthetic_flight(tmp_path / "c", _cfg(seconds=0.5, moving_objects=2, commands="rich", seed=12))
+    other = write_synthetic_flight(tmp_path / "c", _cfg(seconds=0.5, moving_objects=2, commands="rich", seed=12))
     assert other.truth.read_bytes() != a.truth.read_bytes()
 
 
@@ -473,9 +491,9 @@ def test_failed_write_leaves_no_temporaries(tmp_path: Path, monkeypatch: pytest.
         path.write_text("partial")
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(synth, "_write_truth", broken)
+    monkeypatch.setattr(flight, "_write_truth", broken)
     with pytest.raises(OutputError, match="No space left"):
-        synth.write_synthetic_flight(tmp_path, _cfg(seconds=0.2))
+        write_synthetic_flight(tmp_path, _cfg(seconds=0.2))
     assert os.listdir(tmp_path) == []
 
 
@@ -484,9 +502,9 @@ def test_unexpected_error_also_cleans_up(tmp_path: Path, monkeypatch: pytest.Mon
         path.write_text("{")
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(synth, "_write_metadata", broken)
+    monkeypatch.setattr(flight, "_write_metadata", broken)
     with pytest.raises(RuntimeError):
-        synth.write_synthetic_flight(tmp_path, _cfg(seconds=0.2))
+        write_synthetic_flight(tmp_path, _cfg(seconds=0.2))
     assert os.listdir(tmp_path) == []
 
 
@@ -494,4 +512,4 @@ def test_unwritable_outdir_is_output_error(tmp_path: Path) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("x")
     with pytest.raises(OutputError):
-        synth.write_synthetic_flight(blocker / "sub", _cfg(seconds=0.2))
+        write_synthetic_flight(blocker / "sub", _cfg(seconds=0.2))

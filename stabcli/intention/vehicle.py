@@ -20,6 +20,13 @@ Units of ``Kp`` (resolution- and frame-rate-free, so a model transfers):
 ``Tp`` and ``Td`` are in seconds. The sign conventions of the commands are
 those of the CSV (README): roll > 0 moves right, pitch > 0 forward, yaw > 0
 turns right (clockwise seen from above), altitude > 0 climbs.
+
+Sampled signals: :meth:`Fopdt.discretise` is the one discretisation of the
+FOPDT (the Kalman filter's state model uses it too), and :meth:`Fopdt.simulate`
+/ :meth:`Fopdt.simulate_continued` the one simulation of it
+(``scipy.signal.lfilter``), used by identification, log synchronisation and
+the synthetic flights. :func:`hold_samples` is the zero-order hold with which
+identification and the synthetic flights read command samples at any time.
 """
 
 from __future__ import annotations

@@ -1,1 +1,6 @@
-"""stabcli.synth."""
+"""Synthetic MAV flights with ground truth (``stabcli synth``), for tests and benchmarks.
+
+config (SynthConfig, random streams) -> commands (the pilot's commands) ->
+simulate (intended path through :mod:`stabcli.intention.vehicle`, jitter,
+truth) -> render (frames, ``flight.mp4``); flight writes the four files.
+"""
