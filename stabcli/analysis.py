@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from stabcli.compensation.warping import Bounds, bounded_corrections, output_matrix
 from stabcli.config import StabilizerConfig
 from stabcli.errors import ConfigError, InputError
+from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.video import VideoReader
 from stabcli.motion.geometry import Similarity
@@ -168,7 +169,7 @@ class OfflinePlan:
         self.zoom = m.zoom
         self.analysis_scale = m.analysis_scale
         #: Offline methods use no vehicle model.
-        self.model = None
+        self.model: VehicleModel | None = None
         self.latency_frames = smoother.latency_at(track.fps)
         self.causal = smoother.causal
         self._outputs = [

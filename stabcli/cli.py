@@ -83,7 +83,13 @@ def _run(fn: Callable[[], Any]) -> Any:
         sys.exit(143)
 
 
-class OffsetType(click.ParamType):
+if TYPE_CHECKING:
+    _OffsetBase = click.ParamType[float | str]  # generic from click 8.4
+else:
+    _OffsetBase = click.ParamType
+
+
+class OffsetType(_OffsetBase):
     """Seconds, ``auto`` (cross-correlation) or ``creation-time`` (absolute clocks)."""
 
     name = "SECONDS|auto|creation-time"
@@ -164,7 +170,7 @@ def _controls(controls: Path | None, pattern: str | None, offset: float | str, s
 
 
 @contextmanager
-def _progress(label: str, quiet: bool, total: int | None = None) -> Iterator[Callable[[int], object] | None]:
+def _progress(label: str, quiet: bool, total: int | None = None) -> Iterator[Callable[[int], None] | None]:
     """A tqdm frame counter on a terminal (stderr), nothing otherwise."""
     if quiet or not sys.stderr.isatty():
         yield None
@@ -172,7 +178,10 @@ def _progress(label: str, quiet: bool, total: int | None = None) -> Iterator[Cal
     from tqdm import tqdm
 
     with tqdm(total=total, unit="frame", desc=label, file=sys.stderr, leave=False) as bar:
-        yield bar.update
+        def update(n: int) -> None:
+            bar.update(n)
+
+        yield update
 
 
 def _frame_count(video: Path) -> int | None:

@@ -109,6 +109,7 @@ class CausalStabilizer:
         self._angle_prev = 0.0
         self._pose_prev = IDENTITY
         self._started = False
+        self._last: StepOutput | None = None
 
     def _pose(self, m: NDArray[np.float64]) -> Similarity:
         p = matrix_similarity(m, self.centre)
@@ -146,7 +147,7 @@ class CausalStabilizer:
             pose = IDENTITY
             intended = self.intention.start(pose, cmd)
             raw = IDENTITY
-            status = est.status if est.status is Status.BLANK else Status.REFERENCE
+            status: Status = est.status if est.status is Status.BLANK else Status.REFERENCE
             if est.status is not Status.BLANK:
                 self._m_ref = m
             self._started = True
@@ -162,6 +163,7 @@ class CausalStabilizer:
                 self._t_prev_us = timestamp_us
                 self._index += 1
                 prev = self._last
+                assert prev is not None  # a duplicate always follows a frame
                 result = FrameResult(
                     index=k, timestamp_us=timestamp_us, status=status, estimate=est, raw=IDENTITY,
                     accumulated=pose, intended=prev.result.intended, correction=prev.result.correction,
@@ -170,18 +172,19 @@ class CausalStabilizer:
                 )
                 self._last = StepOutput(result, prev.matrix)
                 return self._last
-            if est and est.similarity is not None and _abrupt(est.similarity, self.width):
+            sim = est.similarity if est else None
+            if sim is not None and _abrupt(sim, self.width):
                 # A jump no smooth camera motion makes (a cut the matcher
                 # bridged, a flash zoom): a new segment, as for a cut.
                 status = Status.CUT
-                est = MotionEstimate(Status.CUT, similarity=est.similarity, homography=est.homography,
+                est = MotionEstimate(Status.CUT, similarity=sim, homography=est.homography,
                                      features=est.features, matches=est.matches, inliers=est.inliers,
                                      cost=est.cost, reason="abrupt motion")
-                m = self._m_ref @ similarity_matrix(est.similarity, self.centre)
+                m = self._m_ref @ similarity_matrix(sim, self.centre)
                 pose = self._pose(m)
                 intended = self.intention.restart(pose, cmd)
-            elif est and est.similarity is not None:
-                m = self._m_ref @ similarity_matrix(est.similarity, self.centre)
+            elif sim is not None:
+                m = self._m_ref @ similarity_matrix(sim, self.centre)
                 pose = self._pose(m)
                 intended = self.intention.update(pose, cmd, dt_s)
             else:

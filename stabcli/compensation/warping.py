@@ -189,9 +189,10 @@ def warp_plane(
 ) -> NDArray[np.uint8]:
     """Warp one image plane with a 3x3 affine matrix (source -> destination)."""
     h, w = plane.shape[:2]
-    return cv2.warpAffine(
+    out = cv2.warpAffine(
         plane, matrix[:2], (w, h), flags=cv2.INTER_LINEAR, borderMode=_BORDER_MODES[border], borderValue=fill
     )
+    return np.asarray(out, dtype=np.uint8)
 
 
 def chroma_matrix(matrix: NDArray[np.float64]) -> NDArray[np.float64]:

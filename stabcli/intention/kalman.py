@@ -34,7 +34,9 @@ when the model had to be dropped.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from filterpy.common import Q_continuous_white_noise
@@ -141,7 +143,9 @@ def initial_covariance(model: StateModel, jitter: float) -> Array:
     return P
 
 
-def run_filter(model_at: "callable[[float], StateModel]", z: Array, u: Array, dt: Array, valid: NDArray[np.bool_], jitter: float) -> tuple[Array, Array]:  # type: ignore[valid-type]
+def run_filter(
+    model_at: Callable[[float], StateModel], z: Array, u: Array, dt: Array, valid: NDArray[np.bool_], jitter: float
+) -> tuple[Array, Array]:
     """Whole-array reference of :class:`ChannelFilter` (filterpy's functional API).
 
     Parameters
@@ -193,7 +197,7 @@ class ChannelFilter:
     0.5 % (variable frame rate), otherwise reused.
     """
 
-    def __init__(self, model_at: "callable[[float], StateModel]", jitter: float, nominal_dt_s: float) -> None:  # type: ignore[valid-type]
+    def __init__(self, model_at: Callable[[float], StateModel], jitter: float, nominal_dt_s: float) -> None:
         self._model_at = model_at
         self._jitter = jitter
         self._dt: float | None = None
@@ -299,6 +303,11 @@ class IntentionEstimator:
             out.append(InputDynamics(a, g0 * unit, g1 * unit, d))
         return out
 
+    def _control_model(self, channel: str, dt_s: float) -> StateModel:
+        """The commanded channel's state-space model at interval ``dt_s``."""
+        j = self._jitter[channel]
+        return control_model(dt_s, self._dynamics(channel, dt_s), self._drift[channel], self._model_noise[channel], j)
+
     def reset(self) -> None:
         """Start over (the next :meth:`start` defines the origin)."""
         self.filters_free: dict[str, ChannelFilter] = {}
@@ -307,21 +316,17 @@ class IntentionEstimator:
         dt0 = self.nominal_dt_s
         for ch in CHANNEL_NAMES:
             j = self._jitter[ch]
+            # The angle has no command (Table 1), but the camera's roll does
+            # wander (banked turns, a hand): constant velocity, so a slow
+            # rotation is followed without lag instead of saturating the
+            # rotation budget.
+            accel = self._accel_angle if ch == "angle" else self._accel[ch]
+            self.filters_free[ch] = ChannelFilter(partial(free_model, accel=accel, jitter=j), j, dt0)
             if ch == "angle":
-                # No intentional part (Table 1), but the camera's roll does
-                # wander (banked turns, a hand): constant velocity, so a slow
-                # rotation is followed without lag instead of saturating the
-                # rotation budget.
-                self.filters_free[ch] = ChannelFilter(
-                    lambda dt, a=self._accel_angle, j=j: free_model(dt, a, j), j, dt0)
                 continue
-            self.filters_free[ch] = ChannelFilter(
-                lambda dt, a=self._accel[ch], j=j: free_model(dt, a, j), j, dt0)
             if self.model is not None and ch in self.model.channels and self.model.channels[ch].inputs:
                 self.inputs[ch] = tuple(i.command for i in self.model.channels[ch].inputs)
-                self.filters_model[ch] = ChannelFilter(
-                    lambda dt, ch=ch, j=j: control_model(dt, self._dynamics(ch, dt), self._drift[ch], self._model_noise[ch], j),
-                    j, dt0)
+                self.filters_model[ch] = ChannelFilter(partial(self._control_model, ch), j, dt0)
         self.weight = {ch: 1.0 for ch in self.filters_model}
         self._energy_model = {ch: 0.0 for ch in self.filters_model}
         self._energy_free = {ch: 0.0 for ch in self.filters_model}

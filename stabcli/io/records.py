@@ -45,6 +45,10 @@ def _f(value: float, digits: int = 4) -> str:
     return "0" + text[2:] if text.startswith("-0") and float(text) == 0 else text
 
 
+def _weight_getter(channel: str) -> Callable[[FrameResult], object]:
+    return lambda r: _f(r.control_weight.get(channel, math.nan), 3)
+
+
 PARAMS_COLUMNS: list[Column] = [
     Column("frame", "", "frame index in decoding order, from 0", lambda r: r.index),
     Column("time_s", "s", "presentation time from the container's pts, from the first frame", lambda r: f"{r.timestamp_us / 1e6:.6f}"),
@@ -65,7 +69,7 @@ PARAMS_COLUMNS: list[Column] = [
     Column("cmd_in_log", "0/1", "0 when the frame's time is outside the control log (zeros used)", lambda r: int(r.command_in_log)),
     *[
         Column(f"weight_{ch}", "[0,1]", f"weight of the command model on the {ch} channel (0 = no-input filter)",
-               lambda r, ch=ch: _f(r.control_weight.get(ch, math.nan), 3))
+               _weight_getter(ch))
         for ch in COMMANDED_CHANNELS
     ],
 ]

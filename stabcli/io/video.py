@@ -190,7 +190,7 @@ class VideoReader:
     def _to_us(self, pts: int, first: int) -> int:
         return int(round((pts - first) * self.info.time_base * 1_000_000))
 
-    def items(self, audio: bool = True) -> Iterator[DecodedFrame | av.Packet]:
+    def items(self, audio: bool = True) -> Iterator[DecodedFrame | av.Packet[Any]]:
         """Decoded video frames and (optionally) audio packets, in demux order."""
         streams = [self.stream] + ([self.audio] if (audio and self.audio is not None) else [])
         index = 0
@@ -205,6 +205,8 @@ class VideoReader:
                         yield packet
                     continue
                 for frame in packet.decode():
+                    if not isinstance(frame, av.VideoFrame):
+                        continue
                     pts = frame.pts
                     if self.synthesize_pts:
                         pts = index * default_step
@@ -310,10 +312,14 @@ class VideoWriter:
         except (av.error.FFmpegError, ValueError, OSError) as exc:
             raise OutputError(f"{final_path}: cannot create output ({_reason(exc)})") from None
         try:
-            self.stream = self.container.add_stream(codec, rate=rate, options=encoder_options(codec, crf, preset))
+            stream = self.container.add_stream(codec, rate=rate, options=encoder_options(codec, crf, preset))
         except (av.error.FFmpegError, ValueError) as exc:
             self._discard()
             raise OutputError(f"{final_path}: encoder {codec!r} not available ({_reason(exc)})") from None
+        if not isinstance(stream, av.video.stream.VideoStream):
+            self._discard()
+            raise OutputError(f"{final_path}: {codec!r} is not a video encoder")
+        self.stream = stream
         self.stream.width = width
         self.stream.height = height
         self.stream.pix_fmt = "yuv420p"
@@ -355,7 +361,7 @@ class VideoWriter:
             raise OutputError(f"{self.final_path}: cannot write ({_reason(exc)})") from None
         self.frames_written += 1
 
-    def mux_audio(self, packet: av.Packet) -> None:
+    def mux_audio(self, packet: av.Packet[Any]) -> None:
         if self.audio_out is None:
             return
         packet.stream = self.audio_out
@@ -403,8 +409,9 @@ def probe_timestamps(path: Path) -> list[float]:
     out = []
     with av.open(str(path)) as c:
         s = c.streams.video[0]
+        tb = s.time_base or Fraction(1, 90000)
         for f in c.decode(s):
-            out.append(float(f.pts * s.time_base) if f.pts is not None else math.nan)
+            out.append(float(f.pts * tb) if f.pts is not None else math.nan)
     return out
 
 

@@ -89,7 +89,7 @@ def downscale(grey: GreyImage, cost_width: int) -> tuple[GreyImage, float]:
     if f >= 1.0:
         return grey, 1.0
     size = (max(8, int(round(w * f))), max(8, int(round(h * f))))
-    return cv2.resize(grey, size, interpolation=cv2.INTER_AREA), size[0] / w
+    return np.asarray(cv2.resize(grey, size, interpolation=cv2.INTER_AREA), dtype=np.uint8), size[0] / w
 
 
 SmallPair = tuple[GreyImage, GreyImage, float]
@@ -109,7 +109,7 @@ def _to_small(h: NDArray[np.float64], f: float) -> NDArray[np.float64]:
     o = 0.5 * f - 0.5
     d = np.array([[f, 0.0, o], [0.0, f, o], [0.0, 0.0, 1.0]])
     d_inv = np.array([[1 / f, 0.0, -o / f], [0.0, 1 / f, -o / f], [0.0, 0.0, 1.0]])
-    return d @ h @ d_inv
+    return np.asarray(d @ h @ d_inv, dtype=np.float64)
 
 
 def _inlier_mask(h: NDArray[np.float64], cur: NDArray[np.float32], ref: NDArray[np.float32], thr: float) -> NDArray[np.bool_]:
@@ -163,13 +163,13 @@ def ransac_photometric(
 
     def cost_of(h: NDArray[np.float64]) -> float:
         warped = cv2.warpPerspective(cur_s, _to_small(h, f), size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return photometric_cost(warped, ref_s, margin)
+        return photometric_cost(np.asarray(warped, dtype=np.uint8), ref_s, margin)
 
     # All samples drawn at once: 4 distinct indices per hypothesis.
     samples = np.argsort(rng.random((hypotheses, n)), axis=1)[:, :4] if n <= 64 else _draw_quads(rng, n, hypotheses)
     for idx in samples:
         try:
-            h = cv2.getPerspectiveTransform(src[idx], dst[idx])
+            h = np.asarray(cv2.getPerspectiveTransform(src[idx], dst[idx]), dtype=np.float64)
         except cv2.error:
             continue
         if not plausible_homography(h, w_img, h_img):
@@ -262,15 +262,19 @@ def ransac_inliers(
     if len(matches) < 4:
         return None
     cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
-    h, mask = cv2.findHomography(
+    found, mask = cv2.findHomography(
         matches.cur_pts, matches.ref_pts, cv2.RANSAC, threshold_px, maxIters=max(hypotheses, 10), confidence=0.995
     )
-    if h is None or not plausible_homography(h, ref.shape[1], ref.shape[0]):
+    if found is None:
+        return None
+    h = np.asarray(found, dtype=np.float64)
+    if not plausible_homography(h, ref.shape[1], ref.shape[0]):
         return None
     ref_s, cur_s, f = _small_pair(ref, cur, cost_width, small)
     size = (ref_s.shape[1], ref_s.shape[0])
     warped = cv2.warpPerspective(cur_s, _to_small(h, f), size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return HomographyFit(h, int(mask.sum()), photometric_cost(warped, ref_s, max(1, int(round(0.06 * size[0])))),
+    return HomographyFit(h, int(mask.sum()), photometric_cost(np.asarray(warped, dtype=np.uint8), ref_s,
+                                                              max(1, int(round(0.06 * size[0])))),
                          mask.ravel().astype(bool))
 
 
@@ -284,7 +288,7 @@ def analysis_frame(grey: GreyImage, scale: float) -> GreyImage:
         return grey
     h, w = grey.shape
     size = (max(16, int(round(w * scale))), max(16, int(round(h * scale))))
-    return cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
+    return np.asarray(cv2.resize(grey, size, interpolation=cv2.INTER_AREA), dtype=np.uint8)
 
 
 def is_blank(grey: GreyImage) -> bool:

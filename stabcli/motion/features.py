@@ -12,7 +12,7 @@ non-free contrib module that has it.
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -118,7 +118,7 @@ class _DescriptorMatcher:
 
     def __init__(self) -> None:
         self._prev_kp: NDArray[np.float32] | None = None
-        self._prev_desc: NDArray[np.generic] | None = None
+        self._prev_desc: NDArray[Any] | None = None
 
     def reset(self) -> None:
         self._prev_kp = None
@@ -127,10 +127,10 @@ class _DescriptorMatcher:
     def keep(self, mask: NDArray[np.bool_]) -> None:
         """Descriptors are re-detected on every frame: nothing to drop."""
 
-    def _detect(self, grey: GreyImage) -> tuple[NDArray[np.float32], NDArray[np.generic] | None]:
+    def _detect(self, grey: GreyImage) -> tuple[NDArray[np.float32], NDArray[Any] | None]:
         raise NotImplementedError
 
-    def _match(self, d_prev: NDArray[np.generic], d_cur: NDArray[np.generic]) -> list[tuple[int, int]]:
+    def _match(self, d_prev: NDArray[Any], d_cur: NDArray[Any]) -> list[tuple[int, int]]:
         raise NotImplementedError
 
     def step(self, grey: GreyImage) -> Matches | None:
@@ -157,15 +157,15 @@ class OrbMatcher(_DescriptorMatcher):
 
     def __init__(self, max_features: int = 400) -> None:
         super().__init__()
-        self._orb = cv2.ORB_create(nfeatures=max(2 * max_features, 500))
+        self._orb = cv2.ORB.create(nfeatures=max(2 * max_features, 500))
         self._bf = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
 
-    def _detect(self, grey: GreyImage) -> tuple[NDArray[np.float32], NDArray[np.generic] | None]:
+    def _detect(self, grey: GreyImage) -> tuple[NDArray[np.float32], NDArray[Any] | None]:
         kps, desc = self._orb.detectAndCompute(grey, None)
         pts = np.array([k.pt for k in kps], dtype=np.float32).reshape(-1, 2)
         return pts, desc
 
-    def _match(self, d_prev: NDArray[np.generic], d_cur: NDArray[np.generic]) -> list[tuple[int, int]]:
+    def _match(self, d_prev: NDArray[Any], d_cur: NDArray[Any]) -> list[tuple[int, int]]:
         return [(m.queryIdx, m.trainIdx) for m in self._bf.match(d_prev, d_cur)]
 
 
@@ -176,15 +176,15 @@ class SiftMatcher(_DescriptorMatcher):
 
     def __init__(self, max_features: int = 400) -> None:
         super().__init__()
-        self._sift = cv2.SIFT_create(nfeatures=max(2 * max_features, 500))
+        self._sift = cv2.SIFT.create(nfeatures=max(2 * max_features, 500))
         self._bf = cv2.BFMatcher(cv2.NORM_L2)
 
-    def _detect(self, grey: GreyImage) -> tuple[NDArray[np.float32], NDArray[np.generic] | None]:
+    def _detect(self, grey: GreyImage) -> tuple[NDArray[np.float32], NDArray[Any] | None]:
         kps, desc = self._sift.detectAndCompute(grey, None)
         pts = np.array([k.pt for k in kps], dtype=np.float32).reshape(-1, 2)
         return pts, desc
 
-    def _match(self, d_prev: NDArray[np.generic], d_cur: NDArray[np.generic]) -> list[tuple[int, int]]:
+    def _match(self, d_prev: NDArray[Any], d_cur: NDArray[Any]) -> list[tuple[int, int]]:
         out = []
         for pair in self._bf.knnMatch(d_prev, d_cur, k=2):
             if len(pair) == 2 and pair[0].distance < 0.75 * pair[1].distance:
