@@ -27,8 +27,10 @@ def _final_outputs(folder: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir()) if folder.exists() else []
 
 
-def _faststart_copy(src: Path, dst: Path) -> None:
-    with av.open(str(src)) as inp, av.open(str(dst), "w", options={"movflags": "+faststart"}) as out:
+def _remux(src: Path, dst: Path, faststart: bool) -> None:
+    """Copy the video packets; the index (moov) at the front with ``faststart``, else at the end."""
+    options = {"movflags": "+faststart"} if faststart else {}
+    with av.open(str(src)) as inp, av.open(str(dst), "w", options=options) as out:
         s = inp.streams.video[0]
         o = out.add_stream_from_template(s)
         for pkt in inp.demux(s):
@@ -39,7 +41,9 @@ def _faststart_copy(src: Path, dst: Path) -> None:
 
 
 def test_truncated_mp4_without_index_is_a_clear_error(tiny_flight: Path, tmp_path: Path) -> None:
-    data = (tiny_flight / "flight.mp4").read_bytes()
+    tail = tmp_path / "tail.mp4"
+    _remux(tiny_flight / "flight.mp4", tail, faststart=False)
+    data = tail.read_bytes()
     cut = tmp_path / "cut.mp4"
     cut.write_bytes(data[: len(data) // 2])
     code, out = _stab(str(cut), "-o", str(tmp_path / "o"))
@@ -49,7 +53,7 @@ def test_truncated_mp4_without_index_is_a_clear_error(tiny_flight: Path, tmp_pat
 
 def test_truncated_faststart_mp4_keeps_the_good_part(tiny_flight: Path, tmp_path: Path) -> None:
     fs = tmp_path / "fs.mp4"
-    _faststart_copy(tiny_flight / "flight.mp4", fs)
+    _remux(tiny_flight / "flight.mp4", fs, faststart=True)
     data = fs.read_bytes()
     cut = tmp_path / "cut.mp4"
     cut.write_bytes(data[: int(len(data) * 0.6)])
