@@ -136,7 +136,9 @@ class FilterConfig:
 
     def __post_init__(self) -> None:
         for key, value in asdict(self).items():
-            if isinstance(value, float) and not (math.isfinite(value) and value > 0):
+            if isinstance(value, bool):
+                continue
+            if not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"filter setting {key} must be a positive number")
         if self.fallback_ratio_high <= self.fallback_ratio_low:
             raise ConfigError("fallback_ratio_high must exceed fallback_ratio_low")

@@ -153,7 +153,6 @@ def test_filter_errors_name_the_setting(key: str, value: float) -> None:
         FilterConfig(**{key: value})  # type: ignore[arg-type]
 
 
-@pytest.mark.xfail(strict=True, reason="production bug: FilterConfig validates only float values, so ints bypass it")
 @pytest.mark.parametrize("value", [0, -1])
 def test_filter_rejects_non_positive_integers(value: int) -> None:
     with pytest.raises(ConfigError):

@@ -183,11 +183,7 @@ def test_read_params_poses_known_values(tmp_path: Path) -> None:
         ("frame,corr_angle_deg,corr_scale,corr_x_px,corr_y_px\n0,0,1,0,abc\n", "abc"),  # not a number
         ("frame,corr_angle_deg,corr_scale,corr_x_px,corr_y_px\n0,0,0,0,0\n", "math domain error"),  # scale 0
         ("frame,corr_angle_deg,corr_scale,corr_x_px,corr_y_px\n0,0,-1,0,0\n", "math domain error"),
-        pytest.param(
-            "frame,corr_angle_deg,corr_scale,corr_x_px,corr_y_px\n0,0,1,0,0\n1,0,1,0\n", "",  # a truncated last row
-            marks=pytest.mark.xfail(strict=True, raises=TypeError,
-                                    reason="production bug: a short row gives float(None) -> TypeError, not InputError"),
-        ),
+        ("frame,corr_angle_deg,corr_scale,corr_x_px,corr_y_px\n0,0,1,0,0\n1,0,1,0\n", "row 2 has too few fields"),
     ],
 )
 def test_read_params_poses_errors(tmp_path: Path, text: str, detail: str) -> None:
@@ -200,16 +196,13 @@ def test_read_params_poses_errors(tmp_path: Path, text: str, detail: str) -> Non
     assert detail in message
 
 
-@pytest.mark.xfail(strict=True, raises=UnicodeDecodeError,
-                   reason="production bug: a non-UTF-8 file escapes as UnicodeDecodeError, not InputError")
 def test_read_params_poses_of_a_binary_file_is_an_input_error(tmp_path: Path) -> None:
     path = tmp_path / "bad.csv"
     path.write_bytes(b"\xff\xfe\x00\x01 not text")
-    with pytest.raises(InputError, match="not a stabcli corr CSV"):
+    with pytest.raises(InputError, match="not a stabcli CSV"):
         read_params_poses(path)
 
 
-@pytest.mark.xfail(strict=True, reason="production bug: no rows give shape (0,), not the documented (n, 4)")
 def test_read_params_poses_of_a_header_only_csv_has_shape_0_by_4(tmp_path: Path) -> None:
     path = tmp_path / "empty.params.csv"
     _write_params(path, [])

@@ -16,7 +16,9 @@ from typing import TextIO
 import numpy as np
 
 from stabcli.motion.geometry import Similarity
-from stabcli.types import COMMANDED_CHANNELS, FrameResult
+from stabcli.errors import InputError
+from stabcli.io.files import describe_os_error
+from stabcli.types import COMMANDED_CHANNELS, FloatArray, FrameResult
 
 
 @dataclass(frozen=True)
@@ -106,31 +108,44 @@ class ParamsWriter:
 
 
 def read_params_csv(path: Path) -> list[dict[str, str]]:
-    """Read a params CSV back (tests and compare)."""
-    with path.open(newline="", encoding="utf-8") as fh:
-        return list(csv.DictReader(fh))
+    """Read a params CSV back (tests, ``metrics`` and ``compare``).
 
-
-def _poses(rows: list[dict[str, str]], prefix: str, source: Path) -> np.ndarray:
+    Raises
+    ------
+    InputError
+        The file is not UTF-8 text or cannot be read.
+    """
     try:
-        return np.array([
-            [math.radians(float(r[f"{prefix}_angle_deg"])), math.log(float(r[f"{prefix}_scale"])),
-             float(r[f"{prefix}_x_px"]), float(r[f"{prefix}_y_px"])]
-            for r in rows
-        ])
+        with path.open(newline="", encoding="utf-8") as fh:
+            return list(csv.DictReader(fh))
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a stabcli CSV (not UTF-8 text)") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({describe_os_error(exc)})") from None
+
+
+def _poses(rows: list[dict[str, str]], prefix: str, source: Path) -> FloatArray:
+    cols = [f"{prefix}_angle_deg", f"{prefix}_scale", f"{prefix}_x_px", f"{prefix}_y_px"]
+    out = np.empty((len(rows), 4))
+    try:
+        for k, r in enumerate(rows):
+            values = [r[c] for c in cols]
+            if any(v is None for v in values):
+                raise ValueError(f"row {k + 1} has too few fields")
+            angle, scale, x, y = (float(v) for v in values)
+            out[k] = (math.radians(angle), math.log(scale), x, y)
     except (KeyError, ValueError) as exc:
-        from stabcli.errors import InputError
-
         raise InputError(f"{source}: not a stabcli {prefix} CSV ({exc})") from None
+    return out
 
 
-def read_params_poses(path: Path, prefix: str = "corr") -> np.ndarray:
+def read_params_poses(path: Path, prefix: str = "corr") -> FloatArray:
     """Poses of one kind (``corr``, ``acc``, ``intended``, ``raw``) from a params CSV,
     as an (n, 4) array ``[angle_rad, log_scale, tx_px, ty_px]``."""
     return _poses(read_params_csv(path), prefix, path)
 
 
-def read_truth_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
+def read_truth_csv(path: Path) -> tuple[FloatArray, FloatArray]:
     """``(true, intended)`` poses, each (n, 4), from a ``stabcli synth`` truth.csv."""
     rows = read_params_csv(path)
     return _poses(rows, "true", path), _poses(rows, "intended", path)
