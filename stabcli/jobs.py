@@ -242,7 +242,7 @@ def check_outputs(job: StabilizeJob, paths: OutputPaths) -> None:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise OutputError(f"{out}: cannot create output folder ({exc.strerror})") from None
+        raise OutputError(f"{out}: cannot create output folder ({describe_os_error(exc)})") from None
     if not os.access(out, os.W_OK | os.X_OK):
         raise OutputError(f"{out}: output folder is not writable")
 

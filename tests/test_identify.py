@@ -84,6 +84,7 @@ def test_model_json_round_trip(model30: VehicleModel, tmp_path: Path) -> None:
     assert "identification" in back.extra
 
 
+@pytest.mark.slow
 def test_model_transfers_across_resolution_and_frame_rate(model30: VehicleModel) -> None:
     other = _log(fps=15.0, width=320, noise_px=0.5)
     a = model30

@@ -43,7 +43,7 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from stabcli.errors import ModelError
-from stabcli.io.files import atomic_write
+from stabcli.io.files import atomic_write, describe_os_error
 from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, FloatArray
 
 MODEL_FORMAT = "stabcli-model"
@@ -395,7 +395,7 @@ def load_model(path: Path) -> VehicleModel:
     except UnicodeDecodeError:
         raise ModelError(f"{path}: not valid UTF-8 text") from None
     except OSError as exc:
-        raise ModelError(f"{path}: cannot read ({exc.strerror})") from None
+        raise ModelError(f"{path}: cannot read ({describe_os_error(exc)})") from None
     try:
         obj = json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as exc:

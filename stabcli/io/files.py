@@ -50,9 +50,14 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def describe_os_error(exc: OSError) -> str:
-    """The short reason of an OS error for a one-line message ("No space left on device")."""
-    return exc.strerror or str(exc) or type(exc).__name__
+def describe_os_error(exc: BaseException) -> str:
+    """The short reason of an OS (or FFmpeg) error for a one-line message ("No space left on device").
+
+    >>> describe_os_error(OSError(28, "No space left on device"))
+    'No space left on device'
+    """
+    msg = getattr(exc, "strerror", None) or str(exc)
+    return str(msg).strip().rstrip(".") or type(exc).__name__
 
 
 @contextmanager

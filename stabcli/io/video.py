@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stabcli.errors import OutputError, VideoError
-from stabcli.io.files import temporary_path
+from stabcli.io.files import describe_os_error, temporary_path
 
 logger = logging.getLogger(__name__)
 
@@ -145,7 +145,7 @@ class VideoReader:
         try:
             self.container = av.open(str(path), mode="r")
         except (av.error.FFmpegError, UnicodeDecodeError, ValueError) as exc:
-            raise VideoError(f"{path}: not a readable video ({_reason(exc)})") from None
+            raise VideoError(f"{path}: not a readable video ({describe_os_error(exc)})") from None
         if not self.container.streams.video:
             self.container.close()
             raise VideoError(f"{path}: contains no video stream")
@@ -222,7 +222,7 @@ class VideoReader:
                     index += 1
         except av.error.FFmpegError as exc:
             # Damaged data: keep what was decoded, report where it stopped.
-            self.decode_error = f"decoding stopped after frame {index}: {_reason(exc)}"
+            self.decode_error = f"decoding stopped after frame {index}: {describe_os_error(exc)}"
             logger.warning("%s: %s", self.path, self.decode_error)
             return
         expected = self.info.frames
@@ -248,11 +248,6 @@ def _probe_rotation(path: Path) -> int:
     except (av.error.FFmpegError, StopIteration, ValueError, AttributeError):
         return 0
     return 0
-
-
-def _reason(exc: BaseException) -> str:
-    msg = getattr(exc, "strerror", None) or str(exc)
-    return str(msg).strip().rstrip(".") or type(exc).__name__
 
 
 def encoder_options(codec: str, crf: int, preset: str) -> dict[str, str]:
@@ -310,12 +305,12 @@ class VideoWriter:
             self.container = av.open(str(self.tmp_path), mode="w", format=fmt or final_path.suffix.lstrip(".") or "mp4",
                                      options={"movflags": "+faststart"} if fmt == "mp4" else {})
         except (av.error.FFmpegError, ValueError, OSError) as exc:
-            raise OutputError(f"{final_path}: cannot create output ({_reason(exc)})") from None
+            raise OutputError(f"{final_path}: cannot create output ({describe_os_error(exc)})") from None
         try:
             stream = self.container.add_stream(codec, rate=rate, options=encoder_options(codec, crf, preset))
         except (av.error.FFmpegError, ValueError) as exc:
             self._discard()
-            raise OutputError(f"{final_path}: encoder {codec!r} not available ({_reason(exc)})") from None
+            raise OutputError(f"{final_path}: encoder {codec!r} not available ({describe_os_error(exc)})") from None
         if not isinstance(stream, av.video.stream.VideoStream):
             self._discard()
             raise OutputError(f"{final_path}: {codec!r} is not a video encoder")
@@ -338,7 +333,7 @@ class VideoWriter:
             try:
                 self.audio_out = self.container.add_stream_from_template(audio_template)
             except (av.error.FFmpegError, ValueError) as exc:
-                self.audio_note = f"dropped: {_reason(exc)}"
+                self.audio_note = f"dropped: {describe_os_error(exc)}"
                 logger.warning("%s: audio not copied (%s)", final_path, self.audio_note)
         self.frames_written = 0
         self._closed = False
@@ -358,7 +353,7 @@ class VideoWriter:
             for packet in self.stream.encode(frame):
                 self.container.mux(packet)
         except (av.error.FFmpegError, OSError) as exc:
-            raise OutputError(f"{self.final_path}: cannot write ({_reason(exc)})") from None
+            raise OutputError(f"{self.final_path}: cannot write ({describe_os_error(exc)})") from None
         self.frames_written += 1
 
     def mux_audio(self, packet: av.Packet[Any]) -> None:
@@ -369,7 +364,7 @@ class VideoWriter:
             self.container.mux(packet)
         except av.error.FFmpegError as exc:
             if "dropped" not in self.audio_note:
-                self.audio_note = f"dropped: {_reason(exc)}"
+                self.audio_note = f"dropped: {describe_os_error(exc)}"
                 logger.warning("%s: audio packet not muxed (%s)", self.final_path, self.audio_note)
             self.audio_out = None
 
@@ -381,7 +376,7 @@ class VideoWriter:
             self.container.close()
         except (av.error.FFmpegError, OSError) as exc:
             self.abort()
-            raise OutputError(f"{self.final_path}: cannot write ({_reason(exc)})") from None
+            raise OutputError(f"{self.final_path}: cannot write ({describe_os_error(exc)})") from None
         self._closed = True
 
     def commit(self) -> None:
@@ -495,5 +490,5 @@ def creation_time_tag(path: Path) -> str | None:
         with av.open(str(path)) as c:
             tag = c.metadata.get("creation_time") or c.streams.video[0].metadata.get("creation_time")
     except (av.error.FFmpegError, IndexError, OSError) as exc:
-        raise VideoError(f"{path}: not a readable video ({_reason(exc)})") from None
+        raise VideoError(f"{path}: not a readable video ({describe_os_error(exc)})") from None
     return str(tag) if tag else None

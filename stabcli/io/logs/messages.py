@@ -22,6 +22,7 @@ the log format:
 from __future__ import annotations
 
 from stabcli.errors import ControlLogError
+from stabcli.io.files import describe_os_error
 
 __all__ = ["SHOW_CHARS", "clip_text", "format_s", "read_error", "show_name"]
 
@@ -58,7 +59,7 @@ def read_error(name: str, exc: OSError) -> ControlLogError:
         return ControlLogError(f"{name}: is a directory")
     if isinstance(exc, PermissionError):
         return ControlLogError(f"{name}: permission denied")
-    return ControlLogError(f"{name}: cannot read ({exc.strerror or exc})")
+    return ControlLogError(f"{name}: cannot read ({describe_os_error(exc)})")
 
 
 def clip_text(text: str, limit: int = SHOW_CHARS) -> str:
