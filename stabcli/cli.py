@@ -210,7 +210,7 @@ def estimation_options(fn: F) -> F:
         click.option("--analysis-scale", type=click.FloatRange(0.05, 1.0), default=None,
                      help="Scale of the frames the features are computed on "
                           "[default: 1.0 for klt, 0.5 for orb and sift; at most 1280 px wide]."),
-        click.option("--seed", type=int, default=d.seed, show_default=True,
+        click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=d.seed, show_default=True,
                      help="Seed of RANSAC's sampling (the same input gives the same output)."),
     ]
     for opt in reversed(opts):
@@ -539,7 +539,8 @@ def metrics(videos: tuple[Path, ...], truth: Path | None, as_json: bool) -> None
 @click.option("--fps", type=click.FloatRange(1.0, 240.0), default=30.0, show_default=True, help="Frame rate.")
 @click.option("--width", type=click.IntRange(32, 7680), default=640, show_default=True, help="Frame width (even).")
 @click.option("--height", type=click.IntRange(32, 4320), default=360, show_default=True, help="Frame height (even).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Random seed (commands, jitter, noise).")
+@click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=0, show_default=True,
+              help="Random seed (commands, jitter, noise).")
 @click.option("--moving-objects", type=click.IntRange(0, 20), default=0, show_default=True,
               help="Number of independently moving objects in the scene.")
 @click.option("--jitter", type=click.FloatRange(0.0, 10.0), default=1.0, show_default=True,
@@ -556,9 +557,9 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
     Writes flight.mp4, controls.csv, truth.csv (true and intended pose of every
     frame) and synth.json.
     """
+    from stabcli.intention.vehicle import load_model
     from stabcli.synth.config import SynthConfig
     from stabcli.synth.flight import write_synthetic_flight
-    from stabcli.intention.vehicle import load_model
 
     def job() -> Any:
         cfg = SynthConfig(seconds=seconds, fps=fps, width=width, height=height, seed=seed,

@@ -74,6 +74,12 @@ class EstimationConfig:
             raise ConfigError("analysis scale must be in [0.05, 1]")
         if not 32 <= self.cost_width <= 4096:
             raise ConfigError("cost width must be in [32, 4096] px")
+        if isinstance(self.hypotheses, bool) or not isinstance(self.hypotheses, int):
+            raise ConfigError("hypotheses must be an integer")
+        if not (math.isfinite(self.inlier_threshold_px) and self.inlier_threshold_px > 0):
+            raise ConfigError("inlier threshold must be a positive number of pixels")
+        if not 0 <= self.seed < 2**32:
+            raise ConfigError(f"seed must be in [0, 2^32), got {self.seed}")
         if self.min_matches < 4:
             raise ConfigError("min_matches must be at least 4 (a homography needs 4 pairs)")
         if self.max_features < self.min_matches:

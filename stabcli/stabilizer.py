@@ -19,13 +19,20 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from stabcli.config import StabilizerConfig
-from stabcli.motion.estimation import MotionEstimator
-from stabcli.motion.geometry import IDENTITY, Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
-from stabcli.intention.kalman import IntentionEstimator
-from stabcli.types import FrameResult, GreyImage, MotionEstimate, Status
-from stabcli.intention.vehicle import VehicleModel
 from stabcli.compensation.warping import Bounds, bounded_correction, crop_zoom, output_matrix
+from stabcli.config import StabilizerConfig
+from stabcli.intention.kalman import IntentionEstimator
+from stabcli.intention.vehicle import VehicleModel
+from stabcli.motion.estimation import MotionEstimator
+from stabcli.motion.geometry import (
+    IDENTITY,
+    Similarity,
+    image_centre,
+    invert_similarity,
+    matrix_similarity,
+    similarity_matrix,
+)
+from stabcli.types import FrameResult, GreyImage, MotionEstimate, Status
 
 _ZERO_COMMAND = np.zeros(4)
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from stabcli.config import FEATURES
+from stabcli.errors import ConfigError
 from stabcli.motion.features import MATCHERS, KltMatcher, OrbMatcher, SiftMatcher, make_matcher
 from stabcli.types import Matches
 
@@ -179,5 +180,5 @@ def test_registry() -> None:
         assert type(m) is MATCHERS[name] and m.name == name
     klt = make_matcher("klt", 77)
     assert isinstance(klt, KltMatcher) and klt.max_features == 77 and klt.forward_backward is False
-    with pytest.raises(KeyError):
+    with pytest.raises(ConfigError, match="unknown feature type 'surf'"):
         make_matcher("surf")

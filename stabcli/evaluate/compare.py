@@ -271,6 +271,19 @@ def compare_videos(
     return write_reports(output_dir, all_results, facts)
 
 
+def _recorded_zoom(summary_path: Path) -> float:
+    """The crop factor a stabcli summary records (1 when there is no summary)."""
+    if not summary_path.exists():
+        return 1.0
+    try:
+        zoom = json.loads(summary_path.read_text(encoding="utf-8")).get("crop_factor", 1.0)
+    except (ValueError, AttributeError, OSError) as exc:
+        raise InputError(f"{summary_path}: not a stabcli summary ({exc})") from None
+    if isinstance(zoom, bool) or not isinstance(zoom, (int, float)) or not math.isfinite(zoom) or zoom < 1.0:
+        raise InputError(f"{summary_path}: crop_factor must be a number >= 1, got {zoom!r}")
+    return float(zoom)
+
+
 def video_metrics(video: Path, truth: tuple[Array, Array] | None = None, truth_source: str = "truth") -> dict[str, Any]:
     """``stabcli metrics`` of one video.
 
@@ -289,7 +302,7 @@ def video_metrics(video: Path, truth: tuple[Array, Array] | None = None, truth_s
     if params is not None and params.exists():
         corr = read_params_poses(params)
         summary_path = video.with_name(f"{stem}.summary.json")
-        zoom = json.loads(summary_path.read_text()).get("crop_factor", 1.0) if summary_path.exists() else 1.0
+        zoom = _recorded_zoom(summary_path)
         acc = read_params_poses(params, "acc")
         row.update(stability=round(M.stability_score(M.output_poses(acc, corr, w, h), w, h).score, 4),
                    cropping=round(M.cropping_ratio(corr, zoom=zoom), 4),

@@ -44,8 +44,17 @@ from numpy.typing import NDArray
 from scipy import optimize, signal
 
 from stabcli.errors import InputError
+from stabcli.intention.vehicle import (
+    CHANNEL_INPUTS,
+    ChannelModel,
+    Fopdt,
+    InputModel,
+    MlpStatic,
+    PolynomialStatic,
+    VehicleModel,
+    hold_samples,
+)
 from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN, MotionTrack
-from stabcli.intention.vehicle import CHANNEL_INPUTS, ChannelModel, Fopdt, InputModel, MlpStatic, PolynomialStatic, VehicleModel, hold_samples
 
 logger = logging.getLogger(__name__)
 

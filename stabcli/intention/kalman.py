@@ -44,9 +44,9 @@ from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
 from stabcli.config import FilterConfig
+from stabcli.intention.vehicle import VehicleModel
 from stabcli.motion.geometry import Similarity
 from stabcli.types import CHANNEL_NAMES, COMMAND_NAMES
-from stabcli.intention.vehicle import VehicleModel
 
 Array = NDArray[np.float64]
 

@@ -78,8 +78,8 @@ from numpy.typing import NDArray
 from scipy import optimize, signal
 
 from stabcli.errors import ConfigError, ControlLogError
-from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN
 from stabcli.intention.vehicle import Fopdt, MlpStatic, PolynomialStatic, VehicleModel
+from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN
 
 __all__ = [
     "LOWPASS_HZ",

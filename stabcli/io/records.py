@@ -15,9 +15,9 @@ from typing import TextIO
 
 import numpy as np
 
-from stabcli.motion.geometry import Similarity
 from stabcli.errors import InputError
 from stabcli.io.files import describe_os_error
+from stabcli.motion.geometry import Similarity
 from stabcli.types import COMMANDED_CHANNELS, FloatArray, FrameResult
 
 

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from stabcli.errors import ConfigError
 from stabcli.types import GreyImage, Matches
 
 _EMPTY = np.zeros((0, 2), np.float32)
@@ -200,5 +201,15 @@ MATCHERS: dict[str, type[KltMatcher] | type[OrbMatcher] | type[SiftMatcher]] = {
 
 
 def make_matcher(name: str, max_features: int = 400) -> FeatureMatcher:
-    """Instantiate the matcher registered under ``name``."""
-    return MATCHERS[name](max_features)
+    """Instantiate the matcher registered under ``name``.
+
+    Raises
+    ------
+    ConfigError
+        ``name`` is not registered (SURF, BRISK and AKAZE are not in the OpenCV wheels).
+    """
+    try:
+        factory = MATCHERS[name]
+    except KeyError:
+        raise ConfigError(f"unknown feature type {name!r} (choose from {', '.join(MATCHERS)})") from None
+    return factory(max_features)

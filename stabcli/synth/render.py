@@ -19,12 +19,10 @@ from fractions import Fraction
 from importlib import resources
 from pathlib import Path
 from statistics import NormalDist
-from typing import cast
 
 import av
 import cv2
 import numpy as np
-from av.video.codeccontext import VideoCodecContext
 from av.video.reformatter import Interpolation
 from numpy.typing import NDArray
 
@@ -285,7 +283,7 @@ def write_video(path: Path, cfg: SynthConfig, frames: Iterable[NDArray[np.uint8]
     time_base = Fraction(rate.denominator, rate.numerator)
     writer = VideoWriter(path, cfg.width, cfg.height, time_base, rate, codec="libx264", crf=cfg.crf, preset="veryfast")
     with writer:
-        codec = cast(VideoCodecContext, writer.stream.codec_context)  # a libx264 stream's
+        codec = writer.stream.codec_context
         codec.color_range = 1  # MPEG (limited)
         codec.colorspace = 6  # SMPTE 170M (BT.601)
         codec.color_primaries = 6
