@@ -50,6 +50,12 @@ def model30(log30: MotionTrack) -> VehicleModel:
     return identify_model(log30, "flight")[0]
 
 
+@pytest.fixture(scope="module")
+def model16() -> VehicleModel:
+    """A quick identification (16 s flight), for tests of what is written, not of accuracy."""
+    return identify_model(_log(seconds=16.0), "flight")[0]
+
+
 @pytest.mark.parametrize("channel", ["scale", "x", "y"])
 def test_fopdt_fit_recovers_known_parameters(log30: MotionTrack, channel: str) -> None:
     fit = identify_channel(log30, channel)
@@ -74,8 +80,8 @@ def test_network_fits_a_saturation_better_than_the_polynomial() -> None:
     assert fit_static_network(q, v)[0] == fit_static_network(q, v)[0]
 
 
-def test_model_json_round_trip(model30: VehicleModel, tmp_path: Path) -> None:
-    model = model30
+def test_model_json_round_trip(model16: VehicleModel, tmp_path: Path) -> None:
+    model = model16
     p = tmp_path / "m.json"
     save_model(model, p)
     back = load_model(p)
