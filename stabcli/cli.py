@@ -10,6 +10,7 @@ after the temporaries were removed.
 from __future__ import annotations
 
 import math
+import os
 import signal
 import sys
 from collections.abc import Callable, Iterator
@@ -24,6 +25,7 @@ from stabcli.config import (
     BORDERS,
     FAILURE_POLICIES,
     FEATURES,
+    MAX_HYPOTHESES,
     RANSAC_VARIANTS,
     CompensationConfig,
     EncoderConfig,
@@ -31,7 +33,7 @@ from stabcli.config import (
     FilterConfig,
     StabilizerConfig,
 )
-from stabcli.errors import ConfigError, StabcliError
+from stabcli.errors import ConfigError, OverwriteError, StabcliError, Terminated
 from stabcli.smoothers.registry import METHOD_NAMES
 
 if TYPE_CHECKING:
@@ -47,25 +49,25 @@ InputFile = click.Path(exists=True, dir_okay=False, readable=True, path_type=Pat
 EXIT_INCOMPLETE = 3
 
 
-class Terminated(Exception):
-    """SIGTERM received (raised from the signal handler)."""
+#: Signals that end a run cleanly (temporaries removed): exit 128 + the signal number.
+TERMINATING_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
 
 
 @contextmanager
 def _signals() -> Iterator[None]:
     def on_term(signum: int, frame: object) -> None:
-        raise Terminated()
+        raise Terminated(signum)
 
-    previous = signal.signal(signal.SIGTERM, on_term)
+    previous = {sig: signal.signal(sig, on_term) for sig in TERMINATING_SIGNALS}
     # A file-size limit (ulimit -f) must fail the write with a clear error,
     # not kill the process and leave the temporaries behind.
-    previous_xfsz = signal.signal(signal.SIGXFSZ, signal.SIG_IGN) if hasattr(signal, "SIGXFSZ") else None
+    if hasattr(signal, "SIGXFSZ"):
+        previous[signal.SIGXFSZ] = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
-        if previous_xfsz is not None:
-            signal.signal(signal.SIGXFSZ, previous_xfsz)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _run(fn: Callable[[], Any]) -> Any:
@@ -73,14 +75,26 @@ def _run(fn: Callable[[], Any]) -> Any:
     try:
         with _signals():
             return fn()
+    except OverwriteError as exc:
+        raise click.UsageError(str(exc)) from None
     except StabcliError as exc:
         raise click.ClickException(str(exc)) from None
     except KeyboardInterrupt:
         click.echo("stabcli: interrupted, partial outputs removed", err=True)
         sys.exit(130)
-    except Terminated:
+    except Terminated as exc:
         click.echo("stabcli: terminated, partial outputs removed", err=True)
-        sys.exit(143)
+        sys.exit(128 + exc.signum)
+
+
+class FiniteFloatRange(click.FloatRange):
+    """``click.FloatRange`` that also refuses NaN and infinities (a usage error, before any work)."""
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        out = super().convert(value, param, ctx)
+        if isinstance(out, float) and not math.isfinite(out):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return out
 
 
 if TYPE_CHECKING:
@@ -127,7 +141,7 @@ def controls_options(required: bool) -> Callable[[F], F]:
                               "motion the model predicts from the commands with the motion measured in the video "
                               "(refused when the correlation is too weak); 'creation-time': from the MP4's "
                               "creation_time and the log's absolute clock (MCAP/bags)."),
-            click.option("--sync-window", type=click.FloatRange(0.1, 3600.0), default=10.0, show_default=True,
+            click.option("--sync-window", type=FiniteFloatRange(0.1, 3600.0), default=10.0, show_default=True,
                          help="With --controls-offset auto: search offsets within +-this many seconds."),
             click.option("--topic", default="/cmd_vel", show_default=True,
                          help="Topic of the commands in an MCAP file or ROS bag (geometry_msgs Twist or TwistStamped)."),
@@ -184,6 +198,31 @@ def _progress(label: str, quiet: bool, total: int | None = None) -> Iterator[Cal
         yield update
 
 
+class _Stdout:
+    """Lines for stdout that survive a closed pipe (``stabcli ... --json-lines | head -n1``).
+
+    A reader that went away is not a failure of the inputs: the run goes on,
+    the remaining lines are dropped, and the exit code is the run's own
+    (what Unix tools do under the SIGPIPE convention, minus the dying).
+    """
+
+    def __init__(self) -> None:
+        self.closed = False
+
+    def line(self, text: str) -> None:
+        if self.closed:
+            return
+        try:
+            click.echo(text)
+            sys.stdout.flush()
+        except BrokenPipeError:
+            self.closed = True
+            # Python would report the broken pipe again when it flushes at exit.
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
+
+
 def _frame_count(video: Path) -> int | None:
     """The container's frame count for a progress bar (None when unknown or unreadable)."""
     from stabcli.io.video import VideoReader
@@ -205,9 +244,9 @@ def estimation_options(fn: F) -> F:
         click.option("--ransac", type=click.Choice(RANSAC_VARIANTS), default=d.ransac, show_default=True,
                      help="photometric: the paper's Algorithm 1 (minimum grey-level cost); "
                           "inliers: OpenCV's inlier-count RANSAC."),
-        click.option("--hypotheses", type=click.IntRange(1, 100000), default=d.hypotheses, show_default=True,
+        click.option("--hypotheses", type=click.IntRange(1, MAX_HYPOTHESES), default=d.hypotheses, show_default=True,
                      help="Number of 4-point homography hypotheses of the photometric RANSAC."),
-        click.option("--analysis-scale", type=click.FloatRange(0.05, 1.0), default=None,
+        click.option("--analysis-scale", type=FiniteFloatRange(0.05, 1.0), default=None,
                      help="Scale of the frames the features are computed on "
                           "[default: 1.0 for klt, 0.5 for orb and sift; at most 1280 px wide]."),
         click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=d.seed, show_default=True,
@@ -222,13 +261,13 @@ def compensation_options(fn: F) -> F:
     """Options of the motion compensation (crop budget and borders)."""
     d = CompensationConfig()
     opts = [
-        click.option("--margin", type=click.FloatRange(0.0, 0.3), default=d.margin, show_default=True,
+        click.option("--margin", type=FiniteFloatRange(0.0, 0.3), default=d.margin, show_default=True,
                      help="Crop budget: largest shift correction as a fraction of the width (x) and height (y)."),
-        click.option("--max-shift", type=click.FloatRange(0.0, 10000.0), default=None,
+        click.option("--max-shift", type=FiniteFloatRange(0.0, 10000.0), default=None,
                      help="Largest shift correction in pixels for both axes (overrides --margin)."),
-        click.option("--max-rotation", type=click.FloatRange(0.0, 30.0), default=d.max_rotation_deg,
+        click.option("--max-rotation", type=FiniteFloatRange(0.0, 30.0), default=d.max_rotation_deg,
                      show_default=True, help="Largest rotation correction, degrees."),
-        click.option("--max-zoom", type=click.FloatRange(0.0, 0.3), default=d.max_zoom, show_default=True,
+        click.option("--max-zoom", type=FiniteFloatRange(0.0, 0.3), default=d.max_zoom, show_default=True,
                      help="Largest scale correction as a fraction (0.03 = 3 %)."),
         click.option("--border", type=click.Choice(BORDERS), default=d.border, show_default=True,
                      help="Uncovered borders: crop (one fixed zoom that hides them within the budget; its factor "
@@ -239,18 +278,27 @@ def compensation_options(fn: F) -> F:
     return fn
 
 
+def _check_codec(ctx: click.Context, param: click.Parameter, value: str) -> str:
+    from stabcli.io.video import video_encoder_problem
+
+    problem = video_encoder_problem(value)
+    if problem is not None:
+        raise click.BadParameter(problem)
+    return value
+
+
 def encoder_options(fn: F) -> F:
     """Options of the video encoder."""
     d = EncoderConfig()
     opts = [
-        click.option("--codec", default=d.codec, show_default=True,
+        click.option("--codec", default=d.codec, show_default=True, callback=_check_codec,
                      help="Video encoder of the PyAV/FFmpeg build (libx264, libx265, libvpx-vp9, mpeg4, ...)."),
         click.option("--crf", type=click.IntRange(0, 63), default=d.crf, show_default=True,
                      help="Constant rate factor (lower is better quality)."),
         click.option("--preset", default=d.preset, show_default=True, help="Encoder preset (x264/x265)."),
         click.option("--side-by-side/--no-side-by-side", default=d.side_by_side, show_default=True,
                      help="Also write <stem>.side_by_side.mp4 (original | stabilized)."),
-        click.option("--side-by-side-scale", type=click.FloatRange(0.1, 1.0), default=d.side_by_side_scale,
+        click.option("--side-by-side-scale", type=FiniteFloatRange(0.1, 1.0), default=d.side_by_side_scale,
                      show_default=True, help="Size of each half of the side-by-side video relative to the input."),
     ]
     for opt in reversed(opts):
@@ -310,7 +358,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
     <stem>.summary.json into --output-dir. With several inputs, a failing one
     does not stop the others; the exit code is 1 if any failed.
     """
-    from stabcli.jobs import RunSettings, skipped_result, stabilize_input, stabilize_many
+    from stabcli.jobs import RunSettings, check_batch, skipped_result, stabilize_input, stabilize_many
 
     if controls is not None and controls_pattern is not None:
         raise click.UsageError("give --controls or --controls-pattern, not both")
@@ -336,12 +384,14 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         model_path=model_path,
         method=method,
     )
+    _run(lambda: check_batch(list(videos), settings))
     results: list[InputResult] = []
+    stdout = _Stdout()
 
     def report(res: InputResult) -> None:
         results.append(res)
         if json_lines:
-            click.echo(res.json_line())
+            stdout.line(res.json_line())
         if res.skipped:
             return
         if not res.ok:
@@ -403,14 +453,17 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
     order plus dead time dynamics (Kp, Tp, Td), and writes the model JSON.
     """
     from stabcli.analysis import measure_motion
+    from stabcli.evaluate.plots import identification_plot_paths
     from stabcli.intention.identify import format_report, identify_model
     from stabcli.intention.vehicle import save_model
-    from stabcli.jobs import read_log
+    from stabcli.jobs import read_log, refuse_overwriting_inputs
 
     if not isinstance(controls_offset, float):
         raise click.UsageError("identify needs --controls-offset SECONDS (find it once with stabilize "
                                "--controls-offset auto; its summary has controls.offset_s)")
     options = _controls(controls, None, controls_offset, sync_window, topic, mapping)
+    written = [output, *(identification_plot_paths(plot_dir) if plot_dir is not None else [])]
+    _run(lambda: refuse_overwriting_inputs(written, [video, controls]))
 
     def job() -> Any:
         series, _ = read_log(controls, options, controls_offset)
@@ -468,8 +521,9 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
     Writes compare.csv, compare.json and compare.md (one row per method;
     several inputs give one table across videos) and PNG plots.
     """
-    from stabcli.evaluate.compare import compare_videos
+    from stabcli.evaluate.compare import compare_outputs, compare_videos
     from stabcli.intention.vehicle import resolve_model
+    from stabcli.jobs import pattern_path, refuse_overwriting_inputs
 
     chosen = list(METHOD_NAMES) if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
     unknown = [m for m in chosen if m not in METHOD_NAMES]
@@ -487,6 +541,15 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
         estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed),
         compensation=_compensation(margin, max_shift, max_rotation, max_zoom, border),
     )
+
+    def check() -> None:
+        inputs = [*videos, *([model_path] if model_path else []), *([truth] if truth else [])]
+        for v in videos:
+            log = options.path if options.pattern is None else pattern_path(options.pattern, v)
+            inputs += [p for p in (log, pattern_path(truth_pattern, v) if truth_pattern else None) if p is not None]
+        refuse_overwriting_inputs(compare_outputs(output_dir, list(videos), plots), inputs)
+
+    _run(check)
 
     def job() -> list[Path]:
         model, source = resolve_model(model_path)
@@ -535,31 +598,41 @@ def metrics(videos: tuple[Path, ...], truth: Path | None, as_json: bool) -> None
 
 @cli.command()
 @click.argument("outdir", type=click.Path(file_okay=False, path_type=Path))
-@click.option("--seconds", type=click.FloatRange(0.2, 3600.0), default=10.0, show_default=True, help="Duration.")
-@click.option("--fps", type=click.FloatRange(1.0, 240.0), default=30.0, show_default=True, help="Frame rate.")
+@click.option("--seconds", type=FiniteFloatRange(0.2, 3600.0), default=10.0, show_default=True, help="Duration.")
+@click.option("--fps", type=FiniteFloatRange(1.0, 240.0), default=30.0, show_default=True, help="Frame rate.")
 @click.option("--width", type=click.IntRange(32, 7680), default=640, show_default=True, help="Frame width (even).")
 @click.option("--height", type=click.IntRange(32, 4320), default=360, show_default=True, help="Frame height (even).")
 @click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=0, show_default=True,
               help="Random seed (commands, jitter, noise).")
 @click.option("--moving-objects", type=click.IntRange(0, 20), default=0, show_default=True,
               help="Number of independently moving objects in the scene.")
-@click.option("--jitter", type=click.FloatRange(0.0, 10.0), default=1.0, show_default=True,
+@click.option("--jitter", type=FiniteFloatRange(0.0, 10.0), default=1.0, show_default=True,
               help="Multiplier on the jitter amplitudes (0 = none).")
 @click.option("--commands", type=click.Choice(["pilot", "rich", "none"]), default="pilot", show_default=True,
               help="pilot: sparse teleoperation; rich: dense excitation for model identification; none: hover.")
 @click.option("--crf", type=click.IntRange(0, 51), default=18, show_default=True, help="x264 quality of flight.mp4.")
 @click.option("--vehicle", type=InputFile, default=None,
               help="Vehicle model JSON that flies the synthetic vehicle [default: the generic model].")
+@click.option("--force", is_flag=True, help="Write into OUTDIR even if it is not empty (replacing an earlier flight).")
 def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, seed: int, moving_objects: int,
-          jitter: float, commands: str, crf: int, vehicle: Path | None) -> None:
+          jitter: float, commands: str, crf: int, vehicle: Path | None, force: bool) -> None:
     """Render a synthetic flight with ground truth into OUTDIR.
 
     Writes flight.mp4, controls.csv, truth.csv (true and intended pose of every
     frame) and synth.json.
     """
     from stabcli.intention.vehicle import load_model
+    from stabcli.jobs import refuse_overwriting_inputs
     from stabcli.synth.config import SynthConfig
-    from stabcli.synth.flight import write_synthetic_flight
+    from stabcli.synth.flight import SynthOutputs, write_synthetic_flight
+
+    if outdir.is_dir() and not force:
+        present = sorted(p.name for p in outdir.iterdir())
+        if present:
+            shown = ", ".join(present[:4]) + (", ..." if len(present) > 4 else "")
+            raise click.UsageError(f"{outdir}: folder is not empty ({shown}); choose an empty folder or give --force "
+                                   f"to replace an earlier flight there")
+    _run(lambda: refuse_overwriting_inputs(SynthOutputs.in_folder(outdir).all(), [vehicle] if vehicle else []))
 
     def job() -> Any:
         cfg = SynthConfig(seconds=seconds, fps=fps, width=width, height=height, seed=seed,

@@ -23,6 +23,9 @@ BORDERS: tuple[str, ...] = ("crop", "black", "replicate", "reflect")
 DEFAULT_ANALYSIS_SCALE: dict[str, float] = {"klt": 1.0, "orb": 0.5, "sift": 0.5}
 #: The analysis frame is never wider than this (4K is analysed downscaled).
 MAX_ANALYSIS_WIDTH = 1280
+#: Most photometric RANSAC hypotheses per frame (32 by default; 1000 already
+#: costs tens of ms per frame, more only hangs the run).
+MAX_HYPOTHESES = 1000
 
 
 @dataclass(frozen=True)
@@ -68,8 +71,8 @@ class EstimationConfig:
             raise ConfigError(f"unknown feature type {self.features!r} (choose from {', '.join(FEATURES)})")
         if self.ransac not in RANSAC_VARIANTS:
             raise ConfigError(f"unknown RANSAC variant {self.ransac!r}")
-        if not 1 <= self.hypotheses <= 100000:
-            raise ConfigError("hypotheses must be between 1 and 100000")
+        if not 1 <= self.hypotheses <= MAX_HYPOTHESES:
+            raise ConfigError(f"hypotheses must be between 1 and {MAX_HYPOTHESES}")
         if self.analysis_scale is not None and not 0.05 <= self.analysis_scale <= 1.0:
             raise ConfigError("analysis scale must be in [0.05, 1]")
         if not 32 <= self.cost_width <= 4096:

@@ -34,3 +34,16 @@ class ConfigError(StabcliError):
 
 class OutputError(StabcliError):
     """An output cannot be written (folder not writable, disk full, ...)."""
+
+
+class OverwriteError(ConfigError):
+    """An output would replace one of the run's inputs: refused before any work (the CLI exits 2)."""
+
+
+class Terminated(BaseException):
+    """SIGTERM or SIGHUP received (raised by the signal handler; like KeyboardInterrupt,
+    not an error of the input: temporaries are removed on the way out)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum

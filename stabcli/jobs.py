@@ -12,10 +12,14 @@ everything succeeded. :func:`stabilize_many` runs inputs in worker processes.
 
 from __future__ import annotations
 
+import ctypes
 import json
 import logging
 import os
 import platform
+import signal
+import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
@@ -35,10 +39,26 @@ from stabcli.analysis import OfflinePlan, measure_motion
 from stabcli.compensation.compositing import side_by_side_planes, side_by_side_size
 from stabcli.compensation.warping import warp_yuv420
 from stabcli.config import EncoderConfig, StabilizerConfig
-from stabcli.errors import ConfigError, ControlLogError, InputError, OutputError, StabcliError, VideoError
+from stabcli.errors import (
+    ConfigError,
+    ControlLogError,
+    InputError,
+    OutputError,
+    OverwriteError,
+    StabcliError,
+    Terminated,
+    VideoError,
+)
 from stabcli.intention.sync import estimate_offset, offset_from_creation_time
 from stabcli.intention.vehicle import VehicleModel, resolve_model
-from stabcli.io.files import clean_stale_temporaries, describe_os_error, temporary_path
+from stabcli.io.files import (
+    clean_stale_temporaries,
+    describe_os_error,
+    folder_lock,
+    publish,
+    same_file,
+    temporary_path,
+)
 from stabcli.io.logs.reader import read_controls
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.records import ParamsWriter
@@ -74,6 +94,10 @@ class OutputPaths:
 
     def all(self) -> list[Path]:
         return [self.stabilized, self.side_by_side, self.params, self.summary]
+
+    def written(self, side_by_side: bool) -> list[Path]:
+        """The outputs a run writes (the summary last)."""
+        return [self.stabilized, *([self.side_by_side] if side_by_side else []), self.params, self.summary]
 
 
 @dataclass(frozen=True)
@@ -157,6 +181,13 @@ class StabilizeJob:
     #: Smoothing method (:mod:`stabcli.smoothers.registry`). The Kalman
     #: filters run streaming; the others read the whole motion first.
     method: str = "kalman-control"
+    #: Files the run reads besides the video (control log, model): never
+    #: written over, never cleaned up.
+    other_inputs: tuple[Path, ...] = ()
+
+    @property
+    def inputs(self) -> tuple[Path, ...]:
+        return (self.video, *self.other_inputs)
 
 
 def prepare_job(video: Path, settings: RunSettings) -> StabilizeJob:
@@ -183,7 +214,31 @@ def prepare_job(video: Path, settings: RunSettings) -> StabilizeJob:
         raise ConfigError(f"{video}: --method kalman-control needs --controls")
     return StabilizeJob(video=video, output_dir=settings.output_dir, config=config, encoder=settings.encoder,
                         controls=series, model=model, model_source=source, controls_offset_s=offset_s,
-                        controls_info=info, method=method)
+                        controls_info=info, method=method, other_inputs=_other_inputs(log, settings))
+
+
+def _other_inputs(log: Path | None, settings: RunSettings) -> tuple[Path, ...]:
+    return tuple(p for p in (log, settings.model_path) if p is not None)
+
+
+def refuse_overwriting_inputs(outputs: list[Path], inputs: list[Path]) -> None:
+    """Raise :class:`OverwriteError` when an output names (after symlinks) one of the inputs."""
+    for out in outputs:
+        for inp in inputs:
+            if same_file(out, inp):
+                raise OverwriteError(f"{out}: output would overwrite the input {inp}")
+
+
+def check_batch(videos: list[Path], settings: RunSettings) -> None:
+    """Before any work: no output of any input may be an input of the batch (exit 2 in the CLI)."""
+    inputs: list[Path] = []
+    for v in videos:
+        log = settings.controls.path if settings.controls.pattern is None else \
+            pattern_path(settings.controls.pattern, v)
+        inputs += [v, *_other_inputs(log, settings)]
+    for v in videos:
+        refuse_overwriting_inputs(OutputPaths.for_input(v, settings.output_dir).written(settings.encoder.side_by_side),
+                                  inputs)
 
 
 def auto_offset(video: Path, log: Path, series: ControlSeries, model: VehicleModel, config: StabilizerConfig,
@@ -231,11 +286,12 @@ def versions() -> dict[str, str]:
 
 
 def check_outputs(job: StabilizeJob, paths: OutputPaths) -> None:
-    """Refuse jobs that would overwrite the input or cannot write."""
-    src = job.video.resolve()
-    for p in paths.all():
-        if p.resolve() == src:
-            raise OutputError(f"{p}: output would overwrite the input video")
+    """Refuse jobs that would overwrite an input, cannot write, or find a non-file at an output's name."""
+    written = paths.written(job.encoder.side_by_side)
+    refuse_overwriting_inputs(written, list(job.inputs))
+    for p in written:
+        if p.exists() and not p.is_file():
+            raise OutputError(f"{p}: exists and is not a file (a folder?); cannot write an output there")
     out = job.output_dir
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: output folder is a file")
@@ -424,7 +480,12 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
     """
     paths = OutputPaths.for_input(job.video, job.output_dir)
     check_outputs(job, paths)
-    clean_stale_temporaries(job.output_dir)
+    with folder_lock(job.output_dir):
+        clean_stale_temporaries(job.output_dir, keep=job.inputs)
+        return _run_job(job, paths, progress)
+
+
+def _run_job(job: StabilizeJob, paths: OutputPaths, progress: ProgressCallback | None) -> dict[str, Any]:
     t_start = time.perf_counter()
     tmp_params = temporary_path(paths.params)
     tmp_summary = temporary_path(paths.summary)
@@ -447,15 +508,19 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
                                  + (f" ({reader.decode_error})" if reader.decode_error else ""))
             for wr in writers.all:
                 wr.finish()
+            files = [(wr.tmp_path, wr.final_path) for wr in writers.all] + [(tmp_params, paths.params)]
             summary = build_summary(job, paths, reader, writers, stab, tally, t_start)
+        summary["output_bytes"] = {
+            "stabilized": writers.main.tmp_path.stat().st_size,
+            "side_by_side": writers.sbs.tmp_path.stat().st_size if writers.sbs is not None else None,
+            "params": tmp_params.stat().st_size,
+        }
         tmp_summary.write_text(json.dumps(summary, indent=2, default=str) + "\n", encoding="utf-8")
-        # Everything is written: publish all outputs.
-        for wr in writers.all:
-            wr.commit()
-        os.replace(tmp_params, paths.params)
-        os.replace(tmp_summary, paths.summary)
-        if not job.encoder.side_by_side:
-            paths.side_by_side.unlink(missing_ok=True)
+        # Everything is written: publish all outputs, the summary last (the
+        # commit marker); a side-by-side video of an earlier run goes with the
+        # old set.
+        obsolete = [] if job.encoder.side_by_side else [paths.side_by_side]
+        publish(files, (tmp_summary, paths.summary), obsolete)
         return summary
     except OSError as exc:
         _discard(writers, tmp_params, tmp_summary)
@@ -501,35 +566,108 @@ class InputResult:
 
 
 def stabilize_input(video: Path, settings: RunSettings, progress: ProgressCallback | None = None) -> InputResult:
-    """One input of a batch: a result, never an exception for stabcli errors."""
+    """One input of a batch: a result, never an exception (but for Ctrl-C and signals).
+
+    An unexpected error (a bug) is reported as this input's failure too, so it
+    never stops the other inputs of a batch.
+    """
     try:
         return InputResult(str(video), True, stabilize_file(prepare_job(video, settings), progress))
     except StabcliError as exc:
         return InputResult(str(video), False, error=str(exc))
+    except Exception as exc:  # noqa: BLE001 - one input's bug must not end the batch
+        logger.debug("%s: internal error", video, exc_info=True)
+        return InputResult(str(video), False,
+                           error=f"{video}: internal error ({type(exc).__name__}: {exc}); please report it")
 
 
 def skipped_result(video: Path, settings: RunSettings) -> InputResult | None:
-    """With ``--skip-existing``: the result of an input whose summary exists, None otherwise."""
-    summary = OutputPaths.for_input(video, settings.output_dir).summary
-    if summary.exists():
-        return InputResult(str(video), True, {"skipped": True, "summary": str(summary)}, skipped=True)
-    return None
+    """With ``--skip-existing``: the result of an input whose outputs are complete, None otherwise.
+
+    Complete means the summary (written last) parses and every output it lists
+    exists with the size it records; anything less is run again.
+    """
+    path = OutputPaths.for_input(video, settings.output_dir).summary
+    if not _complete_set(path):
+        return None
+    return InputResult(str(video), True, {"skipped": True, "summary": str(path)}, skipped=True)
+
+
+def _complete_set(summary_path: Path) -> bool:
+    try:
+        summary = json.loads(summary_path.read_text(encoding="utf-8"))
+        outputs, sizes = summary["outputs"], summary["output_bytes"]
+        for key, size in sizes.items():
+            if size is None:
+                continue
+            if (summary_path.parent / Path(outputs[key]).name).stat().st_size != size:
+                return False
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return False
+    return True
 
 
 def stabilize_many(videos: list[Path], settings: RunSettings, workers: int) -> Iterator[InputResult]:
     """Inputs in ``workers`` processes; results in completion order.
 
-    On an interruption the workers are terminated (each removes its
-    temporaries: SIGTERM raises in them as in this process) and it re-raises.
+    On Ctrl-C or a terminating signal, every queued input is cancelled, the
+    running workers are stopped (each removes its temporaries and exits) and
+    waited for, then the interruption is re-raised. Workers die with this
+    process even when it is killed (``PR_SET_PDEATHSIG``, or a watchdog).
     """
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(stabilize_input, v, settings) for v in videos]
-        try:
-            for fut in as_completed(futures):
-                yield fut.result()
-        except BaseException:
-            for f in futures:
-                f.cancel()
-            for proc in list(getattr(pool, "_processes", {}).values()):
-                proc.terminate()
-            raise
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init, initargs=(os.getpid(),))
+    try:
+        futures = [pool.submit(_worker_run, v, settings) for v in videos]
+        for fut in as_completed(futures):
+            yield fut.result()
+    except BaseException:
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            proc.join(timeout=30)
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _worker_init(parent_pid: int) -> None:
+    """In each worker: die with the parent, and end (after clean-up) on SIGTERM/SIGHUP."""
+    def on_term(signum: int, frame: object) -> None:
+        raise Terminated(signum)
+
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), on_term)
+    if not _die_with_parent():
+        threading.Thread(target=_watch_parent, args=(parent_pid,), name="stabcli-watchdog", daemon=True).start()
+
+
+def _die_with_parent() -> bool:
+    """Linux: ask the kernel to send SIGTERM when the parent dies. False where unavailable."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        pr_set_pdeathsig = 1
+        return bool(libc.prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0) == 0)
+    except (OSError, AttributeError):
+        return False
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(0.5)
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _worker_run(video: Path, settings: RunSettings) -> InputResult:
+    """A worker's input; on an interruption the worker exits (its temporaries already removed)
+    instead of taking the next queued input."""
+    try:
+        return stabilize_input(video, settings)
+    except KeyboardInterrupt:
+        os._exit(130)
+    except Terminated as exc:
+        os._exit(128 + exc.signum)

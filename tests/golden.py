@@ -26,7 +26,8 @@ import av
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "sample_videos"
 STORED = Path(__file__).resolve().parent / "data" / "sample_golden.json"
-VOLATILE_KEYS = ("timings", "outputs", "input", "versions")
+#: Left out: run-dependent (timings, paths, versions) or digested as files already (output_bytes).
+VOLATILE_KEYS = ("timings", "outputs", "input", "versions", "output_bytes")
 
 
 def _strip(obj: Any) -> Any:

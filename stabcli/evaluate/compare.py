@@ -213,6 +213,14 @@ def write_reports(out_dir: Path, results: list[MethodResult], facts: list[dict[s
     return paths
 
 
+def compare_outputs(output_dir: Path, videos: list[Path], plots: bool) -> list[Path]:
+    """The files ``compare`` writes at the top of ``output_dir`` (reports, and plots per video)."""
+    out = [output_dir / "compare.csv", output_dir / "compare.json", output_dir / "compare.md"]
+    if plots:
+        out += [output_dir / f"{v.stem}.{kind}.png" for v in videos for kind in ("paths", "corrections")]
+    return out
+
+
 def compare_videos(
     videos: list[Path],
     output_dir: Path,

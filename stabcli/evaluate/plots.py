@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from stabcli.errors import ConfigError
-from stabcli.types import FloatArray
+from stabcli.types import COMMANDED_CHANNELS, FloatArray
 
 
 def pyplot() -> Any:
@@ -21,6 +21,11 @@ def pyplot() -> Any:
     except ImportError:
         raise ConfigError("plots need matplotlib: pip install 'stabcli[plot]' (or pip install matplotlib)") from None
     return plt
+
+
+def identification_plot_paths(folder: Path) -> list[Path]:
+    """Every file :func:`plot_identification` may write into ``folder``."""
+    return [folder / f"{kind}_{ch}.png" for ch in COMMANDED_CHANNELS for kind in ("static", "dynamic")]
 
 
 def plot_identification(fits: list[Any], folder: Path) -> list[Path]:

@@ -4,50 +4,200 @@ Every output of stabcli (videos, CSVs, JSON, model files, plots) is written
 under :func:`temporary_path` in its final folder and renamed to its final name
 only once complete, so a crash, a full disk or a signal never leaves a
 half-written file under a final name. :func:`clean_stale_temporaries` removes
-what killed runs left behind.
+what killed runs left behind: a run holds a lock file in every folder it
+writes to (:func:`folder_lock`), and only the temporaries of a run whose lock
+can be taken (a dead run, on any host) are removed. :func:`publish` renames a
+set of outputs all or nothing, its marker (the summary) last.
 """
 
 from __future__ import annotations
 
+import fcntl
+import glob
 import os
-from collections.abc import Iterator
+import re
+import secrets
+import socket
+from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TextIO
 
 TMP_PREFIX = ".stabcli-tmp-"
+LOCK_SUFFIX = ".lock"
+
+_token: tuple[int, str] | None = None
+_held: dict[Path, tuple[int, int, Path]] = {}
+
+
+def run_token() -> str:
+    """This process's token: host name, pid and a random part, e.g. ``node7.4242.9f3ab2c1``.
+
+    Temporaries and lock files carry it, so runs on different hosts (or PID
+    namespaces) sharing an output folder never take each other's files for
+    their own. A forked worker gets a token of its own.
+    """
+    global _token
+    if _token is None or _token[0] != os.getpid():
+        host = re.sub(r"[^A-Za-z0-9_]", "_", socket.gethostname())[:40] or "host"
+        _token = (os.getpid(), f"{host}.{os.getpid()}.{secrets.token_hex(4)}")
+    return _token[1]
 
 
 def temporary_path(final_path: Path) -> Path:
-    """A temporary name in the target folder, recognisable for clean-up."""
-    return final_path.with_name(f"{TMP_PREFIX}{os.getpid()}-{final_path.name}")
+    """A temporary name in the target folder: ``.stabcli-tmp-<token>-<name>``."""
+    return final_path.with_name(f"{TMP_PREFIX}{run_token()}-{final_path.name}")
 
 
-def clean_stale_temporaries(folder: Path) -> list[Path]:
-    """Remove temporaries left by killed stabcli processes (pid no longer alive)."""
+def _lock_path(folder: Path, token: str) -> Path:
+    return folder / f"{TMP_PREFIX}{token}{LOCK_SUFFIX}"
+
+
+@contextmanager
+def folder_lock(folder: Path) -> Iterator[None]:
+    """Hold this run's advisory lock (``fcntl.flock``) in ``folder`` while writing there.
+
+    The lock file is created locked under a temporary name and renamed into
+    place, so no other run ever sees it unlocked while this one lives. The
+    kernel drops the lock when the process dies, however it dies: a lock that
+    can be taken belongs to a dead run, whose temporaries are stale.
+    Re-entrant within one process.
+    """
+    folder = Path(folder)
+    key = folder.resolve()
+    if key in _held and _held[key][0] == os.getpid():
+        pid, count, path = _held[key]
+        _held[key] = (pid, count + 1, path)
+        try:
+            yield
+        finally:
+            pid, count, path = _held[key]
+            _held[key] = (pid, count - 1, path)
+        return
+    path = _lock_path(folder, run_token())
+    staging = path.with_name(path.name + ".new")
+    fd = os.open(staging, os.O_CREAT | os.O_RDWR, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        os.replace(staging, path)
+    except BaseException:
+        os.close(fd)
+        staging.unlink(missing_ok=True)
+        raise
+    _held[key] = (os.getpid(), 1, path)
+    try:
+        yield
+    finally:
+        pid, count, held_path = _held.pop(key)
+        if count > 1:  # pragma: no cover - unbalanced nesting
+            _held[key] = (pid, count - 1, held_path)
+        else:
+            held_path.unlink(missing_ok=True)
+            os.close(fd)
+
+
+def _lock_is_free(lock: Path) -> bool:
+    """True when nobody holds ``lock`` (its run is dead); False when it is held or gone."""
+    try:
+        fd = os.open(lock, os.O_RDWR)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return False
+    finally:
+        os.close(fd)
+    return True
+
+
+def clean_stale_temporaries(folder: Path, keep: Iterable[Path] = ()) -> list[Path]:
+    """Remove the temporaries of dead runs in ``folder``; returns what was removed.
+
+    A temporary is stale only when the lock file of its run (same token) can
+    be locked, i.e. that run is dead, wherever it ran. Temporaries of live
+    runs (on this host or another), names without a lock file, and the files
+    in ``keep`` (the inputs of the current run) are never touched.
+    """
     removed: list[Path] = []
+    folder = Path(folder)
     if not folder.is_dir():
         return removed
-    for p in folder.glob(f"{TMP_PREFIX}*"):
-        try:
-            pid = int(p.name[len(TMP_PREFIX):].split("-", 1)[0])
-        except ValueError:
+    keep_ids = {(st.st_dev, st.st_ino) for st in (_stat(p) for p in keep) if st is not None}
+    own = run_token()
+    for lock in folder.glob(f"{TMP_PREFIX}*{LOCK_SUFFIX}"):
+        token = lock.name[len(TMP_PREFIX):-len(LOCK_SUFFIX)]
+        if token == own or "-" in token or not _lock_is_free(lock):
             continue
-        if pid == os.getpid() or _pid_alive(pid):
-            continue
-        p.unlink(missing_ok=True)
-        removed.append(p)
+        for tmp in folder.glob(f"{glob.escape(TMP_PREFIX + token)}-*"):
+            st = _stat(tmp)
+            if st is None or (st.st_dev, st.st_ino) in keep_ids:
+                continue
+            tmp.unlink(missing_ok=True)
+            removed.append(tmp)
+        lock.unlink(missing_ok=True)
+        removed.append(lock)
     return removed
 
 
-def _pid_alive(pid: int) -> bool:
+def _stat(path: Path) -> os.stat_result | None:
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        return os.stat(path)
+    except OSError:
+        return None
+
+
+def same_file(a: Path, b: Path) -> bool:
+    """True when ``a`` and ``b`` name the same file (after symlinks; ``os.path.samefile`` when both exist)."""
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+        return a.resolve() == b.resolve()
+    except OSError:
         return False
-    except PermissionError:
-        return True
-    return True
+
+
+def publish(files: Sequence[tuple[Path, Path]], marker: tuple[Path, Path], obsolete: Sequence[Path] = ()) -> None:
+    """Rename finished temporaries to their final names, all or nothing, the marker last.
+
+    1. The old marker (a previous run's summary), if any, is moved aside first:
+       from then on the folder holds no set that claims to be complete.
+    2. Each old file at a final name is moved aside and the new one renamed
+       into place; ``obsolete`` files of the old set (e.g. a side-by-side video
+       the new run does not write) are moved aside too.
+    3. The new marker is renamed into place, then the old files are deleted.
+
+    On any failure every step is undone in reverse (old files and the old
+    marker back under their names, the new files back to temporaries, then
+    removed) and the ``OSError`` is re-raised: a reader sees the complete old
+    set or the complete new one.
+    """
+    aside: list[tuple[Path, Path]] = []  # old files moved aside: (final, backup)
+    renamed: list[tuple[Path, Path]] = []  # (temporary, final) renamed into place
+    try:
+        for final in (marker[1], *(f for _, f in files), *obsolete):
+            if final.is_file() or final.is_symlink():
+                backup = temporary_path(final.with_name(final.name + ".old"))
+                os.replace(final, backup)
+                aside.append((final, backup))
+        for tmp, final in (*files, marker):
+            os.replace(tmp, final)
+            renamed.append((tmp, final))
+    except OSError:
+        for tmp, final in reversed(renamed):
+            try:
+                os.replace(final, tmp)
+            except OSError:
+                pass
+            tmp.unlink(missing_ok=True)
+        for final, backup in reversed(aside):
+            try:
+                os.replace(backup, final)
+            except OSError:
+                pass
+        raise
+    for _, backup in aside:
+        backup.unlink(missing_ok=True)
 
 
 def describe_os_error(exc: BaseException) -> str:

@@ -306,6 +306,10 @@ class VideoWriter:
                                      options={"movflags": "+faststart"} if fmt == "mp4" else {})
         except (av.error.FFmpegError, ValueError, OSError) as exc:
             raise OutputError(f"{final_path}: cannot create output ({describe_os_error(exc)})") from None
+        problem = video_encoder_problem(codec)
+        if problem is not None:
+            self._discard()
+            raise OutputError(f"{final_path}: {problem}")
         try:
             stream = self.container.add_stream(codec, rate=rate, options=encoder_options(codec, crf, preset))
         except (av.error.FFmpegError, ValueError) as exc:
@@ -492,3 +496,14 @@ def creation_time_tag(path: Path) -> str | None:
     except (av.error.FFmpegError, IndexError, OSError) as exc:
         raise VideoError(f"{path}: not a readable video ({describe_os_error(exc)})") from None
     return str(tag) if tag else None
+
+
+def video_encoder_problem(codec: str) -> str | None:
+    """Why ``codec`` cannot encode video in this PyAV build, or None when it can."""
+    try:
+        kind = av.Codec(codec, "w").type
+    except (ValueError, av.error.FFmpegError):
+        return f"encoder {codec!r} is not available in this FFmpeg build"
+    if kind != "video":
+        return f"{codec!r} is not a video encoder (it encodes {kind})"
+    return None

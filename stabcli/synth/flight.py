@@ -29,7 +29,6 @@ import dataclasses
 import json
 import logging
 import math
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +36,7 @@ from typing import Any, TextIO
 
 from stabcli.errors import OutputError
 from stabcli.intention.vehicle import VehicleModel, synthetic_vehicle
-from stabcli.io.files import describe_os_error, temporary_path
+from stabcli.io.files import describe_os_error, folder_lock, publish, temporary_path
 from stabcli.io.video import VideoWriter
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.render import SCENE_MARGIN, render_frames, write_video
@@ -76,6 +75,13 @@ class SynthOutputs:
     controls: Path
     truth: Path
     metadata: Path
+
+    @classmethod
+    def in_folder(cls, outdir: Path) -> SynthOutputs:
+        return cls(outdir / "flight.mp4", outdir / "controls.csv", outdir / "truth.csv", outdir / "synth.json")
+
+    def all(self) -> list[Path]:
+        return [self.video, self.controls, self.truth, self.metadata]
 
 
 def _fmt(value: float, decimals: int) -> str:
@@ -163,31 +169,26 @@ def write_synthetic_flight(outdir: Path, cfg: SynthConfig, model: VehicleModel |
     """
     vehicle = synthetic_vehicle() if model is None else model
     truth = simulate_flight(cfg, vehicle)
-    outputs = SynthOutputs(
-        video=outdir / "flight.mp4",
-        controls=outdir / "controls.csv",
-        truth=outdir / "truth.csv",
-        metadata=outdir / "synth.json",
-    )
+    outputs = SynthOutputs.in_folder(outdir)
     video: VideoWriter | None = None
     temps: list[tuple[Path, Path]] = []
     try:
         outdir.mkdir(parents=True, exist_ok=True)
-        video = write_video(outputs.video, cfg, render_frames(cfg, truth))
-        steps: list[tuple[Path, Callable[[Path], None]]] = [
-            (outputs.controls, lambda p: _write_controls(p, truth)),
-            (outputs.truth, lambda p: _write_truth(p, truth)),
-            (outputs.metadata, lambda p: _write_metadata(p, cfg, vehicle)),
-        ]
-        for final, write in steps:
-            tmp = temporary_path(final)
-            temps.append((tmp, final))
-            write(tmp)
-        video.commit()
-        video = None
-        for tmp, final in temps:
-            os.replace(tmp, final)
-        temps.clear()
+        with folder_lock(outdir):
+            video = write_video(outputs.video, cfg, render_frames(cfg, truth))
+            steps: list[tuple[Path, Callable[[Path], None]]] = [
+                (outputs.controls, lambda p: _write_controls(p, truth)),
+                (outputs.truth, lambda p: _write_truth(p, truth)),
+                (outputs.metadata, lambda p: _write_metadata(p, cfg, vehicle)),
+            ]
+            for final, write in steps:
+                tmp = temporary_path(final)
+                temps.append((tmp, final))
+                write(tmp)
+            # All four or none: synth.json (the description of the flight) last.
+            publish([(video.tmp_path, outputs.video), *temps[:-1]], temps[-1])
+            video = None
+            temps.clear()
     except OSError as exc:
         raise OutputError(f"{outdir}: cannot write the synthetic flight ({describe_os_error(exc)})") from exc
     finally:
