@@ -75,11 +75,18 @@ def plausible_homography(h: NDArray[np.float64], width: int, height: int) -> boo
 def photometric_cost(
     warped: NDArray[np.uint8], reference: NDArray[np.uint8], margin: int
 ) -> float:
-    """Mean absolute grey difference over the interior (``margin`` px inset)."""
-    if margin > 0:
-        warped = warped[margin:-margin, margin:-margin]
-        reference = reference[margin:-margin, margin:-margin]
-    return float(cv2.norm(warped, reference, cv2.NORM_L1)) / reference.size
+    """Mean absolute grey difference over the interior (``margin`` px inset).
+
+    The inset is at most a quarter of each side, so at least the middle half
+    of each axis is compared: a very wide frame (8:1 and wider) gives a cost
+    image only a few rows high, which a full ``margin`` would crop to nothing.
+    """
+    h, w = reference.shape[:2]
+    my, mx = min(margin, h // 4), min(margin, w // 4)
+    if my > 0 or mx > 0:
+        warped = warped[my:h - my, mx:w - mx]
+        reference = reference[my:h - my, mx:w - mx]
+    return float(cv2.norm(warped, reference, cv2.NORM_L1)) / max(1, reference.size)
 
 
 def downscale(grey: GreyImage, cost_width: int) -> tuple[GreyImage, float]:

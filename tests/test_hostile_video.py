@@ -1,0 +1,114 @@
+"""Hostile video input (issue 13): negative pts, extreme aspect ratios, a size change
+mid-stream, trimmed MP4s, pipes, and names FFmpeg could read as a protocol.
+
+Every input is built here with PyAV; nothing comes from ../shared.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from fractions import Fraction
+from pathlib import Path
+
+import av
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from stabcli.cli import cli
+from stabcli.config import EstimationConfig
+from stabcli.io.video import VideoReader, creation_time_tag, probe_timestamps
+from stabcli.motion.estimation import MotionEstimator, downscale, photometric_cost
+from stabcli.types import Status
+
+from .videos import make_video, scene
+
+TS_BASE = Fraction(1, 90000)
+TS_STEP = 3600  # one frame at 25 fps in 90 kHz ticks
+
+
+def _stab(*args: str) -> tuple[int, str]:
+    r = CliRunner().invoke(cli, ["stabilize", *args, "-q", "--no-side-by-side"])
+    return r.exit_code, r.output
+
+
+def _player_pts(path: Path) -> list[int]:
+    """The video frames a player shows: PyAV's default decode honours the MP4 edit list."""
+    with av.open(str(path)) as c:
+        return [int(f.pts) for f in c.decode(video=0)]
+
+
+def _make_ts(path: Path, start: int, n: int, width: int = 160, height: int = 96, audio: bool = False,
+             seed: int = 0) -> list[int]:
+    """An MPEG-TS clip whose first frame has pts ``start`` (90 kHz); audio (AAC) covers the same times."""
+    big = scene(width, height)
+    rng = np.random.default_rng(seed)
+    pts = [start + k * TS_STEP for k in range(n)]
+    with av.open(str(path), "w", format="mpegts") as out:
+        vs = out.add_stream("libx264", rate=25)
+        vs.width, vs.height, vs.pix_fmt = width, height, "yuv420p"
+        vs.time_base = TS_BASE
+        vs.codec_context.time_base = TS_BASE
+        vs.options = {"crf": "20", "preset": "ultrafast"}
+        as_ = None
+        if audio:
+            as_ = out.add_stream("aac", rate=16000)
+            as_.layout = "mono"
+        a_next = int(start * 16000 / 90000)
+        for k, p in enumerate(pts):
+            dx, dy = 0.1 * width + rng.normal(0, 2), 0.1 * height + rng.normal(0, 2)
+            m = np.array([[1.0, 0, dx], [0, 1.0, dy]])
+            img = cv2.warpAffine(big, m, (width, height), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+            frame = av.VideoFrame.from_ndarray(img, format="bgr24")
+            frame.pts, frame.time_base = p, TS_BASE
+            for packet in vs.encode(frame):
+                out.mux(packet)
+            while as_ is not None and a_next * 90000 / 16000 < p + TS_STEP:
+                t = np.arange(a_next, a_next + 1024) / 16000
+                af = av.AudioFrame.from_ndarray(np.sin(2 * np.pi * 440 * t).astype(np.float32)[None],
+                                                format="fltp", layout="mono")
+                af.sample_rate, af.pts, af.time_base = 16000, a_next, Fraction(1, 16000)
+                for packet in as_.encode(af):
+                    out.mux(packet)
+                a_next += 1024
+        for packet in vs.encode(None):
+            out.mux(packet)
+        if as_ is not None:
+            for packet in as_.encode(None):
+                out.mux(packet)
+    return pts
+
+
+# --------------------------------------------------------------------------- 2. very wide frames
+
+
+@pytest.mark.parametrize("size", [(1280, 150), (4000, 200)])
+def test_photometric_cost_of_a_very_wide_frame_is_defined(size: tuple[int, int]) -> None:
+    w, h = size
+    grey = np.asarray(cv2.cvtColor(scene(w, h)[:h, :w], cv2.COLOR_BGR2GRAY), dtype=np.uint8)
+    small, _ = downscale(grey, EstimationConfig().cost_width)
+    margin = max(1, int(round(0.06 * small.shape[1])))
+    cost = photometric_cost(small, np.roll(small, 1, axis=1), margin)
+    assert np.isfinite(cost) and cost > 0
+    assert photometric_cost(small, small, margin) == 0.0
+
+
+@pytest.mark.parametrize("size", [(1280, 150), (4000, 200)])
+def test_very_wide_frames_are_stabilized(tmp_path: Path, size: tuple[int, int]) -> None:
+    w, h = size
+    src = tmp_path / f"wide{w}.mp4"
+    make_video(src, n=8, width=w, height=h)
+    with VideoReader(src) as r:
+        est = MotionEstimator(EstimationConfig(), r.info.out_width, r.info.out_height)
+        statuses = [est.step(f.planes[0]).status for f in r.frames()]
+    assert statuses[0] == Status.REFERENCE and statuses.count(Status.OK) >= 5
+    code, out = _stab(str(src), "-o", str(tmp_path / "o"))
+    assert code == 0, out
+    summary = json.loads((tmp_path / "o" / f"wide{w}.summary.json").read_text())
+    assert summary["frames"]["total"] == 8 and summary["complete"] is True
+
+
