@@ -112,3 +112,31 @@ def test_very_wide_frames_are_stabilized(tmp_path: Path, size: tuple[int, int]) 
     assert summary["frames"]["total"] == 8 and summary["complete"] is True
 
 
+# --------------------------------------------------------------------------- 6. ':' in names
+
+
+NAME = "2024-05-01T10:30:00.mp4"
+
+
+def test_video_named_like_a_url_is_read(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    make_video(tmp_path / NAME, n=6)
+    monkeypatch.chdir(tmp_path)
+    with VideoReader(Path(NAME)) as r:
+        assert sum(1 for _ in r.frames()) == 6
+    assert len(probe_timestamps(Path(NAME))) == 6
+    assert creation_time_tag(Path(NAME)) is None
+
+
+def test_video_named_like_a_url_is_stabilized_in_the_current_folder(tmp_path: Path,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """Reading it, and writing ``<stem>.stabilized.mp4`` and ``<stem>.side_by_side.mp4`` (both with ':')."""
+    make_video(tmp_path / NAME, n=6)
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(cli, ["stabilize", NAME, "-o", ".", "-q"])
+    assert r.exit_code == 0, r.output
+    stem = NAME.removesuffix(".mp4")
+    for kind in ("stabilized", "side_by_side"):
+        out = tmp_path / f"{stem}.{kind}.mp4"
+        assert len(_player_pts(out)) == 6
+    summary = json.loads((tmp_path / f"{stem}.summary.json").read_text())
+    assert summary["frames"]["total"] == 6

@@ -92,6 +92,16 @@ class DecodedFrame:
     planes: Planes
 
 
+def ffmpeg_url(path: Path) -> str:
+    """The FFmpeg URL of a local file: ``file:`` and the absolute path.
+
+    FFmpeg reads the part of a name before a ``:`` as a protocol, so a plain
+    ``2024-05-01T10:30:00.mp4`` would be "Protocol not found"; every video
+    stabcli opens or writes goes through this.
+    """
+    return "file:" + os.path.abspath(path)
+
+
 def _plane_array(plane: Any) -> NDArray[np.uint8]:
     buf = np.frombuffer(memoryview(plane), dtype=np.uint8)
     return buf.reshape(plane.height, plane.line_size)[:, : plane.width]
@@ -143,7 +153,7 @@ class VideoReader:
         if path.stat().st_size == 0:
             raise VideoError(f"{path}: empty file")
         try:
-            self.container = av.open(str(path), mode="r")
+            self.container = av.open(ffmpeg_url(path), mode="r")
         except (av.error.FFmpegError, UnicodeDecodeError, ValueError) as exc:
             raise VideoError(f"{path}: not a readable video ({describe_os_error(exc)})") from None
         if not self.container.streams.video:
@@ -242,7 +252,7 @@ class VideoReader:
 def _probe_rotation(path: Path) -> int:
     """Display rotation (degrees counter-clockwise) of the first frame, 0 if none or unreadable."""
     try:
-        with av.open(str(path)) as c:
+        with av.open(ffmpeg_url(path)) as c:
             for frame in c.decode(video=0):
                 return int(round(frame.rotation or 0))
     except (av.error.FFmpegError, StopIteration, ValueError, AttributeError):
@@ -302,7 +312,7 @@ class VideoWriter:
         self.tmp_path = temporary_path(final_path)
         fmt = "mp4" if final_path.suffix.lower() in (".mp4", ".m4v", ".mov") else None
         try:
-            self.container = av.open(str(self.tmp_path), mode="w", format=fmt or final_path.suffix.lstrip(".") or "mp4",
+            self.container = av.open(ffmpeg_url(self.tmp_path), mode="w", format=fmt or final_path.suffix.lstrip(".") or "mp4",
                                      options={"movflags": "+faststart"} if fmt == "mp4" else {})
         except (av.error.FFmpegError, ValueError, OSError) as exc:
             raise OutputError(f"{final_path}: cannot create output ({describe_os_error(exc)})") from None
@@ -406,7 +416,7 @@ class VideoWriter:
 def probe_timestamps(path: Path) -> list[float]:
     """Presentation times (s) of every frame of ``path``, in decode order (for tests)."""
     out = []
-    with av.open(str(path)) as c:
+    with av.open(ffmpeg_url(path)) as c:
         s = c.streams.video[0]
         tb = s.time_base or Fraction(1, 90000)
         for f in c.decode(s):
@@ -491,7 +501,7 @@ class EncodeThread:
 def creation_time_tag(path: Path) -> str | None:
     """The container's (or the video stream's) ``creation_time`` tag, None if absent."""
     try:
-        with av.open(str(path)) as c:
+        with av.open(ffmpeg_url(path)) as c:
             tag = c.metadata.get("creation_time") or c.streams.video[0].metadata.get("creation_time")
     except (av.error.FFmpegError, IndexError, OSError) as exc:
         raise VideoError(f"{path}: not a readable video ({describe_os_error(exc)})") from None
