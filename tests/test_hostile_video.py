@@ -112,6 +112,38 @@ def test_very_wide_frames_are_stabilized(tmp_path: Path, size: tuple[int, int]) 
     assert summary["frames"]["total"] == 8 and summary["complete"] is True
 
 
+# --------------------------------------------------------------------------- 5. pipes and devices
+
+
+def _run_cli(args: list[str], **kwargs: object) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "stabcli", *args], capture_output=True, text=True,
+                          timeout=60, **kwargs)  # type: ignore[call-overload,no-any-return]
+
+
+def test_fifo_as_video_is_refused_without_opening_it(tmp_path: Path) -> None:
+    fifo = tmp_path / "flight.mp4"
+    os.mkfifo(fifo)
+    r = _run_cli(["stabilize", str(fifo), "-o", str(tmp_path / "o"), "-q"])
+    assert r.returncode == 1, r.stderr
+    assert (f"{fifo}: not a regular file (a pipe or device); stabcli needs a seekable video file"
+            in r.stderr), r.stderr
+    assert "empty file" not in r.stderr
+
+
+def test_dev_stdin_pipe_as_video_is_refused(tmp_path: Path, tiny_flight: Path) -> None:
+    r = _run_cli(["stabilize", "/dev/stdin", "-o", str(tmp_path / "o"), "-q"],
+                 input=(tiny_flight / "flight.mp4").read_bytes().decode("latin-1"))
+    assert r.returncode == 1, r.stderr
+    assert ("/dev/stdin: not a regular file (a pipe or device); stabcli needs a seekable video file"
+            in r.stderr), r.stderr
+
+
+def test_character_device_as_video_is_refused(tmp_path: Path) -> None:
+    code, out = _stab("/dev/null", "-o", str(tmp_path / "o"))
+    assert code == 1
+    assert "/dev/null: not a regular file (a pipe or device); stabcli needs a seekable video file" in out
+
+
 # --------------------------------------------------------------------------- 6. ':' in names
 
 

@@ -23,6 +23,7 @@ import logging
 import math
 import os
 import queue
+import stat
 import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -102,6 +103,30 @@ def ffmpeg_url(path: Path) -> str:
     return "file:" + os.path.abspath(path)
 
 
+def check_video_file(path: Path) -> None:
+    """Refuse, without opening it, a path that cannot be a seekable video file.
+
+    Raises
+    ------
+    VideoError
+        Missing, a folder, not a regular file (a FIFO, a pipe such as
+        ``/dev/stdin``, a device: stabcli reads a video more than once and
+        probes it, so it needs to seek), or empty.
+    """
+    if not path.exists():
+        raise VideoError(f"{path}: no such file")
+    if path.is_dir():
+        raise VideoError(f"{path}: is a directory, not a video file")
+    try:
+        st = path.stat()
+    except OSError as exc:
+        raise VideoError(f"{path}: cannot read ({describe_os_error(exc)})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise VideoError(f"{path}: not a regular file (a pipe or device); stabcli needs a seekable video file")
+    if st.st_size == 0:
+        raise VideoError(f"{path}: empty file")
+
+
 def _plane_array(plane: Any) -> NDArray[np.uint8]:
     buf = np.frombuffer(memoryview(plane), dtype=np.uint8)
     return buf.reshape(plane.height, plane.line_size)[:, : plane.width]
@@ -146,12 +171,7 @@ class VideoReader:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        if not path.exists():
-            raise VideoError(f"{path}: no such file")
-        if path.is_dir():
-            raise VideoError(f"{path}: is a directory, not a video file")
-        if path.stat().st_size == 0:
-            raise VideoError(f"{path}: empty file")
+        check_video_file(path)
         try:
             self.container = av.open(ffmpeg_url(path), mode="r")
         except (av.error.FFmpegError, UnicodeDecodeError, ValueError) as exc:
@@ -500,6 +520,7 @@ class EncodeThread:
 
 def creation_time_tag(path: Path) -> str | None:
     """The container's (or the video stream's) ``creation_time`` tag, None if absent."""
+    check_video_file(path)
     try:
         with av.open(ffmpeg_url(path)) as c:
             tag = c.metadata.get("creation_time") or c.streams.video[0].metadata.get("creation_time")
