@@ -42,6 +42,8 @@ if TYPE_CHECKING:
 F = TypeVar("F", bound=Callable[..., Any])
 
 InputFile = click.Path(exists=True, dir_okay=False, readable=True, path_type=Path)
+#: An output folder named like this is almost surely a mistyped output file.
+VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v", ".mkv", ".avi", ".webm", ".ts")
 
 
 #: Exit code when every input was processed but some input was cut short
@@ -146,9 +148,10 @@ def controls_options(required: bool) -> Callable[[F], F]:
             click.option("--topic", default="/cmd_vel", show_default=True,
                          help="Topic of the commands in an MCAP file or ROS bag (geometry_msgs Twist or TwistStamped)."),
             click.option("--map", "mapping", default=None, metavar="SPEC",
-                         help="Where each command comes from, e.g. 'roll=-linear.y,pitch=linear.x,yaw=-angular.z,"
-                              "altitude=linear.z' (the default for ROS logs) or CSV column names "
-                              "('roll=ail,pitch=-ele,time=t'); an optional factor as in 'roll=-0.5*linear.y'."),
+                         help="Where each command comes from: comma-separated NAME=SOURCE items. SOURCE is a "
+                              "message field (ROS logs; default: roll=-linear.y, pitch=linear.x, yaw=-angular.z, "
+                              "altitude=linear.z) or a CSV column (roll=ail, pitch=-ele, time=t), with an optional "
+                              "sign and factor: yaw=0.01*yaw_deg."),
         ]
         for opt in reversed(opts):
             fn = opt(fn)
@@ -315,7 +318,7 @@ def cli() -> None:
     """
 
 
-@cli.command()
+@cli.command(short_help="Stabilize videos, with the pilot's commands when given.")
 @click.argument("videos", metavar="VIDEO...", nargs=-1, required=True, type=InputFile)
 @controls_options(required=False)
 @click.option("--controls-pattern", default=None, metavar="PATTERN",
@@ -358,8 +361,11 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
     <stem>.summary.json into --output-dir. With several inputs, a failing one
     does not stop the others; the exit code is 1 if any failed.
     """
-    from stabcli.jobs import RunSettings, check_batch, skipped_result, stabilize_input, stabilize_many
+    from stabcli.jobs import OutputPaths, RunSettings, check_batch, skipped_result, stabilize_input, stabilize_many
 
+    if output_dir.suffix.lower() in VIDEO_SUFFIXES and not output_dir.is_dir():
+        raise click.UsageError(f"-o {output_dir}: names the output folder, and this looks like a video file name "
+                               f"(stabcli writes <stem>.stabilized.mp4 and the other outputs into the folder)")
     if controls is not None and controls_pattern is not None:
         raise click.UsageError("give --controls or --controls-pattern, not both")
     if controls is not None and len(videos) > 1:
@@ -388,12 +394,18 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
     results: list[InputResult] = []
     stdout = _Stdout()
 
+    earlier = {str(v) for v in videos if OutputPaths.for_input(v, output_dir).summary.exists()}
+
     def report(res: InputResult) -> None:
         results.append(res)
         if json_lines:
             stdout.line(res.json_line())
         if res.skipped:
+            if not quiet:
+                click.echo(f"{res.input}: skipped: outputs exist in {output_dir}", err=True)
             return
+        if res.ok and res.input in earlier and not quiet:
+            click.echo(f"{res.input}: replaced existing outputs in {output_dir}", err=True)
         if not res.ok:
             click.echo(f"Error: {res.error}", err=True)
         elif not quiet and res.summary is not None:
@@ -431,7 +443,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         sys.exit(EXIT_INCOMPLETE)
 
 
-@cli.command()
+@cli.command(short_help="Learn a vehicle model from one flight and its commands.")
 @click.argument("video", type=InputFile)
 @controls_options(required=True)
 @click.option("-o", "--output", "output", type=click.Path(dir_okay=False, path_type=Path), required=True,
@@ -485,7 +497,7 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
         click.echo(f"wrote {output}", err=True)
 
 
-@cli.command()
+@cli.command(short_help="Compare smoothing methods on the same measured motion.")
 @click.argument("videos", metavar="VIDEO...", nargs=-1, required=True, type=InputFile)
 @controls_options(required=False)
 @click.option("--controls-pattern", default=None, metavar="PATTERN",
@@ -563,7 +575,7 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
         click.echo(paths[2].read_text(), err=True)
 
 
-@cli.command()
+@cli.command(short_help="ITF, RMSE and crop metrics of videos.")
 @click.argument("videos", metavar="VIDEO...", nargs=-1, required=True, type=InputFile)
 @click.option("--truth", type=InputFile, default=None,
               help="truth.csv of the stabcli synth flight the video(s) come from: adds RMSE (eq. 10 and view centre).")
@@ -593,10 +605,13 @@ def metrics(videos: tuple[Path, ...], truth: Path | None, as_json: bool) -> None
     click.echo("| video | " + " | ".join(cols) + " |")
     click.echo("|---|" + "---|" * len(cols))
     for row in rows:
-        click.echo(f"| {Path(row['video']).name} | " + " | ".join(str(row.get(c, "")) for c in cols) + " |")
+        click.echo(f"| {row['video']} | " + " | ".join(str(row.get(c, "")) for c in cols) + " |")
+    click.echo("\nITF in dB (eq. 8-9; masked: black border pixels ignored); RMSE as a fraction of the frame size "
+               "(eq. 10: x / width, y / height; centre: view centre, mean offset removed); cropping: the share of "
+               "the frame kept (1 / zoom); distortion: Liu et al.'s, 1 = none.")
 
 
-@cli.command()
+@cli.command(short_help="Render a synthetic flight with ground truth.")
 @click.argument("outdir", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--seconds", type=FiniteFloatRange(0.2, 3600.0), default=10.0, show_default=True, help="Duration.")
 @click.option("--fps", type=FiniteFloatRange(1.0, 240.0), default=30.0, show_default=True, help="Frame rate.")
@@ -614,8 +629,9 @@ def metrics(videos: tuple[Path, ...], truth: Path | None, as_json: bool) -> None
 @click.option("--vehicle", type=InputFile, default=None,
               help="Vehicle model JSON that flies the synthetic vehicle [default: the generic model].")
 @click.option("--force", is_flag=True, help="Write into OUTDIR even if it is not empty (replacing an earlier flight).")
+@click.option("-q", "--quiet", is_flag=True, help="No final line.")
 def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, seed: int, moving_objects: int,
-          jitter: float, commands: str, crf: int, vehicle: Path | None, force: bool) -> None:
+          jitter: float, commands: str, crf: int, vehicle: Path | None, force: bool, quiet: bool) -> None:
     """Render a synthetic flight with ground truth into OUTDIR.
 
     Writes flight.mp4, controls.csv, truth.csv (true and intended pose of every
@@ -643,7 +659,8 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
         return write_synthetic_flight(outdir, cfg, model)
 
     out = _run(job)
-    click.echo(f"wrote {out.video}, {out.controls}, {out.truth}", err=True)
+    if not quiet:
+        click.echo(f"wrote {out.video}, {out.controls}, {out.truth}", err=True)
 
 
 def main() -> None:

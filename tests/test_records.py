@@ -101,7 +101,7 @@ def test_params_row_special_values() -> None:
     assert row["raw_y_px"] == "nan" and row["cmd_yaw"] == "nan"  # not finite -> "nan"
     assert row["cmd_roll"] == "0.0000"
     assert (row["bounded"], row["cmd_in_log"]) == (0, 0)
-    assert (row["weight_scale"], row["weight_x"], row["weight_y"]) == ("nan", "0.500", "nan")
+    assert (row["weight_scale"], row["weight_x"], row["weight_y"]) == ("", "0.500", "")
 
 
 @pytest.mark.parametrize("status", list(Status))

@@ -36,6 +36,7 @@ from stabcli.io.records import read_params_poses, read_truth_csv
 from stabcli.io.video import VideoReader
 from stabcli.jobs import ControlsOptions, StabilizeJob, pattern_path, read_log, stabilize_file
 from stabcli.motion.geometry import Similarity
+from stabcli.smoothers.base import WHOLE_SEQUENCE
 from stabcli.smoothers.registry import build_smoother
 from stabcli.types import MotionTrack
 
@@ -162,6 +163,15 @@ COLUMNS = ["itf_db", "itf_masked_db", "rmse_eq10", "rmse_centre", "latency_frame
            "distortion", "smoothing_ms_per_frame"]
 
 
+def _look_ahead(latency_frames: int) -> tuple[int | str, str]:
+    """The by-design look-ahead as a CSV cell ("" for whole-clip methods) and in words."""
+    if latency_frames == WHOLE_SEQUENCE:
+        return "", "offline (whole clip)"
+    if latency_frames == 0:
+        return 0, "causal (none)"
+    return latency_frames, f"{latency_frames} frames"
+
+
 def write_reports(out_dir: Path, results: list[MethodResult], facts: list[dict[str, Any]]) -> list[Path]:
     """``compare.csv``, ``compare.json``, ``compare.md`` (Table 2 style) in ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -170,12 +180,13 @@ def write_reports(out_dir: Path, results: list[MethodResult], facts: list[dict[s
         wr = csv.writer(fh, lineterminator="\n")
         wr.writerow(["video", "method", "causal", "latency_frames_by_design", *COLUMNS, "error"])
         for r in results:
-            wr.writerow([r.video, r.method, int(r.causal), r.latency_frames,
+            wr.writerow([r.video, r.method, int(r.causal), _look_ahead(r.latency_frames)[0],
                          *[r.metrics.get(c, "") for c in COLUMNS], r.error])
     paths[1].write_text(json.dumps({
         "videos": facts,
         "results": [{"video": r.video, "method": r.method, "causal": r.causal,
-                     "latency_frames_by_design": r.latency_frames, "metrics": r.metrics, "error": r.error}
+                     "latency_frames_by_design": None if r.latency_frames == WHOLE_SEQUENCE else r.latency_frames,
+                     "look_ahead": _look_ahead(r.latency_frames)[1], "metrics": r.metrics, "error": r.error}
                     for r in results],
     }, indent=2, default=float) + "\n")
     md = ["# stabcli compare", ""]
@@ -187,11 +198,12 @@ def write_reports(out_dir: Path, results: list[MethodResult], facts: list[dict[s
     videos = [Path(f["video"]).name for f in facts]
     metric_cols = [c for c in COLUMNS if any(c in r.metrics for r in results)]
     if len(videos) == 1:
-        md.append("| method | causal | " + " | ".join(metric_cols) + " |")
-        md.append("|---|---|" + "---|" * len(metric_cols))
+        md.append("| method | causal | look-ahead | " + " | ".join(metric_cols) + " |")
+        md.append("|---|---|---|" + "---|" * len(metric_cols))
         for r in results:
             cells = [str(r.metrics.get(c, r.error or "")) for c in metric_cols]
-            md.append(f"| {r.method} | {'yes' if r.causal else 'no'} | " + " | ".join(cells) + " |")
+            md.append(f"| {r.method} | {'yes' if r.causal else 'no'} | {_look_ahead(r.latency_frames)[1]} | "
+                      + " | ".join(cells) + " |")
     else:
         # One row per method and metric, one column per video (as the paper's Tables 2-4).
         md.append("| method | metric | " + " | ".join(videos) + " |")
@@ -331,5 +343,7 @@ def video_metrics(video: Path, truth: tuple[Array, Array] | None = None, truth_s
     return row
 
 
-#: Columns of the ``stabcli metrics`` table.
-METRICS_COLUMNS = ["itf_db", "itf_masked_db", "rmse_eq10", "rmse_centre", "stability", "cropping", "distortion"]
+#: Columns of the ``stabcli metrics`` table (``--json`` also has ``stability``, Liu et al.'s
+#: low-frequency energy share of the output path, which barely separates stabilizers on
+#: short clips and so is left out of the table).
+METRICS_COLUMNS = ["itf_db", "itf_masked_db", "rmse_eq10", "rmse_centre", "cropping", "distortion"]

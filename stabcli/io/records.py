@@ -48,7 +48,8 @@ def _f(value: float, digits: int = 4) -> str:
 
 
 def _weight_getter(channel: str) -> Callable[[FrameResult], object]:
-    return lambda r: _f(r.control_weight.get(channel, math.nan), 3)
+    # Empty where no command model drives the channel (no commands, offline methods).
+    return lambda r: _f(r.control_weight[channel], 3) if channel in r.control_weight else ""
 
 
 PARAMS_COLUMNS: list[Column] = [
@@ -70,7 +71,7 @@ PARAMS_COLUMNS: list[Column] = [
     Column("cmd_altitude", "[-1,1]", "altitude command used", lambda r: _f(float(r.command[3]))),
     Column("cmd_in_log", "0/1", "0 when the frame's time is outside the control log (zeros used)", lambda r: int(r.command_in_log)),
     *[
-        Column(f"weight_{ch}", "[0,1]", f"weight of the command model on the {ch} channel (0 = no-input filter)",
+        Column(f"weight_{ch}", "[0,1]", f"weight of the command model on the {ch} channel (0 = no-input filter; empty where no command model drives it)",
                _weight_getter(ch))
         for ch in COMMANDED_CHANNELS
     ],

@@ -11,7 +11,10 @@ keeps every frame's pts (and so variable frame rates), in the same order and
 count as decoded. AVI files carry no presentation times, so their frame
 times are rebuilt from the frame rate; a missing or non-increasing pts in
 other containers is replaced by the previous one plus one frame interval and
-counted (summary ``video.timestamps``). A display rotation (phone videos'
+counted (summary ``video.timestamps``). A video whose first frame has a
+negative pts (an MPEG-TS whose clock wrapped, a trimmed copy) is shifted,
+with its audio, so that the first frame is at 0: an MP4 edit list would
+otherwise hide every frame before 0 from players. A display rotation (phone videos'
 display matrix) is carried over to the outputs, so players show them turned
 as they show the input; the pixels, and every coordinate in the CSVs, stay in
 the coded orientation.
@@ -189,6 +192,7 @@ class VideoReader:
             raise VideoError(f"{path}: video stream has no frame size")
         rate = self.stream.average_rate or self.stream.guessed_rate or Fraction(30, 1)
         tb = self.stream.time_base or Fraction(1, 90000)
+        rotation, first_pts = _probe_first_frame(path)
         dur = None
         if self.stream.duration is not None:
             dur = float(self.stream.duration * tb)
@@ -199,12 +203,15 @@ class VideoReader:
             time_base=Fraction(tb), rate=Fraction(rate), frames=int(self.stream.frames or 0), duration_s=dur,
             codec=cc.name, pix_fmt=str(cc.pix_fmt), has_audio=self.audio is not None,
             audio_codec=self.audio.codec_context.name if self.audio is not None else None,
-            rotation_deg=_probe_rotation(path),
+            rotation_deg=rotation,
         )
         self.decode_error: str | None = None
         #: AVI stores no presentation times (FFmpeg's guesses come out of
         #: order with B-frames): frame times are rebuilt from the frame rate.
         self.synthesize_pts = self.container.format.name == "avi"
+        #: Added to every frame's pts (and, in its own time base, to every
+        #: audio packet's) so that a negative first pts becomes 0; else 0.
+        self.pts_offset = -first_pts if (first_pts is not None and first_pts < 0 and not self.synthesize_pts) else 0
         #: Frames whose pts was missing or not increasing and was repaired.
         self.pts_repaired = 0
 
@@ -220,23 +227,60 @@ class VideoReader:
     def _to_us(self, pts: int, first: int) -> int:
         return int(round((pts - first) * self.info.time_base * 1_000_000))
 
+    @property
+    def timestamps_note(self) -> str:
+        """How the frame times were obtained (summary ``video.timestamps``)."""
+        if self.synthesize_pts:
+            return "rebuilt from the frame rate (AVI has no presentation times)"
+        note = f"{self.pts_repaired} repaired" if self.pts_repaired else "from the container"
+        if self.pts_offset:
+            note += (f", shifted by +{float(self.pts_offset * self.info.time_base):.6f} s (with the audio) "
+                     f"so the first frame, at a negative time in the input, is at 0")
+        return note
+
     def items(self, audio: bool = True) -> Iterator[DecodedFrame | av.Packet[Any]]:
-        """Decoded video frames and (optionally) audio packets, in demux order."""
+        """Decoded video frames and (optionally) audio packets, in demux order.
+
+        Frame pts (and audio packet times) include :attr:`pts_offset`. Decoding
+        stops, with :attr:`decode_error` set, at damaged data and at a change of
+        the frame size (stabcli does not follow one: the frames before it are
+        kept, as for a truncated file).
+        """
         streams = [self.stream] + ([self.audio] if (audio and self.audio is not None) else [])
         index = 0
         first_pts: int | None = None
         last_pts: int | None = None
         default_step = max(1, int(round(1 / (self.info.rate * self.info.time_base)))) if self.info.rate else 1
         info = self.info
+        offset = self.pts_offset
+        audio_offset = 0
+        if offset and self.audio is not None and self.audio.time_base:
+            audio_offset = round(offset * info.time_base / self.audio.time_base)
+        #: Video packets with data, and those an edit list hides (decoded, not shown).
+        packets = hidden = 0
         try:
             for packet in self.container.demux(*streams):
                 if packet.stream.type == "audio":
                     if packet.dts is not None:
+                        if audio_offset:
+                            packet.dts += audio_offset
+                            if packet.pts is not None:
+                                packet.pts += audio_offset
                         yield packet
                     continue
+                if packet.size:
+                    packets += 1
+                    hidden += int(packet.is_discard)
                 for frame in packet.decode():
                     if not isinstance(frame, av.VideoFrame):
                         continue
+                    if (frame.width, frame.height) != (info.width, info.height):
+                        self.decode_error = (
+                            f"frame size changes from {info.width}x{info.height} to {frame.width}x{frame.height} "
+                            f"at frame {index}; stopped there (stabcli does not follow a size change: split the "
+                            f"video at that frame)")
+                        logger.warning("%s: %s", self.path, self.decode_error)
+                        return
                     pts = frame.pts
                     if self.synthesize_pts:
                         pts = index * default_step
@@ -247,7 +291,7 @@ class VideoReader:
                     if first_pts is None:
                         first_pts = pts
                     last_pts = pts
-                    yield DecodedFrame(index, pts, self._to_us(pts, first_pts),
+                    yield DecodedFrame(index, pts + offset, self._to_us(pts, first_pts),
                                        frame_planes(frame, info.out_width, info.out_height))
                     index += 1
         except av.error.FFmpegError as exc:
@@ -256,10 +300,18 @@ class VideoReader:
             logger.warning("%s: %s", self.path, self.decode_error)
             return
         expected = self.info.frames
-        if expected and index < expected:
-            # The container promised more frames than the data held (a cut-off file).
-            self.decode_error = (f"input ends after {index} of the {expected} frames its header announces "
-                                 f"(truncated file?)")
+        # The header's count includes the frames an edit list hides (a trimmed
+        # copy, ``ffmpeg -ss ... -c copy``): those are demuxed and decoded but
+        # not shown, and are not missing.
+        shown = expected - hidden
+        if expected and index < shown:
+            if packets < expected:
+                # The container promised more frames than the data held (a cut-off file).
+                self.decode_error = (f"input ends after {index} of the {shown} frames its header announces "
+                                     f"(truncated file?)")
+            else:
+                self.decode_error = (f"only {index} of the {shown} frames its header announces could be decoded "
+                                     f"(damaged data?)")
             logger.warning("%s: %s", self.path, self.decode_error)
 
     def frames(self) -> Iterator[DecodedFrame]:
@@ -269,15 +321,15 @@ class VideoReader:
                 yield item
 
 
-def _probe_rotation(path: Path) -> int:
-    """Display rotation (degrees counter-clockwise) of the first frame, 0 if none or unreadable."""
+def _probe_first_frame(path: Path) -> tuple[int, int | None]:
+    """Display rotation (degrees counter-clockwise) and pts of the first frame; (0, None) if unreadable."""
     try:
         with av.open(ffmpeg_url(path)) as c:
             for frame in c.decode(video=0):
-                return int(round(frame.rotation or 0))
+                return round(frame.rotation or 0), frame.pts
     except (av.error.FFmpegError, StopIteration, ValueError, AttributeError):
-        return 0
-    return 0
+        return 0, None
+    return 0, None
 
 
 def encoder_options(codec: str, crf: int, preset: str) -> dict[str, str]:

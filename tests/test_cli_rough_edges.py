@@ -1,0 +1,117 @@
+"""Issue 12, rough edges a new user hits: each fixed behaviour as the CLI shows it."""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from stabcli.cli import cli
+
+
+def _run(*args: str) -> tuple[int, str]:
+    r = CliRunner().invoke(cli, list(args), terminal_width=80)
+    return r.exit_code, r.output
+
+
+def test_an_output_folder_named_like_a_video_is_refused(tiny_flight: Path, tmp_path: Path) -> None:
+    code, out = _run("stabilize", str(tiny_flight / "flight.mp4"), "-o", str(tmp_path / "out.mp4"), "-q")
+    assert code == 2 and "looks like a video file name" in out, out
+    assert not (tmp_path / "out.mp4").exists()
+    (tmp_path / "really.mp4").mkdir()  # an existing folder of that name is the user's choice
+    code, out = _run("stabilize", str(tiny_flight / "flight.mp4"), "-o", str(tmp_path / "really.mp4"), "-q",
+                     "--no-side-by-side")
+    assert code == 0, out
+
+
+def test_replacing_and_skipping_are_said(tiny_flight: Path, tmp_path: Path) -> None:
+    args = ["stabilize", str(tiny_flight / "flight.mp4"), "-o", str(tmp_path / "o"), "--no-side-by-side"]
+    code, out = _run(*args)
+    assert code == 0 and "replaced" not in out
+    code, out = _run(*args)
+    assert code == 0 and "replaced existing outputs" in out, out
+    code, out = _run(*args, "--skip-existing")
+    assert code == 0 and "skipped: outputs exist" in out, out
+
+
+def test_top_level_help_shows_whole_sentences() -> None:
+    code, out = _run("--help")
+    assert code == 0
+    commands = out.split("Commands:")[1]
+    for line in commands.strip().splitlines():
+        assert not line.rstrip().endswith("..."), line
+        assert "(eq." not in line or "eq. 8" in line
+    assert "metrics" in commands and "ITF" in commands
+
+
+def test_map_help_does_not_break_words() -> None:
+    _, out = _run("stabilize", "--help")
+    text = " ".join(out.split())
+    for token in ("roll=-linear.y,", "yaw=-angular.z,", "altitude=linear.z)", "yaw=0.01*yaw_deg."):
+        assert token in text, token
+
+
+def test_synth_quiet_prints_nothing(tmp_path: Path) -> None:
+    code, out = _run("synth", str(tmp_path / "s"), "--seconds", "0.3", "--width", "64", "--height", "48", "-q")
+    assert code == 0 and out == ""
+
+
+def test_weights_are_empty_without_commands(tiny_flight: Path, tmp_path: Path) -> None:
+    code, out = _run("stabilize", str(tiny_flight / "flight.mp4"), "-o", str(tmp_path / "o"), "-q",
+                     "--no-side-by-side")
+    assert code == 0, out
+    with (tmp_path / "o" / "flight.params.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r["weight_x"] for r in rows} == {""}
+
+
+def test_offline_methods_have_no_made_up_latency(tiny_flight: Path, tmp_path: Path) -> None:
+    out = tmp_path / "cmp"
+    code, text = _run("compare", str(tiny_flight / "flight.mp4"), "-o", str(out), "--methods", "none,l1-optimal",
+                      "--no-plots", "-q")
+    assert code == 0, text
+    with (out / "compare.csv").open() as fh:
+        rows = {r["method"]: r for r in csv.DictReader(fh)}
+    assert rows["l1-optimal"]["latency_frames_by_design"] == "" and rows["none"]["latency_frames_by_design"] == "0"
+    results = {r["method"]: r for r in json.loads((out / "compare.json").read_text())["results"]}
+    assert results["l1-optimal"]["latency_frames_by_design"] is None
+    assert results["l1-optimal"]["look_ahead"] == "offline (whole clip)"
+    assert "offline (whole clip)" in (out / "compare.md").read_text()
+    assert "9223372036854775807" not in (out / "compare.csv").read_text()
+
+
+def test_metrics_tells_runs_apart_and_states_units(tiny_flight: Path, tmp_path: Path) -> None:
+    for run in ("a", "b"):
+        code, out = _run("stabilize", str(tiny_flight / "flight.mp4"), "-o", str(tmp_path / run), "-q",
+                         "--no-side-by-side")
+        assert code == 0, out
+    videos = [str(tmp_path / run / "flight.stabilized.mp4") for run in ("a", "b")]
+    code, out = _run("metrics", *videos)
+    assert code == 0, out
+    rows = [line for line in out.splitlines() if line.startswith("| /")]
+    assert [line.split(" | ")[0][2:] for line in rows] == videos
+    assert "ITF in dB" in out and "fraction of the frame size" in out
+    assert "stability" not in out.splitlines()[0]
+
+
+@pytest.mark.parametrize("command", ["stabilize", "identify", "compare", "metrics", "synth"])
+def test_every_command_has_a_short_help_of_its_own(command: str) -> None:
+    code, out = _run("--help")
+    line = next(x for x in out.splitlines() if re.match(rf"\s+{command}\s", x))
+    assert len(line.split(None, 1)[1]) > 15 and not line.endswith("...")
+
+
+def test_copy_of_flight_is_not_needed(tiny_flight: Path, tmp_path: Path) -> None:
+    # --skip-existing with a folder given relative to another working folder still finds the set.
+    d = tmp_path / "v"
+    d.mkdir()
+    shutil.copy(tiny_flight / "flight.mp4", d / "f.mp4")
+    assert _run("stabilize", str(d / "f.mp4"), "-o", str(tmp_path / "o"), "-q", "--no-side-by-side")[0] == 0
+    code, out = _run("stabilize", str(d / "f.mp4"), "-o", str(tmp_path / "o"), "--skip-existing", "--json-lines",
+                     "-q", "--no-side-by-side")
+    assert json.loads(out.splitlines()[0])["skipped"] is True
