@@ -32,7 +32,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import av
 import numpy as np
@@ -215,7 +215,7 @@ class VideoReader:
         #: Frames whose pts was missing or not increasing and was repaired.
         self.pts_repaired = 0
 
-    def __enter__(self) -> VideoReader:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -225,7 +225,7 @@ class VideoReader:
         self.container.close()
 
     def _to_us(self, pts: int, first: int) -> int:
-        return int(round((pts - first) * self.info.time_base * 1_000_000))
+        return round((pts - first) * self.info.time_base * 1_000_000)
 
     @property
     def timestamps_note(self) -> str:
@@ -250,7 +250,7 @@ class VideoReader:
         index = 0
         first_pts: int | None = None
         last_pts: int | None = None
-        default_step = max(1, int(round(1 / (self.info.rate * self.info.time_base)))) if self.info.rate else 1
+        default_step = max(1, round(1 / (self.info.rate * self.info.time_base))) if self.info.rate else 1
         info = self.info
         offset = self.pts_offset
         audio_offset = 0
@@ -424,7 +424,7 @@ class VideoWriter:
         self.frames_written = 0
         self._closed = False
 
-    def __enter__(self) -> VideoWriter:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, exc_type: object, *rest: object) -> None:
@@ -472,7 +472,7 @@ class VideoWriter:
     def _discard(self) -> None:
         try:
             self.container.close()
-        except Exception:  # noqa: BLE001 - closing a broken container may fail any way
+        except Exception:  # noqa: BLE001, S110 - closing a broken container may fail any way
             pass
         self.tmp_path.unlink(missing_ok=True)
 
@@ -566,7 +566,7 @@ class EncodeThread:
                 self._thread.join()
             except queue.Full:
                 continue
-            except BaseException:  # noqa: BLE001 - a signal while waiting: keep waiting
+            except BaseException:  # noqa: BLE001, S112 - a signal while waiting: keep waiting
                 continue
 
 

@@ -20,8 +20,8 @@ expected failure into a falsy :class:`~stabcli.types.MotionEstimate`.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import cv2
 import numpy as np
@@ -95,7 +95,7 @@ def downscale(grey: GreyImage, cost_width: int) -> tuple[GreyImage, float]:
     f = min(1.0, cost_width / w)
     if f >= 1.0:
         return grey, 1.0
-    size = (max(8, int(round(w * f))), max(8, int(round(h * f))))
+    size = (max(8, round(w * f)), max(8, round(h * f)))
     return np.asarray(cv2.resize(grey, size, interpolation=cv2.INTER_AREA), dtype=np.uint8), size[0] / w
 
 
@@ -164,7 +164,7 @@ def ransac_photometric(
     h_img, w_img = ref.shape
     ref_s, cur_s, f = _small_pair(ref, cur, cost_width, small)
     size = (ref_s.shape[1], ref_s.shape[0])
-    margin = max(1, int(round(0.06 * size[0])))
+    margin = max(1, round(0.06 * size[0]))
     src, dst = matches.cur_pts, matches.ref_pts
     best: tuple[float, NDArray[np.float64]] | None = None
 
@@ -281,7 +281,7 @@ def ransac_inliers(
     size = (ref_s.shape[1], ref_s.shape[0])
     warped = cv2.warpPerspective(cur_s, _to_small(h, f), size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return HomographyFit(h, int(mask.sum()), photometric_cost(np.asarray(warped, dtype=np.uint8), ref_s,
-                                                              max(1, int(round(0.06 * size[0])))),
+                                                              max(1, round(0.06 * size[0]))),
                          mask.ravel().astype(bool))
 
 
@@ -294,7 +294,7 @@ def analysis_frame(grey: GreyImage, scale: float) -> GreyImage:
     if scale >= 1.0:
         return grey
     h, w = grey.shape
-    size = (max(16, int(round(w * scale))), max(16, int(round(h * scale))))
+    size = (max(16, round(w * scale)), max(16, round(h * scale)))
     return np.asarray(cv2.resize(grey, size, interpolation=cv2.INTER_AREA), dtype=np.uint8)
 
 
