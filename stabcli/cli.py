@@ -226,6 +226,22 @@ class _Stdout:
             os.close(devnull)
 
 
+@contextmanager
+def _steps(quiet: bool, total: int) -> Iterator[Callable[[str], None] | None]:
+    """A tqdm bar of named steps on a terminal (stderr), nothing otherwise."""
+    if quiet or not sys.stderr.isatty():
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=total, unit="step", file=sys.stderr, leave=False) as bar:
+        def step(message: str) -> None:
+            bar.set_description(message[-50:])
+            bar.update(1)
+
+        yield step
+
+
 def _frame_count(video: Path) -> int | None:
     """The container's frame count for a progress bar (None when unknown or unreadable)."""
     from stabcli.io.video import VideoReader
@@ -346,6 +362,9 @@ def cli() -> None:
                    "published together, so an existing summary means a finished run).")
 @click.option("--json-lines", is_flag=True,
               help="Print one JSON line per input on stdout (input, ok, frames, outputs, or the error).")
+@click.option("--plot", "plot", is_flag=True,
+              help="Also write <stem>.paths.png: per channel the measured and intended paths and the correction "
+                   "within the crop budget (needs matplotlib: pip install 'stabcli[plot]').")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no final lines.")
 def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: float | str, sync_window: float,
               topic: str,
@@ -353,7 +372,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
               on_failure: str, method: str | None, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
               margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str,
               codec: str, crf: int, preset: str, side_by_side: bool, side_by_side_scale: float,
-              output_dir: Path, jobs: int, skip_existing: bool, json_lines: bool, quiet: bool) -> None:
+              output_dir: Path, jobs: int, skip_existing: bool, json_lines: bool, plot: bool, quiet: bool) -> None:
     """Stabilize each VIDEO, using the pilot's commands when --controls (or --controls-pattern) is given.
 
     Writes <stem>.stabilized.mp4 (same frame count and timestamps, audio
@@ -389,7 +408,12 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         controls=_controls(controls, controls_pattern, controls_offset, sync_window, topic, mapping, videos[0]),
         model_path=model_path,
         method=method,
+        plot=plot,
     )
+    if plot:
+        from stabcli.evaluate.plots import pyplot
+
+        _run(pyplot)  # matplotlib missing: say so before any work
     _run(lambda: check_batch(list(videos), settings))
     results: list[InputResult] = []
     stdout = _Stdout()
@@ -565,10 +589,11 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
 
     def job() -> list[Path]:
         model, source = resolve_model(model_path)
-        return compare_videos(list(videos), output_dir, methods=chosen, config=config, controls=options,
-                              model=model, model_source=source, truth=truth, truth_pattern=truth_pattern,
-                              plots=plots, write_videos=write_videos,
-                              progress=None if quiet else (lambda m: click.echo(f"  {m}", err=True)))
+        steps = len(videos) * (1 + len(chosen) * (2 if write_videos else 1))
+        with _steps(quiet, steps) as step:
+            return compare_videos(list(videos), output_dir, methods=chosen, config=config, controls=options,
+                                  model=model, model_source=source, truth=truth, truth_pattern=truth_pattern,
+                                  plots=plots, write_videos=write_videos, progress=step)
 
     paths = _run(job)
     if not quiet:

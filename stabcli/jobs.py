@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from stabcli import __version__
 from stabcli.analysis import OfflinePlan, measure_motion
 from stabcli.compensation.compositing import side_by_side_planes, side_by_side_size
-from stabcli.compensation.warping import warp_yuv420
+from stabcli.compensation.warping import Bounds, warp_yuv420
 from stabcli.config import EncoderConfig, StabilizerConfig
 from stabcli.errors import (
     ConfigError,
@@ -61,7 +61,7 @@ from stabcli.io.files import (
 )
 from stabcli.io.logs.reader import read_controls
 from stabcli.io.logs.series import ControlSeries
-from stabcli.io.records import ParamsWriter
+from stabcli.io.records import ParamsWriter, read_params_csv, read_params_poses
 from stabcli.io.video import DecodedFrame, EncodeThread, Planes, VideoInfo, VideoReader, VideoWriter, creation_time_tag
 from stabcli.smoothers.registry import STREAMING_METHODS, build_smoother
 from stabcli.stabilizer import CausalStabilizer, StepOutput
@@ -81,6 +81,7 @@ class OutputPaths:
     side_by_side: Path
     params: Path
     summary: Path
+    plot: Path
 
     @classmethod
     def for_input(cls, video: Path, output_dir: Path) -> OutputPaths:
@@ -90,14 +91,16 @@ class OutputPaths:
             output_dir / f"{stem}.side_by_side.mp4",
             output_dir / f"{stem}.params.csv",
             output_dir / f"{stem}.summary.json",
+            output_dir / f"{stem}.paths.png",
         )
 
     def all(self) -> list[Path]:
-        return [self.stabilized, self.side_by_side, self.params, self.summary]
+        return [self.stabilized, self.side_by_side, self.params, self.summary, self.plot]
 
-    def written(self, side_by_side: bool) -> list[Path]:
+    def written(self, side_by_side: bool, plot: bool = False) -> list[Path]:
         """The outputs a run writes (the summary last)."""
-        return [self.stabilized, *([self.side_by_side] if side_by_side else []), self.params, self.summary]
+        return [self.stabilized, *([self.side_by_side] if side_by_side else []), self.params,
+                *([self.plot] if plot else []), self.summary]
 
 
 @dataclass(frozen=True)
@@ -163,6 +166,7 @@ class RunSettings:
     controls: ControlsOptions = field(default_factory=ControlsOptions)
     model_path: Path | None = None
     method: str | None = None
+    plot: bool = False
 
 
 @dataclass(frozen=True)
@@ -184,6 +188,8 @@ class StabilizeJob:
     #: Files the run reads besides the video (control log, model): never
     #: written over, never cleaned up.
     other_inputs: tuple[Path, ...] = ()
+    #: Also write ``<stem>.paths.png`` (needs matplotlib).
+    plot: bool = False
 
     @property
     def inputs(self) -> tuple[Path, ...]:
@@ -214,7 +220,8 @@ def prepare_job(video: Path, settings: RunSettings) -> StabilizeJob:
         raise ConfigError(f"{video}: --method kalman-control needs --controls")
     return StabilizeJob(video=video, output_dir=settings.output_dir, config=config, encoder=settings.encoder,
                         controls=series, model=model, model_source=source, controls_offset_s=offset_s,
-                        controls_info=info, method=method, other_inputs=_other_inputs(log, settings))
+                        controls_info=info, method=method, other_inputs=_other_inputs(log, settings),
+                        plot=settings.plot)
 
 
 def _other_inputs(log: Path | None, settings: RunSettings) -> tuple[Path, ...]:
@@ -237,8 +244,8 @@ def check_batch(videos: list[Path], settings: RunSettings) -> None:
             pattern_path(settings.controls.pattern, v)
         inputs += [v, *_other_inputs(log, settings)]
     for v in videos:
-        refuse_overwriting_inputs(OutputPaths.for_input(v, settings.output_dir).written(settings.encoder.side_by_side),
-                                  inputs)
+        refuse_overwriting_inputs(
+            OutputPaths.for_input(v, settings.output_dir).written(settings.encoder.side_by_side, settings.plot), inputs)
 
 
 def auto_offset(video: Path, log: Path, series: ControlSeries, model: VehicleModel, config: StabilizerConfig,
@@ -287,7 +294,7 @@ def versions() -> dict[str, str]:
 
 def check_outputs(job: StabilizeJob, paths: OutputPaths) -> None:
     """Refuse jobs that would overwrite an input, cannot write, or find a non-file at an output's name."""
-    written = paths.written(job.encoder.side_by_side)
+    written = paths.written(job.encoder.side_by_side, job.plot)
     refuse_overwriting_inputs(written, list(job.inputs))
     for p in written:
         if p.exists() and not p.is_file():
@@ -422,8 +429,7 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
     """The summary JSON of a finished run (see the README's summary section)."""
     info, enc = reader.info, job.encoder
     n = tally.frames
-    pts_note = ("rebuilt from the frame rate (AVI has no presentation times)" if reader.synthesize_pts
-                else f"{reader.pts_repaired} repaired" if reader.pts_repaired else "from the container")
+    pts_note = reader.timestamps_note
     failed = sum(c for s, c in tally.statuses.items() if Status(s).failed)
     elapsed = time.perf_counter() - t_start
     return {
@@ -509,6 +515,8 @@ def _run_job(job: StabilizeJob, paths: OutputPaths, progress: ProgressCallback |
             for wr in writers.all:
                 wr.finish()
             files = [(wr.tmp_path, wr.final_path) for wr in writers.all] + [(tmp_params, paths.params)]
+            if job.plot:
+                files.append((_plot_run(job, tmp_params, paths, reader.info), paths.plot))
             summary = build_summary(job, paths, reader, writers, stab, tally, t_start)
         summary["output_bytes"] = {
             "stabilized": writers.main.tmp_path.stat().st_size,
@@ -517,17 +525,32 @@ def _run_job(job: StabilizeJob, paths: OutputPaths, progress: ProgressCallback |
         }
         tmp_summary.write_text(json.dumps(summary, indent=2, default=str) + "\n", encoding="utf-8")
         # Everything is written: publish all outputs, the summary last (the
-        # commit marker); a side-by-side video of an earlier run goes with the
-        # old set.
-        obsolete = [] if job.encoder.side_by_side else [paths.side_by_side]
+        # commit marker); a side-by-side video or plot of an earlier run goes
+        # with the old set.
+        obsolete = ([] if job.encoder.side_by_side else [paths.side_by_side]) + ([] if job.plot else [paths.plot])
         publish(files, (tmp_summary, paths.summary), obsolete)
         return summary
     except OSError as exc:
-        _discard(writers, tmp_params, tmp_summary)
+        _discard(writers, tmp_params, tmp_summary, temporary_path(paths.plot))
         raise OutputError(f"{job.output_dir}: cannot write the outputs ({describe_os_error(exc)})") from None
     except BaseException:
-        _discard(writers, tmp_params, tmp_summary)
+        _discard(writers, tmp_params, tmp_summary, temporary_path(paths.plot))
         raise
+
+
+def _plot_run(job: StabilizeJob, params: Path, paths: OutputPaths, info: VideoInfo) -> Path:
+    """``<stem>.paths.png`` (as a temporary) from the params CSV just written."""
+    from stabcli.evaluate.plots import plot_run
+
+    rows = read_params_csv(params)
+    time_s = np.array([float(r["time_s"]) for r in rows])
+    b = Bounds.from_config(job.config.compensation, info.out_width, info.out_height)
+    tmp = temporary_path(paths.plot)
+    # plot_run saves atomically itself; here it writes the temporary that publish() renames.
+    plot_run(tmp, time_s, read_params_poses(params, "acc"), read_params_poses(params, "intended"),
+             read_params_poses(params, "corr"), (b.angle_rad, b.log_scale, b.shift_x_px, b.shift_y_px),
+             f"{job.video.name}: measured and intended paths, corrections within the crop budget ({job.method})")
+    return tmp
 
 
 def _discard(writers: _Writers | None, *temporaries: Path) -> None:

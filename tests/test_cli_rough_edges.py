@@ -115,3 +115,26 @@ def test_copy_of_flight_is_not_needed(tiny_flight: Path, tmp_path: Path) -> None
     code, out = _run("stabilize", str(d / "f.mp4"), "-o", str(tmp_path / "o"), "--skip-existing", "--json-lines",
                      "-q", "--no-side-by-side")
     assert json.loads(out.splitlines()[0])["skipped"] is True
+
+
+def test_stabilize_plot_writes_the_paths_figure(tiny_flight: Path, tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    code, out = _run("stabilize", str(tiny_flight / "flight.mp4"), "--controls", str(tiny_flight / "controls.csv"),
+                     "-o", str(tmp_path / "o"), "-q", "--no-side-by-side", "--plot")
+    assert code == 0, out
+    png = tmp_path / "o" / "flight.paths.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not [p for p in (tmp_path / "o").iterdir() if p.name.startswith(".stabcli-tmp-")]
+    # Without --plot a later run takes the old figure away with the old set.
+    assert _run("stabilize", str(tiny_flight / "flight.mp4"), "-o", str(tmp_path / "o"), "-q",
+                "--no-side-by-side")[0] == 0
+    assert not png.exists()
+
+
+def test_compare_plots_draw_truth_and_measurement_in_styles_of_their_own(tiny_flight: Path, tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    from stabcli.evaluate import plots
+
+    assert plots._TRUTH["color"] != plots._MEASURED["color"]
+    assert min(plots._TRUTH["zorder"], plots._MEASURED["zorder"]) > 2  # above every method's line
+    assert all("(" in label for label in plots.POSE_LABELS)  # units on every axis
