@@ -36,6 +36,11 @@ def _stab(*args: str) -> tuple[int, str]:
     return r.exit_code, r.output
 
 
+def _run_cli(args: list[str], **kwargs: object) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "stabcli", *args], capture_output=True, text=True, check=False,
+                          timeout=60, **kwargs)  # type: ignore[call-overload,no-any-return]
+
+
 def _player_pts(path: Path) -> list[int]:
     """The video frames a player shows: PyAV's default decode honours the MP4 edit list."""
     with av.open(str(path)) as c:
@@ -91,7 +96,7 @@ def test_photometric_cost_of_a_very_wide_frame_is_defined(size: tuple[int, int])
     w, h = size
     grey = np.asarray(cv2.cvtColor(scene(w, h)[:h, :w], cv2.COLOR_BGR2GRAY), dtype=np.uint8)
     small, _ = downscale(grey, EstimationConfig().cost_width)
-    margin = max(1, int(round(0.06 * small.shape[1])))
+    margin = max(1, round(0.06 * small.shape[1]))
     cost = photometric_cost(small, np.roll(small, 1, axis=1), margin)
     assert np.isfinite(cost) and cost > 0
     assert photometric_cost(small, small, margin) == 0.0
@@ -112,12 +117,81 @@ def test_very_wide_frames_are_stabilized(tmp_path: Path, size: tuple[int, int]) 
     assert summary["frames"]["total"] == 8 and summary["complete"] is True
 
 
+# --------------------------------------------------------------------------- 3. size change mid-stream
+
+
+def test_resolution_change_stops_with_the_good_part_kept(tmp_path: Path) -> None:
+    """Two TS segments of different sizes back to back: stop at the change, exit 3, keep the first 20."""
+    a, b = tmp_path / "a.ts", tmp_path / "b.ts"
+    _make_ts(a, 0, 20, 160, 96)
+    _make_ts(b, 20 * TS_STEP, 20, 120, 72, seed=1)
+    src = tmp_path / "resize.ts"
+    src.write_bytes(a.read_bytes() + b.read_bytes())
+    r = _run_cli(["stabilize", str(src), "-o", str(tmp_path / "o"), "-q", "--no-side-by-side"])
+    assert r.returncode == 3, r.stderr
+    assert "Traceback" not in r.stderr and "internal error" not in r.stderr
+    assert f"warning: {src}: frame size changes from 160x96 to 120x72 at frame 20; stopped there" in r.stderr
+    summary = json.loads((tmp_path / "o" / "resize.summary.json").read_text())
+    assert summary["complete"] is False
+    assert "frame size changes from 160x96 to 120x72 at frame 20" in summary["decode_error"]
+    assert summary["frames"]["total"] == 20
+    assert len(_player_pts(tmp_path / "o" / "resize.stabilized.mp4")) == 20
+
+
+# --------------------------------------------------------------------------- 4. trimmed MP4 (edit list)
+
+
+def _trimmed(src: Path, dst: Path, start_s: float, faststart: bool = False) -> None:
+    """What ``ffmpeg -ss START -c copy`` writes: every packet from the keyframe, the ones before
+    START at negative times, and an edit list that hides them (the header still counts them)."""
+    options = {"movflags": "+faststart"} if faststart else {}
+    with av.open(str(src)) as inp, av.open(str(dst), "w", options=options) as out:
+        streams = [inp.streams.video[0], *inp.streams.audio[:1]]
+        outs = {s.index: out.add_stream_from_template(s) for s in streams}
+        for pkt in inp.demux(*streams):
+            if pkt.dts is None or pkt.pts is None:
+                continue
+            assert pkt.time_base is not None
+            shift = round(start_s / pkt.time_base)
+            pkt.pts, pkt.dts = pkt.pts - shift, pkt.dts - shift
+            pkt.stream = outs[pkt.stream.index]
+            out.mux(pkt)
+
+
+def test_trimmed_mp4_with_an_edit_list_is_not_truncated(tmp_path: Path) -> None:
+    full = tmp_path / "full.mp4"
+    make_video(full, n=50, audio=True)
+    trim = tmp_path / "trim.mp4"
+    _trimmed(full, trim, 0.5)
+    with av.open(str(trim)) as c:
+        announced = c.streams.video[0].frames
+    shown = _player_pts(trim)
+    assert announced == 50 and len(shown) == 37  # the header counts the 13 hidden frames
+    code, out = _stab(str(trim), "-o", str(tmp_path / "o"))
+    assert code == 0, out
+    assert "truncated" not in out
+    summary = json.loads((tmp_path / "o" / "trim.summary.json").read_text())
+    assert summary["complete"] is True and summary["decode_error"] is None
+    assert summary["frames"]["total"] == 37
+    assert _player_pts(tmp_path / "o" / "trim.stabilized.mp4") == shown
+
+
+def test_truncated_trimmed_mp4_is_still_truncated(tmp_path: Path) -> None:
+    full = tmp_path / "full.mp4"
+    make_video(full, n=50)
+    trim = tmp_path / "trim.mp4"
+    _trimmed(full, trim, 0.5, faststart=True)
+    data = trim.read_bytes()
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    code, out = _stab(str(cut), "-o", str(tmp_path / "o"))
+    assert code == 3, out
+    summary = json.loads((tmp_path / "o" / "cut.summary.json").read_text())
+    assert summary["complete"] is False and "truncated" in summary["decode_error"]
+    assert 0 < summary["frames"]["total"] < 37
+
+
 # --------------------------------------------------------------------------- 5. pipes and devices
-
-
-def _run_cli(args: list[str], **kwargs: object) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "stabcli", *args], capture_output=True, text=True,
-                          timeout=60, **kwargs)  # type: ignore[call-overload,no-any-return]
 
 
 def test_fifo_as_video_is_refused_without_opening_it(tmp_path: Path) -> None:
