@@ -88,6 +88,54 @@ def _make_ts(path: Path, start: int, n: int, width: int = 160, height: int = 96,
     return pts
 
 
+# --------------------------------------------------------------------------- 1. negative pts
+
+
+def test_negative_start_pts_keeps_every_frame_visible_and_audio_in_sync(tmp_path: Path) -> None:
+    """A TS whose pts wrap (the first 70 of 120 frames come out negative) gives an MP4 a player shows whole."""
+    src = tmp_path / "wrap.ts"
+    _make_ts(src, 2**33 - 70 * TS_STEP, 120, audio=True)
+    with av.open(str(src)) as c:
+        v_in, a_in = c.streams.video[0], c.streams.audio[0]
+        in_pts = [int(f.pts) for f in c.decode(v_in)]
+        in_video_start = float(in_pts[0] * v_in.time_base)
+        assert a_in.start_time is not None
+        in_audio_lead = float(a_in.start_time * a_in.time_base) - in_video_start
+    assert len(in_pts) == 120 and in_pts[0] < 0 < in_pts[-1]  # the wrap made the start negative
+
+    code, out = _stab(str(src), "-o", str(tmp_path / "o"))
+    assert code == 0, out
+    stabilized = tmp_path / "o" / "wrap.stabilized.mp4"
+    with av.open(str(stabilized)) as c:
+        v_out = c.streams.video[0]
+        shown = [float(f.pts * v_out.time_base) for f in c.decode(v_out)]
+    # Every input frame, in order, at its own time counted from the first frame (which starts at 0).
+    assert shown == pytest.approx([float((p - in_pts[0]) * TS_BASE) for p in in_pts], abs=1e-6)
+    summary = json.loads((tmp_path / "o" / "wrap.summary.json").read_text())
+    assert summary["frames"]["total"] == 120 and summary["complete"] is True
+    assert "shifted by +2.800000 s" in summary["video"]["timestamps"]
+    # The audio moved with the video: its packets keep their lead over the first frame.
+    first: dict[str, float] = {}
+    with av.open(str(stabilized), options={"advanced_editlist": "0"}) as c:
+        for pkt in c.demux(c.streams.video[0], c.streams.audio[0]):
+            if pkt.pts is not None and pkt.time_base is not None:
+                t = float(pkt.pts * pkt.time_base)
+                first[pkt.stream.type] = min(t, first.get(pkt.stream.type, t))
+    assert first["video"] == 0.0
+    assert first["audio"] - first["video"] == pytest.approx(in_audio_lead, abs=1e-3)
+
+
+def test_positive_start_pts_is_kept(tmp_path: Path) -> None:
+    """Only a negative start is shifted: a TS starting late keeps its times (and shows every frame)."""
+    src = tmp_path / "late.ts"
+    pts = _make_ts(src, 9000, 12)
+    code, out = _stab(str(src), "-o", str(tmp_path / "o"))
+    assert code == 0, out
+    assert probe_timestamps(tmp_path / "o" / "late.stabilized.mp4") == pytest.approx(
+        [float(p * TS_BASE) for p in pts], abs=1e-6)
+    assert len(_player_pts(tmp_path / "o" / "late.stabilized.mp4")) == 12
+
+
 # --------------------------------------------------------------------------- 2. very wide frames
 
 
