@@ -15,8 +15,9 @@ names other columns, scales them (``time=0.001*t_ms``, ``pitch=-Pitch``) or
 sets a command to a constant. The time is in seconds from the first video
 frame; the commands are normalised to ``[-1, 1]``. Extra columns are ignored,
 whitespace around names and values is tolerated, as are a UTF-8 byte-order
-mark and blank lines at the end of the file. Reading is streaming and linear
-in the file size; lines longer than :data:`MAX_LINE_BYTES` and fields longer
+mark, blank lines at the end of the file and any line ends (LF, CRLF, or CR
+alone as old Mac software writes them). Reading is streaming, front to back
+and once, linear in the file size; lines longer than :data:`MAX_LINE_BYTES` and fields longer
 than :func:`csv.field_size_limit` (131072 characters by default) are rejected.
 
 A command outside ``[-1, 1]`` is an error (:func:`read_controls_csv`: the
@@ -45,6 +46,7 @@ import dataclasses
 import itertools
 import logging
 import math
+import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -219,42 +221,67 @@ def read_csv_log(path: Path, mapping: Mapping, offset_s: float = 0.0, *, clip: b
 # ---------------------------------------------------------------- internals
 
 
+_READ_BYTES = 1 << 16  # bytes read at a time
+_EOL = re.compile(rb"\r\n?|\n")
+
+
 class _Lines:
-    """Physical lines of a binary file, decoded, counted and length-limited."""
+    """Physical lines of a binary stream, decoded, counted and length-limited.
+
+    Lines end with LF, CRLF or a lone CR (universal newlines, as an old Mac or
+    some ground stations write them); each is returned with a single ``"\n"``.
+    The stream is read in blocks and only once, front to back, so a pipe works
+    as well as a file, and a file without line ends (or ``/dev/zero``) is never
+    held in memory beyond :data:`MAX_LINE_BYTES`.
+    """
 
     def __init__(self, fh: BinaryIO, name: str) -> None:
         self._fh = fh
         self._name = name
+        self._buf = b""
+        self._pos = 0
+        self._eof = False
         self.line_no = 0
 
     def __iter__(self) -> Iterator[str]:
         return self
 
     def __next__(self) -> str:
-        # readline with a limit: a file without newlines (or /dev/zero) is
-        # never read into memory whole.
-        raw = self._fh.readline(MAX_LINE_BYTES + 2)
-        if not raw:
-            raise StopIteration
+        while True:
+            m = _EOL.search(self._buf, self._pos)
+            # A CR at the end of the buffer may be the first half of a CRLF.
+            if m is not None and (m.end() < len(self._buf) or m.group() != b"\r" or self._eof):
+                body = self._buf[self._pos:m.start()]
+                self._pos = m.end()
+                break
+            if len(self._buf) - self._pos > MAX_LINE_BYTES + 1:
+                self._too_long(self.line_no + 1)
+            if self._eof:
+                if self._pos >= len(self._buf):
+                    raise StopIteration
+                body = self._buf[self._pos:]
+                self._pos = len(self._buf)
+                break
+            more = self._fh.read(_READ_BYTES)
+            self._eof = not more
+            self._buf = self._buf[self._pos:] + more
+            self._pos = 0
         self.line_no += 1
-        if self.line_no == 1 and raw.startswith(_BOM):
-            raw = raw[len(_BOM):]
-        body = raw[:-1] if raw.endswith(b"\n") else raw
-        if body.endswith(b"\r"):
-            body = body[:-1]
-        if len(body) > MAX_LINE_BYTES or (
-            len(raw) >= MAX_LINE_BYTES + 2 and not raw.endswith(b"\n")
-        ):
-            raise ControlLogError(
-                f"{self._name} line {self.line_no}: line too long "
-                f"(more than {MAX_LINE_BYTES} bytes)"
-            )
+        if self.line_no == 1 and body.startswith(_BOM):
+            body = body[len(_BOM):]
+        if len(body) > MAX_LINE_BYTES:
+            self._too_long(self.line_no)
         try:
-            return raw.decode("utf-8")
+            return body.decode("utf-8") + "\n"
         except UnicodeDecodeError:
             raise ControlLogError(
                 f"{self._name} line {self.line_no}: not valid UTF-8 text"
             ) from None
+
+    def _too_long(self, line_no: int) -> None:
+        raise ControlLogError(
+            f"{self._name} line {line_no}: line too long (more than {MAX_LINE_BYTES} bytes)"
+        )
 
 
 def _parse(
