@@ -437,6 +437,9 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
             fr = s["frames"]
             click.echo(f"{res.input}: {fr['total']} frames, {fr['failed']} failed, crop factor "
                        f"{s['crop_factor']:.3f} -> {s['outputs']['stabilized']}", err=True)
+            if not s.get("complete", True):
+                click.echo(f"warning: {res.input}: incomplete input, only the good part was written "
+                           f"({s.get('decode_error')})", err=True)
             if fr.get("commands_outside_log"):
                 click.echo(f"warning: {fr['commands_outside_log']} frames outside the control log used zero commands",
                            err=True)
