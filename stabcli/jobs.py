@@ -62,7 +62,16 @@ from stabcli.io.files import (
 from stabcli.io.logs.reader import read_controls
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.records import ParamsWriter, read_params_csv, read_params_poses
-from stabcli.io.video import DecodedFrame, EncodeThread, Planes, VideoInfo, VideoReader, VideoWriter, creation_time_tag
+from stabcli.io.video import (
+    DecodedFrame,
+    EncodeThread,
+    Planes,
+    VideoInfo,
+    VideoReader,
+    VideoWriter,
+    copy_packet,
+    creation_time_tag,
+)
 from stabcli.smoothers.registry import STREAMING_METHODS, build_smoother
 from stabcli.stabilizer import CausalStabilizer, StepOutput
 from stabcli.types import Status
@@ -363,7 +372,8 @@ class _Writers:
         if enc.side_by_side:
             sw, sh = side_by_side_size(w, h, enc.side_by_side_scale)
             self.sbs = VideoWriter(paths.side_by_side, sw, sh, info.time_base, info.rate, enc.codec, enc.crf,
-                                   "veryfast", audio_template=None, metadata=meta, rotation_deg=info.rotation_deg)
+                                   "veryfast", audio_template=reader.audio, metadata=meta,
+                                   rotation_deg=info.rotation_deg)
             self.all.append(self.sbs)
         self._scale = enc.side_by_side_scale
         self._tally = tally
@@ -371,6 +381,8 @@ class _Writers:
 
     def _encode(self, kind: str, payload: Any, original: Planes | None = None, pts: int = 0) -> None:
         if kind == "audio":
+            if self.sbs is not None:
+                self.sbs.mux_audio(copy_packet(payload))
             self.main.mux_audio(payload)
             return
         timings = self._tally.timings

@@ -63,6 +63,8 @@ def test_audio_is_remuxed_unchanged(tmp_path: Path) -> None:
     assert audio_packets(out) == audio_packets(src)
     with av.open(str(out)) as c:
         assert c.streams.audio[0].codec_context.name == "aac"
+    # The side-by-side video carries the same audio (issue 12).
+    assert audio_packets(tmp_path / "out" / "audio.side_by_side.mp4") == audio_packets(src)
 
 
 @pytest.mark.parametrize("codec", sorted({"mpeg4", "libx265", "libvpx-vp9"} & available_encoders()))

@@ -590,3 +590,12 @@ def video_encoder_problem(codec: str) -> str | None:
     if kind != "video":
         return f"{codec!r} is not a video encoder (it encodes {kind})"
     return None
+
+
+def copy_packet(packet: av.Packet[Any]) -> av.Packet[Any]:
+    """A new packet with the same data and timing (muxing hands a packet's data to the muxer,
+    so one packet cannot go into two files)."""
+    out = av.Packet(bytes(packet))
+    out.pts, out.dts, out.time_base = packet.pts, packet.dts, packet.time_base
+    out.duration = packet.duration
+    return out
