@@ -33,7 +33,6 @@ from stabcli.io.logs.series import ControlSeries
 from stabcli.io.video import VideoReader
 from stabcli.motion.geometry import Similarity
 from stabcli.smoothers.base import Smoother
-from stabcli.smoothers.subspace import track_features
 from stabcli.stabilizer import CausalStabilizer, StepOutput
 from stabcli.types import BoolArray, FloatArray, FrameResult, MotionTrack
 
@@ -125,11 +124,17 @@ def measure_motion(
         commands=commands,
         width=info.out_width,
         height=info.out_height,
-        tracks=track_features(iter(greys)) if greys else None,
+        tracks=_tracks(greys) if greys else None,
         log_times_s=log_times_s,
         log_commands=log_commands,
     )
     return Measurement(track, tuple(results), stab.zoom, stab.analysis_scale, seconds)
+
+
+def _tracks(greys: list[NDArray[np.uint8]]) -> NDArray[np.float32]:
+    from stabcli.smoothers.subspace import track_features  # scipy.linalg: only for the subspace method
+
+    return track_features(iter(greys))
 
 
 def with_command(out: StepOutput, command: NDArray[np.float64] | None, in_log: bool) -> StepOutput:

@@ -49,7 +49,6 @@ from stabcli.errors import (
     Terminated,
     VideoError,
 )
-from stabcli.intention.sync import estimate_offset, offset_from_creation_time
 from stabcli.intention.vehicle import VehicleModel, resolve_model
 from stabcli.io.files import (
     clean_stale_temporaries,
@@ -260,6 +259,8 @@ def check_batch(videos: list[Path], settings: RunSettings) -> None:
 def auto_offset(video: Path, log: Path, series: ControlSeries, model: VehicleModel, config: StabilizerConfig,
                 window_s: float, info: dict[str, Any]) -> tuple[ControlSeries, float, dict[str, Any]]:
     """``--controls-offset auto``: one analysis pass, then cross-correlation (:mod:`stabcli.intention.sync`)."""
+    from stabcli.intention.sync import estimate_offset  # scipy.optimize: only when asked for
+
     track = measure_motion(video, config, controls=series).track
     assert track.log_times_s is not None and track.log_commands is not None
     res = estimate_offset(track.time_s, track.poses, track.width, track.log_times_s, track.log_commands, model,
@@ -273,6 +274,8 @@ def auto_offset(video: Path, log: Path, series: ControlSeries, model: VehicleMod
 def creation_time_offset(video: Path, log: Path, series: ControlSeries,
                          info: dict[str, Any]) -> tuple[ControlSeries, float, dict[str, Any]]:
     """``--controls-offset creation-time``: the MP4's creation_time against the log's absolute start."""
+    from stabcli.intention.sync import offset_from_creation_time
+
     start_ns = info.get("start_ns")
     if not start_ns:
         raise ControlLogError(f"{log}: --controls-offset creation-time needs a log with an absolute clock "
