@@ -4,6 +4,8 @@ Modules, each importing only those listed before it:
 
 * :mod:`~stabcli.io.logs.messages`: pieces of the one-line error messages
   (an unreadable file, a quoted value, a time in seconds).
+* :mod:`~stabcli.io.logs.stream`: a log that is not a regular file (a FIFO,
+  a pipe, ``/dev/stdin``), read once: its first bytes looked at, then parsed.
 * :mod:`~stabcli.io.logs.series`: :class:`~stabcli.io.logs.series.ControlSeries`,
   the commands as a zero-order hold over integer-microsecond times; no file parsing.
 * :mod:`~stabcli.io.logs.mapping`: the mapping language (which column or

@@ -50,7 +50,6 @@ import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
 
 import numpy as np
 import numpy.typing as npt
@@ -59,6 +58,7 @@ from stabcli.errors import ConfigError, ControlLogError
 from stabcli.io.logs.mapping import CSV_MAPPING, TIME_COLUMN, Mapping, Source, as_mapping
 from stabcli.io.logs.messages import clip_text, format_s, read_error, show_name
 from stabcli.io.logs.series import MAX_ABS_TIME_S, ControlSeries, clip_commands, offset_to_us
+from stabcli.io.logs.stream import Readable
 from stabcli.types import COMMAND_NAMES
 
 __all__ = [
@@ -165,7 +165,9 @@ def read_csv_mapped(path: Path, mapping: Mapping | str, offset_s: float = 0.0) -
     return read_csv_log(path, as_mapping(mapping, CSV_MAPPING), offset_s, clip=True).series
 
 
-def read_csv_log(path: Path, mapping: Mapping, offset_s: float = 0.0, *, clip: bool) -> CsvControls:
+def read_csv_log(
+    path: Path, mapping: Mapping, offset_s: float = 0.0, *, clip: bool, stream: Readable | None = None
+) -> CsvControls:
     """Read a CSV control log through a mapping.
 
     Parameters
@@ -181,6 +183,9 @@ def read_csv_log(path: Path, mapping: Mapping, offset_s: float = 0.0, *, clip: b
     clip : bool
         True: clip commands outside ``[-1, 1]`` and count them; False: such a
         command is an error.
+    stream : Readable or None, optional
+        The log already open (a pipe or FIFO, read once from where it
+        stands); ``path`` then only names it. ``None``: open ``path``.
 
     Returns
     -------
@@ -203,8 +208,11 @@ def read_csv_log(path: Path, mapping: Mapping, offset_s: float = 0.0, *, clip: b
     maps = dataclasses.replace(mapping, time=time_src)
     name = str(path)
     try:
-        with open(path, "rb") as fh:
-            times, flat = _parse(fh, name, time_src, maps.commands(), clip=clip)
+        if stream is not None:
+            times, flat = _parse(stream, name, time_src, maps.commands(), clip=clip)
+        else:
+            with open(path, "rb") as fh:
+                times, flat = _parse(fh, name, time_src, maps.commands(), clip=clip)
     except OSError as exc:
         raise read_error(name, exc) from None
     times_us = np.frombuffer(times, dtype=np.int64) + np.int64(offset_us)
@@ -235,7 +243,7 @@ class _Lines:
     held in memory beyond :data:`MAX_LINE_BYTES`.
     """
 
-    def __init__(self, fh: BinaryIO, name: str) -> None:
+    def __init__(self, fh: Readable, name: str) -> None:
         self._fh = fh
         self._name = name
         self._buf = b""
@@ -285,7 +293,7 @@ class _Lines:
 
 
 def _parse(
-    fh: BinaryIO, name: str, time_src: Source, command_srcs: Sequence[Source], *, clip: bool
+    fh: Readable, name: str, time_src: Source, command_srcs: Sequence[Source], *, clip: bool
 ) -> tuple[array.array[int], array.array[float]]:
     """Parse an open log into flat arrays of times (us) and commands (row by row)."""
     sources = (time_src, *command_srcs)

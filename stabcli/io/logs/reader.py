@@ -16,6 +16,11 @@
 
 It returns the :class:`~stabcli.io.logs.series.ControlSeries` and a dict
 describing the read for the run summary.
+
+A log that is not a regular file (a FIFO, a pipe, ``/dev/stdin`` piped into)
+is opened once: its first bytes tell the format (:class:`~stabcli.io.logs.stream.LogStream`
+keeps them for the parser) and it is read front to back. CSV and MCAP can be
+read so; a ROS bag needs seeking and is refused with a message that says so.
 """
 
 from __future__ import annotations
@@ -27,13 +32,25 @@ from stabcli.errors import ConfigError, ControlLogError
 from stabcli.io.logs.csvlog import read_csv_log
 from stabcli.io.logs.mapping import CSV_MAPPING, Mapping, parse_mapping
 from stabcli.io.logs.messages import read_error
-from stabcli.io.logs.ros import BAG1_MAGIC, DEFAULT_TOPIC, MCAP_MAGIC, RosControls, read_ros_log, ros_mapping
+from stabcli.io.logs.ros import (
+    BAG1_MAGIC,
+    DEFAULT_TOPIC,
+    MCAP_MAGIC,
+    RosControls,
+    needs_regular_file,
+    read_ros_log,
+    ros_mapping,
+)
 from stabcli.io.logs.series import ControlSeries, offset_to_us
+from stabcli.io.logs.stream import LogStream, is_stream
 
 __all__ = ["LogFormat", "detect_format", "read_controls", "read_ros_controls"]
 
 LogFormat = Literal["csv", "mcap", "rosbag1", "rosbag2"]
 """The kinds of control log :func:`detect_format` tells apart."""
+
+_SQLITE_MAGIC = b"SQLite format 3\x00"  # a ROS 2 bag's .db3 file
+_HEAD_BYTES = max(len(BAG1_MAGIC), len(MCAP_MAGIC), len(_SQLITE_MAGIC))
 
 
 def detect_format(path: Path) -> LogFormat:
@@ -43,6 +60,11 @@ def detect_format(path: Path) -> LogFormat:
     V2.0``), then by their suffix (``.mcap``, ``.bag``; ``.db3`` and
     ``metadata.yaml`` inside a ROS 2 bag folder). A directory holding
     ``metadata.yaml`` is a ROS 2 bag. Anything else is taken as CSV.
+
+    A FIFO, pipe or device is not opened (the bytes read to tell its format
+    could not be read again): it is told by its suffix alone.
+    :func:`read_controls` reads such a log once and tells it by its first
+    bytes too.
 
     Parameters
     ----------
@@ -59,6 +81,8 @@ def detect_format(path: Path) -> LogFormat:
         is not a ROS 2 bag.
     """
     name = str(path)
+    if is_stream(path):
+        return _format_of(path, b"", stream=True)
     try:
         if path.is_dir():
             if (path / "metadata.yaml").is_file():
@@ -68,15 +92,24 @@ def detect_format(path: Path) -> LogFormat:
             head = fh.read(len(BAG1_MAGIC))
     except OSError as exc:
         raise read_error(name, exc) from None
+    return _format_of(path, head, stream=False)
+
+
+def _format_of(path: Path, head: bytes, *, stream: bool) -> LogFormat:
+    """The format from a log's first bytes, then its name (a stream: no folder to look into)."""
     suffix = path.suffix.lower()
     if head.startswith(MCAP_MAGIC):
         return "mcap"
-    if head.startswith(BAG1_MAGIC):
+    if head.startswith(BAG1_MAGIC) or (stream and head.startswith(b"#ROSBAG")):
         return "rosbag1"
+    if stream and head.startswith(_SQLITE_MAGIC):
+        return "rosbag2"
     if suffix == ".mcap":
         return "mcap"
     if suffix == ".bag":
         return "rosbag1"
+    if suffix == ".db3" and stream:
+        return "rosbag2"
     if (suffix == ".db3" or path.name == "metadata.yaml") and (path.parent / "metadata.yaml").is_file():
         return "rosbag2"
     return "csv"
@@ -167,13 +200,35 @@ def read_controls(
         missing.
     """
     offset_to_us(offset_s)  # bad options fail before a long read
-    fmt = detect_format(path)
+    if is_stream(path):
+        return _read_stream(path, topic=topic, mapping=mapping, offset_s=offset_s)
+    return _read(path, detect_format(path), None, topic=topic, mapping=mapping, offset_s=offset_s)
+
+
+def _read_stream(path: Path, *, topic: str, mapping: str | None, offset_s: float) -> tuple[ControlSeries, dict[str, Any]]:
+    """:func:`read_controls` for a FIFO, pipe or device: opened once, told by its first bytes, read once."""
+    name = str(path)
+    try:
+        with open(path, "rb") as fh:
+            stream = LogStream(fh, name)
+            fmt = _format_of(path, stream.peek(_HEAD_BYTES), stream=True)
+            if fmt in ("rosbag1", "rosbag2"):
+                raise needs_regular_file(name, fmt)
+            return _read(path, fmt, stream, topic=topic, mapping=mapping, offset_s=offset_s)
+    except OSError as exc:
+        raise read_error(name, exc) from None
+
+
+def _read(
+    path: Path, fmt: LogFormat, stream: LogStream | None, *, topic: str, mapping: str | None, offset_s: float
+) -> tuple[ControlSeries, dict[str, Any]]:
+    """Read a log of a known format (from ``stream`` when it is not a regular file)."""
     info: dict[str, Any] = {"format": fmt, "path": str(path), "offset_s": float(offset_s)}
     if fmt == "csv":
         if mapping is None:
-            csv_log = read_csv_log(path, CSV_MAPPING, offset_s, clip=False)
+            csv_log = read_csv_log(path, CSV_MAPPING, offset_s, clip=False, stream=stream)
         else:
-            csv_log = read_csv_log(path, parse_mapping(mapping, base=CSV_MAPPING), offset_s, clip=True)
+            csv_log = read_csv_log(path, parse_mapping(mapping, base=CSV_MAPPING), offset_s, clip=True, stream=stream)
         info.update(
             topic=None,
             message_type=None,
@@ -185,7 +240,10 @@ def read_controls(
             mapping=csv_log.mapping.spec(),
         )
         return csv_log.series, info
-    ros = read_ros_controls(path, topic=topic, mapping=mapping)
+    if stream is None:
+        ros = read_ros_controls(path, topic=topic, mapping=mapping)
+    else:
+        ros = read_ros_log(path, "mcap", topic=topic, mapping=ros_mapping(mapping), stream=stream)
     info.update(
         topic=ros.topic,
         message_type=ros.message_type,

@@ -68,6 +68,7 @@ from stabcli.errors import ConfigError, ControlLogError, StabcliError
 from stabcli.io.logs.mapping import DEFAULT_MAPPING, Mapping, Source, as_mapping
 from stabcli.io.logs.messages import clip_text, format_s, read_error, show_name
 from stabcli.io.logs.series import MAX_ABS_TIME_S, ControlSeries, clip_commands
+from stabcli.io.logs.stream import Readable
 from stabcli.types import COMMAND_NAMES
 
 __all__ = [
@@ -77,6 +78,7 @@ __all__ = [
     "SUPPORTED_TYPES",
     "RosControls",
     "RosFormat",
+    "needs_regular_file",
     "read_ros_log",
     "ros_mapping",
 ]
@@ -104,6 +106,7 @@ _NS_PER_US = 1_000
 _MAX_TOPICS_SHOWN = 20
 _TIME_LOG = "log"
 _TIME_STAMP = "header.stamp"
+_STREAM_RECORD_LIMIT = 1 << 30  # longest MCAP record read from a stream (no file size to bound it)
 
 
 # ------------------------------------------------------------------ results
@@ -179,6 +182,7 @@ def read_ros_log(
     *,
     topic: str = DEFAULT_TOPIC,
     mapping: Mapping | str | None = None,
+    stream: Readable | None = None,
 ) -> RosControls:
     """Read control commands from an MCAP file, a ROS 1 bag or a ROS 2 bag folder of a known format.
 
@@ -193,6 +197,10 @@ def read_ros_log(
         The topic holding ``Twist`` or ``TwistStamped`` messages.
     mapping : Mapping or str or None, optional
         As for :func:`ros_mapping`.
+    stream : Readable or None, optional
+        The log already open, when it is not a regular file (a pipe or FIFO,
+        read once, front to back); ``path`` then only names it. Only MCAP can
+        be read so: it is scanned record by record without its summary.
 
     Returns
     -------
@@ -205,18 +213,31 @@ def read_ros_log(
     ControlLogError
         If the log cannot be read, is not of format ``fmt``, is truncated or
         corrupt, has no such topic, no messages on it or an unsupported type
-        on it, or holds a non-finite or non-numeric value. The message starts
-        with the path.
+        on it, or holds a non-finite or non-numeric value; or it is a bag
+        given as a stream. The message starts with the path.
     ConfigError
         If the mapping spec is bad or the package needed for the format is
         not installed.
     """
     collector = _Collector(str(path), topic, ros_mapping(mapping))
-    if fmt == "mcap":
+    if stream is not None:
+        if fmt != "mcap":
+            raise needs_regular_file(str(path), fmt)
+        _read_mcap_stream(stream, topic, collector)
+    elif fmt == "mcap":
         _read_mcap(path, topic, collector)
     else:
         _read_rosbag(path, fmt, topic, collector)
     return collector.finish(fmt)
+
+
+def needs_regular_file(name: str, fmt: RosFormat) -> ControlLogError:
+    """The error for a bag given as a pipe, FIFO or device (bags are read by seeking)."""
+    if fmt == "rosbag1":
+        what = "a ROS 1 bag needs a regular file (it is read by seeking"
+    else:
+        what = "a ROS 2 bag needs its folder (metadata.yaml and its storage files, read by seeking"
+    return ControlLogError(f"{name}: {what}, and this is a pipe, FIFO or device); save it to a file first")
 
 
 # ------------------------------------------------------------------ collecting ROS messages
@@ -528,7 +549,7 @@ def _typestore(ros1: bool) -> Any:
 def _read_mcap(path: Path, topic: str, col: _Collector) -> None:
     """Feed the messages of ``topic`` in an MCAP file to ``col``."""
     try:
-        from mcap.reader import NonSeekingReader, SeekingReader
+        from mcap.reader import SeekingReader
     except ImportError as exc:
         raise _missing_package("MCAP files", "mcap, mcap-ros2-support") from exc
     name = str(path)
@@ -574,26 +595,76 @@ def _read_mcap(path: Path, topic: str, col: _Collector) -> None:
                     col.add(tname, message.log_time, decode, message.data)
             else:  # no summary section (or one without channels): scan the whole file
                 fh.seek(0)
-                scan = NonSeekingReader(fh, validate_crcs=True, record_size_limit=size)
-                seen: dict[str, list[str]] = {}
-                for schema, channel, message in scan.iter_messages(log_time_order=False):
-                    if channel.topic != topic:
-                        types = seen.setdefault(channel.topic, [])
-                        if schema is not None and schema.name not in types:
-                            types.append(schema.name)
-                        continue
-                    if channel.id not in decoders:
-                        decoders[channel.id] = _mcap_decoder(col, channel, schema)
-                    tname, decode = decoders[channel.id]
-                    col.add(tname, message.log_time, decode, message.data)
-                if not decoders:
-                    raise _no_topic(name, topic, seen)
+                _scan_mcap(fh, topic, col, record_limit=size)
     except StabcliError:
         raise
     except OSError as exc:
         raise read_error(name, exc) from exc
     except Exception as exc:  # mcap raises many kinds (struct, zstd, lz4, ...) on bad bytes
         raise ControlLogError(f"{name}: corrupt MCAP file ({_describe(exc)})") from exc
+
+
+def _read_mcap_stream(stream: Readable, topic: str, col: _Collector) -> None:
+    """Feed the messages of ``topic`` in an MCAP stream (a pipe, read once) to ``col``."""
+    try:
+        from mcap.exceptions import EndOfFile, InvalidMagic
+    except ImportError as exc:
+        raise _missing_package("MCAP files", "mcap, mcap-ros2-support") from exc
+    name = col.name
+    counted = _Counted(stream)
+    try:
+        _scan_mcap(counted, topic, col, record_limit=_STREAM_RECORD_LIMIT)
+    except StabcliError:
+        raise
+    except OSError as exc:
+        raise read_error(name, exc) from exc
+    except (EndOfFile, InvalidMagic) as exc:
+        if counted.count == 0:
+            raise ControlLogError(f"{name}: empty file, not an MCAP file") from exc
+        if isinstance(exc, InvalidMagic) and counted.count <= len(MCAP_MAGIC):
+            raise ControlLogError(
+                f"{name}: not an MCAP file (it does not start with the MCAP magic bytes)"
+            ) from exc
+        raise ControlLogError(
+            f"{name}: truncated or incomplete MCAP stream (it ends after {counted.count} bytes, "
+            "before the MCAP footer; was the recording interrupted?)"
+        ) from exc
+    except Exception as exc:  # mcap raises many kinds (struct, zstd, lz4, ...) on bad bytes
+        raise ControlLogError(f"{name}: corrupt MCAP stream ({_describe(exc)})") from exc
+
+
+class _Counted:
+    """A binary stream that counts the bytes read from it."""
+
+    def __init__(self, fh: Readable) -> None:
+        self._fh = fh
+        self.count = 0
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._fh.read(n)
+        self.count += len(data)
+        return data
+
+
+def _scan_mcap(fh: Any, topic: str, col: _Collector, *, record_limit: int) -> None:
+    """Read an MCAP front to back (no summary needed) and feed the messages of ``topic`` to ``col``."""
+    from mcap.reader import NonSeekingReader
+
+    scan = NonSeekingReader(fh, validate_crcs=True, record_size_limit=record_limit)
+    decoders: dict[int, tuple[str, Callable[[bytes], Any]]] = {}
+    seen: dict[str, list[str]] = {}
+    for schema, channel, message in scan.iter_messages(log_time_order=False):
+        if channel.topic != topic:
+            types = seen.setdefault(channel.topic, [])
+            if schema is not None and schema.name not in types:
+                types.append(schema.name)
+            continue
+        if channel.id not in decoders:
+            decoders[channel.id] = _mcap_decoder(col, channel, schema)
+        tname, decode = decoders[channel.id]
+        col.add(tname, message.log_time, decode, message.data)
+    if not decoders:
+        raise _no_topic(col.name, topic, seen)
 
 
 def _mcap_decoder(col: _Collector, channel: Any, schema: Any) -> tuple[str, Callable[[bytes], Any]]:
