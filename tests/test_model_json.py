@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from stabcli.errors import ModelError
-from stabcli.intention.vehicle import default_model, load_model, model_from_json, save_model
+from stabcli.intention.vehicle import MAX_ABS_KP, default_model, load_model, model_from_json, save_model
 
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=8),
@@ -165,7 +165,7 @@ def test_any_value_of_a_dynamics_key_is_loaded_exactly_or_rejected_by_name(key: 
     # Accepted: only a finite number within the key's range, loaded unchanged.
     assert isinstance(value, (int, float)) and not isinstance(value, bool)
     assert math.isfinite(value)
-    assert {"kp": True, "tp_s": 0 < value <= 60, "td_s": 0 <= value <= 10}[key]
+    assert {"kp": abs(value) <= MAX_ABS_KP, "tp_s": 0 < value <= 60, "td_s": 0 <= value <= 10}[key]
     got = getattr(m.channels["x"].inputs[0].dynamics, key)
     assert type(got) is float and got == value
 

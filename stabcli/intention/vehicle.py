@@ -281,19 +281,76 @@ class VehicleModel:
         }
 
 
-def _finite(value: Any, where: str, source: str) -> float:
+#: Limits of the numbers in a model file, far beyond what a real vehicle needs
+#: (the identified models have |kp| < 1, network weights < 25); a number beyond
+#: them is refused by name instead of overflowing the filter.
+MAX_ABS_KP = 1e3
+"""``|kp|``: frame widths (x, y) or log-scale (scale) per second per unit input."""
+MAX_ABS_WEIGHT = 1e3
+"""``|w1|``, ``|b1|``, ``|w2|``, ``|b2|`` of a static network."""
+MAX_ABS_COEFFICIENT = 1e6
+"""``|coefficient|`` of a static polynomial (eq. 6)."""
+MAX_IDENTIFIED_FPS = 1e6
+"""``identified_at.fps`` is in ``(0, MAX_IDENTIFIED_FPS]``."""
+MAX_IDENTIFIED_SIZE = 1_000_000
+"""``identified_at.width`` and ``height`` are in ``[1, MAX_IDENTIFIED_SIZE]`` pixels."""
+MAX_INPUTS_PER_CHANNEL = len(COMMAND_NAMES)
+"""A channel has at most one input per command."""
+MAX_TP_S = 60.0
+"""``tp_s`` is in ``(0, MAX_TP_S]`` seconds."""
+MAX_TD_S = 10.0
+"""``td_s`` is in ``[0, MAX_TD_S]`` seconds."""
+
+
+def _shown(value: Any) -> str:
+    """A number for a message: an integer too long to print is described by its length."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        if abs(value) >= 10**4000:  # str() of a much longer integer raises
+            return "an integer of more than 4000 digits"
+        digits = len(str(abs(value)))
+        sign = "a negative" if value < 0 else "an"
+        return f"{sign} integer of {digits} digits" if digits > 20 else str(value)
+    return f"{value:g}" if isinstance(value, float) else repr(value)
+
+
+def _number(value: Any, where: str, source: str) -> float:
+    """A JSON number as a float (an integer beyond the float range: +-inf); NaN and inf refused."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ModelError(f"{source}: {where} must be a number, got {type(value).__name__}")
-    f = float(value)
+    try:
+        f = float(value)
+    except OverflowError:  # an integer written with hundreds of digits
+        return math.inf if value > 0 else -math.inf
     if not math.isfinite(f):
         raise ModelError(f"{source}: {where} is not finite")
     return f
 
 
-def _numbers(value: Any, where: str, source: str, max_len: int = 64) -> tuple[float, ...]:
+def _finite(value: Any, where: str, source: str, bound: tuple[float, str] | None = None) -> float:
+    """A finite number; ``bound`` = (limit, what it is): ``|value| <= limit``."""
+    f = _number(value, where, source)
+    if bound is not None and not abs(f) <= bound[0]:
+        raise ModelError(f"{source}: {where} must be within ±{bound[0]:g} ({bound[1]}), got {_shown(value)}")
+    if math.isinf(f):
+        raise ModelError(f"{source}: {where} is out of range, got {_shown(value)}")
+    return f
+
+
+def _in_range(value: Any, where: str, source: str, low: float, high: float, text: str, *,
+              open_low: bool = False) -> float:
+    """A number in ``[low, high]`` (``(low, high]`` with ``open_low``); ``text`` names the range."""
+    f = _number(value, where, source)
+    if not ((low < f) if open_low else (low <= f)) or not f <= high:
+        raise ModelError(f"{source}: {where} must be in {text}, got {_shown(value)}")
+    return f
+
+
+def _numbers(
+    value: Any, where: str, source: str, max_len: int = 64, bound: tuple[float, str] | None = None
+) -> tuple[float, ...]:
     if not isinstance(value, list) or not value or len(value) > max_len:
         raise ModelError(f"{source}: {where} must be a non-empty list of at most {max_len} numbers")
-    return tuple(_finite(v, f"{where}[{i}]", source) for i, v in enumerate(value))
+    return tuple(_finite(v, f"{where}[{i}]", source, bound) for i, v in enumerate(value))
 
 
 def _static_from_json(obj: Any, where: str, source: str) -> MlpStatic | PolynomialStatic:
@@ -304,23 +361,32 @@ def _static_from_json(obj: Any, where: str, source: str) -> MlpStatic | Polynomi
         for key in ("w1", "b1", "w2", "b2"):
             if key not in obj:
                 raise ModelError(f"{source}: {where} lacks '{key}'")
-        w1 = _numbers(obj["w1"], f"{where}.w1", source)
-        b1 = _numbers(obj["b1"], f"{where}.b1", source)
-        w2 = _numbers(obj["w2"], f"{where}.w2", source)
+        weight = (MAX_ABS_WEIGHT, "network weights")
+        w1 = _numbers(obj["w1"], f"{where}.w1", source, bound=weight)
+        b1 = _numbers(obj["b1"], f"{where}.b1", source, bound=weight)
+        w2 = _numbers(obj["w2"], f"{where}.w2", source, bound=weight)
         if not len(w1) == len(b1) == len(w2):
             raise ModelError(f"{source}: {where}: w1, b1 and w2 must have the same length")
-        return MlpStatic(w1, b1, w2, _finite(obj["b2"], f"{where}.b2", source))
+        return MlpStatic(w1, b1, w2, _finite(obj["b2"], f"{where}.b2", source, weight))
     if kind == "polynomial":
         if "coefficients" not in obj:
             raise ModelError(f"{source}: {where} lacks 'coefficients'")
-        return PolynomialStatic(_numbers(obj["coefficients"], f"{where}.coefficients", source, max_len=16))
+        coefficients = _numbers(obj["coefficients"], f"{where}.coefficients", source, max_len=16,
+                                bound=(MAX_ABS_COEFFICIENT, "polynomial coefficients"))
+        return PolynomialStatic(coefficients)
     raise ModelError(f"{source}: {where}.type must be 'mlp' or 'polynomial', got {kind!r}")
 
 
 def model_from_json(obj: Any, source: str = "model") -> VehicleModel:
     """Validate a parsed model JSON document and build a :class:`VehicleModel`.
 
-    Only plain JSON data is read: nothing is executed or unpickled.
+    Only plain JSON data is read: nothing is executed or unpickled. Every
+    number must be finite and within limits no real vehicle comes near
+    (:data:`MAX_ABS_KP`, :data:`MAX_ABS_WEIGHT`, :data:`MAX_ABS_COEFFICIENT`,
+    ``tp_s`` in ``(0, 60]``, ``td_s`` in ``[0, 10]``, and the
+    ``identified_at`` metadata), and a channel has at most one input per
+    command; anything else raises :class:`~stabcli.errors.ModelError` naming
+    the key.
     """
     if not isinstance(obj, dict):
         raise ModelError(f"{source}: top level must be a JSON object")
@@ -338,7 +404,11 @@ def model_from_json(obj: Any, source: str = "model") -> VehicleModel:
             raise ModelError(f"{source}: unknown channel {name!r} (expected one of {', '.join(COMMANDED_CHANNELS)})")
         if not isinstance(ch, dict) or not isinstance(ch.get("inputs"), list):
             raise ModelError(f"{source}: channels.{name}.inputs must be a list")
+        if len(ch["inputs"]) > MAX_INPUTS_PER_CHANNEL:
+            raise ModelError(f"{source}: channels.{name}.inputs has {len(ch['inputs'])} inputs; "
+                             f"at most {MAX_INPUTS_PER_CHANNEL} (one per command)")
         inputs = []
+        first: dict[str, int] = {}  # command -> its input's index
         for i, inp in enumerate(ch["inputs"]):
             where = f"channels.{name}.inputs[{i}]"
             if not isinstance(inp, dict):
@@ -349,13 +419,14 @@ def model_from_json(obj: Any, source: str = "model") -> VehicleModel:
             cmd = inp["command"]
             if cmd not in COMMAND_NAMES:
                 raise ModelError(f"{source}: {where}.command must be one of {', '.join(COMMAND_NAMES)}, got {cmd!r}")
-            kp = _finite(inp["kp"], f"{where}.kp", source)
-            tp = _finite(inp["tp_s"], f"{where}.tp_s", source)
-            td = _finite(inp["td_s"], f"{where}.td_s", source)
-            if not 0.0 < tp <= 60.0:
-                raise ModelError(f"{source}: {where}.tp_s must be in (0, 60] s, got {tp}")
-            if not 0.0 <= td <= 10.0:
-                raise ModelError(f"{source}: {where}.td_s must be in [0, 10] s, got {td}")
+            if cmd in first:
+                raise ModelError(f"{source}: {where}.command: {cmd!r} already drives channel {name} "
+                                 f"(inputs[{first[cmd]}]); one input per command")
+            first[cmd] = i
+            kp = _finite(inp["kp"], f"{where}.kp", source,
+                         (MAX_ABS_KP, "frame widths or log-scale per second per unit input"))
+            tp = _in_range(inp["tp_s"], f"{where}.tp_s", source, 0.0, MAX_TP_S, f"(0, {MAX_TP_S:g}] s", open_low=True)
+            td = _in_range(inp["td_s"], f"{where}.td_s", source, 0.0, MAX_TD_S, f"[0, {MAX_TD_S:g}] s")
             inputs.append(InputModel(cmd, _static_from_json(inp["static"], f"{where}.static", source), Fopdt(kp, tp, td)))
         channels[name] = ChannelModel(name, tuple(inputs))
     ident = obj.get("identified_at", {}) or {}
@@ -368,12 +439,17 @@ def model_from_json(obj: Any, source: str = "model") -> VehicleModel:
     if not isinstance(desc, str):
         raise ModelError(f"{source}: 'description' must be a string")
     extra = obj.get("extra", {})
+    fps_text = f"(0, {MAX_IDENTIFIED_FPS:.0f}] frames per second"
+    size_text = f"[1, {MAX_IDENTIFIED_SIZE}] pixels"
     return VehicleModel(
         channels=channels,
         description=desc,
-        identified_fps=None if fps is None else _finite(fps, "identified_at.fps", source),
-        identified_width=None if width is None else int(_finite(width, "identified_at.width", source)),
-        identified_height=None if height is None else int(_finite(height, "identified_at.height", source)),
+        identified_fps=None if fps is None else _in_range(fps, "identified_at.fps", source, 0.0,
+                                                          MAX_IDENTIFIED_FPS, fps_text, open_low=True),
+        identified_width=None if width is None else int(_in_range(width, "identified_at.width", source, 1,
+                                                                  MAX_IDENTIFIED_SIZE, size_text)),
+        identified_height=None if height is None else int(_in_range(height, "identified_at.height", source, 1,
+                                                                    MAX_IDENTIFIED_SIZE, size_text)),
         extra=extra if isinstance(extra, dict) else {},
     )
 
@@ -389,7 +465,11 @@ def load_model(path: Path) -> VehicleModel:
         size = path.stat().st_size
         if size > MAX_MODEL_BYTES:
             raise ModelError(f"{path}: too large for a model file ({size} bytes)")
-        text = path.read_bytes().decode("utf-8")
+        with open(path, "rb") as fh:  # bounded: a FIFO or device has no size to check first
+            raw = fh.read(MAX_MODEL_BYTES + 1)
+        if len(raw) > MAX_MODEL_BYTES:
+            raise ModelError(f"{path}: too large for a model file (more than {MAX_MODEL_BYTES} bytes)")
+        text = raw.decode("utf-8")
     except FileNotFoundError:
         raise ModelError(f"{path}: no such file") from None
     except UnicodeDecodeError:
