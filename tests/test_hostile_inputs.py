@@ -500,10 +500,11 @@ def _long_delay_model(td_s: float) -> VehicleModel:
 
 def test_ten_second_dead_time_at_240_fps_is_cheap() -> None:
     """td_s = 10 s at 240 fps is 2400 samples of delay: the filter's state stays small
-    (pose, drift, one velocity per input) and 240 frames take well under a second."""
+    (pose, drift, and per input its velocity and last delayed input) and 240 frames take
+    well under a second (were over 120 s and 2 GB with the dead time as 2400 states)."""
     fps, width = 240.0, 640
     est = IntentionEstimator(FilterConfig(), width, 1.0 / fps, _long_delay_model(10.0))
-    assert {ch: f.kf.x.shape[0] for ch, f in est.filters_model.items()} == {"scale": 3, "x": 4, "y": 3}
+    assert {ch: f.kf.x.shape[0] for ch, f in est.filters_model.items()} == {"scale": 4, "x": 6, "y": 4}
     rng = np.random.default_rng(1)
     t0 = time.perf_counter()
     est.start(Similarity(0, 0, 0, 0), np.zeros(4))

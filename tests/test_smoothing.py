@@ -8,8 +8,11 @@ import numpy as np
 import pytest
 
 from stabcli.config import FilterConfig
+from stabcli.errors import ModelError
 from stabcli.intention.kalman import (
+    MAX_DELAY_FRAMES,
     ChannelFilter,
+    DelayedInputs,
     InputDynamics,
     IntentionEstimator,
     StateModel,
@@ -114,19 +117,116 @@ def test_no_fallback_when_model_is_right() -> None:
     assert est.weight["x"] > 0.9 and est.frames_dropped["x"] == 0
 
 
-@pytest.mark.parametrize("delay_s", [0.0, 0.05, 0.1, 0.2])
-def test_control_model_matches_open_loop_fopdt(delay_s: float) -> None:
+@pytest.mark.parametrize(("delay_s", "n"), [(0.0, 60), (0.05, 60), (0.1, 60), (0.2, 60), (10.0, 400)])
+def test_control_model_matches_open_loop_fopdt(delay_s: float, n: int) -> None:
     fo = Fopdt(2.0, 0.3, delay_s)
     a, g0, g1, d = fo.discretise(DT)
     m = control_model(DT, [InputDynamics(a, g0, g1, d)], drift=1e-3, model_noise=1e-3, jitter=1.0)
-    u = np.zeros(60)
+    assert m.F.shape == (4, 4) and m.B.shape == (4, 1) and m.delays == (d,)  # no delay-line states
+    held = DelayedInputs(m.delays)
+    u = np.zeros(n)
     u[5:30] = 1.0
     x = np.zeros(m.F.shape[0])
     v_state = []
-    for k in range(1, 60):
-        x = m.F @ x + m.B @ np.array([u[k - 1]])
+    for k in range(1, n):
+        x = m.F @ x + m.B @ held.push(np.array([u[k - 1]]))[0]
         v_state.append(x[2])
     np.testing.assert_allclose(v_state, fo.simulate(u, DT)[1:], atol=1e-12)
+    assert np.ptp(v_state) > 1.0  # the response is inside the window
+
+
+def _delay_line_model(dt_s: float, inputs: list[InputDynamics], drift: float, model_noise: float,
+                      jitter: float) -> StateModel:
+    """The former representation: each input's dead time as a line of ``d + 1`` states
+    ``[p, b, v_1, L_1[0..d_1], ...]`` (``L_i[j]`` holds ``u_{i, k-2-j}`` at step ``k - 1``)."""
+    n = 2 + sum(2 + inp.delay for inp in inputs)
+    F, B, Q = np.zeros((n, n)), np.zeros((n, len(inputs))), np.zeros((n, n))
+    F[0, 0] = F[1, 1] = 1.0
+    Q[1, 1] = drift**2 * dt_s
+    pos = 2
+    for i, inp in enumerate(inputs):
+        iv, line, length = pos, pos + 1, inp.delay + 1
+        F[iv, iv] = inp.a
+        if inp.delay == 0:
+            B[iv, i] += inp.g0
+        else:
+            F[iv, line + inp.delay - 1] += inp.g0
+        F[iv, line + inp.delay] += inp.g1
+        F[0, :] += 0.5 * dt_s * F[iv, :]
+        B[0, :] += 0.5 * dt_s * B[iv, :]
+        F[0, iv] += 0.5 * dt_s
+        B[line, i] = 1.0
+        for j in range(1, length):
+            F[line + j, line + j - 1] = 1.0
+        Q[iv, iv] = model_noise**2 * dt_s
+        pos += 1 + length
+    H = np.zeros((1, n))
+    H[0, :2] = 1.0
+    return StateModel(F=F, B=B, H=H, Q=Q, R=np.array([[jitter**2]]))
+
+
+def test_delayed_inputs_equal_the_former_delay_line_states() -> None:
+    """The ring buffer of delayed inputs (with the inputs before the first frame unknown, see
+    ``step_noise``) is the former filter exactly, whose dead time was a line of ``d + 1``
+    states per input, all starting with the initial variance: the production streaming filter
+    and the whole-array reference against a Kalman filter of that augmented state, with two
+    inputs (7 frames and no dead time), missing measurements and a variable frame rate."""
+    from filterpy.kalman import predict, update
+
+    rng = np.random.default_rng(11)
+    n, j = 120, 1.5
+    est = IntentionEstimator(FilterConfig(), WIDTH, DT, _scale_model(Fopdt(1.0, 0.3, 0.25), Fopdt(-0.5, 0.2, 0.0)))
+    assert [d.delay for d in est._dynamics("scale", DT)] == [7, 0]
+    z = np.cumsum(rng.normal(0, 1, n))
+    u = rng.uniform(-1, 1, (n, 2))
+    dt = np.full(n, DT)
+    dt[60:] = 1 / 25
+    valid = np.ones(n, bool)
+    valid[[3, 20, 21, 70]] = False
+
+    def new_at(step: float) -> StateModel:
+        return control_model(step, est._dynamics("scale", step), 0.5, 0.5, j)
+
+    got, _ = run_filter(new_at, z, u, dt, valid, j)
+    f = ChannelFilter(new_at, j, DT)
+    assert f.kf.x.shape[0] == 6  # p, b and (v, s) per input
+    streamed = [f.start(z[0])]
+    for k in range(1, n):
+        f.predict(dt[k], u[k - 1])
+        if valid[k]:
+            f.update(z[k])
+        streamed.append(f.value())
+
+    x = np.zeros(_delay_line_model(DT, est._dynamics("scale", DT), 0.5, 0.5, j).F.shape[0])
+    assert x.shape[0] == 2 + (2 + 7) + (2 + 0)
+    x[0] = z[0]
+    P = np.eye(x.shape[0]) * j**2 * 1e-2
+    want = [z[0]]
+    for k in range(1, n):
+        old = _delay_line_model(dt[k], est._dynamics("scale", dt[k]), 0.5, 0.5, j)
+        x, P = predict(x, P, old.F, old.Q, u=u[k - 1], B=old.B)
+        if valid[k]:
+            x, P = update(x, P, z[k], old.R, old.H)
+        want.append(float((old.H @ x)[0]))
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(streamed, want, rtol=0, atol=1e-9)
+
+
+def test_delayed_inputs_ring_buffer() -> None:
+    held = DelayedInputs((0, 2))
+    out = [held.push(np.array([k + 1.0, 10.0 * (k + 1)])) for k in range(5)]
+    # input 0, no dead time: u_{k-1}; input 1, 2 frames: u_{k-3}, unknown (0) before the first frame
+    assert [w.tolist() for w, _ in out] == [[1, 0], [2, 0], [3, 10], [4, 20], [5, 30]]
+    assert [b.tolist() for _, b in out] == [[False, True], [False, True], [False, False], [False, False],
+                                            [False, False]]
+    with pytest.raises(ValueError, match="delays must be in"):
+        DelayedInputs((MAX_DELAY_FRAMES + 1,))
+
+
+def test_implausible_frame_rate_for_the_dead_time_is_a_model_error() -> None:
+    """10 s of dead time at a (bogus) 1 MHz frame rate would be 10 million frames of delay."""
+    with pytest.raises(ModelError, match=r"channels\.scale input pitch: td_s = 10 s is 10000000 frames"):
+        IntentionEstimator(FilterConfig(), WIDTH, 1e-6, _scale_model(Fopdt(0.3, 0.3, 10.0)))
 
 
 def test_fopdt_discretisation_is_exact_for_a_step() -> None:
@@ -220,13 +320,14 @@ def test_dynamics_at_another_interval_keeps_the_exact_step_response(fps: float, 
     assert dyn.g0 >= 0 and dyn.g1 >= 0
     assert dyn.g0 + dyn.g1 == pytest.approx(kp * (1 - dyn.a), rel=1e-12)  # steady-state gain kp
     m = control_model(dt, [dyn], drift=1e-3, model_noise=1e-3, jitter=1.0)
+    held = DelayedInputs(m.delays)
     n, on, off = 40, 4, 20
     u = np.zeros(n)
     u[on:off] = 1.0  # held from t = on * dt to off * dt
     x = np.zeros(m.F.shape[0])
     v = [0.0]
     for k in range(1, n):
-        x = m.F @ x + m.B @ np.array([u[k - 1]])
+        x = m.F @ x + m.B @ held.push(np.array([u[k - 1]]))[0]
         v.append(x[2])
     t = np.arange(n) * dt
 

@@ -10,12 +10,21 @@ Channels and their states (all causal, one frame at a time):
   - ``b``: a slowly varying drift / unmodelled-motion state (random walk), so
     the intended path follows the slow drift of the measured path (estimation
     errors add up, the model does not know the wind) instead of showing it,
-  - per command ``i``: its velocity ``v_i`` (the FOPDT output) and a delay
-    line of its past inputs ``u_{k-1} .. u_{k-d-1}`` (the dead time as
-    extra states, exact for whole and fractional frame delays),
+  - per command ``i``: its velocity ``v_i`` (the FOPDT output) and ``s_i``,
+    the delayed input it took last (``u_{k-1-d}`` after step ``k``, needed
+    once more as ``u_{k-2-d}`` by the fractional part of the dead time),
 
   measured as ``z = p + b``; the intended pose is ``p + b`` after the update.
   ``u = f(q)`` is the command ``q`` passed through the static nonlinearity.
+  The rest of the dead time is not in the state: the delayed inputs are past
+  commands, known exactly, so :class:`DelayedInputs` keeps the past inputs in
+  a ring buffer and feeds ``u_{k-1-d}`` as the known input of step ``k``
+  (exact for whole and fractional frame delays). The inputs from before the
+  first frame are not known: they are taken as 0 with the variance of the
+  initial state (:func:`step_noise`), which is what a delay line of ``d + 1``
+  such states did. The filter is that delay-line filter exactly, with
+  ``2 + 2 m`` states whatever the dead time: 10 s at 240 fps (2400 frames of
+  delay) costs a ring buffer of 2401 numbers per input, not 2400 states.
 * The **no-input filter** (:func:`free_model`) for the same channels is a
   constant-velocity model (what Kalman stabilizers without commands do); it is
   used when no commands are given and as the fallback.
@@ -44,11 +53,18 @@ from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
 from stabcli.config import FilterConfig
+from stabcli.errors import ModelError
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.motion.geometry import Similarity
 from stabcli.types import CHANNEL_NAMES, COMMAND_NAMES
 
 Array = NDArray[np.float64]
+
+
+#: Longest dead time in frames (the ring buffer of :class:`DelayedInputs`):
+#: far beyond 10 s (the model file's limit) at 240 fps (2400 frames); reached
+#: only with an implausible frame rate.
+MAX_DELAY_FRAMES = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -59,10 +75,14 @@ class StateModel:
     ----------
     F : array, shape (n, n)
     B : array, shape (n, m)
-        Input matrix for the inputs ``u_{k-1}`` (one per command of the channel).
+        Input matrix of the known input ``w_k`` of step ``k``: per input
+        ``i``, ``u_{i, k-1-d_i}``, its input ``d_i`` frames before ``u_{k-1}``
+        (:class:`DelayedInputs`).
     H : array, shape (1, n)
     Q : array, shape (n, n)
     R : array, shape (1, 1)
+    delays : tuple of int
+        ``d_i``, the whole frames of dead time of each input (``()``: no input).
     """
 
     F: Array
@@ -70,6 +90,41 @@ class StateModel:
     H: Array
     Q: Array
     R: Array
+    delays: tuple[int, ...] = ()
+
+
+class DelayedInputs:
+    """The known input of each step: past inputs, delayed by the dead time, from a ring buffer.
+
+    :meth:`push` takes the inputs ``u_{k-1}`` (one per input of the channel)
+    and returns ``w_k`` (see :class:`StateModel`) and which of its entries
+    lie before the first frame (taken as 0, see :func:`step_noise`).
+
+    Parameters
+    ----------
+    delays : tuple of int
+        Whole frames of dead time of each input, each at most
+        :data:`MAX_DELAY_FRAMES`.
+    """
+
+    def __init__(self, delays: tuple[int, ...]) -> None:
+        if any(not 0 <= d <= MAX_DELAY_FRAMES for d in delays):
+            raise ValueError(f"delays must be in [0, {MAX_DELAY_FRAMES}] frames, got {delays}")
+        self.delays = delays
+        self._d = np.asarray(delays, dtype=np.intp)
+        self._cols = np.arange(len(delays))
+        self._len = max(delays, default=0) + 1
+        self._buf = np.zeros((self._len, len(delays)))
+        self._pos = -1  # row of the newest input
+        self.pushes = 0
+
+    def push(self, u_prev: Array) -> tuple[Array, NDArray[np.bool_]]:
+        """Store ``u_{k-1}``; return ``w_k``, shape ``(m,)``, and which entries are from before the first frame."""
+        self._pos = (self._pos + 1) % self._len
+        self._buf[self._pos] = u_prev
+        self.pushes += 1
+        w = np.array(self._buf[(self._pos - self._d) % self._len, self._cols], dtype=np.float64)
+        return w, self._d >= self.pushes
 
 
 @dataclass(frozen=True)
@@ -97,49 +152,62 @@ def control_model(
 ) -> StateModel:
     """The MAV model with control input (see module docstring for the state).
 
-    Layout: ``[p, b, v_1, L_1[0..d_1], v_2, L_2[0..d_2], ...]`` where ``L_i[j]``
-    holds ``u_{i, k-2-j}`` at step ``k - 1``.
+    Layout: ``[p, b, v_1, s_1, v_2, s_2, ...]``; the known input ``w_k`` holds,
+    per input ``i``, ``u_{i, k-1-d_i}`` (:class:`DelayedInputs`), and ``s_i``
+    keeps it for the next step's ``u_{i, k-2-d_i}``.
     """
-    n = 2 + sum(2 + inp.delay for inp in inputs)
     m = len(inputs)
+    n = 2 + 2 * m
     F = np.zeros((n, n))
     B = np.zeros((n, m))
     Q = np.zeros((n, n))
     F[0, 0] = 1.0
     F[1, 1] = 1.0
     Q[1, 1] = drift**2 * dt_s
-    pos = 2
     for i, inp in enumerate(inputs):
-        iv, line = pos, pos + 1
-        length = inp.delay + 1
+        iv, held = 2 + 2 * i, 3 + 2 * i
         # v_k = a v_{k-1} + g0 u_{k-1-d} + g1 u_{k-2-d}
         F[iv, iv] = inp.a
-        if inp.delay == 0:
-            B[iv, i] += inp.g0
-        else:
-            F[iv, line + inp.delay - 1] += inp.g0
-        F[iv, line + inp.delay] += inp.g1
+        B[iv, i] = inp.g0
+        F[iv, held] = inp.g1
         # p_k = p_{k-1} + dt/2 (v_{k-1} + v_k)  (trapezoid)
         F[0, :] += 0.5 * dt_s * F[iv, :]
         B[0, :] += 0.5 * dt_s * B[iv, :]
         F[0, iv] += 0.5 * dt_s
-        # delay line shift: L_k[0] = u_{k-1}, L_k[j] = L_{k-1}[j-1]
-        B[line, i] = 1.0
-        for j in range(1, length):
-            F[line + j, line + j - 1] = 1.0
+        # s_k = u_{k-1-d}
+        B[held, i] = 1.0
         Q[iv, iv] = model_noise**2 * dt_s
-        pos += 1 + length
     H = np.zeros((1, n))
     H[0, 0] = 1.0
     H[0, 1] = 1.0
-    return StateModel(F=F, B=B, H=H, Q=Q, R=np.array([[jitter**2]]))
+    return StateModel(F=F, B=B, H=H, Q=Q, R=np.array([[jitter**2]]), delays=tuple(inp.delay for inp in inputs))
+
+
+def initial_variance(jitter: float) -> float:
+    """The variance of every state at the first frame, and of the inputs before it."""
+    return jitter**2 * 1e-2
+
+
+def step_noise(model: StateModel, before_start: NDArray[np.bool_], jitter: float) -> Array:
+    """Process noise of a step whose delayed inputs ``before_start`` lie before the first frame.
+
+    Those inputs were never seen (the commands are read from the first frame
+    on): 0 in the mean, with :func:`initial_variance`, entering through their
+    column of ``B``. While the dead time of an input has not yet passed since
+    the first frame, the filter so stays as unsure of the motion in the
+    pipeline as it is of the initial velocity.
+    """
+    if not before_start.any():
+        return model.Q
+    b = model.B[:, before_start]
+    return np.asarray(model.Q + initial_variance(jitter) * (b @ b.T), dtype=np.float64)
 
 
 def initial_covariance(model: StateModel, jitter: float) -> Array:
     """Initial P: the first frame defines the origin, so positions start known
     to within the jitter; velocities start at rest but uncertain."""
     n = model.F.shape[0]
-    P = np.eye(n) * (jitter**2) * 1e-2
+    P = np.eye(n) * initial_variance(jitter)
     return P
 
 
@@ -155,7 +223,9 @@ def run_filter(
     z : array, shape (n,)
         Measurements (accumulated channel value); ``z[0]`` initialises.
     u : array, shape (n, m)
-        Inputs ``u_k`` sampled at each frame (row ``k-1`` drives step ``k``).
+        Inputs ``u_k`` sampled at each frame (row ``k-1`` drives step ``k``,
+        delayed by the model's ``delays``: step ``k`` takes row ``k-1-d``;
+        before the first row, 0 with :func:`step_noise`).
     dt : array, shape (n,)
         ``dt[k]`` = interval from frame ``k-1`` to ``k`` (``dt[0]`` unused).
     valid : array of bool, shape (n,)
@@ -177,10 +247,16 @@ def run_filter(
     out = np.empty_like(z)
     innov = np.full_like(z, np.nan)
     out[0] = float((m0.H @ x)[0])
+
     for k in range(1, len(z)):
         m = model_at(float(dt[k]))
         if m.B.shape[1]:
-            x, P = predict(x, P, m.F, m.Q, u=u[k - 1], B=m.B)
+            # The delayed inputs read straight from the whole array (the
+            # streaming filter keeps them in a ring buffer instead).
+            rows = k - 1 - np.asarray(m.delays, dtype=np.intp)
+            before = rows < 0
+            w = np.where(before, 0.0, u[np.maximum(rows, 0), np.arange(len(rows))])
+            x, P = predict(x, P, m.F, step_noise(m, before, jitter), u=w, B=m.B)
         else:
             x, P = predict(x, P, m.F, m.Q)
         if valid[k]:
@@ -203,29 +279,37 @@ class ChannelFilter:
         self._dt: float | None = None
         self._model = model_at(nominal_dt_s)
         n, m = self._model.F.shape[0], self._model.B.shape[1]
+        if m != len(self._model.delays):
+            raise ValueError("StateModel.delays must give the dead time of each input (column of B)")
         self.kf = KalmanFilter(dim_x=n, dim_z=1, dim_u=max(m, 1))
-        self.n_inputs = m
+        self.n_inputs = len(self._model.delays)
+        self._inputs = DelayedInputs(self._model.delays)
         self._set_dt(nominal_dt_s)
 
     def _set_dt(self, dt_s: float) -> None:
         if self._dt is None or abs(dt_s - self._dt) > 0.005 * self._dt:
+            model = self._model_at(dt_s)
+            if model.delays != self._model.delays:
+                raise ValueError("the dead time in frames must not change with the interval")
             self._dt = dt_s
-            self._model = self._model_at(dt_s)
+            self._model = model
             self.kf.F, self.kf.H, self.kf.Q, self.kf.R = self._model.F, self._model.H, self._model.Q, self._model.R
             self.kf.B = self._model.B if self.n_inputs else None
 
     def start(self, z0: float) -> float:
-        """Initialise on the first frame's measurement."""
+        """Initialise on the first frame's measurement (no input before it)."""
         self.kf.x = np.zeros((self._model.F.shape[0], 1))
         self.kf.x[0, 0] = z0
         self.kf.P = initial_covariance(self._model, self._jitter)
+        self._inputs = DelayedInputs(self._model.delays)
         return self.value()
 
     def predict(self, dt_s: float, u_prev: Array) -> float:
-        """Time update from the previous frame using its inputs ``u_{k-1}``."""
+        """Time update from the previous frame using its inputs ``u_{k-1}`` (one per input)."""
         self._set_dt(dt_s)
         if self.n_inputs:
-            self.kf.predict(u=np.asarray(u_prev, dtype=np.float64).reshape(-1, 1))
+            w, before_start = self._inputs.push(np.asarray(u_prev, dtype=np.float64))
+            self.kf.predict(u=w.reshape(-1, 1), Q=step_noise(self._model, before_start, self._jitter))
         else:
             self.kf.predict()
         return self.value()
@@ -298,6 +382,11 @@ class IntentionEstimator:
             # Whole frames of delay at the nominal interval (the delay line's
             # length); the remainder at the actual interval (variable frame rate).
             d = fo.discretise(self.nominal_dt_s)[3]
+            if d > MAX_DELAY_FRAMES:
+                raise ModelError(
+                    f"vehicle model: channels.{channel} input {inp.command}: td_s = {fo.td_s:g} s is {d} frames "
+                    f"at {1.0 / self.nominal_dt_s:.6g} fps, more than {MAX_DELAY_FRAMES} (an implausible frame rate?)"
+                )
             theta = min(max(0.0, fo.td_s - d * dt_s), dt_s * (1.0 - 1e-9))
             a, g0, g1, _ = _fractional(fo.kp, fo.tp_s, dt_s, theta)
             out.append(InputDynamics(a, g0 * unit, g1 * unit, d))
@@ -338,7 +427,7 @@ class IntentionEstimator:
     def _static_inputs(self, command: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
         assert self.model is not None
         out = {}
-        for ch, cmds in self.inputs.items():
+        for ch in self.inputs:
             vals = [
                 float(inp.static(np.array(command[COMMAND_NAMES.index(inp.command)])))
                 for inp in self.model.channels[ch].inputs
