@@ -368,6 +368,46 @@ def test_mcap_zstd_bomb_is_refused_naming_the_chunk(tmp_path: Path) -> None:
         assert msg == f"{name}: chunk at offset {offset} would expand to 3.0 GiB (limit 64 MiB): refused", msg
 
 
+def _lz4_bomb(expand_to: int, declared: int) -> bytes:
+    """A no-summary MCAP whose one lz4 chunk expands to ``expand_to`` bytes and declares ``declared``."""
+    lz4_frame = pytest.importorskip("lz4.frame")
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Channel, Chunk, DataEnd, Footer, Header
+
+    inner = RecordBuilder()
+    Channel(id=1, topic="/cmd_vel", message_encoding="json", metadata={}, schema_id=0).write(inner)
+    head = inner.end()
+    pad = expand_to - len(head) - 9
+    comp = lz4_frame.LZ4FrameCompressor()
+    parts, zeros, left = [comp.begin(), comp.compress(head + struct.pack("<BQ", 0x80, pad))], bytes(1 << 24), pad
+    while left:
+        k = min(left, len(zeros))
+        parts.append(comp.compress(zeros[:k]))
+        left -= k
+    parts.append(comp.flush())
+    rb = RecordBuilder()
+    Header(profile="", library="bomb").write(rb)
+    Chunk(compression="lz4", data=b"".join(parts), message_start_time=0, message_end_time=0,
+          uncompressed_crc=0, uncompressed_size=declared).write(rb)
+    DataEnd(data_section_crc=0).write(rb)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(rb)
+    return MCAP_MAGIC + rb.end() + MCAP_MAGIC
+
+
+def test_mcap_lz4_bomb_is_refused(tmp_path: Path) -> None:
+    """lz4 (skipped without the lz4 package): the declared size is checked before decompressing,
+    and a chunk that expands beyond what it declares is cut off one byte past it."""
+    expand = 100_000_000
+    honest, lying = tmp_path / "honest.mcap", tmp_path / "lying.mcap"
+    honest.write_bytes(_lz4_bomb(expand, expand))
+    lying.write_bytes(_lz4_bomb(expand, 1000))
+    with pytest.raises(ControlLogError, match=r"chunk at offset 29 would expand to 95\.4 MiB \(limit .* MiB\): refused"):
+        read_controls(honest)
+    with pytest.raises(ControlLogError, match=r"chunk at offset 29: corrupt MCAP file \(it expands to more than the "
+                                              r"1000 bytes it declares\)"):
+        read_controls(lying)
+
+
 # ------------------------------------------------------------------ 4. huge model numbers
 
 

@@ -741,10 +741,14 @@ def _lz4_chunk(data: bytes, declared: int, where: str, refuse: Callable[[int], C
         lz4_frame: Any = importlib.import_module("lz4.frame")
     except ImportError as exc:
         raise _missing_package("lz4-compressed MCAP files", "lz4") from exc
-    decompressor = lz4_frame.LZ4FrameDecompressor()
-    out = bytes(decompressor.decompress(data, max_length=declared + 1))
-    if len(out) > declared:
-        raise refuse(len(out)) if declared >= 0 else ControlLogError(f"{where}: corrupt MCAP file")
+    framed = int(lz4_frame.get_frame_info(data).get("content_size") or 0)  # 0: not in the frame header
+    if framed and framed != declared:
+        raise refuse(framed) if framed > declared else ControlLogError(
+            f"{where}: corrupt MCAP file (its lz4 frame holds {framed} bytes, the chunk says {declared})"
+        )
+    out = bytes(lz4_frame.LZ4FrameDecompressor().decompress(data, max_length=declared + 1))
+    if len(out) > declared:  # bounded: never more than one byte beyond the declared size
+        raise ControlLogError(f"{where}: corrupt MCAP file (it expands to more than the {declared} bytes it declares)")
     return out
 
 
