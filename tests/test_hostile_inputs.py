@@ -43,7 +43,7 @@ from stabcli.intention.vehicle import (
     saturation_mlp,
 )
 from stabcli.io.logs.csvlog import read_controls_csv
-from stabcli.io.logs.reader import read_controls
+from stabcli.io.logs.reader import read_controls, read_ros_controls
 from stabcli.motion.geometry import Similarity
 
 HEADER = "time,roll,pitch,yaw,altitude"
@@ -214,6 +214,9 @@ def test_mcap_from_a_fifo_is_streamed(tmp_path: Path) -> None:
     assert info["start_ns"] == want_info["start_ns"]
     np.testing.assert_array_equal(got.times_us, want.times_us)
     np.testing.assert_allclose(got.values, expected_default(COMMANDS))
+    with fed(fifo, path.read_bytes()):
+        ros = read_ros_controls(fifo, mapping="yaw=angular.z")
+    assert ros.count == len(COMMANDS) and ros.series.values[:, 2].tolist() == [c[3] for c in COMMANDS]
 
 
 def test_truncated_mcap_from_a_pipe_is_one_line(tmp_path: Path) -> None:
@@ -305,7 +308,7 @@ _BOMB_READER = """
 import json, os, sys, threading
 from pathlib import Path
 from stabcli.errors import StabcliError
-from stabcli.io.logs.reader import read_controls
+from stabcli.io.logs.reader import read_controls, read_ros_controls
 
 def read(p):
     try:

@@ -25,6 +25,8 @@ read so; a ROS bag needs seeking and is refused with a message that says so.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal
 
@@ -152,10 +154,33 @@ def read_ros_controls(
         the format is not installed.
     """
     maps = ros_mapping(mapping)  # a bad spec fails before the file is looked at
+    if is_stream(path):  # a pipe: opened once, told by its first bytes
+        with _opened_stream(path) as (kind, stream):
+            if kind == "csv":
+                raise ConfigError(f"{path}: not a ROS log (an MCAP stream); read CSV files with read_controls")
+            return read_ros_log(path, "mcap", topic=topic, mapping=maps, stream=stream)
     fmt = detect_format(path)
     if fmt == "csv":
         raise ConfigError(f"{path}: not a ROS log (MCAP, .bag or ROS 2 bag folder); read CSV files with read_controls")
     return read_ros_log(path, fmt, topic=topic, mapping=maps)
+
+
+@contextlib.contextmanager
+def _opened_stream(path: Path) -> Iterator[tuple[Literal["csv", "mcap"], LogStream]]:
+    """A FIFO, pipe or device opened once, and its format told by its first bytes (kept for the parser).
+
+    A bag is refused: it needs seeking.
+    """
+    name = str(path)
+    try:
+        with open(path, "rb") as fh:
+            stream = LogStream(fh, name)
+            fmt = _format_of(path, stream.peek(_HEAD_BYTES), stream=True)
+            if fmt == "rosbag1" or fmt == "rosbag2":
+                raise needs_regular_file(name, fmt)
+            yield fmt, stream
+    except OSError as exc:
+        raise read_error(name, exc) from None
 
 
 def read_controls(
@@ -207,16 +232,8 @@ def read_controls(
 
 def _read_stream(path: Path, *, topic: str, mapping: str | None, offset_s: float) -> tuple[ControlSeries, dict[str, Any]]:
     """:func:`read_controls` for a FIFO, pipe or device: opened once, told by its first bytes, read once."""
-    name = str(path)
-    try:
-        with open(path, "rb") as fh:
-            stream = LogStream(fh, name)
-            fmt = _format_of(path, stream.peek(_HEAD_BYTES), stream=True)
-            if fmt in ("rosbag1", "rosbag2"):
-                raise needs_regular_file(name, fmt)
-            return _read(path, fmt, stream, topic=topic, mapping=mapping, offset_s=offset_s)
-    except OSError as exc:
-        raise read_error(name, exc) from None
+    with _opened_stream(path) as (fmt, stream):
+        return _read(path, fmt, stream, topic=topic, mapping=mapping, offset_s=offset_s)
 
 
 def _read(
