@@ -572,3 +572,32 @@ def test_ten_second_dead_time_delays_the_response_by_ten_seconds() -> None:
     xs_a = np.abs(np.array(xs))
     k = int(td * fps)
     assert xs_a[: k - 1].max() < 1e-9 and xs_a[-1] > 100.0
+
+
+def test_identify_refuses_to_write_a_model_the_loader_would_refuse(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A degenerate fit (a gain beyond the loader's limits) is an error, not a saved model."""
+    import numpy as np
+
+    from stabcli.errors import InputError
+    from stabcli.intention import identify
+    from stabcli.intention.vehicle import synthetic_vehicle
+    from stabcli.synth.commands import generate_commands
+    from stabcli.synth.config import SynthConfig
+    from stabcli.synth.simulate import intended_pose
+    from stabcli.types import MotionTrack
+
+    cfg = SynthConfig(seconds=12.0, fps=30.0, width=320, height=180, seed=4, commands="rich")
+    ct, cv = generate_commands(cfg, np.random.default_rng(4))
+    t = np.arange(int(12.0 * 30)) / 30.0
+    poses = intended_pose(ct, cv, t, 320, synthetic_vehicle())
+    track = MotionTrack(t, poses, np.ones(len(t), bool), None, 320, 180, log_times_s=ct, log_commands=cv)
+    real = identify.identify_channel
+
+    def huge_gain(log: MotionTrack, channel: str, **kw: object) -> identify.ChannelFit:
+        fit = real(log, channel, **kw)  # type: ignore[arg-type]
+        fit.inputs[0].kp = 1e6
+        return fit
+
+    monkeypatch.setattr(identify, "identify_channel", huge_gain)
+    with pytest.raises(InputError, match="degenerate and was not written"):
+        identify.identify_model(track, "flight")

@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize, signal
 
-from stabcli.errors import InputError
+from stabcli.errors import InputError, ModelError
 from stabcli.intention.vehicle import (
     CHANNEL_INPUTS,
     ChannelModel,
@@ -53,6 +53,7 @@ from stabcli.intention.vehicle import (
     PolynomialStatic,
     VehicleModel,
     hold_samples,
+    model_from_json,
 )
 from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN, MotionTrack
 
@@ -375,6 +376,13 @@ def identify_model(log: MotionTrack, source: str = "flight", seed: int = 0) -> t
     model = VehicleModel(channels=channels, description=f"identified by stabcli identify from {source}",
                          identified_fps=log.fps, identified_width=log.width, identified_height=log.height,
                          extra=extra)
+    # What identify writes, stabilize must read: a degenerate fit (a gain or weight beyond the
+    # loader's limits) is refused here rather than saved as a model --model would refuse.
+    try:
+        model_from_json(model.to_json(), source)
+    except ModelError as exc:
+        raise InputError(f"{source}: the identified model is degenerate and was not written ({exc}); "
+                         f"fly the identification with more varied commands") from None
     return model, fits
 
 
