@@ -110,8 +110,8 @@ def test_shift_bounds() -> None:
     [
         ({"features": "surf"}, "unknown feature type 'surf' \\(choose from klt, orb, sift\\)"),
         ({"ransac": "lmeds"}, "unknown RANSAC variant 'lmeds'"),
-        ({"hypotheses": 0}, "hypotheses must be between 1 and 100000"),
-        ({"hypotheses": 100001}, "hypotheses must be between 1 and 100000"),
+        ({"hypotheses": 0}, "hypotheses must be between 1 and 1000"),
+        ({"hypotheses": 1001}, "hypotheses must be between 1 and 1000"),
         ({"analysis_scale": 0.049}, "analysis scale must be in \\[0.05, 1\\]"),
         ({"analysis_scale": 1.01}, "analysis scale must be in \\[0.05, 1\\]"),
         ({"analysis_scale": float("nan")}, "analysis scale must be in \\[0.05, 1\\]"),
@@ -130,7 +130,7 @@ def test_estimation_errors(kwargs: dict[str, object], message: str) -> None:
 @pytest.mark.parametrize(
     "kwargs",
     [
-        {"hypotheses": 1}, {"hypotheses": 100000}, {"analysis_scale": 0.05}, {"analysis_scale": 1.0},
+        {"hypotheses": 1}, {"hypotheses": 1000}, {"analysis_scale": 0.05}, {"analysis_scale": 1.0},
         {"cost_width": 32}, {"cost_width": 4096}, {"min_matches": 4, "max_features": 4},
     ],
 )

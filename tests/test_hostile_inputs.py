@@ -340,6 +340,7 @@ for p in sys.argv[1:]:
 """
 
 
+@pytest.mark.slow
 def test_mcap_zstd_bomb_is_refused_naming_the_chunk(tmp_path: Path) -> None:
     """A ~100 KB MCAP whose zstd chunk expands to 3.2 GB, read under a 1.5 GiB address-space
     limit: refused before decompressing, with the chunk's offset and size, whether the size is
@@ -574,30 +575,14 @@ def test_ten_second_dead_time_delays_the_response_by_ten_seconds() -> None:
     assert xs_a[: k - 1].max() < 1e-9 and xs_a[-1] > 100.0
 
 
-def test_identify_refuses_to_write_a_model_the_loader_would_refuse(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_identify_refuses_to_write_a_model_the_loader_would_refuse() -> None:
     """A degenerate fit (a gain beyond the loader's limits) is an error, not a saved model."""
-    import numpy as np
-
     from stabcli.errors import InputError
-    from stabcli.intention import identify
-    from stabcli.intention.vehicle import synthetic_vehicle
-    from stabcli.synth.commands import generate_commands
-    from stabcli.synth.config import SynthConfig
-    from stabcli.synth.simulate import intended_pose
-    from stabcli.types import MotionTrack
+    from stabcli.intention.identify import check_loadable
+    from stabcli.intention.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, saturation_mlp
 
-    cfg = SynthConfig(seconds=12.0, fps=30.0, width=320, height=180, seed=4, commands="rich")
-    ct, cv = generate_commands(cfg, np.random.default_rng(4))
-    t = np.arange(int(12.0 * 30)) / 30.0
-    poses = intended_pose(ct, cv, t, 320, synthetic_vehicle())
-    track = MotionTrack(t, poses, np.ones(len(t), bool), None, 320, 180, log_times_s=ct, log_commands=cv)
-    real = identify.identify_channel
-
-    def huge_gain(log: MotionTrack, channel: str, **kw: object) -> identify.ChannelFit:
-        fit = real(log, channel, **kw)  # type: ignore[arg-type]
-        fit.inputs[0].kp = 1e6
-        return fit
-
-    monkeypatch.setattr(identify, "identify_channel", huge_gain)
-    with pytest.raises(InputError, match="degenerate and was not written"):
-        identify.identify_model(track, "flight")
+    ok = VehicleModel({"x": ChannelModel("x", (InputModel("roll", saturation_mlp(0.5), Fopdt(0.3, 0.4, 0.1)),))})
+    check_loadable(ok, "flight")
+    bad = VehicleModel({"x": ChannelModel("x", (InputModel("roll", saturation_mlp(0.5), Fopdt(1e6, 0.4, 0.1)),))})
+    with pytest.raises(InputError, match="flight: the identified model is degenerate and was not written"):
+        check_loadable(bad, "flight")

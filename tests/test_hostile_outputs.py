@@ -277,6 +277,7 @@ def test_an_unexpected_error_in_one_input_does_not_stop_the_batch(tiny_flight: P
     assert (tmp_path / "o" / "a.summary.json").exists() and (tmp_path / "o" / "c.summary.json").exists()
 
 
+@pytest.mark.slow
 def test_json_lines_into_a_closed_pipe_finishes_every_input(tiny_flight: Path, tmp_path: Path) -> None:
     d = tmp_path / "v"
     d.mkdir()
@@ -367,6 +368,7 @@ def _wait_for_temporaries(out: Path, proc: subprocess.Popen[str]) -> None:
     pytest.fail("no temporaries appeared")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="uses /proc")
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
 def test_a_signal_cancels_the_queued_inputs(queue_of_flights: Path, tmp_path: Path, sig: signal.Signals,
@@ -389,6 +391,7 @@ def test_a_signal_cancels_the_queued_inputs(queue_of_flights: Path, tmp_path: Pa
     assert len(stems) < 5
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="uses /proc")
 def test_workers_die_with_a_killed_parent(queue_of_flights: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"

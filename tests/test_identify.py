@@ -56,7 +56,8 @@ def model16() -> VehicleModel:
     return identify_model(_log(seconds=16.0), "flight")[0]
 
 
-@pytest.mark.parametrize("channel", ["scale", "x", "y"])
+@pytest.mark.parametrize("channel", [pytest.param("scale", marks=pytest.mark.slow),
+                                     pytest.param("x", marks=pytest.mark.slow), "y"])
 def test_fopdt_fit_recovers_known_parameters(log30: MotionTrack, channel: str) -> None:
     fit = identify_channel(log30, channel)
     for f, truth in zip(fit.inputs, TRUE.channels[channel].inputs):
@@ -135,6 +136,7 @@ def test_mismatched_durations_and_short_videos() -> None:
         identify_model(replace(log, time_s=log.time_s[:n], poses=log.poses[:n], valid=log.valid[:n]), "flight")
 
 
+@pytest.mark.slow
 def test_plots_are_written(log30: MotionTrack, tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
     from stabcli.evaluate.plots import plot_identification

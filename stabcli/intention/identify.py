@@ -376,14 +376,18 @@ def identify_model(log: MotionTrack, source: str = "flight", seed: int = 0) -> t
     model = VehicleModel(channels=channels, description=f"identified by stabcli identify from {source}",
                          identified_fps=log.fps, identified_width=log.width, identified_height=log.height,
                          extra=extra)
-    # What identify writes, stabilize must read: a degenerate fit (a gain or weight beyond the
-    # loader's limits) is refused here rather than saved as a model --model would refuse.
+    check_loadable(model, source)
+    return model, fits
+
+
+def check_loadable(model: VehicleModel, source: str) -> None:
+    """What identify writes, stabilize must read: a degenerate fit (a gain or weight beyond the
+    loader's limits) is an :class:`InputError` here rather than a saved model ``--model`` refuses."""
     try:
         model_from_json(model.to_json(), source)
     except ModelError as exc:
         raise InputError(f"{source}: the identified model is degenerate and was not written ({exc}); "
                          f"fly the identification with more varied commands") from None
-    return model, fits
 
 
 def fit_report(fits: list[ChannelFit]) -> dict[str, Any]:
