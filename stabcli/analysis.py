@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from stabcli.compensation.warping import Bounds, bounded_corrections, output_matrix
+from stabcli.compensation.warping import Bounds, bounded_corrections, crop_zoom, fitted_bounds, output_matrix
 from stabcli.config import StabilizerConfig
 from stabcli.errors import ConfigError, InputError
 from stabcli.intention.vehicle import VehicleModel
@@ -143,14 +143,136 @@ def with_command(out: StepOutput, command: NDArray[np.float64] | None, in_log: b
     return StepOutput(replace(out.result, command=cmd.copy(), command_in_log=in_log), out.matrix)
 
 
-class OfflinePlan:
+@dataclass(frozen=True)
+class Corrections:
+    """The corrections of a whole intended path, as ``stabilize`` applies them.
+
+    Attributes
+    ----------
+    values : array, shape (n, 4)
+        Bounded corrections ``C_k = N_k^{-1} M_k``.
+    limited : array of bool, shape (n,)
+        Where the bounds limited the correction.
+    bounds : Bounds
+        The bounds used: the crop budget, or with a fitted crop the bounds this
+        video needs (:func:`~stabcli.compensation.warping.fitted_bounds`).
+    zoom : float
+        The fixed crop zoom that hides every border for these bounds (1 without ``border=crop``).
+    """
+
+    values: FloatArray
+    limited: BoolArray
+    bounds: Bounds
+    zoom: float
+
+
+def corrections_of(poses: FloatArray, intended: FloatArray, valid: BoolArray, config: StabilizerConfig,
+                   width: int, height: int) -> Corrections:
+    """Bound the corrections of an intended path by the budget, or by bounds fitted to them.
+
+    With a fitted crop (``config.compensation.fitted``) each bound is the
+    ``fit_percentile`` of its correction's magnitude over the measured frames,
+    never beyond the budget, and the zoom is the one these bounds need.
+    """
+    comp = config.compensation
+    bounds = Bounds.from_config(comp, width, height)
+    if comp.fitted:
+        raw, _ = bounded_corrections(poses, intended, None, width, height)
+        bounds = fitted_bounds(raw[np.asarray(valid, dtype=bool)], bounds, comp.fit_percentile)
+    values, limited = bounded_corrections(poses, intended, bounds, width, height)
+    zoom = crop_zoom(bounds, width, height) if comp.border == "crop" else 1.0
+    return Corrections(values, limited, bounds, zoom)
+
+
+class _Replay:
+    """Precomputed outputs handed out frame by frame with the interface of :class:`CausalStabilizer`."""
+
+    zoom: float
+    analysis_scale: float
+    model: VehicleModel | None
+    _outputs: list[StepOutput]
+    _k: int
+
+    def _replay(self, results: tuple[FrameResult, ...], intended: FloatArray, corr: Corrections, width: int,
+                height: int, keep_weights: bool) -> None:
+        self.zoom = corr.zoom
+        self._outputs = [
+            StepOutput(
+                replace(r, intended=Similarity.from_array(it), correction=Similarity.from_array(c),
+                        control_weight=r.control_weight if keep_weights else {}, bounded=bool(b)),
+                output_matrix(Similarity.from_array(c), width, height, corr.zoom),
+            )
+            for r, it, c, b in zip(results, intended, corr.values, corr.limited)
+        ]
+        self._k = 0
+
+    def step(self, grey: NDArray[np.uint8], timestamp_us: int, command: NDArray[np.float64] | None = None,
+             command_in_log: bool = True) -> StepOutput:
+        """The precomputed output of the next frame (``grey`` is not looked at again)."""
+        if self._k >= len(self._outputs):
+            raise InputError("the video decoded differently on the second pass")
+        out = self._outputs[self._k]
+        self._k += 1
+        return with_command(out, command, command_in_log)
+
+
+class CausalPlan(_Replay):
+    """The causal stabilizer over the whole video, then its corrections bounded by a fitted crop.
+
+    Pass 1 (the constructor) runs :class:`CausalStabilizer` with the commands
+    exactly as a one-pass run would: every intended pose depends only on frames
+    ``0..k`` and commands up to ``t_k``. Only the crop (the bounds and the zoom)
+    uses the whole video (:func:`corrections_of`). Pass 2 replays the outputs.
+
+    Parameters
+    ----------
+    video : Path
+    config : StabilizerConfig
+    model : VehicleModel or None
+        The command model (None, or ``config.use_controls`` False: the no-input filter).
+    controls : ControlSeries, optional
+    """
+
+    def __init__(self, video: Path, config: StabilizerConfig, model: VehicleModel | None,
+                 controls: ControlSeries | None = None, progress: ProgressCallback | None = None) -> None:
+        results: list[FrameResult] = []
+        with VideoReader(video) as reader:
+            info = reader.info
+            stab = CausalStabilizer(config, info.out_width, info.out_height, info.nominal_dt_s, model)
+            for frame in reader.frames():
+                if controls is not None:
+                    sample = controls.at(frame.timestamp_us)
+                    cmd, in_log = sample.command.as_array(), sample.in_log
+                else:
+                    cmd, in_log = np.zeros(4), False
+                results.append(stab.step(frame.planes[0], frame.timestamp_us, cmd, in_log).result)
+                if progress is not None:
+                    progress(1)
+        if not results:
+            raise InputError(f"{video}: no video frames could be decoded")
+        poses = np.array([r.accumulated.as_array() for r in results])
+        intended = np.array([r.intended.as_array() for r in results])
+        valid = np.array([not r.status.failed for r in results], dtype=bool)
+        corr = corrections_of(poses, intended, valid, config, info.out_width, info.out_height)
+        self.bounds = corr.bounds
+        self.analysis_scale = stab.analysis_scale
+        self.model = stab.model
+        self._report = stab.fallback_report()
+        self._replay(tuple(results), intended, corr, info.out_width, info.out_height, keep_weights=True)
+
+    def fallback_report(self) -> dict[str, dict[str, Any]]:
+        """The command model's fallback report of pass 1 (the same as a one-pass run's)."""
+        return self._report
+
+
+class OfflinePlan(_Replay):
     """A two-pass method's corrections, replayed with the interface of :class:`CausalStabilizer`.
 
     Pass 1 (the constructor) measures the motion with :func:`measure_motion`,
     turns the whole path into the intended path with ``smoother`` and bounds
-    the corrections ``C_k = N_k^{-1} M_k`` by the crop budget. Pass 2 (the
-    normal encoding loop) calls :meth:`step` frame by frame and gets the
-    precomputed outputs.
+    the corrections ``C_k = N_k^{-1} M_k`` (:func:`corrections_of`: by the crop
+    budget, or a crop fitted to them). Pass 2 (the normal encoding loop) calls
+    :meth:`step` frame by frame and gets the precomputed outputs.
 
     Parameters
     ----------
@@ -164,45 +286,21 @@ class OfflinePlan:
     """
 
     def __init__(self, video: Path, smoother: Smoother, config: StabilizerConfig,
-                 controls: ControlSeries | None = None) -> None:
+                 controls: ControlSeries | None = None, progress: ProgressCallback | None = None) -> None:
         if smoother.needs_commands and controls is None:
             raise ConfigError(f"method {smoother.name} needs --controls")
-        m = measure_motion(video, config, controls=controls, with_tracks=smoother.needs_tracks)
+        m = measure_motion(video, config, controls=controls, with_tracks=smoother.needs_tracks, progress=progress)
         track = m.track
         intended = smoother.smooth(track)
-        corrections, limited = corrections_of(track, intended, config)
-        self.zoom = m.zoom
+        corr = corrections_of(track.poses, intended, track.valid, config, track.width, track.height)
+        self.bounds = corr.bounds
         self.analysis_scale = m.analysis_scale
         #: Offline methods use no vehicle model.
-        self.model: VehicleModel | None = None
+        self.model = None
         self.latency_frames = smoother.latency_at(track.fps)
         self.causal = smoother.causal
-        self._outputs = [
-            StepOutput(
-                replace(r, intended=Similarity.from_array(it), correction=Similarity.from_array(c),
-                        control_weight={}, bounded=bool(b)),
-                output_matrix(Similarity.from_array(c), track.width, track.height, self.zoom),
-            )
-            for r, it, c, b in zip(m.results, intended, corrections, limited)
-        ]
-        self._k = 0
+        self._replay(m.results, intended, corr, track.width, track.height, keep_weights=False)
 
     def fallback_report(self) -> dict[str, dict[str, Any]]:
         """No command model, no fallback: an empty report."""
         return {}
-
-    def step(self, grey: NDArray[np.uint8], timestamp_us: int, command: NDArray[np.float64] | None = None,
-             command_in_log: bool = True) -> StepOutput:
-        """The precomputed output of the next frame (``grey`` is not looked at again)."""
-        if self._k >= len(self._outputs):
-            raise InputError("the video decoded differently on the second pass")
-        out = self._outputs[self._k]
-        self._k += 1
-        return with_command(out, command, command_in_log)
-
-
-def corrections_of(track: MotionTrack, intended: FloatArray, config: StabilizerConfig) -> tuple[FloatArray, BoolArray]:
-    """Bounded corrections (n, 4) of an intended path, as ``stabilize`` applies them, and
-    where the crop budget limited them (n,)."""
-    bounds = Bounds.from_config(config.compensation, track.width, track.height)
-    return bounded_corrections(track.poses, intended, bounds, track.width, track.height)

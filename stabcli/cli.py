@@ -23,6 +23,7 @@ import click
 from stabcli import __version__
 from stabcli.config import (
     BORDERS,
+    CROP_MODES,
     FAILURE_POLICIES,
     FEATURES,
     MAX_HYPOTHESES,
@@ -167,9 +168,9 @@ def _estimation(features: str, ransac: str, hypotheses: int, analysis_scale: flo
 
 
 def _compensation(margin: float, max_shift: float | None, max_rotation: float, max_zoom: float,
-                  border: str) -> CompensationConfig:
+                  border: str, crop_mode: str) -> CompensationConfig:
     return CompensationConfig(margin=margin, max_shift_px=max_shift, max_rotation_deg=max_rotation,
-                              max_zoom=max_zoom, border=border)  # type: ignore[arg-type]
+                              max_zoom=max_zoom, border=border, crop=crop_mode)  # type: ignore[arg-type]
 
 
 def _controls(controls: Path | None, pattern: str | None, offset: float | str, sync_window: float, topic: str,
@@ -289,8 +290,12 @@ def compensation_options(fn: F) -> F:
         click.option("--max-zoom", type=FiniteFloatRange(0.0, 0.3), default=d.max_zoom, show_default=True,
                      help="Largest scale correction as a fraction (0.03 = 3 %)."),
         click.option("--border", type=click.Choice(BORDERS), default=d.border, show_default=True,
-                     help="Uncovered borders: crop (one fixed zoom that hides them within the budget; its factor "
-                          "is in the summary), black, replicate or reflect."),
+                     help="Uncovered borders: crop (one fixed zoom that hides them; its factor is in the summary), "
+                          "black, replicate or reflect."),
+        click.option("--crop", "crop_mode", type=click.Choice(CROP_MODES), default=d.crop, show_default=True,
+                     help="With --border crop: fit (a first pass over the video sizes the zoom to the corrections it "
+                          "needs, within the budget; the filter stays causal) or fixed (the zoom of the whole "
+                          "budget, one pass, for streaming)."),
     ]
     for opt in reversed(opts):
         fn = opt(fn)
@@ -370,7 +375,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
               topic: str,
               mapping: str | None, controls_pattern: str | None, model_path: Path | None, fallback: bool,
               on_failure: str, method: str | None, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
-              margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str,
+              margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str, crop_mode: str,
               codec: str, crf: int, preset: str, side_by_side: bool, side_by_side_scale: float,
               output_dir: Path, jobs: int, skip_existing: bool, json_lines: bool, plot: bool, quiet: bool) -> None:
     """Stabilize each VIDEO, using the pilot's commands when --controls (or --controls-pattern) is given.
@@ -380,7 +385,15 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
     <stem>.summary.json into --output-dir. With several inputs, a failing one
     does not stop the others; the exit code is 1 if any failed.
     """
-    from stabcli.jobs import OutputPaths, RunSettings, check_batch, skipped_result, stabilize_input, stabilize_many
+    from stabcli.jobs import (
+        OutputPaths,
+        RunSettings,
+        check_batch,
+        passes,
+        skipped_result,
+        stabilize_input,
+        stabilize_many,
+    )
 
     if output_dir.suffix.lower() in VIDEO_SUFFIXES and not output_dir.is_dir():
         raise click.UsageError(f"-o {output_dir}: names the output folder, and this looks like a video file name "
@@ -400,7 +413,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         config=StabilizerConfig(
             estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed),
             filter=FilterConfig(fallback=fallback),
-            compensation=_compensation(margin, max_shift, max_rotation, max_zoom, border),
+            compensation=_compensation(margin, max_shift, max_rotation, max_zoom, border, crop_mode),
             on_failure=on_failure,  # type: ignore[arg-type]
         ),
         encoder=EncoderConfig(codec=codec, crf=crf, preset=preset, side_by_side=side_by_side,
@@ -454,7 +467,9 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
                 todo.append(v)
         if jobs == 1 or len(todo) <= 1:
             for v in todo:
-                with _progress(v.name, quiet, _frame_count(v) if not quiet and sys.stderr.isatty() else None) as bar:
+                frames = _frame_count(v) if not quiet and sys.stderr.isatty() else None
+                total = frames * passes(settings.config, settings.method or "kalman") if frames else None
+                with _progress(v.name, quiet, total) as bar:
                     report(stabilize_input(v, settings, bar))
             return
         for res in stabilize_many(todo, settings, jobs):
@@ -550,7 +565,7 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
             topic: str, mapping: str | None, controls_pattern: str | None, model_path: Path | None,
             truth: Path | None, truth_pattern: str | None, methods: str | None, features: str, ransac: str,
             hypotheses: int, analysis_scale: float | None, seed: int, margin: float, max_shift: float | None,
-            max_rotation: float, max_zoom: float, border: str, plots: bool, write_videos: bool, output_dir: Path,
+            max_rotation: float, max_zoom: float, border: str, crop_mode: str, plots: bool, write_videos: bool, output_dir: Path,
             quiet: bool) -> None:
     """Compare smoothing methods on the same estimated motion (the paper's Tables 2-4).
 
@@ -578,7 +593,7 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
     options = _controls(controls, controls_pattern, controls_offset, sync_window, topic, mapping, videos[0])
     config = StabilizerConfig(
         estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed),
-        compensation=_compensation(margin, max_shift, max_rotation, max_zoom, border),
+        compensation=_compensation(margin, max_shift, max_rotation, max_zoom, border, crop_mode),
     )
 
     def check() -> None:

@@ -17,6 +17,8 @@ FEATURES: tuple[str, ...] = ("klt", "orb", "sift")
 RANSAC_VARIANTS: tuple[str, ...] = ("photometric", "inliers")
 FAILURE_POLICIES: tuple[str, ...] = ("predict", "identity")
 BORDERS: tuple[str, ...] = ("crop", "black", "replicate", "reflect")
+CropMode = Literal["fit", "fixed"]
+CROP_MODES: tuple[str, ...] = ("fit", "fixed")
 
 #: Analysis scale per feature type when none is given: chosen by measured
 #: accumulated drift on synthetic flights (benchmarks/bench_features.py).
@@ -174,6 +176,16 @@ class CompensationConfig:
     knee : float
         Fraction of each bound up to which the correction passes unchanged;
         beyond it the correction eases smoothly into the bound.
+    crop : {"fit", "fixed"}
+        With ``border="crop"``: ``fit`` sizes the bounds (and so the zoom) to the
+        corrections this video needs, from a first pass over the whole video
+        (each bound the ``fit_percentile`` of its correction's magnitude, never
+        beyond the budget above); ``fixed`` uses the whole budget from the first
+        frame (one causal pass, for streaming).
+    fit_percentile : float
+        Percentile of each correction's magnitude that its fitted bound covers
+        (one outlier frame does not set the zoom; beyond it corrections ease
+        into the bound).
     """
 
     margin: float = 0.04
@@ -182,6 +194,8 @@ class CompensationConfig:
     max_zoom: float = 0.02
     border: BorderName = "crop"
     knee: float = 0.6
+    crop: CropMode = "fit"
+    fit_percentile: float = 99.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.margin <= 0.3:
@@ -196,6 +210,15 @@ class CompensationConfig:
             raise ConfigError(f"unknown border mode {self.border!r}")
         if not 0.0 <= self.knee < 1.0:
             raise ConfigError("knee must be in [0, 1)")
+        if self.crop not in CROP_MODES:
+            raise ConfigError(f"unknown crop mode {self.crop!r} (choose from {', '.join(CROP_MODES)})")
+        if not 50.0 <= self.fit_percentile <= 100.0:
+            raise ConfigError("fit percentile must be in [50, 100]")
+
+    @property
+    def fitted(self) -> bool:
+        """True when the crop is fitted to the video (a first pass over it is needed)."""
+        return self.border == "crop" and self.crop == "fit"
 
     def shift_bounds_px(self, width: int, height: int) -> tuple[float, float]:
         """Largest |tx|, |ty| correction for a frame size."""

@@ -15,6 +15,7 @@ from __future__ import annotations
 import ctypes
 import json
 import logging
+import math
 import os
 import platform
 import signal
@@ -35,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stabcli import __version__
-from stabcli.analysis import OfflinePlan, measure_motion
+from stabcli.analysis import CausalPlan, OfflinePlan, measure_motion
 from stabcli.compensation.compositing import side_by_side_planes, side_by_side_size
 from stabcli.compensation.warping import Bounds, warp_yuv420
 from stabcli.config import EncoderConfig, StabilizerConfig
@@ -292,6 +293,21 @@ def creation_time_offset(video: Path, log: Path, series: ControlSeries,
     return series.shifted(offset), offset, info
 
 
+def _crop_report(job: StabilizeJob, stab: FrameStepper, info: VideoInfo) -> dict[str, Any]:
+    """How the crop zoom was chosen, and the correction bounds it hides (the summary's ``crop``)."""
+    comp = job.config.compensation
+    bounds = stab.bounds
+    mode = "fitted" if comp.fitted else ("fixed" if comp.border == "crop" else f"none (border {comp.border})")
+    return {
+        "mode": mode,
+        "fit_percentile": comp.fit_percentile if comp.fitted else None,
+        "zoom": round(stab.zoom, 6),
+        "cropped_fraction": round(1.0 - 1.0 / stab.zoom, 6),
+        "bounds": {"angle_deg": round(math.degrees(bounds.angle_rad), 6), "scale": round(math.exp(bounds.log_scale), 6),
+                   "x_px": round(bounds.shift_x_px, 4), "y_px": round(bounds.shift_y_px, 4)},
+    }
+
+
 def versions() -> dict[str, str]:
     """Versions of stabcli and the libraries that shape its output."""
     return {
@@ -323,9 +339,10 @@ def check_outputs(job: StabilizeJob, paths: OutputPaths) -> None:
 
 
 class FrameStepper(Protocol):
-    """What the encoding loop needs: :class:`CausalStabilizer` or :class:`OfflinePlan`."""
+    """What the encoding loop needs: :class:`CausalStabilizer`, :class:`CausalPlan` or :class:`OfflinePlan`."""
 
     zoom: float
+    bounds: Bounds
     model: VehicleModel | None
 
     @property
@@ -337,15 +354,24 @@ class FrameStepper(Protocol):
              command_in_log: bool = True) -> StepOutput: ...
 
 
-def make_stepper(job: StabilizeJob, info: VideoInfo) -> FrameStepper:
-    """The causal stabilizer for the streaming methods, a two-pass plan for the others."""
+def passes(config: StabilizerConfig, method: str) -> int:
+    """How often a run reads the video: once for a streaming method with a fixed crop, else twice
+    (a first pass over the whole video for the fitted crop or the offline smoother)."""
+    return 1 if method in STREAMING_METHODS and not config.compensation.fitted else 2
+
+
+def make_stepper(job: StabilizeJob, info: VideoInfo, progress: ProgressCallback | None = None) -> FrameStepper:
+    """The causal stabilizer for a streaming method with a fixed crop (one pass); its first
+    pass with a fitted crop (:class:`CausalPlan`); a two-pass plan for the offline methods."""
     w, h = info.out_width, info.out_height
     if job.method in STREAMING_METHODS:
         cfg = job.config if job.method == "kalman-control" else replace(job.config, use_controls=False)
+        if cfg.compensation.fitted:
+            return CausalPlan(job.video, cfg, job.model, job.controls, progress)
         return CausalStabilizer(cfg, w, h, info.nominal_dt_s, job.model)
     smoother = build_smoother(job.method, model=job.model, filter_config=job.config.filter,
                               compensation=job.config.compensation)
-    return OfflinePlan(job.video, smoother, job.config, job.controls)
+    return OfflinePlan(job.video, smoother, job.config, job.controls, progress)
 
 
 @dataclass
@@ -479,6 +505,7 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
                   "fallback": stab.fallback_report()},
         "method": job.method,
         "crop_factor": round(stab.zoom, 6),
+        "crop": _crop_report(job, stab, info),
         "analysis_scale": round(stab.analysis_scale, 6),
         "settings": {"stabilizer": job.config.to_json(), "encoder": vars(enc)},
         "versions": versions(),
@@ -514,7 +541,7 @@ def _run_job(job: StabilizeJob, paths: OutputPaths, progress: ProgressCallback |
     tally = _Tally()
     try:
         with VideoReader(job.video) as reader:
-            stab = make_stepper(job, reader.info)
+            stab = make_stepper(job, reader.info, progress)
             writers = _Writers(job, paths, reader, tally)
             with tmp_params.open("w", newline="", encoding="utf-8") as fh:
                 params = ParamsWriter(fh, {

@@ -109,7 +109,7 @@ def bounded_correction(
 
 
 def bounded_corrections(
-    poses: FloatArray, intended: FloatArray, bounds: Bounds, width: int, height: int
+    poses: FloatArray, intended: FloatArray, bounds: Bounds | None, width: int, height: int
 ) -> tuple[FloatArray, BoolArray]:
     """:func:`bounded_correction` of every frame.
 
@@ -117,6 +117,8 @@ def bounded_corrections(
     ----------
     poses, intended : array, shape (n, 4)
         Measured and intended poses ``[angle_rad, log_scale, tx_px, ty_px]``.
+    bounds : Bounds or None
+        None: the corrections ``N^{-1} M`` as they are, unbounded.
 
     Returns
     -------
@@ -129,9 +131,39 @@ def bounded_corrections(
     limited = np.zeros(out.shape[0], dtype=bool)
     for k in range(out.shape[0]):
         m = similarity_matrix(Similarity.from_array(poses[k]), centre)
+        n = similarity_matrix(Similarity.from_array(intended[k]), centre)
+        if bounds is None:
+            out[k] = matrix_similarity(invert_similarity(n) @ m, centre).as_array()
+            continue
         corr, limited[k] = bounded_correction(Similarity.from_array(intended[k]), m, bounds, centre)
         out[k] = corr.as_array()
     return out, limited
+
+
+def fitted_bounds(corrections: FloatArray, budget: Bounds, percentile: float) -> Bounds:
+    """Bounds sized to the corrections a video needs: per parameter the ``percentile`` of its
+    magnitude over the frames, never beyond ``budget`` (the same knee).
+
+    The correction at that percentile is then shown at about 0.9 of itself (the soft
+    limit's ease), larger ones ease into the bound; the crop zoom of these bounds
+    (:func:`crop_zoom`) hides every border.
+
+    Parameters
+    ----------
+    corrections : array, shape (n, 4)
+        Unbounded corrections ``[angle_rad, log_scale, tx_px, ty_px]`` of the frames
+        (frames whose motion was not measured left out by the caller).
+    """
+    if corrections.shape[0] == 0:
+        return budget
+    q = np.percentile(np.abs(np.asarray(corrections, dtype=np.float64)), percentile, axis=0)
+    return Bounds(
+        shift_x_px=min(budget.shift_x_px, float(q[2])),
+        shift_y_px=min(budget.shift_y_px, float(q[3])),
+        angle_rad=min(budget.angle_rad, float(q[0])),
+        log_scale=min(budget.log_scale, float(q[1])),
+        knee=budget.knee,
+    )
 
 
 def crop_zoom(bounds: Bounds, width: int, height: int) -> float:

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stabcli.analysis import corrections_of, measure_motion
-from stabcli.compensation.warping import Bounds, crop_zoom, output_matrix, warp_plane
+from stabcli.compensation.warping import output_matrix, warp_plane
 from stabcli.config import EncoderConfig, StabilizerConfig
 from stabcli.errors import InputError
 from stabcli.evaluate import metrics as M
@@ -88,12 +88,11 @@ def evaluate(
     track, est_s = measurement.track, measurement.seconds
     w, h = track.width, track.height
     comp = cfg.compensation
-    bounds = Bounds.from_config(comp, w, h)
-    zoom = crop_zoom(bounds, w, h) if comp.border == "crop" else 1.0
     facts: dict[str, Any] = {
         "video": str(video), "frames": len(track.time_s), "width": w, "height": h,
         "fps": round(track.fps, 3), "estimation_s": round(est_s, 3),
-        "failed_frames": int((~track.valid).sum()), "crop_factor": round(zoom, 4),
+        "failed_frames": int((~track.valid).sum()),
+        "crop": "fitted to each method's corrections" if comp.fitted else "fixed by the budget",
         "itf_input_db": round(M.itf(_input_greys(video)), 3),
     }
     if truth is not None:
@@ -117,8 +116,10 @@ def evaluate(
         t0 = time.perf_counter()
         res.intended = smoother.smooth(track)
         smooth_s = time.perf_counter() - t0
-        res.corrections = corrections_of(track, res.intended, cfg)[0]
+        corr = corrections_of(track.poses, res.intended, track.valid, cfg, w, h)
+        res.corrections, zoom = corr.values, corr.zoom
         mt = res.metrics
+        mt["zoom"] = round(zoom, 4)
         mt["smoothing_ms_per_frame"] = round(1000 * smooth_s / max(1, len(track.time_s)), 4)
         mt["itf_db"] = round(M.itf(_stabilized_greys(video, res.corrections, w, h, zoom, comp.border)), 3)
         mt["itf_masked_db"] = round(M.itf_masked(_stabilized_greys(video, res.corrections, w, h, zoom,
@@ -159,7 +160,7 @@ def _latency(target: Array, estimate: Array, fps: float) -> float:
         return math.nan
 
 
-COLUMNS = ["itf_db", "itf_masked_db", "rmse_eq10", "rmse_centre", "latency_frames", "stability", "cropping",
+COLUMNS = ["itf_db", "itf_masked_db", "zoom", "rmse_eq10", "rmse_centre", "latency_frames", "stability", "cropping",
            "distortion", "smoothing_ms_per_frame"]
 
 

@@ -363,7 +363,7 @@ def _parse(
 
 def _is_column(label: str, src: Source) -> bool:
     """True when ``src`` takes the column named ``label`` as it is (an identity item)."""
-    return src.field == label and src.scale == 1.0
+    return src.field == label and src.scale == 1.0 and not src.offset
 
 
 def _item(label: str, src: Source) -> str:
@@ -398,9 +398,10 @@ def _value(row: list[str], header: list[str], col: int | None, src: Source, labe
     if col is None:
         return src.scale
     raw = _number(row[col], header[col], where)
-    v = raw * src.scale
+    v = src.value(raw)
     if not math.isfinite(v):
-        raise ControlLogError(f"{where}: {label} = {src.scale!r} * {raw!r} is not finite")
+        shown = f"({raw!r}{src.offset:+})" if src.offset else repr(raw)
+        raise ControlLogError(f"{where}: {label} = {src.scale!r} * {shown} is not finite")
     return v
 
 

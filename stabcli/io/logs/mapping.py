@@ -15,13 +15,16 @@ overrides the base mapping (:data:`DEFAULT_MAPPING` for ROS logs,
 ``SOURCE`` is
 
 * a field path of the message (``linear.y``; in a ``TwistStamped`` both
-  ``linear.y`` and ``twist.linear.y`` work) or, for a CSV file, a column name;
+  ``linear.y`` and ``twist.linear.y`` work), a field of a flight-controller
+  log (``rcCommand[0]``, ``C1``, ``roll``) or, for a CSV file, a column name;
 * optionally signed and scaled: ``-linear.y``, ``-0.5*linear.y``,
-  ``2*-Roll``;
+  ``2*-Roll``, ``rcCommand[0]/500``;
+* optionally offset, in parentheses: ``(C1-1500)/500``, ``-2*(thrust_body[2]+0.5)``
+  (the value is ``factor * (field + offset) / divisor``);
 * or a number within ``[-1, 1]``, a constant command (``altitude=0``).
 
-(So a CSV column whose name is a number, or contains ``,``, ``=`` or ``*``,
-cannot be mapped.)
+(So a CSV column whose name is a number, starts with ``(``, ends with ``/``
+and a number, or contains ``,``, ``=`` or ``*``, cannot be mapped.)
 
 ``time`` names the time column of a CSV file (in seconds, optionally scaled:
 ``time=0.001*t_ms``; without it the column :data:`TIME_COLUMN`); for ROS logs
@@ -90,28 +93,47 @@ _MAPPING_KEYS = (*COMMAND_NAMES, "time")
 class Source:
     """Where one mapped value comes from: ``scale * field``, or a constant.
 
+    The mapped value is ``scale * (field + offset)``.
+
     Parameters
     ----------
     field : str or None
-        A message field path (``"linear.y"``) or a CSV column name; ``None``
-        for a constant.
+        A message field path (``"linear.y"``), a log field (``"rcCommand[0]"``)
+        or a CSV column name; ``None`` for a constant.
     scale : float, optional
         Factor applied to the field (its sign included); the constant itself
         when ``field`` is ``None``.
+    offset : float, optional
+        Added to the field before the factor (``(C1-1500)/500`` has offset
+        -1500 and scale 0.002); 0 for a constant.
     """
 
     field: str | None
     scale: float = 1.0
+    offset: float = 0.0
+
+    def value(self, raw: float) -> float:
+        """Return the mapped value of one raw field value: ``scale * (raw + offset)``."""
+        return self.scale * (raw + self.offset) if self.offset else self.scale * raw
 
     def __str__(self) -> str:
         """Return the source in mapping-spec syntax (it parses back to itself)."""
         if self.field is None:
             return repr(float(self.scale))
+        body = self.field
+        if self.offset:
+            body = f"({self.field}{'+' if self.offset > 0 else '-'}{_number_text(abs(self.offset))})"
         if self.scale == 1.0:
-            return self.field
+            return body
         if self.scale == -1.0:
-            return f"-{self.field}"
-        return f"{float(self.scale)!r}*{self.field}"
+            return f"-{body}"
+        return f"{float(self.scale)!r}*{body}"
+
+
+def _number_text(x: float) -> str:
+    """A number as the spec shows it: ``1500`` rather than ``1500.0`` (it parses back to ``x``)."""
+    text = repr(float(x))
+    return text[:-2] if text.endswith(".0") else text
 
 
 @dataclass(frozen=True)
@@ -243,10 +265,17 @@ def as_mapping(mapping: Mapping | str | None, base: Mapping) -> Mapping:
 
 
 def _parse_source(key: str, text: str) -> Source:
-    """One SOURCE of a mapping spec (``[factor*][sign](path|number)``)."""
+    """One SOURCE of a mapping spec (``[factor*][sign](path|number|(path+-number))[/divisor]``)."""
     where = f"control mapping {key}={clip_text(text.strip())!r}"
     body = text.strip()
     scale = 1.0
+    head, slash, tail = body.rpartition("/")
+    if slash and _NUMBER.fullmatch(tail.strip()) and head.strip():
+        divisor = float(tail)
+        if not math.isfinite(divisor) or divisor == 0.0:
+            raise ConfigError(f"{where}: divisor {clip_text(tail.strip())!r} must be a finite, non-zero number")
+        scale = 1.0 / divisor
+        body = head.strip()
     if "*" in body:
         left, _, body = body.partition("*")
         left = left.strip()
@@ -255,9 +284,10 @@ def _parse_source(key: str, text: str) -> Source:
             raise ConfigError(f"{where}: at most one '*' (FACTOR*SOURCE)")
         if not _NUMBER.fullmatch(left):
             raise ConfigError(f"{where}: scale factor {clip_text(left)!r} is not a number")
-        scale = float(left)
-        if not math.isfinite(scale):
+        factor = float(left)
+        if not math.isfinite(factor):
             raise ConfigError(f"{where}: scale factor is not finite")
+        scale *= factor
     if body[:1] in ("+", "-"):
         if body[0] == "-":
             scale = -scale
@@ -275,4 +305,23 @@ def _parse_source(key: str, text: str) -> Source:
         if not math.isfinite(value) or abs(value) > 1.0:
             raise ConfigError(f"{where}: a constant command must be within [-1, 1]")
         return Source(None, value + 0.0)  # + 0.0: no negative zero
-    return Source(body, scale + 0.0)
+    offset = 0.0
+    if body.startswith("("):
+        body, offset = _parse_offset(body, where)
+    if not math.isfinite(scale):
+        raise ConfigError(f"{where}: the factor is not a finite number")
+    return Source(body, scale + 0.0, offset + 0.0)
+
+
+_OFFSET = re.compile(r"\(\s*(?P<field>[^()]*?)\s*(?P<sign>[+-])\s*(?P<number>(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?)\s*\)")
+
+
+def _parse_offset(body: str, where: str) -> tuple[str, float]:
+    """``(FIELD+NUMBER)`` or ``(FIELD-NUMBER)``: the field and the offset added to it."""
+    m = _OFFSET.fullmatch(body)
+    if m is None or not m.group("field") or m.group("field")[0] in "+-":
+        raise ConfigError(f"{where}: expected (FIELD+NUMBER) or (FIELD-NUMBER) in parentheses")
+    offset = float(m.group("number"))
+    if not math.isfinite(offset):
+        raise ConfigError(f"{where}: the offset is not finite")
+    return m.group("field"), -offset if m.group("sign") == "-" else offset

@@ -289,7 +289,7 @@ def _ros2_name(msgtype: str) -> str:
 
 def _check_ros_time(mapping: Mapping) -> None:
     t = mapping.time
-    if t is not None and (t.field not in (_TIME_LOG, _TIME_STAMP) or t.scale != 1.0):
+    if t is not None and (t.field not in (_TIME_LOG, _TIME_STAMP) or t.scale != 1.0 or t.offset):
         raise ConfigError(
             f"control mapping time={t}: for ROS logs time must be '{_TIME_LOG}' or '{_TIME_STAMP}'"
         )
@@ -426,7 +426,7 @@ class _Collector:
                 raise ControlLogError(
                     f"{self.where} message {i}: {cname} ({'.'.join(parts)}) is not a number: {clip_text(repr(raw))}"
                 )
-            scaled = v * src.scale
+            scaled = src.value(v)
             if not math.isfinite(v) or not math.isfinite(scaled):
                 raise ControlLogError(
                     f"{self.where} message {i}: {cname} ({'.'.join(parts)} = {v!r}) is not finite"

@@ -1,0 +1,98 @@
+"""The crop fitted to each video (issue 11): bounds from the corrections it needs, a zoom that
+hides every border, the causal filter unchanged."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from stabcli.cli import cli
+from stabcli.compensation.warping import Bounds, bounded_correction, crop_zoom, fitted_bounds
+from stabcli.config import CompensationConfig
+from stabcli.errors import ConfigError
+from stabcli.motion.geometry import IDENTITY, Similarity, apply_points, image_centre, similarity_matrix
+
+W, H = 320, 180
+BUDGET = Bounds(shift_x_px=12.8, shift_y_px=7.2, angle_rad=math.radians(1.5), log_scale=math.log1p(0.02), knee=0.6)
+
+
+def test_fitted_bounds_are_the_percentile_within_the_budget() -> None:
+    rng = np.random.default_rng(0)
+    corr = np.column_stack([rng.normal(0, 0.002, 1000), rng.normal(0, 0.001, 1000),
+                            rng.normal(0, 2.0, 1000), rng.normal(0, 50.0, 1000)])
+    b = fitted_bounds(corr, BUDGET, 99.0)
+    assert b.angle_rad == pytest.approx(np.percentile(np.abs(corr[:, 0]), 99))
+    assert b.shift_x_px == pytest.approx(np.percentile(np.abs(corr[:, 2]), 99))
+    assert b.shift_y_px == BUDGET.shift_y_px  # the budget caps it
+    assert b.knee == BUDGET.knee
+    assert fitted_bounds(np.zeros((0, 4)), BUDGET, 99.0) == BUDGET
+
+
+def test_the_fitted_zoom_hides_every_border_of_a_known_correction_set() -> None:
+    rng = np.random.default_rng(1)
+    corr = np.column_stack([rng.normal(0, 0.004, 400), rng.normal(0, 0.002, 400),
+                            rng.normal(0, 3.0, 400), rng.normal(0, 2.0, 400)])
+    b = fitted_bounds(corr, BUDGET, 99.0)
+    zoom = crop_zoom(b, W, H)
+    assert 1.0 < zoom < crop_zoom(BUDGET, W, H)
+    centre = image_centre(W, H)
+    corners = np.array([[0, 0], [W - 1, 0], [0, H - 1], [W - 1, H - 1]], dtype=np.float64)
+    z = similarity_matrix(Similarity(0.0, -math.log(zoom), 0.0, 0.0), centre)
+    for c in corr:
+        bounded, _ = bounded_correction(Similarity.from_array(c), _identity_matrix(), b, centre)
+        inv = np.linalg.inv(similarity_matrix(bounded, centre))
+        src = apply_points(inv, apply_points(z, corners))
+        assert np.all(src >= -0.5 - 1e-6) and np.all(src[:, 0] <= W - 0.5 + 1e-6) and np.all(src[:, 1] <= H - 0.5 + 1e-6)
+
+
+def _identity_matrix() -> np.ndarray:
+    return similarity_matrix(IDENTITY, image_centre(W, H))
+
+
+def test_crop_settings_are_validated() -> None:
+    with pytest.raises(ConfigError, match="unknown crop mode"):
+        CompensationConfig(crop="tight")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="fit percentile"):
+        CompensationConfig(fit_percentile=20.0)
+    assert CompensationConfig().fitted and not CompensationConfig(crop="fixed").fitted
+    assert not CompensationConfig(border="black").fitted
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_fit_keeps_the_causal_intended_path_and_crops_less(tiny_flight: Path, tmp_path: Path) -> None:
+    outs = {}
+    for mode in ("fit", "fixed"):
+        r = CliRunner().invoke(cli, ["stabilize", str(tiny_flight / "flight.mp4"), "--controls",
+                                     str(tiny_flight / "controls.csv"), "-o", str(tmp_path / mode), "-q",
+                                     "--no-side-by-side", "--crop", mode])
+        assert r.exit_code == 0, r.output
+        outs[mode] = tmp_path / mode
+    fit, fixed = (_rows(outs[m] / "flight.params.csv") for m in ("fit", "fixed"))
+    cols = [c for c in fit[0] if c.startswith(("intended_", "acc_", "weight_"))]
+    assert [[r[c] for c in cols] for r in fit] == [[r[c] for c in cols] for r in fixed]
+    s_fit = json.loads((outs["fit"] / "flight.summary.json").read_text())
+    s_fixed = json.loads((outs["fixed"] / "flight.summary.json").read_text())
+    assert s_fit["crop"]["mode"] == "fitted" and s_fixed["crop"]["mode"] == "fixed"
+    assert 1.0 <= s_fit["crop_factor"] < s_fixed["crop_factor"]
+    assert s_fit["crop"]["cropped_fraction"] == pytest.approx(1 - 1 / s_fit["crop_factor"], abs=1e-6)
+
+
+def test_a_still_camera_gets_almost_no_zoom(tmp_path: Path) -> None:
+    r = CliRunner().invoke(cli, ["synth", str(tmp_path / "still"), "--seconds", "1", "--width", "192", "--height",
+                                 "108", "--jitter", "0", "--commands", "none", "-q"])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(cli, ["stabilize", str(tmp_path / "still" / "flight.mp4"), "-o", str(tmp_path / "o"),
+                                 "-q", "--no-side-by-side"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads((tmp_path / "o" / "flight.summary.json").read_text())
+    assert summary["crop_factor"] <= 1.01
