@@ -133,7 +133,7 @@ class Source:
 def _number_text(x: float) -> str:
     """A number as the spec shows it: ``1500`` rather than ``1500.0`` (it parses back to ``x``)."""
     text = repr(float(x))
-    return text[:-2] if text.endswith(".0") else text
+    return text.removesuffix(".0")
 
 
 @dataclass(frozen=True)

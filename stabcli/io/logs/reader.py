@@ -1,9 +1,10 @@
 """Read a control log of any supported format: tell the format, then call its reader.
 
-:func:`detect_format` tells a CSV log from an MCAP file, a ROS 1 bag and a ROS
-2 bag folder by the file's first bytes, its suffix and, for a directory, a
-``metadata.yaml`` in it. :func:`read_controls`, what ``stabcli`` calls for
-``--controls``, reads any of them and applies the time offset:
+:func:`detect_format` tells the formats apart by the file's first bytes (the
+MCAP, ROS 1 bag, ULog, dataflash and blackbox magic; a ``blackbox_decode``
+CSV header), then by its suffix and, for a directory, a ``metadata.yaml`` in
+it. :func:`read_controls`, what ``stabcli`` calls for ``--controls``, reads
+any of them and applies the time offset:
 
 * CSV (:mod:`stabcli.io.logs.csvlog`): without a mapping the strict
   :func:`~stabcli.io.logs.csvlog.read_controls_csv` (a command outside
@@ -13,14 +14,22 @@
 * MCAP, ROS 1 bag, ROS 2 bag (:mod:`stabcli.io.logs.ros`), through
   :func:`read_ros_controls`: video time = time since the first message +
   offset.
+* Flight-controller logs: Betaflight/INAV blackbox, binary or
+  ``blackbox_decode`` CSV (:mod:`stabcli.io.logs.blackbox`), PX4 ULog
+  (:mod:`stabcli.io.logs.ulog`) and ArduPilot dataflash
+  (:mod:`stabcli.io.logs.dataflash`): video time = time since the first
+  sample + offset; ``--topic`` picks the topic (message) and, where a format
+  has several, the default is the sticks.
 
 It returns the :class:`~stabcli.io.logs.series.ControlSeries` and a dict
 describing the read for the run summary.
 
 A log that is not a regular file (a FIFO, a pipe, ``/dev/stdin`` piped into)
 is opened once: its first bytes tell the format (:class:`~stabcli.io.logs.stream.LogStream`
-keeps them for the parser) and it is read front to back. CSV and MCAP can be
-read so; a ROS bag needs seeking and is refused with a message that says so.
+keeps them for the parser) and it is read front to back. CSV (a
+``blackbox_decode`` CSV too) and MCAP can be read so; a ROS bag and the
+binary flight-controller logs need seeking and are refused with a message
+that says so.
 """
 
 from __future__ import annotations
@@ -31,7 +40,11 @@ from pathlib import Path
 from typing import Any, Literal
 
 from stabcli.errors import ConfigError, ControlLogError
+from stabcli.io.logs.blackbox import BLACKBOX_MAGIC, is_blackbox_csv_header, read_blackbox, read_blackbox_csv
 from stabcli.io.logs.csvlog import read_csv_log
+from stabcli.io.logs.dataflash import DATAFLASH_MAGIC, is_text_dataflash, read_dataflash
+from stabcli.io.logs.flightlog import FcControls
+from stabcli.io.logs.flightlog import needs_regular_file as fc_needs_regular_file
 from stabcli.io.logs.mapping import CSV_MAPPING, Mapping, parse_mapping
 from stabcli.io.logs.messages import read_error
 from stabcli.io.logs.ros import (
@@ -45,21 +58,29 @@ from stabcli.io.logs.ros import (
 )
 from stabcli.io.logs.series import ControlSeries, offset_to_us
 from stabcli.io.logs.stream import LogStream, is_stream
+from stabcli.io.logs.ulog import ULOG_MAGIC, read_ulog
 
-__all__ = ["LogFormat", "detect_format", "read_controls", "read_ros_controls"]
+__all__ = ["FC_FORMATS", "LogFormat", "detect_format", "read_controls", "read_fc_controls", "read_ros_controls"]
 
-LogFormat = Literal["csv", "mcap", "rosbag1", "rosbag2"]
+LogFormat = Literal["csv", "mcap", "rosbag1", "rosbag2", "blackbox", "blackbox-csv", "ulog", "dataflash"]
 """The kinds of control log :func:`detect_format` tells apart."""
 
+FC_FORMATS: tuple[LogFormat, ...] = ("blackbox", "blackbox-csv", "ulog", "dataflash")
+"""The flight-controller log formats."""
+
 _SQLITE_MAGIC = b"SQLite format 3\x00"  # a ROS 2 bag's .db3 file
-_HEAD_BYTES = max(len(BAG1_MAGIC), len(MCAP_MAGIC), len(_SQLITE_MAGIC))
+_HEAD_BYTES = 4096  # enough for the magic of every format and a blackbox_decode CSV header
+_MAX_HEADER_PEEK = 1 << 20  # a stream's CSV header line is looked for in at most this many bytes
+_FC_WHAT = {"blackbox": "Betaflight/INAV blackbox log", "ulog": "ULog file", "dataflash": "dataflash log"}
 
 
 def detect_format(path: Path) -> LogFormat:
     """Tell what kind of control log ``path`` is.
 
     Files are recognised by their first bytes (the MCAP magic, ``#ROSBAG
-    V2.0``), then by their suffix (``.mcap``, ``.bag``; ``.db3`` and
+    V2.0``, ``ULog``, a dataflash ``FMT`` message, ``H Product:Blackbox``, a
+    ``blackbox_decode`` CSV header), then by their suffix (``.mcap``,
+    ``.bag``, ``.ulg``, ``.bbl``/``.bfl``, ``.bin``; ``.db3`` and
     ``metadata.yaml`` inside a ROS 2 bag folder). A directory holding
     ``metadata.yaml`` is a ROS 2 bag. Anything else is taken as CSV.
 
@@ -74,7 +95,7 @@ def detect_format(path: Path) -> LogFormat:
 
     Returns
     -------
-    {"csv", "mcap", "rosbag1", "rosbag2"}
+    {"csv", "mcap", "rosbag1", "rosbag2", "blackbox", "blackbox-csv", "ulog", "dataflash"}
 
     Raises
     ------
@@ -91,10 +112,17 @@ def detect_format(path: Path) -> LogFormat:
                 return "rosbag2"
             raise ControlLogError(f"{name}: is a directory, not a ROS 2 bag folder (no metadata.yaml in it)")
         with open(path, "rb") as fh:
-            head = fh.read(len(BAG1_MAGIC))
+            head = fh.read(_HEAD_BYTES)
+            if _csv_header_cut(head):  # a long CSV header: read on to its end (bounded)
+                head += fh.read(_MAX_HEADER_PEEK - len(head))
     except OSError as exc:
         raise read_error(name, exc) from None
     return _format_of(path, head, stream=False)
+
+
+def _csv_header_cut(head: bytes) -> bool:
+    """True when ``head`` is the start of a text line that goes on beyond it."""
+    return len(head) >= _HEAD_BYTES and b"\n" not in head and b"\r" not in head
 
 
 def _format_of(path: Path, head: bytes, *, stream: bool) -> LogFormat:
@@ -106,6 +134,14 @@ def _format_of(path: Path, head: bytes, *, stream: bool) -> LogFormat:
         return "rosbag1"
     if stream and head.startswith(_SQLITE_MAGIC):
         return "rosbag2"
+    if head.startswith(ULOG_MAGIC):
+        return "ulog"
+    if head.startswith(DATAFLASH_MAGIC):
+        return "dataflash"
+    if head.startswith(BLACKBOX_MAGIC):
+        return "blackbox"
+    if is_text_dataflash(head):
+        return "dataflash"
     if suffix == ".mcap":
         return "mcap"
     if suffix == ".bag":
@@ -114,7 +150,24 @@ def _format_of(path: Path, head: bytes, *, stream: bool) -> LogFormat:
         return "rosbag2"
     if (suffix == ".db3" or path.name == "metadata.yaml") and (path.parent / "metadata.yaml").is_file():
         return "rosbag2"
+    if suffix == ".ulg":
+        return "ulog"
+    if suffix in (".bbl", ".bfl"):
+        return "blackbox"
+    if suffix == ".bin":
+        return "dataflash"
+    if head and is_blackbox_csv_header(_first_line(head)):
+        return "blackbox-csv"
     return "csv"
+
+
+def _first_line(head: bytes) -> str:
+    """The first line of a text file's first bytes (comment lines before it skipped)."""
+    text = head.decode("utf-8", errors="replace")
+    for line in text.replace("\r", "\n").split("\n"):
+        if line.strip() and not line.lstrip().startswith("#"):
+            return line
+    return ""
 
 
 def read_ros_controls(
@@ -156,28 +209,89 @@ def read_ros_controls(
     maps = ros_mapping(mapping)  # a bad spec fails before the file is looked at
     if is_stream(path):  # a pipe: opened once, told by its first bytes
         with _opened_stream(path) as (kind, stream):
-            if kind == "csv":
+            if kind != "mcap":
                 raise ConfigError(f"{path}: not a ROS log (an MCAP stream); read CSV files with read_controls")
             return read_ros_log(path, "mcap", topic=topic, mapping=maps, stream=stream)
     fmt = detect_format(path)
-    if fmt == "csv":
-        raise ConfigError(f"{path}: not a ROS log (MCAP, .bag or ROS 2 bag folder); read CSV files with read_controls")
+    if fmt not in ("mcap", "rosbag1", "rosbag2"):
+        raise ConfigError(
+            f"{path}: not a ROS log (MCAP, .bag or ROS 2 bag folder); read {fmt} logs with read_controls"
+        )
     return read_ros_log(path, fmt, topic=topic, mapping=maps)
 
 
+def read_fc_controls(
+    path: Path,
+    fmt: LogFormat | None = None,
+    *,
+    topic: str | None = None,
+    mapping: Mapping | str | None = None,
+    stream: LogStream | None = None,
+) -> FcControls:
+    """Read control commands from a flight-controller log (blackbox, ULog, dataflash).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+    fmt : {"blackbox", "blackbox-csv", "ulog", "dataflash"} or None, optional
+        Its format; ``None``: told by :func:`detect_format`.
+    topic : str or None, optional
+        The topic (message); ``None`` or ``"/cmd_vel"`` (the ROS default,
+        what the CLI passes without ``--topic``): the format's default, the
+        sticks.
+    mapping : Mapping or str or None, optional
+        A ``--map`` spec overriding the topic's default mapping.
+    stream : LogStream or None, optional
+        A ``blackbox_decode`` CSV already open as a stream.
+
+    Returns
+    -------
+    FcControls
+        The series starts at time 0 (the first sample); ``start_ns`` is its
+        absolute UTC time when the log has one.
+
+    Raises
+    ------
+    ControlLogError
+        If the log cannot be read or is malformed (the message starts with
+        the path).
+    ConfigError
+        If the log is not a flight-controller log, the mapping is bad, or
+        the package the format needs is not installed.
+    """
+    kind = detect_format(path) if fmt is None else fmt
+    if kind == "blackbox":
+        return read_blackbox(path, topic=topic, mapping=mapping, default_topic=DEFAULT_TOPIC)
+    if kind == "blackbox-csv":
+        return read_blackbox_csv(path, topic=topic, mapping=mapping, default_topic=DEFAULT_TOPIC, stream=stream)
+    if kind == "ulog":
+        return read_ulog(path, topic=topic, mapping=mapping, default_topic=DEFAULT_TOPIC)
+    if kind == "dataflash":
+        return read_dataflash(path, topic=topic, mapping=mapping, default_topic=DEFAULT_TOPIC)
+    raise ConfigError(f"{path}: not a flight-controller log (it is {kind}); read it with read_controls")
+
+
 @contextlib.contextmanager
-def _opened_stream(path: Path) -> Iterator[tuple[Literal["csv", "mcap"], LogStream]]:
+def _opened_stream(path: Path) -> Iterator[tuple[Literal["csv", "mcap", "blackbox-csv"], LogStream]]:
     """A FIFO, pipe or device opened once, and its format told by its first bytes (kept for the parser).
 
-    A bag is refused: it needs seeking.
+    A bag and a binary flight-controller log are refused: they need seeking.
     """
     name = str(path)
     try:
         with open(path, "rb") as fh:
             stream = LogStream(fh, name)
-            fmt = _format_of(path, stream.peek(_HEAD_BYTES), stream=True)
+            head = stream.peek(_HEAD_BYTES)
+            size = _HEAD_BYTES
+            while _csv_header_cut(head[-_HEAD_BYTES:]) and size < _MAX_HEADER_PEEK:
+                size *= 4
+                head = stream.peek(size)
+            fmt = _format_of(path, head, stream=True)
             if fmt == "rosbag1" or fmt == "rosbag2":
                 raise needs_regular_file(name, fmt)
+            if fmt in ("blackbox", "ulog", "dataflash"):
+                raise fc_needs_regular_file(name, _FC_WHAT[fmt])
+            assert fmt in ("csv", "mcap", "blackbox-csv")
             yield fmt, stream
     except OSError as exc:
         raise read_error(name, exc) from None
@@ -190,21 +304,25 @@ def read_controls(
     mapping: str | None = None,
     offset_s: float = 0.0,
 ) -> tuple[ControlSeries, dict[str, Any]]:
-    """Read a control log of any supported format (CSV, MCAP, ROS 1/2 bag).
+    """Read a control log of any supported format (CSV, MCAP, ROS 1/2 bag, blackbox, ULog, dataflash).
 
     Parameters
     ----------
     path : pathlib.Path
     topic : str, optional
-        ROS logs: the topic to read. Ignored for CSV.
+        ROS logs: the topic to read. Flight-controller logs: the topic
+        (message) to read; the default (``/cmd_vel``, the ROS default) means
+        the format's own default, the sticks. Ignored for CSV.
     mapping : str or None, optional
         A mapping spec overriding :data:`~stabcli.io.logs.mapping.DEFAULT_MAPPING`
-        (ROS logs) or :data:`~stabcli.io.logs.mapping.CSV_MAPPING` (CSV);
-        ``None``: the default (for CSV, the strict
+        (ROS logs), the topic's default mapping (flight-controller logs) or
+        :data:`~stabcli.io.logs.mapping.CSV_MAPPING` (CSV); ``None``: the
+        default (for CSV, the strict
         :func:`~stabcli.io.logs.csvlog.read_controls_csv`).
     offset_s : float, optional
-        ROS logs: video time = time since the first message + ``offset_s``.
-        CSV: added to the ``time`` column (already video time).
+        ROS and flight-controller logs: video time = time since the first
+        message (sample) + ``offset_s``. CSV: added to the ``time`` column
+        (already video time).
 
     Returns
     -------
@@ -212,9 +330,13 @@ def read_controls(
         With the offset applied.
     info : dict
         For the run summary: ``format``, ``path``, ``topic``,
-        ``message_type``, ``count``, ``time_source``, ``start_ns`` (``None``
-        for CSV), ``offset_s``, ``clipped``, ``clipped_by_command`` and
-        ``mapping`` (the spec string used).
+        ``message_type``, ``count``, ``time_source``, ``start_ns`` (the
+        absolute UTC time of the first sample in ns; ``None`` for CSV and
+        for flight-controller logs without a GPS or real-time clock),
+        ``offset_s``, ``clipped``, ``clipped_by_command`` and ``mapping``
+        (the spec string used); for a binary blackbox log also
+        ``log_index``, ``log_count`` and ``complete``, for a ULog
+        ``instance``.
 
     Raises
     ------
@@ -257,6 +379,20 @@ def _read(
             mapping=csv_log.mapping.spec(),
         )
         return csv_log.series, info
+    if fmt in FC_FORMATS:
+        fc = read_fc_controls(path, fmt, topic=topic, mapping=mapping, stream=stream)
+        info.update(
+            topic=fc.topic,
+            message_type=fc.message_type,
+            count=fc.count,
+            time_source=fc.time_source,
+            start_ns=fc.start_ns,
+            clipped=fc.clipped,
+            clipped_by_command=dict(fc.clipped_by_command),
+            mapping=fc.mapping.spec(),
+            **fc.extra,
+        )
+        return (fc.series.shifted(offset_s) if offset_s else fc.series), info
     if stream is None:
         ros = read_ros_controls(path, topic=topic, mapping=mapping)
     else:

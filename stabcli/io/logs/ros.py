@@ -16,9 +16,9 @@ maps each message to the four commands through a
 :class:`~stabcli.io.logs.mapping.Mapping` (by default
 :data:`~stabcli.io.logs.mapping.DEFAULT_MAPPING`, the AR.Drone convention),
 clips them to ``[-1, 1]`` and returns a :class:`RosControls` holding a
-:class:`~stabcli.io.logs.series.ControlSeries`. The readers are optional:
-``pip install 'stabcli[ros]'``; their packages are imported only when a log
-of that format is read. Telling the format of a file, and reading CSV logs,
+:class:`~stabcli.io.logs.series.ControlSeries`. The packages are in stabcli's
+default install (pure Python, small; ``stabcli[ros]`` remains as an alias);
+they are imported only when a log of that format is read. Telling the format of a file, and reading CSV logs,
 is the job of :mod:`stabcli.io.logs.reader` and :mod:`stabcli.io.logs.csvlog`.
 
 Message types
