@@ -28,13 +28,14 @@ from numpy.typing import NDArray
 from stabcli.compensation.warping import Bounds, bounded_corrections, crop_zoom, fitted_bounds, output_matrix
 from stabcli.config import StabilizerConfig
 from stabcli.errors import ConfigError, InputError
+from stabcli.intention.kalman import horizon_mode, level_horizon
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.video import VideoReader
 from stabcli.motion.geometry import Similarity
 from stabcli.smoothers.base import Smoother
 from stabcli.stabilizer import CausalStabilizer, StepOutput
-from stabcli.types import BoolArray, FloatArray, FrameResult, MotionTrack
+from stabcli.types import BoolArray, FloatArray, FrameResult, MotionTrack, Status
 
 ProgressCallback = Callable[[int], None]
 
@@ -190,6 +191,8 @@ class _Replay:
     zoom: float
     analysis_scale: float
     model: VehicleModel | None
+    horizon: str
+    horizon_reason: str
     _outputs: list[StepOutput]
     _k: int
 
@@ -253,6 +256,13 @@ class CausalPlan(_Replay):
         poses = np.array([r.accumulated.as_array() for r in results])
         intended = np.array([r.intended.as_array() for r in results])
         valid = np.array([not r.status.failed for r in results], dtype=bool)
+        time_s = np.array([r.timestamp_us for r in results], dtype=np.float64) / 1e6
+        # The horizon: only the choice of its model uses the whole video; the
+        # level filter itself runs frame by frame like the streaming one.
+        self.horizon, self.horizon_reason = horizon_mode(poses[:, 0], valid, time_s, config.filter)
+        if self.horizon == "level" and config.filter.horizon == "auto":
+            restart = np.array([r.status is Status.CUT for r in results], dtype=bool)
+            intended[:, 0] = level_horizon(poses[:, 0], valid, time_s, restart, config.filter)
         corr = corrections_of(poses, intended, valid, config, info.out_width, info.out_height)
         self.bounds = corr.bounds
         self.analysis_scale = stab.analysis_scale
@@ -297,6 +307,7 @@ class OfflinePlan(_Replay):
         self.analysis_scale = m.analysis_scale
         #: Offline methods use no vehicle model.
         self.model = None
+        self.horizon, self.horizon_reason = "method's own", f"the {smoother.name} smoother's path"
         self.latency_frames = smoother.latency_at(track.fps)
         self.causal = smoother.causal
         self._replay(m.results, intended, corr, track.width, track.height, keep_weights=False)

@@ -23,6 +23,7 @@ import click
 from stabcli import __version__
 from stabcli.config import (
     BORDERS,
+    HORIZON_MODES,
     CROP_MODES,
     FAILURE_POLICIES,
     FEATURES,
@@ -349,6 +350,10 @@ def cli() -> None:
               help="Vehicle model JSON [default: the generic model shipped with stabcli].")
 @click.option("--fallback/--no-fallback", default=True, show_default=True,
               help="Lower the command model's weight on a channel while it keeps disagreeing with the measured motion.")
+@click.option("--horizon", type=click.Choice(HORIZON_MODES), default="auto", show_default=True,
+              help="The roll (no command drives it): level (hold the horizon; it only creeps), follow (follow slow "
+                   "roll: handheld, banked turns) or auto (level unless the measured roll's 2 s average wanders "
+                   "beyond 2 degrees; decided from the first pass of --crop fit, else follow).")
 @click.option("--on-failure", type=click.Choice(FAILURE_POLICIES), default="predict", show_default=True,
               help="Policy for frames whose motion cannot be estimated: predict (use the filter's prediction) or "
                    "identity (assume no motion). Either way the frame's status is in the params CSV.")
@@ -374,7 +379,7 @@ def cli() -> None:
 def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: float | str, sync_window: float,
               topic: str,
               mapping: str | None, controls_pattern: str | None, model_path: Path | None, fallback: bool,
-              on_failure: str, method: str | None, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
+              horizon: str, on_failure: str, method: str | None, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
               margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str, crop_mode: str,
               codec: str, crf: int, preset: str, side_by_side: bool, side_by_side_scale: float,
               output_dir: Path, jobs: int, skip_existing: bool, json_lines: bool, plot: bool, quiet: bool) -> None:
@@ -412,7 +417,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         output_dir=output_dir,
         config=StabilizerConfig(
             estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed),
-            filter=FilterConfig(fallback=fallback),
+            filter=FilterConfig(fallback=fallback, horizon=horizon),  # type: ignore[arg-type]
             compensation=_compensation(margin, max_shift, max_rotation, max_zoom, border, crop_mode),
             on_failure=on_failure,  # type: ignore[arg-type]
         ),

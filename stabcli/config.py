@@ -18,6 +18,8 @@ RANSAC_VARIANTS: tuple[str, ...] = ("photometric", "inliers")
 FAILURE_POLICIES: tuple[str, ...] = ("predict", "identity")
 BORDERS: tuple[str, ...] = ("crop", "black", "replicate", "reflect")
 CropMode = Literal["fit", "fixed"]
+HorizonMode = Literal["auto", "level", "follow"]
+HORIZON_MODES: tuple[str, ...] = ("auto", "level", "follow")
 CROP_MODES: tuple[str, ...] = ("fit", "fixed")
 
 #: Analysis scale per feature type when none is given: chosen by measured
@@ -127,6 +129,16 @@ class FilterConfig:
         the model is fully trusted and above which it is dropped.
     innovation_window_s : float
         Time constant of the innovation-energy averages.
+    horizon : {"auto", "level", "follow"}
+        The camera's roll has no command (Table 1). ``level``: its intention is
+        a slow random walk (``drift_angle_deg``), so the horizon is held level;
+        ``follow``: a constant-velocity filter that follows slow roll (banked
+        turns, a hand); ``auto``: ``level`` unless the slow part of the measured
+        roll leaves ``±horizon_roll_deg`` (decided from the first pass over the
+        video; with one pass, ``follow``).
+    horizon_roll_deg : float
+        With ``horizon="auto"``: how far the 2 s average of the measured roll may
+        wander before the horizon is taken to roll on purpose.
     """
 
     jitter_xy: float = 0.004
@@ -144,10 +156,14 @@ class FilterConfig:
     fallback_ratio_low: float = 1.2
     fallback_ratio_high: float = 2.0
     innovation_window_s: float = 0.3
+    horizon: HorizonMode = "auto"
+    horizon_roll_deg: float = 2.0
 
     def __post_init__(self) -> None:
+        if self.horizon not in HORIZON_MODES:
+            raise ConfigError(f"unknown horizon mode {self.horizon!r} (choose from {', '.join(HORIZON_MODES)})")
         for key, value in asdict(self).items():
-            if isinstance(value, bool):
+            if isinstance(value, (bool, str)):
                 continue
             if not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"filter setting {key} must be a positive number")

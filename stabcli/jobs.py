@@ -293,6 +293,11 @@ def creation_time_offset(video: Path, log: Path, series: ControlSeries,
     return series.shifted(offset), offset, info
 
 
+def _horizon_report(stab: FrameStepper) -> dict[str, str]:
+    """Which roll model the run used and why (the summary's ``horizon``)."""
+    return {"mode": stab.horizon, "how": stab.horizon_reason}
+
+
 def _crop_report(job: StabilizeJob, stab: FrameStepper, info: VideoInfo) -> dict[str, Any]:
     """How the crop zoom was chosen, and the correction bounds it hides (the summary's ``crop``)."""
     comp = job.config.compensation
@@ -344,6 +349,8 @@ class FrameStepper(Protocol):
     zoom: float
     bounds: Bounds
     model: VehicleModel | None
+    horizon: str
+    horizon_reason: str
 
     @property
     def analysis_scale(self) -> float: ...
@@ -506,6 +513,7 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
         "method": job.method,
         "crop_factor": round(stab.zoom, 6),
         "crop": _crop_report(job, stab, info),
+        "horizon": _horizon_report(stab),
         "analysis_scale": round(stab.analysis_scale, 6),
         "settings": {"stabilizer": job.config.to_json(), "encoder": vars(enc)},
         "versions": versions(),

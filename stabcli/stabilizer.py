@@ -84,6 +84,10 @@ class CausalStabilizer:
         self.bounds = Bounds.from_config(config.compensation, width, height)
         self.zoom = crop_zoom(self.bounds, width, height) if config.compensation.border == "crop" else 1.0
         self.estimator = MotionEstimator(config.estimation, width, height)
+        #: The roll model: ``auto`` needs the whole video (see :class:`stabcli.analysis.CausalPlan`),
+        #: so one pass follows the roll.
+        self.horizon = "level" if config.filter.horizon == "level" else "follow"
+        self.horizon_reason = "set" if config.filter.horizon != "auto" else "auto in one pass: the roll is followed"
         self.intention = IntentionEstimator(config.filter, width, nominal_dt_s, self.model)
         self.reset()
 

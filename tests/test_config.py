@@ -40,6 +40,7 @@ def test_filter_defaults() -> None:
         "model_xy": 0.01, "model_log_scale": 0.01,
         "free_accel_xy": 0.015, "free_accel_angle_deg": 1.0, "free_accel_log_scale": 0.03,
         "fallback": True, "fallback_ratio_low": 1.2, "fallback_ratio_high": 2.0, "innovation_window_s": 0.3,
+        "horizon": "auto", "horizon_roll_deg": 2.0,
     }
 
 
@@ -143,7 +144,7 @@ FILTER_FLOATS = [f.name for f in dataclasses.fields(FilterConfig) if isinstance(
 
 
 def test_every_float_filter_setting_is_checked() -> None:
-    assert len(FILTER_FLOATS) == 14 and "fallback" not in FILTER_FLOATS
+    assert len(FILTER_FLOATS) == 15 and "fallback" not in FILTER_FLOATS and "horizon" not in FILTER_FLOATS
 
 
 @pytest.mark.parametrize("key", FILTER_FLOATS)

@@ -74,7 +74,7 @@ def test_fit_keeps_the_causal_intended_path_and_crops_less(tiny_flight: Path, tm
     for mode in ("fit", "fixed"):
         r = CliRunner().invoke(cli, ["stabilize", str(tiny_flight / "flight.mp4"), "--controls",
                                      str(tiny_flight / "controls.csv"), "-o", str(tmp_path / mode), "-q",
-                                     "--no-side-by-side", "--crop", mode])
+                                     "--no-side-by-side", "--crop", mode, "--horizon", "follow"])
         assert r.exit_code == 0, r.output
         outs[mode] = tmp_path / mode
     fit, fixed = (_rows(outs[m] / "flight.params.csv") for m in ("fit", "fixed"))

@@ -147,6 +147,57 @@ def free_model(dt_s: float, accel: float, jitter: float) -> StateModel:
     )
 
 
+def level_model(dt_s: float, drift: float, jitter: float) -> StateModel:
+    """Random walk ``p_k = p_{k-1} + w`` (``drift`` per sqrt(s)): a level horizon that only creeps."""
+    return StateModel(
+        F=np.eye(1), B=np.zeros((1, 0)), H=np.ones((1, 1)),
+        Q=np.array([[drift**2 * dt_s]]), R=np.array([[jitter**2]]),
+    )
+
+
+def horizon_mode(angle_rad: Array, valid: NDArray[np.bool_], time_s: Array, config: FilterConfig) -> tuple[str, str]:
+    """``level`` or ``follow`` for a whole measured roll path (``config.horizon="auto"``), and why.
+
+    Level unless the 2 s moving average of the measured roll (frames whose
+    motion was measured) leaves ``±horizon_roll_deg`` of its start.
+    """
+    if config.horizon != "auto":
+        return config.horizon, "set"
+    ok = np.asarray(valid, dtype=bool)
+    if ok.sum() < 2:
+        return "level", "auto: too few measured frames to see the horizon roll"
+    t, a = np.asarray(time_s, dtype=np.float64)[ok], np.asarray(angle_rad, dtype=np.float64)[ok]
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1 / 30
+    k = max(1, int(round(2.0 / max(dt, 1e-6))))
+    slow = np.convolve(a, np.ones(k) / k, mode="valid") if len(a) >= k else np.array([a.mean()])
+    wander = float(np.degrees(np.max(np.abs(slow - a[0]))))
+    if wander > config.horizon_roll_deg:
+        return "follow", f"auto: the measured roll's 2 s average wanders {wander:.2f} deg (> {config.horizon_roll_deg})"
+    return "level", f"auto: the measured roll's 2 s average stays within {wander:.2f} deg"
+
+
+def level_horizon(angle_rad: Array, valid: NDArray[np.bool_], time_s: Array, restart: NDArray[np.bool_],
+                  config: FilterConfig) -> Array:
+    """The intended roll of a whole path under :func:`level_model`, frame by frame (causal).
+
+    The same filter the streaming estimator runs with ``horizon="level"``
+    (:func:`run_filter` is its whole-array reference), restarted where the
+    path starts a new segment (``restart``: scene cuts).
+    """
+    jitter = math.radians(config.jitter_angle_deg)
+    drift = math.radians(config.drift_angle_deg)
+    n = len(angle_rad)
+    out = np.empty(n)
+    starts = [0, *[int(i) for i in np.flatnonzero(restart) if i > 0], n]
+    t = np.asarray(time_s, dtype=np.float64)
+    for a, b in zip(starts[:-1], starts[1:]):
+        dt = np.diff(t[a:b], prepend=t[a])
+        dt[dt <= 0] = 1 / 30
+        out[a:b], _ = run_filter(partial(level_model, drift=drift, jitter=jitter), np.asarray(angle_rad[a:b]),
+                                 np.zeros((b - a, 0)), dt, np.asarray(valid[a:b], dtype=bool), jitter)
+    return out
+
+
 def control_model(
     dt_s: float, inputs: list[InputDynamics], drift: float, model_noise: float, jitter: float
 ) -> StateModel:
@@ -409,10 +460,14 @@ class IntentionEstimator:
             # wander (banked turns, a hand): constant velocity, so a slow
             # rotation is followed without lag instead of saturating the
             # rotation budget.
-            accel = self._accel_angle if ch == "angle" else self._accel[ch]
-            self.filters_free[ch] = ChannelFilter(partial(free_model, accel=accel, jitter=j), j, dt0)
             if ch == "angle":
+                if self.config.horizon == "level":
+                    model_at = partial(level_model, drift=self._drift["angle"], jitter=j)
+                else:
+                    model_at = partial(free_model, accel=self._accel_angle, jitter=j)
+                self.filters_free[ch] = ChannelFilter(model_at, j, dt0)
                 continue
+            self.filters_free[ch] = ChannelFilter(partial(free_model, accel=self._accel[ch], jitter=j), j, dt0)
             if self.model is not None and ch in self.model.channels and self.model.channels[ch].inputs:
                 self.inputs[ch] = tuple(i.command for i in self.model.channels[ch].inputs)
                 self.filters_model[ch] = ChannelFilter(partial(self._control_model, ch), j, dt0)
