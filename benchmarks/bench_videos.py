@@ -126,13 +126,13 @@ def main() -> int:
     chosen = videos(VIDEOS)
     if args.only:
         wanted = set(args.only.split(","))
-        chosen = [v for v in chosen if v.stem in wanted]
+        chosen = [v for v in chosen if v.stem in wanted or v.name in wanted]
     rows = []
     args.work.mkdir(parents=True, exist_ok=True)
     with (args.work / "scores.jsonl").open("a") as log:
         for v in chosen:
             src = greys(v)
-            row: dict[str, object] = {"video": v.stem, "input_itf_db": round(itf(src), 2)}
+            row: dict[str, object] = {"video": v.name, "input_itf_db": round(itf(src), 2)}
             out, crop = run_stabcli(v, args.work / "stabcli" / v.stem, extra)
             frames = greys(out)
             row.update(stabcli_itf_db=round(itf(frames), 2), stabcli_zoom=round(zoom(src, frames), 3),
