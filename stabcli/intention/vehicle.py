@@ -40,7 +40,6 @@ from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from stabcli.errors import ModelError
 from stabcli.io.files import atomic_write, describe_os_error
@@ -171,6 +170,8 @@ class Fopdt:
         """
         b, a = self.filter_coefficients(dt_s)
         zi = np.zeros(b.shape[0] - 1) if state is None else state
+        from scipy import signal  # imported here: the streaming filter never needs it (start-up)
+
         v, zf = signal.lfilter(b, a, np.asarray(u, dtype=np.float64), zi=zi)
         return np.asarray(v, dtype=np.float64), np.asarray(zf, dtype=np.float64)
 
