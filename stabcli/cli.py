@@ -455,6 +455,8 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
             fr = s["frames"]
             click.echo(f"{res.input}: {fr['total']} frames, {fr['failed']} failed, crop factor "
                        f"{s['crop_factor']:.3f} -> {s['outputs']['stabilized']}", err=True)
+            for warning in s.get("warnings", []):
+                click.echo(f"warning: {res.input}: {warning}", err=True)
             if not s.get("complete", True):
                 click.echo(f"warning: {res.input}: incomplete input, only the good part was written "
                            f"({s.get('decode_error')})", err=True)

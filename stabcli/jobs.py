@@ -293,6 +293,44 @@ def creation_time_offset(video: Path, log: Path, series: ControlSeries,
     return series.shifted(offset), offset, info
 
 
+#: A channel whose command model was dropped for more of the flight than this is worth a warning.
+DROPPED_WARNING_SHARE = 0.2
+
+
+def run_warnings(controls: ControlSeries | None, video_span_s: float, frames: int,
+                 fallback: dict[str, dict[str, Any]]) -> list[str]:
+    """What a user should hear about a finished run (the summary's ``warnings``; the CLI prints them).
+
+    * The log's time span does not fit the video's: times in milliseconds (the
+      span is about a thousand times the video's), or the log of a longer (or
+      another) flight, or a log that covers little of the video.
+    * The command model was dropped (weight below 0.5) on a channel for more
+      than :data:`DROPPED_WARNING_SHARE` of the frames: its commands did not
+      explain the measured motion, so that channel ran as the no-input filter.
+    """
+    out: list[str] = []
+    if controls is not None and len(controls.times_us) > 1 and video_span_s > 0:
+        t0, t1 = controls.times_us[0] / 1e6, controls.times_us[-1] / 1e6
+        span = t1 - t0
+        overlap = max(0.0, min(t1, video_span_s) - max(t0, 0.0))
+        if 300.0 <= span / video_span_s <= 3000.0:
+            out.append(f"the control log spans {span:.0f} s against the video's {video_span_s:.1f} s: are its times "
+                       f"in milliseconds? (--map 'time=0.001*t' reads them as seconds)")
+        elif span > 3.0 * video_span_s:
+            out.append(f"the control log spans {span:.1f} s, the video {video_span_s:.1f} s: the log of a longer or "
+                       f"another flight? Check --controls-offset (or use --controls-offset auto)")
+        elif overlap < 0.5 * video_span_s:
+            out.append(f"the control log covers {overlap:.1f} s of the video's {video_span_s:.1f} s "
+                       f"(log {t0:.2f}-{t1:.2f} s): check --controls-offset (or use --controls-offset auto)")
+    for channel, report in fallback.items():
+        share = report.get("frames_below_half", 0) / max(1, frames)
+        if share > DROPPED_WARNING_SHARE:
+            out.append(f"the command model was dropped on channel {channel} for {100 * share:.0f} % of the flight "
+                       f"(its commands did not explain the measured motion there): identify the vehicle "
+                       f"(stabcli identify) or check --map")
+    return out
+
+
 def _horizon_report(stab: FrameStepper) -> dict[str, str]:
     """Which roll model the run used and why (the summary's ``horizon``)."""
     return {"mode": stab.horizon, "how": stab.horizon_reason}
@@ -389,6 +427,7 @@ class _Tally:
     outside_log: int = 0
     bounded: int = 0
     frames: int = 0
+    last_us: int = 0
     timings: dict[str, float] = field(default_factory=lambda: {
         "decode_s": 0.0, "analysis_s": 0.0, "warp_s": 0.0, "encode_s": 0.0, "side_by_side_s": 0.0})
 
@@ -467,6 +506,7 @@ def _encode_frames(job: StabilizeJob, reader: VideoReader, stab: FrameStepper, w
         tally.outside_log += int(job.controls is not None and not r.command_in_log)
         tally.bounded += int(r.bounded)
         tally.frames += 1
+        tally.last_us = item.timestamp_us
         if progress is not None:
             progress(1)
         t0 = time.perf_counter()
@@ -513,6 +553,7 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
         "method": job.method,
         "crop_factor": round(stab.zoom, 6),
         "crop": _crop_report(job, stab, info),
+        "warnings": run_warnings(job.controls, tally.last_us / 1e6, tally.frames, stab.fallback_report()),
         "horizon": _horizon_report(stab),
         "analysis_scale": round(stab.analysis_scale, 6),
         "settings": {"stabilizer": job.config.to_json(), "encoder": vars(enc)},
