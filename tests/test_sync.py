@@ -233,3 +233,22 @@ def test_offset_from_creation_time() -> None:
         offset_from_creation_time("2024-05-01", epoch_ns)  # type: ignore[arg-type]
     with pytest.raises(TypeError):
         offset_from_creation_time(start, 1.5e18)  # type: ignore[arg-type]
+
+
+def test_offsets_where_the_log_covers_little_of_the_video_are_never_chosen() -> None:
+    from stabcli.intention.sync import MIN_OVERLAP, _overlap
+
+    share = _overlap(np.array([-20.0, -8.0, 0.0, 5.0, 8.0]), 0.0, 10.0, 0.0, 10.0)
+    np.testing.assert_allclose(share, [0.0, 0.2, 1.0, 0.5, 0.2])
+    video_t, poses, log_t, controls = _case(30.0, 0.0, seconds=10.0)
+    r = _sync((video_t, poses, log_t, controls), window_s=(-10.0, 10.0))
+    assert _overlap(np.array([r.offset_s]), 0.0, float(video_t[-1]), float(log_t[0]), float(log_t[-1]))[0] \
+        >= MIN_OVERLAP
+    assert abs(r.offset_s) < 1.0 / 30.0
+
+
+def test_a_log_covering_less_than_half_the_video_is_refused() -> None:
+    video_t, poses, log_t, controls = _case(30.0, 0.0)
+    keep = (log_t > 3.0) & (log_t < 9.0)  # 6 s of log for a 22 s video
+    with pytest.raises(ControlLogError, match="covers less than 50% of the video"):
+        estimate_offset(video_t, poses, WIDTH, log_t[keep], controls[keep], default_model())

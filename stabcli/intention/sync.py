@@ -103,6 +103,8 @@ LOWPASS_HZ = 2.0
 SIDELOBE_EXCLUSION_S = 0.5
 #: A command is active when its magnitude reaches this (stick noise below it).
 ACTIVITY_THRESHOLD = 0.01
+#: Offsets where the log covers less than this share of the video are never chosen.
+MIN_OVERLAP = 0.5
 _FINE_STEP_S = 0.002  # largest step of the fine prediction grid
 _MARGIN_S = 2.0  # fine grid beyond the searched range (filter edge transients)
 _MAX_GRID = 20_000_000  # largest fine grid, samples (memory guard)
@@ -296,11 +298,21 @@ def estimate_offset(
             f"[{lo:g}, {hi:g}] s; widen the window or {_HINT}")
     offsets = np.asarray((hi - coarse_step * np.arange(n_off))[::-1], dtype=np.float64)
     rho = rho_desc[::-1].copy()
+    # An offset where the log covers little of the video correlates a few seconds
+    # only and can peak by chance: weight each offset's correlation by the share
+    # of the video the log covers there, and never choose one below MIN_OVERLAP.
+    overlap = _overlap(offsets, float(t[0]), float(t[-1]), float(ct[0]), float(ct[-1]))
+    if not np.any(overlap >= MIN_OVERLAP):
+        raise ControlLogError(
+            f"{prefix} the log ({float(ct[-1] - ct[0]):.1f} s) covers less than {MIN_OVERLAP:.0%} of the video "
+            f"({duration:.1f} s) for every offset in [{lo:g}, {hi:g}] s; {_HINT}")
+    rho = np.where(overlap >= MIN_OVERLAP, rho * overlap, 0.0)
     best = int(np.argmax(rho))
     on_edge = best == 0 or best == n_off - 1
 
     def score(o: float) -> float:
-        return _exact_score(channels, o, float(t_uni[0]), dt, nv, tau0, h)
+        share = float(_overlap(np.array([o]), float(t[0]), float(t[-1]), float(ct[0]), float(ct[-1]))[0])
+        return _exact_score(channels, o, float(t_uni[0]), dt, nv, tau0, h) * share
 
     offset = float(offsets[best])
     peak = float(rho[best])
@@ -379,6 +391,13 @@ def offset_from_creation_time(video_creation_time: datetime, log_start_ns: int) 
 
 
 # --------------------------------------------------------------------------- internals
+
+
+def _overlap(offsets: Array, t0: float, t1: float, c0: float, c1: float) -> Array:
+    """Share of the video ``[t0, t1]`` the log ``[c0, c1]`` covers at each offset (log time + offset = video time)."""
+    span = max(t1 - t0, 1e-9)
+    covered = np.minimum(t1, c1 + offsets) - np.maximum(t0, c0 + offsets)
+    return np.asarray(np.clip(covered / span, 0.0, 1.0), dtype=np.float64)
 
 
 def _check_settings(window_s: tuple[float, float], min_confidence: float,
