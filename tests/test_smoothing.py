@@ -18,6 +18,7 @@ from stabcli.intention.kalman import (
     StateModel,
     control_model,
     free_model,
+    measurement_noise,
     run_filter,
 )
 from stabcli.intention.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, saturation_mlp
@@ -162,7 +163,7 @@ def _delay_line_model(dt_s: float, inputs: list[InputDynamics], drift: float, mo
         pos += 1 + length
     H = np.zeros((1, n))
     H[0, :2] = 1.0
-    return StateModel(F=F, B=B, H=H, Q=Q, R=np.array([[jitter**2]]))
+    return StateModel(F=F, B=B, H=H, Q=Q, R=measurement_noise(jitter, dt_s))
 
 
 def test_delayed_inputs_equal_the_former_delay_line_states() -> None:

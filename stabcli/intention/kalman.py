@@ -137,13 +137,28 @@ class InputDynamics:
     delay: int
 
 
+#: The frame interval at which the jitter settings are stated (30 fps).
+REFERENCE_DT_S = 1.0 / 30.0
+
+
+def measurement_noise(jitter: float, dt_s: float) -> Array:
+    """R of one frame: the jitter's spectral density, ``jitter`` per frame at 30 fps.
+
+    The jitter settings are the per-frame standard deviation at 30 fps; as a
+    noise density they hold at every rate, so a frame at 60 fps (half the
+    integration time) carries twice the variance and one at 10 fps a third,
+    and the filter keeps the same bandwidth in Hz whatever the frame rate.
+    """
+    return np.array([[jitter**2 * REFERENCE_DT_S / max(dt_s, 1e-6)]])
+
+
 def free_model(dt_s: float, accel: float, jitter: float) -> StateModel:
     """Constant velocity ``[p, v]`` with white-noise acceleration ``accel``."""
     dt = dt_s
     return StateModel(
         F=np.array([[1.0, dt], [0.0, 1.0]]), B=np.zeros((2, 0)), H=np.array([[1.0, 0.0]]),
         Q=np.asarray(Q_continuous_white_noise(dim=2, dt=dt, spectral_density=accel**2), dtype=np.float64),
-        R=np.array([[jitter**2]]),
+        R=measurement_noise(jitter, dt_s),
     )
 
 
@@ -151,7 +166,7 @@ def level_model(dt_s: float, drift: float, jitter: float) -> StateModel:
     """Random walk ``p_k = p_{k-1} + w`` (``drift`` per sqrt(s)): a level horizon that only creeps."""
     return StateModel(
         F=np.eye(1), B=np.zeros((1, 0)), H=np.ones((1, 1)),
-        Q=np.array([[drift**2 * dt_s]]), R=np.array([[jitter**2]]),
+        Q=np.array([[drift**2 * dt_s]]), R=measurement_noise(jitter, dt_s),
     )
 
 
@@ -231,7 +246,7 @@ def control_model(
     H = np.zeros((1, n))
     H[0, 0] = 1.0
     H[0, 1] = 1.0
-    return StateModel(F=F, B=B, H=H, Q=Q, R=np.array([[jitter**2]]), delays=tuple(inp.delay for inp in inputs))
+    return StateModel(F=F, B=B, H=H, Q=Q, R=measurement_noise(jitter, dt_s), delays=tuple(inp.delay for inp in inputs))
 
 
 def initial_variance(jitter: float) -> float:
