@@ -371,3 +371,23 @@ def test_estimator_channel_matches_whole_array_reference_of_its_own_matrices() -
     )
     np.testing.assert_allclose(out, ref, rtol=0, atol=1e-12)
     assert np.ptp(ref) > 0.05  # the input moved the intended path: not a trivially flat case
+
+
+def test_a_falling_weight_never_moves_the_output_by_more_than_the_jitter_in_one_frame() -> None:
+    """A model that keeps disagreeing is dropped, but the weight's share of each frame's output
+    change, ``dw * (model - free)``, stays within the jitter level (issue 10: the weight used to
+    drop 0.42 per frame, a 3-6 px step)."""
+    cfg = FilterConfig()
+    est = IntentionEstimator(cfg, WIDTH, DT, _scale_model(Fopdt(8.0, 0.2, 0.0)))  # far too strong
+    cmd = np.zeros(4)
+    cmd[1] = 0.8  # pitch drives scale
+    est.start(Similarity(), cmd)
+    weights, gaps = [1.0], [0.0]
+    for _ in range(1, 150):
+        est.predict(DT)
+        est.update(Similarity(), cmd, DT)  # the camera does not move
+        weights.append(est.weight["scale"])
+        gaps.append(est.filters_model["scale"].value() - est.filters_free["scale"].value())
+    assert weights[-1] < 0.5 and max(abs(g) for g in gaps) > 10 * cfg.jitter_log_scale  # dropped, far apart
+    jumps = np.abs(np.diff(weights)) * np.abs(np.array(gaps[1:]))
+    assert np.max(jumps) <= cfg.jitter_log_scale * (1 + 1e-9)

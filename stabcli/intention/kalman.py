@@ -563,8 +563,12 @@ class IntentionEstimator:
             target = float(np.clip((c.fallback_ratio_high - ratio) / (c.fallback_ratio_high - c.fallback_ratio_low), 0.0, 1.0))
             w = self.weight[ch]
             # Drop fast, recover slowly: a model caught disagreeing is trusted
-            # again only after a long stretch of agreement.
-            w += float(np.clip(target - w, -4.0 * alpha, alpha / 10.0))
+            # again only after a long stretch of agreement. And never faster
+            # than moves the output by the jitter level in one frame: the blend
+            # w * model + (1 - w) * free must not jump where the two disagree.
+            gap = abs(self.filters_model[ch].value() - self.filters_free[ch].value())
+            most = self._jitter[ch] / gap if gap > 0 else math.inf
+            w += float(np.clip(target - w, -min(4.0 * alpha, most), min(alpha / 10.0, most)))
             self.weight[ch] = w
             if w < 0.5:
                 self.frames_dropped[ch] += 1
