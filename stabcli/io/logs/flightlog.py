@@ -296,7 +296,7 @@ def map_columns(
             raise ControlLogError(
                 f"{where} sample {i}: {cname} ({src.field} = {raw[i]!r}) is not finite"
             )
-        values[:, j] = mapped
+        values[:, j] = mapped + 0.0  # no negative zero
     return clip_commands(values, where)
 
 

@@ -23,11 +23,11 @@ altitude   ``throttle``                ``2*(z-0.5)``
 
 ``vehicle_rates_setpoint``: body rates in rad/s (FRD: roll + right, pitch +
 nose up, yaw + clockwise), normalised by PX4's default acro maximum rates,
-720 deg/s (``MC_ACRO_R_MAX``, ``MC_ACRO_P_MAX``: 12.566 rad/s) and 540 deg/s
-(``MC_ACRO_Y_MAX``: 9.4248 rad/s); the thrust ``thrust_body[2]`` (``-1..0``,
-negative up) around a hover thrust of 0.5:
-``roll=roll/12.566, pitch=-pitch/12.566, yaw=yaw/9.4248,
-altitude=-2*(thrust_body[2]+0.5)``.
+720 deg/s (``MC_ACRO_R_MAX``, ``MC_ACRO_P_MAX``: 12.567 rad/s, rounded up)
+and 540 deg/s (``MC_ACRO_Y_MAX``: 9.4248 rad/s); the thrust
+``thrust_body[2]`` (``-1..0``, negative up) around a hover thrust of 0.5:
+``roll=roll/12.567, pitch=-pitch/12.567, yaw=yaw/9.4248,
+altitude=-2*(thrust_body[2]+0.5)`` (PX4 before 1.10: ``altitude=2*(thrust-0.5)``).
 
 ``vehicle_attitude_setpoint``: the attitude setpoint, normalised by PX4's
 default maximum tilt of 35 deg (``MPC_MAN_TILT_MAX``: 0.61087 rad) and yaw
@@ -51,7 +51,6 @@ recovery); damaged messages are skipped, with a warning.
 from __future__ import annotations
 
 import logging
-import math
 from pathlib import Path
 from typing import Any
 
@@ -87,10 +86,11 @@ ULOG_MAGIC = b"ULog\x01\x12\x35"
 DEFAULT_TOPIC = "manual_control_setpoint"
 """The topic read when none is given: the sticks."""
 
-_RATE_RP = math.radians(720.0)
-_RATE_Y = math.radians(540.0)
-_TILT = math.radians(35.0)
-_YAW_RATE = math.radians(150.0)
+# Full scales in rad/s and rad, rounded up so that the firmware's own maximum maps within [-1, 1]
+_RATE_RP = "12.567"  # 720 deg/s (MC_ACRO_R_MAX, MC_ACRO_P_MAX) = 12.56637 rad/s
+_RATE_Y = "9.4248"  # 540 deg/s (MC_ACRO_Y_MAX) = 9.42478 rad/s
+_TILT = "0.61087"  # 35 deg (MPC_MAN_TILT_MAX) = 0.610865 rad
+_YAW_RATE = "2.618"  # 150 deg/s (MPC_MAN_Y_MAX) = 2.617994 rad/s
 _BASE = Mapping(Source(None, 0.0), Source(None, 0.0), Source(None, 0.0), Source(None, 0.0))
 
 
@@ -107,17 +107,15 @@ PRESETS: dict[str, Preset] = {
     ),
     "vehicle_rates_setpoint": Preset(
         "vehicle_rates_setpoint",
-        (_spec(f"roll=roll/{_RATE_RP:.5g},pitch=-pitch/{_RATE_RP:.5g},yaw=yaw/{_RATE_Y:.5g},"
-               "altitude=-2*(thrust_body[2]+0.5)"),
-         _spec(f"roll=roll/{_RATE_RP:.5g},pitch=-pitch/{_RATE_RP:.5g},yaw=yaw/{_RATE_Y:.5g},"
-               "altitude=2*(thrust-0.5)")),
+        (_spec(f"roll=roll/{_RATE_RP},pitch=-pitch/{_RATE_RP},yaw=yaw/{_RATE_Y},altitude=-2*(thrust_body[2]+0.5)"),
+         _spec(f"roll=roll/{_RATE_RP},pitch=-pitch/{_RATE_RP},yaw=yaw/{_RATE_Y},altitude=2*(thrust-0.5)")),
         "rate setpoints, 720/720/540 deg/s full scale",
     ),
     "vehicle_attitude_setpoint": Preset(
         "vehicle_attitude_setpoint",
-        (_spec(f"roll=roll_body/{_TILT:.5g},pitch=-pitch_body/{_TILT:.5g},yaw=yaw_sp_move_rate/{_YAW_RATE:.4g},"
+        (_spec(f"roll=roll_body/{_TILT},pitch=-pitch_body/{_TILT},yaw=yaw_sp_move_rate/{_YAW_RATE},"
                "altitude=-2*(thrust_body[2]+0.5)"),
-         _spec(f"roll=roll_body/{_TILT:.5g},pitch=-pitch_body/{_TILT:.5g},yaw=yaw_sp_move_rate/{_YAW_RATE:.4g},"
+         _spec(f"roll=roll_body/{_TILT},pitch=-pitch_body/{_TILT},yaw=yaw_sp_move_rate/{_YAW_RATE},"
                "altitude=2*(thrust-0.5)")),
         "attitude setpoints, 35 deg tilt and 150 deg/s yaw full scale",
     ),
