@@ -137,7 +137,9 @@ def controls_options(required: bool) -> Callable[[F], F]:
         opts = [
             click.option("--controls", type=ControlsPath, required=required, default=None,
                          help="Control commands: a CSV (header time,roll,pitch,yaw,altitude; time in s from the "
-                              "first frame; commands in [-1, 1]), an MCAP file, a ROS 1 .bag or a ROS 2 bag folder."
+                              "first frame; commands in [-1, 1]), an MCAP file, a ROS 1 .bag, a ROS 2 bag folder, or "
+                              "a flight-controller log: Betaflight/INAV blackbox (.bbl, .bfl, or the CSV of "
+                              "blackbox_decode), PX4 ULog (.ulg), ArduPilot dataflash (.bin, .log)."
                               + ("" if required else " Without it the no-input filter runs.")),
             click.option("--controls-offset", type=OffsetType(), default=0.0, show_default=True,
                          help="Seconds added to the log's times: CSV time t (or, for MCAP/bags, the time since the "
@@ -148,12 +150,17 @@ def controls_options(required: bool) -> Callable[[F], F]:
             click.option("--sync-window", type=FiniteFloatRange(0.1, 3600.0), default=10.0, show_default=True,
                          help="With --controls-offset auto: search offsets within +-this many seconds."),
             click.option("--topic", default="/cmd_vel", show_default=True,
-                         help="Topic of the commands in an MCAP file or ROS bag (geometry_msgs Twist or TwistStamped)."),
+                         help="Topic of the commands in an MCAP file or ROS bag (geometry_msgs Twist or TwistStamped). "
+                              "In a flight-controller log the sticks unless given: blackbox rcCommand or setpoint "
+                              "(N or rcCommand:N: the N-th log of the file), ULog manual_control_setpoint, "
+                              "vehicle_rates_setpoint, vehicle_attitude_setpoint or any topic with --map (NAME:I: "
+                              "instance I), dataflash RCIN, ATT, RATE or any message with --map."),
             click.option("--map", "mapping", default=None, metavar="SPEC",
                          help="Where each command comes from: comma-separated NAME=SOURCE items. SOURCE is a "
                               "message field (ROS logs; default: roll=-linear.y, pitch=linear.x, yaw=-angular.z, "
-                              "altitude=linear.z) or a CSV column (roll=ail, pitch=-ele, time=t), with an optional "
-                              "sign and factor: yaw=0.01*yaw_deg."),
+                              "altitude=linear.z), a flight-log field (roll=rcCommand[0]/500, "
+                              "pitch=-(C2-1500)/500; defaults in the README) or a CSV column (roll=ail, pitch=-ele, "
+                              "time=t), with an optional sign, factor, divisor and offset: yaw=0.01*yaw_deg."),
         ]
         for opt in reversed(opts):
             fn = opt(fn)
