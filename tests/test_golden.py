@@ -5,9 +5,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from tests import golden
 
 
+@pytest.mark.slow
 def test_sample_outputs_match_stored_digest(tmp_path: Path) -> None:
     stored = json.loads(golden.STORED.read_text())
     digest = golden.compute(tmp_path)

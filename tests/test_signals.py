@@ -10,9 +10,12 @@ from pathlib import Path
 
 import pytest
 
+from stabcli.io.files import TMP_PREFIX, clean_stale_temporaries
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.flight import write_synthetic_flight
-from stabcli.io.files import TMP_PREFIX, clean_stale_temporaries
+
+#: Real processes and real signals: a few seconds each (CI runs them with -m slow).
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
