@@ -231,7 +231,7 @@ def dataflash_bytes(cmds: Sequence[tuple[float, float, float, float]] = COMMANDS
         gps_s = UTC_2024 + 18 - 315_964_800
         week, tow_ms = divmod(gps_s, 604_800)
         out += _df_msg(67, "QBIHB", 100_000, 3, tow_ms * 1000 + 100, week, 12)
-    heading = 350.0  # turns through north: the yaw rate must unwrap it
+    heading = 358.0  # turns through north and back: the yaw rate must unwrap it
     for t, (r, p, y, a) in zip(times_us(len(cmds), start_us), cmds):
         out += _df_msg(65, "QHHHHHH", t, round(1500 + 500 * r), round(1500 - 500 * p), round(1500 + 500 * a),
                        round(1500 + 500 * y), 1000, 2000)
