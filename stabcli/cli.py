@@ -139,7 +139,8 @@ def controls_options(required: bool) -> Callable[[F], F]:
                          help="Control commands: a CSV (header time,roll,pitch,yaw,altitude; time in s from the "
                               "first frame; commands in [-1, 1]), an MCAP file, a ROS 1 .bag, a ROS 2 bag folder, or "
                               "a flight-controller log: Betaflight/INAV blackbox (.bbl, .bfl, or the CSV of "
-                              "blackbox_decode), PX4 ULog (.ulg), ArduPilot dataflash (.bin, .log)."
+                              "blackbox_decode), PX4 ULog (.ulg), ArduPilot dataflash (.bin, .log), or an "
+                              "EdgeTX/OpenTX radio log (.csv)."
                               + ("" if required else " Without it the no-input filter runs.")),
             click.option("--controls-offset", type=OffsetType(), default=0.0, show_default=True,
                          help="Seconds added to the log's times: CSV time t (or, for MCAP/bags, the time since the "

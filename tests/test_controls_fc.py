@@ -247,6 +247,18 @@ def write_dataflash(path: Path, cmds: Sequence[tuple[float, float, float, float]
     return path
 
 
+def write_edgetx(path: Path, cmds: Sequence[tuple[float, float, float, float]] = COMMANDS) -> Path:
+    """An EdgeTX radio log: Date, Time (the radio's clock), sticks, channels in us (AETR)."""
+    lines = ["Date,Time,1RSS(dB),Rud,Ele,Thr,Ail,CH1(us),CH2(us),CH3(us),CH4(us),TxBat(V)"]
+    for i, (r, p, y, a) in enumerate(cmds):
+        ms = 59_900 + i * 100  # 10 Hz, across a minute
+        clock = f"22:{19 + ms // 60_000:02d}:{ms % 60_000 // 1000:02d}.{ms % 1000:03d}"
+        ch = [round(1500 + 512 * v) for v in (r, p, a, y)]
+        lines.append(f"2025-02-26,{clock},-48,0,0,0,0,{ch[0]},{ch[1]},{ch[2]},{ch[3]},8.2")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
 def expected(cmds: Sequence[tuple[float, float, float, float]], step: float) -> np.ndarray:
     """The commands as a format of resolution ``step`` holds them."""
     return np.round(np.asarray(cmds, dtype=np.float64) / step) * step
@@ -614,14 +626,43 @@ def test_dataflash_missing_package_names_the_extra(tmp_path: Path, monkeypatch: 
         read_controls(path)
 
 
+# ---------------------------------------------------------------- EdgeTX / OpenTX radio logs
+
+
+def test_edgetx_radio_log(tmp_path: Path) -> None:
+    path = write_edgetx(tmp_path / "FPV-2025-02-26.csv")
+    assert detect_format(path) == "edgetx"
+    series, info = read_controls(path)
+    assert series.times_us.tolist() == [i * 100_000 for i in range(len(COMMANDS))]  # across 22:19:59.9
+    np.testing.assert_allclose(series.values, expected(COMMANDS, 1 / 512))
+    assert info["format"] == "edgetx" and info["start_ns"] is None and info["clipped"] == 0
+    series, _ = read_controls(path, mapping="roll=Ail/1024")
+    assert (series.values[:, 0] == 0).all()
+    bad = tmp_path / "bad.csv"
+    bad.write_text(path.read_text().replace("2025-02-26,22:20:00.000", "2025-02-26,22:20:xx"))
+    assert one_line_error(bad).startswith(f"{bad} line 3: date/time '2025-02-26' '22:20:xx' is not")
+    assert "one table" in one_line_error(path, topic="RCIN")
+
+
+@pytest.mark.skipif(not (LOGS / "FPV_DRONE-2025-02-26-221920.csv").is_file(), reason="../shared/logs is absent")
+def test_real_edgetx_log_parses() -> None:
+    series, info = read_controls(LOGS / "FPV_DRONE-2025-02-26-221920.csv")
+    assert info["format"] == "edgetx" and info["count"] == 142 and info["clipped"] == 0
+    assert (series.end_us - series.start_us) / 1e6 == pytest.approx(14.2, abs=0.05)
+    assert series.values[:, 3].min() == pytest.approx((988 - 1500) / 512)  # throttle low at the start
+    assert np.abs(series.values[:, 1]).max() > 0.5  # the pitch stick moved
+
+
 # ---------------------------------------------------------------- every reader: hostile files
 
 WRITERS = {
     "bbl": lambda p: write_bbl(p, bb_log(bb_rows(COMMANDS * 3))),
     "ulg": lambda p: write_ulog(p, COMMANDS * 3),
     "bin": lambda p: write_dataflash(p, COMMANDS * 3),
+    "csv": lambda p: write_edgetx(p, COMMANDS * 3),
 }
-MAGIC = {"bbl": b"H Product:Blackbox", "ulg": b"ULog\x01\x12\x35\x01", "bin": b"\xa3\x95\x80"}
+MAGIC = {"bbl": b"H Product:Blackbox", "ulg": b"ULog\x01\x12\x35\x01", "bin": b"\xa3\x95\x80",
+         "csv": b"Date,Time,CH1(us),CH2(us)\n"}
 
 
 def _need(ext: str) -> None:
@@ -657,7 +698,8 @@ def test_random_bytes_are_not_a_log(tmp_path: Path, ext: str) -> None:
     _need(ext)
     junk = tmp_path / f"junk.{ext}"
     junk.write_bytes(np.random.default_rng(1).bytes(4096))
-    assert "not a" in one_line_error(junk)
+    text = one_line_error(junk)
+    assert "not a" in text or "not valid UTF-8" in text
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

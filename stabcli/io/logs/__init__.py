@@ -1,4 +1,4 @@
-"""Control logs: the pilot's commands read from CSV files, MCAP files and ROS bags.
+"""Control logs: the pilot's commands read from CSV files, MCAP files, ROS bags and flight-controller logs.
 
 Modules, each importing only those listed before it:
 
@@ -13,6 +13,13 @@ Modules, each importing only those listed before it:
 * :mod:`~stabcli.io.logs.csvlog`: the CSV parser, columns chosen by a mapping.
 * :mod:`~stabcli.io.logs.ros`: the MCAP, ROS 1 bag and ROS 2 bag readers
   (optional packages, imported when a log of that format is read).
+* :mod:`~stabcli.io.logs.flightlog`: what the flight-controller readers share
+  (topics with default mappings, mapping columns, boot clocks, quiet libraries).
+* :mod:`~stabcli.io.logs.blackbox`, :mod:`~stabcli.io.logs.ulog`,
+  :mod:`~stabcli.io.logs.dataflash`, :mod:`~stabcli.io.logs.edgetx`: Betaflight/INAV
+  blackbox (binary with ``orangebox``, or ``blackbox_decode`` CSV), PX4 ULog
+  (``pyulog``), ArduPilot dataflash (``pymavlink``) and EdgeTX/OpenTX radio logs;
+  the libraries are imported when a log of that format is read.
 * :mod:`~stabcli.io.logs.reader`: :func:`~stabcli.io.logs.reader.detect_format`
   and :func:`~stabcli.io.logs.reader.read_controls`, which reads a log of any
   of these formats.

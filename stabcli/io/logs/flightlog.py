@@ -123,7 +123,7 @@ class FcControls:
     mapping : Mapping
         The mapping used.
     format : str
-        ``"blackbox"``, ``"blackbox-csv"``, ``"ulog"`` or ``"dataflash"``.
+        ``"blackbox"``, ``"blackbox-csv"``, ``"ulog"``, ``"dataflash"`` or ``"edgetx"``.
     extra : dict
         Format-specific facts for the run summary (``log_index``, ...).
     """

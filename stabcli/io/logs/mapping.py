@@ -313,7 +313,7 @@ def _parse_source(key: str, text: str) -> Source:
     return Source(body, scale + 0.0, offset + 0.0)
 
 
-_OFFSET = re.compile(r"\(\s*(?P<field>[^()]*?)\s*(?P<sign>[+-])\s*(?P<number>(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?)\s*\)")
+_OFFSET = re.compile(r"\(\s*(?P<field>.+?)\s*(?P<sign>[+-])\s*(?P<number>(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?)\s*\)")
 
 
 def _parse_offset(body: str, where: str) -> tuple[str, float]:

@@ -17,7 +17,8 @@ any of them and applies the time offset:
 * Flight-controller logs: Betaflight/INAV blackbox, binary or
   ``blackbox_decode`` CSV (:mod:`stabcli.io.logs.blackbox`), PX4 ULog
   (:mod:`stabcli.io.logs.ulog`) and ArduPilot dataflash
-  (:mod:`stabcli.io.logs.dataflash`): video time = time since the first
+  (:mod:`stabcli.io.logs.dataflash`), and the radio's own log, EdgeTX/OpenTX
+  (:mod:`stabcli.io.logs.edgetx`): video time = time since the first
   sample + offset; ``--topic`` picks the topic (message) and, where a format
   has several, the default is the sticks.
 
@@ -43,6 +44,7 @@ from stabcli.errors import ConfigError, ControlLogError
 from stabcli.io.logs.blackbox import BLACKBOX_MAGIC, is_blackbox_csv_header, read_blackbox, read_blackbox_csv
 from stabcli.io.logs.csvlog import read_csv_log
 from stabcli.io.logs.dataflash import DATAFLASH_MAGIC, is_text_dataflash, read_dataflash
+from stabcli.io.logs.edgetx import is_edgetx_header, read_edgetx
 from stabcli.io.logs.flightlog import FcControls
 from stabcli.io.logs.flightlog import needs_regular_file as fc_needs_regular_file
 from stabcli.io.logs.mapping import CSV_MAPPING, Mapping, parse_mapping
@@ -62,11 +64,11 @@ from stabcli.io.logs.ulog import ULOG_MAGIC, read_ulog
 
 __all__ = ["FC_FORMATS", "LogFormat", "detect_format", "read_controls", "read_fc_controls", "read_ros_controls"]
 
-LogFormat = Literal["csv", "mcap", "rosbag1", "rosbag2", "blackbox", "blackbox-csv", "ulog", "dataflash"]
+LogFormat = Literal["csv", "mcap", "rosbag1", "rosbag2", "blackbox", "blackbox-csv", "ulog", "dataflash", "edgetx"]
 """The kinds of control log :func:`detect_format` tells apart."""
 
-FC_FORMATS: tuple[LogFormat, ...] = ("blackbox", "blackbox-csv", "ulog", "dataflash")
-"""The flight-controller log formats."""
+FC_FORMATS: tuple[LogFormat, ...] = ("blackbox", "blackbox-csv", "ulog", "dataflash", "edgetx")
+"""The flight-controller (and radio) log formats."""
 
 _SQLITE_MAGIC = b"SQLite format 3\x00"  # a ROS 2 bag's .db3 file
 _HEAD_BYTES = 4096  # enough for the magic of every format and a blackbox_decode CSV header
@@ -95,7 +97,7 @@ def detect_format(path: Path) -> LogFormat:
 
     Returns
     -------
-    {"csv", "mcap", "rosbag1", "rosbag2", "blackbox", "blackbox-csv", "ulog", "dataflash"}
+    {"csv", "mcap", "rosbag1", "rosbag2", "blackbox", "blackbox-csv", "ulog", "dataflash", "edgetx"}
 
     Raises
     ------
@@ -158,6 +160,8 @@ def _format_of(path: Path, head: bytes, *, stream: bool) -> LogFormat:
         return "dataflash"
     if head and is_blackbox_csv_header(_first_line(head)):
         return "blackbox-csv"
+    if head and is_edgetx_header(_first_line(head)):
+        return "edgetx"
     return "csv"
 
 
@@ -233,7 +237,7 @@ def read_fc_controls(
     Parameters
     ----------
     path : pathlib.Path
-    fmt : {"blackbox", "blackbox-csv", "ulog", "dataflash"} or None, optional
+    fmt : {"blackbox", "blackbox-csv", "ulog", "dataflash", "edgetx"} or None, optional
         Its format; ``None``: told by :func:`detect_format`.
     topic : str or None, optional
         The topic (message); ``None`` or ``"/cmd_vel"`` (the ROS default,
@@ -242,7 +246,7 @@ def read_fc_controls(
     mapping : Mapping or str or None, optional
         A ``--map`` spec overriding the topic's default mapping.
     stream : LogStream or None, optional
-        A ``blackbox_decode`` CSV already open as a stream.
+        A ``blackbox_decode`` CSV or radio log already open as a stream.
 
     Returns
     -------
@@ -268,11 +272,13 @@ def read_fc_controls(
         return read_ulog(path, topic=topic, mapping=mapping, default_topic=DEFAULT_TOPIC)
     if kind == "dataflash":
         return read_dataflash(path, topic=topic, mapping=mapping, default_topic=DEFAULT_TOPIC)
+    if kind == "edgetx":
+        return read_edgetx(path, topic=topic, mapping=mapping, default_topic=DEFAULT_TOPIC, stream=stream)
     raise ConfigError(f"{path}: not a flight-controller log (it is {kind}); read it with read_controls")
 
 
 @contextlib.contextmanager
-def _opened_stream(path: Path) -> Iterator[tuple[Literal["csv", "mcap", "blackbox-csv"], LogStream]]:
+def _opened_stream(path: Path) -> Iterator[tuple[Literal["csv", "mcap", "blackbox-csv", "edgetx"], LogStream]]:
     """A FIFO, pipe or device opened once, and its format told by its first bytes (kept for the parser).
 
     A bag and a binary flight-controller log are refused: they need seeking.
@@ -291,7 +297,7 @@ def _opened_stream(path: Path) -> Iterator[tuple[Literal["csv", "mcap", "blackbo
                 raise needs_regular_file(name, fmt)
             if fmt in ("blackbox", "ulog", "dataflash"):
                 raise fc_needs_regular_file(name, _FC_WHAT[fmt])
-            assert fmt in ("csv", "mcap", "blackbox-csv")
+            assert fmt in ("csv", "mcap", "blackbox-csv", "edgetx")
             yield fmt, stream
     except OSError as exc:
         raise read_error(name, exc) from None
