@@ -238,10 +238,13 @@ def _log_list(reader: Any, count: int, size: int) -> str:
     pointers = list(reader.log_pointers)
     items = []
     for i in range(1, count + 1):
-        reader.set_log_index(i)
         end = pointers[i] if i < count else size
         text = f"{i}: {_size(max(0, end - pointers[i - 1]))}"
-        start = _start_datetime(reader.headers.get("Log start datetime"))
+        try:
+            reader.set_log_index(i)
+            start = _start_datetime(reader.headers.get("Log start datetime"))
+        except Exception:  # noqa: BLE001 - a damaged header of another log: list it without its start
+            start = None
         if start is not None:
             text += f", started {datetime.fromtimestamp(start / 1e6, UTC):%Y-%m-%d %H:%M:%S} UTC"
         items.append(text)
