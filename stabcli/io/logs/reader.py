@@ -80,11 +80,13 @@ def detect_format(path: Path) -> LogFormat:
     """Tell what kind of control log ``path`` is.
 
     Files are recognised by their first bytes (the MCAP magic, ``#ROSBAG
-    V2.0``, ``ULog``, a dataflash ``FMT`` message, ``H Product:Blackbox``, a
-    ``blackbox_decode`` CSV header), then by their suffix (``.mcap``,
-    ``.bag``, ``.ulg``, ``.bbl``/``.bfl``, ``.bin``; ``.db3`` and
-    ``metadata.yaml`` inside a ROS 2 bag folder). A directory holding
-    ``metadata.yaml`` is a ROS 2 bag. Anything else is taken as CSV.
+    V2.0``, ``ULog``, a binary dataflash ``FMT`` record, ``H Product:Blackbox``),
+    then by their suffix (``.mcap``, ``.bag``, ``.ulg``, ``.bbl``/``.bfl``,
+    ``.bin``; ``.db3`` and ``metadata.yaml`` inside a ROS 2 bag folder), then
+    by the weaker text signatures (a text dataflash log's ``FMT,`` line, the
+    header of a ``blackbox_decode`` CSV or of an EdgeTX/OpenTX log). A
+    directory holding ``metadata.yaml`` is a ROS 2 bag. Anything else is
+    taken as CSV.
 
     A FIFO, pipe or device is not opened (the bytes read to tell its format
     could not be read again): it is told by its suffix alone.
@@ -142,8 +144,6 @@ def _format_of(path: Path, head: bytes, *, stream: bool) -> LogFormat:
         return "dataflash"
     if head.startswith(BLACKBOX_MAGIC):
         return "blackbox"
-    if is_text_dataflash(head):
-        return "dataflash"
     if suffix == ".mcap":
         return "mcap"
     if suffix == ".bag":
@@ -157,6 +157,9 @@ def _format_of(path: Path, head: bytes, *, stream: bool) -> LogFormat:
     if suffix in (".bbl", ".bfl"):
         return "blackbox"
     if suffix == ".bin":
+        return "dataflash"
+    # text signatures are weaker than a binary magic or a suffix
+    if is_text_dataflash(head):
         return "dataflash"
     if head and is_blackbox_csv_header(_first_line(head)):
         return "blackbox-csv"
