@@ -147,7 +147,7 @@ def controls_options(required: bool) -> Callable[[F], F]:
                               "log's first message) is video time t + offset. 'auto': found by cross-correlating the "
                               "motion the model predicts from the commands with the motion measured in the video "
                               "(refused when the correlation is too weak); 'creation-time': from the MP4's "
-                              "creation_time and the log's absolute clock (MCAP/bags)."),
+                              "creation_time and the log's absolute clock (MCAP, bags, flight-controller logs with GPS/RTC time)."),
             click.option("--sync-window", type=FiniteFloatRange(0.1, 3600.0), default=10.0, show_default=True,
                          help="With --controls-offset auto: search offsets within +-this many seconds."),
             click.option("--topic", default="/cmd_vel", show_default=True,

@@ -280,7 +280,8 @@ def creation_time_offset(video: Path, log: Path, series: ControlSeries,
     start_ns = info.get("start_ns")
     if not start_ns:
         raise ControlLogError(f"{log}: --controls-offset creation-time needs a log with an absolute clock "
-                              f"(MCAP or ROS bag), not a CSV")
+                              f"(MCAP, a ROS bag, or a flight-controller log with GPS or RTC time); this one has "
+                              f"none: give --controls-offset SECONDS or auto")
     tag = creation_time_tag(video)
     if not tag:
         raise VideoError(f"{video}: no creation_time tag; give --controls-offset SECONDS or auto")
