@@ -25,6 +25,14 @@ CROP_MODES: tuple[str, ...] = ("fit", "fixed")
 #: Analysis scale per feature type when none is given: chosen by measured
 #: accumulated drift on synthetic flights (benchmarks/bench_features.py).
 DEFAULT_ANALYSIS_SCALE: dict[str, float] = {"klt": 1.0, "orb": 0.5, "sift": 0.5}
+#: Adaptive stop of the photometric RANSAC per feature type when none is given.
+#: KLT: 8 (on stabcli's synthetic flights the same homography as all 32
+#: hypotheses on every frame of clean footage, within the drift's seed-to-seed
+#: spread on noisy footage, with about a quarter of the cost evaluations).
+#: ORB and SIFT: all hypotheses (re-detected descriptors carry many outliers
+#: and noisy positions on every frame, so the winner matters more; the RANSAC
+#: is a small part of their cost anyway).
+DEFAULT_PATIENCE: dict[str, int] = {"klt": 8, "orb": 0, "sift": 0}
 #: The analysis frame is never wider than this (4K is analysed downscaled).
 MAX_ANALYSIS_WIDTH = 1280
 #: Most photometric RANSAC hypotheses per frame (32 by default; 1000 already
@@ -44,7 +52,15 @@ class EstimationConfig:
         ``photometric``: Algorithm 1 (minimum grey-level cost);
         ``inliers``: OpenCV's inlier-count RANSAC.
     hypotheses : int
-        Number of 4-point homography hypotheses of the photometric RANSAC.
+        Number of 4-point homography hypotheses of the photometric RANSAC
+        (the most evaluated per frame).
+    patience : int or None
+        Adaptive stop of the photometric RANSAC: stop after this many
+        hypotheses in a row that did not lower the best cost (by more than
+        1 %), or once the best cost is down to the previous frame's (the noise
+        floor); never before the classic RANSAC bound (99 %) for the best
+        hypothesis's inlier ratio. 0 evaluates all ``hypotheses``; None: the
+        per-feature default (:data:`DEFAULT_PATIENCE`).
     analysis_scale : float or None
         Scale of the frame the features are computed on (None: per-feature
         default, capped so the analysis frame is at most 1280 px wide).
@@ -63,6 +79,7 @@ class EstimationConfig:
     features: FeatureName = "klt"
     ransac: RansacName = "photometric"
     hypotheses: int = 32
+    patience: int | None = None
     analysis_scale: float | None = None
     cost_width: int = 128
     max_features: int = 400
@@ -83,6 +100,9 @@ class EstimationConfig:
             raise ConfigError("cost width must be in [32, 4096] px")
         if isinstance(self.hypotheses, bool) or not isinstance(self.hypotheses, int):
             raise ConfigError("hypotheses must be an integer")
+        if self.patience is not None and (isinstance(self.patience, bool) or not isinstance(self.patience, int)
+                                          or not 0 <= self.patience <= MAX_HYPOTHESES):
+            raise ConfigError(f"patience must be an integer between 0 and {MAX_HYPOTHESES}")
         if not (math.isfinite(self.inlier_threshold_px) and self.inlier_threshold_px > 0):
             raise ConfigError("inlier threshold must be a positive number of pixels")
         if not 0 <= self.seed < 2**32:
@@ -91,6 +111,10 @@ class EstimationConfig:
             raise ConfigError("min_matches must be at least 4 (a homography needs 4 pairs)")
         if self.max_features < self.min_matches:
             raise ConfigError("max_features must be at least min_matches")
+
+    def effective_patience(self) -> int:
+        """Adaptive-stop patience of the photometric RANSAC (0: all hypotheses)."""
+        return self.patience if self.patience is not None else DEFAULT_PATIENCE[self.features]
 
     def effective_scale(self, width: int) -> float:
         """Analysis scale for a frame ``width`` pixels wide."""

@@ -28,7 +28,8 @@ from stabcli.errors import ConfigError, StabcliError
 
 def test_estimation_defaults() -> None:
     assert dataclasses.asdict(EstimationConfig()) == {
-        "features": "klt", "ransac": "photometric", "hypotheses": 32, "analysis_scale": None, "cost_width": 128,
+        "features": "klt", "ransac": "photometric", "hypotheses": 32, "patience": None, "analysis_scale": None,
+        "cost_width": 128,
         "max_features": 400, "min_matches": 12, "inlier_threshold_px": 2.0, "seed": 0,
     }
 

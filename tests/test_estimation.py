@@ -1,4 +1,4 @@
-"""Motion estimation recovers known similarities, with outliers, for every variant."""
+"""Motion estimation recovers known similarities, with outliers, for every variant; the adaptive RANSAC stop."""
 
 from __future__ import annotations
 
@@ -10,7 +10,21 @@ import numpy as np
 import pytest
 
 from stabcli.config import EstimationConfig
-from stabcli.motion.estimation import MotionEstimator, plausible_homography, ransac_inliers, ransac_photometric
+from stabcli.errors import ConfigError
+from stabcli.motion import estimation
+from stabcli.motion.estimation import (
+    MotionEstimator,
+    _draw_quads,
+    _plausible_batch,
+    cost_image,
+    downscale,
+    four_point_homographies,
+    plausible_homography,
+    ransac_inliers,
+    ransac_photometric,
+    samples_needed,
+)
+from stabcli.motion.features import half_size
 from stabcli.motion.geometry import Similarity, image_centre, similarity_matrix
 from stabcli.types import Matches, Status
 
@@ -119,3 +133,142 @@ def test_estimation_is_deterministic() -> None:
         est = MotionEstimator(EstimationConfig(), W, H)
         runs.append([est.step(f).similarity for f in frames])
     assert runs[0] == runs[1]
+
+
+# --- batched hypotheses and the adaptive stop -----------------------------------------------------------------
+
+
+def _count_costs(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    calls = [0]
+    original = estimation.photometric_cost
+
+    def counting(*args: object, **kwargs: object) -> float:
+        calls[0] += 1
+        return original(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(estimation, "photometric_cost", counting)
+    return calls
+
+
+def test_adaptive_stop_gives_the_full_run_homography_on_clean_data(monkeypatch: pytest.MonkeyPatch) -> None:
+    scene = _scene()
+    ref_img, cur_img = _render(scene, Similarity()), _render(scene, TRUE)
+    matches, _ = _matches_with_outliers(np.random.default_rng(5), 0.0)
+    calls = _count_costs(monkeypatch)
+    kw = {"hypotheses": 32, "cost_width": 128, "threshold_px": 2.0}
+    full = ransac_photometric(matches, ref_img, cur_img, rng=np.random.default_rng(7), patience=0, **kw)  # type: ignore[arg-type]
+    n_full, calls[0] = calls[0], 0
+    fast = ransac_photometric(matches, ref_img, cur_img, rng=np.random.default_rng(7), patience=8, **kw)  # type: ignore[arg-type]
+    n_fast, calls[0] = calls[0], 0
+    floor = ransac_photometric(matches, ref_img, cur_img, rng=np.random.default_rng(7), patience=8,  # type: ignore[arg-type]
+                               noise_floor=full.cost if full else None, **kw)
+    n_floor = calls[0]
+    assert full is not None and fast is not None and floor is not None
+    np.testing.assert_allclose(fast.homography, full.homography, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(floor.homography, full.homography, rtol=0, atol=1e-9)
+    assert fast.inliers == full.inliers == floor.inliers
+    assert n_floor <= n_fast <= n_full - 8  # fewer hypotheses evaluated (each cost is one warp)
+
+
+def test_adaptive_stop_waits_for_the_ransac_bound_with_many_outliers() -> None:
+    # 60 % of the matches on a wrong motion (as in the test above): the best
+    # hypothesis explains 40 %, so the RANSAC bound asks for ~180 samples and
+    # neither patience nor a noise floor stops the search before the true motion.
+    rng = np.random.default_rng(2)
+    scene = _scene()
+    ref_img, cur_img = _render(scene, Similarity()), _render(scene, TRUE)
+    matches, hmat = _matches_with_outliers(rng, 0.0)
+    wrong = similarity_matrix(Similarity(0, 0, -20.0, 12.0), image_centre(W, H))
+    ref = matches.ref_pts.copy()
+    ref[:120] = cv2.perspectiveTransform(matches.cur_pts[:120].reshape(-1, 1, 2).astype(np.float64), wrong).reshape(-1, 2)
+    m2 = Matches(ref, matches.cur_pts, len(ref))
+    photo = ransac_photometric(m2, ref_img, cur_img, hypotheses=200, cost_width=160, threshold_px=2.0, rng=rng,
+                               patience=4, noise_floor=1e9)
+    assert photo is not None
+    c = np.array([[[W / 2, H / 2]]])
+    assert np.abs(cv2.perspectiveTransform(c, photo.homography) - cv2.perspectiveTransform(c, hmat)).max() < 1.0
+
+
+def test_samples_needed() -> None:
+    assert samples_needed(1.0) == 1.0
+    assert samples_needed(0.0) == math.inf
+    assert samples_needed(0.5) == pytest.approx(math.log(0.01) / math.log(1 - 0.5**4))
+    assert samples_needed(0.9) < 5 < samples_needed(0.8) < 12
+
+
+def test_four_point_homographies_solve_each_sample() -> None:
+    rng = np.random.default_rng(6)
+    src = rng.uniform([0, 0], [W, H], (50, 2)).astype(np.float32)
+    dst = (src + rng.normal(0, 3, src.shape)).astype(np.float32)
+    quads = np.argsort(rng.random((40, 50)), axis=1)[:, :4]
+    hs, solvable = four_point_homographies(src, dst, quads, W, H)
+    assert hs.shape == (40, 3, 3) and solvable.all()
+    for h, q in zip(hs, quads):
+        mapped = cv2.perspectiveTransform(src[q].reshape(-1, 1, 2).astype(np.float64), h).reshape(-1, 2)
+        np.testing.assert_allclose(mapped, dst[q], atol=1e-6)  # exact on its 4 pairs
+        ocv = cv2.getPerspectiveTransform(src[q], dst[q])
+        np.testing.assert_allclose(cv2.perspectiveTransform(src[q].reshape(-1, 1, 2).astype(np.float64), ocv)
+                                   .reshape(-1, 2), dst[q], atol=0.1)
+    # A degenerate sample (a point repeated) is flagged or implausible; the others are still solved.
+    src[1] = src[0]
+    src[2] = src[0]
+    hs, solvable = four_point_homographies(src, dst, np.array([[0, 1, 2, 3], [4, 5, 6, 7]]), W, H)
+    ok = solvable & _plausible_batch(hs, W, H)
+    assert not ok[0] and solvable[1]
+
+
+def test_plausible_batch_equals_the_scalar_test() -> None:
+    rng = np.random.default_rng(8)
+    hs = np.eye(3) + rng.normal(0, 0.3, (500, 3, 3)) * np.array([[1, 1, 100], [1, 1, 100], [1e-3, 1e-3, 0.3]])
+    hs[:5] = np.nan
+    hs[5:10, 2, 2] = 0.0
+    batch = _plausible_batch(hs, W, H)
+    assert 20 < batch.sum() < 480
+    assert batch.tolist() == [plausible_homography(h, W, H) for h in hs]
+
+
+def test_draw_quads_gives_distinct_indices() -> None:
+    quads = _draw_quads(np.random.default_rng(9), 70, 1000)
+    assert quads.shape == (1000, 4) and quads.min() >= 0 and quads.max() < 70
+    assert all(len(set(q)) == 4 for q in quads.tolist())
+
+
+def test_estimator_adaptive_stop_matches_the_full_run() -> None:
+    scene = _scene()
+    frames = [_render(scene, Similarity(0.004 * i, 0.002 * i, 3.0 * i, -1.5 * i)) for i in range(4)]
+    runs = []
+    for patience in (0, 8):
+        est = MotionEstimator(EstimationConfig(patience=patience), W, H)
+        runs.append([est.step(f) for f in frames])
+    for a, b in zip(*runs):
+        assert a.status is b.status
+        if a.similarity is not None and b.similarity is not None:
+            np.testing.assert_allclose(a.similarity.as_array(), b.similarity.as_array(), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(("w", "h", "from_half"), [(1280, 720, True), (640, 360, False), (480, 270, False)])
+def test_cost_image_from_the_half_size_frame(w: int, h: int, from_half: bool) -> None:
+    grey = cv2.resize(_scene(), (w, h), interpolation=cv2.INTER_LINEAR)
+    direct, f = downscale(grey, 128)
+    via, g = cost_image(grey, half_size(grey), 128)
+    assert via.shape == direct.shape and g == f
+    if from_half:  # 2x2 means, then 5x5 means of them: 10x10 means, up to rounding
+        assert np.abs(via.astype(int) - direct.astype(int)).max() <= 1 and not np.array_equal(via, direct)
+    else:  # the boxes would straddle the half-size pixels: drawn from the frame itself
+        assert np.array_equal(via, direct)
+    assert np.array_equal(cost_image(grey, None, 128)[0], direct)
+
+
+@pytest.mark.parametrize("value", [-1, 1001, True, 2.5])
+def test_patience_is_validated(value: object) -> None:
+    with pytest.raises(ConfigError, match="patience must be an integer between 0 and 1000"):
+        EstimationConfig(patience=value)  # type: ignore[arg-type]
+    assert EstimationConfig(patience=0).patience == 0 and EstimationConfig(patience=1000).patience == 1000
+
+
+def test_patience_defaults_per_feature_type() -> None:
+    assert EstimationConfig().effective_patience() == 8  # KLT: adaptive stop
+    assert EstimationConfig(features="orb").effective_patience() == 0  # descriptors: all hypotheses
+    assert EstimationConfig(features="sift").effective_patience() == 0
+    assert EstimationConfig(features="orb", patience=5).effective_patience() == 5
+    assert EstimationConfig(patience=0).effective_patience() == 0

@@ -1,4 +1,4 @@
-"""stabcli.motion.features: each matcher recovers a known translation; registry; blank frames."""
+"""stabcli.motion.features: each matcher recovers a known translation; registry; blank frames; coarse-to-fine KLT."""
 
 from __future__ import annotations
 
@@ -8,7 +8,16 @@ import pytest
 
 from stabcli.config import FEATURES
 from stabcli.errors import ConfigError
-from stabcli.motion.features import MATCHERS, KltMatcher, OrbMatcher, SiftMatcher, make_matcher
+from stabcli.motion.features import (
+    COARSE_MIN_SIDE,
+    MATCHERS,
+    KltMatcher,
+    OrbMatcher,
+    SiftMatcher,
+    _away_from,
+    half_size,
+    make_matcher,
+)
 from stabcli.types import Matches
 
 W, H = 256, 192
@@ -182,3 +191,114 @@ def test_registry() -> None:
     assert isinstance(klt, KltMatcher) and klt.max_features == 77 and klt.forward_backward is False
     with pytest.raises(ConfigError, match="unknown feature type 'surf'"):
         make_matcher("surf")
+
+
+# --- coarse-to-fine KLT (frames of at least COARSE_MIN_SIDE px) -------------------------------------------------
+
+BW, BH = 640, 480
+
+
+@pytest.fixture(scope="module")
+def big_scene() -> np.ndarray:
+    noise = np.random.default_rng(3).normal(0.0, 1.0, (BH + 200, BW + 200)).astype(np.float32)
+    blurred = cv2.GaussianBlur(noise, (0, 0), 2.5)
+    return cv2.normalize(blurred, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+
+
+def _big_view(scene: np.ndarray, dx: float, dy: float) -> np.ndarray:
+    m = np.float32([[1, 0, -100 - dx], [0, 1, -100 - dy]])
+    return cv2.warpAffine(scene, m, (BW, BH), flags=cv2.INTER_LINEAR)
+
+
+def test_large_frames_are_tracked_coarse_to_fine() -> None:
+    assert min(BW, BH) >= COARSE_MIN_SIDE > min(W, H)  # the frames above take the single full-size pyramid
+
+
+@pytest.mark.parametrize(("dx", "dy"), [(0.37, -0.61), (2.25, 1.5), (-7.8, 4.3)])
+def test_reduced_size_tracking_recovers_a_known_subpixel_shift(big_scene: np.ndarray, dx: float, dy: float) -> None:
+    m = KltMatcher()
+    assert m.step(_big_view(big_scene, 0, 0)) is None
+    r = m.step(_big_view(big_scene, dx, dy))
+    assert r is not None and len(r) >= 300
+    d = r.cur_pts.astype(np.float64) - r.ref_pts
+    # The full-size pass gives the precision: median within 0.02 px, nearly all within 0.1 px.
+    np.testing.assert_allclose(np.median(d, axis=0), (-dx, -dy), atol=0.02)
+    assert np.mean(np.linalg.norm(d - (-dx, -dy), axis=1) < 0.1) >= 0.95
+
+
+def test_coarse_to_fine_agrees_with_the_full_size_pyramid(big_scene: np.ndarray) -> None:
+    prev, cur = _big_view(big_scene, 0, 0), _big_view(big_scene, 3.3, -2.7)
+    m = KltMatcher()
+    m.step(prev)
+    r = m.step(cur)
+    assert r is not None
+    full, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, r.ref_pts.reshape(-1, 1, 2), None, winSize=(15, 15), maxLevel=3,
+                                           criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+    ok = st.ravel() == 1
+    diff = np.linalg.norm(full.reshape(-1, 2)[ok] - r.cur_pts[ok], axis=1)
+    assert ok.mean() > 0.98 and np.median(diff) < 0.02
+
+
+@pytest.mark.parametrize(("dx", "dy"), [(20.0, -12.0), (30.0, 10.0), (40.0, -25.0)])
+def test_coarse_to_fine_keeps_the_search_range(big_scene: np.ndarray, dx: float, dy: float) -> None:
+    # Four levels of the half-size frame reach at least as far as the full-size pyramid (maxLevel 3):
+    # of the same corners, at least as many are tracked to within 0.5 px of the truth.
+    prev, cur = _big_view(big_scene, 0, 0), _big_view(big_scene, dx, dy)
+    m = KltMatcher()
+    m.step(prev)
+    r = m.step(cur)
+    assert r is not None
+    p0 = r.ref_pts.reshape(-1, 1, 2)
+    right_new = np.linalg.norm(r.cur_pts - r.ref_pts - (-dx, -dy), axis=1) < 0.5
+    assert right_new.mean() >= (0.95 if abs(dx) <= 30 else 0.8)
+    full, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, winSize=(15, 15), maxLevel=3,
+                                           criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+    right_full = (st.ravel() == 1) & (np.linalg.norm((full - p0).reshape(-1, 2) - (-dx, -dy), axis=1) < 0.5)
+    assert right_new.sum() >= right_full.sum()
+
+
+def test_coarse_to_fine_uses_the_callers_half_size_frame(big_scene: np.ndarray) -> None:
+    a, b = KltMatcher(), KltMatcher()
+    frames = [_big_view(big_scene, 0, 0), _big_view(big_scene, 2.5, 1.0)]
+    for f in frames:
+        ra, rb = a.step(f), b.step(f, half_size(f))
+    assert ra is not None and rb is not None
+    np.testing.assert_array_equal(ra.cur_pts, rb.cur_pts)
+
+
+def test_coarse_to_fine_forward_backward(big_scene: np.ndarray) -> None:
+    m = KltMatcher(forward_backward=True)
+    m.step(_big_view(big_scene, 0, 0))
+    r = m.step(_big_view(big_scene, 4.5, 2.0))
+    assert r is not None and len(r) >= 300
+    d = r.cur_pts.astype(np.float64) - r.ref_pts
+    np.testing.assert_allclose(np.median(d, axis=0), (-4.5, -2.0), atol=0.02)
+
+
+def test_half_size_pixel_convention() -> None:
+    # A bright square centred at (101.5, 60.5) is centred at (p + 0.5) / 2 - 0.5 in the half-size frame.
+    img = np.zeros((240, 320), np.uint8)
+    img[51:71, 92:112] = 255
+    half = half_size(img)
+    assert half.shape == (120, 160) and half.dtype == np.uint8
+    ys, xs = np.nonzero(half)
+    w = half[ys, xs].astype(np.float64)
+    centre = (np.sum(xs * w) / w.sum(), np.sum(ys * w) / w.sum())
+    np.testing.assert_allclose(centre, ((101.5 + 0.5) / 2 - 0.5, (60.5 + 0.5) / 2 - 0.5), atol=1e-9)
+
+
+@pytest.mark.parametrize("use_half", [False, True])
+def test_detection_mask_is_disks_around_the_points(use_half: bool) -> None:
+    h, w, r = 360, 640, 12
+    pts = np.random.default_rng(4).uniform([0, 0], [w - 1, h - 1], (60, 2)).astype(np.float32)
+    mask = _away_from(pts, (h, w), r, np.zeros((h // 2, w // 2), np.uint8) if use_half else None)
+    assert mask is not None and mask.shape == (h, w) and mask.dtype == np.uint8
+    circles = np.full((h, w), 255, np.uint8)
+    for x, y in pts:
+        cv2.circle(circles, (round(float(x)), round(float(y))), r, 0, -1)
+    assert np.mean(mask == circles) > 0.97  # the same disks, but for a pixel or two on their rims
+    yy, xx = np.mgrid[:h, :w]
+    dist = np.min(np.hypot(xx[..., None] - pts[:, 0], yy[..., None] - pts[:, 1]), axis=2)
+    band = 3.5 if use_half else 1.5  # half size: centres rounded to 2 px, rims drawn with 2 px steps
+    assert np.all(mask[dist <= r - band] == 0) and np.all(mask[dist >= r + band] == 255)
+    assert _away_from(pts[:0], (h, w), r, None) is None

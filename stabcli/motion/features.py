@@ -31,14 +31,59 @@ class FeatureMatcher(Protocol):
 
     def reset(self) -> None: ...
 
-    def step(self, grey: GreyImage) -> Matches | None: ...
+    def step(self, grey: GreyImage, half: GreyImage | None = None) -> Matches | None: ...
 
     def keep(self, mask: NDArray[np.bool_]) -> None:
         """Keep only the current points flagged True (the last matches' inliers)."""
 
 
 def _min_distance(width: int, height: int) -> int:
-    return max(4, int(round(min(width, height) / 60)))
+    return max(4, round(min(width, height) / 60))
+
+
+#: Frames whose shorter side is at least this many pixels are tracked coarse to
+#: fine: first at half size, then refined by one pass at full size (below).
+COARSE_MIN_SIDE = 240
+
+_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
+
+
+def half_size(grey: GreyImage) -> GreyImage:
+    """``grey`` at half size (INTER_AREA: 2x2 means), the coarse level of the KLT tracker.
+
+    Pixel-centre convention of ``cv2.resize``: a point ``p`` of ``grey`` is at
+    ``(p + 0.5) * f - 0.5`` in the half-size image, ``f`` = the size ratio per axis.
+    """
+    h, w = grey.shape
+    size = (max(1, w // 2), max(1, h // 2))
+    return np.asarray(cv2.resize(grey, size, interpolation=cv2.INTER_AREA), dtype=np.uint8)
+
+
+def _away_from(
+    pts: NDArray[np.float32], shape: tuple[int, ...], radius: int, half: GreyImage | None
+) -> NDArray[np.uint8] | None:
+    """A detection mask: 0 within ``radius`` px of ``pts``, 255 elsewhere (None without points).
+
+    The disks are drawn at once, without a loop over the points: their centre
+    pixels set to 0, then the mask eroded by a disk. With the half-size frame
+    this is done at half size and the mask enlarged (the full-size erosion by
+    a 25 px disk costs a few ms at 720p, the half-size one a tenth of it).
+    """
+    if len(pts) == 0:
+        return None
+    h, w = int(shape[0]), int(shape[1])
+    mh, mw, r = h, w, radius
+    if half is not None:
+        mh, mw = half.shape
+        r = max(1, round(radius * mw / w))
+    f = np.array([mw / w, mh / h])
+    ij = np.clip(np.rint((pts + 0.5) * f - 0.5).astype(np.int64), 0, [mw - 1, mh - 1])
+    centres = np.full((mh, mw), 255, np.uint8)
+    centres[ij[:, 1], ij[:, 0]] = 0
+    mask = cv2.erode(centres, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    if (mh, mw) != (h, w):
+        mask = cv2.resize(mask, (w, h), interpolation=cv2.INTER_NEAREST)
+    return np.asarray(mask, np.uint8)
 
 
 class KltMatcher:
@@ -53,6 +98,22 @@ class KltMatcher:
     require the round trip within 1 px) is off by default: with inlier-only
     tracking it did not change the accumulated drift on synthetic flights with
     moving objects (benchmarks/bench_features.py) and it doubles the cost.
+
+    Frames whose shorter side is at least :data:`COARSE_MIN_SIDE` px are
+    tracked coarse to fine, for about 60 % of the CPU of the full-size
+    pyramid: four pyramid levels of the half-size frame with a 9 px window
+    (18 px of the full frame, where the full-size pyramid uses 15 px at every
+    level) find each point to within a fraction of a pixel, and that seeds
+    one Lucas-Kanade pass on the full-size frame with the 15 px window: the
+    last level of the full-size pyramid, which gives the precision (the
+    points end within a few thousandths of a pixel of the full-size
+    pyramid's). The search range is at least that of the full-size pyramid.
+    The half-size frame is made once per frame (:func:`half_size`; the
+    estimator passes it in, and also draws the photometric cost image from
+    it) and kept as the next frame's reference. All points are refined: the
+    ones off the dominant motion are dropped after every frame
+    (:meth:`keep`), so nearly all the points tracked are the last frame's
+    inliers anyway.
     """
 
     name = "klt"
@@ -61,50 +122,94 @@ class KltMatcher:
         self.max_features = max_features
         self.forward_backward = forward_backward
         self._prev: GreyImage | None = None
+        self._prev_half: GreyImage | None = None
         self._tracked: NDArray[np.float32] = _EMPTY
-        self._lk = dict(winSize=(15, 15), maxLevel=3, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+        self._lk: dict[str, Any] = {"winSize": (15, 15), "maxLevel": 3, "criteria": _CRITERIA}
+        # Coarse to fine: four pyramid levels of the half-size frame (9 px
+        # window), then the full-size frame only (the full-size pyramid's last
+        # level), started from the coarse result.
+        self._lk_coarse: dict[str, Any] = {"winSize": (9, 9), "maxLevel": 3, "criteria": _CRITERIA}
+        self._lk_fine: dict[str, Any] = {"winSize": (15, 15), "maxLevel": 0, "criteria": _CRITERIA,
+                                         "flags": cv2.OPTFLOW_USE_INITIAL_FLOW}
 
     def reset(self) -> None:
         self._prev = None
+        self._prev_half = None
         self._tracked = _EMPTY
 
-    def _top_up(self, grey: GreyImage, pts: NDArray[np.float32]) -> NDArray[np.float32]:
+    def _top_up(self, grey: GreyImage, half: GreyImage | None, pts: NDArray[np.float32]) -> NDArray[np.float32]:
+        """``pts`` and, when fewer than 70 % of ``max_features`` survive, new corners away from them."""
         if len(pts) >= 0.7 * self.max_features:
             return pts
         h, w = grey.shape
         md = _min_distance(w, h)
-        mask = np.full((h, w), 255, np.uint8)
-        for x, y in pts:
-            cv2.circle(mask, (int(round(x)), int(round(y))), md, 0, -1)
         new = cv2.goodFeaturesToTrack(
-            grey, maxCorners=self.max_features - len(pts), qualityLevel=0.01, minDistance=md, blockSize=7, mask=mask
+            grey, maxCorners=self.max_features - len(pts), qualityLevel=0.01, minDistance=md, blockSize=7,
+            mask=_away_from(pts, grey.shape, md, half),
         )
         if new is None or len(new) == 0:
             return pts
-        return np.vstack([pts, new.reshape(-1, 2).astype(np.float32)])
+        return np.vstack([pts, np.asarray(new, np.float32).reshape(-1, 2)])
 
-    def step(self, grey: GreyImage) -> Matches | None:
+    def _track(
+        self,
+        prev: GreyImage,
+        cur: GreyImage,
+        p0: NDArray[np.float32],
+        prev_half: GreyImage | None,
+        cur_half: GreyImage | None,
+    ) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+        """Positions in ``cur`` of the points ``p0`` (n, 2) of ``prev``, and which were tracked."""
+        if prev_half is None or cur_half is None:
+            found, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0.reshape(-1, 1, 2), None, **self._lk)
+            tracked: NDArray[np.float32] = np.asarray(found, np.float32).reshape(-1, 2)
+            return tracked, np.asarray(st).ravel() == 1
+        h, w = prev.shape
+        f = np.array([prev_half.shape[1] / w, prev_half.shape[0] / h], np.float32)
+        q0 = (p0 + 0.5) * f - 0.5
+        q1, st_c, _ = cv2.calcOpticalFlowPyrLK(prev_half, cur_half, q0.reshape(-1, 1, 2), None, **self._lk_coarse)
+        ok: NDArray[np.bool_] = np.asarray(st_c).ravel() == 1
+        p1: NDArray[np.float32] = np.asarray((np.asarray(q1, np.float32).reshape(-1, 2) + 0.5) / f - 0.5, np.float32)
+        if ok.any():
+            idx = np.flatnonzero(ok)
+            seed = np.ascontiguousarray(p1[idx].reshape(-1, 1, 2))
+            start = np.ascontiguousarray(p0[idx].reshape(-1, 1, 2))
+            fine, st_f, _ = cv2.calcOpticalFlowPyrLK(prev, cur, start, seed, **self._lk_fine)
+            p1[idx] = np.asarray(fine, np.float32).reshape(-1, 2)
+            ok[idx] = np.asarray(st_f).ravel() == 1
+        return p1, ok
+
+    def step(self, grey: GreyImage, half: GreyImage | None = None) -> Matches | None:
+        """Matches with the previous frame (None on the first frame after a reset).
+
+        ``half`` is ``half_size(grey)`` when the caller has it (frames of at
+        least :data:`COARSE_MIN_SIDE` px); it is made here otherwise.
+        """
+        if min(grey.shape) >= COARSE_MIN_SIDE:
+            half = half_size(grey) if half is None else half
+        else:
+            half = None
         prev, self._prev = self._prev, grey
+        prev_half, self._prev_half = self._prev_half, half
         if prev is None:
             self._tracked = _EMPTY
             return None
         # Corners live on the previous frame: the survivors, topped up.
-        p0 = self._top_up(prev, self._tracked).reshape(-1, 1, 2)
+        p0 = np.ascontiguousarray(self._top_up(prev, prev_half, self._tracked), dtype=np.float32).reshape(-1, 2)
         if len(p0) == 0:
             self._tracked = _EMPTY
             return Matches(_EMPTY, _EMPTY, 0)
-        p1, st1, _ = cv2.calcOpticalFlowPyrLK(prev, grey, p0, None, **self._lk)  # type: ignore[call-overload]
+        if (prev_half is None) != (half is None):
+            prev_half = half = None
+        q, good = self._track(prev, grey, p0, prev_half, half)
         h, w = grey.shape
-        q = p1.reshape(-1, 2)
-        inside = (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)
-        good = (st1.ravel() == 1) & inside
+        good &= (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)
         if self.forward_backward:
-            p0r, st2, _ = cv2.calcOpticalFlowPyrLK(grey, prev, p1, None, **self._lk)  # type: ignore[call-overload]
-            fb = np.linalg.norm((p0 - p0r).reshape(-1, 2), axis=1)
-            good &= (st2.ravel() == 1) & (fb < 1.0)
-        ref, cur = p0.reshape(-1, 2)[good], q[good]
+            back, ok_back = self._track(grey, prev, q, half, prev_half)
+            good &= ok_back & (np.linalg.norm(p0 - back, axis=1) < 1.0)
+        ref, cur = p0[good], q[good]
         self._tracked = np.ascontiguousarray(cur, dtype=np.float32)
-        return Matches(ref, cur, int(len(p0)))
+        return Matches(ref, cur, len(p0))
 
     def keep(self, mask: NDArray[np.bool_]) -> None:
         """Stop tracking the current points outside ``mask`` (e.g. on moving objects)."""
@@ -134,7 +239,8 @@ class _DescriptorMatcher:
     def _match(self, d_prev: NDArray[Any], d_cur: NDArray[Any]) -> list[tuple[int, int]]:
         raise NotImplementedError
 
-    def step(self, grey: GreyImage) -> Matches | None:
+    def step(self, grey: GreyImage, half: GreyImage | None = None) -> Matches | None:
+        """Matches with the previous frame's keypoints (``half`` is not used)."""
         kp, desc = self._detect(grey)
         prev_kp, prev_desc = self._prev_kp, self._prev_desc
         first = prev_kp is None
@@ -193,7 +299,7 @@ class SiftMatcher(_DescriptorMatcher):
         return out
 
 
-MATCHERS: dict[str, type[KltMatcher] | type[OrbMatcher] | type[SiftMatcher]] = {
+MATCHERS: dict[str, type[KltMatcher | OrbMatcher | SiftMatcher]] = {
     "klt": KltMatcher,
     "orb": OrbMatcher,
     "sift": SiftMatcher,
