@@ -1,8 +1,10 @@
 """Every real video in ../shared/videos stabilizes (optional: skipped when the folder is absent).
 
 Each keeps its frame count, timestamps and audio, and gets an ITF at least as
-high as the input's (the static tripod clip: no worse than 0.5 dB, since a
-stabilizer must not add motion to it).
+high as the input's. Two kinds get a 0.5 dB tolerance instead: the static
+tripod clip (a stabilizer must not add motion to it) and the clips the
+MANIFEST marks "not for stabilization scoring" (the scene-cut montage: there
+the test is that its cuts are found and the shots are not made worse).
 """
 
 from __future__ import annotations
@@ -24,6 +26,24 @@ from .conftest import SHARED_VIDEOS
 
 VIDEOS = sorted(p for p in SHARED_VIDEOS.rglob("*") if p.suffix.lower() in (".mp4", ".avi", ".mov")) \
     if SHARED_VIDEOS.is_dir() else []
+
+def _not_for_scoring() -> set[str]:
+    """Names of the clips whose MANIFEST note says they are not for stabilization scoring."""
+    manifest = SHARED_VIDEOS / "MANIFEST.tsv"
+    if not manifest.is_file():
+        return set()
+    lines = manifest.read_text(encoding="utf-8").splitlines()
+    header = lines[0].split("\t")
+    notes = header.index("notes") if "notes" in header else len(header) - 1
+    names = set()
+    for line in lines[1:]:
+        cols = line.split("\t")
+        if len(cols) > notes and "not for stabilization scoring" in cols[notes]:
+            names.add(Path(cols[0]).name)
+    return names
+
+
+NOT_FOR_SCORING = _not_for_scoring()
 
 pytestmark = [pytest.mark.slow, pytest.mark.realvideo,
               pytest.mark.skipif(not VIDEOS, reason="../shared/videos is not present")]
@@ -57,7 +77,10 @@ def test_real_video(video: Path, tmp_path: Path) -> None:
     assert _has_audio(out) == _has_audio(video)
     before, after = itf(_greys(video)), itf(_greys(out))
     print(f"{video.name}: ITF {before:.2f} -> {after:.2f} dB")
-    if "static" in video.name:
+    if video.name in NOT_FOR_SCORING:
+        assert summary["frames"]["by_status"].get("cut", 0) >= 1, "the montage's cuts were not found"
+        assert after >= before - 0.5
+    elif "static" in video.name:
         assert after >= before - 0.5
     else:
         assert after >= before
