@@ -48,12 +48,11 @@ from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
-from filterpy.common import Q_continuous_white_noise
-from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
 from stabcli.config import FilterConfig
 from stabcli.errors import ModelError
+from stabcli.intention.gaussian import LinearKalman, predict, update, white_acceleration_noise
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.motion.geometry import Similarity
 from stabcli.types import CHANNEL_NAMES, COMMAND_NAMES
@@ -157,7 +156,7 @@ def free_model(dt_s: float, accel: float, jitter: float) -> StateModel:
     dt = dt_s
     return StateModel(
         F=np.array([[1.0, dt], [0.0, 1.0]]), B=np.zeros((2, 0)), H=np.array([[1.0, 0.0]]),
-        Q=np.asarray(Q_continuous_white_noise(dim=2, dt=dt, spectral_density=accel**2), dtype=np.float64),
+        Q=white_acceleration_noise(dt, accel**2),
         R=measurement_noise(jitter, dt_s),
     )
 
@@ -304,8 +303,6 @@ def run_filter(
     innovations : array, shape (n,)
         ``z - H x_prior`` (NaN where not valid).
     """
-    from filterpy.kalman import predict, update
-
     m0 = model_at(float(dt[1]) if len(dt) > 1 else 1.0)
     x = np.zeros(m0.F.shape[0])
     x[0] = z[0]
@@ -347,7 +344,7 @@ class ChannelFilter:
         n, m = self._model.F.shape[0], self._model.B.shape[1]
         if m != len(self._model.delays):
             raise ValueError("StateModel.delays must give the dead time of each input (column of B)")
-        self.kf = KalmanFilter(dim_x=n, dim_z=1, dim_u=max(m, 1))
+        self.kf = LinearKalman(dim_x=n)
         self.n_inputs = len(self._model.delays)
         self._inputs = DelayedInputs(self._model.delays)
         self._set_dt(nominal_dt_s)
@@ -383,7 +380,7 @@ class ChannelFilter:
     def update(self, z: float) -> float:
         """Measurement update; returns the innovation ``z - H x_prior``."""
         innovation = z - self.value()
-        self.kf.update(np.array([[z]]))
+        self.kf.update(z)
         return innovation
 
     def value(self) -> float:
