@@ -333,6 +333,10 @@ def encoder_options(fn: F) -> F:
                      help="Also write <stem>.side_by_side.mp4 (original | stabilized)."),
         click.option("--side-by-side-scale", type=FiniteFloatRange(0.1, 1.0), default=d.side_by_side_scale,
                      show_default=True, help="Size of each half of the side-by-side video relative to the input."),
+        click.option("--side-by-side-preset", default=d.side_by_side_preset, show_default=True,
+                     help="Encoder preset of the side-by-side video (a fast one keeps its cost small)."),
+        click.option("--side-by-side-crf", type=click.IntRange(0, 63), default=d.side_by_side_crf,
+                     show_default=True, help="Constant rate factor of the side-by-side video."),
     ]
     for opt in reversed(opts):
         fn = opt(fn)
@@ -390,6 +394,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
               horizon: str, on_failure: str, method: str | None, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
               margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str, crop_mode: str,
               codec: str, crf: int, preset: str, side_by_side: bool, side_by_side_scale: float,
+              side_by_side_preset: str, side_by_side_crf: int,
               output_dir: Path, jobs: int, skip_existing: bool, json_lines: bool, plot: bool, quiet: bool) -> None:
     """Stabilize each VIDEO, using the pilot's commands when --controls (or --controls-pattern) is given.
 
@@ -430,7 +435,8 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
             on_failure=on_failure,  # type: ignore[arg-type]
         ),
         encoder=EncoderConfig(codec=codec, crf=crf, preset=preset, side_by_side=side_by_side,
-                              side_by_side_scale=side_by_side_scale),
+                              side_by_side_scale=side_by_side_scale, side_by_side_preset=side_by_side_preset,
+                              side_by_side_crf=side_by_side_crf),
         controls=_controls(controls, controls_pattern, controls_offset, sync_window, topic, mapping, videos[0]),
         model_path=model_path,
         method=method,

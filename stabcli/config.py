@@ -300,6 +300,11 @@ class EncoderConfig:
     side_by_side : bool
     side_by_side_scale : float
         Size of each half of the comparison video relative to the input.
+    side_by_side_preset : str
+        Encoder preset of the side-by-side video (a comparison to look at:
+        a fast preset keeps its cost small, see the README's performance section).
+    side_by_side_crf : int
+        Constant rate factor of the side-by-side video.
     """
 
     codec: str = "libx264"
@@ -307,9 +312,13 @@ class EncoderConfig:
     preset: str = "medium"
     side_by_side: bool = True
     side_by_side_scale: float = 0.5
+    side_by_side_preset: str = "superfast"
+    side_by_side_crf: int = 20
 
     def __post_init__(self) -> None:
         if not 0 <= self.crf <= 63:
             raise ConfigError("crf must be in [0, 63]")
+        if not 0 <= self.side_by_side_crf <= 63:
+            raise ConfigError("side-by-side crf must be in [0, 63]")
         if not 0.1 <= self.side_by_side_scale <= 1.0:
             raise ConfigError("side-by-side scale must be in [0.1, 1]")

@@ -70,6 +70,7 @@ from stabcli.io.video import (
     VideoReader,
     VideoWriter,
     copy_packet,
+    prefetched,
     creation_time_tag,
 )
 from stabcli.smoothers.registry import STREAMING_METHODS, build_smoother
@@ -447,32 +448,64 @@ class _Writers:
         self.sbs: VideoWriter | None = None
         if enc.side_by_side:
             sw, sh = side_by_side_size(w, h, enc.side_by_side_scale)
-            self.sbs = VideoWriter(paths.side_by_side, sw, sh, info.time_base, info.rate, enc.codec, enc.crf,
-                                   "veryfast", audio_template=reader.audio, metadata=meta,
+            self.sbs = VideoWriter(paths.side_by_side, sw, sh, info.time_base, info.rate, enc.codec,
+                                   enc.side_by_side_crf, enc.side_by_side_preset, audio_template=reader.audio,
+                                   metadata=meta,
                                    rotation_deg=info.rotation_deg)
             self.all.append(self.sbs)
         self._scale = enc.side_by_side_scale
         self._tally = tally
-        self.thread = EncodeThread(self._encode)
+        # One thread per encoder: the side-by-side (its compositing and its
+        # encoder) never holds up the stabilized video's encoder, and each
+        # container is touched by one thread only.
+        self.main_thread = EncodeThread(self._encode_main)
+        self.sbs_thread = EncodeThread(self._encode_sbs) if self.sbs is not None else None
 
-    def _encode(self, kind: str, payload: Any, original: Planes | None = None, pts: int = 0) -> None:
+    def put_audio(self, packet: Any) -> None:
+        if self.sbs_thread is not None:
+            self.sbs_thread.put("audio", copy_packet(packet))
+        self.main_thread.put("audio", packet)
+
+    def put_video(self, warped: Planes, original: Planes, pts: int) -> None:
+        self.main_thread.put("video", warped, pts)
+        if self.sbs_thread is not None:
+            self.sbs_thread.put("video", (original, warped), pts)
+
+    def _encode_main(self, kind: str, payload: Any, pts: int = 0) -> None:
         if kind == "audio":
-            if self.sbs is not None:
-                self.sbs.mux_audio(copy_packet(payload))
             self.main.mux_audio(payload)
             return
-        timings = self._tally.timings
         t = time.perf_counter()
         self.main.write(payload, pts)
-        t2 = time.perf_counter()
-        timings["encode_s"] += t2 - t
-        if self.sbs is not None and original is not None:
-            self.sbs.write(side_by_side_planes(original, payload, self._scale), pts)
-            timings["side_by_side_s"] += time.perf_counter() - t2
+        self._tally.timings["encode_s"] += time.perf_counter() - t
+
+    def _encode_sbs(self, kind: str, payload: Any, pts: int = 0) -> None:
+        assert self.sbs is not None
+        if kind == "audio":
+            self.sbs.mux_audio(payload)
+            return
+        t = time.perf_counter()
+        original, warped = payload
+        self.sbs.write(side_by_side_planes(original, warped, self._scale), pts)
+        self._tally.timings["side_by_side_s"] += time.perf_counter() - t
+
+    def close(self) -> None:
+        """Wait for both encoders' queued work; re-raise the first error."""
+        threads = [self.main_thread] + ([self.sbs_thread] if self.sbs_thread is not None else [])
+        errors = []
+        for th in threads:
+            try:
+                th.close()
+            except BaseException as exc:  # noqa: BLE001 - the first one is re-raised
+                errors.append(exc)
+        if errors:
+            raise errors[0]
 
     def abort(self) -> None:
-        """Stop the encode thread first, then delete every temporary."""
-        self.thread.cancel()
+        """Stop the encode threads first, then delete every temporary."""
+        self.main_thread.cancel()
+        if self.sbs_thread is not None:
+            self.sbs_thread.cancel()
         for wr in self.all:
             wr.abort()
 
@@ -482,9 +515,9 @@ def _encode_frames(job: StabilizeJob, reader: VideoReader, stab: FrameStepper, w
     """The per-frame loop: decode, step, warp, queue for encoding, record."""
     timings = tally.timings
     t0 = time.perf_counter()
-    for item in reader.items(audio=True):
+    for item in prefetched(reader.items(audio=True)):
         if not isinstance(item, DecodedFrame):
-            writers.thread.put("audio", item)
+            writers.put_audio(item)
             continue
         t1 = time.perf_counter()
         timings["decode_s"] += t1 - t0
@@ -498,7 +531,7 @@ def _encode_frames(job: StabilizeJob, reader: VideoReader, stab: FrameStepper, w
         t2 = time.perf_counter()
         warped = warp_yuv420(item.planes, out.matrix, job.config.compensation.border)
         t3 = time.perf_counter()
-        writers.thread.put("video", warped, item.planes if writers.sbs is not None else None, item.pts)
+        writers.put_video(warped, item.planes, item.pts)
         params.write(out.result)
         timings["analysis_s"] += t2 - t1
         timings["warp_s"] += t3 - t2
@@ -600,7 +633,7 @@ def _run_job(job: StabilizeJob, paths: OutputPaths, progress: ProgressCallback |
                     str(job.controls_info.get("offset_method", "given")).split(" ")[0],
                 })
                 _encode_frames(job, reader, stab, writers, params, tally, progress)
-            writers.thread.close()
+            writers.close()
             if tally.frames == 0:
                 raise InputError(f"{job.video}: no video frames could be decoded"
                                  + (f" ({reader.decode_error})" if reader.decode_error else ""))

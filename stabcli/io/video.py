@@ -28,11 +28,11 @@ import os
 import queue
 import stat
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
-from typing import Any, Self
+from typing import Any, Self, TypeVar
 
 import av
 import numpy as np
@@ -314,11 +314,10 @@ class VideoReader:
                                      f"(damaged data?)")
             logger.warning("%s: %s", self.path, self.decode_error)
 
-    def frames(self) -> Iterator[DecodedFrame]:
-        """Only the decoded video frames."""
-        for item in self.items(audio=False):
-            if isinstance(item, DecodedFrame):
-                yield item
+    def frames(self, prefetch: bool = True) -> Iterator[DecodedFrame]:
+        """Only the decoded video frames (decoded ahead in a background thread: :func:`prefetched`)."""
+        frames = (item for item in self.items(audio=False) if isinstance(item, DecodedFrame))
+        yield from (prefetched(frames) if prefetch else frames)
 
 
 def _probe_first_frame(path: Path) -> tuple[int, int | None]:
@@ -494,6 +493,63 @@ def probe_timestamps(path: Path) -> list[float]:
         for f in c.decode(s):
             out.append(float(f.pts * tb) if f.pts is not None else math.nan)
     return out
+
+
+_T = TypeVar("_T")
+_END = object()
+
+
+def prefetched(items: Iterable[_T], depth: int = 4) -> Iterator[_T]:
+    """``items`` produced by a background thread, at most ``depth`` ahead.
+
+    Decoding (FFmpeg releases the GIL) then runs on the other core while this
+    thread analyses or warps the previous frame. The order, the items and the
+    exceptions are those of ``items`` (an exception is re-raised here, at the
+    point where the item would have come). Closing this generator early (a
+    ``break``, an error in the consumer, Ctrl-C) stops the producer after at
+    most one more item and waits for it, so the reader can be closed safely.
+    """
+    q: queue.Queue[Any] = queue.Queue(maxsize=max(1, depth))
+    stop = threading.Event()
+    failure: list[BaseException] = []
+
+    def produce() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        q.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the consumer
+            failure.append(exc)
+        finally:
+            close = getattr(items, "close", None)
+            if stop.is_set() and close is not None:
+                close()  # finish the source generator in its own thread
+            while not stop.is_set():
+                try:
+                    q.put(_END, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+
+    thread = threading.Thread(target=produce, name="stabcli-decode", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item = q.get()
+            if item is _END:
+                break
+            yield item
+        if failure:
+            raise failure[0]
+    finally:
+        stop.set()
+        thread.join()
 
 
 class EncodeThread:
