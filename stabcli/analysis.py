@@ -259,7 +259,8 @@ class CausalPlan(_Replay):
         time_s = np.array([r.timestamp_us for r in results], dtype=np.float64) / 1e6
         # The horizon: only the choice of its model uses the whole video; the
         # level filter itself runs frame by frame like the streaming one.
-        self.horizon, self.horizon_reason = horizon_mode(poses[:, 0], valid, time_s, config.filter)
+        self.horizon, self.horizon_reason = horizon_mode(poses[:, 0], valid, time_s, config.filter,
+                                                         commanded="angle" in stab.intention.filters_model)
         if self.horizon == "level" and config.filter.horizon == "auto":
             restart = np.array([r.status is Status.CUT for r in results], dtype=bool)
             intended[:, 0] = level_horizon(poses[:, 0], valid, time_s, restart, config.filter)

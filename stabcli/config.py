@@ -122,6 +122,12 @@ class EstimationConfig:
         return min(base, MAX_ANALYSIS_WIDTH / width) if width > 0 else base
 
 
+#: The vehicle models shipped with stabcli, by the name ``--model`` (and ``synth --vehicle``) takes:
+#: ``default``, a quadrotor in angle mode with a forward camera (paper Table 1), and ``fpv``, an
+#: acro-mode FPV quad with a hard-mounted camera (the roll stick rotates the image).
+MODEL_NAMES: tuple[str, ...] = ("default", "fpv")
+
+
 @dataclass(frozen=True)
 class FilterConfig:
     """Motion intention (paper section 3): Kalman filter noise levels.
@@ -141,8 +147,9 @@ class FilterConfig:
         Random-walk rate of the drift/unmodelled state, frame widths / sqrt(s).
     drift_angle_deg, drift_log_scale : float
         Same for the angle and the scale.
-    model_xy, model_log_scale : float
-        Process noise on the commanded velocity (model error), per sqrt(s).
+    model_xy, model_log_scale, model_angle_deg : float
+        Process noise on the commanded velocity (model error), per sqrt(s)
+        (the angle's only where a model drives it: an acro FPV model).
     free_accel_xy, free_accel_angle_deg, free_accel_log_scale : float
         Acceleration noise of the no-input constant-velocity filter, per s^1.5.
     fallback : bool
@@ -154,12 +161,16 @@ class FilterConfig:
     innovation_window_s : float
         Time constant of the innovation-energy averages.
     horizon : {"auto", "level", "follow"}
-        The camera's roll has no command (Table 1). ``level``: its intention is
+        The camera's roll when no command drives it (Table 1). ``level``: its intention is
         a slow random walk (``drift_angle_deg``), so the horizon is held level;
         ``follow``: a constant-velocity filter that follows slow roll (banked
         turns, a hand); ``auto``: ``level`` unless the slow part of the measured
         roll leaves ``±horizon_roll_deg`` (decided from the first pass over the
-        video; with one pass, ``follow``).
+        video; with one pass, ``follow``). When the vehicle model drives the
+        angle (an acro FPV model: the roll stick rotates the image), the
+        model's filter replaces ``follow`` (with the constant-velocity filter
+        as its fallback) and ``auto`` uses it; ``level`` still holds the
+        horizon level and the model's angle part is not used.
     horizon_roll_deg : float
         With ``horizon="auto"``: how far the 2 s average of the measured roll may
         wander before the horizon is taken to roll on purpose.
@@ -173,6 +184,7 @@ class FilterConfig:
     drift_log_scale: float = 0.002
     model_xy: float = 0.01
     model_log_scale: float = 0.01
+    model_angle_deg: float = 1.5
     free_accel_xy: float = 0.015
     free_accel_angle_deg: float = 1.0
     free_accel_log_scale: float = 0.03

@@ -29,8 +29,10 @@ ChannelName = Literal["angle", "scale", "x", "y"]
 CHANNEL_NAMES: tuple[ChannelName, ...] = ("angle", "scale", "x", "y")
 #: Column of each channel in a pose array.
 POSE_COLUMN: dict[str, int] = {name: i for i, name in enumerate(CHANNEL_NAMES)}
-#: The channels a vehicle model can drive with commands (paper Table 1).
-COMMANDED_CHANNELS: tuple[ChannelName, ...] = ("scale", "x", "y")
+#: The channels a vehicle model can drive with commands: any of them (paper
+#: Table 1 drives scale, x and y and leaves the angle free; an acro FPV model
+#: drives the angle with the roll stick).
+COMMANDED_CHANNELS: tuple[ChannelName, ...] = CHANNEL_NAMES
 #: Frame rate assumed where a track is too short to tell its own, and at which
 #: smoothers state latencies of windows given in seconds.
 NOMINAL_FPS = 30.0

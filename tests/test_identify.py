@@ -12,11 +12,28 @@ from stabcli.errors import InputError
 from dataclasses import replace
 
 from stabcli.types import MotionTrack
-from stabcli.intention.identify import fit_static_network, fit_static_polynomial, identify_channel, identify_model
+from stabcli.intention.identify import (
+    fit_static_network,
+    fit_static_polynomial,
+    format_report,
+    identify_channel,
+    identify_model,
+)
 from stabcli.synth.commands import generate_commands
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.simulate import intended_pose
-from stabcli.intention.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, load_model, save_model, saturation_mlp
+from stabcli.intention.vehicle import (
+    CHANNEL_INPUTS,
+    ChannelModel,
+    Fopdt,
+    InputModel,
+    PolynomialStatic,
+    TanhStatic,
+    VehicleModel,
+    load_model,
+    save_model,
+    saturation_mlp,
+)
 
 TRUE = VehicleModel(channels={
     "scale": ChannelModel("scale", (InputModel("pitch", saturation_mlp(0.7), Fopdt(-0.45, 0.3, 0.12)),)),
@@ -27,16 +44,17 @@ TRUE = VehicleModel(channels={
 
 
 def _log(seconds: float = 40.0, fps: float = 30.0, width: int = 640, noise_px: float = 1.0, seed: int = 4,
-         commands: str = "rich") -> MotionTrack:
+         commands: str = "rich", vehicle: VehicleModel = TRUE) -> MotionTrack:
     """A flight's path straight from the vehicle model (no video), with measurement noise."""
     cfg = SynthConfig(seconds=seconds, fps=fps, width=width, height=width * 9 // 16 // 2 * 2, seed=seed,
                       commands=commands)  # type: ignore[arg-type]
     ct, cv = generate_commands(cfg, np.random.default_rng(seed))
     t = np.arange(int(seconds * fps)) / fps
-    poses = intended_pose(ct, cv, t, width, TRUE)
+    poses = intended_pose(ct, cv, t, width, vehicle)
     rng = np.random.default_rng(seed + 1)
     poses[:, 2:] += rng.normal(0, noise_px, (len(t), 2))
     poses[:, 1] += rng.normal(0, noise_px / width, len(t))
+    poses[:, 0] += rng.normal(0, noise_px / width, len(t))
     return MotionTrack(t, poses, np.ones(len(t), bool), None, width, cfg.height, log_times_s=ct, log_commands=cv)
 
 
@@ -89,6 +107,17 @@ def test_model_json_round_trip(model16: VehicleModel, tmp_path: Path) -> None:
     assert back.channels == model.channels
     assert back.identified_fps == 30.0 and back.identified_width == 640
     assert "identification" in back.extra
+    # The mapping found is Table 1's; each input's static part is one of the validated forms
+    # and its held-out errors are in the file.
+    assert back.extra["mapping"] == {ch: list(c) for ch, c in CHANNEL_INPUTS.items()}
+    assert back.extra["kind"] == "default"
+    for cm in back.channels.values():
+        for inp in cm.inputs:
+            assert inp.validation is not None and inp.validation["folds"] == 5
+            assert inp.validation["static"] in ("tanh", "mlp", "polynomial")
+            assert inp.validation["channel_rmse"] < 0.5 * inp.validation["no_input_rmse"]
+            if inp.validation["static"] == "tanh":
+                assert isinstance(inp.static, TanhStatic)
 
 
 @pytest.mark.slow
@@ -122,8 +151,73 @@ def test_too_little_excitation_names_channel_and_command() -> None:
     cmds = log.log_commands.copy()
     cmds[:, 2] = 0.0  # yaw never used
     bad = replace(log, log_commands=cmds)
+    # A mapping given (Table 1): each of its commands must be excited.
     with pytest.raises(InputError, match=r"flight: too little excitation on channel x: command 'yaw'"):
-        identify_model(bad, "flight")
+        identify_model(bad, "flight", mapping=dict(CHANNEL_INPUTS))
+    # Searched: a command never used is no candidate; no command used at all is an error.
+    with pytest.raises(InputError, match=r"flight: too little excitation: no command is used enough"):
+        identify_model(replace(log, log_commands=np.zeros_like(cmds)), "flight")
+
+
+def test_monotone_network_stays_monotone_and_flat_outside_its_range() -> None:
+    rng = np.random.default_rng(3)
+    for trial in range(4):
+        q = np.concatenate([[0.0], rng.uniform(-0.8, 0.9, 25)])
+        # Noisy, saturating, with a wiggle an unconstrained network would chase.
+        v = -0.4 * np.tanh(q / 0.5) + 0.05 * np.sin(9 * q) + rng.normal(0, 0.02, q.shape)
+        net, _ = fit_static_network(q, v, seed=trial)
+        grid = np.linspace(-1.5, 1.5, 601)
+        f = net(grid)
+        assert np.all(np.diff(f) <= 1e-12), trial  # decreasing, like the data
+        assert abs(float(net(np.zeros(1))[0])) < 1e-12
+        assert net.q_range == (pytest.approx(q.min()), pytest.approx(q.max()))
+        assert np.all(f[grid <= q.min()] == f[0]) and np.all(f[grid >= q.max()] == f[-1])
+
+
+def test_correlation_factor_of_an_ar1_sequence() -> None:
+    from stabcli.intention.identify import _correlation_factor
+
+    rng = np.random.default_rng(0)
+    rho = 0.8
+    e = rng.normal(size=20000)
+    x = np.empty_like(e)
+    x[0] = e[0]
+    for k in range(1, len(e)):
+        x[k] = rho * x[k - 1] + e[k]
+    # Variance inflation of a mean of AR(1): (1 + rho) / (1 - rho) = 9.
+    assert _correlation_factor(x) == pytest.approx((1 + rho) / (1 - rho), rel=0.25)
+    assert _correlation_factor(e) == pytest.approx(1.0, abs=0.1)
+
+
+@pytest.mark.slow
+def test_validation_picks_the_saturation_for_a_saturation_and_not_for_a_convex_curve() -> None:
+    convex = PolynomialStatic((1.2, 0.0, 0.0, 0.0, 0.2, 0.0))  # 1.2 q^5 + 0.2 q: flat, then steep
+    truth = VehicleModel(channels={
+        "y": ChannelModel("y", (InputModel("altitude", saturation_mlp(0.5), Fopdt(-0.25, 0.3, 0.1)),)),
+        "x": ChannelModel("x", (InputModel("roll", convex, Fopdt(0.3, 0.3, 0.1)),)),
+    })
+    log = _log(seconds=40.0, vehicle=truth)
+    y = identify_channel(log, "y", commands=("altitude",), search=False)
+    x = identify_channel(log, "x", commands=("roll",), search=False)
+    assert y.inputs[0].static_kind == "tanh", y.inputs[0].validation
+    assert x.inputs[0].static_kind in ("mlp", "polynomial"), x.inputs[0].validation
+    v = x.inputs[0].validation
+    assert v[f"rmse_{x.inputs[0].static_kind}"] < 0.98 * v["rmse_tanh"]
+
+
+@pytest.mark.slow
+def test_the_mapping_of_an_acro_fpv_vehicle_is_found() -> None:
+    from stabcli.intention.vehicle import FPV_CHANNEL_INPUTS, synthetic_vehicle
+
+    log = _log(seconds=30.0, vehicle=synthetic_vehicle("fpv"))
+    model, fits = identify_model(log, "flight")
+    found = {ch: tuple(i.command for i in cm.inputs) for ch, cm in model.channels.items()}
+    assert found == FPV_CHANNEL_INPUTS
+    assert model.extra["kind"] == "fpv"
+    assert "acro FPV" in format_report(fits)
+    truth = synthetic_vehicle("fpv").channels["angle"].inputs[0].dynamics
+    got = model.channels["angle"].inputs[0].dynamics
+    assert got.kp == pytest.approx(truth.kp, rel=0.05) and got.td_s == pytest.approx(truth.td_s, abs=0.015)
 
 
 def test_mismatched_durations_and_short_videos() -> None:

@@ -7,6 +7,7 @@ import math
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -93,7 +94,7 @@ def _cases() -> list[tuple[tuple[object, ...], str, object, str]]:
     for value in ("throttle", "Roll", None, 0, ["roll"]):
         cases.append(((*INPUT, "command"), "unknown", value, f"{_name(INPUT)}.command must be one of"))
     for value in ("lambda", None, 1, ["mlp"]):
-        cases.append(((*STATIC, "type"), "unknown", value, f"{_name(STATIC)}.type must be 'mlp' or 'polynomial'"))
+        cases.append(((*STATIC, "type"), "unknown", value, f"{_name(STATIC)}.type must be 'tanh', 'mlp' or 'polynomial'"))
     for value in (None, 1.0, "mlp", [1.0]):
         cases.append((STATIC, "not an object", value, f"{_name(STATIC)} must be an object with a 'type'"))
     for value in (None, 0.3, "x", [{}]):
@@ -102,7 +103,7 @@ def _cases() -> list[tuple[tuple[object, ...], str, object, str]]:
         (("channels", "x", "inputs"), "not a list", {"0": {}}, "channels.x.inputs must be a list"),
         (("channels", "x"), "not an object", [], "channels.x.inputs must be a list"),
         (("channels",), "not an object", [], "'channels' must be an object"),
-        (("channels", "angle"), "unknown channel", {"inputs": []}, "unknown channel 'angle'"),
+        (("channels", "roll"), "unknown channel", {"inputs": []}, "unknown channel 'roll'"),
         (("identified_at",), "not an object", [1, 2], "'identified_at' must be an object"),
         (("description",), "wrong type", 3, "'description' must be a string"),
         (("version",), "wrong", 2, "unsupported model version 2"),
@@ -175,11 +176,11 @@ def test_any_value_of_a_dynamics_key_is_loaded_exactly_or_rejected_by_name(key: 
     [
         (lambda d: d.pop("version"), "unsupported model version None"),
         (lambda d: d.update(format="pickle"), "not a stabcli model"),
-        (lambda d: d["channels"].update(angle={"inputs": []}), "unknown channel 'angle'"),
+        (lambda d: d["channels"].update(pan={"inputs": []}), "unknown channel 'pan'"),
         (lambda d: d["channels"]["x"]["inputs"][0].update(kp=float("nan")), "NaN is not allowed"),
         (lambda d: d["channels"]["x"]["inputs"][0].update(tp_s=-1.0), "tp_s must be in"),
         (lambda d: d["channels"]["x"]["inputs"][0].update(command="throttle"), "command must be one of"),
-        (lambda d: d["channels"]["x"]["inputs"][0]["static"].update(type="lambda"), "must be 'mlp' or 'polynomial'"),
+        (lambda d: d["channels"]["x"]["inputs"][0]["static"].update(type="lambda"), "must be 'tanh', 'mlp' or 'polynomial'"),
         (lambda d: d["channels"]["x"]["inputs"][0].pop("td_s"), "lacks 'td_s'"),
     ],
 )
@@ -209,3 +210,46 @@ def test_round_trip(tmp_path: Path) -> None:
     p = tmp_path / "m.json"
     save_model(default_model(), p)
     assert load_model(p).channels == default_model().channels
+
+
+def test_new_static_forms_validation_and_the_angle_round_trip(tmp_path: Path) -> None:
+    """A tanh static part, a clipped network and polynomial, a per-input validation record and an
+    angle channel are written and read back; files without them (older ones) still load."""
+    from stabcli.intention.vehicle import (
+        ChannelModel,
+        Fopdt,
+        InputModel,
+        MlpStatic,
+        PolynomialStatic,
+        TanhStatic,
+        VehicleModel,
+        load_model,
+        save_model,
+    )
+
+    model = VehicleModel(channels={
+        "angle": ChannelModel("angle", (InputModel("roll", TanhStatic(0.8), Fopdt(0.9, 0.1, 0.05),
+                                                   {"static": "tanh", "rmse_tanh": 0.01, "rmse_mlp": None}),)),
+        "y": ChannelModel("y", (InputModel("pitch", MlpStatic((1.0,), (0.0,), (0.5,), 0.0, (-0.8, 0.9)),
+                                           Fopdt(0.2, 0.2, 0.1)),
+                                InputModel("altitude", PolynomialStatic((0.1, 0.0, 0.3, 0.0), (-1.0, 0.5)),
+                                           Fopdt(0.1, 0.3, 0.0)))),
+    })
+    p = tmp_path / "m.json"
+    save_model(model, p)
+    back = load_model(p)
+    assert back.channels == model.channels
+    assert json.loads(p.read_text())["units"]["angle"] == "rad per second"
+    mlp = back.channels["y"].inputs[0].static
+    assert float(mlp(np.array([5.0]))[0]) == pytest.approx(0.5 * np.tanh(0.9))  # flat beyond its range
+    doc = json.loads(p.read_text())
+    doc["channels"]["y"]["inputs"][0]["static"]["q_range"] = [0.5, 0.2]
+    with pytest.raises(ModelError, match=r"channels.y.inputs\[0\].static.q_range must be \[low, high\]"):
+        model_from_json(doc, "m.json")
+    doc["channels"]["y"]["inputs"][0]["static"] = {"type": "tanh", "limit": 0}
+    with pytest.raises(ModelError, match=r"channels.y.inputs\[0\].static.limit must be in \(0, 1000\]"):
+        model_from_json(doc, "m.json")
+    doc["channels"]["y"]["inputs"][0]["static"] = {"type": "tanh", "limit": 1}
+    doc["channels"]["y"]["inputs"][0]["validation"] = [1]
+    with pytest.raises(ModelError, match=r"channels.y.inputs\[0\].validation must be an object"):
+        model_from_json(doc, "m.json")

@@ -29,7 +29,7 @@ EXPECTED_HEADER = [
     "frame", "time_s", "status", "features", "matches", "inliers", "cost",
     *[f"{p}_{q}" for p in POSES for q in ("angle_deg", "scale", "x_px", "y_px")],
     "bounded", "cmd_roll", "cmd_pitch", "cmd_yaw", "cmd_altitude", "cmd_in_log",
-    "weight_scale", "weight_x", "weight_y",
+    "weight_angle", "weight_scale", "weight_x", "weight_y",
 ]
 
 
@@ -77,7 +77,7 @@ def test_params_row_known_values() -> None:
         "intended_y_px": "-48.0000",
         "corr_angle_deg": "-0.2500", "corr_scale": "1.010204", "corr_x_px": "1.8766", "corr_y_px": "-2.5000",
         "bounded": 1, "cmd_roll": "0.5000", "cmd_pitch": "-0.2500", "cmd_yaw": "0.0000", "cmd_altitude": "1.0000",
-        "cmd_in_log": 1, "weight_scale": "1.000", "weight_x": "0.250", "weight_y": "0.000",
+        "cmd_in_log": 1, "weight_angle": "", "weight_scale": "1.000", "weight_x": "0.250", "weight_y": "0.000",
     }
 
 
@@ -101,7 +101,7 @@ def test_params_row_special_values() -> None:
     assert row["raw_y_px"] == "nan" and row["cmd_yaw"] == "nan"  # not finite -> "nan"
     assert row["cmd_roll"] == "0.0000"
     assert (row["bounded"], row["cmd_in_log"]) == (0, 0)
-    assert (row["weight_scale"], row["weight_x"], row["weight_y"]) == ("", "0.500", "")
+    assert (row["weight_angle"], row["weight_scale"], row["weight_x"], row["weight_y"]) == ("", "", "0.500", "")
 
 
 @pytest.mark.parametrize("status", list(Status))

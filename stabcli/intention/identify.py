@@ -1,38 +1,59 @@
-"""Identify a vehicle model from a flight log (paper sections 3.1-3.4).
+"""Identify a vehicle model from a flight log (paper sections 3.1-3.4), validated on held-out time.
 
 Input: the measured camera path of a flight (the accumulated pose that
-``stabilize`` measures, same code) and the commands. Per channel of Table 1
-(``scale`` <- pitch, ``x`` <- roll and yaw, ``y`` <- altitude):
+``stabilize`` measures, same code) and the commands. Per channel (angle,
+scale, x, y), **which commands drive it is found, not assumed** (Table 1 is
+one answer, an acro FPV quad another):
 
-1. **Dynamic linear part** (3.4): first order plus dead time
-   ``Kp exp(-Td s) / (1 + Tp s)`` from the static output to the channel's
-   velocity. Starting values come from a grid of time constants (gains by
-   linear least squares); then one joint nonlinear least-squares fit over the
-   whole log estimates every input's ``(Kp, Tp, Td, L)`` together (``x`` fits
-   roll and yaw jointly), with the saturation ``L tanh(q / L)`` (unit slope at
-   0, so ``Kp`` is the small-signal gain) as the static part during the fit.
-   The model is simulated on a grid ten times finer than the frames from the
-   zero-order-held commands and compared with the measured per-frame
-   **position increments** (the measured velocity is a frame-averaged one),
-   both low-passed by the same zero-phase filter to tame the jitter. Standard
-   errors come from the Jacobian (assuming independent residuals).
-2. **Static nonlinear part** (3.3), once, after the dynamic fit:
-   steady-state points ``(q, v_ss)`` from the settled parts of constant-command
-   holds (other inputs' contributions removed with the fitted dynamic model),
-   fitted by a one-hidden-layer tanh network (5 neurons, several seeded
-   restarts, minimum RMSE) and by the fifth-degree polynomial of eq. 6; both
-   RMSEs are reported, as the paper does. The network fitted to ``v_ss / Kp``,
-   shifted so that ``f(0) = 0``, becomes the model's static part. With fewer
-   than six points the fitted saturation is kept instead.
+1. **Validation.** The flight is cut into ``k`` contiguous time blocks
+   (``k = 5``); each is held out in turn, the model fitted on the rest (less a
+   guard of ``GUARD_S`` either side, so the zero-phase filter does not leak
+   the held-out block into the training data) and its error measured on the
+   held-out block. Every choice below is made on these **held-out errors**,
+   and they are what the fit report and the model JSON give.
+2. **Mapping** (forward selection). Starting from no input (the no-command
+   filter: zero modelled velocity), the command whose addition lowers the
+   channel's held-out RMSE most is added, as long as it lowers it by at least
+   ``IMPROVEMENT`` and explains at least ``MIN_EXPLAINED`` of the no-input
+   variance (a clear improvement, not noise). This screening models each
+   candidate with a linear static part and the best FOPDT of a grid (chosen
+   and fitted on each fold's training blocks); the selected inputs are then
+   fitted in full (3, 4) and validated again. Commands with too little
+   excitation (used in under 5 % of the flight or at fewer than 3 amplitudes)
+   are not candidates.
+3. **Dynamic linear part** (3.4) of the selected inputs: first order plus
+   dead time ``Kp exp(-Td s) / (1 + Tp s)`` from the static output to the
+   channel's velocity. Starting values from a grid of time constants (gains
+   by linear least squares), then one joint nonlinear least-squares fit of
+   every input's ``(Kp, Tp, Td, L)``, with the saturation ``L tanh(q / L)``
+   (unit slope at 0, so ``Kp`` is the small-signal gain) as the static part
+   during the fit. The model is simulated on a grid ten times finer than the
+   frames from the zero-order-held commands and compared with the measured
+   per-frame **position increments**, both low-passed by the same zero-phase
+   filter to tame the jitter. Standard errors come from the Jacobian, scaled
+   by the residuals' autocorrelation (the low-passed residuals are far from
+   independent: the effective sample size is ``n / (1 + 2 sum rho_k)``, the
+   sum over the initial positive lags).
+4. **Static nonlinear part** (3.3) per input, chosen by held-out error among
+   the saturation ``L tanh(q / L)`` of the dynamic fit, a **monotone** 5-neuron
+   network (positive hidden weights and output weights of one sign, pinned to
+   ``f(0) = 0``, flat outside the command range it was fitted on) and the
+   eq. 6 polynomial (also pinned and clipped). Network and polynomial are fitted,
+   as in the paper, to steady-state points ``(q, v_ss / Kp)`` from the
+   settled parts of constant-command holds of the training blocks (other
+   inputs' contributions removed); each form's held-out error is that of the
+   whole model's velocity on the held-out block. The saturation is kept unless
+   another form is better by more than ``STATIC_MARGIN`` (the simplest form
+   that explains the data).
 
 Units are those of
-:mod:`stabcli.intention.vehicle` (frame widths per second, log-scale per second,
-seconds), so the model transfers across resolutions and frame rates.
+:mod:`stabcli.intention.vehicle` (angle rad per second, frame widths per second,
+log-scale per second, seconds), so the model transfers across resolutions and
+frame rates.
 """
 
 from __future__ import annotations
 
-import itertools
 import logging
 import math
 import warnings
@@ -45,23 +66,43 @@ from scipy import optimize, signal
 
 from stabcli.errors import InputError, ModelError
 from stabcli.intention.vehicle import (
-    CHANNEL_INPUTS,
     ChannelModel,
     Fopdt,
     InputModel,
     MlpStatic,
     PolynomialStatic,
+    Static,
+    TanhStatic,
     VehicleModel,
+    channel_unit,
     hold_samples,
     model_from_json,
+    model_kind,
 )
 from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN, MotionTrack
 
 logger = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
+Mask = NDArray[np.bool_]
 #: Minimum flight length accepted, seconds.
 MIN_SECONDS = 8.0
+#: Contiguous time blocks of the k-fold validation.
+FOLDS = 5
+#: Frames within this many seconds of a held-out block are left out of its training data.
+GUARD_S = 0.5
+#: A command joins a channel when it lowers the held-out RMSE by at least this share ...
+IMPROVEMENT = 0.10
+#: ... and explains at least this share of the channel's held-out variance without input (so a
+#: command does not join for a sliver of what the others left).
+MIN_EXPLAINED = 0.02
+#: A network or polynomial replaces the saturation only when its held-out RMSE is lower by more than this share.
+STATIC_MARGIN = 0.02
+#: Steady-state points needed to fit (and validate) a network or a polynomial.
+MIN_STATIC_POINTS = 6
+#: Excitation a command needs to be a candidate: share of the flight above 0.1, distinct amplitudes.
+MIN_ACTIVE_SHARE = 0.05
+MIN_LEVELS = 3
 
 
 def _samples(log: MotionTrack) -> tuple[Array, Array]:
@@ -73,7 +114,15 @@ def _samples(log: MotionTrack) -> tuple[Array, Array]:
 
 @dataclass
 class InputFit:
-    """Fit of one command's part of a channel."""
+    """Fit of one command's part of a channel.
+
+    ``static`` is the chosen static part (``static_kind``: ``tanh``, ``mlp`` or
+    ``polynomial``); ``validation`` the held-out RMSE of the channel's model
+    velocity with each static form (``rmse_tanh``, ``rmse_mlp``,
+    ``rmse_polynomial``; NaN: too few steady-state points), with the input
+    alone (``rmse_alone``) and without it (``rmse_without``), in the
+    channel's model units.
+    """
 
     command: str
     kp: float
@@ -82,21 +131,44 @@ class InputFit:
     kp_std: float = math.nan
     tp_std: float = math.nan
     td_std: float = math.nan
+    limit: float = math.inf
+    static: Static = field(default_factory=lambda: TanhStatic(5.0))
+    static_kind: str = "tanh"
     network: MlpStatic | None = None
     polynomial: PolynomialStatic | None = None
     network_rmse: float = math.nan
     polynomial_rmse: float = math.nan
+    validation: dict[str, Any] = field(default_factory=dict)
     static_points: tuple[Array, Array] = field(default_factory=lambda: (np.zeros(0), np.zeros(0)))
+
+    def gain_at(self, q: float) -> float:
+        """Steady-state velocity of the model at command ``q`` (``Kp f(q)``, model units)."""
+        return float(self.kp * self.static(np.array([q]))[0])
+
+    def small_signal_gain(self) -> float:
+        """``Kp f'(0)``: the velocity per unit command near 0."""
+        h = 1e-4
+        return (self.gain_at(h) - self.gain_at(-h)) / (2 * h)
 
 
 @dataclass
 class ChannelFit:
-    """Fit of one channel: its inputs and how well the model explains it."""
+    """Fit of one channel: the inputs found and how well the model explains held-out data.
+
+    ``r2`` and ``nrmse`` are of the held-out predictions (each block predicted
+    by the model fitted on the others); ``validation_rmse`` their RMSE and
+    ``none_rmse`` that of no input (zero modelled velocity), in model units;
+    ``candidates``: per candidate command, the held-out RMSE of the channel with that
+    command added to the ones selected before it (or why it was no candidate).
+    """
 
     channel: str
     inputs: list[InputFit]
     r2: float = math.nan
     nrmse: float = math.nan
+    validation_rmse: float = math.nan
+    none_rmse: float = math.nan
+    candidates: dict[str, Any] = field(default_factory=dict)
     time_s: Array = field(default_factory=lambda: np.zeros(0))
     measured_velocity: Array = field(default_factory=lambda: np.zeros(0))
     model_velocity: Array = field(default_factory=lambda: np.zeros(0))
@@ -113,63 +185,84 @@ def _mlp_forward(params: Array, q: Array, hidden: int) -> Array:
     return np.asarray(np.tanh(np.outer(q, w1) + b1) @ w2 + b2, dtype=np.float64)
 
 
+def _excited_range(q: Array) -> tuple[float, float] | None:
+    lo, hi = float(np.min(q)), float(np.max(q))
+    lo, hi = max(-1.0, lo), min(1.0, hi)
+    return (lo, hi) if lo < hi else None
+
+
 def fit_static_network(q: Array, v: Array, hidden: int = 5, restarts: int = 10, seed: int = 0) -> tuple[MlpStatic, float]:
-    """One hidden layer of ``hidden`` tanh neurons, least squares, seeded restarts.
+    """A **monotone** network of ``hidden`` tanh neurons through 0, least squares, seeded restarts.
 
-    Inputs are commands in [-1, 1]; hidden weights and biases are bounded to
-    +-6 and weights decayed lightly, so the curve stays smooth between points.
+    ``f(q) = s sum_j w2_j (tanh(w1_j q + b1_j) - tanh(b1_j))`` with ``w1_j >= 0``,
+    ``w2_j >= 0`` and one sign ``s`` (that of the data's slope), so ``f`` is
+    monotone and ``f(0) = 0``; hidden weights and biases are bounded to +-6 and
+    weights lightly decayed, so the curve stays smooth between points. The
+    network clips its input to the range of ``q`` (flat outside the commands
+    it was fitted on: no extrapolated bends).
 
-    Returns the network of minimum RMSE and that RMSE (units of ``v``).
+    Returns the network of minimum RMSE and that (in-sample) RMSE, units of ``v``.
     """
     q = np.asarray(q, dtype=np.float64)
     v = np.asarray(v, dtype=np.float64)
+    sign = 1.0 if float(np.dot(q, v)) >= 0 else -1.0
+    u = sign * v
     rng = np.random.default_rng(seed)
     scale = float(np.std(v)) or 1.0
-    best: tuple[float, Array] | None = None
-    # Hidden weights and biases are bounded and all weights lightly decayed:
-    # with a few dozen steady-state points an unconstrained network fits them
-    # with near-step neurons that swing wildly between the points (and on the
-    # ramps of real commands).
     lim = 6.0
-    lower = np.concatenate([np.full(2 * hidden, -lim), np.full(hidden + 1, -np.inf)])
-    upper = -lower
+    lower = np.concatenate([np.zeros(hidden), np.full(hidden, -lim), np.zeros(hidden)])
+    upper = np.concatenate([np.full(2 * hidden, lim)[:hidden], np.full(hidden, lim), np.full(hidden, np.inf)])
     decay = 1e-3 * scale
 
-    def residual(p: Array) -> Array:
-        return np.concatenate([_mlp_forward(p, q, hidden) - v, decay * p[: 3 * hidden]])
+    def forward(p: Array, x: Array) -> Array:
+        w1, b1, w2 = p[:hidden], p[hidden:2 * hidden], p[2 * hidden:]
+        return np.asarray((np.tanh(np.outer(x, w1) + b1) - np.tanh(b1)) @ w2, dtype=np.float64)
 
-    reg = np.hstack([decay * np.eye(3 * hidden), np.zeros((3 * hidden, 1))])
+    def residual(p: Array) -> Array:
+        return np.concatenate([forward(p, q) - u, decay * p])
 
     def jacobian(p: Array) -> Array:
-        w1, b1, w2 = p[:hidden], p[hidden:2 * hidden], p[2 * hidden:3 * hidden]
+        w1, b1, w2 = p[:hidden], p[hidden:2 * hidden], p[2 * hidden:]
         h = np.tanh(np.outer(q, w1) + b1)
-        dh = (1.0 - h * h) * w2
-        jac = np.hstack([dh * q[:, None], dh, h, np.ones((len(q), 1))])
-        return np.vstack([jac, reg])
+        h0 = np.tanh(b1)
+        jac = np.hstack([(1.0 - h * h) * w2 * q[:, None], ((1.0 - h * h) - (1.0 - h0 * h0)) * w2, h - h0])
+        return np.vstack([jac, decay * np.eye(3 * hidden)])
 
+    best: tuple[float, Array] | None = None
     for _ in range(restarts):
-        p0 = np.concatenate([rng.uniform(-2.0, 2.0, hidden), rng.uniform(-1.0, 1.0, hidden),
-                             rng.normal(0, scale, hidden), [0.0]])
-        res = optimize.least_squares(residual, p0, jac=jacobian, bounds=(lower, upper), max_nfev=500)
-        rmse = float(np.sqrt(np.mean((_mlp_forward(res.x, q, hidden) - v) ** 2)))
+        p0 = np.concatenate([rng.uniform(0.2, 3.0, hidden), rng.uniform(-1.0, 1.0, hidden),
+                             np.abs(rng.normal(0, scale, hidden)) + 1e-3 * scale])
+        res = optimize.least_squares(residual, p0, jac=jacobian, bounds=(lower, upper), max_nfev=200)
+        rmse = float(np.sqrt(np.mean((forward(res.x, q) - u) ** 2)))
         if best is None or rmse < best[0]:
             best = (rmse, res.x)
     assert best is not None
     p = best[1]
-    net = MlpStatic(tuple(map(float, p[:hidden])), tuple(map(float, p[hidden:2 * hidden])),
-                    tuple(map(float, p[2 * hidden:3 * hidden])), float(p[3 * hidden]))
+    w1, b1, w2 = p[:hidden], p[hidden:2 * hidden], sign * p[2 * hidden:]
+    net = MlpStatic(tuple(map(float, w1)), tuple(map(float, b1)), tuple(map(float, w2)),
+                    float(-np.dot(w2, np.tanh(b1))), _excited_range(q))
     return net, best[0]
 
 
 def fit_static_polynomial(q: Array, v: Array, degree: int = 5) -> tuple[PolynomialStatic, float]:
-    """Eq. 6: least-squares polynomial (highest power first) and its RMSE."""
+    """Eq. 6: least-squares polynomial (highest power first) and its in-sample RMSE.
+
+    The polynomial clips its input to the range of ``q`` (flat outside it).
+    """
     deg = min(degree, max(1, len(q) - 1))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", np.exceptions.RankWarning)
         coef = np.polyfit(q, v, deg)
     coef = np.concatenate([np.zeros(degree - deg), coef])
     rmse = float(np.sqrt(np.mean((np.polyval(coef, q) - v) ** 2)))
-    return PolynomialStatic(tuple(map(float, coef))), rmse
+    return PolynomialStatic(tuple(map(float, coef)), _excited_range(np.asarray(q, dtype=np.float64))), rmse
+
+
+def _pinned(poly: PolynomialStatic) -> PolynomialStatic:
+    """``poly`` shifted so that ``P(0) = 0`` (no command, no motion)."""
+    c = list(poly.coefficients)
+    c[-1] -= float(poly(np.zeros(1))[0])
+    return PolynomialStatic(tuple(c), poly.q_range)
 
 
 def _hold_segments(q: Array, t: Array, min_s: float) -> list[tuple[int, int]]:
@@ -187,12 +280,31 @@ def _hold_segments(q: Array, t: Array, min_s: float) -> list[tuple[int, int]]:
     return out
 
 
+def _correlation_factor(r: Array, max_lag: int = 300) -> float:
+    """``1 + 2 sum rho_k`` over the initial positive autocorrelations of ``r``:
+    the variance inflation of a mean (``n / n_eff``) for correlated residuals."""
+    x = np.asarray(r, dtype=np.float64) - float(np.mean(r))
+    c0 = float(np.dot(x, x))
+    if not c0 > 0:
+        return 1.0
+    total = 0.0
+    for k in range(1, min(max_lag, len(x) // 4)):
+        rho = float(np.dot(x[:-k], x[k:])) / c0
+        if rho <= 0:
+            break
+        total += rho
+    return 1.0 + 2.0 * total
+
+
+def _tanh(limit: float) -> TanhStatic:
+    return TanhStatic(float(limit))
+
+
 class _ChannelProblem:
     """The data of one channel on the fine grid and at the frames."""
 
     def __init__(self, log: MotionTrack, channel: str, lowpass_hz: float) -> None:
         self.channel = channel
-        self.commands = CHANNEL_INPUTS[channel]
         self.fps = log.fps
         self.dt = float(np.median(np.diff(log.time_s)))
         self.fine = 10
@@ -200,11 +312,10 @@ class _ChannelProblem:
         t_end = float(log.time_s[-1])
         self.fine_t = np.arange(0.0, t_end + self.fine_dt, self.fine_dt)
         q_fine = hold_samples(*_samples(log), self.fine_t)
-        self.q = {c: q_fine[:, COMMAND_NAMES.index(c)] for c in self.commands}
+        self.q: dict[str, Array] = {c: q_fine[:, i] for i, c in enumerate(COMMAND_NAMES)}
         q_frames = hold_samples(*_samples(log), log.time_s)
-        self.q_frames = {c: q_frames[:, COMMAND_NAMES.index(c)] for c in self.commands}
-        unit = 1.0 if channel == "scale" else float(log.width)
-        pos = log.poses[:, POSE_COLUMN[channel]] / unit
+        self.q_frames: dict[str, Array] = {c: q_frames[:, i] for i, c in enumerate(COMMAND_NAMES)}
+        pos = log.poses[:, POSE_COLUMN[channel]] / channel_unit(channel, log.width)
         self.time_s = log.time_s
         incr = np.diff(pos)
         dts = np.diff(log.time_s)
@@ -222,36 +333,240 @@ class _ChannelProblem:
         # model's integral at the frame times.
         self.frame_idx = np.clip(np.round(log.time_s / self.fine_dt).astype(int), 0, len(self.fine_t) - 1)
 
-    def model_velocity(self, statics: dict[str, Any], params: Array, only: str | None = None) -> tuple[Array, list[Array]]:
-        """Frame-averaged model velocity (low-passed), and each input's part.
+    def input_velocity(self, command: str, static: Any, kp: float, tp: float, td: float) -> Array:
+        """One input's frame-averaged model velocity (not low-passed)."""
+        u = static(self.q[command])
+        v = Fopdt(kp, tp, td).simulate(u, self.fine_dt)
+        pos = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * self.fine_dt)])
+        p = pos[self.frame_idx]
+        return np.asarray(np.diff(p) / np.diff(self.time_s), dtype=np.float64)
 
-        ``only``: simulate just that command, with ``params`` its (Kp, Tp, Td).
-        """
-        parts = []
+    def parts(self, commands: tuple[str, ...], statics: dict[str, Any], params: Array) -> list[Array]:
+        """Each input's frame velocity; ``params`` holds ``(Kp, Tp, Td, L)`` per input."""
+        return [self.input_velocity(c, statics[c], *params[4 * i: 4 * i + 3]) for i, c in enumerate(commands)]
+
+    def model_velocity(self, commands: tuple[str, ...], statics: dict[str, Any], params: Array) -> Array:
+        """The channel's low-passed model velocity."""
         total = np.zeros(len(self.time_s) - 1)
-        for i, c in enumerate(self.commands if only is None else (only,)):
-            kp, tp, td = params[3 * i: 3 * i + 3]
-            u = statics[c](self.q[c])
-            v = Fopdt(kp, tp, td).simulate(u, self.fine_dt)
-            pos = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * self.fine_dt)])
-            p = pos[self.frame_idx]
-            frame_v = np.diff(p) / np.diff(self.time_s)
-            parts.append(frame_v)
-            total += frame_v
-        return _lowpass(total, self.fps, self.lowpass_hz), parts
+        for part in self.parts(commands, statics, params):
+            total += part
+        return _lowpass(total, self.fps, self.lowpass_hz)
 
-    def residual(self, statics: dict[str, Any], params: Array) -> Array:
-        model, _ = self.model_velocity(statics, params)
-        return (model - self.measured)[self.valid]
+    def folds(self, k: int) -> list[tuple[Mask, Mask]]:
+        """``(train, test)`` masks of the velocity samples for each contiguous held-out block."""
+        n = len(self.valid)
+        idx = np.arange(n)
+        edges = np.linspace(0, n, k + 1).astype(int)
+        guard = int(round(GUARD_S * self.fps))
+        out = []
+        for a, b in zip(edges[:-1], edges[1:]):
+            test = self.valid & (idx >= a) & (idx < b)
+            train = self.valid & ~((idx >= a - guard) & (idx < b + guard))
+            out.append((train, test))
+        return out
 
 
-def _check_excitation(log: MotionTrack, channel: str, source: str) -> None:
-    q_frames = hold_samples(*_samples(log), log.time_s)
-    for c in CHANNEL_INPUTS[channel]:
-        q = q_frames[:, COMMAND_NAMES.index(c)]
-        active = float(np.mean(np.abs(q) > 0.1))
-        levels = len({round(float(x), 1) for x in q if abs(x) > 0.1})
-        if active < 0.05 or levels < 3:
+def _tanh_statics(commands: tuple[str, ...], params: Array) -> dict[str, Any]:
+    return {c: _tanh(params[4 * i + 3]) for i, c in enumerate(commands)}
+
+
+_LOWER = np.array([-np.inf, 0.005, 0.0, 0.2])
+_UPPER = np.array([np.inf, 10.0, 2.0, 5.0])
+#: Time constants and dead times (s) of the starting grid and of the screening of candidates.
+_GRID = [(tp, td) for tp in (0.05, 0.1, 0.2, 0.35, 0.6, 1.0, 1.6) for td in (0.0, 0.05, 0.1, 0.2, 0.35, 0.5)]
+
+
+def _identity(q: Array) -> Array:
+    return q
+
+
+def _fit(prob: _ChannelProblem, commands: tuple[str, ...], mask: Mask, p0: Array, max_nfev: int) -> Any:
+    """Joint least squares of every input's ``(Kp, Tp, Td, L)`` on the samples in ``mask``.
+
+    The model is linear in each ``Kp``: each input's low-passed response to a
+    unit gain is simulated once per parameter set, and the Jacobian takes its
+    ``Kp`` column exactly and the others by one-sided differences of that input alone.
+    """
+    m = len(commands)
+    lower, upper = np.tile(_LOWER, m), np.tile(_UPPER, m)
+    meas = prob.measured
+
+    def unit(i: int, tp: float, td: float, lim: float) -> Array:
+        v = prob.input_velocity(commands[i], _tanh(lim), 1.0, tp, td)
+        return _lowpass(v, prob.fps, prob.lowpass_hz)
+
+    cache: dict[bytes, list[Array]] = {}
+
+    def units(p: Array) -> list[Array]:
+        key = p.tobytes()
+        if key not in cache:
+            cache.clear()
+            cache[key] = [unit(i, *p[4 * i + 1: 4 * i + 4]) for i in range(m)]
+        return cache[key]
+
+    def residual(p: Array) -> Array:
+        total = np.zeros_like(meas)
+        for i, u in enumerate(units(p)):
+            total += p[4 * i] * u
+        return (total - meas)[mask]
+
+    def jacobian(p: Array) -> Array:
+        cols = []
+        for i, base in enumerate(units(p)):
+            cols.append(base)
+            shape = [float(x) for x in p[4 * i + 1: 4 * i + 4]]
+            for k in range(3):
+                h = 1e-4 * max(1.0, abs(shape[k]))
+                if shape[k] + h > _UPPER[k + 1]:
+                    h = -h
+                moved = list(shape)
+                moved[k] += h
+                cols.append(p[4 * i] * (unit(i, *moved) - base) / h)
+        return np.column_stack(cols)[mask]
+
+    start = np.clip(p0, lower + 1e-9, upper - 1e-9)
+    return optimize.least_squares(residual, start, jac=jacobian, bounds=(lower, upper), x_scale="jac",
+                                  max_nfev=max_nfev)
+
+
+def _unit_grid(prob: _ChannelProblem, command: str) -> Array:
+    """Low-passed responses (unit gain, linear static part) of ``command`` for each grid point, shape (G, n)."""
+    return np.array([_lowpass(prob.input_velocity(command, _identity, 1.0, tp, td), prob.fps, prob.lowpass_hz)
+                     for tp, td in _GRID])
+
+
+def _grid_fit(prob: _ChannelProblem, units: dict[str, Array], fixed: dict[str, int], command: str,
+              mask: Mask) -> tuple[int, Array]:
+    """Grid point of ``command`` (others at their ``fixed`` points) and gains of least squares on ``mask``."""
+    meas = prob.measured[mask]
+    base = [units[c][j][mask] for c, j in fixed.items()]
+    best: tuple[float, int, Array] | None = None
+    for j in range(len(_GRID)):
+        design = np.column_stack([*base, units[command][j][mask]])
+        gains, *_ = np.linalg.lstsq(design, meas, rcond=None)
+        cost = float(np.sum((design @ gains - meas) ** 2))
+        if best is None or cost < best[0]:
+            best = (cost, j, gains)
+    assert best is not None
+    return best[1], best[2]
+
+
+def _screen(prob: _ChannelProblem, units: dict[str, Array], fixed: dict[str, int], command: str,
+            folds: list[tuple[Mask, Mask]]) -> float:
+    """Held-out RMSE of the channel with ``command`` added to the ``fixed`` inputs, each a linear
+    static part and FOPDT from the grid (the grid point and gains chosen on each fold's training data)."""
+    sse, count = 0.0, 0
+    for train, test in folds:
+        j, gains = _grid_fit(prob, units, fixed, command, train)
+        design = np.column_stack([*(units[c][i][test] for c, i in fixed.items()), units[command][j][test]])
+        sse += float(np.sum((design @ gains - prob.measured[test]) ** 2))
+        count += int(test.sum())
+    return math.sqrt(sse / max(count, 1))
+
+
+@dataclass
+class _SetFit:
+    """A set of inputs fitted on the whole flight and validated on held-out blocks."""
+
+    commands: tuple[str, ...]
+    params: Array
+    result: Any
+    fold_params: list[Array]
+    cv_rmse: float
+    cv_prediction: Array
+
+
+def _validated(prob: _ChannelProblem, commands: tuple[str, ...], p0: Array, folds: list[tuple[Mask, Mask]]) -> _SetFit:
+    full = _fit(prob, commands, prob.valid, p0, max_nfev=300)
+    fold_params = []
+    pred = np.full(len(prob.measured), np.nan)
+    for train, test in folds:
+        res = _fit(prob, commands, train, full.x, max_nfev=50)
+        fold_params.append(res.x)
+        pred[test] = prob.model_velocity(commands, _tanh_statics(commands, res.x), res.x)[test]
+    test_all = np.isfinite(pred)
+    rmse = float(np.sqrt(np.mean((pred[test_all] - prob.measured[test_all]) ** 2)))
+    return _SetFit(commands, full.x, full, fold_params, rmse, pred)
+
+
+def _steady_points(prob: _ChannelProblem, fit_cmds: tuple[str, ...], i: int, params: Array,
+                   mask: Mask) -> tuple[Array, Array]:
+    """Steady-state points ``(q, v_ss)`` of input ``i``: settled parts of its holds inside
+    ``mask``, the other inputs' modelled velocity removed; with the point (0, 0)."""
+    c = fit_cmds[i]
+    parts = prob.parts(fit_cmds, _tanh_statics(fit_cmds, params), params)
+    others = np.sum(parts, axis=0) - parts[i]
+    tp, td = float(params[4 * i + 1]), float(params[4 * i + 2])
+    settle = td + 3.0 * tp
+    t = prob.time_s
+    q = prob.q_frames[c]
+    qs, vs = [0.0], [0.0]
+    for a, b in _hold_segments(q[1:], t[1:], settle + 0.2):
+        sel = np.arange(a, b)
+        sel = sel[(t[1 + sel] >= t[1 + a] + settle) & mask[sel]]
+        if len(sel) >= 3:
+            qs.append(float(q[1 + a]))
+            vs.append(float(np.mean(prob.raw_velocity[sel] - others[sel])))
+    return np.array(qs), np.array(vs)
+
+
+def _static_forms(q: Array, v: Array, kp: float, limit: float, seed: int) -> dict[str, Any]:
+    """The candidate static parts for steady-state points ``(q, v)`` (``v / kp`` fitted)."""
+    forms: dict[str, Any] = {"tanh": _tanh(limit)}
+    if len(q) >= MIN_STATIC_POINTS and abs(kp) > 1e-12 and _excited_range(q) is not None:
+        forms["mlp"] = fit_static_network(q, v / kp, restarts=4, seed=seed)[0]
+        forms["polynomial"] = _pinned(fit_static_polynomial(q, v / kp)[0])
+    return forms
+
+
+def _choose_statics(prob: _ChannelProblem, sf: _SetFit, folds: list[tuple[Mask, Mask]],
+                    seed: int) -> list[tuple[str, dict[str, float]]]:
+    """Per input: the static form of least held-out error (the saturation unless beaten by
+    more than :data:`STATIC_MARGIN`) and every form's held-out RMSE."""
+    cmds = sf.commands
+    out = []
+    for i, c in enumerate(cmds):
+        sse = {"tanh": 0.0, "mlp": 0.0, "polynomial": 0.0}
+        count = 0
+        for (train, test), p in zip(folds, sf.fold_params):
+            q, v = _steady_points(prob, cmds, i, p, train)
+            forms = _static_forms(q, v, float(p[4 * i]), float(p[4 * i + 3]), seed)
+            count += int(test.sum())
+            base = _tanh_statics(cmds, p)
+            for kind in sse:
+                if kind not in forms:
+                    sse[kind] = math.nan
+                    continue
+                statics = {**base, c: forms[kind]}
+                err = (prob.model_velocity(cmds, statics, p) - prob.measured)[test]
+                sse[kind] += float(np.sum(err**2))
+        rmse = {kind: math.sqrt(value / max(count, 1)) if math.isfinite(value) else math.nan
+                for kind, value in sse.items()}
+        chosen = "tanh"
+        for kind in ("mlp", "polynomial"):
+            if math.isfinite(rmse[kind]) and rmse[kind] < (1.0 - STATIC_MARGIN) * rmse[chosen]:
+                chosen = kind
+        out.append((chosen, rmse))
+    return out
+
+
+def excitation(log: MotionTrack, command: str) -> tuple[float, int]:
+    """Share of the frames where ``command`` is above 0.1, and its distinct amplitudes (0.1 steps)."""
+    q = hold_samples(*_samples(log), log.time_s)[:, COMMAND_NAMES.index(command)]
+    active = float(np.mean(np.abs(q) > 0.1))
+    levels = len({round(float(x), 1) for x in q if abs(x) > 0.1})
+    return active, levels
+
+
+def _excited(log: MotionTrack, command: str) -> bool:
+    active, levels = excitation(log, command)
+    return active >= MIN_ACTIVE_SHARE and levels >= MIN_LEVELS
+
+
+def _check_excitation(log: MotionTrack, channel: str, commands: tuple[str, ...], source: str) -> None:
+    for c in commands:
+        active, levels = excitation(log, c)
+        if active < MIN_ACTIVE_SHARE or levels < MIN_LEVELS:
             raise InputError(
                 f"{source}: too little excitation on channel {channel}: command '{c}' is above 0.1 in "
                 f"{100 * active:.0f} % of the flight at {levels} distinct amplitude(s); identification needs "
@@ -259,96 +574,104 @@ def _check_excitation(log: MotionTrack, channel: str, source: str) -> None:
                 f"shows such a flight)")
 
 
-def _saturation(limit: float) -> Any:
-    return lambda q: limit * np.tanh(q / limit)
-
-
-def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0, seed: int = 0) -> ChannelFit:
+def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0, seed: int = 0,
+                     commands: tuple[str, ...] | None = None, search: bool = True,
+                     folds: int = FOLDS) -> ChannelFit:
     """Identify one channel (see the module docstring).
 
-    1. Initial time constants from a grid (gains by linear least squares).
-    2. Joint least squares of every input's ``(Kp, Tp, Td, L)`` with the
-       saturation ``L tanh(q / L)`` (unit slope at 0, so ``Kp`` is the
-       small-signal gain) as the static part during the dynamic fit.
-    3. Steady-state points ``(q, v_ss)`` from the settled parts of holds; the
-       network and the eq. 6 polynomial are fitted to them (RMSEs reported);
-       the network fitted to ``v_ss / Kp`` becomes the model's static part.
+    ``commands``: the candidate commands (default: every command with enough
+    excitation). ``search``: choose among them by forward selection on the
+    held-out error; ``False``: fit exactly ``commands``.
     """
     prob = _ChannelProblem(log, channel, lowpass_hz)
-    n_in = len(prob.commands)
-    linear = {c: (lambda q: q) for c in prob.commands}
-    grid = [(tp, td) for tp in (0.05, 0.1, 0.2, 0.35, 0.6, 1.0, 1.6) for td in (0.0, 0.05, 0.1, 0.2, 0.35, 0.5)]
-    unit = {c: [prob.model_velocity(linear, np.array([1.0, tp, td]), only=c)[0] for tp, td in grid]
-            for c in prob.commands}
-    meas = prob.measured[prob.valid]
-    best: tuple[float, Array] | None = None
-    for combo in itertools.product(range(len(grid)), repeat=n_in):
-        design = np.column_stack([unit[c][j][prob.valid] for c, j in zip(prob.commands, combo)])
-        gains, *_ = np.linalg.lstsq(design, meas, rcond=None)
-        cost = float(np.sum((design @ gains - meas) ** 2))
-        if best is None or cost < best[0]:
-            best = (cost, np.concatenate([[g, *grid[j], 2.0] for g, j in zip(gains, combo)]))
-    assert best is not None
-
-    def unpack(p: Array) -> tuple[dict[str, Any], Array]:
-        statics = {c: _saturation(p[4 * i + 3]) for i, c in enumerate(prob.commands)}
-        dyn = np.concatenate([p[4 * i: 4 * i + 3] for i in range(n_in)])
-        return statics, dyn
-
-    def residual(p: Array) -> Array:
-        statics, dyn = unpack(p)
-        return prob.residual(statics, dyn)
-
-    lower = np.tile([-np.inf, 0.005, 0.0, 0.2], n_in)
-    upper = np.tile([np.inf, 10.0, 2.0, 5.0], n_in)
-    res = optimize.least_squares(residual, best[1], bounds=(lower, upper), x_scale="jac", max_nfev=300)
-    p = res.x
+    blocks = prob.folds(folds)
+    candidates: tuple[str, ...] = (tuple(c for c in COMMAND_NAMES if _excited(log, c)) if commands is None
+                                   else tuple(commands))
+    valid = prob.valid
+    none_rmse = float(np.sqrt(np.mean(prob.measured[valid] ** 2)))
+    report: dict[str, Any] = {c: "too little excitation" for c in COMMAND_NAMES
+                              if commands is None and c not in candidates}
+    units = {c: _unit_grid(prob, c) for c in candidates}
+    selected: dict[str, int] = {}
+    if search:
+        current = none_rmse
+        remaining = list(candidates)
+        while remaining:
+            trials = {c: _screen(prob, units, selected, c, blocks) for c in remaining}
+            for c, rmse in trials.items():
+                report[c] = {"selected": False, "rmse": round(rmse, 6)}
+            c = min(trials, key=lambda x: trials[x])
+            explained = (current**2 - trials[c] ** 2) / max(none_rmse**2, 1e-30)
+            if not (trials[c] < (1.0 - IMPROVEMENT) * current and explained >= MIN_EXPLAINED):
+                break
+            selected[c] = _grid_fit(prob, units, selected, c, valid)[0]
+            current = trials[c]
+            remaining.remove(c)
+            report[c] = {"selected": True, "rmse": round(trials[c], 6)}
+    else:
+        for c in candidates:
+            selected[c] = _grid_fit(prob, units, selected, c, valid)[0]
+    chosen: _SetFit | None = None
+    if selected:
+        fixed = tuple(c for c in COMMAND_NAMES if c in selected)
+        last = fixed[-1]
+        _, gains = _grid_fit(prob, units, {c: selected[c] for c in fixed if c != last}, last, valid)
+        gain_of = dict(zip([c for c in fixed if c != last] + [last], gains))
+        p0 = np.concatenate([[gain_of[c], *_GRID[selected[c]], 2.0] for c in fixed])
+        chosen = _validated(prob, fixed, p0, blocks)
+    if chosen is None:
+        return ChannelFit(channel, [], 0.0, math.nan, none_rmse, none_rmse, report, log.time_s[1:], prob.measured,
+                          np.zeros_like(prob.measured))
+    cmds, p = chosen.commands, chosen.params
+    res = chosen.result
     dof = max(1, len(res.fun) - len(p))
-    s2 = float(np.sum(res.fun**2)) / dof
+    s2 = float(np.sum(res.fun**2)) / dof * _correlation_factor(res.fun)
     try:
         std = np.sqrt(np.clip(np.diag(np.linalg.pinv(res.jac.T @ res.jac) * s2), 0, None))
     except np.linalg.LinAlgError:
         std = np.full(len(p), math.nan)
-    statics, dyn = unpack(p)
-    fits = []
-    _, parts = prob.model_velocity(statics, dyn)
-    total_parts = np.sum(parts, axis=0)
-    for i, c in enumerate(prob.commands):
-        kp, tp, td, _lim = (float(x) for x in p[4 * i: 4 * i + 4])
-        f = InputFit(c, kp, tp, td, float(std[4 * i]), float(std[4 * i + 1]), float(std[4 * i + 2]))
-        # Steady-state points: settled parts of holds, other inputs removed.
-        settle = td + 3.0 * tp
-        others = total_parts - parts[i]
-        qs, vs = [0.0], [0.0]
-        for a, b in _hold_segments(prob.q_frames[c][1:], log.time_s[1:], settle + 0.2):
-            sel = np.arange(a, b)
-            sel = sel[(log.time_s[1 + sel] >= log.time_s[1 + a] + settle) & prob.valid[sel]]
-            if len(sel) >= 3:
-                qs.append(float(prob.q_frames[c][1 + a]))
-                vs.append(float(np.mean(prob.raw_velocity[sel] - others[sel])))
-        q_arr, v_arr = np.array(qs), np.array(vs)
+    statics_choice = _choose_statics(prob, chosen, blocks, seed)
+    # Held-out error of each input's contribution: the channel without it.
+    fits: list[InputFit] = []
+    final_statics: dict[str, Any] = {}
+    for i, c in enumerate(cmds):
+        kp, tp, td, lim = (float(x) for x in p[4 * i: 4 * i + 4])
+        f = InputFit(c, kp, tp, td, float(std[4 * i]), float(std[4 * i + 1]), float(std[4 * i + 2]), lim)
+        q_arr, v_arr = _steady_points(prob, cmds, i, p, valid)
         f.static_points = (q_arr, v_arr)
-        if len(q_arr) >= 6 and abs(kp) > 1e-12:
-            net, f.network_rmse = fit_static_network(q_arr, v_arr, seed=seed)
-            f.polynomial, f.polynomial_rmse = fit_static_polynomial(q_arr, v_arr)
-            static, _ = fit_static_network(q_arr, v_arr / kp, seed=seed)
-            # No command, no motion: pin f(0) = 0 (a bias would make the
-            # model fly the camera with the sticks centred).
-            f.network = MlpStatic(static.w1, static.b1, static.w2,
-                                  static.b2 - float(static(np.zeros(1))[0]))
-        else:
-            lim = float(p[4 * i + 3])
-            f.network = MlpStatic((1.0 / lim,), (0.0,), (lim,), 0.0)
+        forms = _static_forms(q_arr, v_arr, kp, lim, seed)
+        if "mlp" in forms:
+            f.network, f.polynomial = forms["mlp"], forms["polynomial"]
+            f.network_rmse = float(np.sqrt(np.mean((kp * f.network(q_arr) - v_arr) ** 2)))
+            f.polynomial_rmse = float(np.sqrt(np.mean((kp * f.polynomial(q_arr) - v_arr) ** 2)))
+        kind, held_out = statics_choice[i]
+        if kind not in forms:  # the whole flight has fewer points than the folds had
+            kind = "tanh"
+        f.static, f.static_kind = forms[kind], kind
+        f.validation = {"static": kind, **{f"rmse_{k}": round(v, 6) if math.isfinite(v) else None
+                                           for k, v in held_out.items()}}
+        final_statics[c] = f.static
         fits.append(f)
-    model_v, _ = prob.model_velocity(statics, dyn)
-    resid = (model_v - prob.measured)[prob.valid]
+    model_v = prob.model_velocity(cmds, final_statics, p)
+    test = np.isfinite(chosen.cv_prediction)
+    meas = prob.measured[test]
+    resid = chosen.cv_prediction[test] - meas
     r2 = 1.0 - float(np.sum(resid**2)) / max(1e-30, float(np.sum((meas - meas.mean()) ** 2)))
     nrmse = float(np.sqrt(np.mean(resid**2))) / max(1e-30, float(np.ptp(meas)))
-    return ChannelFit(channel, fits, r2, nrmse, log.time_s[1:], prob.measured, model_v)
+    return ChannelFit(channel, fits, r2, nrmse, chosen.cv_rmse, none_rmse, report, log.time_s[1:], prob.measured,
+                      model_v)
 
 
-def identify_model(log: MotionTrack, source: str = "flight", seed: int = 0) -> tuple[VehicleModel, list[ChannelFit]]:
-    """Identify every channel and assemble a :class:`VehicleModel`."""
+def identify_model(log: MotionTrack, source: str = "flight", seed: int = 0,
+                   mapping: dict[str, tuple[str, ...]] | None = None) -> tuple[VehicleModel, list[ChannelFit]]:
+    """Identify every channel and assemble a :class:`VehicleModel`.
+
+    ``mapping``: channel -> commands to fit exactly (each must have enough
+    excitation); default: found per channel from every command/channel pair
+    (:func:`identify_channel`). The model's ``extra`` holds the fit report
+    (held-out errors), the mapping found and the kind of vehicle it looks
+    like (:func:`stabcli.intention.vehicle.model_kind`).
+    """
     duration = float(log.time_s[-1] - log.time_s[0]) if len(log.time_s) else 0.0
     if duration < MIN_SECONDS or len(log.time_s) < 60:
         raise InputError(f"{source}: video too short for identification ({duration:.1f} s, {len(log.time_s)} frames; "
@@ -361,23 +684,54 @@ def identify_model(log: MotionTrack, source: str = "flight", seed: int = 0) -> t
                          f"0-{duration:.2f} s): durations do not match (check --controls-offset)")
     if log.valid.mean() < 0.7:
         raise InputError(f"{source}: motion could be measured on only {100 * log.valid.mean():.0f} % of the frames")
+    if mapping is not None:
+        for channel, cmds in mapping.items():
+            if channel not in COMMANDED_CHANNELS or any(c not in COMMAND_NAMES for c in cmds):
+                raise InputError(f"{source}: mapping {channel} <- {'+'.join(cmds)}: unknown channel or command")
+            _check_excitation(log, channel, cmds, source)
+    elif not any(_excited(log, c) for c in COMMAND_NAMES):
+        shown = ", ".join(f"{c} {100 * excitation(log, c)[0]:.0f} %" for c in COMMAND_NAMES)
+        raise InputError(f"{source}: too little excitation: no command is used enough to identify anything (above 0.1 "
+                         f"in: {shown}); identification needs holds of at least 0.5 s at several amplitudes of both "
+                         f"signs (stabcli synth --commands rich shows such a flight)")
     fits = []
     for channel in COMMANDED_CHANNELS:
-        _check_excitation(log, channel, source)
-        fits.append(identify_channel(log, channel, seed=seed))
+        if mapping is None:
+            fits.append(identify_channel(log, channel, seed=seed))
+        elif mapping.get(channel):
+            fits.append(identify_channel(log, channel, seed=seed, commands=mapping[channel], search=False))
     channels = {}
     for cf in fits:
-        inputs = []
-        for f in cf.inputs:
-            static = f.network if f.network is not None else MlpStatic((1.0,), (0.0,), (1.0,), 0.0)
-            inputs.append(InputModel(f.command, static, Fopdt(f.kp, f.tp_s, f.td_s)))
-        channels[cf.channel] = ChannelModel(cf.channel, tuple(inputs))
-    extra = {"identification": fit_report(fits)}
+        if cf.inputs:
+            inputs = tuple(InputModel(f.command, f.static, Fopdt(f.kp, f.tp_s, f.td_s), _validation_json(cf, f))
+                           for f in cf.inputs)
+            channels[cf.channel] = ChannelModel(cf.channel, inputs)
+    if not channels:
+        raise InputError(f"{source}: the commands explain none of the measured motion (no command lowers any "
+                         f"channel's held-out error by {100 * IMPROVEMENT:.0f} %): check the log (--map, "
+                         f"--controls-offset) or fly with more varied commands")
+    found = {ch: tuple(i.command for i in cm.inputs) for ch, cm in channels.items()}
+    kind = model_kind(found)
+    extra = {"identification": fit_report(fits), "mapping": {ch: list(c) for ch, c in found.items()}, "kind": kind}
     model = VehicleModel(channels=channels, description=f"identified by stabcli identify from {source}",
                          identified_fps=log.fps, identified_width=log.width, identified_height=log.height,
                          extra=extra)
     check_loadable(model, source)
     return model, fits
+
+
+def _validation_json(cf: ChannelFit, f: InputFit) -> dict[str, Any]:
+    """The per-input ``validation`` of the model JSON: held-out errors, model units."""
+    return {"folds": FOLDS, "channel_rmse": round(cf.validation_rmse, 6), "no_input_rmse": round(cf.none_rmse, 6),
+            "r2": round(cf.r2, 4), **f.validation}
+
+
+KIND_TEXT = {
+    "default": "an angle-mode quadrotor with a forward camera (Table 1: scale <- pitch, x <- roll + yaw, "
+               "y <- altitude; --model default)",
+    "fpv": "an acro FPV quad with a hard-mounted camera (angle <- roll, x <- yaw, y <- pitch; --model fpv)",
+    "other": "neither known kind (angle-mode forward camera, acro FPV)",
+}
 
 
 def check_loadable(model: VehicleModel, source: str) -> None:
@@ -391,17 +745,19 @@ def check_loadable(model: VehicleModel, source: str) -> None:
 
 
 def fit_report(fits: list[ChannelFit]) -> dict[str, Any]:
-    """Fit quality per channel and input (stored in the model JSON's ``extra``)."""
+    """Fit quality per channel and input (stored in the model JSON's ``extra``): held-out errors."""
     out: dict[str, Any] = {}
     for cf in fits:
         out[cf.channel] = {
-            "r2": round(cf.r2, 4), "nrmse": round(cf.nrmse, 4),
+            "validated_r2": round(cf.r2, 4), "validated_nrmse": round(cf.nrmse, 4),
+            "validated_rmse": round(cf.validation_rmse, 6), "no_input_rmse": round(cf.none_rmse, 6),
+            "candidates": cf.candidates,
             "inputs": {
                 f.command: {
                     "kp": f.kp, "kp_std": f.kp_std, "tp_s": f.tp_s, "tp_std": f.tp_std,
-                    "td_s": f.td_s, "td_std": f.td_std,
-                    "network_rmse": f.network_rmse, "polynomial_rmse": f.polynomial_rmse,
-                    "polynomial": None if f.polynomial is None else list(f.polynomial.coefficients),
+                    "td_s": f.td_s, "td_std": f.td_std, "limit": f.limit,
+                    "gain_at_plus1": f.gain_at(1.0), "gain_at_minus1": f.gain_at(-1.0),
+                    "static": f.static_kind, **{k: v for k, v in f.validation.items() if k != "static"},
                     "static_points": int(len(f.static_points[0])),
                 } for f in cf.inputs
             },
@@ -409,12 +765,27 @@ def fit_report(fits: list[ChannelFit]) -> dict[str, Any]:
     return out
 
 
+def _num(value: Any) -> str:
+    return f"{value:9.5f}" if isinstance(value, float) else f"{'-':>9s}"
+
+
 def format_report(fits: list[ChannelFit]) -> str:
-    """A short human-readable fit report."""
-    lines = ["channel  input     Kp (+-std)            Tp s (+-std)      Td s (+-std)      R2     net RMSE  poly RMSE"]
+    """A short human-readable fit report: the mapping found, the parameters, held-out errors."""
+    lines = [f"held-out errors: {FOLDS}-fold over contiguous time blocks (model units per second)",
+             "channel  input     Kp (+-std)            Tp s (+-std)      Td s (+-std)      static      "
+             "RMSE tanh   mlp       poly      val R2  no input"]
     for cf in fits:
+        if not cf.inputs:
+            lines.append(f"{cf.channel:8s} (none)    no command lowers its held-out RMSE {cf.none_rmse:.5f} by "
+                         f"{100 * IMPROVEMENT:.0f} %")
         for f in cf.inputs:
+            v = f.validation
             lines.append(
                 f"{cf.channel:8s} {f.command:9s} {f.kp:9.4f} ({f.kp_std:8.4f})  {f.tp_s:6.3f} ({f.tp_std:6.3f})  "
-                f"{f.td_s:6.3f} ({f.td_std:6.3f})  {cf.r2:6.3f} {f.network_rmse:9.5f} {f.polynomial_rmse:9.5f}")
+                f"{f.td_s:6.3f} ({f.td_std:6.3f})  {f.static_kind:10s} {_num(v.get('rmse_tanh'))} "
+                f"{_num(v.get('rmse_mlp'))} {_num(v.get('rmse_polynomial'))} {cf.r2:6.3f}  "
+                f"{cf.none_rmse:9.5f}")
+    found = {cf.channel: tuple(f.command for f in cf.inputs) for cf in fits if cf.inputs}
+    lines.append("mapping found: " + (", ".join(f"{ch} <- {' + '.join(c)}" for ch, c in found.items()) or "none"))
+    lines.append(f"the flight looks like {KIND_TEXT[model_kind(found)]}")
     return "\n".join(lines)

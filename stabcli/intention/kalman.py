@@ -28,14 +28,20 @@ Channels and their states (all causal, one frame at a time):
 * The **no-input filter** (:func:`free_model`) for the same channels is a
   constant-velocity model (what Kalman stabilizers without commands do); it is
   used when no commands are given and as the fallback.
-* The **angle** has no command (Table 1), but the camera's roll does wander
+* The **angle** has no command in Table 1, but the camera's roll does wander
   (banked turns, a hand): it runs the same constant-velocity no-input filter
   (:func:`free_model`, acceleration noise ``free_accel_angle_deg``), so a slow
-  rotation is followed instead of saturating the rotation budget.
+  rotation is followed instead of saturating the rotation budget
+  (``horizon="follow"``), or the level filter (:func:`level_model`,
+  ``horizon="level"``). A model that drives the angle (acro FPV: the roll
+  stick rotates the image; units rad/s) makes it a commanded channel like the
+  others, its constant-velocity filter the fallback, unless ``horizon="level"``
+  (then the horizon is held level and the model's angle part is not used).
 
 Pure functions build the matrices and run a whole array (the reference the
-streaming class is tested against); :class:`ChannelFilter` wraps filterpy's
-``KalmanFilter`` for streaming; :class:`IntentionEstimator` runs all channels,
+streaming class is tested against); :class:`ChannelFilter` runs the same
+equations frame by frame (:mod:`stabcli.intention.gaussian`: filterpy's
+equations, tested against filterpy); :class:`IntentionEstimator` runs all channels,
 blends the commanded and no-input filters by their innovations and reports
 when the model had to be dropped.
 """
@@ -53,7 +59,7 @@ from numpy.typing import NDArray
 from stabcli.config import FilterConfig
 from stabcli.errors import ModelError
 from stabcli.intention.gaussian import LinearKalman, predict, update, white_acceleration_noise
-from stabcli.intention.vehicle import VehicleModel
+from stabcli.intention.vehicle import VehicleModel, channel_unit
 from stabcli.motion.geometry import Similarity
 from stabcli.types import CHANNEL_NAMES, COMMAND_NAMES
 
@@ -169,14 +175,19 @@ def level_model(dt_s: float, drift: float, jitter: float) -> StateModel:
     )
 
 
-def horizon_mode(angle_rad: Array, valid: NDArray[np.bool_], time_s: Array, config: FilterConfig) -> tuple[str, str]:
+def horizon_mode(angle_rad: Array, valid: NDArray[np.bool_], time_s: Array, config: FilterConfig,
+                 commanded: bool = False) -> tuple[str, str]:
     """``level`` or ``follow`` for a whole measured roll path (``config.horizon="auto"``), and why.
 
     Level unless the 2 s moving average of the measured roll (frames whose
     motion was measured) leaves ``±horizon_roll_deg`` of its start.
+    ``commanded``: a command model drives the angle (acro FPV); ``auto`` then
+    uses it (``follow``: the model's filter, its constant-velocity fallback).
     """
     if config.horizon != "auto":
         return config.horizon, "set"
+    if commanded:
+        return "follow", "auto: the command model drives the angle"
     ok = np.asarray(valid, dtype=bool)
     if ok.sum() < 2:
         return "level", "auto: too few measured frames to see the horizon roll"
@@ -279,7 +290,7 @@ def initial_covariance(model: StateModel, jitter: float) -> Array:
 def run_filter(
     model_at: Callable[[float], StateModel], z: Array, u: Array, dt: Array, valid: NDArray[np.bool_], jitter: float
 ) -> tuple[Array, Array]:
-    """Whole-array reference of :class:`ChannelFilter` (filterpy's functional API).
+    """Whole-array reference of :class:`ChannelFilter` (the functional form of the same equations).
 
     Parameters
     ----------
@@ -330,7 +341,7 @@ def run_filter(
 
 
 class ChannelFilter:
-    """Streaming Kalman filter of one channel (wraps ``filterpy.KalmanFilter``).
+    """Streaming Kalman filter of one channel (:class:`~stabcli.intention.gaussian.LinearKalman`).
 
     The matrices are rebuilt when the frame interval changes by more than
     0.5 % (variable frame rate), otherwise reused.
@@ -432,13 +443,14 @@ class IntentionEstimator:
         }
         self._accel = {"scale": c.free_accel_log_scale, "x": c.free_accel_xy * w, "y": c.free_accel_xy * w}
         self._accel_angle = math.radians(c.free_accel_angle_deg)
-        self._model_noise = {"scale": c.model_log_scale, "x": c.model_xy * w, "y": c.model_xy * w}
+        self._model_noise = {"angle": math.radians(c.model_angle_deg), "scale": c.model_log_scale,
+                             "x": c.model_xy * w, "y": c.model_xy * w}
         self.nominal_dt_s = nominal_dt_s
         self.reset()
 
     def _dynamics(self, channel: str, dt_s: float) -> list[InputDynamics]:
         assert self.model is not None
-        unit = 1.0 if channel == "scale" else float(self.width)
+        unit = channel_unit(channel, self.width)
         out = []
         for inp in self.model.channels[channel].inputs:
             fo = inp.dynamics
@@ -468,18 +480,20 @@ class IntentionEstimator:
         dt0 = self.nominal_dt_s
         for ch in CHANNEL_NAMES:
             j = self._jitter[ch]
-            # The angle has no command (Table 1), but the camera's roll does
+            # The angle has no command in Table 1, but the camera's roll does
             # wander (banked turns, a hand): constant velocity, so a slow
             # rotation is followed without lag instead of saturating the
-            # rotation budget.
+            # rotation budget; or held level. A model that drives the angle
+            # (acro FPV) replaces "follow"; "level" keeps the horizon level.
             if ch == "angle":
                 if self.config.horizon == "level":
                     model_at = partial(level_model, drift=self._drift["angle"], jitter=j)
-                else:
-                    model_at = partial(free_model, accel=self._accel_angle, jitter=j)
-                self.filters_free[ch] = ChannelFilter(model_at, j, dt0)
-                continue
-            self.filters_free[ch] = ChannelFilter(partial(free_model, accel=self._accel[ch], jitter=j), j, dt0)
+                    self.filters_free[ch] = ChannelFilter(model_at, j, dt0)
+                    continue
+                model_at = partial(free_model, accel=self._accel_angle, jitter=j)
+            else:
+                model_at = partial(free_model, accel=self._accel[ch], jitter=j)
+            self.filters_free[ch] = ChannelFilter(model_at, j, dt0)
             if self.model is not None and ch in self.model.channels and self.model.channels[ch].inputs:
                 self.inputs[ch] = tuple(i.command for i in self.model.channels[ch].inputs)
                 self.filters_model[ch] = ChannelFilter(partial(self._control_model, ch), j, dt0)

@@ -78,7 +78,7 @@ from numpy.typing import NDArray
 from scipy import optimize, signal
 
 from stabcli.errors import ConfigError, ControlLogError
-from stabcli.intention.vehicle import Fopdt, MlpStatic, PolynomialStatic, VehicleModel
+from stabcli.intention.vehicle import Fopdt, Static, VehicleModel, channel_unit
 from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN
 
 __all__ = [
@@ -149,7 +149,7 @@ class _Input:
     """One command driving one channel: held static output and FOPDT."""
 
     column: int
-    static: MlpStatic | PolynomialStatic
+    static: Static
     kp: float
     tp_s: float
     td_s: float
@@ -273,7 +273,7 @@ def estimate_offset(
     sos_fine = signal.butter(2, cutoff * 2.0 * h, output="sos")
     channels: list[_Channel] = []
     for name, chan_inputs in inputs.items():
-        unit = 1.0 if name == "scale" else float(width)
+        unit = channel_unit(name, width)
         pos = np.interp(t_uni, t, p[:, POSE_COLUMN[name]] / unit)
         vel = np.diff(pos) / dt
         if vel.shape[0] > 12:

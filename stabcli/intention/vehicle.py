@@ -41,18 +41,44 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from stabcli.config import MODEL_NAMES
 from stabcli.errors import ModelError
 from stabcli.io.files import atomic_write, describe_os_error
 from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, FloatArray
 
 MODEL_FORMAT = "stabcli-model"
 MODEL_VERSION = 1
-#: Channel -> commands that drive it intentionally (paper Table 1).
+#: Channel -> commands that drive it intentionally (paper Table 1): a quadrotor
+#: in angle mode with a forward camera. The default, not a law: a model file may
+#: attach any command to any channel (:data:`FPV_CHANNEL_INPUTS`, ``stabcli identify``).
 CHANNEL_INPUTS: dict[str, tuple[str, ...]] = {
     "scale": ("pitch",),
     "x": ("roll", "yaw"),
     "y": ("altitude",),
 }
+#: An FPV quad in acro mode with a hard-mounted camera: the roll stick rotates
+#: the image, pitch moves it vertically, yaw horizontally.
+FPV_CHANNEL_INPUTS: dict[str, tuple[str, ...]] = {
+    "angle": ("roll",),
+    "x": ("yaw",),
+    "y": ("pitch",),
+}
+#: The kinds of vehicle stabcli knows by name, and their channel mappings.
+VEHICLE_KINDS: dict[str, dict[str, tuple[str, ...]]] = {"default": CHANNEL_INPUTS, "fpv": FPV_CHANNEL_INPUTS}
+#: Units of each channel's velocity per unit static output (the model's ``kp``).
+CHANNEL_UNITS: dict[str, str] = {
+    "angle": "rad per second", "scale": "log-scale per second",
+    "x": "frame widths per second", "y": "frame widths per second",
+}
+
+
+def channel_unit(channel: str, width: float) -> float:
+    """Pixels (x, y) or radians / log-scale (angle, scale) per model unit of ``channel``.
+
+    ``x`` and ``y`` are in frame widths, so their unit is the frame width in
+    pixels; ``angle`` (rad) and ``scale`` (log-scale) are resolution-free.
+    """
+    return float(width) if channel in ("x", "y") else 1.0
 
 
 class StaticNonlinearity(Protocol):
@@ -63,35 +89,74 @@ class StaticNonlinearity(Protocol):
     def to_json(self) -> dict[str, Any]: ...
 
 
+def _clipped(q: NDArray[np.float64], q_range: tuple[float, float] | None) -> NDArray[np.float64]:
+    qa = np.asarray(q, dtype=np.float64)
+    return qa if q_range is None else np.clip(qa, q_range[0], q_range[1])
+
+
+def _range_json(q_range: tuple[float, float] | None) -> dict[str, Any]:
+    return {} if q_range is None else {"q_range": list(q_range)}
+
+
 @dataclass(frozen=True)
 class MlpStatic:
-    """One hidden layer of tanh neurons: ``f(q) = w2 . tanh(w1 q + b1) + b2``."""
+    """One hidden layer of tanh neurons: ``f(q) = w2 . tanh(w1 q + b1) + b2``.
+
+    ``q_range``: the command is clipped to it first, so the curve is flat
+    outside the commands it was fitted on (no extrapolated bends); ``None``
+    (files written before it existed): not clipped.
+    """
 
     w1: tuple[float, ...]
     b1: tuple[float, ...]
     w2: tuple[float, ...]
     b2: float
+    q_range: tuple[float, float] | None = None
 
     def __call__(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
-        qa = np.asarray(q, dtype=np.float64)
+        qa = _clipped(q, self.q_range)
         hidden = np.tanh(np.multiply.outer(qa, np.asarray(self.w1)) + np.asarray(self.b1))
         return np.asarray(hidden @ np.asarray(self.w2) + self.b2, dtype=np.float64)
 
     def to_json(self) -> dict[str, Any]:
-        return {"type": "mlp", "w1": list(self.w1), "b1": list(self.b1), "w2": list(self.w2), "b2": self.b2}
+        return {"type": "mlp", "w1": list(self.w1), "b1": list(self.b1), "w2": list(self.w2), "b2": self.b2,
+                **_range_json(self.q_range)}
 
 
 @dataclass(frozen=True)
 class PolynomialStatic:
-    """Eq. 6: ``P(q) = a q^5 + b q^4 + c q^3 + d q^2 + e q + f`` (highest first)."""
+    """Eq. 6: ``P(q) = a q^5 + b q^4 + c q^3 + d q^2 + e q + f`` (highest first); ``q_range`` as for
+    :class:`MlpStatic`."""
 
     coefficients: tuple[float, ...]
+    q_range: tuple[float, float] | None = None
 
     def __call__(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.asarray(np.polyval(np.asarray(self.coefficients), np.asarray(q, dtype=np.float64)))
+        return np.asarray(np.polyval(np.asarray(self.coefficients), _clipped(q, self.q_range)))
 
     def to_json(self) -> dict[str, Any]:
-        return {"type": "polynomial", "coefficients": list(self.coefficients)}
+        return {"type": "polynomial", "coefficients": list(self.coefficients), **_range_json(self.q_range)}
+
+
+@dataclass(frozen=True)
+class TanhStatic:
+    """The saturation of the attitude controller (3.3): ``f(q) = L tanh(q / L)``.
+
+    Unit slope at 0 (so the input's ``kp`` is its small-signal gain),
+    monotone, saturating at ``+-L``.
+    """
+
+    limit: float
+
+    def __call__(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        lim = self.limit
+        return np.asarray(lim * np.tanh(np.asarray(q, dtype=np.float64) / lim), dtype=np.float64)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"type": "tanh", "limit": self.limit}
+
+
+Static = MlpStatic | PolynomialStatic | TanhStatic
 
 
 def saturation_mlp(limit: float) -> MlpStatic:
@@ -210,8 +275,11 @@ class InputModel:
     """How one command drives one channel."""
 
     command: str
-    static: MlpStatic | PolynomialStatic
+    static: Static
     dynamics: Fopdt
+    #: How the input was validated when identified (held-out errors, the static
+    #: forms compared); kept as read, written back unchanged; ``None``: not recorded.
+    validation: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -262,7 +330,7 @@ class VehicleModel:
                 "width": self.identified_width,
                 "height": self.identified_height,
             },
-            "units": {"x": "frame widths per second", "y": "frame widths per second", "scale": "log-scale per second", "tp_s": "s", "td_s": "s"},
+            "units": {**CHANNEL_UNITS, "tp_s": "s", "td_s": "s"},
             "channels": {
                 name: {
                     "inputs": [
@@ -272,6 +340,7 @@ class VehicleModel:
                             "kp": i.dynamics.kp,
                             "tp_s": i.dynamics.tp_s,
                             "td_s": i.dynamics.td_s,
+                            **({"validation": i.validation} if i.validation is not None else {}),
                         }
                         for i in ch.inputs
                     ]
@@ -354,7 +423,21 @@ def _numbers(
     return tuple(_finite(v, f"{where}[{i}]", source, bound) for i, v in enumerate(value))
 
 
-def _static_from_json(obj: Any, where: str, source: str) -> MlpStatic | PolynomialStatic:
+MAX_TANH_LIMIT = 1e3
+"""``limit`` of a ``tanh`` static part is in ``(0, MAX_TANH_LIMIT]``."""
+
+
+def _q_range(obj: dict[str, Any], where: str, source: str) -> tuple[float, float] | None:
+    """The optional ``q_range`` ``[low, high]`` of a static part (commands, ``-1 <= low < high <= 1``)."""
+    if "q_range" not in obj or obj["q_range"] is None:
+        return None
+    lo_hi = _numbers(obj["q_range"], f"{where}.q_range", source, max_len=2)
+    if len(lo_hi) != 2 or not -1.0 <= lo_hi[0] < lo_hi[1] <= 1.0:
+        raise ModelError(f"{source}: {where}.q_range must be [low, high] with -1 <= low < high <= 1")
+    return lo_hi[0], lo_hi[1]
+
+
+def _static_from_json(obj: Any, where: str, source: str) -> Static:
     if not isinstance(obj, dict) or "type" not in obj:
         raise ModelError(f"{source}: {where} must be an object with a 'type'")
     kind = obj["type"]
@@ -368,14 +451,19 @@ def _static_from_json(obj: Any, where: str, source: str) -> MlpStatic | Polynomi
         w2 = _numbers(obj["w2"], f"{where}.w2", source, bound=weight)
         if not len(w1) == len(b1) == len(w2):
             raise ModelError(f"{source}: {where}: w1, b1 and w2 must have the same length")
-        return MlpStatic(w1, b1, w2, _finite(obj["b2"], f"{where}.b2", source, weight))
+        return MlpStatic(w1, b1, w2, _finite(obj["b2"], f"{where}.b2", source, weight), _q_range(obj, where, source))
     if kind == "polynomial":
         if "coefficients" not in obj:
             raise ModelError(f"{source}: {where} lacks 'coefficients'")
         coefficients = _numbers(obj["coefficients"], f"{where}.coefficients", source, max_len=16,
                                 bound=(MAX_ABS_COEFFICIENT, "polynomial coefficients"))
-        return PolynomialStatic(coefficients)
-    raise ModelError(f"{source}: {where}.type must be 'mlp' or 'polynomial', got {kind!r}")
+        return PolynomialStatic(coefficients, _q_range(obj, where, source))
+    if kind == "tanh":
+        if "limit" not in obj:
+            raise ModelError(f"{source}: {where} lacks 'limit'")
+        return TanhStatic(_in_range(obj["limit"], f"{where}.limit", source, 0.0, MAX_TANH_LIMIT,
+                                    f"(0, {MAX_TANH_LIMIT:g}]", open_low=True))
+    raise ModelError(f"{source}: {where}.type must be 'tanh', 'mlp' or 'polynomial', got {kind!r}")
 
 
 def model_from_json(obj: Any, source: str = "model") -> VehicleModel:
@@ -428,7 +516,11 @@ def model_from_json(obj: Any, source: str = "model") -> VehicleModel:
                          (MAX_ABS_KP, "frame widths or log-scale per second per unit input"))
             tp = _in_range(inp["tp_s"], f"{where}.tp_s", source, 0.0, MAX_TP_S, f"(0, {MAX_TP_S:g}] s", open_low=True)
             td = _in_range(inp["td_s"], f"{where}.td_s", source, 0.0, MAX_TD_S, f"[0, {MAX_TD_S:g}] s")
-            inputs.append(InputModel(cmd, _static_from_json(inp["static"], f"{where}.static", source), Fopdt(kp, tp, td)))
+            validation = inp.get("validation")
+            if validation is not None and not isinstance(validation, dict):
+                raise ModelError(f"{source}: {where}.validation must be an object")
+            inputs.append(InputModel(cmd, _static_from_json(inp["static"], f"{where}.static", source),
+                                     Fopdt(kp, tp, td), validation))
         channels[name] = ChannelModel(name, tuple(inputs))
     ident = obj.get("identified_at", {}) or {}
     if not isinstance(ident, dict):
@@ -511,6 +603,29 @@ def _finite_or_null(obj: Any) -> Any:
     return obj
 
 
+#: The models shipped with stabcli, by the name ``--model`` takes: ``default`` (a quadrotor in
+#: angle mode with a forward camera, paper Table 1) and ``fpv`` (acro mode, hard-mounted camera).
+BUILTIN_MODELS: dict[str, str] = {name: f"data/{name}_model.json" for name in MODEL_NAMES}
+#: The vehicles ``stabcli synth --vehicle`` flies by name (the ground truth the shipped models were
+#: identified from).
+SYNTHETIC_VEHICLES: dict[str, str] = {
+    name: "data/synthetic_vehicle.json" if name == "default" else f"data/synthetic_{name}_vehicle.json"
+    for name in MODEL_NAMES
+}
+
+
+def _packaged(name: str, table: dict[str, str], what: str) -> VehicleModel:
+    text = resources.files("stabcli").joinpath(table[name]).read_text(encoding="utf-8")
+    return model_from_json(json.loads(text), f"{what} {name}")
+
+
+def builtin_model(name: str) -> VehicleModel:
+    """A shipped model by name (:data:`BUILTIN_MODELS`)."""
+    if name not in BUILTIN_MODELS:
+        raise ModelError(f"unknown model name {name!r} (shipped models: {', '.join(BUILTIN_MODELS)}; or a model JSON file)")
+    return _packaged(name, BUILTIN_MODELS, "shipped model")
+
+
 def default_model() -> VehicleModel:
     """The generic model shipped with stabcli (``stabcli/data/default_model.json``).
 
@@ -518,23 +633,52 @@ def default_model() -> VehicleModel:
     flight of :func:`synthetic_vehicle` (README: "Default model"); it is not
     the model of any real drone.
     """
-    text = resources.files("stabcli").joinpath("data/default_model.json").read_text(encoding="utf-8")
-    return model_from_json(json.loads(text), "default model")
+    return builtin_model("default")
 
 
-def synthetic_vehicle() -> VehicleModel:
-    """The vehicle ``stabcli synth`` flies by default (``data/synthetic_vehicle.json``)."""
-    text = resources.files("stabcli").joinpath("data/synthetic_vehicle.json").read_text(encoding="utf-8")
-    return model_from_json(json.loads(text), "synthetic vehicle")
+def synthetic_vehicle(kind: str = "default") -> VehicleModel:
+    """The vehicle ``stabcli synth`` flies (``default``: ``data/synthetic_vehicle.json``, angle mode;
+    ``fpv``: ``data/synthetic_fpv_vehicle.json``, acro mode)."""
+    if kind not in SYNTHETIC_VEHICLES:
+        raise ModelError(f"unknown synthetic vehicle {kind!r} (choose from {', '.join(SYNTHETIC_VEHICLES)}, or a model JSON file)")
+    return _packaged(kind, SYNTHETIC_VEHICLES, "synthetic vehicle")
 
 
 #: How the summary names the generic model.
 DEFAULT_MODEL_SOURCE = "default (generic, not identified)"
+#: How the summary names the other shipped models.
+BUILTIN_MODEL_SOURCE = {"default": DEFAULT_MODEL_SOURCE, "fpv": "fpv (generic acro FPV, not identified)"}
+
+#: What ``--model`` / ``--vehicle`` take: a model file, or the name of a shipped model.
+ModelSpec = Path | str | None
 
 
-def resolve_model(path: Path | None) -> tuple[VehicleModel, str]:
-    """The model a run uses and how the summary names it: ``path``'s, or the generic default."""
-    if path is not None:
-        return load_model(path), str(path)
-    return default_model(), DEFAULT_MODEL_SOURCE
+def resolve_model(spec: ModelSpec) -> tuple[VehicleModel, str]:
+    """The model a run uses and how the summary names it.
 
+    ``spec``: a model JSON file, a shipped model's name (:data:`BUILTIN_MODELS`:
+    ``"default"``, ``"fpv"``), or None (the generic default).
+    """
+    if spec is None:
+        spec = "default"
+    if isinstance(spec, str):
+        return builtin_model(spec), BUILTIN_MODEL_SOURCE[spec] if spec in BUILTIN_MODEL_SOURCE else spec
+    return load_model(spec), str(spec)
+
+
+def model_kind(channels: dict[str, tuple[str, ...]]) -> str:
+    """Which known kind a channel mapping looks like: ``default`` (angle mode, forward camera,
+    Table 1), ``fpv`` (acro, hard-mounted camera) or ``other``.
+
+    A mapping is of a kind when every pair it has belongs to that kind and it
+    has most (at least two thirds) of the kind's pairs.
+    """
+    pairs = {(ch, c) for ch, cmds in channels.items() for c in cmds}
+    best, share = "other", 0.0
+    for name, table in VEHICLE_KINDS.items():
+        kind_pairs = {(ch, c) for ch, cmds in table.items() for c in cmds}
+        if pairs and pairs <= kind_pairs:
+            got = len(pairs) / len(kind_pairs)
+            if got >= 2 / 3 and got > share:
+                best, share = name, got
+    return best

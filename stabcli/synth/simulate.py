@@ -8,7 +8,7 @@ or one given) into the ground truth of a flight (:class:`FlightTruth`):
   zero-order held (:func:`stabcli.intention.vehicle.hold_samples`) on a fine
   time grid (about 1 ms, aligned to the command samples), the FOPDT of
   :meth:`stabcli.intention.vehicle.Fopdt.simulate_continued` to a velocity,
-  integrated to a position; no intentional roll;
+  integrated to a position (the angle only where the model drives it: an acro FPV vehicle);
 * the **true** camera pose adds band-limited jitter (:func:`jitter_pose`: roll
   vibration, translational and scale shake) in the camera frame.
 
@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stabcli.errors import ConfigError
-from stabcli.intention.vehicle import Fopdt, VehicleModel, hold_samples, synthetic_vehicle
+from stabcli.intention.vehicle import Fopdt, VehicleModel, channel_unit, hold_samples, synthetic_vehicle
 from stabcli.synth.commands import generate_commands
 from stabcli.synth.config import SynthConfig, random_streams
 from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN, FloatArray
@@ -123,8 +123,8 @@ def intended_pose(
     """Vehicle-model response to a command history, sampled at frame times.
 
     On a fine grid ``t_j = j dt_s`` (``j >= 0``) each input of each commanded
-    channel (paper Table 1: ``scale`` <- pitch, ``x`` <- roll + yaw, ``y`` <-
-    altitude) gets its static part evaluated at the command samples and
+    channel of the model (paper Table 1: ``scale`` <- pitch, ``x`` <- roll + yaw, ``y`` <-
+    altitude; an acro FPV vehicle also drives the angle) gets its static part evaluated at the command samples and
     zero-order held (:func:`stabcli.intention.vehicle.hold_samples`: zero
     before the first sample; a grid time within ``1e-6 dt_s`` of a sample
     already reads it). Its FOPDT response from rest at ``t = 0``
@@ -153,7 +153,7 @@ def intended_pose(
     -------
     array, shape (n, 4)
         ``[0, log_scale, tx_px, ty_px]`` of the intended camera relative to
-        its pose at ``t = 0`` (no intentional roll).
+        its pose at ``t = 0`` (angle 0 unless the model drives it).
     """
     ctimes = np.asarray(control_times_s, dtype=np.float64)
     ctrl = np.asarray(controls, dtype=np.float64)
@@ -170,7 +170,7 @@ def intended_pose(
         channel = model.channels.get(name)
         if channel is None:
             continue
-        unit = 1.0 if name == "scale" else float(width)
+        unit = channel_unit(name, width)
         for inp in channel.inputs:
             u_ctrl = np.asarray(inp.static(ctrl[:, COMMAND_NAMES.index(inp.command)]), dtype=np.float64)
             inputs.append((POSE_COLUMN[name], u_ctrl * unit, inp.dynamics))
@@ -202,7 +202,7 @@ def intended_pose(
         if start + j.shape[0] >= n_grid:
             stop = times.shape[0]
         if stop > done:
-            for col in (1, 2, 3):
+            for col in (0, 1, 2, 3):
                 out[done:stop, col] = np.interp(times[done:stop], t_chunk, pos[:, col])
             done = stop
         pos_prev = pos[-1].copy()
