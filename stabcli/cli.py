@@ -23,6 +23,7 @@ import click
 from stabcli import __version__
 from stabcli.config import (
     BORDERS,
+    MODEL_NAMES,
     HORIZON_MODES,
     CROP_MODES,
     FAILURE_POLICIES,
@@ -130,6 +131,33 @@ class OffsetType(_OffsetBase):
 ControlsPath = click.Path(exists=True, file_okay=True, dir_okay=True, readable=True, path_type=Path)
 
 
+if TYPE_CHECKING:
+    _ModelBase = click.ParamType[Path | str]
+else:
+    _ModelBase = click.ParamType
+
+
+class ModelType(_ModelBase):
+    """A shipped model's name (``default``, ``fpv``: :data:`stabcli.config.MODEL_NAMES`) or a model JSON file.
+
+    A name wins over a file of that name in the working folder (write ``./fpv`` for the file).
+    """
+
+    name = "|".join(MODEL_NAMES) + "|FILE"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Path | str:
+        if isinstance(value, Path):
+            return value
+        if str(value) in MODEL_NAMES:
+            return str(value)
+        path = InputFile.convert(value, param, ctx)
+        return Path(path)
+
+
+ModelOption = ModelType()
+MODEL_METAVAR = "|".join(MODEL_NAMES) + "|FILE"
+
+
 def controls_options(required: bool) -> Callable[[F], F]:
     """--controls, --controls-offset, --topic, --map (CSV, MCAP, ROS 1 bag, ROS 2 bag folder)."""
 
@@ -161,13 +189,35 @@ def controls_options(required: bool) -> Callable[[F], F]:
                               "message field (ROS logs; default: roll=-linear.y, pitch=linear.x, yaw=-angular.z, "
                               "altitude=linear.z), a flight-log field (roll=rcCommand[0]/500, "
                               "pitch=-(C2-1500)/500; defaults in the README) or a CSV column (roll=ail, pitch=-ele, "
-                              "time=t), with an optional sign, factor, divisor and offset: yaw=0.01*yaw_deg."),
+                              "time=t), with an optional sign, factor, divisor and offset: yaw=0.01*yaw_deg. "
+                              "Items named after a motion channel say which commands drive it in the vehicle model: "
+                              "angle=roll, x=roll+yaw, scale=none (stabilize, compare: the model's inputs of those "
+                              "commands; identify: fit exactly those instead of searching)."),
         ]
         for opt in reversed(opts):
             fn = opt(fn)
         return fn
 
     return deco
+
+
+def _split_map(mapping: str | None) -> tuple[str | None, dict[str, tuple[str, ...]]]:
+    """``--map``'s log items and its channel items (``angle=roll``); a bad channel item is a usage error."""
+    from stabcli.io.logs.mapping import split_channel_items
+
+    try:
+        return split_channel_items(mapping)
+    except ConfigError as exc:
+        raise click.BadParameter(str(exc), param_hint="--map") from None
+
+
+def _with_channels(model_path: Path | str | None, channels: dict[str, tuple[str, ...]]) -> Any:
+    """``--model`` with ``--map``'s channel items (a :class:`~stabcli.intention.vehicle.ModelChoice`)."""
+    if not channels:
+        return model_path
+    from stabcli.intention.vehicle import ModelChoice
+
+    return ModelChoice(model_path, channels)
 
 
 def _estimation(features: str, ransac: str, hypotheses: int, analysis_scale: float | None,
@@ -358,8 +408,11 @@ def cli() -> None:
 @click.option("--controls-pattern", default=None, metavar="PATTERN",
               help="Control log of each input from its name, e.g. '{stem}.mcap' or 'logs/{stem}.csv' "
                    "(relative to the video's folder; {stem}, {name}, {dir} are replaced). For batch runs.")
-@click.option("--model", "model_path", type=InputFile, default=None,
-              help="Vehicle model JSON [default: the generic model shipped with stabcli].")
+@click.option("--model", "model_path", type=ModelOption, default=None, metavar=MODEL_METAVAR,
+              help="Vehicle model: a model JSON file (stabcli identify writes one) or a shipped model: default "
+                   "(an angle-mode quadrotor with a forward camera, paper Table 1: scale <- pitch, x <- roll + yaw, "
+                   "y <- altitude) or fpv (an acro FPV quad with a hard-mounted camera: angle <- roll, x <- yaw, "
+                   "y <- pitch) [default: default].")
 @click.option("--fallback/--no-fallback", default=True, show_default=True,
               help="Lower the command model's weight on a channel while it keeps disagreeing with the measured motion.")
 @click.option("--horizon", type=click.Choice(HORIZON_MODES), default="auto", show_default=True,
@@ -390,7 +443,7 @@ def cli() -> None:
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no final lines.")
 def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: float | str, sync_window: float,
               topic: str,
-              mapping: str | None, controls_pattern: str | None, model_path: Path | None, fallback: bool,
+              mapping: str | None, controls_pattern: str | None, model_path: Path | str | None, fallback: bool,
               horizon: str, on_failure: str, method: str | None, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
               margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str, crop_mode: str,
               codec: str, crf: int, preset: str, side_by_side: bool, side_by_side_scale: float,
@@ -426,6 +479,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
             raise click.UsageError(f"{stems[v.stem]} and {v} would write the same outputs in {output_dir} "
                                    f"(same name): run them into different --output-dir folders")
         stems[v.stem] = v
+    log_map, channel_map = _split_map(mapping)
     settings = RunSettings(
         output_dir=output_dir,
         config=StabilizerConfig(
@@ -437,8 +491,8 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         encoder=EncoderConfig(codec=codec, crf=crf, preset=preset, side_by_side=side_by_side,
                               side_by_side_scale=side_by_side_scale, side_by_side_preset=side_by_side_preset,
                               side_by_side_crf=side_by_side_crf),
-        controls=_controls(controls, controls_pattern, controls_offset, sync_window, topic, mapping, videos[0]),
-        model_path=model_path,
+        controls=_controls(controls, controls_pattern, controls_offset, sync_window, topic, log_map, videos[0]),
+        model_path=_with_channels(model_path, channel_map),
         method=method,
         plot=plot,
     )
@@ -522,10 +576,15 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
              quiet: bool) -> None:
     """Learn a vehicle model from one flight (VIDEO + its commands).
 
-    Measures the camera path exactly as stabilize does, then fits per channel
-    (scale <- pitch, x <- roll and yaw, y <- altitude) the static nonlinearity
-    (a 5-neuron network and the paper's 5th-degree polynomial) and the first
-    order plus dead time dynamics (Kp, Tp, Td), and writes the model JSON.
+    Measures the camera path exactly as stabilize does, then finds which
+    commands drive which channel (angle, scale, x, y: every pair is tried and
+    kept where its error on held-out time blocks clearly improves on no input),
+    fits each pair's first order plus dead time dynamics (Kp, Tp, Td) and
+    chooses its static part (saturation L tanh(q/L), monotone 5-neuron network
+    or the paper's 5th-degree polynomial) by held-out error. Prints the fit
+    table with held-out errors, the mapping found and which kind of vehicle
+    the flight looks like (angle-mode forward camera, Table 1; or acro FPV),
+    and writes the model JSON.
     """
     from stabcli.analysis import measure_motion
     from stabcli.evaluate.plots import identification_plot_paths
@@ -536,7 +595,8 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
     if not isinstance(controls_offset, float):
         raise click.UsageError("identify needs --controls-offset SECONDS (find it once with stabilize "
                                "--controls-offset auto; its summary has controls.offset_s)")
-    options = _controls(controls, None, controls_offset, sync_window, topic, mapping)
+    log_map, channel_map = _split_map(mapping)
+    options = _controls(controls, None, controls_offset, sync_window, topic, log_map)
     written = [output, *(identification_plot_paths(plot_dir) if plot_dir is not None else [])]
     _run(lambda: refuse_overwriting_inputs(written, [video, controls]))
 
@@ -545,7 +605,7 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
         config = StabilizerConfig(estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed))
         with _progress(video.name, quiet) as bar:
             track = measure_motion(video, config, controls=series, progress=bar).track
-        model, fits = identify_model(track, str(video), seed=seed)
+        model, fits = identify_model(track, str(video), seed=seed, mapping=channel_map or None)
         if plot_dir is not None:
             from stabcli.evaluate.plots import plot_identification
 
@@ -565,8 +625,9 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
 @controls_options(required=False)
 @click.option("--controls-pattern", default=None, metavar="PATTERN",
               help="Control log of each input from its name, e.g. '{stem}.csv' (relative to the video's folder).")
-@click.option("--model", "model_path", type=InputFile, default=None,
-              help="Vehicle model JSON for kalman-control [default: the generic model].")
+@click.option("--model", "model_path", type=ModelOption, default=None, metavar=MODEL_METAVAR,
+              help="Vehicle model for kalman-control: a model JSON file or a shipped model (default, fpv; as in "
+                   "stabilize) [default: default].")
 @click.option("--truth", type=InputFile, default=None,
               help="truth.csv of a stabcli synth flight: adds RMSE (eq. 10 and view centre) and latency.")
 @click.option("--truth-pattern", default=None, metavar="PATTERN",
@@ -583,7 +644,7 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
               help="Folder for compare.csv, compare.json, compare.md and the plots.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress lines and no table on stderr.")
 def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: float | str, sync_window: float,
-            topic: str, mapping: str | None, controls_pattern: str | None, model_path: Path | None,
+            topic: str, mapping: str | None, controls_pattern: str | None, model_path: Path | str | None,
             truth: Path | None, truth_pattern: str | None, methods: str | None, features: str, ransac: str,
             hypotheses: int, analysis_scale: float | None, seed: int, margin: float, max_shift: float | None,
             max_rotation: float, max_zoom: float, border: str, crop_mode: str, plots: bool, write_videos: bool, output_dir: Path,
@@ -611,14 +672,15 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
         raise click.UsageError("--truth names one file; for several videos use --truth-pattern")
     if not isinstance(controls_offset, float):
         raise click.UsageError("compare needs --controls-offset SECONDS (stabilize --controls-offset auto finds it)")
-    options = _controls(controls, controls_pattern, controls_offset, sync_window, topic, mapping, videos[0])
+    log_map, channel_map = _split_map(mapping)
+    options = _controls(controls, controls_pattern, controls_offset, sync_window, topic, log_map, videos[0])
     config = StabilizerConfig(
         estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed),
         compensation=_compensation(margin, max_shift, max_rotation, max_zoom, border, crop_mode),
     )
 
     def check() -> None:
-        inputs = [*videos, *([model_path] if model_path else []), *([truth] if truth else [])]
+        inputs = [*videos, *([model_path] if isinstance(model_path, Path) else []), *([truth] if truth else [])]
         for v in videos:
             log = options.path if options.pattern is None else pattern_path(options.pattern, v)
             inputs += [p for p in (log, pattern_path(truth_pattern, v) if truth_pattern else None) if p is not None]
@@ -627,7 +689,7 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
     _run(check)
 
     def job() -> list[Path]:
-        model, source = resolve_model(model_path)
+        model, source = resolve_model(_with_channels(model_path, channel_map))
         steps = len(videos) * (1 + len(chosen) * (2 if write_videos else 1))
         with _steps(quiet, steps) as step:
             return compare_videos(list(videos), output_dir, methods=chosen, config=config, controls=options,
@@ -690,18 +752,20 @@ def metrics(videos: tuple[Path, ...], truth: Path | None, as_json: bool) -> None
 @click.option("--commands", type=click.Choice(["pilot", "rich", "none"]), default="pilot", show_default=True,
               help="pilot: sparse teleoperation; rich: dense excitation for model identification; none: hover.")
 @click.option("--crf", type=click.IntRange(0, 51), default=18, show_default=True, help="x264 quality of flight.mp4.")
-@click.option("--vehicle", type=InputFile, default=None,
-              help="Vehicle model JSON that flies the synthetic vehicle [default: the generic model].")
+@click.option("--vehicle", type=ModelOption, default=None, metavar=MODEL_METAVAR,
+              help="The vehicle flown: default (an angle-mode quadrotor with a forward camera), fpv (an acro FPV "
+                   "quad with a hard-mounted camera: the roll stick rotates the image, pitch moves it vertically, "
+                   "yaw horizontally) or a model JSON file [default: default].")
 @click.option("--force", is_flag=True, help="Write into OUTDIR even if it is not empty (replacing an earlier flight).")
 @click.option("-q", "--quiet", is_flag=True, help="No final line.")
 def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, seed: int, moving_objects: int,
-          jitter: float, commands: str, crf: int, vehicle: Path | None, force: bool, quiet: bool) -> None:
+          jitter: float, commands: str, crf: int, vehicle: Path | str | None, force: bool, quiet: bool) -> None:
     """Render a synthetic flight with ground truth into OUTDIR.
 
     Writes flight.mp4, controls.csv, truth.csv (true and intended pose of every
     frame) and synth.json.
     """
-    from stabcli.intention.vehicle import load_model
+    from stabcli.intention.vehicle import load_model, synthetic_vehicle
     from stabcli.jobs import refuse_overwriting_inputs
     from stabcli.synth.config import SynthConfig
     from stabcli.synth.flight import SynthOutputs, write_synthetic_flight
@@ -712,13 +776,14 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
             shown = ", ".join(present[:4]) + (", ..." if len(present) > 4 else "")
             raise click.UsageError(f"{outdir}: folder is not empty ({shown}); choose an empty folder or give --force "
                                    f"to replace an earlier flight there")
-    _run(lambda: refuse_overwriting_inputs(SynthOutputs.in_folder(outdir).all(), [vehicle] if vehicle else []))
+    _run(lambda: refuse_overwriting_inputs(SynthOutputs.in_folder(outdir).all(),
+                                           [vehicle] if isinstance(vehicle, Path) else []))
 
     def job() -> Any:
         cfg = SynthConfig(seconds=seconds, fps=fps, width=width, height=height, seed=seed,
                           moving_objects=moving_objects, jitter=jitter, commands=commands,  # type: ignore[arg-type]
                           crf=crf)
-        model = load_model(vehicle) if vehicle is not None else None
+        model = load_model(vehicle) if isinstance(vehicle, Path) else synthetic_vehicle(vehicle or "default")
         outdir.mkdir(parents=True, exist_ok=True)
         return write_synthetic_flight(outdir, cfg, model)
 

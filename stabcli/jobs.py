@@ -50,7 +50,7 @@ from stabcli.errors import (
     Terminated,
     VideoError,
 )
-from stabcli.intention.vehicle import VehicleModel, resolve_model
+from stabcli.intention.vehicle import ModelSpec, VehicleModel, model_file, resolve_model
 from stabcli.io.files import (
     clean_stale_temporaries,
     describe_os_error,
@@ -174,7 +174,7 @@ class RunSettings:
     config: StabilizerConfig = field(default_factory=StabilizerConfig)
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     controls: ControlsOptions = field(default_factory=ControlsOptions)
-    model_path: Path | None = None
+    model_path: ModelSpec = None  # a model file, a shipped model's name (--model), a ModelChoice (--map CHANNEL=...)
     method: str | None = None
     plot: bool = False
 
@@ -235,7 +235,7 @@ def prepare_job(video: Path, settings: RunSettings) -> StabilizeJob:
 
 
 def _other_inputs(log: Path | None, settings: RunSettings) -> tuple[Path, ...]:
-    return tuple(p for p in (log, settings.model_path) if p is not None)
+    return tuple(p for p in (log, model_file(settings.model_path)) if p is not None)
 
 
 def refuse_overwriting_inputs(outputs: list[Path], inputs: list[Path]) -> None:

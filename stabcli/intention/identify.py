@@ -54,6 +54,7 @@ frame rates.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import warnings
@@ -357,9 +358,9 @@ class _ChannelProblem:
         n = len(self.valid)
         idx = np.arange(n)
         edges = np.linspace(0, n, k + 1).astype(int)
-        guard = int(round(GUARD_S * self.fps))
+        guard = round(GUARD_S * self.fps)
         out = []
-        for a, b in zip(edges[:-1], edges[1:]):
+        for a, b in itertools.pairwise(edges):
             test = self.valid & (idx >= a) & (idx < b)
             train = self.valid & ~((idx >= a - guard) & (idx < b + guard))
             out.append((train, test))
@@ -667,7 +668,8 @@ def identify_model(log: MotionTrack, source: str = "flight", seed: int = 0,
     """Identify every channel and assemble a :class:`VehicleModel`.
 
     ``mapping``: channel -> commands to fit exactly (each must have enough
-    excitation); default: found per channel from every command/channel pair
+    excitation; none: the channel is not fitted), e.g. from ``--map x=roll+yaw``;
+    the other channels' commands are found from every command/channel pair
     (:func:`identify_channel`). The model's ``extra`` holds the fit report
     (held-out errors), the mapping found and the kind of vehicle it looks
     like (:func:`stabcli.intention.vehicle.model_kind`).
@@ -689,16 +691,16 @@ def identify_model(log: MotionTrack, source: str = "flight", seed: int = 0,
             if channel not in COMMANDED_CHANNELS or any(c not in COMMAND_NAMES for c in cmds):
                 raise InputError(f"{source}: mapping {channel} <- {'+'.join(cmds)}: unknown channel or command")
             _check_excitation(log, channel, cmds, source)
-    elif not any(_excited(log, c) for c in COMMAND_NAMES):
+    if not any(_excited(log, c) for c in COMMAND_NAMES):
         shown = ", ".join(f"{c} {100 * excitation(log, c)[0]:.0f} %" for c in COMMAND_NAMES)
         raise InputError(f"{source}: too little excitation: no command is used enough to identify anything (above 0.1 "
                          f"in: {shown}); identification needs holds of at least 0.5 s at several amplitudes of both "
                          f"signs (stabcli synth --commands rich shows such a flight)")
     fits = []
     for channel in COMMANDED_CHANNELS:
-        if mapping is None:
+        if mapping is None or channel not in mapping:
             fits.append(identify_channel(log, channel, seed=seed))
-        elif mapping.get(channel):
+        elif mapping[channel]:
             fits.append(identify_channel(log, channel, seed=seed, commands=mapping[channel], search=False))
     channels = {}
     for cf in fits:
@@ -758,7 +760,7 @@ def fit_report(fits: list[ChannelFit]) -> dict[str, Any]:
                     "td_s": f.td_s, "td_std": f.td_std, "limit": f.limit,
                     "gain_at_plus1": f.gain_at(1.0), "gain_at_minus1": f.gain_at(-1.0),
                     "static": f.static_kind, **{k: v for k, v in f.validation.items() if k != "static"},
-                    "static_points": int(len(f.static_points[0])),
+                    "static_points": len(f.static_points[0]),
                 } for f in cf.inputs
             },
         }
@@ -772,8 +774,8 @@ def _num(value: Any) -> str:
 def format_report(fits: list[ChannelFit]) -> str:
     """A short human-readable fit report: the mapping found, the parameters, held-out errors."""
     lines = [f"held-out errors: {FOLDS}-fold over contiguous time blocks (model units per second)",
-             "channel  input     Kp (+-std)            Tp s (+-std)      Td s (+-std)      static      "
-             "RMSE tanh   mlp       poly      val R2  no input"]
+             ("channel  input     Kp (+-std)            Tp s (+-std)      Td s (+-std)      static      "
+              "RMSE tanh   mlp       poly      val R2  no input")]
     for cf in fits:
         if not cf.inputs:
             lines.append(f"{cf.channel:8s} (none)    no command lowers its held-out RMSE {cf.none_rmse:.5f} by "

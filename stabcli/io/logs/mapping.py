@@ -23,6 +23,12 @@ overrides the base mapping (:data:`DEFAULT_MAPPING` for ROS logs,
   (the value is ``factor * (field + offset) / divisor``);
 * or a number within ``[-1, 1]``, a constant command (``altitude=0``).
 
+Items named after a motion channel (``angle``, ``scale``, ``x``, ``y``) are
+not log items: ``angle=roll`` or ``x=roll+yaw`` or ``scale=none`` say which
+commands drive that channel of the vehicle model (Table 1 is the default
+model's choice, not a law); :func:`split_channel_items` separates them before
+the log is read.
+
 (So a CSV column whose name is a number, starts with ``(``, ends with ``/``
 and a number, or contains ``,``, ``=`` or ``*``, cannot be mapped.)
 
@@ -70,7 +76,7 @@ from dataclasses import dataclass
 
 from stabcli.errors import ConfigError
 from stabcli.io.logs.messages import clip_text
-from stabcli.types import COMMAND_NAMES
+from stabcli.types import CHANNEL_NAMES, COMMAND_NAMES
 
 __all__ = [
     "CSV_MAPPING",
@@ -80,6 +86,7 @@ __all__ = [
     "Source",
     "as_mapping",
     "parse_mapping",
+    "split_channel_items",
 ]
 
 TIME_COLUMN = "time"
@@ -236,6 +243,53 @@ def parse_mapping(spec: str, *, base: Mapping = DEFAULT_MAPPING) -> Mapping:
             raise ConfigError(f"control mapping: {key!r} is given more than once")
         overrides[key] = _parse_source(key, text)
     return dataclasses.replace(base, **overrides)
+
+
+def split_channel_items(spec: str | None) -> tuple[str | None, dict[str, tuple[str, ...]]]:
+    """Split a ``--map`` spec into its log items and its channel items.
+
+    A channel item ``CHANNEL=COMMAND[+COMMAND...]`` or ``CHANNEL=none``
+    (``CHANNEL`` one of angle, scale, x, y) says which commands drive a
+    motion channel of the vehicle model (``angle=roll``: the roll stick
+    rotates the image, as on an acro FPV quad); the other items are the
+    log mapping of this module.
+
+    Returns
+    -------
+    log_spec : str or None
+        The remaining items (``None`` when there are none).
+    channels : dict
+        Channel -> its commands (empty tuple: ``none``, no command drives it).
+
+    Raises
+    ------
+    ConfigError
+        A channel item names an unknown command, a command twice, or a channel twice.
+    """
+    if spec is None:
+        return None, {}
+    rest: list[str] = []
+    channels: dict[str, tuple[str, ...]] = {}
+    for item in spec.split(","):
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if key not in CHANNEL_NAMES or not sep:
+            rest.append(item)
+            continue
+        if key in channels:
+            raise ConfigError(f"control mapping: channel {key!r} is given more than once")
+        body = text.strip()
+        if body.lower() == "none":
+            channels[key] = ()
+            continue
+        cmds = tuple(c.strip() for c in body.split("+"))
+        if not cmds or any(c not in COMMAND_NAMES for c in cmds) or len(set(cmds)) != len(cmds):
+            raise ConfigError(
+                f"control mapping {key}={clip_text(body)!r}: a channel item names the commands that drive the "
+                f"channel, joined by '+' ({', '.join(COMMAND_NAMES)}, each once), or none; e.g. angle=roll, x=roll+yaw")
+        channels[key] = cmds
+    log_spec = ",".join(rest).strip()
+    return (log_spec or None), channels
 
 
 def as_mapping(mapping: Mapping | str | None, base: Mapping) -> Mapping:
