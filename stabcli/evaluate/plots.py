@@ -37,17 +37,25 @@ def plot_identification(fits: list[Any], folder: Path) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     written = []
     for cf in fits:
+        if not cf.inputs:
+            continue
         fig, axes = plt.subplots(1, len(cf.inputs), figsize=(5 * len(cf.inputs), 4), squeeze=False)
         for ax, f in zip(axes[0], cf.inputs):
             q, v = f.static_points
             ax.plot(q, v, "o", color="tab:green", label="steady-state data")
             grid = np.linspace(-1, 1, 201)
-            if f.polynomial is not None:
-                ax.plot(grid, f.polynomial(grid), color="tab:red",
-                        label=f"polynomial (RMSE {f.polynomial_rmse:.4f})")
-            if f.network is not None:
-                ax.plot(grid, f.kp * f.network(grid), color="tab:blue",
-                        label=f"network (RMSE {f.network_rmse:.4f})")
+            held = f.validation
+            forms = [("tanh", "saturation L tanh(q/L)", f.kp * f.limit * np.tanh(grid / f.limit), "tab:purple"),
+                     ("mlp", "monotone network", None if f.network is None else f.kp * f.network(grid), "tab:blue"),
+                     ("polynomial", "polynomial (eq. 6)",
+                      None if f.polynomial is None else f.kp * f.polynomial(grid), "tab:red")]
+            for kind, text, curve, colour in forms:
+                if curve is None:
+                    continue
+                held_out = held.get(f"rmse_{kind}")
+                label = f"{text}, held-out RMSE {held_out:.4f}" if isinstance(held_out, float) else text
+                ax.plot(grid, curve, color=colour, lw=2.2 if kind == f.static_kind else 1.0,
+                        label=label + (" (chosen)" if kind == f.static_kind else ""))
             ax.set_xlabel(f"{f.command} command (normalised, -1 to 1)")
             ax.set_ylabel(f"{cf.channel} steady-state velocity ({VELOCITY_UNITS[cf.channel]})")
             ax.set_title(f"static model: {cf.channel} <- {f.command}")
@@ -57,7 +65,7 @@ def plot_identification(fits: list[Any], folder: Path) -> list[Path]:
         written.append(save_figure(fig, folder / f"static_{cf.channel}.png", dpi=110))
         fig, ax = plt.subplots(figsize=(10, 3.5))
         ax.plot(cf.time_s, cf.measured_velocity, color="black", lw=1, label="measured (filtered)")
-        ax.plot(cf.time_s, cf.model_velocity, color="tab:blue", lw=1, label=f"model (R2 {cf.r2:.3f})")
+        ax.plot(cf.time_s, cf.model_velocity, color="tab:blue", lw=1, label=f"model (held-out R2 {cf.r2:.3f})")
         ax.set_xlabel("time (s)")
         ax.set_ylabel(f"{cf.channel} velocity ({VELOCITY_UNITS[cf.channel]})")
         ax.set_title(f"dynamic model: {cf.channel}")
@@ -71,7 +79,7 @@ def plot_identification(fits: list[Any], folder: Path) -> list[Path]:
 #: Axis labels of the pose channels, with their units (the params CSV's units).
 POSE_LABELS = ("angle (deg)", "scale (factor)", "x (px)", "y (px)")
 #: Units of a channel's velocity in the vehicle model (see :mod:`stabcli.intention.vehicle`).
-VELOCITY_UNITS = {"scale": "log-scale / s", "x": "frame widths / s", "y": "frame widths / s"}
+VELOCITY_UNITS = {"angle": "rad / s", "scale": "log-scale / s", "x": "frame widths / s", "y": "frame widths / s"}
 #: The two reference curves keep their own look and are drawn over every method.
 _MEASURED = {"color": "black", "lw": 1.0, "ls": ":", "zorder": 5, "label": "measured"}
 _TRUTH = {"color": "magenta", "lw": 2.2, "ls": "-", "alpha": 0.55, "zorder": 6, "label": "true intended"}
