@@ -1,20 +1,28 @@
-"""Speed and memory of `stabcli stabilize`, as ratios against a reference run.
+"""Speed and memory of `stabcli stabilize`, as ratios against a plain transcode, whole processes.
 
-On a 1280x720, 30 fps, 10 s synthetic flight (``stabcli synth``), measures in
-one script:
+Every figure is the wall time of a whole process (interpreter start-up
+included), divided by the wall time of a plain transcode of the same video
+with the same encoder settings, run in the same loop:
 
-* analysis alone (estimation + filter, frames already decoded): frames/s;
-* the whole ``stabilize`` job (library call, in this process) with and
-  without the side-by-side video: frames/s; and the CLI in a child process
-  (adds the interpreter's start-up);
-* a plain PyAV decode + encode of the same video with the same encoder
-  settings (libx264, crf 18, preset medium, yuv420p) -- the reference;
-* the ratio of ``stabilize`` wall time to the reference (target <= 1.3
-  without side-by-side);
-* peak memory (max RSS of a child process) of ``stabilize`` on 10 s and on
-  60 s of the same kind of flight (target: does not grow with length).
+* reference: ``ffmpeg -i IN -an -c:v libx264 -crf 18 -preset medium OUT``
+  when the ffmpeg binary is on PATH, else the same transcode with PyAV in a
+  child process (the table says which);
+* ``stabcli stabilize --no-side-by-side`` and ``stabcli stabilize`` (the
+  defaults: the fitted crop, which reads the video twice, and the side-by-side
+  video), plus ``--crop fixed --no-side-by-side`` (one pass);
+* on a 1280x720, 30 fps synthetic flight (``stabcli synth``) of 10 s and of
+  ``--long-seconds`` (60 s by default).
 
-Runs are interleaved and repeated (``--repeat``), the fastest of each kept.
+Runs alternate (reference, then each configuration, then again) and the median
+of ``--repeat`` runs is kept: the machine is shared and noisy. Also measured:
+
+* start-up: from spawning ``stabcli stabilize`` to its first decoded frame;
+* analysis alone (estimation + filter on frames already decoded, in this
+  process): frames/s;
+* throughput of ``--jobs 1`` against ``--jobs 2`` on 4 inputs (10 s each);
+* peak memory (the child's own ``VmHWM``) at 720p for 10 s and for the long
+  flight, and at 3840x2160 (``--uhd-seconds``).
+
 Usage: ``python benchmarks/bench_stabilize.py [--workdir DIR] [--repeat N]``.
 Prints a table and writes ``bench_stabilize.json`` in the work dir.
 """
@@ -23,64 +31,51 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import av
+PY = sys.executable
 
-
-def reference_transcode(src: Path, dst: Path, crf: int = 18, preset: str = "medium") -> float:
-    """Plain decode + encode with the encoder settings stabilize uses; seconds."""
-    t = time.perf_counter()
-    with av.open(str(src)) as inp, av.open(str(dst), "w", format="mp4") as out:
-        s = inp.streams.video[0]
-        s.thread_type = "AUTO"
-        o = out.add_stream("libx264", rate=s.average_rate, options={"crf": str(crf), "preset": preset})
-        o.width, o.height, o.pix_fmt = s.codec_context.width, s.codec_context.height, "yuv420p"
-        o.time_base = s.time_base
-        for f in inp.decode(s):
-            if f.format.name != "yuv420p":
-                f = f.reformat(format="yuv420p")
-            for p in o.encode(f):
-                out.mux(p)
-        for p in o.encode(None):
+_PYAV_TRANSCODE = """
+import sys, av
+src, dst = sys.argv[1], sys.argv[2]
+with av.open(src) as inp, av.open(dst, "w", format="mp4") as out:
+    s = inp.streams.video[0]
+    s.thread_type = "AUTO"
+    o = out.add_stream("libx264", rate=s.average_rate, options={"crf": "18", "preset": "medium"})
+    o.width, o.height, o.pix_fmt = s.codec_context.width, s.codec_context.height, "yuv420p"
+    o.time_base = s.time_base
+    for f in inp.decode(s):
+        for p in o.encode(f if f.format.name == "yuv420p" else f.reformat(format="yuv420p")):
             out.mux(p)
-    return time.perf_counter() - t
+    for p in o.encode(None):
+        out.mux(p)
+"""
 
-
-def run_stabilize(flight: Path, out: Path, side_by_side: bool) -> float:
-    """The library's whole stabilize job in this process (same as the CLI minus
-    interpreter start-up); wall seconds."""
-    from stabcli.config import EncoderConfig
-    from stabcli.io.logs.csvlog import read_controls_csv
-    from stabcli.jobs import StabilizeJob, stabilize_file
-    from stabcli.intention.vehicle import default_model
-
-    t = time.perf_counter()
-    job = StabilizeJob(flight / "flight.mp4", out, encoder=EncoderConfig(side_by_side=side_by_side),
-                       controls=read_controls_csv(flight / "controls.csv"), model=default_model())
-    stabilize_file(job)
-    return time.perf_counter() - t
-
-
-def run_cli(flight: Path, out: Path) -> float:
-    """The CLI in a child process (includes interpreter start-up); wall seconds."""
-    t = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "stabcli", "stabilize", str(flight / "flight.mp4"), "--controls",
-                    str(flight / "controls.csv"), "-o", str(out), "-q", "--no-side-by-side"], check=True)
-    return time.perf_counter() - t
-
-
-_HWM_WRAPPER = """
-import atexit, os, sys
+#: Runs the CLI and reports, at exit, the peak resident memory (VmHWM, KiB)
+#: and the wall-clock time of the first decoded frame.
+_WRAPPER = """
+import atexit, os, sys, time
+import stabcli.io.video as video
+_first = []
+_items = video.VideoReader.items
+def items(self, *a, **k):
+    for item in _items(self, *a, **k):
+        if not _first and isinstance(item, video.DecodedFrame):
+            _first.append(time.time())
+        yield item
+video.VideoReader.items = items
 def _report():
     with open('/proc/self/status') as fh:
         hwm = [l for l in fh if l.startswith('VmHWM:')][0].split()[1]
-    with open(os.environ['STABCLI_HWM_FILE'], 'w') as out:
-        out.write(hwm)
+    with open(os.environ['STABCLI_BENCH_REPORT'], 'w') as out:
+        out.write(f"{hwm} {_first[0] if _first else 'nan'}")
 atexit.register(_report)
 from stabcli.cli import main
 sys.argv = ['stabcli'] + sys.argv[1:]
@@ -88,25 +83,46 @@ main()
 """
 
 
-def peak_rss_child(cmd: list[str]) -> int:
-    """Peak resident memory (KiB) of a stabcli child process.
+def timed(cmd: list[str]) -> float:
+    t = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t
 
-    Read from the child's own ``VmHWM`` at exit: ``ru_maxrss`` of a child
-    would include the pages it shared with this (large) process at fork.
-    """
-    import os
 
-    with tempfile.NamedTemporaryFile("r", suffix=".hwm") as fh:
-        env = dict(os.environ, STABCLI_HWM_FILE=fh.name)
-        subprocess.run([sys.executable, "-c", _HWM_WRAPPER, *cmd], check=True, env=env)
-        return int(open(fh.name).read())
+def reference_cmd(src: Path, dst: Path) -> list[str]:
+    if shutil.which("ffmpeg"):
+        return ["ffmpeg", "-y", "-v", "error", "-i", str(src), "-an", "-c:v", "libx264", "-crf", "18",
+                "-preset", "medium", str(dst)]
+    return [PY, "-c", _PYAV_TRANSCODE, str(src), str(dst)]
+
+
+def stabilize_args(flight: Path, out: Path, *extra: str) -> list[str]:
+    return ["stabilize", str(flight / "flight.mp4"), "--controls", str(flight / "controls.csv"), "-o", str(out),
+            "-q", *extra]
+
+
+def stabilize_cmd(flight: Path, out: Path, *extra: str) -> list[str]:
+    return [PY, "-m", "stabcli", *stabilize_args(flight, out, *extra)]
+
+
+def wrapped(args: list[str]) -> tuple[float, int, float]:
+    """(wall s, peak RSS KiB, seconds from spawn to the first decoded frame) of a stabcli child."""
+    with tempfile.NamedTemporaryFile("r", suffix=".report") as fh:
+        env = dict(os.environ, STABCLI_BENCH_REPORT=fh.name)
+        t0 = time.time()
+        subprocess.run([PY, "-c", _WRAPPER, *args], check=True, env=env, stdout=subprocess.DEVNULL)
+        wall = time.time() - t0
+        hwm, first = open(fh.name).read().split()
+        return wall, int(hwm), float(first) - t0
 
 
 def analysis_fps(flight: Path) -> float:
+    import av
+
     from stabcli.config import StabilizerConfig
+    from stabcli.intention.vehicle import default_model
     from stabcli.io.logs.csvlog import read_controls_csv
     from stabcli.stabilizer import CausalStabilizer
-    from stabcli.intention.vehicle import default_model
 
     frames = []
     with av.open(str(flight / "flight.mp4")) as c:
@@ -122,57 +138,82 @@ def analysis_fps(flight: Path) -> float:
     return len(frames) / (time.perf_counter() - t)
 
 
+def synth(d: Path, seconds: float, width: int = 1280, height: int = 720, seed: int = 11) -> Path:
+    if not (d / "flight.mp4").exists():
+        subprocess.run([PY, "-m", "stabcli", "synth", str(d), "--seconds", str(seconds), "--width", str(width),
+                        "--height", str(height), "--fps", "30", "--seed", str(seed), "-q"], check=True)
+    return d
+
+
+CONFIGS: dict[str, tuple[str, ...]] = {
+    "no_side_by_side": ("--no-side-by-side",),
+    "defaults": (),
+    "crop_fixed_no_side_by_side": ("--crop", "fixed", "--no-side-by-side"),
+}
+
+
+def ratios(flight: Path, work: Path, repeat: int) -> dict[str, object]:
+    runs: dict[str, list[float]] = {"reference": [], **{k: [] for k in CONFIGS}}
+    for _ in range(repeat):
+        runs["reference"].append(timed(reference_cmd(flight / "flight.mp4", work / "reference.mp4")))
+        for name, extra in CONFIGS.items():
+            runs[name].append(timed(stabilize_cmd(flight, work / f"out_{name}", *extra)))
+    med = {k: statistics.median(v) for k, v in runs.items()}
+    out: dict[str, object] = {"reference_s": round(med["reference"], 3)}
+    for name in CONFIGS:
+        out[f"{name}_s"] = round(med[name], 3)
+        out[f"ratio_{name}"] = round(med[name] / med["reference"], 3)
+    out["runs_s"] = {k: [round(x, 3) for x in v] for k, v in runs.items()}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--workdir", type=Path, default=None)
-    ap.add_argument("--repeat", type=int, default=3, help="repeat timed runs, keep the fastest")
+    ap.add_argument("--repeat", type=int, default=3, help="alternating runs per configuration (median kept)")
     ap.add_argument("--long-seconds", type=float, default=60.0)
+    ap.add_argument("--long-repeat", type=int, default=1)
+    ap.add_argument("--uhd-seconds", type=float, default=3.0, help="length of the 3840x2160 flight (0: skip)")
+    ap.add_argument("--skip-jobs", action="store_true", help="skip the --jobs 1/2 throughput runs")
     args = ap.parse_args()
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench_stabilize_"))
     work.mkdir(parents=True, exist_ok=True)
-    short, long_ = work / "flight10", work / "flight60"
-    py = sys.executable
-    for d, secs in ((short, 10.0), (long_, args.long_seconds)):
-        if not (d / "flight.mp4").exists():
-            subprocess.run([py, "-m", "stabcli", "synth", str(d), "--seconds", str(secs), "--width", "1280",
-                            "--height", "720", "--fps", "30", "--seed", "11"], check=True)
-    n = 300
-    # Interleaved repeats (the machine is shared and noisy); the fastest of each is kept.
-    refs, no_sbs_runs, sbs_runs, cli_runs = [], [], [], []
-    for _ in range(args.repeat):
-        refs.append(reference_transcode(short / "flight.mp4", work / "reference.mp4"))
-        no_sbs_runs.append(run_stabilize(short, work / "out_nosbs", side_by_side=False))
-        sbs_runs.append(run_stabilize(short, work / "out_sbs", side_by_side=True))
-        cli_runs.append(run_cli(short, work / "out_cli"))
-    ref, no_sbs, with_sbs, cli_wall = min(refs), min(no_sbs_runs), min(sbs_runs), min(cli_runs)
-    a_fps = analysis_fps(short)
-    cmd = ["stabilize", "--controls", "CTRL", "-o", "OUT", "-q", "--no-side-by-side", "VIDEO"]
-
-    def mem(d: Path) -> int:
-        c = [x.replace("CTRL", str(d / "controls.csv")).replace("OUT", str(work / f"mem_{d.name}"))
-             .replace("VIDEO", str(d / "flight.mp4")) for x in cmd]
-        return peak_rss_child(c)
-
-    m10, m60 = mem(short), mem(long_)
-    res = {
-        "video": "synthetic 1280x720, 30 fps, 10 s (300 frames), libx264 crf 18 preset medium",
-        "reference_decode_encode_s": round(ref, 3),
-        "reference_fps": round(n / ref, 2),
-        "analysis_only_fps": round(a_fps, 2),
-        "stabilize_no_side_by_side_s": round(no_sbs, 3),
-        "stabilize_no_side_by_side_fps": round(n / no_sbs, 2),
-        "stabilize_with_side_by_side_s": round(with_sbs, 3),
-        "stabilize_with_side_by_side_fps": round(n / with_sbs, 2),
-        "cli_no_side_by_side_s": round(cli_wall, 3),
-        "ratio_no_side_by_side": round(no_sbs / ref, 3),
-        "ratio_cli_no_side_by_side": round(cli_wall / ref, 3),
-        "ratio_with_side_by_side": round(with_sbs / ref, 3),
-        "peak_rss_10s_mib": round(m10 / 1024, 1),
-        f"peak_rss_{int(args.long_seconds)}s_mib": round(m60 / 1024, 1),
-        "peak_rss_growth": round(m60 / m10, 3),
+    short = synth(work / "flight10", 10.0)
+    long_ = synth(work / f"flight{int(args.long_seconds)}", args.long_seconds)
+    res: dict[str, object] = {
+        "video": "synthetic 1280x720, 30 fps; libx264 crf 18 preset medium",
+        "reference": "ffmpeg CLI" if shutil.which("ffmpeg") else "PyAV transcode (child process)",
+        "cpus": os.cpu_count(),
     }
-    for k, v in res.items():
-        print(f"{k:36s} {v}")
+    res["10s"] = ratios(short, work, args.repeat)
+    starts = [wrapped(stabilize_args(short, work / "out_start", "--no-side-by-side"))[2] for _ in range(3)]
+    res["startup_to_first_frame_s"] = round(statistics.median(starts), 3)
+    res["analysis_only_fps"] = round(analysis_fps(short), 1)
+    if not args.skip_jobs:
+        inputs = [synth(work / f"batch{k}", 10.0, seed=20 + k) for k in range(4)]
+        videos = []
+        for k, d in enumerate(inputs):
+            link = work / "batch" / f"b{k}.mp4"
+            link.parent.mkdir(exist_ok=True)
+            if not link.exists():
+                link.symlink_to(d / "flight.mp4")
+            videos.append(str(link))
+        thr = {}
+        for j in (1, 2):
+            t = timed([PY, "-m", "stabcli", "stabilize", *videos, "-o", str(work / f"out_jobs{j}"), "-q",
+                       "--no-side-by-side", "--jobs", str(j)])
+            thr[f"jobs{j}_s"] = round(t, 2)
+            thr[f"jobs{j}_fps"] = round(4 * 300 / t, 1)
+        res["batch_4_inputs"] = thr
+    res[f"{int(args.long_seconds)}s"] = ratios(long_, work, args.long_repeat)
+    mem = {}
+    for name, d in (("10s", short), (f"{int(args.long_seconds)}s", long_)):
+        mem[f"720p_{name}_mib"] = round(wrapped(stabilize_args(d, work / "out_mem"))[1] / 1024, 1)
+    if args.uhd_seconds > 0:
+        uhd = synth(work / "flight_uhd", args.uhd_seconds, 3840, 2160)
+        mem["2160p_mib"] = round(wrapped(stabilize_args(uhd, work / "out_mem_uhd"))[1] / 1024, 1)
+    res["peak_rss_defaults"] = mem
+    print(json.dumps(res, indent=2))
     (work / "bench_stabilize.json").write_text(json.dumps(res, indent=2) + "\n")
 
 

@@ -10,11 +10,8 @@ Library entry points: :class:`stabcli.stabilizer.CausalStabilizer` (one frame at
 a time, arrays in and out) and :func:`stabcli.jobs.stabilize_file` (files).
 """
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("stabcli")
-except PackageNotFoundError:  # running from a source tree without installing
-    __version__ = "0.0.0+unknown"
+#: The package version (``pyproject.toml`` reads it from here; a constant, so
+#: start-up does not pay for ``importlib.metadata``).
+__version__ = "0.1.0"
 
 __all__ = ["__version__"]

@@ -24,7 +24,6 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field, replace
 from datetime import datetime
 from pathlib import Path
@@ -71,6 +70,7 @@ from stabcli.io.video import (
     VideoWriter,
     copy_packet,
     prefetched,
+    set_thread_budget,
     creation_time_tag,
 )
 from stabcli.smoothers.registry import STREAMING_METHODS, build_smoother
@@ -763,7 +763,15 @@ def stabilize_many(videos: list[Path], settings: RunSettings, workers: int) -> I
     waited for, then the interruption is re-raised. Workers die with this
     process even when it is killed (``PR_SET_PDEATHSIG``, or a watchdog).
     """
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init, initargs=(os.getpid(),))
+    from concurrent.futures import ProcessPoolExecutor, as_completed  # only for --jobs > 1 (start-up)
+
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    # The workers share the cores: OpenCV's count is inherited through fork
+    # (set here, in the parent; restored afterwards), the codecs' is set in
+    # each worker (_worker_init).
+    cv_threads = cv2.getNumThreads()
+    cv2.setNumThreads(threads)
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init, initargs=(os.getpid(), threads))
     try:
         futures = [pool.submit(_worker_run, v, settings) for v in videos]
         for fut in as_completed(futures):
@@ -778,10 +786,13 @@ def stabilize_many(videos: list[Path], settings: RunSettings, workers: int) -> I
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+        cv2.setNumThreads(cv_threads)
 
 
-def _worker_init(parent_pid: int) -> None:
-    """In each worker: die with the parent, and end (after clean-up) on SIGTERM/SIGHUP."""
+def _worker_init(parent_pid: int, threads: int) -> None:
+    """In each worker: die with the parent, end (after clean-up) on SIGTERM/SIGHUP, and use
+    ``threads`` threads per codec (the cores shared among the workers)."""
+    set_thread_budget(threads)
     def on_term(signum: int, frame: object) -> None:
         raise Terminated(signum)
 

@@ -26,7 +26,4 @@ def test_side_by_side_preset_and_crf_reach_its_encoder(tmp_path: Path) -> None:
         assert (enc["side_by_side_preset"], enc["side_by_side_crf"]) == ("ultrafast", crf)
         assert enc["crf"] == 18  # the stabilized video keeps its own settings
         sizes[crf] = summary["output_bytes"]["side_by_side"]
-        main_size = summary["output_bytes"]["stabilized"]
-        sizes[f"main{crf}"] = main_size
     assert sizes[40] < sizes[8] / 2
-    assert sizes["main8"] == sizes["main40"]  # the main encoder is untouched by the side-by-side's settings

@@ -184,14 +184,15 @@ def crop_zoom(bounds: Bounds, width: int, height: int) -> float:
                 for sy in (-bounds.shift_y_px, bounds.shift_y_px):
                     extremes.append(invert_similarity(similarity_matrix(Similarity(float(angle), ls, sx, sy), centre)))
 
+    inverses = np.array(extremes)  # (E, 3, 3): all extremes at once
+
     def covered(zoom: float) -> bool:
         z = similarity_matrix(Similarity(0.0, -math.log(zoom), 0.0, 0.0), centre)
         view = apply_points(z, corners)
-        for inv in extremes:
-            src = apply_points(inv, view)
-            if np.any(src[:, 0] < -0.5) or np.any(src[:, 0] > width - 0.5) or np.any(src[:, 1] < -0.5) or np.any(src[:, 1] > height - 0.5):
-                return False
-        return True
+        hom = np.hstack([view, np.ones((len(view), 1))]) @ inverses.transpose(0, 2, 1)  # (E, 4, 3)
+        src = hom[..., :2] / hom[..., 2:3]
+        return not (np.any(src[..., 0] < -0.5) or np.any(src[..., 0] > width - 0.5)
+                    or np.any(src[..., 1] < -0.5) or np.any(src[..., 1] > height - 0.5))
 
     lo, hi = 1.0, 4.0
     if covered(lo):

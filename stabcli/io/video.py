@@ -184,6 +184,8 @@ class VideoReader:
             raise VideoError(f"{path}: contains no video stream")
         self.stream = self.container.streams.video[0]
         self.stream.thread_type = "AUTO"
+        if THREADS.per_codec:
+            self.stream.codec_context.thread_count = THREADS.per_codec
         self.audio = self.container.streams.audio[0] if self.container.streams.audio else None
         cc = self.stream.codec_context
         w, h = int(cc.width), int(cc.height)
@@ -321,7 +323,28 @@ class VideoReader:
 
 
 def _probe_first_frame(path: Path) -> tuple[int, int | None]:
-    """Display rotation (degrees counter-clockwise) and pts of the first frame; (0, None) if unreadable."""
+    """Display rotation (degrees counter-clockwise) and pts of the first frame; (0, None) if unreadable.
+
+    Remembered per file (path, size and modification time): a run opens its
+    input up to three times (the probe, the fitted crop's first pass, the
+    encoding pass), and this costs an open and a decode each time.
+    """
+    try:
+        st = os.stat(path)
+    except OSError:
+        return _decode_first_frame(path)
+    key = (str(path), st.st_size, st.st_mtime_ns, st.st_ino)
+    if key not in _FIRST_FRAMES:
+        if len(_FIRST_FRAMES) > 256:
+            _FIRST_FRAMES.clear()
+        _FIRST_FRAMES[key] = _decode_first_frame(path)
+    return _FIRST_FRAMES[key]
+
+
+_FIRST_FRAMES: dict[tuple[str, int, int, int], tuple[int, int | None]] = {}
+
+
+def _decode_first_frame(path: Path) -> tuple[int, int | None]:
     try:
         with av.open(ffmpeg_url(path)) as c:
             for frame in c.decode(video=0):
@@ -400,6 +423,8 @@ class VideoWriter:
             self._discard()
             raise OutputError(f"{final_path}: {codec!r} is not a video encoder")
         self.stream = stream
+        if THREADS.per_codec:
+            self.stream.codec_context.thread_count = THREADS.per_codec
         self.stream.width = width
         self.stream.height = height
         self.stream.pix_fmt = "yuv420p"
@@ -493,6 +518,27 @@ def probe_timestamps(path: Path) -> list[float]:
         for f in c.decode(s):
             out.append(float(f.pts * tb) if f.pts is not None else math.nan)
     return out
+
+
+@dataclass
+class ThreadBudget:
+    """Threads each decoder and encoder of this process may use (0: FFmpeg's own choice, by the cores).
+
+    Set by :func:`set_thread_budget` in the workers of a batch (``--jobs N``):
+    N processes whose codecs each start a thread per core would oversubscribe
+    the machine.
+    """
+
+    per_codec: int = 0
+
+
+THREADS = ThreadBudget()
+
+
+def set_thread_budget(threads: int) -> None:
+    """Give each codec of this process ``threads`` threads (OpenCV's count is set by the
+    parent before it forks the workers: ``cv2.setNumThreads`` hangs in a forked child)."""
+    THREADS.per_codec = max(1, threads)
 
 
 _T = TypeVar("_T")
