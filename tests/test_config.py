@@ -38,7 +38,7 @@ def test_filter_defaults() -> None:
     assert dataclasses.asdict(FilterConfig()) == {
         "jitter_xy": 0.004, "jitter_angle_deg": 0.6, "jitter_log_scale": 0.004,
         "drift_xy": 0.001, "drift_angle_deg": 0.15, "drift_log_scale": 0.002,
-        "model_xy": 0.01, "model_log_scale": 0.01,
+        "model_xy": 0.01, "model_log_scale": 0.01, "model_angle_deg": 1.5,
         "free_accel_xy": 0.015, "free_accel_angle_deg": 1.0, "free_accel_log_scale": 0.03,
         "fallback": True, "fallback_ratio_low": 1.2, "fallback_ratio_high": 2.0, "innovation_window_s": 0.3,
         "horizon": "auto", "horizon_roll_deg": 2.0,
@@ -145,7 +145,7 @@ FILTER_FLOATS = [f.name for f in dataclasses.fields(FilterConfig) if isinstance(
 
 
 def test_every_float_filter_setting_is_checked() -> None:
-    assert len(FILTER_FLOATS) == 15 and "fallback" not in FILTER_FLOATS and "horizon" not in FILTER_FLOATS
+    assert len(FILTER_FLOATS) == 16 and "fallback" not in FILTER_FLOATS and "horizon" not in FILTER_FLOATS
 
 
 @pytest.mark.parametrize("key", FILTER_FLOATS)
