@@ -138,3 +138,20 @@ def test_compare_plots_draw_truth_and_measurement_in_styles_of_their_own(tiny_fl
     assert plots._TRUTH["color"] != plots._MEASURED["color"]
     assert min(plots._TRUTH["zorder"], plots._MEASURED["zorder"]) > 2  # above every method's line
     assert all("(" in label for label in plots.POSE_LABELS)  # units on every axis
+
+
+def test_wrong_columns_and_unscaled_values_suggest_map(tiny_flight: Path, tmp_path: Path) -> None:
+    """The error points to the fix: --map with the columns the file has, and a factor that fits."""
+    video = str(tiny_flight / "flight.mp4")
+    log = tmp_path / "degrees.csv"
+    log.write_text("time_s,roll_deg,pitch,yaw,altitude\n0,0,0,0,0\n")
+    code, out = _run("stabilize", video, "--controls", str(log), "-o", str(tmp_path / "o"), "-q")
+    assert code == 1 and "--map 'time=time_s,roll=roll_deg'" in out, out
+    log.write_text("time,roll,pitch,yaw,altitude\n0,0,0,0,0\n0.1,30,0,0,0\n")
+    code, out = _run("stabilize", video, "--controls", str(log), "-o", str(tmp_path / "o"), "-q")
+    assert code == 1 and "line 3" in out and "--map 'roll=0.02*roll'" in out, out
+    # the suggestion works: with it, the same log is read
+    code, out = _run("stabilize", video, "--controls", str(log), "--map", "roll=0.02*roll", "-o",
+                     str(tmp_path / "o"), "-q", "--no-side-by-side")
+    assert code == 0, out
+    assert not list((tmp_path / "o").glob("*.stabcli-tmp*"))

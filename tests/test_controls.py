@@ -319,6 +319,7 @@ def test_missing_columns(tmp_path: Path) -> None:
     path = write(tmp_path, "time, roll ,pitch\n0,0,0\n")
     assert error_of(path) == (
         f"{path}: missing column(s) 'yaw', 'altitude' (header has: time, roll, pitch)"
+        "; name your columns with --map, e.g. --map 'yaw=COLUMN,altitude=COLUMN' (a factor scales: yaw=0.01*yaw_deg)"
     )
 
 
@@ -326,6 +327,7 @@ def test_header_names_are_case_sensitive(tmp_path: Path) -> None:
     path = write(tmp_path, "Time,roll,pitch,yaw,altitude\n0,0,0,0,0\n")
     assert error_of(path) == (
         f"{path}: missing column(s) 'time' (header has: Time, roll, pitch, yaw, altitude)"
+        "; name your columns with --map, e.g. --map 'time=Time' (a factor scales: yaw=0.01*yaw_deg)"
     )
 
 
@@ -395,9 +397,15 @@ def test_time_goes_backwards_by_a_microsecond(tmp_path: Path) -> None:
 
 def test_outside_unit_range(tmp_path: Path) -> None:
     path = write(tmp_path, HEADER + "0,0,0,0,0\n0.1,0,0,0,0\n0.2,1.7,0,0,0\n")
-    assert error_of(path) == f"{path} line 4: column 'roll' = 1.7 is outside [-1, 1]"
+    assert error_of(path) == (f"{path} line 4: column 'roll' = 1.7 is outside [-1, 1] (commands are normalised; "
+                              "scale the column with --map, e.g. --map 'roll=0.5*roll')")
     path = write(tmp_path, HEADER + "0,0,0,0,-1.0000001\n")
-    assert error_of(path) == f"{path} line 2: column 'altitude' = -1.0000001 is outside [-1, 1]"
+    assert error_of(path).startswith(f"{path} line 2: column 'altitude' = -1.0000001 is outside [-1, 1]")
+    # a stick in percent and an RC pulse in microseconds: the --map item that fits each
+    path = write(tmp_path, HEADER + "0,45,0,0,0\n")
+    assert error_of(path).endswith("--map 'roll=0.02*roll')")
+    path = write(tmp_path, HEADER + "0,0,0,0,1500\n")
+    assert error_of(path).endswith("--map 'altitude=(altitude-1500)/500')")
 
 
 def test_wrong_field_count(tmp_path: Path) -> None:
@@ -481,6 +489,7 @@ def test_header_with_control_characters_stays_one_line(tmp_path: Path) -> None:
     assert message == (
         f"{path}: missing column(s) 'time', 'roll', 'pitch', 'yaw', 'altitude' "
         "(header has: a, 'b\\nc', d)"
+        "; name your columns with --map, e.g. --map 'time=COLUMN,roll=COLUMN,pitch=COLUMN' (a factor scales: yaw=0.01*yaw_deg)"
     )
 
 

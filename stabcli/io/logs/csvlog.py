@@ -344,7 +344,9 @@ def _parse(
             for cname, src, col in zip(COMMAND_NAMES, command_srcs, command_cols):
                 v = _value(row, header, col, src, cname, where)
                 if not clip and abs(v) > 1.0:
-                    raise ControlLogError(f"{where}: {_item(cname, src)} = {v} is outside [-1, 1]")
+                    raise ControlLogError(
+                        f"{where}: {_item(cname, src)} = {v} is outside [-1, 1] (commands are normalised; "
+                        f"scale the column with --map, e.g. --map '{_scaled_example(cname, src, v)}')")
                 flat.append(v)
             times.append(t_us)
             prev_us = t_us
@@ -359,6 +361,28 @@ def _parse(
     if not times:
         raise ControlLogError(f"{name}: no data rows")
     return times, flat
+
+
+def _scaled_example(label: str, src: Source, value: float) -> str:
+    """A ``--map`` item that brings ``value`` of ``src`` into [-1, 1]: ``roll=0.01*roll``.
+
+    The factor is a round 1, 2 or 5 times a power of ten at or below ``1/|value|``
+    (a stick logged in percent: 0.01); an RC pulse (800-2200 us) gets the
+    offset form ``roll=(roll-1500)/500``.
+    """
+    column = src.field if src.field is not None else label
+    if 800.0 <= value <= 2200.0:  # an RC pulse in microseconds: centre and half range
+        return f"{label}=({show_name(column)}-1500)/500"
+    need = 1.0 / abs(value)
+    exponent = math.floor(math.log10(need))
+    factor = max(m * 10.0**exponent for m in (1, 2, 5) if m * 10.0**exponent <= need)
+    return f"{label}={factor:.{max(0, -exponent)}f}*{show_name(column)}"
+
+
+def _guess_column(label: str, header: list[str]) -> str | None:
+    """A header column that looks like ``label`` (``time_s`` for time, ``Roll_deg`` for roll)."""
+    hits = [h for h in header if label in h.lower()]
+    return hits[0] if hits else None
 
 
 def _is_column(label: str, src: Source) -> bool:
@@ -381,7 +405,14 @@ def _columns(header: list[str], sources: Sequence[Source], name: str, line_no: i
     ]
     if missing:
         shown = clip_text(", ".join(show_name(h) for h in header), _HEADER_SHOWN_CHARS)
-        raise ControlLogError(f"{name}: missing column(s) {', '.join(missing)} (header has: {shown})")
+        items = []
+        for label, s in zip(labels, sources):
+            if s.field is not None and s.field not in header and _is_column(label, s):
+                guess = _guess_column(label, header)
+                items.append(f"{label}={show_name(guess)}" if guess is not None else f"{label}=COLUMN")
+        hint = (f"; name your columns with --map, e.g. --map '{','.join(items[:3])}' (a factor scales: "
+                f"yaw=0.01*yaw_deg)") if items else ""
+        raise ControlLogError(f"{name}: missing column(s) {', '.join(missing)} (header has: {shown}){hint}")
     out: list[int | None] = []
     for s in sources:
         if s.field is None:
