@@ -239,3 +239,22 @@ def test_plots_are_written(log30: MotionTrack, tmp_path: Path) -> None:
     written = plot_identification(fits, tmp_path / "plots")
     assert sorted(p.name for p in written) == ["dynamic_y.png", "static_y.png"]
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in written)
+
+
+def test_standard_errors_cover_the_error_under_coloured_jitter() -> None:
+    """Low-passed residuals are correlated: standard errors from the Jacobian alone (independent
+    residuals) are ~2.4x too small here (z-scores of Tp, Td with RMS 1.7); scaled by the
+    residuals' autocorrelation they cover the actual errors (RMS z below 1.25)."""
+    from scipy import signal
+
+    truth = TRUE.channels["y"].inputs[0].dynamics
+    z = []
+    for seed in range(8):
+        log = _log(seconds=20.0, seed=10 + seed, noise_px=0.0)
+        b, a = signal.butter(2, 3.0 / 15)  # jitter below 3 Hz, 6 px: correlated over many frames
+        poses = log.poses.copy()
+        poses[:, 3] += signal.lfilter(b, a, np.random.default_rng(100 + seed).normal(0, 6.0, len(log.time_s)))
+        f = identify_channel(replace(log, poses=poses), "y", commands=("altitude",), search=False).inputs[0]
+        z += [(f.tp_s - truth.tp_s) / f.tp_std, (f.td_s - truth.td_s) / f.td_std]
+    rms = float(np.sqrt(np.mean(np.square(z))))
+    assert 0.3 < rms < 1.25, z
