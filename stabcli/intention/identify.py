@@ -788,6 +788,8 @@ def format_report(fits: list[ChannelFit]) -> str:
                 f"{_num(v.get('rmse_mlp'))} {_num(v.get('rmse_polynomial'))} {cf.r2:6.3f}  "
                 f"{cf.none_rmse:9.5f}")
     found = {cf.channel: tuple(f.command for f in cf.inputs) for cf in fits if cf.inputs}
-    lines.append("mapping found: " + (", ".join(f"{ch} <- {' + '.join(c)}" for ch, c in found.items()) or "none"))
+    given = {cf.channel for cf in fits if cf.inputs and not cf.candidates}  # fixed (--map), not searched
+    lines.append("mapping found: " + (", ".join(f"{ch} <- {' + '.join(c)}" + (" (given)" if ch in given else "")
+                                                for ch, c in found.items()) or "none"))
     lines.append(f"the flight looks like {KIND_TEXT[model_kind(found)]}")
     return "\n".join(lines)
