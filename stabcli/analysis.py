@@ -17,7 +17,7 @@ for every method.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -34,8 +34,9 @@ from stabcli.io.logs.series import ControlSeries
 from stabcli.io.video import VideoReader
 from stabcli.motion.geometry import Similarity
 from stabcli.smoothers.base import Smoother
-from stabcli.stabilizer import CausalStabilizer, StepOutput
-from stabcli.types import BoolArray, FloatArray, FrameResult, MotionTrack, Status
+from stabcli.motion.estimation import MotionEstimator
+from stabcli.stabilizer import CausalStabilizer, RecordingEstimator, ReplayEstimator, StepOutput
+from stabcli.types import BoolArray, FloatArray, FrameResult, MotionEstimate, MotionTrack, Status
 
 ProgressCallback = Callable[[int], None]
 
@@ -56,6 +57,13 @@ class Measurement:
         Scale of the frames the features were computed on.
     seconds : float
         Wall time of the pass (decode and estimation; feature tracks excluded).
+    estimates : tuple of MotionEstimate
+        What the motion estimator returned for each frame, as it returned it
+        (a :class:`~stabcli.stabilizer.ReplayEstimator` replays them: the
+        causal filter of ``--model auto`` runs on them without estimating the
+        motion again).
+    nominal_dt_s : float
+        The video's nominal frame interval.
     """
 
     track: MotionTrack
@@ -63,6 +71,20 @@ class Measurement:
     zoom: float
     analysis_scale: float
     seconds: float
+    estimates: tuple[MotionEstimate, ...] = ()
+    nominal_dt_s: float = 0.0
+
+    def replay_estimator(self) -> ReplayEstimator:
+        """A phase 1 that hands out this pass's estimates again, frame by frame."""
+        return ReplayEstimator(self.estimates, self.analysis_scale)
+
+    def with_controls(self, controls: ControlSeries) -> Measurement:
+        """The same measurement with the commands of ``controls`` (e.g. after a time shift)."""
+        t_us = np.array([r.timestamp_us for r in self.results], dtype=np.int64)
+        commands, _ = controls.values_at(t_us)
+        track = replace(self.track, commands=commands, log_times_s=controls.times_us / 1e6,
+                        log_commands=np.asarray(controls.values, dtype=np.float64))
+        return replace(self, track=track)
 
 
 def measure_motion(
@@ -101,7 +123,8 @@ def measure_motion(
     greys: list[NDArray[np.uint8]] = []
     with VideoReader(video) as reader:
         info = reader.info
-        stab = CausalStabilizer(cfg, info.out_width, info.out_height, info.nominal_dt_s, None)
+        recorder = RecordingEstimator(MotionEstimator(cfg.estimation, info.out_width, info.out_height))
+        stab = CausalStabilizer(cfg, info.out_width, info.out_height, info.nominal_dt_s, None, recorder)
         for frame in reader.frames():
             results.append(stab.step(frame.planes[0], frame.timestamp_us).result)
             times_us.append(frame.timestamp_us)
@@ -129,7 +152,8 @@ def measure_motion(
         log_times_s=log_times_s,
         log_commands=log_commands,
     )
-    return Measurement(track, tuple(results), stab.zoom, stab.analysis_scale, seconds)
+    return Measurement(track, tuple(results), stab.zoom, stab.analysis_scale, seconds, tuple(recorder.estimates),
+                       info.nominal_dt_s)
 
 
 def _tracks(greys: list[NDArray[np.uint8]]) -> NDArray[np.float32]:
@@ -234,23 +258,41 @@ class CausalPlan(_Replay):
     model : VehicleModel or None
         The command model (None, or ``config.use_controls`` False: the no-input filter).
     controls : ControlSeries, optional
+    measurement : Measurement, optional
+        An analysis pass over this video with the same estimation settings:
+        pass 1 then replays its motion estimates into the filter
+        (:class:`~stabcli.stabilizer.ReplayEstimator`) instead of decoding and
+        estimating again. The intended path is the same either way.
     """
 
     def __init__(self, video: Path, config: StabilizerConfig, model: VehicleModel | None,
-                 controls: ControlSeries | None = None, progress: ProgressCallback | None = None) -> None:
+                 controls: ControlSeries | None = None, progress: ProgressCallback | None = None,
+                 measurement: Measurement | None = None) -> None:
         results: list[FrameResult] = []
-        with VideoReader(video) as reader:
-            info = reader.info
-            stab = CausalStabilizer(config, info.out_width, info.out_height, info.nominal_dt_s, model)
-            for frame in reader.frames():
+
+        def run(stab: CausalStabilizer, frames: Iterable[tuple[NDArray[np.uint8], int]]) -> None:
+            for grey, t_us in frames:
                 if controls is not None:
-                    sample = controls.at(frame.timestamp_us)
+                    sample = controls.at(t_us)
                     cmd, in_log = sample.command.as_array(), sample.in_log
                 else:
                     cmd, in_log = np.zeros(4), False
-                results.append(stab.step(frame.planes[0], frame.timestamp_us, cmd, in_log).result)
+                results.append(stab.step(grey, t_us, cmd, in_log).result)
                 if progress is not None:
                     progress(1)
+
+        if measurement is not None:
+            width, height = measurement.track.width, measurement.track.height
+            stab = CausalStabilizer(config, width, height, measurement.nominal_dt_s, model,
+                                    measurement.replay_estimator())
+            unused = np.zeros((1, 1), dtype=np.uint8)
+            run(stab, ((unused, r.timestamp_us) for r in measurement.results))
+        else:
+            with VideoReader(video) as reader:
+                info = reader.info
+                width, height = info.out_width, info.out_height
+                stab = CausalStabilizer(config, width, height, info.nominal_dt_s, model)
+                run(stab, ((frame.planes[0], frame.timestamp_us) for frame in reader.frames()))
         if not results:
             raise InputError(f"{video}: no video frames could be decoded")
         poses = np.array([r.accumulated.as_array() for r in results])
@@ -264,12 +306,12 @@ class CausalPlan(_Replay):
         if self.horizon == "level" and config.filter.horizon == "auto":
             restart = np.array([r.status is Status.CUT for r in results], dtype=bool)
             intended[:, 0] = level_horizon(poses[:, 0], valid, time_s, restart, config.filter)
-        corr = corrections_of(poses, intended, valid, config, info.out_width, info.out_height)
+        corr = corrections_of(poses, intended, valid, config, width, height)
         self.bounds = corr.bounds
         self.analysis_scale = stab.analysis_scale
         self.model = stab.model
         self._report = stab.fallback_report()
-        self._replay(tuple(results), intended, corr, info.out_width, info.out_height, keep_weights=True)
+        self._replay(tuple(results), intended, corr, width, height, keep_weights=True)
 
     def fallback_report(self) -> dict[str, dict[str, Any]]:
         """The command model's fallback report of pass 1 (the same as a one-pass run's)."""

@@ -22,6 +22,7 @@ import click
 
 from stabcli import __version__
 from stabcli.config import (
+    AUTO_MODEL,
     BORDERS,
     MODEL_NAMES,
     HORIZON_MODES,
@@ -143,19 +144,19 @@ class ModelType(_ModelBase):
     A name wins over a file of that name in the working folder (write ``./fpv`` for the file).
     """
 
-    name = "|".join(MODEL_NAMES) + "|FILE"
+    name = "|".join((AUTO_MODEL, *MODEL_NAMES)) + "|FILE"
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Path | str:
         if isinstance(value, Path):
             return value
-        if str(value) in MODEL_NAMES:
+        if str(value) in MODEL_NAMES or str(value) == AUTO_MODEL:
             return str(value)
         path = InputFile.convert(value, param, ctx)
         return Path(path)
 
 
 ModelOption = ModelType()
-MODEL_METAVAR = "|".join(MODEL_NAMES) + "|FILE"
+MODEL_METAVAR = "|".join((AUTO_MODEL, *MODEL_NAMES)) + "|FILE"
 
 
 def controls_options(required: bool) -> Callable[[F], F]:
@@ -409,10 +410,13 @@ def cli() -> None:
               help="Control log of each input from its name, e.g. '{stem}.mcap' or 'logs/{stem}.csv' "
                    "(relative to the video's folder; {stem}, {name}, {dir} are replaced). For batch runs.")
 @click.option("--model", "model_path", type=ModelOption, default=None, metavar=MODEL_METAVAR,
-              help="Vehicle model: a model JSON file (stabcli identify writes one) or a shipped model: default "
+              help="Vehicle model: auto (identified on this flight by an analysis pass, as stabcli identify does; "
+                   "each channel uses its fitted commands only where their held-out error is clearly below no "
+                   "input, else the no-command filter; the final line and the summary's model.auto say which), "
+                   "a model JSON file (stabcli identify writes one) or a shipped model: default "
                    "(an angle-mode quadrotor with a forward camera, paper Table 1: scale <- pitch, x <- roll + yaw, "
                    "y <- altitude) or fpv (an acro FPV quad with a hard-mounted camera: angle <- roll, x <- yaw, "
-                   "y <- pitch) [default: default].")
+                   "y <- pitch) [default: auto; other methods than kalman-control: default].")
 @click.option("--fallback/--no-fallback", default=True, show_default=True,
               help="Lower the command model's weight on a channel while it keeps disagreeing with the measured motion.")
 @click.option("--horizon", type=click.Choice(HORIZON_MODES), default="auto", show_default=True,
@@ -521,8 +525,12 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         elif not quiet and res.summary is not None:
             s = res.summary
             fr = s["frames"]
+            auto = s.get("model", {}).get("auto")
+            if auto:
+                from stabcli.intention.auto import auto_line
             click.echo(f"{res.input}: {fr['total']} frames, {fr['failed']} failed, crop factor "
-                       f"{s['crop_factor']:.3f} -> {s['outputs']['stabilized']}", err=True)
+                       f"{s['crop_factor']:.3f} -> {s['outputs']['stabilized']}"
+                       + (f"; {auto_line(auto)}" if auto else ""), err=True)
             for warning in s.get("warnings", []):
                 click.echo(f"warning: {res.input}: {warning}", err=True)
             if not s.get("complete", True):
@@ -625,7 +633,7 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
 @controls_options(required=False)
 @click.option("--controls-pattern", default=None, metavar="PATTERN",
               help="Control log of each input from its name, e.g. '{stem}.csv' (relative to the video's folder).")
-@click.option("--model", "model_path", type=ModelOption, default=None, metavar=MODEL_METAVAR,
+@click.option("--model", "model_path", type=ModelOption, default=None, metavar="|".join(MODEL_NAMES) + "|FILE",
               help="Vehicle model for kalman-control: a model JSON file or a shipped model (default, fpv; as in "
                    "stabilize) [default: default].")
 @click.option("--truth", type=InputFile, default=None,
@@ -672,6 +680,9 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
         raise click.UsageError("--truth names one file; for several videos use --truth-pattern")
     if not isinstance(controls_offset, float):
         raise click.UsageError("compare needs --controls-offset SECONDS (stabilize --controls-offset auto finds it)")
+    if model_path == AUTO_MODEL:
+        raise click.BadParameter("auto is a stabilize option (compare uses one model for every video: a model "
+                                 "JSON, default or fpv)", param_hint="--model")
     log_map, channel_map = _split_map(mapping)
     options = _controls(controls, controls_pattern, controls_offset, sync_window, topic, log_map, videos[0])
     config = StabilizerConfig(

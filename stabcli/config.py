@@ -126,6 +126,8 @@ class EstimationConfig:
 #: ``default``, a quadrotor in angle mode with a forward camera (paper Table 1), and ``fpv``, an
 #: acro-mode FPV quad with a hard-mounted camera (the roll stick rotates the image).
 MODEL_NAMES: tuple[str, ...] = ("default", "fpv")
+#: ``--model auto``: the model identified on the flight being stabilized (the default with a log).
+AUTO_MODEL = "auto"
 
 
 @dataclass(frozen=True)

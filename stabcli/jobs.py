@@ -27,7 +27,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import av
 import cv2
@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stabcli import __version__
-from stabcli.analysis import CausalPlan, OfflinePlan, measure_motion
+from stabcli.analysis import CausalPlan, Measurement, OfflinePlan, measure_motion
 from stabcli.compensation.compositing import side_by_side_planes, side_by_side_size
 from stabcli.compensation.warping import Bounds, warp_yuv420
 from stabcli.config import EncoderConfig, StabilizerConfig
@@ -49,7 +49,8 @@ from stabcli.errors import (
     Terminated,
     VideoError,
 )
-from stabcli.intention.vehicle import ModelSpec, VehicleModel, model_file, resolve_model
+from stabcli.config import AUTO_MODEL
+from stabcli.intention.vehicle import ModelChoice, ModelSpec, VehicleModel, model_file, resolve_model
 from stabcli.io.files import (
     clean_stale_temporaries,
     describe_os_error,
@@ -76,6 +77,9 @@ from stabcli.io.video import (
 from stabcli.smoothers.registry import STREAMING_METHODS, build_smoother
 from stabcli.stabilizer import CausalStabilizer, StepOutput
 from stabcli.types import Status
+
+if TYPE_CHECKING:
+    from stabcli.intention.auto import AutoModel
 
 logger = logging.getLogger(__name__)
 
@@ -200,14 +204,31 @@ class StabilizeJob:
     other_inputs: tuple[Path, ...] = ()
     #: Also write ``<stem>.paths.png`` (needs matplotlib).
     plot: bool = False
+    #: ``--model auto``: the analysis pass the model was identified on (the causal filter replays
+    #: its estimates) and what was used per channel.
+    measurement: Measurement | None = None
+    auto: AutoModel | None = None
 
     @property
     def inputs(self) -> tuple[Path, ...]:
         return (self.video, *self.other_inputs)
 
 
+def is_auto_model(spec: ModelSpec) -> bool:
+    """Whether a run's ``--model`` means self-identification: ``auto``, or not given (the default with a log)."""
+    if isinstance(spec, ModelChoice):
+        return is_auto_model(spec.source)
+    return spec is None or spec == AUTO_MODEL
+
+
 def prepare_job(video: Path, settings: RunSettings) -> StabilizeJob:
-    """The job of one input: its log read and aligned (``--controls-offset``), its model and method."""
+    """The job of one input: its log read and aligned (``--controls-offset``), its model and method.
+
+    With ``--model auto`` (the default with a log and ``kalman-control``) the
+    model is identified on this flight (:func:`auto_model`); the analysis pass
+    that measured its motion is kept in the job, and the causal filter
+    replays its estimates instead of estimating the motion again.
+    """
     log = settings.controls.log_for(video)
     offset = settings.controls.offset
     offset_s = offset if isinstance(offset, float) else 0.0
@@ -216,22 +237,51 @@ def prepare_job(video: Path, settings: RunSettings) -> StabilizeJob:
     model: VehicleModel | None = None
     source = "none"
     config = replace(settings.config, use_controls=log is not None)
+    method = settings.method or ("kalman-control" if log is not None else "kalman")
+    auto = is_auto_model(settings.model_path) and method == "kalman-control"
+    measurement: Measurement | None = None
+    auto_result: AutoModel | None = None
     if log is not None:
         series, info = read_log(log, settings.controls, offset_s)
-        model, source = resolve_model(settings.model_path)
+        # The shipped default model syncs the log (its gains and signs do not matter there) and
+        # drives the methods other than kalman-control when --model is auto or not given.
+        spec = settings.model_path
+        if is_auto_model(spec):
+            spec = ModelChoice(None, spec.channels) if isinstance(spec, ModelChoice) and not auto else None
+        model, source = resolve_model(spec)
         info["offset_method"] = "given"
         if offset == "auto":
+            measurement = measure_motion(video, config, controls=series)
             series, offset_s, info = auto_offset(video, log, series, model, config, settings.controls.sync_window_s,
-                                                 info)
+                                                 info, measurement)
         elif offset == "creation-time":
             series, offset_s, info = creation_time_offset(video, log, series, info)
-    method = settings.method or ("kalman-control" if series is not None else "kalman")
+        if auto:
+            measurement = (measure_motion(video, config, controls=series) if measurement is None
+                           else measurement.with_controls(series))
+            auto_result = auto_model(video, measurement, settings.model_path, config.estimation.seed)
+            model = auto_result.model
+            source = AUTO_SOURCE if model is not None else AUTO_NONE_SOURCE
     if method == "kalman-control" and series is None:
         raise ConfigError(f"{video}: --method kalman-control needs --controls")
     return StabilizeJob(video=video, output_dir=settings.output_dir, config=config, encoder=settings.encoder,
                         controls=series, model=model, model_source=source, controls_offset_s=offset_s,
                         controls_info=info, method=method, other_inputs=_other_inputs(log, settings),
-                        plot=settings.plot)
+                        plot=settings.plot, measurement=measurement if auto else None, auto=auto_result)
+
+
+#: How the summary names the model of ``--model auto``.
+AUTO_SOURCE = "auto (identified from this flight)"
+AUTO_NONE_SOURCE = "auto: no channel's fit validated on this flight (no-input filter)"
+
+
+def auto_model(video: Path, measurement: Measurement, spec: ModelSpec, seed: int) -> AutoModel:
+    """``--model auto``: the model identified on the measured flight, per channel where it validates
+    (:func:`stabcli.intention.auto.self_identify`; ``--map`` channel items fit exactly those commands)."""
+    from stabcli.intention.auto import self_identify  # scipy.optimize: only when asked for
+
+    mapping = spec.channels if isinstance(spec, ModelChoice) else None
+    return self_identify(measurement.track, str(video), seed=seed, mapping=mapping)
 
 
 def _other_inputs(log: Path | None, settings: RunSettings) -> tuple[Path, ...]:
@@ -259,11 +309,13 @@ def check_batch(videos: list[Path], settings: RunSettings) -> None:
 
 
 def auto_offset(video: Path, log: Path, series: ControlSeries, model: VehicleModel, config: StabilizerConfig,
-                window_s: float, info: dict[str, Any]) -> tuple[ControlSeries, float, dict[str, Any]]:
-    """``--controls-offset auto``: one analysis pass, then cross-correlation (:mod:`stabcli.intention.sync`)."""
+                window_s: float, info: dict[str, Any],
+                measurement: Measurement | None = None) -> tuple[ControlSeries, float, dict[str, Any]]:
+    """``--controls-offset auto``: one analysis pass (or ``measurement``, one made with ``series``),
+    then cross-correlation (:mod:`stabcli.intention.sync`)."""
     from stabcli.intention.sync import estimate_offset  # scipy.optimize: only when asked for
 
-    track = measure_motion(video, config, controls=series).track
+    track = (measurement or measure_motion(video, config, controls=series)).track
     assert track.log_times_s is not None and track.log_commands is not None
     res = estimate_offset(track.time_s, track.poses, track.width, track.log_times_s, track.log_commands, model,
                           window_s=(-window_s, window_s), source=str(log), valid=track.valid)
@@ -413,9 +465,11 @@ def make_stepper(job: StabilizeJob, info: VideoInfo, progress: ProgressCallback 
     w, h = info.out_width, info.out_height
     if job.method in STREAMING_METHODS:
         cfg = job.config if job.method == "kalman-control" else replace(job.config, use_controls=False)
+        replay = job.measurement if job.method == "kalman-control" else None
         if cfg.compensation.fitted:
-            return CausalPlan(job.video, cfg, job.model, job.controls, progress)
-        return CausalStabilizer(cfg, w, h, info.nominal_dt_s, job.model)
+            return CausalPlan(job.video, cfg, job.model, job.controls, progress, measurement=replay)
+        return CausalStabilizer(cfg, w, h, info.nominal_dt_s, job.model,
+                                None if replay is None else replay.replay_estimator())
     smoother = build_smoother(job.method, model=job.model, filter_config=job.config.filter,
                               compensation=job.config.compensation)
     return OfflinePlan(job.video, smoother, job.config, job.controls, progress)
@@ -582,12 +636,16 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
             "source": job.controls.source, "offset_s": job.controls_offset_s, "offset_method": "given",
             **{k: v for k, v in job.controls_info.items() if k not in ("path", "offset_s")},
         },
-        "model": {"source": job.model_source if stab.model is not None else "none (no-input filter)",
-                  "fallback": stab.fallback_report()},
+        "model": {"source": job.model_source if stab.model is not None or job.auto is not None
+                  else "none (no-input filter)",
+                  "fallback": stab.fallback_report(),
+                  **({"auto": job.auto.to_json()} if job.auto is not None else {})},
         "method": job.method,
         "crop_factor": round(stab.zoom, 6),
         "crop": _crop_report(job, stab, info),
-        "warnings": run_warnings(job.controls, tally.last_us / 1e6, tally.frames, stab.fallback_report()),
+        "warnings": run_warnings(job.controls, tally.last_us / 1e6, tally.frames, stab.fallback_report())
+        + ([f"--model auto: the flight could not be identified ({job.auto.error}); every channel ran the "
+            f"no-command filter"] if job.auto is not None and job.auto.error else []),
         "horizon": _horizon_report(stab),
         "analysis_scale": round(stab.analysis_scale, 6),
         "settings": {"stabilizer": job.config.to_json(), "encoder": vars(enc)},

@@ -12,9 +12,9 @@ matrix at once: the output depends only on frames ``0..k`` and commands up to
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from stabcli.compensation.warping import Bounds, bounded_correction, crop_zoom, output_matrix
 from stabcli.config import StabilizerConfig
 from stabcli.intention.kalman import IntentionEstimator
+from stabcli.errors import InputError
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.motion.estimation import MotionEstimator
 from stabcli.motion.geometry import (
@@ -52,6 +53,68 @@ class StepOutput:
     matrix: NDArray[np.float64]
 
 
+class FrameEstimator(Protocol):
+    """What :class:`CausalStabilizer` needs of phase 1: :class:`MotionEstimator` or a :class:`ReplayEstimator`."""
+
+    @property
+    def scale(self) -> float: ...
+
+    def reset(self) -> None: ...
+
+    def step(self, grey_full: GreyImage) -> MotionEstimate: ...
+
+
+class RecordingEstimator:
+    """A :class:`MotionEstimator` that keeps every estimate it returns (for a later :class:`ReplayEstimator`)."""
+
+    def __init__(self, inner: FrameEstimator) -> None:
+        self.inner = inner
+        self.estimates: list[MotionEstimate] = []
+
+    @property
+    def scale(self) -> float:
+        return float(self.inner.scale)
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.estimates = []
+
+    def step(self, grey_full: GreyImage) -> MotionEstimate:
+        est = self.inner.step(grey_full)
+        self.estimates.append(est)
+        return est
+
+
+class ReplayEstimator:
+    """The estimates of an earlier pass over the same video, handed out in order.
+
+    Phase 1 depends only on the frames (never on the filter or the commands),
+    so a filter run on replayed estimates is the filter run on the video:
+    ``--model auto`` measures the motion once, identifies the model, and
+    runs the causal filter with it without estimating the motion again.
+    ``grey_full`` is not looked at.
+    """
+
+    def __init__(self, estimates: Sequence[MotionEstimate], scale: float) -> None:
+        self.estimates = tuple(estimates)
+        self._scale = float(scale)
+        self._k = 0
+
+    @property
+    def scale(self) -> float:
+        return self._scale
+
+    def reset(self) -> None:
+        self._k = 0
+
+    def step(self, grey_full: GreyImage) -> MotionEstimate:
+        if self._k >= len(self.estimates):
+            raise InputError("the video decoded differently on the second pass (more frames than the first)")
+        est = self.estimates[self._k]
+        self._k += 1
+        return est
+
+
 class CausalStabilizer:
     """Stream frames through the paper's pipeline (see module docstring).
 
@@ -66,6 +129,9 @@ class CausalStabilizer:
     model : VehicleModel or None
         Vehicle model; None (or ``config.use_controls`` False) runs the
         no-input filter only.
+    estimator : FrameEstimator, optional
+        Phase 1 (default: a :class:`MotionEstimator` of ``config.estimation``);
+        a :class:`ReplayEstimator` replays an earlier pass's estimates.
     """
 
     def __init__(
@@ -75,6 +141,7 @@ class CausalStabilizer:
         height: int,
         nominal_dt_s: float,
         model: VehicleModel | None = None,
+        estimator: FrameEstimator | None = None,
     ) -> None:
         self.config = config
         self.width, self.height = width, height
@@ -83,7 +150,8 @@ class CausalStabilizer:
         self.centre = image_centre(width, height)
         self.bounds = Bounds.from_config(config.compensation, width, height)
         self.zoom = crop_zoom(self.bounds, width, height) if config.compensation.border == "crop" else 1.0
-        self.estimator = MotionEstimator(config.estimation, width, height)
+        self.estimator: FrameEstimator = (MotionEstimator(config.estimation, width, height) if estimator is None
+                                          else estimator)
         #: The roll model: ``auto`` needs the whole video (see :class:`stabcli.analysis.CausalPlan`),
         #: so one pass follows the roll.
         self.horizon = "level" if config.filter.horizon == "level" else "follow"
