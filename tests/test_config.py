@@ -51,6 +51,7 @@ def test_compensation_encoder_and_stabilizer_defaults() -> None:
     }
     assert dataclasses.asdict(EncoderConfig()) == {
         "codec": "libx264", "crf": 18, "preset": "medium", "side_by_side": True, "side_by_side_scale": 0.5,
+        "side_by_side_preset": "superfast", "side_by_side_crf": 20,
     }
     s = StabilizerConfig()
     assert (s.estimation, s.filter, s.compensation) == (EstimationConfig(), FilterConfig(), CompensationConfig())
@@ -206,6 +207,7 @@ def test_compensation_limits_are_inclusive(kwargs: dict[str, object]) -> None:
         ({"crf": 64}, "crf must be in \\[0, 63\\]"),
         ({"side_by_side_scale": 0.09}, "side-by-side scale must be in \\[0.1, 1\\]"),
         ({"side_by_side_scale": 1.01}, "side-by-side scale must be in \\[0.1, 1\\]"),
+        ({"side_by_side_crf": 64}, "side-by-side crf must be in \\[0, 63\\]"),
     ],
 )
 def test_encoder_errors(kwargs: dict[str, object], message: str) -> None:
