@@ -9,6 +9,8 @@ runs ``stabcli stabilize`` in the configurations asked for and scores each outpu
 * ``default``: commands with the generic default model;
 * ``identified``: commands with the model ``stabcli identify`` fits on ``vN/train``
   (identified once per vehicle, cached in the work folder);
+* ``auto``: commands with ``--model auto`` (the model identified on the flight itself, per
+  channel where it validates; no training flight);
 * ``vidstab``: ffmpeg's vid.stab, two passes (``shakiness=8:accuracy=15``, ``smoothing=10``,
   ``zoom=0``), when an ``ffmpeg`` with vid.stab is on the PATH (skipped otherwise).
 
@@ -30,7 +32,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT.parent / "shared" / "bench"
-CONFIGS = ("none", "default", "identified", "vidstab")
+CONFIGS = ("none", "default", "identified", "auto", "vidstab")
 
 
 def flights(bench: Path) -> list[Path]:
@@ -71,8 +73,10 @@ def stabilize(flight: Path, config: str, work: Path) -> Path:
               f"vidstabtransform=input={trf}:smoothing=10:zoom=0", "-c:v", "libx264", "-crf", "18", str(video)])
         return video
     cmd = [sys.executable, "-m", "stabcli", "stabilize", str(src), "-o", str(out), "-q", "--no-side-by-side"]
-    if config in ("default", "identified"):
+    if config in ("default", "identified", "auto"):
         cmd += ["--controls", str(flight / "controls.csv")]
+    if config in ("default", "auto"):
+        cmd += ["--model", config]
     if config == "identified":
         cmd += ["--model", str(identified_model(flight.parent, work))]
     _run(cmd)

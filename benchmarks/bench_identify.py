@@ -83,7 +83,7 @@ def run(work: Path, train_seconds: float = 60.0, test_seconds: float = 15.0, wid
     true, intended = read_truth_csv(test / "truth.csv")
     runs = {
         "identified model": ["--controls", str(test / "controls.csv"), "--model", str(model)],
-        "generic default model": ["--controls", str(test / "controls.csv")],
+        "generic default model": ["--controls", str(test / "controls.csv"), "--model", "default"],
         "no commands (no-input filter)": [],
     }
     errors = {"unstabilized input": intended_path_error(true, intended, None, width, height)}

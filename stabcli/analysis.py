@@ -32,9 +32,9 @@ from stabcli.intention.kalman import horizon_mode, level_horizon
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.video import VideoReader
+from stabcli.motion.estimation import MotionEstimator
 from stabcli.motion.geometry import Similarity
 from stabcli.smoothers.base import Smoother
-from stabcli.motion.estimation import MotionEstimator
 from stabcli.stabilizer import CausalStabilizer, RecordingEstimator, ReplayEstimator, StepOutput
 from stabcli.types import BoolArray, FloatArray, FrameResult, MotionEstimate, MotionTrack, Status
 

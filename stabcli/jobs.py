@@ -385,6 +385,14 @@ def run_warnings(controls: ControlSeries | None, video_span_s: float, frames: in
     return out
 
 
+def _auto_warnings(job: StabilizeJob) -> list[str]:
+    """``--model auto`` on a flight identification refuses: every channel ran without commands."""
+    if job.auto is None or not job.auto.error:
+        return []
+    return [f"--model auto: the flight could not be identified ({job.auto.error}); every channel ran the "
+            f"no-command filter"]
+
+
 def _horizon_report(stab: FrameStepper) -> dict[str, str]:
     """Which roll model the run used and why (the summary's ``horizon``)."""
     return {"mode": stab.horizon, "how": stab.horizon_reason}
@@ -639,13 +647,14 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
         "model": {"source": job.model_source if stab.model is not None or job.auto is not None
                   else "none (no-input filter)",
                   "fallback": stab.fallback_report(),
-                  **({"auto": job.auto.to_json()} if job.auto is not None else {})},
+                  **({"auto": job.auto.to_json()} if job.auto is not None else {}),
+                  **({"identified": job.model.to_json()} if job.auto is not None and job.model is not None
+                     else {})},
         "method": job.method,
         "crop_factor": round(stab.zoom, 6),
         "crop": _crop_report(job, stab, info),
         "warnings": run_warnings(job.controls, tally.last_us / 1e6, tally.frames, stab.fallback_report())
-        + ([f"--model auto: the flight could not be identified ({job.auto.error}); every channel ran the "
-            f"no-command filter"] if job.auto is not None and job.auto.error else []),
+        + _auto_warnings(job),
         "horizon": _horizon_report(stab),
         "analysis_scale": round(stab.analysis_scale, 6),
         "settings": {"stabilizer": job.config.to_json(), "encoder": vars(enc)},

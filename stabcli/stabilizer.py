@@ -21,8 +21,8 @@ from numpy.typing import NDArray
 
 from stabcli.compensation.warping import Bounds, bounded_correction, crop_zoom, output_matrix
 from stabcli.config import StabilizerConfig
-from stabcli.intention.kalman import IntentionEstimator
 from stabcli.errors import InputError
+from stabcli.intention.kalman import IntentionEstimator
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.motion.estimation import MotionEstimator
 from stabcli.motion.geometry import (

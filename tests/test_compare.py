@@ -69,7 +69,8 @@ def test_stabilize_with_offline_methods(tiny_flight: Path, tmp_path: Path) -> No
 
 def test_metrics_command(small_flight: Path, tmp_path: Path) -> None:
     r = CliRunner().invoke(cli, ["stabilize", str(small_flight / "flight.mp4"), "--controls",
-                                 str(small_flight / "controls.csv"), "-o", str(tmp_path), "-q", "--no-side-by-side"])
+                                 str(small_flight / "controls.csv"), "--model", "default", "-o", str(tmp_path), "-q",
+                                 "--no-side-by-side"])
     assert r.exit_code == 0
     r = CliRunner().invoke(cli, ["metrics", str(small_flight / "flight.mp4"), str(tmp_path / "flight.stabilized.mp4"),
                                  "--truth", str(small_flight / "truth.csv"), "--json"])

@@ -26,8 +26,9 @@ def _greys(path: Path) -> Iterator[np.ndarray]:
 @pytest.fixture(scope="module")
 def stabilized(small_flight: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("stab")
+    # The generic model on the vehicle it was identified from (a 4 s flight is too short for --model auto).
     res = CliRunner().invoke(cli, ["stabilize", str(small_flight / "flight.mp4"), "--controls",
-                                   str(small_flight / "controls.csv"), "-o", str(out), "-q"])
+                                   str(small_flight / "controls.csv"), "--model", "default", "-o", str(out), "-q"])
     assert res.exit_code == 0, res.output
     return out
 

@@ -1,0 +1,175 @@
+"""``stabilize --model auto``: self-identification per channel, estimates replayed, the filter still causal."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from stabcli.analysis import CausalPlan, measure_motion
+from stabcli.cli import cli
+from stabcli.config import StabilizerConfig
+from stabcli.intention.auto import (
+    BAD_FIT,
+    NOT_IDENTIFIED,
+    UNEXPLAINED,
+    USED,
+    _channel_outcome,
+    auto_line,
+    self_identify,
+)
+from stabcli.intention.identify import ChannelFit, InputFit
+from stabcli.intention.vehicle import (
+    ChannelModel,
+    Fopdt,
+    InputModel,
+    VehicleModel,
+    default_model,
+    model_from_json,
+    saturation_mlp,
+)
+from stabcli.io.logs.csvlog import read_controls_csv
+from stabcli.io.records import PARAMS_COLUMNS, params_row
+from stabcli.io.video import VideoReader
+from stabcli.jobs import is_auto_model
+from stabcli.stabilizer import CausalStabilizer
+from stabcli.synth.commands import generate_commands
+from stabcli.synth.config import SynthConfig
+from stabcli.synth.flight import write_synthetic_flight
+from stabcli.synth.simulate import intended_pose
+from stabcli.types import COMMANDED_CHANNELS, MotionTrack
+
+#: scale <- pitch, x <- roll; nothing drives y (altitude is flown, but moves nothing) or the angle.
+VEHICLE = VehicleModel(channels={
+    "scale": ChannelModel("scale", (InputModel("pitch", saturation_mlp(0.7), Fopdt(-0.45, 0.3, 0.12)),)),
+    "x": ChannelModel("x", (InputModel("roll", saturation_mlp(0.6), Fopdt(0.4, 0.5, 0.15)),)),
+})
+
+
+def _track(seconds: float, seed: int = 4, vehicle: VehicleModel = VEHICLE) -> MotionTrack:
+    """A flight's path straight from the vehicle model (no video), with measurement noise."""
+    width = 640
+    cfg = SynthConfig(seconds=seconds, fps=30.0, width=width, height=360, seed=seed, commands="rich")
+    ct, cv = generate_commands(cfg, np.random.default_rng(seed))
+    t = np.arange(int(seconds * 30)) / 30
+    poses = intended_pose(ct, cv, t, width, vehicle)
+    rng = np.random.default_rng(seed + 1)
+    poses[:, 2:] += rng.normal(0, 1.0, (len(t), 2))
+    poses[:, :2] += rng.normal(0, 1.0 / width, (len(t), 2))
+    return MotionTrack(t, poses, np.ones(len(t), bool), None, width, 360, log_times_s=ct, log_commands=cv)
+
+
+def test_auto_keeps_the_channels_the_commands_drive_and_says_why_not_the_others() -> None:
+    auto = self_identify(_track(16.0), "flight.mp4")
+    ch = auto.channels
+    assert auto.error is None and auto.model is not None
+    assert ch["scale"]["used"] == ["pitch"] and ch["x"]["used"] == ["roll"]
+    assert ch["scale"]["status"] == USED and ch["scale"]["held_out_rmse"] < 0.9 * ch["scale"]["no_input_rmse"]
+    for free in ("angle", "y"):
+        assert ch[free]["used"] == [] and ch[free]["status"] == UNEXPLAINED, ch[free]
+        assert "held-out" in ch[free]["reason"]
+    assert set(auto.model.channels) == {"scale", "x"}
+    assert auto.model.extra["auto"] == ch
+    line = auto_line(json.loads(json.dumps(auto.to_json())))
+    assert line.startswith("model auto: scale <- pitch; x <- roll; ") and "angle, y: no commands" in line
+
+
+def test_a_flight_identify_refuses_runs_every_channel_without_commands() -> None:
+    auto = self_identify(_track(5.0), "short.mp4")
+    assert auto.model is None and auto.error is not None and "too short" in auto.error
+    assert {c: r["status"] for c, r in auto.channels.items()} == {c: NOT_IDENTIFIED for c in COMMANDED_CHANNELS}
+
+
+def test_a_fit_not_clearly_better_than_no_input_is_not_used() -> None:
+    fit = InputFit("roll", 0.4, 0.5, 0.1)
+    good = _channel_outcome(ChannelFit("x", [fit], validation_rmse=0.5, none_rmse=1.0))
+    bad = _channel_outcome(ChannelFit("x", [fit], validation_rmse=0.95, none_rmse=1.0))
+    nan = _channel_outcome(ChannelFit("x", [fit], validation_rmse=math.nan, none_rmse=1.0))
+    assert good["used"] == ["roll"] and good["status"] == USED
+    assert bad["used"] == [] and bad["status"] == BAD_FIT and bad["fitted"] == ["roll"]
+    assert nan["used"] == [] and nan["status"] == BAD_FIT
+
+
+def test_auto_is_the_default_model_spec() -> None:
+    assert is_auto_model(None) and is_auto_model("auto")
+    assert not is_auto_model("default") and not is_auto_model(Path("m.json"))
+
+
+def test_replayed_estimates_give_the_same_plan_as_estimating_again(tiny_flight: Path) -> None:
+    video = tiny_flight / "flight.mp4"
+    series = read_controls_csv(tiny_flight / "controls.csv")
+    config = StabilizerConfig()
+    m = measure_motion(video, config, controls=series)
+    assert len(m.estimates) == len(m.results) > 10
+    fresh = CausalPlan(video, config, default_model(), series)
+    replayed = CausalPlan(video, config, default_model(), series, measurement=m)
+    for a, b in zip(fresh._outputs, replayed._outputs, strict=True):
+        assert a.result.intended == b.result.intended and a.result.correction == b.result.correction
+        assert a.result.control_weight == b.result.control_weight and np.array_equal(a.matrix, b.matrix)
+    assert fresh.bounds == replayed.bounds and fresh.zoom == replayed.zoom
+    # A replay longer than its pass is an error, not a silent reuse.
+    stab = CausalStabilizer(config, m.track.width, m.track.height, m.nominal_dt_s, None,
+                            replace(m, estimates=m.estimates[:3]).replay_estimator())
+    grey = np.zeros((m.track.height, m.track.width), np.uint8)
+    for k in range(3):
+        stab.step(grey, k * 50_000)
+    with pytest.raises(Exception, match="decoded differently"):
+        stab.step(grey, 150_000)
+
+
+@pytest.fixture(scope="module")
+def rich_flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 9 s, 256x144 flight with rich commands: long enough to be identified."""
+    out = tmp_path_factory.mktemp("rich")
+    write_synthetic_flight(out, SynthConfig(seconds=9.0, fps=30.0, width=256, height=144, seed=7, commands="rich"))
+    return out
+
+
+def _greys(path: Path) -> tuple[list[np.ndarray], list[int], float]:
+    """The luma planes and times as stabilize decodes them."""
+    greys, ts = [], []
+    with VideoReader(path) as reader:
+        for f in reader.frames():
+            greys.append(f.planes[0].copy())
+            ts.append(f.timestamp_us)
+        return greys, ts, reader.info.nominal_dt_s
+
+
+def test_auto_is_causal_given_its_model(rich_flight: Path, tmp_path: Path) -> None:
+    """Only the model's parameters come from the whole flight: with them, frame k's intended pose is
+    what a one-pass filter that has seen frames 0..k only gives (the filter replayed estimates)."""
+    video, log = rich_flight / "flight.mp4", rich_flight / "controls.csv"
+    r = CliRunner().invoke(cli, ["stabilize", str(video), "--controls", str(log), "-o", str(tmp_path),
+                                 "--no-side-by-side", "--crop", "fixed", "--horizon", "follow"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads((tmp_path / "flight.summary.json").read_text())
+    auto = summary["model"]["auto"]
+    assert summary["model"]["source"].startswith("auto") and any(c["used"] for c in auto.values()), auto
+    assert "model auto: " in r.output and auto_line(auto) in r.output
+    # The model the run used, as the summary keeps it (stabilize --model accepts it as a file).
+    model = model_from_json(summary["model"]["identified"], "summary")
+    assert {ch for ch, c in auto.items() if c["used"]} == set(model.channels)
+    series = read_controls_csv(log)
+    greys, ts, dt = _greys(video)
+    base = StabilizerConfig()
+    config = replace(base, filter=replace(base.filter, horizon="follow"),
+                     compensation=replace(base.compensation, crop="fixed"))
+    cut = len(greys) // 2
+    h, w = greys[0].shape
+    stab = CausalStabilizer(config, w, h, dt, model)
+    names = [c.name for c in PARAMS_COLUMNS]
+    cols = [i for i, n in enumerate(names) if n.startswith(("intended_", "weight_", "acc_"))]
+    rows = []
+    for g, t in zip(greys[:cut], ts[:cut]):
+        row = params_row(stab.step(g, t, series.at(t).command.as_array()).result)
+        rows.append([str(row[i]) for i in cols])
+    with (tmp_path / "flight.params.csv").open() as fh:
+        written = [[r[names[i]] for i in cols] for r in csv.DictReader(fh)]
+    assert len(rows) == cut and len(written) == len(greys)
+    assert rows == written[:cut]
