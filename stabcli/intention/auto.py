@@ -102,7 +102,8 @@ def _channel_outcome(cf: ChannelFit) -> dict[str, Any]:
                 "reason": "no command is used enough on this flight (above 0.1 in 5 % of it, at 3 amplitudes)"}
     best = min(tried, key=lambda c: float(tried[c]["rmse"]))
     unused = [c for c, r in cf.candidates.items() if not isinstance(r, dict)]
-    return {"used": [], "status": UNEXPLAINED, **errors, "held_out_rmse": _rmse(float(tried[best]["rmse"])),
+    return {"used": [], "status": UNEXPLAINED, "no_input_rmse": _rmse(none),
+            "best_candidate": best, "best_candidate_rmse": _rmse(float(tried[best]["rmse"])),
             "reason": f"no command lowers its held-out RMSE {none:.4g} by {100 * AUTO_IMPROVEMENT:.0f} % (best: "
                       f"{best}, {float(tried[best]['rmse']):.4g})"
                       + (f"; too little excitation: {', '.join(unused)}" if unused else "")}
