@@ -38,7 +38,8 @@ from stabcli.config import (
     StabilizerConfig,
 )
 from stabcli.errors import ConfigError, OverwriteError, StabcliError, Terminated
-from stabcli.smoothers.registry import METHOD_NAMES
+from stabcli.smoothers.registry import AUTO_METHOD as AUTO_METHOD_NAME
+from stabcli.smoothers.registry import COMPARE_METHODS, METHOD_NAMES
 
 if TYPE_CHECKING:
     from stabcli.jobs import ControlsOptions, InputResult
@@ -641,7 +642,9 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
 @click.option("--truth-pattern", default=None, metavar="PATTERN",
               help="truth.csv of each input from its name, e.g. '{dir}/truth.csv' or '{stem}.truth.csv'.")
 @click.option("--methods", default=None, metavar="A,B,...",
-              help=f"Comma-separated smoothing methods [default: all: {', '.join(METHOD_NAMES)}].")
+              help=f"Comma-separated smoothing methods [default: all: {', '.join(COMPARE_METHODS)}; "
+                   f"{AUTO_METHOD_NAME}: kalman-control with the model identified on each video, as "
+                   f"stabilize --model auto].")
 @estimation_options
 @compensation_options
 @click.option("--plots/--no-plots", default=True, show_default=True,
@@ -669,11 +672,11 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
     from stabcli.intention.vehicle import resolve_model
     from stabcli.jobs import pattern_path, refuse_overwriting_inputs
 
-    chosen = list(METHOD_NAMES) if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
-    unknown = [m for m in chosen if m not in METHOD_NAMES]
+    chosen = list(COMPARE_METHODS) if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
+    unknown = [m for m in chosen if m not in COMPARE_METHODS]
     if unknown or not chosen:
         raise click.BadParameter(f"unknown method(s) {', '.join(unknown) or '(none)'}; "
-                                 f"choose from {', '.join(METHOD_NAMES)}", param_hint="--methods")
+                                 f"choose from {', '.join(COMPARE_METHODS)}", param_hint="--methods")
     if controls is not None and (len(videos) > 1 or controls_pattern):
         raise click.UsageError("--controls names one log; for several videos use --controls-pattern")
     if truth is not None and len(videos) > 1:
@@ -681,8 +684,9 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
     if not isinstance(controls_offset, float):
         raise click.UsageError("compare needs --controls-offset SECONDS (stabilize --controls-offset auto finds it)")
     if model_path == AUTO_MODEL:
-        raise click.BadParameter("auto is a stabilize option (compare uses one model for every video: a model "
-                                 "JSON, default or fpv)", param_hint="--model")
+        raise click.BadParameter("compare takes one model for every video (a model JSON, default or fpv); the "
+                                 f"model identified on each video is the method {AUTO_METHOD_NAME}",
+                                 param_hint="--model")
     log_map, channel_map = _split_map(mapping)
     options = _controls(controls, controls_pattern, controls_offset, sync_window, topic, log_map, videos[0])
     config = StabilizerConfig(

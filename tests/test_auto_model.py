@@ -173,3 +173,21 @@ def test_auto_is_causal_given_its_model(rich_flight: Path, tmp_path: Path) -> No
         written = [[r[names[i]] for i in cols] for r in csv.DictReader(fh)]
     assert len(rows) == cut and len(written) == len(greys)
     assert rows == written[:cut]
+
+
+def test_compare_has_a_column_for_kalman_control_with_model_auto(rich_flight: Path, tmp_path: Path) -> None:
+    methods = "kalman-control,kalman-control-auto,kalman"
+    r = CliRunner().invoke(cli, ["compare", str(rich_flight / "flight.mp4"), "--controls",
+                                 str(rich_flight / "controls.csv"), "--truth", str(rich_flight / "truth.csv"),
+                                 "--methods", methods, "-o", str(tmp_path), "-q", "--no-plots"])
+    assert r.exit_code == 0, r.output
+    rows = {x["method"]: x for x in csv.DictReader((tmp_path / "compare.csv").open())}
+    assert list(rows) == methods.split(",") and not rows["kalman-control-auto"]["error"]
+    auto, free = (float(rows[m]["rmse_centre"]) for m in ("kalman-control-auto", "kalman"))
+    # The rich flight's commands drive its vehicle: identified on it, the commands help.
+    assert auto < 0.9 * free, (auto, free)
+    md = (tmp_path / "compare.md").read_text()
+    assert "kalman-control-auto: model auto: " in md and "| kalman-control-auto | yes |" in md
+    r = CliRunner().invoke(cli, ["compare", str(rich_flight / "flight.mp4"), "--model", "auto", "-o",
+                                 str(tmp_path / "x")])
+    assert r.exit_code == 2 and "kalman-control-auto" in r.output

@@ -37,7 +37,8 @@ from stabcli.io.video import VideoReader
 from stabcli.jobs import ControlsOptions, StabilizeJob, pattern_path, read_log, stabilize_file
 from stabcli.motion.geometry import Similarity
 from stabcli.smoothers.base import WHOLE_SEQUENCE
-from stabcli.smoothers.registry import build_smoother
+from stabcli.smoothers.base import Smoother
+from stabcli.smoothers.registry import AUTO_METHOD, build_smoother
 from stabcli.types import MotionTrack
 
 logger = logging.getLogger(__name__)
@@ -56,6 +57,8 @@ class MethodResult:
     corrections: Array
     metrics: dict[str, float] = field(default_factory=dict)
     error: str = ""
+    #: ``kalman-control-auto``: the model identified on the video (None: no channel validated).
+    model: VehicleModel | None = None
 
 
 def _stabilized_greys(video: Path, corrections: Array, width: int, height: int, zoom: float,
@@ -106,9 +109,14 @@ def evaluate(
     for name in methods:
         if progress is not None:
             progress(name)
-        smoother = build_smoother(name, model=model, filter_config=cfg.filter, compensation=comp)
+        auto_model: VehicleModel | None = None
+        if name == AUTO_METHOD and track.commands is not None:
+            smoother, auto_model, facts["model_auto"] = _auto_smoother(video, track, cfg)
+        else:
+            smoother = build_smoother("kalman-control" if name == AUTO_METHOD else name, model=model,
+                                      filter_config=cfg.filter, compensation=comp)
         res = MethodResult(str(video), name, smoother.causal, smoother.latency_at(track.fps),
-                           np.zeros((0, 4)), np.zeros((0, 4)))
+                           np.zeros((0, 4)), np.zeros((0, 4)), model=auto_model)
         if smoother.needs_commands and track.commands is None:
             res.error = "needs --controls"
             results.append(res)
@@ -139,6 +147,17 @@ def evaluate(
             mt["latency_frames"] = _latency(target, M.view_centres(res.intended, None, w, h), track.fps)
         results.append(res)
     return results, facts, track
+
+
+def _auto_smoother(video: Path, track: MotionTrack, cfg: StabilizerConfig) -> tuple[Smoother, VehicleModel | None, str]:
+    """``kalman-control-auto``: the causal Kalman filter with the model identified on ``track``, on the
+    channels where it validates (:func:`stabcli.intention.auto.self_identify`, as ``stabilize --model auto``)."""
+    from stabcli.intention.auto import self_identify
+    from stabcli.smoothers.filters import KalmanSmoother
+
+    auto = self_identify(track, str(video), seed=cfg.estimation.seed)
+    smoother = KalmanSmoother(model=auto.model, config=cfg.filter, use_model=auto.model is not None)
+    return smoother, auto.model, auto.line()
 
 
 def _latency(target: Array, estimate: Array, fps: float) -> float:
@@ -194,7 +213,8 @@ def write_reports(out_dir: Path, results: list[MethodResult], facts: list[dict[s
     for f in facts:
         md.append(f"- `{Path(f['video']).name}`: {f['frames']} frames {f['width']}x{f['height']} at {f['fps']} fps, "
                   f"input ITF {f['itf_input_db']} dB" + (f", input RMSE (eq. 10) {f['rmse_eq10_input']}"
-                                                          if "rmse_eq10_input" in f else ""))
+                                                          if "rmse_eq10_input" in f else "")
+                  + (f"; {AUTO_METHOD}: {f['model_auto']}" if "model_auto" in f else ""))
     md.append("")
     videos = [Path(f["video"]).name for f in facts]
     metric_cols = [c for c in COLUMNS if any(c in r.metrics for r in results)]
@@ -280,10 +300,12 @@ def compare_videos(
                     continue
                 if progress is not None:
                     progress(f"writing {res.method} video")
+                auto = res.method == AUTO_METHOD
                 stabilize_file(StabilizeJob(
                     video=video, output_dir=output_dir / "videos" / res.method, config=config,
-                    encoder=EncoderConfig(side_by_side=False), controls=series, model=model,
-                    model_source=model_source, controls_offset_s=offset, method=res.method))
+                    encoder=EncoderConfig(side_by_side=False), controls=series, model=res.model if auto else model,
+                    model_source="auto (identified from this flight)" if auto else model_source,
+                    controls_offset_s=offset, method="kalman-control" if auto else res.method))
         if plots:
             from stabcli.evaluate.plots import plot_paths
 

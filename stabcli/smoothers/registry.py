@@ -91,6 +91,10 @@ SMOOTHERS: dict[str, Callable[..., Smoother]] = {
     "subspace": _subspace,
 }
 METHOD_NAMES: tuple[str, ...] = tuple(SMOOTHERS)
+#: ``compare`` only: ``kalman-control`` with the model identified on each video (``stabilize --model auto``).
+AUTO_METHOD = "kalman-control-auto"
+#: What ``compare`` runs: the registry, and ``kalman-control`` with ``--model auto`` next to it.
+COMPARE_METHODS: tuple[str, ...] = (*METHOD_NAMES[:2], AUTO_METHOD, *METHOD_NAMES[2:])
 #: Methods the causal stabilizer runs frame by frame while encoding (one pass);
 #: every other method measures the whole motion first (two passes).
 STREAMING_METHODS: tuple[str, ...] = ("kalman-control", "kalman")
