@@ -191,3 +191,24 @@ def test_compare_has_a_column_for_kalman_control_with_model_auto(rich_flight: Pa
     r = CliRunner().invoke(cli, ["compare", str(rich_flight / "flight.mp4"), "--model", "auto", "-o",
                                  str(tmp_path / "x")])
     assert r.exit_code == 2 and "kalman-control-auto" in r.output
+
+
+def test_auto_offset_and_auto_model_share_one_analysis_pass(rich_flight: Path, tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    import stabcli.jobs as jobs
+
+    calls = []
+    real = jobs.measure_motion
+
+    def counting(*args: object, **kwargs: object) -> object:
+        calls.append(args)
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(jobs, "measure_motion", counting)
+    job = jobs.prepare_job(rich_flight / "flight.mp4", jobs.RunSettings(
+        tmp_path, controls=jobs.ControlsOptions(path=rich_flight / "controls.csv", offset="auto", sync_window_s=2.0)))
+    assert len(calls) == 1
+    assert abs(job.controls_offset_s) < 0.02 and job.auto is not None and job.model is not None
+    assert job.measurement is not None and job.measurement.track.log_times_s is not None
+    # The identification saw the log shifted by the offset found.
+    assert job.measurement.track.log_times_s[0] == pytest.approx(job.controls.times_us[0] / 1e6)
