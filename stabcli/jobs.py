@@ -38,7 +38,7 @@ from stabcli import __version__
 from stabcli.analysis import CausalPlan, Measurement, OfflinePlan, measure_motion
 from stabcli.compensation.compositing import side_by_side_planes, side_by_side_size
 from stabcli.compensation.warping import Bounds, warp_yuv420
-from stabcli.config import EncoderConfig, StabilizerConfig
+from stabcli.config import AUTO_MODEL, EncoderConfig, StabilizerConfig
 from stabcli.errors import (
     ConfigError,
     ControlLogError,
@@ -49,7 +49,6 @@ from stabcli.errors import (
     Terminated,
     VideoError,
 )
-from stabcli.config import AUTO_MODEL
 from stabcli.intention.vehicle import ModelChoice, ModelSpec, VehicleModel, model_file, resolve_model
 from stabcli.io.files import (
     clean_stale_temporaries,
