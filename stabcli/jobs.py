@@ -207,6 +207,8 @@ class StabilizeJob:
     #: its estimates) and what was used per channel.
     measurement: Measurement | None = None
     auto: AutoModel | None = None
+    #: Wall time of the analysis pass and the identification of ``--model auto`` (before the run's own timings).
+    auto_s: float = 0.0
 
     @property
     def inputs(self) -> tuple[Path, ...]:
@@ -240,6 +242,7 @@ def prepare_job(video: Path, settings: RunSettings) -> StabilizeJob:
     auto = is_auto_model(settings.model_path) and method == "kalman-control"
     measurement: Measurement | None = None
     auto_result: AutoModel | None = None
+    auto_s = 0.0
     if log is not None:
         series, info = read_log(log, settings.controls, offset_s)
         # The shipped default model syncs the log (its gains and signs do not matter there) and
@@ -256,9 +259,11 @@ def prepare_job(video: Path, settings: RunSettings) -> StabilizeJob:
         elif offset == "creation-time":
             series, offset_s, info = creation_time_offset(video, log, series, info)
         if auto:
+            t0 = time.perf_counter()
             measurement = (measure_motion(video, config, controls=series) if measurement is None
                            else measurement.with_controls(series))
             auto_result = auto_model(video, measurement, settings.model_path, config.estimation.seed)
+            auto_s = time.perf_counter() - t0 + (measurement.seconds if offset == "auto" else 0.0)
             model = auto_result.model
             source = AUTO_SOURCE if model is not None else AUTO_NONE_SOURCE
     if method == "kalman-control" and series is None:
@@ -266,7 +271,8 @@ def prepare_job(video: Path, settings: RunSettings) -> StabilizeJob:
     return StabilizeJob(video=video, output_dir=settings.output_dir, config=config, encoder=settings.encoder,
                         controls=series, model=model, model_source=source, controls_offset_s=offset_s,
                         controls_info=info, method=method, other_inputs=_other_inputs(log, settings),
-                        plot=settings.plot, measurement=measurement if auto else None, auto=auto_result)
+                        plot=settings.plot, measurement=measurement if auto else None, auto=auto_result,
+                        auto_s=auto_s)
 
 
 #: How the summary names the model of ``--model auto``.
@@ -661,7 +667,7 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
         "timings": {k: round(v, 3) for k, v in tally.timings.items()} | {
             "total_s": round(elapsed, 3),
             "frames_per_s": round(n / max(1e-9, elapsed), 2),
-        },
+        } | ({"model_auto_s": round(job.auto_s, 3)} if job.auto is not None else {}),
     }
 
 
