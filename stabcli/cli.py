@@ -465,6 +465,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         OutputPaths,
         RunSettings,
         check_batch,
+        is_auto_model,
         passes,
         skipped_result,
         stabilize_input,
@@ -552,7 +553,10 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         if jobs == 1 or len(todo) <= 1:
             for v in todo:
                 frames = _frame_count(v) if not quiet and sys.stderr.isatty() else None
-                total = frames * passes(settings.config, settings.method or "kalman") if frames else None
+                has_log = controls is not None or controls_pattern is not None
+                method = settings.method or ("kalman-control" if has_log else "kalman")
+                auto = has_log and is_auto_model(settings.model_path)
+                total = frames * passes(settings.config, method, auto) if frames else None
                 with _progress(v.name, quiet, total) as bar:
                     report(stabilize_input(v, settings, bar))
             return

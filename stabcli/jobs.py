@@ -222,13 +222,14 @@ def is_auto_model(spec: ModelSpec) -> bool:
     return spec is None or spec == AUTO_MODEL
 
 
-def prepare_job(video: Path, settings: RunSettings) -> StabilizeJob:
+def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback | None = None) -> StabilizeJob:
     """The job of one input: its log read and aligned (``--controls-offset``), its model and method.
 
     With ``--model auto`` (the default with a log and ``kalman-control``) the
     model is identified on this flight (:func:`auto_model`); the analysis pass
     that measured its motion is kept in the job, and the causal filter
-    replays its estimates instead of estimating the motion again.
+    replays its estimates instead of estimating the motion again. ``progress``
+    is called with 1 per frame of that pass (:func:`passes` counts it).
     """
     log = settings.controls.log_for(video)
     offset = settings.controls.offset
@@ -253,14 +254,14 @@ def prepare_job(video: Path, settings: RunSettings) -> StabilizeJob:
         model, source = resolve_model(spec)
         info["offset_method"] = "given"
         if offset == "auto":
-            measurement = measure_motion(video, config, controls=series)
+            measurement = measure_motion(video, config, controls=series, progress=progress if auto else None)
             series, offset_s, info = auto_offset(video, log, series, model, config, settings.controls.sync_window_s,
                                                  info, measurement)
         elif offset == "creation-time":
             series, offset_s, info = creation_time_offset(video, log, series, info)
         if auto:
             t0 = time.perf_counter()
-            measurement = (measure_motion(video, config, controls=series) if measurement is None
+            measurement = (measure_motion(video, config, controls=series, progress=progress) if measurement is None
                            else measurement.with_controls(series))
             auto_result = auto_model(video, measurement, settings.model_path, config.estimation.seed)
             auto_s = time.perf_counter() - t0 + (measurement.seconds if offset == "auto" else 0.0)
@@ -466,10 +467,13 @@ class FrameStepper(Protocol):
              command_in_log: bool = True) -> StepOutput: ...
 
 
-def passes(config: StabilizerConfig, method: str) -> int:
-    """How often a run reads the video: once for a streaming method with a fixed crop, else twice
-    (a first pass over the whole video for the fitted crop or the offline smoother)."""
-    return 1 if method in STREAMING_METHODS and not config.compensation.fitted else 2
+def passes(config: StabilizerConfig, method: str, auto_model: bool = False) -> int:
+    """How often a run goes over the video (the progress bar's frames, per frame): once for a
+    streaming method with a fixed crop, else twice (a first pass over the whole video for the
+    fitted crop or the offline smoother); once more for the analysis pass of ``--model auto``
+    (``auto_model``: a log, ``kalman-control`` and ``--model auto`` or none)."""
+    return (1 if method in STREAMING_METHODS and not config.compensation.fitted else 2) + (
+        1 if auto_model and method == "kalman-control" else 0)
 
 
 def make_stepper(job: StabilizeJob, info: VideoInfo, progress: ProgressCallback | None = None) -> FrameStepper:
@@ -792,7 +796,7 @@ def stabilize_input(video: Path, settings: RunSettings, progress: ProgressCallba
     never stops the other inputs of a batch.
     """
     try:
-        return InputResult(str(video), True, stabilize_file(prepare_job(video, settings), progress))
+        return InputResult(str(video), True, stabilize_file(prepare_job(video, settings, progress), progress))
     except StabcliError as exc:
         return InputResult(str(video), False, error=str(exc))
     except Exception as exc:  # noqa: BLE001 - one input's bug must not end the batch

@@ -205,9 +205,17 @@ def test_auto_offset_and_auto_model_share_one_analysis_pass(rich_flight: Path, t
         return real(*args, **kwargs)  # type: ignore[arg-type]
 
     monkeypatch.setattr(jobs, "measure_motion", counting)
+    ticks: list[int] = []
     job = jobs.prepare_job(rich_flight / "flight.mp4", jobs.RunSettings(
-        tmp_path, controls=jobs.ControlsOptions(path=rich_flight / "controls.csv", offset="auto", sync_window_s=2.0)))
+        tmp_path, controls=jobs.ControlsOptions(path=rich_flight / "controls.csv", offset="auto", sync_window_s=2.0)),
+        ticks.append)
     assert len(calls) == 1
+    # The progress bar counts that pass (passes() adds one for it).
+    assert job.measurement is not None and sum(ticks) == len(job.measurement.results) == 270
+    fixed = replace(StabilizerConfig(), compensation=replace(StabilizerConfig().compensation, crop="fixed"))
+    assert jobs.passes(StabilizerConfig(), "kalman-control", True) == 3
+    assert jobs.passes(fixed, "kalman-control", True) == 2 and jobs.passes(fixed, "kalman-control") == 1
+    assert jobs.passes(fixed, "kalman", True) == 1
     assert abs(job.controls_offset_s) < 0.02 and job.auto is not None and job.model is not None
     assert job.measurement is not None and job.measurement.track.log_times_s is not None
     # The identification saw the log shifted by the offset found.

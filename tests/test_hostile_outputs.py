@@ -264,10 +264,10 @@ def test_an_unexpected_error_in_one_input_does_not_stop_the_batch(tiny_flight: P
         shutil.copy(tiny_flight / "flight.mp4", d / f"{n}.mp4")
     real = jobs.prepare_job
 
-    def buggy(video: Path, settings: jobs.RunSettings) -> jobs.StabilizeJob:
+    def buggy(video: Path, settings: jobs.RunSettings, progress: object = None) -> jobs.StabilizeJob:
         if video.stem == "b":
             raise ZeroDivisionError("a bug")
-        return real(video, settings)
+        return real(video, settings, progress)  # type: ignore[arg-type]
 
     monkeypatch.setattr(jobs, "prepare_job", buggy)
     r = CliRunner().invoke(cli, ["stabilize", *(str(d / f"{n}.mp4") for n in "abc"), "-o", str(tmp_path / "o"),
