@@ -8,8 +8,10 @@ with the same encoder settings, run in the same loop:
   when the ffmpeg binary is on PATH, else the same transcode with PyAV in a
   child process (the table says which);
 * ``stabcli stabilize --no-side-by-side`` and ``stabcli stabilize`` (the
-  defaults: the fitted crop, which reads the video twice, and the side-by-side
-  video), plus ``--crop fixed --no-side-by-side`` (one pass);
+  defaults: the fitted crop, which reads the video twice, ``--model auto``,
+  which identifies the vehicle on the flight, and the side-by-side video),
+  plus ``--crop fixed --no-side-by-side`` (one pass) and ``--model default
+  --no-side-by-side`` (the shipped model: no identification);
 * on a 1280x720, 30 fps synthetic flight (``stabcli synth``) of 10 s and of
   ``--long-seconds`` (60 s by default).
 
@@ -149,6 +151,8 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     "no_side_by_side": ("--no-side-by-side",),
     "defaults": (),
     "crop_fixed_no_side_by_side": ("--crop", "fixed", "--no-side-by-side"),
+    # the defaults identify the vehicle on the flight itself (--model auto); the shipped model skips that
+    "no_side_by_side_model_default": ("--no-side-by-side", "--model", "default"),
 }
 
 
