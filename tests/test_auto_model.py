@@ -17,6 +17,7 @@ from stabcli.cli import cli
 from stabcli.config import StabilizerConfig
 from stabcli.intention.auto import (
     BAD_FIT,
+    LITTLE_EXCITATION,
     NOT_IDENTIFIED,
     UNEXPLAINED,
     USED,
@@ -78,6 +79,17 @@ def test_auto_keeps_the_channels_the_commands_drive_and_says_why_not_the_others(
     assert auto.model.extra["auto"] == ch
     line = auto_line(json.loads(json.dumps(auto.to_json())))
     assert line.startswith("model auto: scale <- pitch; x <- roll; ") and "angle, y: no commands" in line
+
+
+def test_a_map_channel_without_excitation_runs_without_commands_and_the_others_are_identified() -> None:
+    track = _track(16.0)
+    assert track.log_commands is not None
+    cmds = track.log_commands.copy()
+    cmds[:, 3] = 0.0  # the altitude stick never moves
+    track = replace(track, log_commands=cmds)
+    auto = self_identify(track, "flight.mp4", mapping={"y": ("altitude",)})
+    assert auto.error is None and auto.model is not None and set(auto.model.channels) == {"scale", "x"}
+    assert auto.channels["y"]["status"] == LITTLE_EXCITATION and "'altitude'" in auto.channels["y"]["reason"]
 
 
 def test_a_flight_identify_refuses_runs_every_channel_without_commands() -> None:

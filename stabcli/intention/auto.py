@@ -21,7 +21,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from stabcli.errors import InputError
-from stabcli.intention.identify import IMPROVEMENT, ChannelFit, identify_model
+from stabcli.intention.identify import (
+    IMPROVEMENT,
+    MIN_ACTIVE_SHARE,
+    MIN_LEVELS,
+    ChannelFit,
+    excitation,
+    identify_model,
+)
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.types import COMMANDED_CHANNELS, MotionTrack
 
@@ -118,6 +125,21 @@ def self_identify(track: MotionTrack, source: str, seed: int = 0,
     refuses (too short, a log that covers too little of it, no command used
     enough) gives every channel the no-command filter, with the reason.
     """
+    # A --map channel whose commands are too rarely used runs without commands (identify would
+    # refuse the whole flight); the other channels are still identified.
+    weak: dict[str, str] = {}
+    if mapping:
+        mapping = dict(mapping)
+        for ch, cmds in mapping.items():
+            try:
+                levels = {c: excitation(track, c) for c in cmds}
+            except InputError:
+                break  # no log samples: identify_model says so below
+            short = [f"'{c}' above 0.1 in {100 * a:.0f} % of the flight at {n} amplitude(s)"
+                     for c, (a, n) in levels.items() if a < MIN_ACTIVE_SHARE or n < MIN_LEVELS]
+            if short:
+                weak[ch] = f"--map {ch}={'+'.join(cmds)}: too little excitation ({'; '.join(short)})"
+        mapping.update({ch: () for ch in weak})
     try:
         identified, fits = identify_model(track, source, seed=seed, mapping=mapping)
     except InputError as exc:
@@ -127,7 +149,9 @@ def self_identify(track: MotionTrack, source: str, seed: int = 0,
     outcome: dict[str, dict[str, Any]] = {}
     by_channel = {cf.channel: cf for cf in fits}
     for ch in COMMANDED_CHANNELS:
-        if ch in by_channel:
+        if ch in weak:
+            outcome[ch] = {"used": [], "status": LITTLE_EXCITATION, "reason": weak[ch]}
+        elif ch in by_channel:
             outcome[ch] = _channel_outcome(by_channel[ch])
         else:
             outcome[ch] = {"used": [], "status": MAPPED_NONE, "reason": f"--map {ch}=none"}
