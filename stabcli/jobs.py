@@ -13,6 +13,7 @@ everything succeeded. :func:`stabilize_many` runs inputs in worker processes.
 from __future__ import annotations
 
 import ctypes
+import gc
 import json
 import logging
 import math
@@ -847,9 +848,18 @@ def stabilize_many(videos: list[Path], settings: RunSettings, workers: int) -> I
     # each worker (_worker_init).
     cv_threads = cv2.getNumThreads()
     cv2.setNumThreads(threads)
+    # The workers are forked: garbage of this process (an earlier run's decoder, codec or
+    # OpenCV objects in a reference cycle) must not be collected in a worker, where their C
+    # state (threads of this process) does not exist: it crashed workers of a process that
+    # had run identification and decoding before. Collected here, the rest frozen while forking.
+    gc.collect()
+    gc.freeze()
     pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init, initargs=(os.getpid(), threads))
     try:
-        futures = [pool.submit(_worker_run, v, settings) for v in videos]
+        try:
+            futures = [pool.submit(_worker_run, v, settings) for v in videos]
+        finally:
+            gc.unfreeze()
         for fut in as_completed(futures):
             yield fut.result()
     except BaseException:
