@@ -58,7 +58,10 @@ def compute(workdir: Path) -> dict[str, Any]:
          "--controls", str(SAMPLE / "controls.csv"), "-o", str(out), "-q", "--no-side-by-side"],
         check=True,
     )
-    summary = json.loads((out / "flight.summary.json").read_text())
+    # Paths name where the clone and the temporary folder are (the identified
+    # model's description names the input): the digest must not depend on them.
+    text = (out / "flight.summary.json").read_text().replace(str(SAMPLE), "<sample>").replace(str(workdir), "<work>")
+    summary = json.loads(text)
     summary = _strip(summary)
     summary["controls"].pop("source", None)
     frames, count = frames_digest(out / "flight.stabilized.mp4")
