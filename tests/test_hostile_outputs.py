@@ -354,7 +354,8 @@ def _alive(pid: int) -> bool:
 def _start_batch(src: Path, out: Path) -> subprocess.Popen[str]:
     vids = [str(src / f"f{n}.mp4") for n in range(5)]
     return subprocess.Popen([sys.executable, "-m", "stabcli", "stabilize", *vids, "-o", str(out), "-j", "2",
-                             "-q", "--no-side-by-side"], stderr=subprocess.PIPE, text=True, start_new_session=True)
+                             "-q", "--no-side-by-side"], stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as from a terminal
 
 
 def _wait_for_temporaries(out: Path, proc: subprocess.Popen[str]) -> None:

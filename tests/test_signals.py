@@ -25,13 +25,21 @@ def long_flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+def _as_from_a_terminal() -> None:
+    """In the child: SIGINT as a terminal gives it. A test run started in the background
+    (``cmd &`` in a script) passes SIGINT on ignored, and a process that inherits an
+    ignored SIGINT rightly keeps ignoring it (Python installs its Ctrl-C handler only
+    over the default disposition)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_during_encoding(long_flight: Path, tmp_path: Path, sig: signal.Signals, code: int) -> None:
     out = tmp_path / "out"
     proc = subprocess.Popen(
         [sys.executable, "-m", "stabcli", "stabilize", str(long_flight / "flight.mp4"), "--controls",
          str(long_flight / "controls.csv"), "-o", str(out), "-q"],
-        stderr=subprocess.PIPE, text=True,
+        stderr=subprocess.PIPE, text=True, preexec_fn=_as_from_a_terminal,
     )
     deadline = time.monotonic() + 60
     # Wait until encoding is under way (temporaries exist), then signal.
