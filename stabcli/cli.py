@@ -618,7 +618,7 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
         config = StabilizerConfig(estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed))
         with _progress(video.name, quiet) as bar:
             track = measure_motion(video, config, controls=series, progress=bar).track
-        model, fits = identify_model(track, str(video), seed=seed, mapping=channel_map or None)
+        model, fits = identify_model(track, str(video), mapping=channel_map or None)
         if plot_dir is not None:
             from stabcli.evaluate.plots import plot_identification
 

@@ -245,6 +245,8 @@ def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback |
     measurement: Measurement | None = None
     auto_result: AutoModel | None = None
     auto_s = 0.0
+    if auto and not os.environ.get("NOWARM"):
+        warm_import("stabcli.intention.auto")  # scipy's import overlaps the analysis pass
     if log is not None:
         series, info = read_log(log, settings.controls, offset_s)
         # The shipped default model syncs the log (its gains and signs do not matter there) and
@@ -264,7 +266,7 @@ def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback |
             t0 = time.perf_counter()
             measurement = (measure_motion(video, config, controls=series, progress=progress) if measurement is None
                            else measurement.with_controls(series))
-            auto_result = auto_model(video, measurement, settings.model_path, config.estimation.seed)
+            auto_result = auto_model(video, measurement, settings.model_path)
             auto_s = time.perf_counter() - t0 + (measurement.seconds if offset == "auto" else 0.0)
             model = auto_result.model
             source = AUTO_SOURCE if model is not None else AUTO_NONE_SOURCE
@@ -277,18 +279,33 @@ def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback |
                         auto_s=auto_s)
 
 
+def warm_import(module: str) -> None:
+    """Import ``module`` in a background thread (daemon), so its import cost overlaps the work
+    that comes before its first use. Whoever imports it next waits for that import to finish
+    (the import lock), and an import error is raised there again, so nothing is lost."""
+    import importlib
+
+    def run() -> None:
+        try:
+            importlib.import_module(module)
+        except Exception:  # noqa: BLE001  (the foreground import raises it again, where it is used)
+            pass
+
+    threading.Thread(target=run, name=f"import {module}", daemon=True).start()
+
+
 #: How the summary names the model of ``--model auto``.
 AUTO_SOURCE = "auto (identified from this flight)"
 AUTO_NONE_SOURCE = "auto: no channel's fit validated on this flight (no-input filter)"
 
 
-def auto_model(video: Path, measurement: Measurement, spec: ModelSpec, seed: int) -> AutoModel:
+def auto_model(video: Path, measurement: Measurement, spec: ModelSpec) -> AutoModel:
     """``--model auto``: the model identified on the measured flight, per channel where it validates
     (:func:`stabcli.intention.auto.self_identify`; ``--map`` channel items fit exactly those commands)."""
     from stabcli.intention.auto import self_identify  # scipy.optimize: only when asked for
 
     mapping = spec.channels if isinstance(spec, ModelChoice) else None
-    return self_identify(measurement.track, str(video), seed=seed, mapping=mapping)
+    return self_identify(measurement.track, str(video), mapping=mapping)
 
 
 def _other_inputs(log: Path | None, settings: RunSettings) -> tuple[Path, ...]:

@@ -95,7 +95,7 @@ def test_network_fits_a_saturation_better_than_the_polynomial() -> None:
     _, poly_rmse = fit_static_polynomial(q, v)
     assert net_rmse < 0.7 * poly_rmse
     assert net_rmse < 0.006
-    # Reproducible: same seed, same network.
+    # Reproducible: a convex fit, the same network every time.
     assert fit_static_network(q, v)[0] == fit_static_network(q, v)[0]
 
 
@@ -165,7 +165,7 @@ def test_monotone_network_stays_monotone_and_flat_outside_its_range() -> None:
         q = np.concatenate([[0.0], rng.uniform(-0.8, 0.9, 25)])
         # Noisy, saturating, with a wiggle an unconstrained network would chase.
         v = -0.4 * np.tanh(q / 0.5) + 0.05 * np.sin(9 * q) + rng.normal(0, 0.02, q.shape)
-        net, _ = fit_static_network(q, v, seed=trial)
+        net, _ = fit_static_network(q, v)
         grid = np.linspace(-1.5, 1.5, 601)
         f = net(grid)
         assert np.all(np.diff(f) <= 1e-12), trial  # decreasing, like the data

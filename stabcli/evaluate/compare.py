@@ -155,7 +155,7 @@ def _auto_smoother(video: Path, track: MotionTrack, cfg: StabilizerConfig) -> tu
     from stabcli.intention.auto import self_identify
     from stabcli.smoothers.filters import KalmanSmoother
 
-    auto = self_identify(track, str(video), seed=cfg.estimation.seed)
+    auto = self_identify(track, str(video))
     smoother = KalmanSmoother(model=auto.model, config=cfg.filter, use_model=auto.model is not None)
     return smoother, auto.model, auto.line()
 

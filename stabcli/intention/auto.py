@@ -116,7 +116,7 @@ def _channel_outcome(cf: ChannelFit) -> dict[str, Any]:
                       + (f"; too little excitation: {', '.join(unused)}" if unused else "")}
 
 
-def self_identify(track: MotionTrack, source: str, seed: int = 0,
+def self_identify(track: MotionTrack, source: str,
                   mapping: dict[str, tuple[str, ...]] | None = None) -> AutoModel:
     """Identify the vehicle on ``track`` (a flight with its log) and keep the channels whose fit validates.
 
@@ -141,7 +141,7 @@ def self_identify(track: MotionTrack, source: str, seed: int = 0,
                 weak[ch] = f"--map {ch}={'+'.join(cmds)}: too little excitation ({'; '.join(short)})"
         mapping.update({ch: () for ch in weak})
     try:
-        identified, fits = identify_model(track, source, seed=seed, mapping=mapping)
+        identified, fits = identify_model(track, source, mapping=mapping)
     except InputError as exc:
         text = str(exc).removeprefix(f"{source}: ")
         return AutoModel(None, {ch: {"used": [], "status": NOT_IDENTIFIED, "reason": text}

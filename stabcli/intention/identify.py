@@ -54,6 +54,7 @@ frame rates.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import logging
 import math
@@ -175,9 +176,15 @@ class ChannelFit:
     model_velocity: Array = field(default_factory=lambda: np.zeros(0))
 
 
+@functools.lru_cache(maxsize=32)
+def _butter2(cutoff_hz: float, fps: float) -> tuple[Array, Array]:
+    """The second-order Butterworth low-pass of :func:`_lowpass` (designed once per rate: a fit filters thousands of times)."""
+    b, a = signal.butter(2, min(cutoff_hz, 0.4 * fps) / (0.5 * fps))
+    return np.asarray(b, dtype=np.float64), np.asarray(a, dtype=np.float64)
+
+
 def _lowpass(x: Array, fps: float, cutoff_hz: float = 2.0) -> Array:
-    cutoff = min(cutoff_hz, 0.4 * fps)
-    b, a = signal.butter(2, cutoff / (0.5 * fps))
+    b, a = _butter2(float(cutoff_hz), float(fps))
     return np.asarray(signal.filtfilt(b, a, x), dtype=np.float64)
 
 
@@ -192,57 +199,48 @@ def _excited_range(q: Array) -> tuple[float, float] | None:
     return (lo, hi) if lo < hi else None
 
 
-def fit_static_network(q: Array, v: Array, hidden: int = 5, restarts: int = 10, seed: int = 0) -> tuple[MlpStatic, float]:
-    """A **monotone** network of ``hidden`` tanh neurons through 0, least squares, seeded restarts.
+#: The fixed hidden layer of :func:`fit_static_network`: slopes ``w1`` (per unit of command)
+#: and knee positions ``-b1 / w1`` across the command range.
+NETWORK_SLOPES = (0.5, 1.0, 2.0, 4.0, 8.0)
+NETWORK_KNEES = tuple(np.linspace(-1.0, 1.0, 9))
+#: Bound on the hidden biases (as for a trained network: no neuron is a step).
+NETWORK_BIAS_LIMIT = 6.0
 
-    ``f(q) = s sum_j w2_j (tanh(w1_j q + b1_j) - tanh(b1_j))`` with ``w1_j >= 0``,
-    ``w2_j >= 0`` and one sign ``s`` (that of the data's slope), so ``f`` is
-    monotone and ``f(0) = 0``; hidden weights and biases are bounded to +-6 and
-    weights lightly decayed, so the curve stays smooth between points. The
-    network clips its input to the range of ``q`` (flat outside the commands
-    it was fitted on: no extrapolated bends).
 
-    Returns the network of minimum RMSE and that (in-sample) RMSE, units of ``v``.
+def fit_static_network(q: Array, v: Array) -> tuple[MlpStatic, float]:
+    """A **monotone** network of tanh neurons through 0: a convex fit, no restarts.
+
+    ``f(q) = s sum_j w2_j (tanh(w1_j q + b1_j) - tanh(b1_j))`` with a fixed
+    hidden layer (every slope of :data:`NETWORK_SLOPES` at every knee of
+    :data:`NETWORK_KNEES`, biases bounded to +-6), ``w2_j >= 0`` and one sign
+    ``s`` (that of the data's slope). So ``f`` is monotone and ``f(0) = 0``.
+    The output weights are non-negative least squares with a light ridge, so
+    the curve stays smooth between points; the fit is unique (no seeds, no
+    local minima), and only the neurons with a weight are kept. The network
+    clips its input to the range of ``q`` (flat outside the commands it was
+    fitted on: no extrapolated bends).
+
+    Returns the network and its (in-sample) RMSE, units of ``v``.
     """
     q = np.asarray(q, dtype=np.float64)
     v = np.asarray(v, dtype=np.float64)
     sign = 1.0 if float(np.dot(q, v)) >= 0 else -1.0
-    u = sign * v
-    rng = np.random.default_rng(seed)
+    w1 = np.repeat(np.asarray(NETWORK_SLOPES), len(NETWORK_KNEES))
+    b1 = np.clip(-w1 * np.tile(np.asarray(NETWORK_KNEES), len(NETWORK_SLOPES)),
+                 -NETWORK_BIAS_LIMIT, NETWORK_BIAS_LIMIT)
+    basis = np.tanh(np.outer(q, w1) + b1) - np.tanh(b1)
     scale = float(np.std(v)) or 1.0
-    lim = 6.0
-    lower = np.concatenate([np.zeros(hidden), np.full(hidden, -lim), np.zeros(hidden)])
-    upper = np.concatenate([np.full(2 * hidden, lim)[:hidden], np.full(hidden, lim), np.full(hidden, np.inf)])
-    decay = 1e-3 * scale
-
-    def forward(p: Array, x: Array) -> Array:
-        w1, b1, w2 = p[:hidden], p[hidden:2 * hidden], p[2 * hidden:]
-        return np.asarray((np.tanh(np.outer(x, w1) + b1) - np.tanh(b1)) @ w2, dtype=np.float64)
-
-    def residual(p: Array) -> Array:
-        return np.concatenate([forward(p, q) - u, decay * p])
-
-    def jacobian(p: Array) -> Array:
-        w1, b1, w2 = p[:hidden], p[hidden:2 * hidden], p[2 * hidden:]
-        h = np.tanh(np.outer(q, w1) + b1)
-        h0 = np.tanh(b1)
-        jac = np.hstack([(1.0 - h * h) * w2 * q[:, None], ((1.0 - h * h) - (1.0 - h0 * h0)) * w2, h - h0])
-        return np.vstack([jac, decay * np.eye(3 * hidden)])
-
-    best: tuple[float, Array] | None = None
-    for _ in range(restarts):
-        p0 = np.concatenate([rng.uniform(0.2, 3.0, hidden), rng.uniform(-1.0, 1.0, hidden),
-                             np.abs(rng.normal(0, scale, hidden)) + 1e-3 * scale])
-        res = optimize.least_squares(residual, p0, jac=jacobian, bounds=(lower, upper), max_nfev=200)
-        rmse = float(np.sqrt(np.mean((forward(res.x, q) - u) ** 2)))
-        if best is None or rmse < best[0]:
-            best = (rmse, res.x)
-    assert best is not None
-    p = best[1]
-    w1, b1, w2 = p[:hidden], p[hidden:2 * hidden], sign * p[2 * hidden:]
+    ridge = 1e-3 * scale
+    a = np.vstack([basis, ridge * np.eye(len(w1))])
+    w2, _ = optimize.nnls(a, np.concatenate([sign * v, np.zeros(len(w1))]))
+    keep = w2 > 0
+    if not np.any(keep):  # no monotone curve of that sign fits better than 0
+        keep = np.zeros(len(w1), dtype=bool)
+        keep[0] = True
+    w1, b1, w2 = w1[keep], b1[keep], sign * w2[keep]
     net = MlpStatic(tuple(map(float, w1)), tuple(map(float, b1)), tuple(map(float, w2)),
                     float(-np.dot(w2, np.tanh(b1))), _excited_range(q))
-    return net, best[0]
+    return net, float(np.sqrt(np.mean((net(q) - v) ** 2)))
 
 
 def fit_static_polynomial(q: Array, v: Array, degree: int = 5) -> tuple[PolynomialStatic, float]:
@@ -511,17 +509,16 @@ def _steady_points(prob: _ChannelProblem, fit_cmds: tuple[str, ...], i: int, par
     return np.array(qs), np.array(vs)
 
 
-def _static_forms(q: Array, v: Array, kp: float, limit: float, seed: int) -> dict[str, Any]:
+def _static_forms(q: Array, v: Array, kp: float, limit: float) -> dict[str, Any]:
     """The candidate static parts for steady-state points ``(q, v)`` (``v / kp`` fitted)."""
     forms: dict[str, Any] = {"tanh": _tanh(limit)}
     if len(q) >= MIN_STATIC_POINTS and abs(kp) > 1e-12 and _excited_range(q) is not None:
-        forms["mlp"] = fit_static_network(q, v / kp, restarts=4, seed=seed)[0]
+        forms["mlp"] = fit_static_network(q, v / kp)[0]
         forms["polynomial"] = _pinned(fit_static_polynomial(q, v / kp)[0])
     return forms
 
 
-def _choose_statics(prob: _ChannelProblem, sf: _SetFit, folds: list[tuple[Mask, Mask]],
-                    seed: int) -> list[tuple[str, dict[str, float]]]:
+def _choose_statics(prob: _ChannelProblem, sf: _SetFit, folds: list[tuple[Mask, Mask]]) -> list[tuple[str, dict[str, float]]]:
     """Per input: the static form of least held-out error (the saturation unless beaten by
     more than :data:`STATIC_MARGIN`) and every form's held-out RMSE."""
     cmds = sf.commands
@@ -531,7 +528,7 @@ def _choose_statics(prob: _ChannelProblem, sf: _SetFit, folds: list[tuple[Mask, 
         count = 0
         for (train, test), p in zip(folds, sf.fold_params):
             q, v = _steady_points(prob, cmds, i, p, train)
-            forms = _static_forms(q, v, float(p[4 * i]), float(p[4 * i + 3]), seed)
+            forms = _static_forms(q, v, float(p[4 * i]), float(p[4 * i + 3]))
             count += int(test.sum())
             base = _tanh_statics(cmds, p)
             for kind in sse:
@@ -575,14 +572,16 @@ def _check_excitation(log: MotionTrack, channel: str, commands: tuple[str, ...],
                 f"shows such a flight)")
 
 
-def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0, seed: int = 0,
+def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0,
                      commands: tuple[str, ...] | None = None, search: bool = True,
-                     folds: int = FOLDS) -> ChannelFit:
+                     folds: int = FOLDS, unit_grids: dict[str, Array] | None = None) -> ChannelFit:
     """Identify one channel (see the module docstring).
 
     ``commands``: the candidate commands (default: every command with enough
     excitation). ``search``: choose among them by forward selection on the
-    held-out error; ``False``: fit exactly ``commands``.
+    held-out error; ``False``: fit exactly ``commands``. ``unit_grids``: each
+    command's grid responses (:func:`_unit_grid`), shared by the channels of
+    one flight (they depend on the log, not on the channel); filled as computed.
     """
     prob = _ChannelProblem(log, channel, lowpass_hz)
     blocks = prob.folds(folds)
@@ -592,7 +591,11 @@ def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0,
     none_rmse = float(np.sqrt(np.mean(prob.measured[valid] ** 2)))
     report: dict[str, Any] = {c: "too little excitation" for c in COMMAND_NAMES
                               if commands is None and c not in candidates}
-    units = {c: _unit_grid(prob, c) for c in candidates}
+    grids = {} if unit_grids is None else unit_grids
+    for c in candidates:
+        if c not in grids:
+            grids[c] = _unit_grid(prob, c)
+    units = {c: grids[c] for c in candidates}
     selected: dict[str, int] = {}
     if search:
         current = none_rmse
@@ -631,7 +634,7 @@ def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0,
         std = np.sqrt(np.clip(np.diag(np.linalg.pinv(res.jac.T @ res.jac) * s2), 0, None))
     except np.linalg.LinAlgError:
         std = np.full(len(p), math.nan)
-    statics_choice = _choose_statics(prob, chosen, blocks, seed)
+    statics_choice = _choose_statics(prob, chosen, blocks)
     # Held-out error of each input's contribution: the channel without it.
     fits: list[InputFit] = []
     final_statics: dict[str, Any] = {}
@@ -640,7 +643,7 @@ def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0,
         f = InputFit(c, kp, tp, td, float(std[4 * i]), float(std[4 * i + 1]), float(std[4 * i + 2]), lim)
         q_arr, v_arr = _steady_points(prob, cmds, i, p, valid)
         f.static_points = (q_arr, v_arr)
-        forms = _static_forms(q_arr, v_arr, kp, lim, seed)
+        forms = _static_forms(q_arr, v_arr, kp, lim)
         if "mlp" in forms:
             f.network, f.polynomial = forms["mlp"], forms["polynomial"]
             f.network_rmse = float(np.sqrt(np.mean((kp * f.network(q_arr) - v_arr) ** 2)))
@@ -663,7 +666,7 @@ def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0,
                       model_v)
 
 
-def identify_model(log: MotionTrack, source: str = "flight", seed: int = 0,
+def identify_model(log: MotionTrack, source: str = "flight",
                    mapping: dict[str, tuple[str, ...]] | None = None) -> tuple[VehicleModel, list[ChannelFit]]:
     """Identify every channel and assemble a :class:`VehicleModel`.
 
@@ -697,11 +700,12 @@ def identify_model(log: MotionTrack, source: str = "flight", seed: int = 0,
                          f"in: {shown}); identification needs holds of at least 0.5 s at several amplitudes of both "
                          f"signs (stabcli synth --commands rich shows such a flight)")
     fits = []
+    grids: dict[str, Array] = {}
     for channel in COMMANDED_CHANNELS:
         if mapping is None or channel not in mapping:
-            fits.append(identify_channel(log, channel, seed=seed))
+            fits.append(identify_channel(log, channel, unit_grids=grids))
         elif mapping[channel]:
-            fits.append(identify_channel(log, channel, seed=seed, commands=mapping[channel], search=False))
+            fits.append(identify_channel(log, channel, commands=mapping[channel], search=False, unit_grids=grids))
     channels = {}
     for cf in fits:
         if cf.inputs:
