@@ -245,7 +245,7 @@ def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback |
     measurement: Measurement | None = None
     auto_result: AutoModel | None = None
     auto_s = 0.0
-    if auto and not os.environ.get("NOWARM"):
+    if auto:
         warm_import("stabcli.intention.auto")  # scipy's import overlaps the analysis pass
     if log is not None:
         series, info = read_log(log, settings.controls, offset_s)
