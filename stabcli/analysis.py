@@ -29,6 +29,7 @@ from stabcli.compensation.warping import Bounds, bounded_corrections, crop_zoom,
 from stabcli.config import StabilizerConfig
 from stabcli.errors import ConfigError, InputError
 from stabcli.intention.kalman import horizon_mode, level_horizon
+from stabcli.intention.noise import choose_noise
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.video import VideoReader
@@ -262,7 +263,10 @@ class CausalPlan(_Replay):
         An analysis pass over this video with the same estimation settings:
         pass 1 then replays its motion estimates into the filter
         (:class:`~stabcli.stabilizer.ReplayEstimator`) instead of decoding and
-        estimating again. The intended path is the same either way.
+        estimating again. The intended path is the same either way. With
+        ``noise="auto"`` (the default) pass 1 is always such an analysis pass
+        (made here when not given), and the filter's jitter levels are
+        measured on its path (:func:`~stabcli.intention.noise.choose_noise`).
     """
 
     def __init__(self, video: Path, config: StabilizerConfig, model: VehicleModel | None,
@@ -281,6 +285,13 @@ class CausalPlan(_Replay):
                 if progress is not None:
                     progress(1)
 
+        replay_progress = progress
+        if measurement is None and config.filter.noise == "auto":
+            measurement = measure_motion(video, config, progress=progress)
+            replay_progress = None  # one pass over the video, counted by the analysis
+        filter_config, self.noise = choose_noise(config.filter, None if measurement is None else measurement.track)
+        config = replace(config, filter=filter_config)
+        progress = replay_progress
         if measurement is not None:
             width, height = measurement.track.width, measurement.track.height
             stab = CausalStabilizer(config, width, height, measurement.nominal_dt_s, model,
@@ -351,6 +362,7 @@ class OfflinePlan(_Replay):
         #: Offline methods use no vehicle model.
         self.model = None
         self.horizon, self.horizon_reason = "method's own", f"the {smoother.name} smoother's path"
+        self.noise = {"mode": config.filter.noise, "how": f"not used: the {smoother.name} smoother's own"}
         self.latency_frames = smoother.latency_at(track.fps)
         self.causal = smoother.causal
         self._replay(m.results, intended, corr, track.width, track.height, keep_weights=False)

@@ -26,6 +26,7 @@ from stabcli.config import (
     BORDERS,
     MODEL_NAMES,
     HORIZON_MODES,
+    NOISE_MODES,
     CROP_MODES,
     FAILURE_POLICIES,
     FEATURES,
@@ -424,6 +425,10 @@ def cli() -> None:
               help="The roll (no command drives it): level (hold the horizon; it only creeps), follow (follow slow "
                    "roll: handheld, banked turns) or auto (level unless the measured roll's 2 s average wanders "
                    "beyond 2 degrees; decided from the first pass of --crop fit, else follow).")
+@click.option("--noise", type=click.Choice(NOISE_MODES), default="auto", show_default=True,
+              help="The filter's jitter levels: auto (measured on each video from its first pass: the shake it "
+                   "should remove) or fixed (the built-in levels; also what a one-pass run, --crop fixed "
+                   "without --model auto, uses). The summary's noise section has both.")
 @click.option("--on-failure", type=click.Choice(FAILURE_POLICIES), default="predict", show_default=True,
               help="Policy for frames whose motion cannot be estimated: predict (use the filter's prediction) or "
                    "identity (assume no motion). Either way the frame's status is in the params CSV.")
@@ -449,7 +454,7 @@ def cli() -> None:
 def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: float | str, sync_window: float,
               topic: str,
               mapping: str | None, controls_pattern: str | None, model_path: Path | str | None, fallback: bool,
-              horizon: str, on_failure: str, method: str | None, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
+              horizon: str, noise: str, on_failure: str, method: str | None, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
               margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str, crop_mode: str,
               codec: str, crf: int, preset: str, side_by_side: bool, side_by_side_scale: float,
               side_by_side_preset: str, side_by_side_crf: int,
@@ -490,7 +495,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         output_dir=output_dir,
         config=StabilizerConfig(
             estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed),
-            filter=FilterConfig(fallback=fallback, horizon=horizon),  # type: ignore[arg-type]
+            filter=FilterConfig(fallback=fallback, horizon=horizon, noise=noise),  # type: ignore[arg-type]
             compensation=_compensation(margin, max_shift, max_rotation, max_zoom, border, crop_mode),
             on_failure=on_failure,  # type: ignore[arg-type]
         ),

@@ -20,6 +20,8 @@ BORDERS: tuple[str, ...] = ("crop", "black", "replicate", "reflect")
 CropMode = Literal["fit", "fixed"]
 HorizonMode = Literal["auto", "level", "follow"]
 HORIZON_MODES: tuple[str, ...] = ("auto", "level", "follow")
+NoiseMode = Literal["auto", "fixed"]
+NOISE_MODES: tuple[str, ...] = ("auto", "fixed")
 CROP_MODES: tuple[str, ...] = ("fit", "fixed")
 
 #: Analysis scale per feature type when none is given: chosen by measured
@@ -176,6 +178,11 @@ class FilterConfig:
     horizon_roll_deg : float
         With ``horizon="auto"``: how far the 2 s average of the measured roll may
         wander before the horizon is taken to roll on purpose.
+    noise : {"auto", "fixed"}
+        ``auto``: the three jitter levels are measured on each video from its
+        first pass (:mod:`stabcli.intention.noise`; the levels above are then
+        the scale of the measurement's bounds); ``fixed``, or a run with one
+        pass (``--crop fixed`` without ``--model auto``): the levels above.
     """
 
     jitter_xy: float = 0.004
@@ -196,10 +203,13 @@ class FilterConfig:
     innovation_window_s: float = 0.3
     horizon: HorizonMode = "auto"
     horizon_roll_deg: float = 2.0
+    noise: NoiseMode = "auto"
 
     def __post_init__(self) -> None:
         if self.horizon not in HORIZON_MODES:
             raise ConfigError(f"unknown horizon mode {self.horizon!r} (choose from {', '.join(HORIZON_MODES)})")
+        if self.noise not in NOISE_MODES:
+            raise ConfigError(f"unknown noise mode {self.noise!r} (choose from {', '.join(NOISE_MODES)})")
         for key, value in asdict(self).items():
             if isinstance(value, (bool, str)):
                 continue

@@ -50,6 +50,7 @@ from stabcli.errors import (
     Terminated,
     VideoError,
 )
+from stabcli.intention.noise import choose_noise
 from stabcli.intention.vehicle import ModelChoice, ModelSpec, VehicleModel, model_file, resolve_model
 from stabcli.io.files import (
     clean_stale_temporaries,
@@ -475,6 +476,7 @@ class FrameStepper(Protocol):
     model: VehicleModel | None
     horizon: str
     horizon_reason: str
+    noise: dict[str, Any]
 
     @property
     def analysis_scale(self) -> float: ...
@@ -503,8 +505,12 @@ def make_stepper(job: StabilizeJob, info: VideoInfo, progress: ProgressCallback 
         replay = job.measurement if job.method == "kalman-control" else None
         if cfg.compensation.fitted:
             return CausalPlan(job.video, cfg, job.model, job.controls, progress, measurement=replay)
-        return CausalStabilizer(cfg, w, h, info.nominal_dt_s, job.model,
-                                None if replay is None else replay.replay_estimator())
+        if replay is None:
+            return CausalStabilizer(cfg, w, h, info.nominal_dt_s, job.model)
+        # --model auto's analysis pass is a first pass: the jitter levels are measured on it.
+        filter_cfg, noise = choose_noise(cfg.filter, replay.track)
+        return CausalStabilizer(replace(cfg, filter=filter_cfg), w, h, info.nominal_dt_s, job.model,
+                                replay.replay_estimator(), noise=noise)
     smoother = build_smoother(job.method, model=job.model, filter_config=job.config.filter,
                               compensation=job.config.compensation)
     return OfflinePlan(job.video, smoother, job.config, job.controls, progress)
@@ -683,6 +689,7 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
         "warnings": run_warnings(job.controls, tally.last_us / 1e6, tally.frames, stab.fallback_report())
         + _auto_warnings(job),
         "horizon": _horizon_report(stab),
+        "noise": stab.noise,
         "analysis_scale": round(stab.analysis_scale, 6),
         "settings": {"stabilizer": job.config.to_json(), "encoder": vars(enc)},
         "versions": versions(),

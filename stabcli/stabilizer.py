@@ -23,6 +23,7 @@ from stabcli.compensation.warping import Bounds, bounded_correction, crop_zoom, 
 from stabcli.config import StabilizerConfig
 from stabcli.errors import InputError
 from stabcli.intention.kalman import IntentionEstimator
+from stabcli.intention.noise import choose_noise
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.motion.estimation import MotionEstimator
 from stabcli.motion.geometry import (
@@ -142,6 +143,7 @@ class CausalStabilizer:
         nominal_dt_s: float,
         model: VehicleModel | None = None,
         estimator: FrameEstimator | None = None,
+        noise: dict[str, Any] | None = None,
     ) -> None:
         self.config = config
         self.width, self.height = width, height
@@ -156,6 +158,9 @@ class CausalStabilizer:
         #: so one pass follows the roll.
         self.horizon = "level" if config.filter.horizon == "level" else "follow"
         self.horizon_reason = "set" if config.filter.horizon != "auto" else "auto in one pass: the roll is followed"
+        #: The summary's ``noise``: how the filter's jitter levels were chosen (``noise``: by the
+        #: caller that measured them on a first pass; else the configured levels, one pass).
+        self.noise = choose_noise(config.filter, None)[1] if noise is None else noise
         self.intention = IntentionEstimator(config.filter, width, nominal_dt_s, self.model)
         self.reset()
 

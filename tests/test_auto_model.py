@@ -154,8 +154,9 @@ def _greys(path: Path) -> tuple[list[np.ndarray], list[int], float]:
 
 
 def test_auto_is_causal_given_its_model(rich_flight: Path, tmp_path: Path) -> None:
-    """Only the model's parameters come from the whole flight: with them, frame k's intended pose is
-    what a one-pass filter that has seen frames 0..k only gives (the filter replayed estimates)."""
+    """Only the model's parameters (and the jitter levels, measured on the same analysis pass) come
+    from the whole flight: with them, frame k's intended pose is what a one-pass filter that has seen
+    frames 0..k only gives (the filter replayed estimates)."""
     video, log = rich_flight / "flight.mp4", rich_flight / "controls.csv"
     r = CliRunner().invoke(cli, ["stabilize", str(video), "--controls", str(log), "-o", str(tmp_path),
                                  "--no-side-by-side", "--crop", "fixed", "--horizon", "follow"])
@@ -170,7 +171,9 @@ def test_auto_is_causal_given_its_model(rich_flight: Path, tmp_path: Path) -> No
     series = read_controls_csv(log)
     greys, ts, dt = _greys(video)
     base = StabilizerConfig()
-    config = replace(base, filter=replace(base.filter, horizon="follow"),
+    noise = summary["noise"]
+    assert noise["mode"] == "auto" and noise["measured"] is not None, noise
+    config = replace(base, filter=replace(base.filter, horizon="follow", noise="fixed", **noise["used"]),
                      compensation=replace(base.compensation, crop="fixed"))
     cut = len(greys) // 2
     h, w = greys[0].shape

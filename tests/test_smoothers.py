@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from stabcli.config import CompensationConfig
+from stabcli.config import CompensationConfig, FilterConfig
 from stabcli.errors import ConfigError
 from stabcli.motion.geometry import (
     Similarity,
@@ -142,7 +142,10 @@ def test_butterworth_is_causal_and_a_low_pass() -> None:
 
 
 def test_kalman_filters_are_causal() -> None:
-    assert not _sees_future(make_smoother("kalman"))
+    # Given its noise levels: with --noise auto they are measured on the whole track (like the
+    # fitted crop), and the filter that uses them is causal.
+    assert not _sees_future(make_smoother("kalman", config=FilterConfig(noise="fixed")))
+    assert _sees_future(make_smoother("kalman"))  # the measured levels do see the whole track
 
 
 @pytest.mark.parametrize("name", ["moving-average", "gaussian"])

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
@@ -24,6 +25,7 @@ from scipy.signal import butter, lfilter, lfilter_zi
 from stabcli.config import FilterConfig
 from stabcli.errors import ConfigError
 from stabcli.intention.kalman import IntentionEstimator
+from stabcli.intention.noise import choose_noise
 from stabcli.intention.vehicle import CHANNEL_INPUTS, VehicleModel
 from stabcli.motion.geometry import Similarity
 from stabcli.smoothers.base import SmootherBase, positive
@@ -51,7 +53,9 @@ class KalmanSmoother(SmootherBase):
         Vehicle model (``kalman-control`` needs one: :func:`stabcli.intention.vehicle.resolve_model`
         picks it). The no-input filter (``kalman``) uses none.
     config : FilterConfig
-        Noise levels (default ``FilterConfig()``).
+        Noise levels (default ``FilterConfig()``); with ``noise="auto"`` the jitter
+        levels are measured on the track being smoothed
+        (:func:`stabcli.intention.noise.choose_noise`; the report is kept in ``noise``).
     use_model : bool
         False builds the no-input constant-velocity filter (``kalman``).
 
@@ -70,6 +74,8 @@ class KalmanSmoother(SmootherBase):
         self.use_model = use_model
         self.model = model if use_model else None
         self.config = config if config is not None else FilterConfig()
+        #: How the last :meth:`smooth` chose the jitter levels (``noise_report``).
+        self.noise: dict[str, Any] = {}
         if use_model:
             self.name = "kalman-control"
             self.needs_commands = True
@@ -87,7 +93,9 @@ class KalmanSmoother(SmootherBase):
             raise ConfigError("kalman-control needs a vehicle model")
         cmds = track.commands if track.commands is not None else np.zeros((n, 4))
         dt = track.intervals()
-        est = IntentionEstimator(self.config, track.width, float(dt[0]), self.model)
+        # --noise auto: the jitter levels measured on the track, as stabilize measures them on its first pass.
+        config, self.noise = choose_noise(self.config, track)
+        est = IntentionEstimator(config, track.width, float(dt[0]), self.model)
         out = np.empty((n, 4))
         out[0] = est.start(Similarity.from_array(track.poses[0]), cmds[0].copy()).as_array()
         for k in range(1, n):

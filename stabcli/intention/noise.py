@@ -1,0 +1,170 @@
+"""Jitter levels measured on each video (``--noise auto``).
+
+The Kalman filter's measurement noise R is the jitter it should remove. A
+fixed level fits one kind of footage only (the shipped 0.004 of the frame
+width is exactly the shake of stabcli's own ``synth``): on shakier footage
+the filter then passes jitter, on calmer footage it lags for nothing. With
+a first pass over the video (the fitted crop's, or ``--model auto``'s
+analysis pass) the level is measured on the video's own path instead:
+
+* per channel, the measured camera path minus its zero-phase Gaussian
+  smoothing over :data:`HIGH_PASS_S` (the part above about 1.5 Hz: pilot
+  intention is slower, drone and hand shake faster; a constant-velocity pan
+  passes through the smoothing unchanged, so it leaves no residual);
+* its robust RMS (:func:`robust_rms`: the MAD-based sigma clips outliers such
+  as cuts, then the RMS of the clipped residual, so narrow vibration peaks
+  and broadband shake are both measured right);
+* within :data:`FLOOR` .. :data:`CEILING` times the configured level, so a
+  still tripod or a failed measurement cannot switch the filter off or freeze it.
+
+The levels are in the filter's own units (frame widths, degrees, log scale)
+and are fps-free like the settings they replace (a band-limited shake has the
+same sample RMS at 10, 30 or 60 fps; :func:`~stabcli.intention.kalman.measurement_noise`
+turns it into a density). Only the filter's noise comes from the whole video;
+the filter that uses it stays causal.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stabcli.config import FilterConfig
+from stabcli.types import POSE_COLUMN, MotionTrack
+
+#: Standard deviation (s) of the Gaussian whose smoothing is taken as the slow (intended) path.
+HIGH_PASS_S = 0.15
+#: Bounds of a measured level, relative to the configured one.
+FLOOR = 0.25
+CEILING = 4.0
+#: Fewest valid frames, and fewest seconds, to measure on.
+MIN_FRAMES = 30
+MIN_SECONDS = 2.0
+#: Residuals beyond this many robust sigmas are clipped (cuts, failed frames).
+CLIP_SIGMAS = 3.0
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class JitterEstimate:
+    """The jitter measured on one video, in :class:`~stabcli.config.FilterConfig` units.
+
+    Attributes
+    ----------
+    xy : float
+        Translational jitter (RMS of x and y), frame widths.
+    angle_deg : float
+        Roll jitter, degrees.
+    log_scale : float
+        Scale jitter, log units.
+    frames : int
+        Valid frames it was measured on.
+    """
+
+    xy: float
+    angle_deg: float
+    log_scale: float
+    frames: int
+
+    def to_json(self) -> dict[str, Any]:
+        return {"jitter_xy": self.xy, "jitter_angle_deg": self.angle_deg, "jitter_log_scale": self.log_scale,
+                "frames": self.frames}
+
+
+def gaussian_smooth(values: FloatArray, sigma_frames: float) -> FloatArray:
+    """Zero-phase Gaussian smoothing; the ends are extended by odd reflection (a ramp stays a ramp)."""
+    x = np.asarray(values, dtype=np.float64)
+    radius = min(int(math.ceil(4.0 * sigma_frames)), len(x) - 1)
+    if radius < 1:
+        return x.copy()
+    k = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma_frames) ** 2)
+    padded = np.pad(x, radius, mode="reflect", reflect_type="odd")
+    return np.asarray(np.convolve(padded, k / k.sum(), mode="valid"), dtype=np.float64)
+
+
+def robust_rms(residual: FloatArray) -> float:
+    """RMS of ``residual`` clipped at :data:`CLIP_SIGMAS` MAD-based sigmas (0 for no data)."""
+    r = np.asarray(residual, dtype=np.float64)
+    if len(r) == 0:
+        return 0.0
+    centred = r - float(np.median(r))
+    sigma = 1.4826 * float(np.median(np.abs(centred)))
+    if sigma <= 0.0:
+        return float(np.sqrt(np.mean(centred**2)))
+    clipped = np.clip(centred, -CLIP_SIGMAS * sigma, CLIP_SIGMAS * sigma)
+    return float(np.sqrt(np.mean(clipped**2)))
+
+
+def channel_path(track: MotionTrack, channel: str) -> FloatArray:
+    """The measured path of ``channel`` in filter units (frame widths, degrees, log scale)."""
+    p = np.asarray(track.poses[:, POSE_COLUMN[channel]], dtype=np.float64)
+    if channel in ("x", "y"):
+        return p / float(track.width)
+    if channel == "angle":
+        return np.degrees(p)
+    return p
+
+
+def estimate_jitter(track: MotionTrack, high_pass_s: float = HIGH_PASS_S) -> JitterEstimate | None:
+    """The jitter of ``track``'s measured path (None: too few valid frames or seconds to tell)."""
+    valid = np.asarray(track.valid, dtype=bool)
+    if len(track.time_s) < 2 or int(valid.sum()) < MIN_FRAMES:
+        return None
+    if float(track.time_s[-1] - track.time_s[0]) < MIN_SECONDS:
+        return None
+    sigma = high_pass_s * track.fps
+    levels = {}
+    for channel in ("x", "y", "angle", "scale"):
+        p = channel_path(track, channel)
+        levels[channel] = robust_rms((p - gaussian_smooth(p, sigma))[valid])
+    return JitterEstimate(xy=math.sqrt(0.5 * (levels["x"] ** 2 + levels["y"] ** 2)), angle_deg=levels["angle"],
+                          log_scale=levels["scale"], frames=int(valid.sum()))
+
+
+def _bounded(measured: float, configured: float) -> float:
+    return min(max(measured, FLOOR * configured), CEILING * configured)
+
+
+def adapted_filter(config: FilterConfig, estimate: JitterEstimate) -> FilterConfig:
+    """``config`` with its jitter levels replaced by the measured ones (within FLOOR..CEILING of them)."""
+    return replace(config,
+                   jitter_xy=_bounded(estimate.xy, config.jitter_xy),
+                   jitter_angle_deg=_bounded(estimate.angle_deg, config.jitter_angle_deg),
+                   jitter_log_scale=_bounded(estimate.log_scale, config.jitter_log_scale))
+
+
+def noise_report(config: FilterConfig, used: FilterConfig, estimate: JitterEstimate | None,
+                 how: str) -> dict[str, Any]:
+    """The summary's ``noise``: the mode, the levels the filter used, what was measured and how."""
+    return {
+        "mode": config.noise,
+        # Unrounded: with these levels (--noise fixed) a one-pass filter reproduces the run exactly.
+        "used": {"jitter_xy": used.jitter_xy, "jitter_angle_deg": used.jitter_angle_deg,
+                 "jitter_log_scale": used.jitter_log_scale},
+        "measured": None if estimate is None else estimate.to_json(),
+        "how": how,
+    }
+
+
+def choose_noise(config: FilterConfig, track: MotionTrack | None) -> tuple[FilterConfig, dict[str, Any]]:
+    """The filter settings for a video (``config.noise``: ``auto`` measures them on ``track``,
+    the first pass's measured path; ``fixed`` or no first pass: the configured levels), and the report."""
+    if config.noise == "fixed":
+        return config, noise_report(config, config, None, "the configured levels (--noise fixed)")
+    if track is None:
+        return config, noise_report(config, config, None,
+                                    "the configured levels (one pass: no first pass to measure on)")
+    estimate = estimate_jitter(track)
+    if estimate is None:
+        return config, noise_report(config, config, None,
+                                    f"the configured levels (fewer than {MIN_FRAMES} valid frames or "
+                                    f"{MIN_SECONDS:.0f} s to measure on)")
+    used = adapted_filter(config, estimate)
+    return used, noise_report(config, used, estimate,
+                              f"measured on this video: high-pass ({HIGH_PASS_S:.2f} s Gaussian) residual of the "
+                              f"measured path, robust RMS, within {FLOOR}x-{CEILING:.0f}x the configured levels")
