@@ -405,6 +405,15 @@ def cli() -> None:
     """
 
 
+def zoom_words(zoom: float) -> str:
+    """The crop in plain words for the final line: ``zoom 1.050: 4.8 % of the width and height cropped``
+    (the summary's ``crop.cropped_fraction``)."""
+    cropped = 100.0 * (1.0 - 1.0 / zoom) if zoom > 0 else 0.0
+    if cropped < 0.05:
+        return f"zoom {zoom:.3f}: nothing cropped"
+    return f"zoom {zoom:.3f}: {cropped:.1f} % of the width and height cropped"
+
+
 @cli.command(short_help="Stabilize videos, with the pilot's commands when given.")
 @click.argument("videos", metavar="VIDEO...", nargs=-1, required=True, type=InputFile)
 @controls_options(required=False)
@@ -535,8 +544,8 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
             auto = s.get("model", {}).get("auto")
             if auto:
                 from stabcli.intention.auto import auto_line
-            click.echo(f"{res.input}: {fr['total']} frames, {fr['failed']} failed, crop factor "
-                       f"{s['crop_factor']:.3f} -> {s['outputs']['stabilized']}"
+            click.echo(f"{res.input}: {fr['total']} frames, {fr['failed']} failed, {zoom_words(s['crop_factor'])} "
+                       f"-> {s['outputs']['stabilized']}"
                        + (f"; {auto_line(auto)}" if auto else ""), err=True)
             for warning in s.get("warnings", []):
                 click.echo(f"warning: {res.input}: {warning}", err=True)
