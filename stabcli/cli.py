@@ -24,13 +24,13 @@ from stabcli import __version__
 from stabcli.config import (
     AUTO_MODEL,
     BORDERS,
-    MODEL_NAMES,
-    HORIZON_MODES,
-    NOISE_MODES,
     CROP_MODES,
     FAILURE_POLICIES,
     FEATURES,
+    HORIZON_MODES,
     MAX_HYPOTHESES,
+    MODEL_NAMES,
+    NOISE_MODES,
     RANSAC_VARIANTS,
     CompensationConfig,
     EncoderConfig,
@@ -41,6 +41,7 @@ from stabcli.config import (
 from stabcli.errors import ConfigError, OverwriteError, StabcliError, Terminated
 from stabcli.smoothers.registry import AUTO_METHOD as AUTO_METHOD_NAME
 from stabcli.smoothers.registry import COMPARE_METHODS, METHOD_NAMES
+from stabcli.synth.config import SHAKE_KINDS
 
 if TYPE_CHECKING:
     from stabcli.jobs import ControlsOptions, InputResult
@@ -782,6 +783,9 @@ def metrics(videos: tuple[Path, ...], truth: Path | None, as_json: bool) -> None
               help="Number of independently moving objects in the scene.")
 @click.option("--jitter", type=FiniteFloatRange(0.0, 10.0), default=1.0, show_default=True,
               help="Multiplier on the jitter amplitudes (0 = none).")
+@click.option("--shake", type=click.Choice(SHAKE_KINDS), default="nominal", show_default=True,
+              help="The jitter spectrum: nominal (fixed levels and bands) or random (levels 0.4-2.5x nominal, "
+                   "bands and 0-4 narrow vibration lines drawn per flight from the seed; synth.json records them).")
 @click.option("--commands", type=click.Choice(["pilot", "rich", "none"]), default="pilot", show_default=True,
               help="pilot: sparse teleoperation; rich: dense excitation for model identification; none: hover.")
 @click.option("--crf", type=click.IntRange(0, 51), default=18, show_default=True, help="x264 quality of flight.mp4.")
@@ -792,7 +796,7 @@ def metrics(videos: tuple[Path, ...], truth: Path | None, as_json: bool) -> None
 @click.option("--force", is_flag=True, help="Write into OUTDIR even if it is not empty (replacing an earlier flight).")
 @click.option("-q", "--quiet", is_flag=True, help="No final line.")
 def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, seed: int, moving_objects: int,
-          jitter: float, commands: str, crf: int, vehicle: Path | str | None, force: bool, quiet: bool) -> None:
+          jitter: float, shake: str, commands: str, crf: int, vehicle: Path | str | None, force: bool, quiet: bool) -> None:
     """Render a synthetic flight with ground truth into OUTDIR.
 
     Writes flight.mp4, controls.csv, truth.csv (true and intended pose of every
@@ -814,7 +818,8 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
 
     def job() -> Any:
         cfg = SynthConfig(seconds=seconds, fps=fps, width=width, height=height, seed=seed,
-                          moving_objects=moving_objects, jitter=jitter, commands=commands,  # type: ignore[arg-type]
+                          moving_objects=moving_objects, jitter=jitter, shake=shake,  # type: ignore[arg-type]
+                          commands=commands,  # type: ignore[arg-type]
                           crf=crf)
         model = load_model(vehicle) if isinstance(vehicle, Path) else synthetic_vehicle(vehicle or "default")
         outdir.mkdir(parents=True, exist_ok=True)

@@ -71,9 +71,9 @@ from stabcli.io.video import (
     VideoReader,
     VideoWriter,
     copy_packet,
+    creation_time_tag,
     prefetched,
     set_thread_budget,
-    creation_time_tag,
 )
 from stabcli.smoothers.registry import STREAMING_METHODS, build_smoother
 from stabcli.stabilizer import CausalStabilizer, StepOutput
@@ -289,7 +289,7 @@ def warm_import(module: str) -> None:
     def run() -> None:
         try:
             importlib.import_module(module)
-        except Exception:  # noqa: BLE001  (the foreground import raises it again, where it is used)
+        except Exception:
             pass
 
     threading.Thread(target=run, name=f"import {module}", daemon=True).start()
@@ -591,7 +591,7 @@ class _Writers:
         for th in threads:
             try:
                 th.close()
-            except BaseException as exc:  # noqa: BLE001 - the first one is re-raised
+            except BaseException as exc:
                 errors.append(exc)
         if errors:
             raise errors[0]
@@ -824,7 +824,7 @@ def stabilize_input(video: Path, settings: RunSettings, progress: ProgressCallba
         return InputResult(str(video), True, stabilize_file(prepare_job(video, settings, progress), progress))
     except StabcliError as exc:
         return InputResult(str(video), False, error=str(exc))
-    except Exception as exc:  # noqa: BLE001 - one input's bug must not end the batch
+    except Exception as exc:
         logger.debug("%s: internal error", video, exc_info=True)
         return InputResult(str(video), False,
                            error=f"{video}: internal error ({type(exc).__name__}: {exc}); please report it")

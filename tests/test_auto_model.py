@@ -210,7 +210,7 @@ def test_compare_has_a_column_for_kalman_control_with_model_auto(rich_flight: Pa
 
 def test_auto_offset_and_auto_model_share_one_analysis_pass(rich_flight: Path, tmp_path: Path,
                                                              monkeypatch: pytest.MonkeyPatch) -> None:
-    import stabcli.jobs as jobs
+    from stabcli import jobs
 
     calls = []
     real = jobs.measure_motion

@@ -26,8 +26,6 @@ def _random_model(rng: np.random.Generator, n: int, m: int) -> tuple[np.ndarray,
 def test_same_numbers_as_filterpy(n: int, m: int) -> None:
     from filterpy.common import Q_continuous_white_noise
     from filterpy.kalman import KalmanFilter
-    from filterpy.kalman import predict as fp_predict
-    from filterpy.kalman import update as fp_update
 
     rng = np.random.default_rng(n * 10 + m)
     F, B, H, Q, R = _random_model(rng, n, m)

@@ -145,8 +145,8 @@ def test_display_rotation_is_carried_over(tmp_path: Path) -> None:
 @pytest.mark.parametrize("fill", [b"\x00", b"\xff", b"A"])
 def test_one_gigabyte_garbage_control_log(tmp_path: Path, fill: bytes) -> None:
     """A 1 GB file (sparse or a few MB written) is refused quickly with stabcli's own error."""
-    from stabcli.io.logs.csvlog import read_controls_csv
     from stabcli.errors import ControlLogError
+    from stabcli.io.logs.csvlog import read_controls_csv
 
     p = tmp_path / "garbage.csv"
     with p.open("wb") as fh:

@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from stabcli.errors import InputError
-from dataclasses import replace
-
-from stabcli.types import MotionTrack
 from stabcli.intention.identify import (
     fit_static_network,
     fit_static_polynomial,
@@ -19,9 +17,6 @@ from stabcli.intention.identify import (
     identify_channel,
     identify_model,
 )
-from stabcli.synth.commands import generate_commands
-from stabcli.synth.config import SynthConfig
-from stabcli.synth.simulate import intended_pose
 from stabcli.intention.vehicle import (
     CHANNEL_INPUTS,
     ChannelModel,
@@ -31,9 +26,13 @@ from stabcli.intention.vehicle import (
     TanhStatic,
     VehicleModel,
     load_model,
-    save_model,
     saturation_mlp,
+    save_model,
 )
+from stabcli.synth.commands import generate_commands
+from stabcli.synth.config import SynthConfig
+from stabcli.synth.simulate import intended_pose
+from stabcli.types import MotionTrack
 
 TRUE = VehicleModel(channels={
     "scale": ChannelModel("scale", (InputModel("pitch", saturation_mlp(0.7), Fopdt(-0.45, 0.3, 0.12)),)),

@@ -10,7 +10,6 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from stabcli.motion.geometry import Similarity, image_centre, similarity_matrix
 from stabcli.evaluate.metrics import (
     PSNR_CAP_DB,
     as_matrices,
@@ -34,6 +33,7 @@ from stabcli.evaluate.metrics import (
     translations,
     view_centres,
 )
+from stabcli.motion.geometry import Similarity, image_centre, similarity_matrix
 
 W, H = 64, 48
 

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from stabcli.config import StabilizerConfig
-from stabcli.io.logs.csvlog import read_controls_csv
-from stabcli.stabilizer import CausalStabilizer, stabilize_arrays
-from stabcli.io.records import params_row
-from stabcli.types import Status
 from stabcli.intention.vehicle import default_model
+from stabcli.io.logs.csvlog import read_controls_csv
+from stabcli.io.records import params_row
+from stabcli.stabilizer import CausalStabilizer, stabilize_arrays
+from stabcli.types import Status
 
 
 def _frames(path: Path) -> tuple[list[np.ndarray], list[int]]:

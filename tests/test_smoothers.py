@@ -8,6 +8,7 @@ import pytest
 
 from stabcli.config import CompensationConfig, FilterConfig
 from stabcli.errors import ConfigError
+from stabcli.intention.vehicle import synthetic_vehicle
 from stabcli.motion.geometry import (
     Similarity,
     apply_points,
@@ -20,9 +21,8 @@ from stabcli.smoothers.base import WHOLE_SEQUENCE, Smoother
 from stabcli.smoothers.filters import centred_moving_average, control_gate
 from stabcli.smoothers.registry import SMOOTHERS, make_smoother
 from stabcli.smoothers.subspace import fit_similarity, intended_from_corrections, subspace_from_tracks, track_features
-from stabcli.types import MotionTrack
 from stabcli.synth.simulate import intended_pose
-from stabcli.intention.vehicle import synthetic_vehicle
+from stabcli.types import MotionTrack
 
 FPS = 30.0
 W, H = 640, 360

@@ -284,6 +284,46 @@ def test_jitter_rms_near_nominal() -> None:
     np.testing.assert_allclose(r.mean(axis=0), nominal, rtol=0.12)
 
 
+def test_random_shake_is_drawn_per_flight_and_keeps_everything_else() -> None:
+    """--shake random: levels, bands and vibration lines differ from flight to flight (so no filter
+    default can match one constant), within the documented ranges; the commands stay the seed's."""
+    specs = [simulate.shake_spec(_cfg(seed=seed, shake="random")) for seed in range(6)]
+    assert simulate.shake_spec(_cfg(seed=3, shake="random")) == specs[3]  # reproducible
+    assert simulate.shake_spec(_cfg(seed=3)) == simulate.shake_spec(_cfg(seed=4))  # nominal is one spectrum
+    nominal = simulate.shake_spec(_cfg())
+    x_levels = [s.x_widths.rms / nominal.x_widths.rms for s in specs]
+    assert len({round(v, 6) for v in x_levels}) == len(specs)
+    assert all(simulate.RANDOM_LEVEL[0] <= v <= simulate.RANDOM_LEVEL[1] for v in x_levels)
+    assert len({s.roll_deg.band_hz for s in specs}) == len(specs)
+    assert {s.x_widths.lines for s in specs} != {0}
+    for s in specs:
+        for c in (s.roll_deg, s.scale_log, s.x_widths, s.y_widths):
+            assert simulate.RANDOM_LOW_HZ[0] <= c.band_hz[0] <= simulate.RANDOM_LOW_HZ[1]
+            assert 0 <= c.lines <= simulate.RANDOM_MAX_LINES
+    a = simulate_flight(_cfg(seconds=2.0, seed=5))
+    b = simulate_flight(_cfg(seconds=2.0, seed=5, shake="random"))
+    np.testing.assert_array_equal(a.controls, b.controls)
+    assert not np.allclose(a.true, b.true)
+    with pytest.raises(ConfigError, match="unknown shake 'loud'"):
+        _cfg(shake="loud")
+
+
+def test_random_shake_has_the_rms_it_records(tmp_path: Path) -> None:
+    for seed in (1, 2):
+        cfg = _cfg(seconds=20.0, commands="none", seed=seed, shake="random")
+        j = _jitter_of(simulate_flight(cfg))
+        rms = np.sqrt(np.mean(j**2, axis=0)) / [math.radians(1.0), 1.0, cfg.width, cfg.width]
+        spec = simulate.shake_spec(cfg)
+        want = [spec.roll_deg.rms, spec.scale_log.rms, spec.x_widths.rms, spec.y_widths.rms]
+        np.testing.assert_allclose(rms, want, rtol=0.3)
+    out = tmp_path / "f"
+    write_synthetic_flight(out, _cfg(seconds=0.5, seed=1, shake="random"))
+    meta = json.loads((out / "synth.json").read_text())
+    spec = simulate.shake_spec(_cfg(seed=1, shake="random"))
+    assert meta["config"]["shake"] == "random" and meta["shake"] == spec.to_json()
+    assert meta["jitter_rms"]["angle_deg"] == pytest.approx(spec.roll_deg.rms)
+
+
 def test_jitter_multiplier_scales_one_realisation() -> None:
     base = _jitter_of(simulate_flight(_cfg(seconds=1.0, commands="none", jitter=1.0)))
     double = _jitter_of(simulate_flight(_cfg(seconds=1.0, commands="none", jitter=2.0)))

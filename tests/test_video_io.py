@@ -11,8 +11,8 @@ import pytest
 
 from stabcli.config import EncoderConfig
 from stabcli.errors import OutputError, VideoError
-from stabcli.jobs import StabilizeJob, stabilize_file
 from stabcli.io.video import VideoReader, available_encoders, probe_timestamps
+from stabcli.jobs import StabilizeJob, stabilize_file
 
 from .videos import make_video
 

@@ -36,8 +36,7 @@ from stabcli.io.records import read_params_poses, read_truth_csv
 from stabcli.io.video import VideoReader
 from stabcli.jobs import ControlsOptions, StabilizeJob, pattern_path, read_log, stabilize_file
 from stabcli.motion.geometry import Similarity
-from stabcli.smoothers.base import WHOLE_SEQUENCE
-from stabcli.smoothers.base import Smoother
+from stabcli.smoothers.base import WHOLE_SEQUENCE, Smoother
 from stabcli.smoothers.registry import AUTO_METHOD, build_smoother
 from stabcli.types import MotionTrack
 

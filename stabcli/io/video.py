@@ -496,7 +496,7 @@ class VideoWriter:
     def _discard(self) -> None:
         try:
             self.container.close()
-        except Exception:  # noqa: BLE001, S110 - closing a broken container may fail any way
+        except Exception:
             pass
         self.tmp_path.unlink(missing_ok=True)
 
@@ -570,7 +570,7 @@ def prefetched(items: Iterable[_T], depth: int = 4) -> Iterator[_T]:
                         continue
                 if stop.is_set():
                     return
-        except BaseException as exc:  # noqa: BLE001 - re-raised in the consumer
+        except BaseException as exc:
             failure.append(exc)
         finally:
             close = getattr(items, "close", None)
@@ -632,7 +632,7 @@ class EncodeThread:
                 continue  # drain after a failure or a cancel
             try:
                 self._work(*item)
-            except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
+            except BaseException as exc:
                 self.error = exc
 
     def put(self, *item: Any) -> None:
@@ -668,7 +668,7 @@ class EncodeThread:
                 self._thread.join()
             except queue.Full:
                 continue
-            except BaseException:  # noqa: BLE001, S112 - a signal while waiting: keep waiting
+            except BaseException:
                 continue
 
 

@@ -17,6 +17,8 @@ import numpy as np
 from stabcli.errors import ConfigError
 
 CommandKind = Literal["pilot", "rich", "none"]
+ShakeKind = Literal["nominal", "random"]
+SHAKE_KINDS: tuple[str, ...] = ("nominal", "random")
 
 _MAX_SECONDS = 3600.0
 _MAX_RATE_HZ = 1000.0
@@ -52,6 +54,11 @@ class SynthConfig:
         libx264 constant rate factor of ``flight.mp4`` (0-51).
     noise : float
         Standard deviation of per-pixel sensor noise, grey levels (0 = none).
+    shake : {"nominal", "random"}
+        ``nominal``: the fixed jitter spectrum and levels of
+        :func:`stabcli.synth.simulate.shake_spec`; ``random``: levels, bands
+        and vibration lines drawn per flight (from the seed), so that no
+        filter default can match one constant (``jitter`` still multiplies them).
     """
 
     seconds: float = 10.0
@@ -65,6 +72,7 @@ class SynthConfig:
     control_rate_hz: float = 50.0
     crf: int = 18
     noise: float = 2.0
+    shake: ShakeKind = "nominal"
 
     def __post_init__(self) -> None:
         _check_real("seconds", self.seconds, 0.0, _MAX_SECONDS, low_open=True)
@@ -81,6 +89,8 @@ class SynthConfig:
         _check_int("seed", self.seed, 0, None)
         _check_int("moving_objects", self.moving_objects, 0, _MAX_OBJECTS)
         _check_int("crf", self.crf, 0, 51)
+        if self.shake not in SHAKE_KINDS:
+            raise ConfigError(f"synthetic flight: unknown shake {self.shake!r} (choose from {', '.join(SHAKE_KINDS)})")
         if self.commands not in ("pilot", "rich", "none"):
             raise ConfigError(f"synthetic flight: commands must be 'pilot', 'rich' or 'none', got {self.commands!r}")
         if self.n_frames < 2:

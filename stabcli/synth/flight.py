@@ -40,7 +40,7 @@ from stabcli.io.files import describe_os_error, folder_lock, publish, temporary_
 from stabcli.io.video import VideoWriter
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.render import SCENE_MARGIN, render_frames, write_video
-from stabcli.synth.simulate import ROLL_RMS_DEG, SCALE_RMS_LOG, SHAKE_RMS_WIDTHS, FlightTruth, simulate_flight
+from stabcli.synth.simulate import FlightTruth, shake_spec, simulate_flight
 from stabcli.types import COMMAND_NAMES
 
 logger = logging.getLogger(__name__)
@@ -118,6 +118,7 @@ def _write_truth(path: Path, truth: FlightTruth) -> None:
 
 
 def _write_metadata(path: Path, cfg: SynthConfig, model: VehicleModel) -> None:
+    spec = shake_spec(cfg)
     doc: dict[str, Any] = {
         "format": SYNTH_FORMAT,
         "version": SYNTH_VERSION,
@@ -126,11 +127,12 @@ def _write_metadata(path: Path, cfg: SynthConfig, model: VehicleModel) -> None:
         "frame_rate": str(cfg.frame_rate),
         "files": {"video": "flight.mp4", "controls": "controls.csv", "truth": "truth.csv"},
         "jitter_rms": {
-            "angle_deg": ROLL_RMS_DEG * cfg.jitter,
-            "x_px": SHAKE_RMS_WIDTHS * cfg.width * cfg.jitter,
-            "y_px": SHAKE_RMS_WIDTHS * cfg.width * cfg.jitter,
-            "log_scale": SCALE_RMS_LOG * cfg.jitter,
+            "angle_deg": spec.roll_deg.rms * cfg.jitter,
+            "x_px": spec.x_widths.rms * cfg.width * cfg.jitter,
+            "y_px": spec.y_widths.rms * cfg.width * cfg.jitter,
+            "log_scale": spec.scale_log.rms * cfg.jitter,
         },
+        "shake": spec.to_json(),
         "scene": {"image": "stabcli/data/scene.jpg", "margin": SCENE_MARGIN},
         "model": model.to_json(),
     }

@@ -34,6 +34,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -241,14 +242,17 @@ def _band_noise(rng: np.random.Generator, band: tuple[float, float], rms: float,
     return _Tones(freqs, amps, phases)
 
 
-def _roll_vibration(rng: np.random.Generator, rms: float) -> _Tones:
-    """A few vibration lines carrying ``_ROLL_LINE_SHARE`` of the variance,
+def _vibration(rng: np.random.Generator, band: tuple[float, float], rms: float, lines: int,
+               line_share: float) -> _Tones:
+    """``lines`` narrow vibration lines carrying ``line_share`` of the variance,
     plus band-limited noise for the rest."""
-    freqs = rng.uniform(ROLL_BAND_HZ[0], ROLL_BAND_HZ[1], _ROLL_LINES)
-    weights = rng.uniform(0.5, 1.0, _ROLL_LINES)
-    phases = rng.uniform(0.0, 2.0 * np.pi, _ROLL_LINES)
-    amps = weights * rms * math.sqrt(2.0 * _ROLL_LINE_SHARE) / math.sqrt(float(np.sum(weights**2)))
-    noise = _band_noise(rng, ROLL_BAND_HZ, rms * math.sqrt(1.0 - _ROLL_LINE_SHARE), _NOISE_COMPONENTS)
+    if lines == 0 or line_share <= 0.0:
+        return _band_noise(rng, band, rms, _NOISE_COMPONENTS)
+    freqs = rng.uniform(band[0], band[1], lines)
+    weights = rng.uniform(0.5, 1.0, lines)
+    phases = rng.uniform(0.0, 2.0 * np.pi, lines)
+    amps = weights * rms * math.sqrt(2.0 * line_share) / math.sqrt(float(np.sum(weights**2)))
+    noise = _band_noise(rng, band, rms * math.sqrt(1.0 - line_share), _NOISE_COMPONENTS)
     return _Tones(
         np.concatenate([freqs, noise.freqs_hz]),
         np.concatenate([amps, noise.amps]),
@@ -256,13 +260,76 @@ def _roll_vibration(rng: np.random.Generator, rms: float) -> _Tones:
     )
 
 
+@dataclass(frozen=True)
+class ShakeComponent:
+    """One jitter component: its RMS (at ``jitter = 1``), band (Hz) and vibration lines."""
+
+    rms: float
+    band_hz: tuple[float, float]
+    lines: int = 0
+    line_share: float = 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        return {"rms": self.rms, "band_hz": list(self.band_hz), "lines": self.lines, "line_share": self.line_share}
+
+
+@dataclass(frozen=True)
+class ShakeSpec:
+    """The jitter spectrum of a flight: roll (degrees), scale (log), x and y (frame widths)."""
+
+    roll_deg: ShakeComponent
+    scale_log: ShakeComponent
+    x_widths: ShakeComponent
+    y_widths: ShakeComponent
+
+    def to_json(self) -> dict[str, Any]:
+        return {"angle_deg": self.roll_deg.to_json(), "log_scale": self.scale_log.to_json(),
+                "x_widths": self.x_widths.to_json(), "y_widths": self.y_widths.to_json()}
+
+
+#: Ranges of ``shake="random"``: each level is the nominal times a log-uniform factor in
+#: RANDOM_LEVEL, each band's low edge uniform in RANDOM_LOW_HZ and its width in RANDOM_WIDTH_HZ,
+#: 0..RANDOM_MAX_LINES vibration lines carrying a uniform share in RANDOM_LINE_SHARE.
+RANDOM_LEVEL = (0.4, 2.5)
+RANDOM_LOW_HZ = (1.0, 4.0)
+RANDOM_WIDTH_HZ = (3.0, 10.0)
+RANDOM_MAX_LINES = 4
+RANDOM_LINE_SHARE = (0.2, 0.9)
+
+
+def shake_spec(cfg: SynthConfig) -> ShakeSpec:
+    """The flight's jitter spectrum: the nominal one, or one drawn from the seed (``shake="random"``;
+    its own random stream, so the commands, the tones and everything else stay those of the seed)."""
+    nominal = ShakeSpec(
+        roll_deg=ShakeComponent(ROLL_RMS_DEG, ROLL_BAND_HZ, _ROLL_LINES, _ROLL_LINE_SHARE),
+        scale_log=ShakeComponent(SCALE_RMS_LOG, SHAKE_BAND_HZ),
+        x_widths=ShakeComponent(SHAKE_RMS_WIDTHS, SHAKE_BAND_HZ),
+        y_widths=ShakeComponent(SHAKE_RMS_WIDTHS, SHAKE_BAND_HZ),
+    )
+    if cfg.shake == "nominal":
+        return nominal
+    rng = np.random.default_rng([cfg.seed, 0x5AC3])
+
+    def draw(base: ShakeComponent) -> ShakeComponent:
+        level = math.exp(rng.uniform(math.log(RANDOM_LEVEL[0]), math.log(RANDOM_LEVEL[1])))
+        low = float(rng.uniform(*RANDOM_LOW_HZ))
+        width = float(rng.uniform(*RANDOM_WIDTH_HZ))
+        lines = int(rng.integers(0, RANDOM_MAX_LINES + 1))
+        share = float(rng.uniform(*RANDOM_LINE_SHARE)) if lines else 0.0
+        return ShakeComponent(base.rms * level, (low, low + width), lines, share)
+
+    return ShakeSpec(draw(nominal.roll_deg), draw(nominal.scale_log), draw(nominal.x_widths),
+                     draw(nominal.y_widths))
+
+
 def jitter_pose(cfg: SynthConfig, rng: np.random.Generator, time_s: FloatArray) -> FloatArray:
     """Camera jitter ``J(t)`` at the given times.
 
-    Roll vibration (3 lines + noise in 2-8 Hz, RMS 0.5 deg), translational
-    shake per axis (1.5-8 Hz, RMS 0.4 % of the width), scale shake (1.5-8 Hz,
-    RMS 0.3 % in log-scale), all times ``cfg.jitter``. The random draws do not
-    depend on ``cfg.jitter``, so the multiplier scales one realisation.
+    The spectrum is :func:`shake_spec`'s. Nominal: roll vibration (3 lines +
+    noise in 2-8 Hz, RMS 0.5 deg), translational shake per axis (1.5-8 Hz, RMS
+    0.4 % of the width), scale shake (1.5-8 Hz, RMS 0.3 % in log-scale), all
+    times ``cfg.jitter``. The random draws do not depend on ``cfg.jitter``, so
+    the multiplier scales one realisation.
 
     Parameters
     ----------
@@ -276,10 +343,15 @@ def jitter_pose(cfg: SynthConfig, rng: np.random.Generator, time_s: FloatArray) 
         ``[angle_rad, log_scale, tx_px, ty_px]`` of the jitter similarity
         (about the image centre, in camera pixels).
     """
-    roll = _roll_vibration(rng, math.radians(ROLL_RMS_DEG))
-    scale = _band_noise(rng, SHAKE_BAND_HZ, SCALE_RMS_LOG, _NOISE_COMPONENTS)
-    shake_x = _band_noise(rng, SHAKE_BAND_HZ, SHAKE_RMS_WIDTHS * cfg.width, _NOISE_COMPONENTS)
-    shake_y = _band_noise(rng, SHAKE_BAND_HZ, SHAKE_RMS_WIDTHS * cfg.width, _NOISE_COMPONENTS)
+    spec = shake_spec(cfg)
+
+    def tones(c: ShakeComponent, unit: float) -> _Tones:
+        return _vibration(rng, c.band_hz, c.rms * unit, c.lines, c.line_share)
+
+    roll = tones(spec.roll_deg, math.radians(1.0))
+    scale = tones(spec.scale_log, 1.0)
+    shake_x = tones(spec.x_widths, float(cfg.width))
+    shake_y = tones(spec.y_widths, float(cfg.width))
     t = np.asarray(time_s, dtype=np.float64)
     out = np.stack([roll(t), scale(t), shake_x(t), shake_y(t)], axis=1) * cfg.jitter
     return np.asarray(out, dtype=np.float64)

@@ -243,7 +243,7 @@ def _log_list(reader: Any, count: int, size: int) -> str:
         try:
             reader.set_log_index(i)
             start = _start_datetime(reader.headers.get("Log start datetime"))
-        except Exception:  # noqa: BLE001 - a damaged header of another log: list it without its start
+        except Exception:
             start = None
         if start is not None:
             text += f", started {datetime.fromtimestamp(start / 1e6, UTC):%Y-%m-%d %H:%M:%S} UTC"

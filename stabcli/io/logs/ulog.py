@@ -231,7 +231,7 @@ def _missing_topic(path: Path, name: str, shown: str, ulog_class: Any) -> Contro
             with quiet_library(name):
                 full = ulog_class(name, None, True)
             topics = sorted({d.name if d.multi_id == 0 else f"{d.name}:{d.multi_id}" for d in full.data_list})
-    except Exception:  # noqa: BLE001 - the list is a courtesy; the file already parsed once
+    except Exception:
         topics = []
     return no_topic(name, shown, topics)
 
