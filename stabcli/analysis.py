@@ -295,14 +295,14 @@ class CausalPlan(_Replay):
         if measurement is not None:
             width, height = measurement.track.width, measurement.track.height
             stab = CausalStabilizer(config, width, height, measurement.nominal_dt_s, model,
-                                    measurement.replay_estimator())
+                                    measurement.replay_estimator(), commands=controls)
             unused = np.zeros((1, 1), dtype=np.uint8)
             run(stab, ((unused, r.timestamp_us) for r in measurement.results))
         else:
             with VideoReader(video) as reader:
                 info = reader.info
                 width, height = info.out_width, info.out_height
-                stab = CausalStabilizer(config, width, height, info.nominal_dt_s, model)
+                stab = CausalStabilizer(config, width, height, info.nominal_dt_s, model, commands=controls)
                 run(stab, ((frame.planes[0], frame.timestamp_us) for frame in reader.frames()))
         if not results:
             raise InputError(f"{video}: no video frames could be decoded")

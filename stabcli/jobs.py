@@ -506,11 +506,11 @@ def make_stepper(job: StabilizeJob, info: VideoInfo, progress: ProgressCallback 
         if cfg.compensation.fitted:
             return CausalPlan(job.video, cfg, job.model, job.controls, progress, measurement=replay)
         if replay is None:
-            return CausalStabilizer(cfg, w, h, info.nominal_dt_s, job.model)
+            return CausalStabilizer(cfg, w, h, info.nominal_dt_s, job.model, commands=job.controls)
         # --model auto's analysis pass is a first pass: the jitter levels are measured on it.
         filter_cfg, noise = choose_noise(cfg.filter, replay.track)
         return CausalStabilizer(replace(cfg, filter=filter_cfg), w, h, info.nominal_dt_s, job.model,
-                                replay.replay_estimator(), noise=noise)
+                                replay.replay_estimator(), noise=noise, commands=job.controls)
     smoother = build_smoother(job.method, model=job.model, filter_config=job.config.filter,
                               compensation=job.config.compensation)
     return OfflinePlan(job.video, smoother, job.config, job.controls, progress)

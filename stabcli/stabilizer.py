@@ -116,6 +116,12 @@ class ReplayEstimator:
         return est
 
 
+class IntervalCommands(Protocol):
+    """Commands averaged over a frame interval (:class:`stabcli.io.logs.series.ControlSeries`)."""
+
+    def mean_between(self, t0_us: int, t1_us: int) -> NDArray[np.float64]: ...
+
+
 class CausalStabilizer:
     """Stream frames through the paper's pipeline (see module docstring).
 
@@ -144,11 +150,15 @@ class CausalStabilizer:
         model: VehicleModel | None = None,
         estimator: FrameEstimator | None = None,
         noise: dict[str, Any] | None = None,
+        commands: IntervalCommands | None = None,
     ) -> None:
         self.config = config
         self.width, self.height = width, height
         self.nominal_dt_s = nominal_dt_s
         self.model = model if config.use_controls else None
+        #: The log, when given: each frame interval's commands are its time average at the samples'
+        #: own times (:meth:`IntervalCommands.mean_between`); else the frame's command is held.
+        self.commands = commands if self.model is not None else None
         self.centre = image_centre(width, height)
         self.bounds = Bounds.from_config(config.compensation, width, height)
         self.zoom = crop_zoom(self.bounds, width, height) if config.compensation.border == "crop" else 1.0
@@ -237,7 +247,9 @@ class CausalStabilizer:
             self._started = True
         else:
             dt_s = self._dt(timestamp_us)
-            predicted = self.intention.predict(dt_s)
+            interval = (None if self.commands is None or self._t_prev_us is None
+                        else self.commands.mean_between(self._t_prev_us, timestamp_us))
+            predicted = self.intention.predict(dt_s, interval)
             status = est.status
             if status is Status.DUPLICATE:
                 # Same picture as the previous frame: same pose, same output.

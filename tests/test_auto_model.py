@@ -177,7 +177,7 @@ def test_auto_is_causal_given_its_model(rich_flight: Path, tmp_path: Path) -> No
                      compensation=replace(base.compensation, crop="fixed"))
     cut = len(greys) // 2
     h, w = greys[0].shape
-    stab = CausalStabilizer(config, w, h, dt, model)
+    stab = CausalStabilizer(config, w, h, dt, model, commands=series)
     names = [c.name for c in PARAMS_COLUMNS]
     cols = [i for i, n in enumerate(names) if n.startswith(("intended_", "weight_", "acc_"))]
     rows = []

@@ -632,3 +632,48 @@ def test_at_is_causal(case: tuple[ControlSeries, npt.NDArray[np.int64]], data: s
         if t <= last_kept:
             assert truncated.at(t) == s.at(t)
     assert truncated.at(last_kept) == s.at(last_kept)
+
+
+# --- commands over a frame interval (mean_between) ---------------------------------------------------------
+
+
+@settings(max_examples=60, deadline=None)
+@given(case=series_and_times(), data=st.data())
+def test_mean_between_is_the_time_average_of_the_held_commands(
+    case: tuple[ControlSeries, npt.NDArray[np.int64]], data: st.DataObject
+) -> None:
+    s, _ = case
+    t0 = data.draw(st.integers(int(s.times_us[0]) - 60, s.end_us + 60), label="t0")
+    t1 = t0 + data.draw(st.integers(1, 300), label="length")
+    # The held command is constant over each whole microsecond [t, t + 1): its integral over
+    # (t0, t1] is the sum of at(t) for t = t0 .. t1 - 1, with the log's end (held up to end_us) at zero.
+    ts = np.arange(t0, t1, dtype=np.int64)
+    values, _ = s.values_at(ts)
+    values[ts >= s.end_us] = 0.0
+    np.testing.assert_allclose(s.mean_between(t0, t1), values.mean(axis=0), atol=1e-12)
+    # An empty interval is the command held there.
+    assert s.mean_between(t1, t1).tolist() == s.at(t1).command.as_array().tolist()
+
+
+def test_mean_between_counts_a_sample_for_the_part_of_the_interval_after_it() -> None:
+    s = ControlSeries(np.array([0, 1000, 2000, 3000], dtype=np.int64),
+                      np.array([[0, 0, 0, 0], [1, 0, 0, 0], [1, 0.5, 0, 0], [0, 0, 0, 0]], dtype=np.float64), "steps")
+    np.testing.assert_allclose(s.mean_between(500, 1500), [0.5, 0, 0, 0])  # a step in mid-interval: half of it
+    np.testing.assert_allclose(s.mean_between(1000, 3000), [1, 0.25, 0, 0])
+    np.testing.assert_allclose(s.mean_between(-1000, 1000), [0, 0, 0, 0])  # before the log: zero
+    np.testing.assert_allclose(s.mean_between(3500, 5000), [0, 0, 0, 0])  # after its end: zero
+    np.testing.assert_allclose(s.mean_between(1500, 2500), [1, 0.25, 0, 0])
+
+
+@settings(max_examples=60, deadline=None)
+@given(case=series_and_times(), data=st.data())
+def test_mean_between_is_causal(case: tuple[ControlSeries, npt.NDArray[np.int64]], data: st.DataObject) -> None:
+    """Frame k's interval uses commands up to its own time only: samples after ``t1`` change nothing."""
+    s, _ = case
+    cut = data.draw(st.integers(s.start_us, int(s.times_us[-1])), label="cut")
+    keep = s.times_us <= cut
+    truncated = ControlSeries(s.times_us[keep], s.values[keep], "truncated")
+    last_kept = int(truncated.times_us[-1])
+    t1 = data.draw(st.integers(s.start_us - 50, last_kept), label="t1")
+    t0 = t1 - data.draw(st.integers(0, 300), label="length")
+    assert truncated.mean_between(t0, t1).tolist() == s.mean_between(t0, t1).tolist()

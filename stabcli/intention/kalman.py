@@ -539,11 +539,18 @@ class IntentionEstimator:
         self._k = k
         return out
 
-    def predict(self, dt_s: float) -> Similarity:
-        """Time update to the current frame; returns the predicted intended pose."""
+    def predict(self, dt_s: float, command: NDArray[np.float64] | None = None) -> Similarity:
+        """Time update to the current frame; returns the predicted intended pose.
+
+        ``command``: the commands over the interval just ended (their time
+        average from the log samples at their own times,
+        :meth:`~stabcli.io.logs.series.ControlSeries.mean_between`); None: the
+        command given at the previous frame, held over the interval.
+        """
         assert self._u_prev is not None, "start() first"
         self._k += 1
-        u = self._static_inputs(self._u_prev) if self.model is not None else {}
+        held = self._u_prev if command is None else command
+        u = self._static_inputs(held) if self.model is not None else {}
         for ch, f in self.filters_free.items():
             f.predict(dt_s, np.zeros(0))
         for ch, f in self.filters_model.items():

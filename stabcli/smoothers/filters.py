@@ -96,10 +96,18 @@ class KalmanSmoother(SmootherBase):
         # --noise auto: the jitter levels measured on the track, as stabilize measures them on its first pass.
         config, self.noise = choose_noise(self.config, track)
         est = IntentionEstimator(config, track.width, float(dt[0]), self.model)
+        # Each interval's commands at the log samples' own times, as stabilize integrates them.
+        series = None
+        if self.model is not None and track.log_times_s is not None and track.log_commands is not None \
+                and len(track.log_times_s):
+            from stabcli.io.logs.series import ControlSeries
+
+            series = ControlSeries(np.round(track.log_times_s * 1e6).astype(np.int64), track.log_commands, "track")
+        t_us = np.round(track.time_s * 1e6).astype(np.int64)
         out = np.empty((n, 4))
         out[0] = est.start(Similarity.from_array(track.poses[0]), cmds[0].copy()).as_array()
         for k in range(1, n):
-            est.predict(float(dt[k]))
+            est.predict(float(dt[k]), None if series is None else series.mean_between(int(t_us[k - 1]), int(t_us[k])))
             pose = Similarity.from_array(track.poses[k]) if track.valid[k] else None
             out[k] = est.update(pose, cmds[k].copy(), float(dt[k])).as_array()
         return out

@@ -208,10 +208,11 @@ def read_ros_controls(
     ControlLogError
         If the log cannot be read, is truncated or corrupt, has no such
         topic, no messages on it or an unsupported type on it, or holds a
-        non-finite or non-numeric value. The message starts with the path.
+        non-finite or non-numeric value, or is named ``.mcap``/``.bag``/``.db3``
+        but holds another format. The message starts with the path.
     ConfigError
-        If the mapping spec is bad, the log is CSV, or the package needed for
-        the format is not installed.
+        If the mapping spec is bad, the log is CSV (or another non-ROS format,
+        under a name that says so), or the package needed for the format is not installed.
     """
     maps = ros_mapping(mapping)  # a bad spec fails before the file is looked at
     if is_stream(path):  # a pipe: opened once, told by its first bytes
@@ -221,6 +222,9 @@ def read_ros_controls(
             return read_ros_log(path, "mcap", topic=topic, mapping=maps, stream=stream)
     fmt = detect_format(path)
     if fmt not in ("mcap", "rosbag1", "rosbag2"):
+        if path.suffix.lower() in (".mcap", ".bag", ".db3"):
+            # Named as a ROS log, holding something else: the file is the problem, not the call.
+            raise ControlLogError(f"{path}: not a ROS log: its content looks like a {fmt} log, not {path.suffix}")
         raise ConfigError(
             f"{path}: not a ROS log (MCAP, .bag or ROS 2 bag folder); read {fmt} logs with read_controls"
         )

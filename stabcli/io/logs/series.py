@@ -289,6 +289,27 @@ class ControlSeries:
         i = int(np.searchsorted(self.times_us, t, side="right")) - 1
         return CommandSample(Command.from_array(self.values[i]), True)
 
+    def mean_between(self, t0_us: int, t1_us: int) -> npt.NDArray[np.float64]:
+        """The time average of the held commands over the interval ``(t0_us, t1_us]``.
+
+        What the vehicle was commanded during one frame interval, from the
+        samples at their own times (a sample inside the interval counts for
+        the part of the interval after it). Outside ``[start_us, end_us]``
+        the commands count as zero, as in :meth:`at`. An empty interval
+        (``t1_us <= t0_us``) gives the command held at ``t1_us``.
+        """
+        t0, t1 = int(t0_us), int(t1_us)
+        if t1 <= t0:
+            return self.at(t1).command.as_array()
+        lo, hi = max(t0, self.start_us), min(t1, self.end_us)
+        if hi <= lo:
+            return np.zeros(len(COMMAND_NAMES))
+        i0 = int(np.searchsorted(self.times_us, lo, side="right")) - 1
+        i1 = int(np.searchsorted(self.times_us, hi, side="left"))
+        edges = np.concatenate([[lo], self.times_us[i0 + 1:i1], [hi]]).astype(np.float64)
+        widths = np.diff(edges)
+        return np.asarray(widths @ self.values[i0:i0 + len(widths)] / float(t1 - t0), dtype=np.float64)
+
     def values_at(
         self, timestamps_us: npt.NDArray[np.integer[Any]]
     ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
