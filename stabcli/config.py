@@ -159,9 +159,13 @@ class FilterConfig:
     fallback : bool
         Watch innovations and lower the command model's weight when it keeps
         disagreeing with the measured motion.
-    fallback_ratio_low, fallback_ratio_high : float
-        Innovation-energy ratio (model filter / no-input filter) below which
-        the model is fully trusted and above which it is dropped.
+    fallback_evidence_low, fallback_evidence_high : float
+        Evidence against the command model, in nats per frame: the windowed
+        mean of the log-likelihood ratio of the no-input filter over the
+        model filter, from each filter's innovation normalised by its
+        predicted variance. Below ``low`` the model is fully trusted, above
+        ``high`` it is dropped (0.1 and 0.5 match innovation-energy ratios of
+        1.2 and 2 for filters of equal predicted variance).
     innovation_window_s : float
         Time constant of the innovation-energy averages.
     horizon : {"auto", "level", "follow"}
@@ -198,8 +202,8 @@ class FilterConfig:
     free_accel_angle_deg: float = 1.0
     free_accel_log_scale: float = 0.03
     fallback: bool = True
-    fallback_ratio_low: float = 1.2
-    fallback_ratio_high: float = 2.0
+    fallback_evidence_low: float = 0.1
+    fallback_evidence_high: float = 0.5
     innovation_window_s: float = 0.3
     horizon: HorizonMode = "auto"
     horizon_roll_deg: float = 2.0
@@ -215,8 +219,8 @@ class FilterConfig:
                 continue
             if not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"filter setting {key} must be a positive number")
-        if self.fallback_ratio_high <= self.fallback_ratio_low:
-            raise ConfigError("fallback_ratio_high must exceed fallback_ratio_low")
+        if self.fallback_evidence_high <= self.fallback_evidence_low:
+            raise ConfigError("fallback_evidence_high must exceed fallback_evidence_low")
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,7 @@ def test_filter_defaults() -> None:
         "drift_xy": 0.001, "drift_angle_deg": 0.15, "drift_log_scale": 0.002,
         "model_xy": 0.01, "model_log_scale": 0.01, "model_angle_deg": 1.5,
         "free_accel_xy": 0.015, "free_accel_angle_deg": 1.0, "free_accel_log_scale": 0.03,
-        "fallback": True, "fallback_ratio_low": 1.2, "fallback_ratio_high": 2.0, "innovation_window_s": 0.3,
+        "fallback": True, "fallback_evidence_low": 0.1, "fallback_evidence_high": 0.5, "innovation_window_s": 0.3,
         "horizon": "auto", "horizon_roll_deg": 2.0, "noise": "auto",
     }
 
@@ -163,9 +163,9 @@ def test_filter_rejects_non_positive_integers(value: int) -> None:
 
 
 @pytest.mark.parametrize(("low", "high"), [(2.0, 2.0), (2.5, 2.0)])
-def test_filter_fallback_ratios_must_be_ordered(low: float, high: float) -> None:
-    with pytest.raises(ConfigError, match="^fallback_ratio_high must exceed fallback_ratio_low$"):
-        FilterConfig(fallback_ratio_low=low, fallback_ratio_high=high)
+def test_filter_fallback_evidence_thresholds_must_be_ordered(low: float, high: float) -> None:
+    with pytest.raises(ConfigError, match="^fallback_evidence_high must exceed fallback_evidence_low$"):
+        FilterConfig(fallback_evidence_low=low, fallback_evidence_high=high)
 
 
 @pytest.mark.parametrize(
@@ -237,8 +237,8 @@ def _non_default() -> StabilizerConfig:
     return StabilizerConfig(
         estimation=EstimationConfig(features="orb", ransac="inliers", hypotheses=7, analysis_scale=0.5, cost_width=64,
                                     max_features=99, min_matches=9, inlier_threshold_px=1.5, seed=11),
-        filter=FilterConfig(jitter_xy=0.01, drift_angle_deg=0.3, fallback=False, fallback_ratio_low=1.5,
-                            fallback_ratio_high=3.0, innovation_window_s=0.6),
+        filter=FilterConfig(jitter_xy=0.01, drift_angle_deg=0.3, fallback=False, fallback_evidence_low=0.2,
+                            fallback_evidence_high=0.8, innovation_window_s=0.6),
         compensation=CompensationConfig(margin=0.1, max_shift_px=12.0, max_rotation_deg=3.0, max_zoom=0.05,
                                         border="reflect", knee=0.5),
         on_failure="identity",

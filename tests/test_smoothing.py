@@ -391,3 +391,16 @@ def test_a_falling_weight_never_moves_the_output_by_more_than_the_jitter_in_one_
     assert weights[-1] < 0.5 and max(abs(g) for g in gaps) > 10 * cfg.jitter_log_scale  # dropped, far apart
     jumps = np.abs(np.diff(weights)) * np.abs(np.array(gaps[1:]))
     assert np.max(jumps) <= cfg.jitter_log_scale * (1 + 1e-9)
+
+
+def test_evidence_uses_innovations_normalised_by_their_predicted_variance() -> None:
+    from stabcli.intention.kalman import evidence_against
+
+    assert evidence_against(0.3, 0.04, 0.3, 0.04) == 0.0
+    # A larger innovation of the model, same predicted variance: evidence against it.
+    assert evidence_against(0.4, 0.04, 0.2, 0.04) == pytest.approx(0.5 * (4.0 - 1.0))
+    # Twice the error, but the model filter predicted twice the spread: the same normalised
+    # innovation; only the likelihood's log-det term (a wider prediction is less sharp) counts.
+    assert evidence_against(0.4, 0.16, 0.2, 0.04) == pytest.approx(0.5 * math.log(4.0))
+    # The raw squared innovations would have said 4x; the normalised ones say much less.
+    assert evidence_against(0.4, 0.16, 0.2, 0.04) < evidence_against(0.4, 0.04, 0.2, 0.04)

@@ -47,6 +47,9 @@ class LinearKalman:
         self.Q: Array = np.eye(dim_x)
         self.R: Array = np.eye(1)
         self._I = np.eye(dim_x)
+        #: The last update's innovation and its predicted variance ``H P H' + R`` (for likelihoods).
+        self.y: float = 0.0
+        self.S: float = 1.0
 
     def predict(self, u: Array | None = None, Q: Array | None = None) -> None:
         """Time update ``x = F x + B u``, ``P = F P F' + Q`` (``Q`` defaults to :attr:`Q`)."""
@@ -62,6 +65,7 @@ class LinearKalman:
         y = z - float((H @ self.x)[0, 0])
         PHT = P @ H.T
         S = float((H @ PHT)[0, 0] + self.R[0, 0])
+        self.y, self.S = y, S
         K = PHT / S
         self.x = self.x + K * y
         I_KH = self._I - K @ H

@@ -389,10 +389,15 @@ class ChannelFilter:
         return self.value()
 
     def update(self, z: float) -> float:
-        """Measurement update; returns the innovation ``z - H x_prior``."""
+        """Measurement update; returns the innovation ``z - H x_prior`` (its predicted variance: :attr:`S`)."""
         innovation = z - self.value()
         self.kf.update(z)
         return innovation
+
+    @property
+    def S(self) -> float:
+        """The predicted variance of the last update's innovation, ``H P_prior H' + R``."""
+        return float(self.kf.S)
 
     def value(self) -> float:
         return float((self.kf.H @ self.kf.x)[0, 0])
@@ -410,15 +415,22 @@ class ChannelSetup:
 class IntentionEstimator:
     """All four channels; the commanded filter blended with the no-input one.
 
-    Per commanded channel, both filters run on the same measurements. The
-    exponentially weighted mean of their squared innovations (time constant
-    ``innovation_window_s``) measures how well each predicts the measured
-    motion. With ``r = E_model / E_free``, the model's target weight is 1 for
-    ``r <= fallback_ratio_low``, 0 for ``r >= fallback_ratio_high`` and
-    linear between; the weight moves toward its target by at most
-    ``dt / innovation_window_s`` per frame so the output never jumps. The
-    intended pose is ``w * model + (1 - w) * free``. A model that does not fit
-    the vehicle is thereby never worse than the no-input filter for long.
+    Per commanded channel, both filters run on the same measurements. Each
+    update gives each filter's innovation ``e`` and its predicted variance
+    ``S`` (state uncertainty plus jitter), so its log-likelihood
+    ``-(e^2 / S + ln 2 pi S) / 2``. The evidence against the model is the
+    exponentially weighted mean (time constant ``innovation_window_s``) of
+    the log-likelihood ratio, free over model:
+    ``d = (e_m^2 / S_m - e_f^2 / S_f) / 2 + ln(S_m / S_f) / 2`` nats per frame
+    (innovations normalised by their predicted variance, so a filter that
+    knows it is uncertain is not blamed for it). The model's target weight is 1
+    for ``D <= fallback_evidence_low``, 0 for ``D >= fallback_evidence_high``
+    and linear between; the weight moves toward its target by at most
+    ``dt / innovation_window_s`` per frame (falling four times faster) and
+    never by so much that the output moves by more than the jitter level in
+    one frame. The intended pose is ``w * model + (1 - w) * free``. A model
+    that does not fit the vehicle is thereby never worse than the no-input
+    filter for long.
     """
 
     def __init__(
@@ -498,8 +510,7 @@ class IntentionEstimator:
                 self.inputs[ch] = tuple(i.command for i in self.model.channels[ch].inputs)
                 self.filters_model[ch] = ChannelFilter(partial(self._control_model, ch), j, dt0)
         self.weight = {ch: 1.0 for ch in self.filters_model}
-        self._energy_model = {ch: 0.0 for ch in self.filters_model}
-        self._energy_free = {ch: 0.0 for ch in self.filters_model}
+        self._evidence = {ch: 0.0 for ch in self.filters_model}
         self.frames_dropped = {ch: 0 for ch in self.filters_model}
         self.first_drop_frame: dict[str, int | None] = {ch: None for ch in self.filters_model}
         self._u_prev: NDArray[np.float64] | None = None
@@ -565,9 +576,10 @@ class IntentionEstimator:
             for ch, f in self.filters_free.items():
                 e_free = f.update(z[ch])
                 if ch in self.filters_model:
-                    e_model = self.filters_model[ch].update(z[ch])
-                    self._energy_model[ch] += alpha * (e_model**2 - self._energy_model[ch])
-                    self._energy_free[ch] += alpha * (e_free**2 - self._energy_free[ch])
+                    fm = self.filters_model[ch]
+                    e_model = fm.update(z[ch])
+                    d = evidence_against(e_model, fm.S, e_free, f.S)
+                    self._evidence[ch] += alpha * (d - self._evidence[ch])
             if self.config.fallback:
                 self._adapt_weights(alpha)
         self._u_prev = command.copy()
@@ -576,9 +588,9 @@ class IntentionEstimator:
     def _adapt_weights(self, alpha: float) -> None:
         c = self.config
         for ch in self.filters_model:
-            floor = (0.25 * self._jitter[ch]) ** 2  # ignore ratios of tiny energies
-            ratio = (self._energy_model[ch] + floor) / (self._energy_free[ch] + floor)
-            target = float(np.clip((c.fallback_ratio_high - ratio) / (c.fallback_ratio_high - c.fallback_ratio_low), 0.0, 1.0))
+            evidence = self._evidence[ch]
+            target = float(np.clip((c.fallback_evidence_high - evidence)
+                                   / (c.fallback_evidence_high - c.fallback_evidence_low), 0.0, 1.0))
             w = self.weight[ch]
             # Drop fast, recover slowly: a model caught disagreeing is trusted
             # again only after a long stretch of agreement. And never faster
@@ -603,6 +615,13 @@ class IntentionEstimator:
             else:
                 vals[ch] = free
         return Similarity(vals["angle"], vals["scale"], vals["x"], vals["y"])
+
+
+def evidence_against(e_model: float, s_model: float, e_free: float, s_free: float) -> float:
+    """One frame's log-likelihood ratio (nats) of the no-input filter over the model filter, from
+    their innovations and predicted variances: ``(e_m^2/S_m - e_f^2/S_f)/2 + ln(S_m/S_f)/2``."""
+    sm, sf = max(s_model, 1e-300), max(s_free, 1e-300)
+    return 0.5 * (e_model * e_model / sm - e_free * e_free / sf) + 0.5 * math.log(sm / sf)
 
 
 def _fractional(kp: float, tp_s: float, dt_s: float, theta: float) -> tuple[float, float, float, int]:
