@@ -28,7 +28,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from datetime import datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol, cast
 
 import av
 import cv2
@@ -77,7 +77,7 @@ from stabcli.io.video import (
 )
 from stabcli.smoothers.registry import STREAMING_METHODS, build_smoother
 from stabcli.stabilizer import CausalStabilizer, StepOutput
-from stabcli.types import Status
+from stabcli.types import MotionTrack, Status
 
 if TYPE_CHECKING:
     from stabcli.intention.auto import AutoModel
@@ -236,18 +236,28 @@ def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback |
     log = settings.controls.log_for(video)
     offset = settings.controls.offset
     offset_s = offset if isinstance(offset, float) else 0.0
+    config = replace(settings.config, use_controls=log is not None)
+    method = settings.method or ("kalman-control" if log is not None else "kalman")
+    auto = is_auto_model(settings.model_path) and method == "kalman-control"
+    # Forked before the analysis pass starts any thread (scipy is imported in the child meanwhile).
+    identifier = IdentifyProcess() if auto else None
+    try:
+        return _prepare(video, settings, progress, log, offset, offset_s, config, method, auto, identifier)
+    finally:
+        if identifier is not None:
+            identifier.close()
+
+
+def _prepare(video: Path, settings: RunSettings, progress: ProgressCallback | None, log: Path | None,
+             offset: Any, offset_s: float, config: StabilizerConfig, method: str, auto: bool,
+             identifier: IdentifyProcess | None) -> StabilizeJob:
     series: ControlSeries | None = None
     info: dict[str, Any] = {}
     model: VehicleModel | None = None
     source = "none"
-    config = replace(settings.config, use_controls=log is not None)
-    method = settings.method or ("kalman-control" if log is not None else "kalman")
-    auto = is_auto_model(settings.model_path) and method == "kalman-control"
     measurement: Measurement | None = None
     auto_result: AutoModel | None = None
     auto_s = 0.0
-    if auto:
-        warm_import("stabcli.intention.auto")  # scipy's import overlaps the analysis pass
     if log is not None:
         series, info = read_log(log, settings.controls, offset_s)
         # The shipped default model syncs the log (its gains and signs do not matter there) and
@@ -267,7 +277,7 @@ def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback |
             t0 = time.perf_counter()
             measurement = (measure_motion(video, config, controls=series, progress=progress) if measurement is None
                            else measurement.with_controls(series))
-            auto_result = auto_model(video, measurement, settings.model_path)
+            auto_result = auto_model(video, measurement, settings.model_path, identifier)
             auto_s = time.perf_counter() - t0 + (measurement.seconds if offset == "auto" else 0.0)
             model = auto_result.model
             source = AUTO_SOURCE if model is not None else AUTO_NONE_SOURCE
@@ -280,19 +290,99 @@ def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback |
                         auto_s=auto_s)
 
 
-def warm_import(module: str) -> None:
-    """Import ``module`` in a background thread (daemon), so its import cost overlaps the work
-    that comes before its first use. Whoever imports it next waits for that import to finish
-    (the import lock), and an import error is raised there again, so nothing is lost."""
-    import importlib
+class IdentifyProcess:
+    """``--model auto``'s identification in a forked child process.
 
-    def run() -> None:
+    Forked when the job starts (before the analysis pass starts its decode
+    thread), the child imports scipy while the parent measures the motion,
+    on the other core and without the GIL; then it identifies the track it is
+    sent and sends back the :class:`~stabcli.intention.auto.AutoModel`. So the
+    parent never imports ``scipy.signal`` (which imports ``scipy.stats``:
+    about 66 MiB of resident memory) and its peak memory stays that of a run
+    without identification. Where no child can be forked (no ``fork``, or a
+    ``--jobs`` worker, which is daemonic) or the child fails to answer, the
+    identification runs in this process: the result is the same either way.
+    So it does where this process has imported scipy already (a child would
+    only import it again).
+    """
+
+    def __init__(self) -> None:
+        self._proc: Any = None
+        self._conn: Any = None
+        if not hasattr(os, "fork") or {"scipy.signal", "scipy.optimize"} <= sys.modules.keys():
+            return  # no fork, or scipy's memory is spent already (a child would only re-import it)
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("fork")
+        parent_end, child_end = ctx.Pipe()
+        proc = ctx.Process(target=_identify_child, args=(child_end,), name="stabcli-identify", daemon=True)
+        # Objects whose C state does not survive a fork must not be collected in the child (see
+        # stabilize_many): collect, then freeze what is left for the fork.
+        gc.collect()
+        gc.freeze()
         try:
-            importlib.import_module(module)
-        except Exception:
-            pass
+            proc.start()
+        except (AssertionError, OSError):  # a daemonic --jobs worker may not have children
+            parent_end.close()
+            return
+        finally:
+            gc.unfreeze()
+            child_end.close()
+        self._proc, self._conn = proc, parent_end
 
-    threading.Thread(target=run, name=f"import {module}", daemon=True).start()
+    def identify(self, track: MotionTrack, source: str, mapping: dict[str, tuple[str, ...]] | None) -> AutoModel:
+        """:func:`~stabcli.intention.auto.self_identify` of ``track``, in the child when there is one."""
+        answer: tuple[bool, Any] | None = None
+        if self._conn is not None:
+            try:
+                self._conn.send((track, source, mapping))
+                answer = self._conn.recv()
+            except (EOFError, OSError):
+                answer = None  # the child died: identify here
+            finally:
+                self.close()
+        if answer is not None:
+            ok, payload = answer
+            if ok:
+                return cast("AutoModel", payload)
+            raise payload
+        from stabcli.intention.auto import self_identify  # scipy: only when asked for
+
+        return self_identify(track, source, mapping=mapping)
+
+    def close(self) -> None:
+        """Stop the child (idempotent)."""
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+        if self._proc is not None:
+            self._proc.join(timeout=2.0)
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join(timeout=2.0)
+            self._proc = None
+
+
+def _identify_child(conn: Any) -> None:
+    """The child of :class:`IdentifyProcess`: import, wait for one track, identify it, answer."""
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_DFL)  # not the parent's clean-up handlers
+    _die_with_parent()
+    try:
+        from stabcli.intention.auto import self_identify
+
+        track, source, mapping = conn.recv()
+    except (EOFError, OSError, KeyboardInterrupt):
+        return
+    try:
+        answer: tuple[bool, Any] = (True, self_identify(track, source, mapping=mapping))
+    except Exception as exc:  # noqa: BLE001  (raised again in the parent)
+        answer = (False, exc)
+    try:
+        conn.send(answer)
+    except (OSError, ValueError):
+        pass
 
 
 #: How the summary names the model of ``--model auto``.
@@ -300,12 +390,16 @@ AUTO_SOURCE = "auto (identified from this flight)"
 AUTO_NONE_SOURCE = "auto: no channel's fit validated on this flight (no-input filter)"
 
 
-def auto_model(video: Path, measurement: Measurement, spec: ModelSpec) -> AutoModel:
+def auto_model(video: Path, measurement: Measurement, spec: ModelSpec,
+               identifier: IdentifyProcess | None = None) -> AutoModel:
     """``--model auto``: the model identified on the measured flight, per channel where it validates
-    (:func:`stabcli.intention.auto.self_identify`; ``--map`` channel items fit exactly those commands)."""
+    (:func:`stabcli.intention.auto.self_identify`, in ``identifier``'s child when given; ``--map``
+    channel items fit exactly those commands)."""
+    mapping = spec.channels if isinstance(spec, ModelChoice) else None
+    if identifier is not None:
+        return identifier.identify(measurement.track, str(video), mapping)
     from stabcli.intention.auto import self_identify  # scipy.optimize: only when asked for
 
-    mapping = spec.channels if isinstance(spec, ModelChoice) else None
     return self_identify(measurement.track, str(video), mapping=mapping)
 
 

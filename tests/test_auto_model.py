@@ -235,3 +235,53 @@ def test_auto_offset_and_auto_model_share_one_analysis_pass(rich_flight: Path, t
     assert job.measurement is not None and job.measurement.track.log_times_s is not None
     # The identification saw the log shifted by the offset found.
     assert job.measurement.track.log_times_s[0] == pytest.approx(job.controls.times_us[0] / 1e6)
+
+
+def _rich_track(rich_flight: Path) -> MotionTrack:
+    series = read_controls_csv(rich_flight / "controls.csv")
+    return measure_motion(rich_flight / "flight.mp4", StabilizerConfig(), controls=series).track
+
+
+def test_identification_in_a_child_process_gives_the_same_model(rich_flight: Path,
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """--model auto identifies in a forked child (scipy stays out of the parent's memory): the same
+    model and outcome as in this process; the child is gone afterwards."""
+    import pickle
+    import subprocess
+    import sys
+
+    from stabcli.jobs import IdentifyProcess
+
+    track = _rich_track(rich_flight)
+    here = self_identify(track, "flight")
+    assert IdentifyProcess()._proc is None  # scipy is imported here now: no child would save anything
+    monkeypatch.delitem(sys.modules, "scipy.signal")  # as in a parent that never imported it
+    process = IdentifyProcess()
+    child = process._proc
+    assert child is not None and child.is_alive()
+    there = process.identify(track, "flight", None)
+    assert there.channels == here.channels and there.line() == here.line()
+    assert there.model is not None and here.model is not None
+    assert json.dumps(there.model.to_json()) == json.dumps(here.model.to_json())  # (nan != nan in a dict)
+    assert not child.is_alive() and process._proc is None
+    # The parent itself never imports scipy for it (a fresh interpreter, so nothing else did).
+    code = ("import pickle, sys; from stabcli.jobs import IdentifyProcess; "
+            f"t = pickle.load(open({str(rich_flight / 'track.pkl')!r}, 'rb')); "
+            "IdentifyProcess().identify(t, 'flight', None); "
+            "print(any(m.startswith('scipy.signal') or m.startswith('scipy.optimize') for m in sys.modules))")
+    (rich_flight / "track.pkl").write_bytes(pickle.dumps(track))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "False", out.stderr
+
+
+def test_identification_without_a_child_runs_here(rich_flight: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """No fork (another OS, or a daemonic --jobs worker): the same result, in this process."""
+    import os
+
+    from stabcli.jobs import IdentifyProcess
+
+    track = _rich_track(rich_flight)
+    monkeypatch.delattr(os, "fork")
+    process = IdentifyProcess()
+    assert process._proc is None
+    assert process.identify(track, "flight", None).line() == self_identify(track, "flight").line()

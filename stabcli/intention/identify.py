@@ -64,7 +64,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import optimize, signal
 
 from stabcli.errors import InputError, ModelError
 from stabcli.intention.vehicle import (
@@ -179,12 +178,16 @@ class ChannelFit:
 @functools.lru_cache(maxsize=32)
 def _butter2(cutoff_hz: float, fps: float) -> tuple[Array, Array]:
     """The second-order Butterworth low-pass of :func:`_lowpass` (designed once per rate: a fit filters thousands of times)."""
+    from scipy import signal  # scipy on first use: a parent that only reads the results need not import it
+
     b, a = signal.butter(2, min(cutoff_hz, 0.4 * fps) / (0.5 * fps))
     return np.asarray(b, dtype=np.float64), np.asarray(a, dtype=np.float64)
 
 
 def _lowpass(x: Array, fps: float, cutoff_hz: float = 2.0) -> Array:
     b, a = _butter2(float(cutoff_hz), float(fps))
+    from scipy import signal
+
     return np.asarray(signal.filtfilt(b, a, x), dtype=np.float64)
 
 
@@ -232,6 +235,8 @@ def fit_static_network(q: Array, v: Array) -> tuple[MlpStatic, float]:
     scale = float(np.std(v)) or 1.0
     ridge = 1e-3 * scale
     a = np.vstack([basis, ridge * np.eye(len(w1))])
+    from scipy import optimize
+
     w2, _ = optimize.nnls(a, np.concatenate([sign * v, np.zeros(len(w1))]))
     keep = w2 > 0
     if not np.any(keep):  # no monotone curve of that sign fits better than 0
@@ -424,6 +429,8 @@ def _fit(prob: _ChannelProblem, commands: tuple[str, ...], mask: Mask, p0: Array
         return np.column_stack(cols)[mask]
 
     start = np.clip(p0, lower + 1e-9, upper - 1e-9)
+    from scipy import optimize
+
     return optimize.least_squares(residual, start, jac=jacobian, bounds=(lower, upper), x_scale="jac",
                                   max_nfev=max_nfev)
 
