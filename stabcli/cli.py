@@ -435,10 +435,11 @@ def zoom_words(zoom: float) -> str:
               help="The roll (no command drives it): level (hold the horizon; it only creeps), follow (follow slow "
                    "roll: handheld, banked turns) or auto (level unless the measured roll's 2 s average wanders "
                    "beyond 2 degrees; decided from the first pass of --crop fit, else follow).")
-@click.option("--noise", type=click.Choice(NOISE_MODES), default="auto", show_default=True,
-              help="The filter's jitter levels: auto (measured on each video from its first pass: the shake it "
-                   "should remove) or fixed (the built-in levels; also what a one-pass run, --crop fixed "
-                   "without --model auto, uses). The summary's noise section has both.")
+@click.option("--noise", type=click.Choice(NOISE_MODES), default="fixed", show_default=True,
+              help="The filter's jitter levels: fixed (the built-in levels) or auto (measured on each video from "
+                   "its first pass: the shake it should remove; a one-pass run, --crop fixed without --model "
+                   "auto, keeps the built-in levels). auto smooths strong shake more but lags the intended path "
+                   "more. The summary's noise section has both.")
 @click.option("--on-failure", type=click.Choice(FAILURE_POLICIES), default="predict", show_default=True,
               help="Policy for frames whose motion cannot be estimated: predict (use the filter's prediction) or "
                    "identity (assume no motion). Either way the frame's status is in the params CSV.")

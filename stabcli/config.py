@@ -182,11 +182,14 @@ class FilterConfig:
     horizon_roll_deg : float
         With ``horizon="auto"``: how far the 2 s average of the measured roll may
         wander before the horizon is taken to roll on purpose.
-    noise : {"auto", "fixed"}
-        ``auto``: the three jitter levels are measured on each video from its
-        first pass (:mod:`stabcli.intention.noise`; the levels above are then
-        the scale of the measurement's bounds); ``fixed``, or a run with one
-        pass (``--crop fixed`` without ``--model auto``): the levels above.
+    noise : {"fixed", "auto"}
+        ``fixed`` (the default): the levels above. ``auto``: the three jitter
+        levels are measured on each video from its first pass
+        (:mod:`stabcli.intention.noise`; the levels above are then the scale of
+        the measurement's bounds; a run with one pass, ``--crop fixed`` without
+        ``--model auto``, keeps the levels above). Opt-in: against the truth
+        it costs fidelity to the intended path where the shake is strong (a
+        larger R lags more), while it raises ITF and lowers the zoom on real videos.
     """
 
     jitter_xy: float = 0.004
@@ -207,7 +210,7 @@ class FilterConfig:
     innovation_window_s: float = 0.3
     horizon: HorizonMode = "auto"
     horizon_roll_deg: float = 2.0
-    noise: NoiseMode = "auto"
+    noise: NoiseMode = "fixed"
 
     def __post_init__(self) -> None:
         if self.horizon not in HORIZON_MODES:

@@ -159,7 +159,7 @@ def test_auto_is_causal_given_its_model(rich_flight: Path, tmp_path: Path) -> No
     frames 0..k only gives (the filter replayed estimates)."""
     video, log = rich_flight / "flight.mp4", rich_flight / "controls.csv"
     r = CliRunner().invoke(cli, ["stabilize", str(video), "--controls", str(log), "-o", str(tmp_path),
-                                 "--no-side-by-side", "--crop", "fixed", "--horizon", "follow"])
+                                 "--no-side-by-side", "--crop", "fixed", "--horizon", "follow", "--noise", "auto"])
     assert r.exit_code == 0, r.output
     summary = json.loads((tmp_path / "flight.summary.json").read_text())
     auto = summary["model"]["auto"]

@@ -100,8 +100,8 @@ def test_too_short_a_video_keeps_the_configured_levels(tmp_path: Path) -> None:
     write_synthetic_flight(out, SynthConfig(seconds=1.0, width=192, height=108, seed=1))
     track = measure_motion(out / "flight.mp4", StabilizerConfig()).track
     assert estimate_jitter(track) is None
-    cfg, report = choose_noise(FilterConfig(), track)
-    assert cfg == FilterConfig() and report["measured"] is None and "fewer than" in report["how"]
+    cfg, report = choose_noise(FilterConfig(noise="auto"), track)
+    assert cfg == FilterConfig(noise="auto") and report["measured"] is None and "fewer than" in report["how"]
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +121,7 @@ def _summary(flight: Path, out: Path, *args: str) -> dict[str, object]:
 
 def test_stabilize_reports_the_levels_it_measured_and_used(shaky: Path, tmp_path: Path) -> None:
     d = FilterConfig()
-    auto = _summary(shaky, tmp_path / "auto")["noise"]
+    auto = _summary(shaky, tmp_path / "auto", "--noise", "auto")["noise"]
     assert isinstance(auto, dict) and auto["mode"] == "auto" and auto["measured"]["frames"] > 60
     # Twice the synth's shake: measured above the built-in levels, and used.
     assert auto["used"]["jitter_xy"] == auto["measured"]["jitter_xy"] > 1.5 * d.jitter_xy
@@ -129,7 +129,8 @@ def test_stabilize_reports_the_levels_it_measured_and_used(shaky: Path, tmp_path
     assert fixed == {"mode": "fixed", "measured": None, "how": "the configured levels (--noise fixed)",
                      "used": {"jitter_xy": d.jitter_xy, "jitter_angle_deg": d.jitter_angle_deg,
                               "jitter_log_scale": d.jitter_log_scale}}
-    one_pass = _summary(shaky, tmp_path / "one", "--crop", "fixed")["noise"]
+    assert _summary(shaky, tmp_path / "default")["noise"] == fixed  # fixed is the default
+    one_pass = _summary(shaky, tmp_path / "one", "--crop", "fixed", "--noise", "auto")["noise"]
     assert isinstance(one_pass, dict) and one_pass["measured"] is None and "one pass" in one_pass["how"]
 
 

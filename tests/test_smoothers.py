@@ -144,8 +144,10 @@ def test_butterworth_is_causal_and_a_low_pass() -> None:
 def test_kalman_filters_are_causal() -> None:
     # Given its noise levels: with --noise auto they are measured on the whole track (like the
     # fitted crop), and the filter that uses them is causal.
+    assert not _sees_future(make_smoother("kalman"))
     assert not _sees_future(make_smoother("kalman", config=FilterConfig(noise="fixed")))
-    assert _sees_future(make_smoother("kalman"))  # the measured levels do see the whole track
+    # --noise auto: the measured levels do see the whole track.
+    assert _sees_future(make_smoother("kalman", config=FilterConfig(noise="auto")))
 
 
 @pytest.mark.parametrize("name", ["moving-average", "gaussian"])
