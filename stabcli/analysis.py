@@ -274,7 +274,8 @@ class CausalPlan(_Replay):
                  measurement: Measurement | None = None) -> None:
         results: list[FrameResult] = []
 
-        def run(stab: CausalStabilizer, frames: Iterable[tuple[NDArray[np.uint8], int]]) -> None:
+        def run(stab: CausalStabilizer, frames: Iterable[tuple[NDArray[np.uint8], int]],
+                progress: ProgressCallback | None) -> None:
             for grey, t_us in frames:
                 if controls is not None:
                     sample = controls.at(t_us)
@@ -291,19 +292,18 @@ class CausalPlan(_Replay):
             replay_progress = None  # one pass over the video, counted by the analysis
         filter_config, self.noise = choose_noise(config.filter, None if measurement is None else measurement.track)
         config = replace(config, filter=filter_config)
-        progress = replay_progress
         if measurement is not None:
             width, height = measurement.track.width, measurement.track.height
             stab = CausalStabilizer(config, width, height, measurement.nominal_dt_s, model,
                                     measurement.replay_estimator(), commands=controls)
             unused = np.zeros((1, 1), dtype=np.uint8)
-            run(stab, ((unused, r.timestamp_us) for r in measurement.results))
+            run(stab, ((unused, r.timestamp_us) for r in measurement.results), replay_progress)
         else:
             with VideoReader(video) as reader:
                 info = reader.info
                 width, height = info.out_width, info.out_height
                 stab = CausalStabilizer(config, width, height, info.nominal_dt_s, model, commands=controls)
-                run(stab, ((frame.planes[0], frame.timestamp_us) for frame in reader.frames()))
+                run(stab, ((frame.planes[0], frame.timestamp_us) for frame in reader.frames()), progress)
         if not results:
             raise InputError(f"{video}: no video frames could be decoded")
         poses = np.array([r.accumulated.as_array() for r in results])
