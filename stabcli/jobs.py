@@ -371,7 +371,9 @@ def _identify_child(conn: Any) -> None:
     _die_with_parent()
     try:
         from stabcli.intention.auto import self_identify
+        from stabcli.intention.identify import load_fitting_libraries
 
+        load_fitting_libraries()  # while the parent measures the motion
         track, source, mapping = conn.recv()
     except (EOFError, OSError, KeyboardInterrupt):
         return

@@ -175,6 +175,18 @@ class ChannelFit:
     model_velocity: Array = field(default_factory=lambda: np.zeros(0))
 
 
+def load_fitting_libraries() -> None:
+    """Import the scipy modules the fits use (about 0.7 s), ahead of the first fit.
+
+    They are imported on first use otherwise (a process that only reads
+    identification results need not pay for them); a process that will fit
+    and has time to spare before (``--model auto``'s child, while the
+    analysis pass runs) calls this first.
+    """
+    import scipy.optimize  # noqa: F401
+    import scipy.signal  # noqa: F401
+
+
 @functools.lru_cache(maxsize=32)
 def _butter2(cutoff_hz: float, fps: float) -> tuple[Array, Array]:
     """The second-order Butterworth low-pass of :func:`_lowpass` (designed once per rate: a fit filters thousands of times)."""
