@@ -119,3 +119,35 @@ def test_reader_streams_planes_with_pts(tmp_path: Path) -> None:
     assert [g[1] for g in got] == pts
     assert [g[2] for g in got] == [round(p / 90000 * 1e6) for p in pts]
     assert np.all(np.diff([g[0] for g in got]) == 1)
+
+
+def test_first_reader_hands_out_what_it_read_to_find_the_first_frame(tmp_path: Path) -> None:
+    # The first reader of a file decodes its first frame itself (rotation, first pts) and
+    # keeps the packets it demuxed on the way; later readers only look the answer up.
+    # Either way every frame and every audio packet comes out once, in demux order.
+    import stabcli.io.video as video
+
+    src = tmp_path / "a.mp4"
+    make_video(src, n=12, audio=True)
+
+    def read() -> tuple[list[object], list[bytes]]:
+        with VideoReader(src) as r:
+            items = list(r.items(audio=True))
+        frames = [(i.index, i.pts, i.planes[0].tobytes()) for i in items if isinstance(i, video.DecodedFrame)]
+        audio = [bytes(i) for i in items if not isinstance(i, video.DecodedFrame)]
+        return frames, audio
+
+    video._FIRST_FRAMES.clear()
+    first = read()
+    assert len(video._FIRST_FRAMES) == 1
+    later = read()
+    with av.open(str(src)) as c:
+        audio = [bytes(p) for p in c.demux(c.streams.audio[0]) if p.size]
+    with av.open(str(src)) as c:
+        n = sum(1 for _ in c.decode(video=0))
+    assert first == later
+    assert len(first[0]) == n == 12
+    assert first[1] == audio and audio
+    video._FIRST_FRAMES.clear()
+    with VideoReader(src) as r:  # frames only: the audio read on the way is dropped
+        assert [f.index for f in r.frames()] == list(range(12))

@@ -175,26 +175,19 @@ class VideoReader:
     def __init__(self, path: Path) -> None:
         self.path = path
         check_video_file(path)
-        try:
-            self.container = av.open(ffmpeg_url(path), mode="r")
-        except (av.error.FFmpegError, UnicodeDecodeError, ValueError) as exc:
-            raise VideoError(f"{path}: not a readable video ({describe_os_error(exc)})") from None
-        if not self.container.streams.video:
-            self.container.close()
-            raise VideoError(f"{path}: contains no video stream")
-        self.stream = self.container.streams.video[0]
-        self.stream.thread_type = "AUTO"
-        if THREADS.per_codec:
-            self.stream.codec_context.thread_count = THREADS.per_codec
-        self.audio = self.container.streams.audio[0] if self.container.streams.audio else None
+        self._open()
         cc = self.stream.codec_context
         w, h = int(cc.width), int(cc.height)
         if w <= 0 or h <= 0:
             self.container.close()
             raise VideoError(f"{path}: video stream has no frame size")
+        #: Packets demuxed (with the frames they decoded to) while looking for
+        #: the first frame: :meth:`items` hands them out before demuxing on.
+        self._peeked: list[tuple[av.Packet[Any], list[Any]]] = []
+        rotation, first_pts = self._first_frame()
+        cc = self.stream.codec_context  # a new one if the container was opened again
         rate = self.stream.average_rate or self.stream.guessed_rate or Fraction(30, 1)
         tb = self.stream.time_base or Fraction(1, 90000)
-        rotation, first_pts = _probe_first_frame(path)
         dur = None
         if self.stream.duration is not None:
             dur = float(self.stream.duration * tb)
@@ -217,6 +210,21 @@ class VideoReader:
         #: Frames whose pts was missing or not increasing and was repaired.
         self.pts_repaired = 0
 
+    def _open(self) -> None:
+        path = self.path
+        try:
+            self.container = av.open(ffmpeg_url(path), mode="r")
+        except (av.error.FFmpegError, UnicodeDecodeError, ValueError) as exc:
+            raise VideoError(f"{path}: not a readable video ({describe_os_error(exc)})") from None
+        if not self.container.streams.video:
+            self.container.close()
+            raise VideoError(f"{path}: contains no video stream")
+        self.stream = self.container.streams.video[0]
+        self.stream.thread_type = "AUTO"
+        if THREADS.per_codec:
+            self.stream.codec_context.thread_count = THREADS.per_codec
+        self.audio = self.container.streams.audio[0] if self.container.streams.audio else None
+
     def __enter__(self) -> Self:
         return self
 
@@ -224,7 +232,61 @@ class VideoReader:
         self.close()
 
     def close(self) -> None:
+        self._peeked.clear()
         self.container.close()
+
+    def _first_frame(self) -> tuple[int, int | None]:
+        """Display rotation (degrees counter-clockwise) and pts of the first frame; (0, None) if unreadable.
+
+        The first reader of a file decodes its first frame from its own
+        container, and keeps what it demuxed and decoded on the way for
+        :meth:`items`: no second open and decode of the file only to look at
+        its first frame (about 0.1 s of start-up). The answer is remembered
+        per file, so later readers (the encoding pass) only open it. Where
+        that decode fails, the container is opened again, so iterating starts
+        from the beginning as if nothing had been read.
+        """
+        key = _file_key(self.path)
+        if key is not None and key in _FIRST_FRAMES:
+            return _FIRST_FRAMES[key]
+        streams = [self.stream] + ([self.audio] if self.audio is not None else [])
+        answer: tuple[int, int | None] | None = None
+        try:
+            for packet in self.container.demux(*streams):
+                frames = [f for f in packet.decode()] if packet.stream.type == "video" else []
+                self._peeked.append((packet, frames))
+                first = next((f for f in frames if isinstance(f, av.VideoFrame)), None)
+                if first is not None:
+                    answer = (round(first.rotation or 0), first.pts)
+                    break
+        except (av.error.FFmpegError, ValueError, AttributeError):
+            answer = None
+        if answer is None:
+            # No frame, or damaged data: start again on a fresh container (items() reports it).
+            self._peeked.clear()
+            self.container.close()
+            self._open()
+            answer = (0, None)
+        if key is not None:
+            if len(_FIRST_FRAMES) > 256:
+                _FIRST_FRAMES.clear()
+            _FIRST_FRAMES[key] = answer
+        return answer
+
+    def _packets(self, streams: list[Any]) -> Iterator[tuple[av.Packet[Any], Iterable[Any]]]:
+        """Demuxed packets of ``streams`` with their decoded frames (video; none for audio),
+        the ones :meth:`_first_frame` read first."""
+        wanted = {s.index for s in streams}
+        # A short video's first frame may come only with the decoder's flush (the
+        # empty packet at the end): the end was reached, and must not be flushed again.
+        flushed = any(p.stream.type == "video" and not p.size for p, _ in self._peeked)
+        while self._peeked:
+            packet, frames = self._peeked.pop(0)
+            if packet.stream.index in wanted:
+                yield packet, frames
+        for packet in self.container.demux(*streams):
+            video = packet.stream.type == "video" and not (flushed and not packet.size)
+            yield packet, (packet.decode() if video else ())
 
     def _to_us(self, pts: int, first: int) -> int:
         return round((pts - first) * self.info.time_base * 1_000_000)
@@ -261,7 +323,7 @@ class VideoReader:
         #: Video packets with data, and those an edit list hides (decoded, not shown).
         packets = hidden = 0
         try:
-            for packet in self.container.demux(*streams):
+            for packet, decoded in self._packets(streams):
                 if packet.stream.type == "audio":
                     if packet.dts is not None:
                         if audio_offset:
@@ -273,7 +335,7 @@ class VideoReader:
                 if packet.size:
                     packets += 1
                     hidden += int(packet.is_discard)
-                for frame in packet.decode():
+                for frame in decoded:
                     if not isinstance(frame, av.VideoFrame):
                         continue
                     if (frame.width, frame.height) != (info.width, info.height):
@@ -322,36 +384,20 @@ class VideoReader:
         yield from (prefetched(frames) if prefetch else frames)
 
 
-def _probe_first_frame(path: Path) -> tuple[int, int | None]:
-    """Display rotation (degrees counter-clockwise) and pts of the first frame; (0, None) if unreadable.
-
-    Remembered per file (path, size and modification time): a run opens its
-    input up to three times (the probe, the fitted crop's first pass, the
-    encoding pass), and this costs an open and a decode each time.
-    """
+def _file_key(path: Path) -> tuple[str, int, int, int] | None:
+    """What identifies a file's content for :data:`_FIRST_FRAMES` (None when it cannot be stat'ed)."""
     try:
         st = os.stat(path)
     except OSError:
-        return _decode_first_frame(path)
-    key = (str(path), st.st_size, st.st_mtime_ns, st.st_ino)
-    if key not in _FIRST_FRAMES:
-        if len(_FIRST_FRAMES) > 256:
-            _FIRST_FRAMES.clear()
-        _FIRST_FRAMES[key] = _decode_first_frame(path)
-    return _FIRST_FRAMES[key]
+        return None
+    return (str(path), st.st_size, st.st_mtime_ns, st.st_ino)
 
 
+#: Display rotation (degrees counter-clockwise) and pts of the first frame of
+#: each file read in this process ((0, None) if it could not be decoded),
+#: keyed by path, size, modification time and inode: a run opens its input up
+#: to three times (the probe, the fitted crop's first pass, the encoding pass).
 _FIRST_FRAMES: dict[tuple[str, int, int, int], tuple[int, int | None]] = {}
-
-
-def _decode_first_frame(path: Path) -> tuple[int, int | None]:
-    try:
-        with av.open(ffmpeg_url(path)) as c:
-            for frame in c.decode(video=0):
-                return round(frame.rotation or 0), frame.pts
-    except (av.error.FFmpegError, StopIteration, ValueError, AttributeError):
-        return 0, None
-    return 0, None
 
 
 def encoder_options(codec: str, crf: int, preset: str) -> dict[str, str]:
