@@ -396,11 +396,27 @@ def test_a_falling_weight_never_moves_the_output_by_more_than_the_jitter_in_one_
 def test_evidence_uses_innovations_normalised_by_their_predicted_variance() -> None:
     from stabcli.intention.kalman import evidence_against
 
-    assert evidence_against(0.3, 0.04, 0.3, 0.04) == 0.0
-    # A larger innovation of the model, same predicted variance: evidence against it.
-    assert evidence_against(0.4, 0.04, 0.2, 0.04) == pytest.approx(0.5 * (4.0 - 1.0))
-    # Twice the error, but the model filter predicted twice the spread: the same normalised
-    # innovation; only the likelihood's log-det term (a wider prediction is less sharp) counts.
-    assert evidence_against(0.4, 0.16, 0.2, 0.04) == pytest.approx(0.5 * math.log(4.0))
-    # The raw squared innovations would have said 4x; the normalised ones say much less.
-    assert evidence_against(0.4, 0.16, 0.2, 0.04) < evidence_against(0.4, 0.04, 0.2, 0.04)
+    for dof in (math.inf, 4.0):
+        assert evidence_against(0.3, 0.04, 0.3, 0.04, dof) == 0.0
+        # Twice the error, but the model filter predicted twice the spread: the same normalised
+        # innovation; only the likelihood's log-det term (a wider prediction is less sharp) counts.
+        assert evidence_against(0.4, 0.16, 0.2, 0.04, dof) == pytest.approx(0.5 * math.log(4.0))
+        # The raw squared innovations would have said 4x; the normalised ones say much less.
+        assert evidence_against(0.4, 0.16, 0.2, 0.04, dof) < evidence_against(0.4, 0.04, 0.2, 0.04, dof)
+    # Gaussian: a larger innovation of the model, same predicted variance, is evidence against it.
+    assert evidence_against(0.4, 0.04, 0.2, 0.04, math.inf) == pytest.approx(0.5 * (4.0 - 1.0))
+
+
+def test_evidence_is_robust_to_outlying_measurements() -> None:
+    from stabcli.intention.kalman import EVIDENCE_DOF, evidence_against
+
+    assert EVIDENCE_DOF == 4.0
+    # Within about two standard deviations the Student-t ratio is close to the Gaussian one...
+    gauss = evidence_against(0.2, 0.01, 0.1, 0.01, math.inf)  # 2 sigma against 1 sigma
+    assert 0.6 * gauss < evidence_against(0.2, 0.01, 0.1, 0.01) < gauss
+    # ...but one 20-sigma innovation (a moving object) is not worth 200 nats against the model:
+    # it counts about as much as ten frames that are two sigma off.
+    assert evidence_against(2.0, 0.01, 0.1, 0.01, math.inf) > 190.0
+    assert evidence_against(2.0, 0.01, 0.1, 0.01) < 10 * evidence_against(0.2, 0.01, 0.1, 0.01)
+    # A model whose every innovation is a few sigma off still loses.
+    assert evidence_against(0.3, 0.01, 0.1, 0.01) > 1.0

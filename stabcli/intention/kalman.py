@@ -417,13 +417,15 @@ class IntentionEstimator:
 
     Per commanded channel, both filters run on the same measurements. Each
     update gives each filter's innovation ``e`` and its predicted variance
-    ``S`` (state uncertainty plus jitter), so its log-likelihood
-    ``-(e^2 / S + ln 2 pi S) / 2``. The evidence against the model is the
-    exponentially weighted mean (time constant ``innovation_window_s``) of
-    the log-likelihood ratio, free over model:
-    ``d = (e_m^2 / S_m - e_f^2 / S_f) / 2 + ln(S_m / S_f) / 2`` nats per frame
-    (innovations normalised by their predicted variance, so a filter that
-    knows it is uncertain is not blamed for it). The model's target weight is 1
+    ``S`` (state uncertainty plus jitter), so its log-likelihood. The
+    evidence against the model is the exponentially weighted mean (time
+    constant ``innovation_window_s``) of the log-likelihood ratio, free over
+    model (:func:`evidence_against`): innovations normalised by their
+    predicted variance, so a filter that knows it is uncertain is not blamed
+    for it, under a Student-t likelihood with :data:`EVIDENCE_DOF` degrees of
+    freedom, so a few outlying measurements (a moving object, a frame whose
+    motion came out wrong) do not outweigh many that the model predicts
+    well. The model's target weight is 1
     for ``D <= fallback_evidence_low``, 0 for ``D >= fallback_evidence_high``
     and linear between; the weight moves toward its target by at most
     ``dt / innovation_window_s`` per frame (falling four times faster) and
@@ -617,11 +619,31 @@ class IntentionEstimator:
         return Similarity(vals["angle"], vals["scale"], vals["x"], vals["y"])
 
 
-def evidence_against(e_model: float, s_model: float, e_free: float, s_free: float) -> float:
-    """One frame's log-likelihood ratio (nats) of the no-input filter over the model filter, from
-    their innovations and predicted variances: ``(e_m^2/S_m - e_f^2/S_f)/2 + ln(S_m/S_f)/2``."""
+#: Degrees of freedom of the Student-t likelihood of :func:`evidence_against`
+#: (``math.inf``: Gaussian). 4 is the usual robust choice: the density is close
+#: to the Gaussian within two standard deviations, and its tails grow only
+#: logarithmically in the innovation. Measured motion has such tails: moving
+#: objects, and frames whose motion was estimated wrong, give innovations of
+#: tens of standard deviations that are not evidence about the vehicle.
+EVIDENCE_DOF = 4.0
+
+
+def evidence_against(e_model: float, s_model: float, e_free: float, s_free: float,
+                     dof: float = EVIDENCE_DOF) -> float:
+    """One frame's log-likelihood ratio (nats) of the no-input filter over the model filter.
+
+    Each filter's innovation ``e`` is weighed against its predicted variance
+    ``S`` by a Student-t density with ``dof`` degrees of freedom and scale
+    ``sqrt(S)``: ``(nu + 1)/2 (ln(1 + e_m^2/(nu S_m)) - ln(1 + e_f^2/(nu S_f))) + ln(S_m/S_f)/2``.
+    With ``dof = inf`` this is the Gaussian ratio ``(e_m^2/S_m - e_f^2/S_f)/2 + ln(S_m/S_f)/2``.
+    """
     sm, sf = max(s_model, 1e-300), max(s_free, 1e-300)
-    return 0.5 * (e_model * e_model / sm - e_free * e_free / sf) + 0.5 * math.log(sm / sf)
+    rm, rf = e_model * e_model / sm, e_free * e_free / sf
+    if math.isinf(dof):
+        fit = 0.5 * (rm - rf)
+    else:
+        fit = 0.5 * (dof + 1.0) * (math.log1p(rm / dof) - math.log1p(rf / dof))
+    return fit + 0.5 * math.log(sm / sf)
 
 
 def _fractional(kp: float, tp_s: float, dt_s: float, theta: float) -> tuple[float, float, float, int]:
