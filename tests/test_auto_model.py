@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -25,7 +26,7 @@ from stabcli.intention.auto import (
     auto_line,
     self_identify,
 )
-from stabcli.intention.identify import ChannelFit, InputFit
+from stabcli.intention.identify import ChannelFit, InputFit, identify_model
 from stabcli.intention.vehicle import (
     ChannelModel,
     Fopdt,
@@ -53,11 +54,15 @@ VEHICLE = VehicleModel(channels={
 })
 
 
-def _track(seconds: float, seed: int = 4, vehicle: VehicleModel = VEHICLE) -> MotionTrack:
-    """A flight's path straight from the vehicle model (no video), with measurement noise."""
+def _track(seconds: float, seed: int = 4, vehicle: VehicleModel = VEHICLE,
+           sticks: Callable[[np.ndarray], np.ndarray] | None = None) -> MotionTrack:
+    """A flight's path straight from the vehicle model (no video), with measurement noise
+    (``sticks``: changes the generated commands first)."""
     width = 640
     cfg = SynthConfig(seconds=seconds, fps=30.0, width=width, height=360, seed=seed, commands="rich")
     ct, cv = generate_commands(cfg, np.random.default_rng(seed))
+    if sticks is not None:
+        cv = sticks(cv)
     t = np.arange(int(seconds * 30)) / 30
     poses = intended_pose(ct, cv, t, width, vehicle)
     rng = np.random.default_rng(seed + 1)
@@ -79,6 +84,26 @@ def test_auto_keeps_the_channels_the_commands_drive_and_says_why_not_the_others(
     assert auto.model.extra["auto"] == ch
     line = auto_line(json.loads(json.dumps(auto.to_json())))
     assert line.startswith("model auto: scale <- pitch; x <- roll; ") and "angle, y: no commands" in line
+
+
+def test_auto_uses_a_command_held_at_only_two_amplitudes_which_identify_does_not() -> None:
+    # The pilot holds roll at 0.4 or 0.9 (never negative): too few amplitudes to tell a
+    # saturation from a gain, so `identify` (a model for other flights) leaves roll out, but the
+    # flight's own model only meets those two amplitudes and uses them.
+    def two_levels(cv: np.ndarray) -> np.ndarray:
+        cv = cv.copy()
+        cv[:, 0] = np.where(cv[:, 0] > 0.3, 0.9, np.where(cv[:, 0] > 0.1, 0.4, 0.0))
+        return cv
+
+    track = _track(16.0, sticks=two_levels)
+    assert track.log_commands is not None
+    assert set(np.round(track.log_commands[:, 0], 1)) == {0.0, 0.4, 0.9}
+    auto = self_identify(track, "flight.mp4")
+    assert auto.channels["x"]["used"] == ["roll"] and auto.channels["x"]["status"] == USED, auto.channels["x"]
+    assert auto.channels["x"]["held_out_rmse"] < 0.5 * auto.channels["x"]["no_input_rmse"]
+    _, fits = identify_model(track, "flight.mp4")
+    x = next(cf for cf in fits if cf.channel == "x")
+    assert [f.command for f in x.inputs] == [] and x.candidates["roll"] == "too little excitation"
 
 
 def test_a_map_channel_without_excitation_runs_without_commands_and_the_others_are_identified() -> None:

@@ -24,13 +24,21 @@ from stabcli.errors import InputError
 from stabcli.intention.identify import (
     IMPROVEMENT,
     MIN_ACTIVE_SHARE,
-    MIN_LEVELS,
     ChannelFit,
     excitation,
     identify_model,
 )
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.types import COMMANDED_CHANNELS, MotionTrack
+
+#: Distinct amplitudes a command needs to be fitted here. ``identify`` asks for three
+#: (:data:`~stabcli.intention.identify.MIN_LEVELS`), so that a model meant for other flights
+#: tells the static part from a gain. The model of ``--model auto`` only ever meets the commands
+#: of the flight it was fitted on, so one amplitude held long enough is enough: a pilot who holds
+#: yaw at 0.4 and 0.9 for half the flight gives the filter that much to use. Measured on
+#: stabcli's random-shake synth flights (10, 4 with moving objects), auto/none rmse mean 0.663 ->
+#: 0.610; on ../shared/bench (not tuned on) the 30 fps mean 0.688 -> 0.591.
+AUTO_MIN_LEVELS = 1
 
 #: A channel's fitted inputs are used when its held-out RMSE is below (1 - this) x the no-input RMSE.
 AUTO_IMPROVEMENT = IMPROVEMENT
@@ -106,7 +114,8 @@ def _channel_outcome(cf: ChannelFit) -> dict[str, Any]:
     tried = {c: r for c, r in cf.candidates.items() if isinstance(r, dict)}
     if not tried:
         return {"used": [], "status": LITTLE_EXCITATION, "no_input_rmse": _rmse(none),
-                "reason": "no command is used enough on this flight (above 0.1 in 5 % of it, at 3 amplitudes)"}
+                "reason": f"no command is used enough on this flight (above 0.1 in "
+                          f"{100 * MIN_ACTIVE_SHARE:.0f} % of it)"}
     best = min(tried, key=lambda c: float(tried[c]["rmse"]))
     unused = [c for c, r in cf.candidates.items() if not isinstance(r, dict)]
     return {"used": [], "status": UNEXPLAINED, "no_input_rmse": _rmse(none),
@@ -136,12 +145,12 @@ def self_identify(track: MotionTrack, source: str,
             except InputError:
                 break  # no log samples: identify_model says so below
             short = [f"'{c}' above 0.1 in {100 * a:.0f} % of the flight at {n} amplitude(s)"
-                     for c, (a, n) in levels.items() if a < MIN_ACTIVE_SHARE or n < MIN_LEVELS]
+                     for c, (a, n) in levels.items() if a < MIN_ACTIVE_SHARE or n < AUTO_MIN_LEVELS]
             if short:
                 weak[ch] = f"--map {ch}={'+'.join(cmds)}: too little excitation ({'; '.join(short)})"
         mapping.update({ch: () for ch in weak})
     try:
-        identified, fits = identify_model(track, source, mapping=mapping)
+        identified, fits = identify_model(track, source, mapping=mapping, min_levels=AUTO_MIN_LEVELS)
     except InputError as exc:
         text = str(exc).removeprefix(f"{source}: ")
         return AutoModel(None, {ch: {"used": [], "status": NOT_IDENTIFIED, "reason": text}

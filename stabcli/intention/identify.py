@@ -102,6 +102,9 @@ STATIC_MARGIN = 0.02
 #: Steady-state points needed to fit (and validate) a network or a polynomial.
 MIN_STATIC_POINTS = 6
 #: Excitation a command needs to be a candidate: share of the flight above 0.1, distinct amplitudes.
+#: Three amplitudes let the static part (the saturation, network or polynomial) be told from a
+#: gain, which a model meant for other flights needs; ``--model auto``, whose model only ever
+#: sees the commands of the flight it was fitted on, asks for fewer (``min_levels``).
 MIN_ACTIVE_SHARE = 0.05
 MIN_LEVELS = 3
 
@@ -575,15 +578,16 @@ def excitation(log: MotionTrack, command: str) -> tuple[float, int]:
     return active, levels
 
 
-def _excited(log: MotionTrack, command: str) -> bool:
+def _excited(log: MotionTrack, command: str, min_levels: int = MIN_LEVELS) -> bool:
     active, levels = excitation(log, command)
-    return active >= MIN_ACTIVE_SHARE and levels >= MIN_LEVELS
+    return active >= MIN_ACTIVE_SHARE and levels >= min_levels
 
 
-def _check_excitation(log: MotionTrack, channel: str, commands: tuple[str, ...], source: str) -> None:
+def _check_excitation(log: MotionTrack, channel: str, commands: tuple[str, ...], source: str,
+                      min_levels: int = MIN_LEVELS) -> None:
     for c in commands:
         active, levels = excitation(log, c)
-        if active < MIN_ACTIVE_SHARE or levels < MIN_LEVELS:
+        if active < MIN_ACTIVE_SHARE or levels < min_levels:
             raise InputError(
                 f"{source}: too little excitation on channel {channel}: command '{c}' is above 0.1 in "
                 f"{100 * active:.0f} % of the flight at {levels} distinct amplitude(s); identification needs "
@@ -593,18 +597,19 @@ def _check_excitation(log: MotionTrack, channel: str, commands: tuple[str, ...],
 
 def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0,
                      commands: tuple[str, ...] | None = None, search: bool = True,
-                     folds: int = FOLDS, unit_grids: dict[str, Array] | None = None) -> ChannelFit:
+                     folds: int = FOLDS, unit_grids: dict[str, Array] | None = None,
+                     min_levels: int = MIN_LEVELS) -> ChannelFit:
     """Identify one channel (see the module docstring).
 
     ``commands``: the candidate commands (default: every command with enough
-    excitation). ``search``: choose among them by forward selection on the
+    excitation: :data:`MIN_ACTIVE_SHARE` and ``min_levels`` amplitudes). ``search``: choose among them by forward selection on the
     held-out error; ``False``: fit exactly ``commands``. ``unit_grids``: each
     command's grid responses (:func:`_unit_grid`), shared by the channels of
     one flight (they depend on the log, not on the channel); filled as computed.
     """
     prob = _ChannelProblem(log, channel, lowpass_hz)
     blocks = prob.folds(folds)
-    candidates: tuple[str, ...] = (tuple(c for c in COMMAND_NAMES if _excited(log, c)) if commands is None
+    candidates: tuple[str, ...] = (tuple(c for c in COMMAND_NAMES if _excited(log, c, min_levels)) if commands is None
                                    else tuple(commands))
     valid = prob.valid
     none_rmse = float(np.sqrt(np.mean(prob.measured[valid] ** 2)))
@@ -686,7 +691,8 @@ def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0,
 
 
 def identify_model(log: MotionTrack, source: str = "flight",
-                   mapping: dict[str, tuple[str, ...]] | None = None) -> tuple[VehicleModel, list[ChannelFit]]:
+                   mapping: dict[str, tuple[str, ...]] | None = None,
+                   min_levels: int = MIN_LEVELS) -> tuple[VehicleModel, list[ChannelFit]]:
     """Identify every channel and assemble a :class:`VehicleModel`.
 
     ``mapping``: channel -> commands to fit exactly (each must have enough
@@ -694,7 +700,8 @@ def identify_model(log: MotionTrack, source: str = "flight",
     the other channels' commands are found from every command/channel pair
     (:func:`identify_channel`). The model's ``extra`` holds the fit report
     (held-out errors), the mapping found and the kind of vehicle it looks
-    like (:func:`stabcli.intention.vehicle.model_kind`).
+    like (:func:`stabcli.intention.vehicle.model_kind`). ``min_levels``: the
+    distinct amplitudes a command needs to be fitted (:data:`MIN_LEVELS`).
     """
     duration = float(log.time_s[-1] - log.time_s[0]) if len(log.time_s) else 0.0
     if duration < MIN_SECONDS or len(log.time_s) < 60:
@@ -712,8 +719,8 @@ def identify_model(log: MotionTrack, source: str = "flight",
         for channel, cmds in mapping.items():
             if channel not in COMMANDED_CHANNELS or any(c not in COMMAND_NAMES for c in cmds):
                 raise InputError(f"{source}: mapping {channel} <- {'+'.join(cmds)}: unknown channel or command")
-            _check_excitation(log, channel, cmds, source)
-    if not any(_excited(log, c) for c in COMMAND_NAMES):
+            _check_excitation(log, channel, cmds, source, min_levels)
+    if not any(_excited(log, c, min_levels) for c in COMMAND_NAMES):
         shown = ", ".join(f"{c} {100 * excitation(log, c)[0]:.0f} %" for c in COMMAND_NAMES)
         raise InputError(f"{source}: too little excitation: no command is used enough to identify anything (above 0.1 "
                          f"in: {shown}); identification needs holds of at least 0.5 s at several amplitudes of both "
@@ -722,9 +729,10 @@ def identify_model(log: MotionTrack, source: str = "flight",
     grids: dict[str, Array] = {}
     for channel in COMMANDED_CHANNELS:
         if mapping is None or channel not in mapping:
-            fits.append(identify_channel(log, channel, unit_grids=grids))
+            fits.append(identify_channel(log, channel, unit_grids=grids, min_levels=min_levels))
         elif mapping[channel]:
-            fits.append(identify_channel(log, channel, commands=mapping[channel], search=False, unit_grids=grids))
+            fits.append(identify_channel(log, channel, commands=mapping[channel], search=False, unit_grids=grids,
+                                         min_levels=min_levels))
     channels = {}
     for cf in fits:
         if cf.inputs:
