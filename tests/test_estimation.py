@@ -189,6 +189,26 @@ def test_adaptive_stop_waits_for_the_ransac_bound_with_many_outliers() -> None:
     assert np.abs(cv2.perspectiveTransform(c, photo.homography) - cv2.perspectiveTransform(c, hmat)).max() < 1.0
 
 
+def test_adaptive_ransac_draws_beyond_n_while_the_bound_asks_for_it() -> None:
+    # 40 % inliers (random outliers): the RANSAC bound is ~180 samples. With N = 32 and
+    # no more, about one frame in three never draws an all-inlier sample and returns a
+    # wrong motion; the adaptive search draws further batches of N until the bound is met.
+    scene = _scene()
+    ref_img, cur_img = _render(scene, Similarity()), _render(scene, TRUE)
+    c = np.array([[[W / 2, H / 2]]])
+    wrong = {"fixed": 0, "adaptive": 0}
+    for seed in range(12):
+        matches, hmat = _matches_with_outliers(np.random.default_rng(100 + seed), 0.6)
+        for name, patience in (("fixed", 0), ("adaptive", 8)):
+            fit = ransac_photometric(matches, ref_img, cur_img, hypotheses=32, cost_width=128, threshold_px=2.0,
+                                     rng=np.random.default_rng(seed), patience=patience)
+            off = fit is None or np.abs(cv2.perspectiveTransform(c, fit.homography)
+                                        - cv2.perspectiveTransform(c, hmat)).max() > 1.0
+            wrong[name] += int(off)
+    assert wrong["adaptive"] == 0
+    assert wrong["fixed"] >= 2  # what the extension is for (N = 32 exactly, as asked)
+
+
 def test_samples_needed() -> None:
     assert samples_needed(1.0) == 1.0
     assert samples_needed(0.0) == math.inf

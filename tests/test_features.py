@@ -302,3 +302,27 @@ def test_detection_mask_is_disks_around_the_points(use_half: bool) -> None:
     band = 3.5 if use_half else 1.5  # half size: centres rounded to 2 px, rims drawn with 2 px steps
     assert np.all(mask[dist <= r - band] == 0) and np.all(mask[dist >= r + band] == 255)
     assert _away_from(pts[:0], (h, w), r, None) is None
+
+
+def test_spread_caps_each_grid_cell_and_keeps_tracked_points_first() -> None:
+    from stabcli.motion.features import CELL_SHARE, GRID, spread
+
+    w, h, total = 800, 500, 400
+    cap = int(np.ceil(CELL_SHARE * total / (GRID[0] * GRID[1])))
+    rng = np.random.default_rng(0)
+    # A small, sharply textured object: 300 strong corners in one cell; the background's
+    # weaker corners, 4 per cell, come after them in goodFeaturesToTrack's order.
+    crowd = rng.uniform([10, 10], [90, 90], (300, 2))
+    gx, gy = np.meshgrid((np.arange(GRID[0]) + 0.5) * w / GRID[0], (np.arange(GRID[1]) + 0.5) * h / GRID[1])
+    centres = np.column_stack([gx.ravel(), gy.ravel()])
+    background = np.vstack([centres + d for d in ([5, 5], [-5, 5], [5, -5], [-5, -5])])
+    kept = np.array([[50.0, 50.0], [700.0, 450.0]], np.float32)
+    out = spread(kept, np.vstack([crowd, background]).astype(np.float32), w, h, total)
+    cells = (np.minimum(out[:, 0] * GRID[0] // w, GRID[0] - 1) + GRID[0] * np.minimum(out[:, 1] * GRID[1] // h,
+                                                                                          GRID[1] - 1)).astype(int)
+    counts = np.bincount(cells, minlength=GRID[0] * GRID[1])
+    assert counts.max() == cap and counts[0] == cap  # the crowded cell is capped...
+    assert (counts >= 4).all()  # ...and every cell keeps its background corners
+    np.testing.assert_array_equal(out[:2], kept)  # tracked points first, as given
+    assert len(out) <= total and out.dtype == np.float32
+    assert len(spread(kept, np.zeros((0, 2), np.float32), w, h, total)) == 2

@@ -232,6 +232,11 @@ def samples_needed(inlier_ratio: float, confidence: float = CONFIDENCE) -> float
     return math.log(1.0 - confidence) / math.log1p(-good)
 
 
+#: With the adaptive stop, the photometric RANSAC draws up to this many times
+#: ``hypotheses`` while the RANSAC bound asks for more (never beyond MAX_EXTENDED).
+EXTENDED_FACTOR = 8
+MAX_EXTENDED = 1000
+
 #: A hypothesis counts as an improvement when it lowers the best cost by more
 #: than this fraction (hypotheses of the same motion differ by less: noise).
 IMPROVEMENT = 0.01
@@ -297,37 +302,50 @@ def ransac_photometric(
     def cost_of(h: NDArray[np.float64]) -> float:
         return cost_small(_to_small(h, f))
 
-    # All samples drawn at once: 4 distinct indices per hypothesis; all their
-    # homographies solved and checked at once.
-    samples = np.argsort(rng.random((hypotheses, n)), axis=1)[:, :4] if n <= 64 else _draw_quads(rng, n, hypotheses)
-    hs, ok = four_point_homographies(src, dst, samples, w_img, h_img)
-    ok &= _plausible_batch(hs, w_img, h_img)
-    if not ok.any():
-        return None
-    candidates = hs[ok]
-    on_small = _to_small(candidates, f)
     # Adaptive stop (patience / noise floor), never before the classic RANSAC
     # bound says a sample free of outliers was drawn with 99 % confidence,
     # the inlier ratio estimated by the best hypothesis's consensus set: with
-    # many outliers (a large moving object) all N hypotheses are evaluated.
+    # many outliers (a large moving object, tracks lost in a fast turn) all N
+    # hypotheses are evaluated, and then further batches of N are drawn while
+    # the bound asks for more, up to EXTENDED_FACTOR x N in all: at an inlier
+    # ratio of 0.43 the bound is 133 samples, and 32 miss every all-inlier
+    # sample one frame in three (the consensus then found is a wrong motion).
     adaptive = patience > 0 or noise_floor is not None
-    drawn = np.flatnonzero(ok) + 1
+    limit = min(MAX_EXTENDED, EXTENDED_FACTOR * hypotheses) if adaptive else hypotheses
     src_h = _homogeneous(src)
-    best_j, cost, since, needed = -1, math.inf, 0, math.inf
-    for j in range(len(candidates)):
-        c = cost_small(on_small[j])
-        if c < cost:
-            since = 0 if c < cost * (1.0 - IMPROVEMENT) else since + 1
-            best_j, cost = j, c
-            if adaptive:
-                needed = samples_needed(np.count_nonzero(_inlier_mask(candidates[j], src_h, dst, threshold_px)) / n)
-        else:
-            since += 1
-        if adaptive and drawn[j] >= needed and (
-            (patience and since >= patience) or (noise_floor is not None and cost <= noise_floor)
-        ):
+    best_h_j: NDArray[np.float64] | None = None
+    cost, since, needed, offset = math.inf, 0, math.inf, 0
+    while offset < limit:
+        batch = min(hypotheses, limit - offset)
+        # All samples of a batch drawn at once: 4 distinct indices per
+        # hypothesis; all their homographies solved and checked at once.
+        samples = np.argsort(rng.random((batch, n)), axis=1)[:, :4] if n <= 64 else _draw_quads(rng, n, batch)
+        hs, ok = four_point_homographies(src, dst, samples, w_img, h_img)
+        ok &= _plausible_batch(hs, w_img, h_img)
+        candidates = hs[ok]
+        on_small = _to_small(candidates, f)
+        drawn = offset + np.flatnonzero(ok) + 1
+        offset += batch
+        stop = False
+        for j in range(len(candidates)):
+            c = cost_small(on_small[j])
+            if c < cost:
+                since = 0 if c < cost * (1.0 - IMPROVEMENT) else since + 1
+                best_h_j, cost = candidates[j], c
+                if adaptive:
+                    needed = samples_needed(np.count_nonzero(_inlier_mask(candidates[j], src_h, dst, threshold_px)) / n)
+            else:
+                since += 1
+            if adaptive and drawn[j] >= needed and (
+                (patience and since >= patience) or (noise_floor is not None and cost <= noise_floor)
+            ):
+                stop = True
+                break
+        if stop or offset >= needed:
             break
-    h = np.asarray(candidates[best_j], dtype=np.float64)
+    if best_h_j is None:
+        return None
+    h = np.asarray(best_h_j, dtype=np.float64)
     # Re-estimate on the winner's consensus set (least squares, twice, as in
     # locally optimised RANSAC): the 4-point winner selects *which* motion,
     # the consensus set gives it sub-pixel precision. The re-estimate is kept

@@ -12,6 +12,7 @@ non-free contrib module that has it.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Protocol
 
 import cv2
@@ -86,6 +87,43 @@ def _away_from(
     return np.asarray(mask, np.uint8)
 
 
+#: Cells of the grid :func:`spread` shares the corners over (columns, rows).
+GRID = (8, 5)
+#: A cell keeps at most this many times its even share of ``max_features``.
+CELL_SHARE = 2.0
+
+
+def spread(kept: NDArray[np.float32], candidates: NDArray[np.float32], width: int, height: int,
+           total: int) -> NDArray[np.float32]:
+    """At most ``total`` points, no grid cell holding more than :data:`CELL_SHARE` times its share.
+
+    ``kept`` (tracked points) come first, then ``candidates`` in their order
+    (``goodFeaturesToTrack``'s: strongest first), each while its cell of a
+    :data:`GRID` over the frame has room. Corners crowd where the texture is
+    strongest: a small, sharply textured object moving across a blurred or
+    plain background can hold most of them, and then the dominant motion the
+    estimator finds is that object's. With a cap per cell the background keeps
+    its say however weak its texture; a frame textured in only a few cells has
+    fewer points rather than all of them in one place.
+    """
+    points = np.vstack([kept, candidates]) if len(candidates) else kept
+    if len(points) == 0:
+        return points
+    gx, gy = GRID
+    cap = max(1, math.ceil(CELL_SHARE * total / (gx * gy)))
+    cx = np.clip((points[:, 0] * gx / max(width, 1)).astype(np.int64), 0, gx - 1)
+    cy = np.clip((points[:, 1] * gy / max(height, 1)).astype(np.int64), 0, gy - 1)
+    cell = cy * gx + cx
+    # Rank of each point within its cell, in the order given (a stable sort keeps that order).
+    order = np.argsort(cell, kind="stable")
+    sorted_cells = cell[order]
+    starts = np.searchsorted(sorted_cells, sorted_cells, side="left")
+    rank = np.empty(len(points), dtype=np.int64)
+    rank[order] = np.arange(len(points)) - starts
+    keep = np.flatnonzero(rank < cap)[:total]
+    return np.ascontiguousarray(points[keep], dtype=np.float32)
+
+
 class KltMatcher:
     """GFTT corners tracked by pyramidal Lucas-Kanade from frame to frame.
 
@@ -138,18 +176,19 @@ class KltMatcher:
         self._tracked = _EMPTY
 
     def _top_up(self, grey: GreyImage, half: GreyImage | None, pts: NDArray[np.float32]) -> NDArray[np.float32]:
-        """``pts`` and, when fewer than 70 % of ``max_features`` survive, new corners away from them."""
+        """``pts`` and, when fewer than 70 % of ``max_features`` survive, new corners away from them,
+        spread over the frame (:func:`spread`)."""
         if len(pts) >= 0.7 * self.max_features:
             return pts
         h, w = grey.shape
         md = _min_distance(w, h)
+        # More candidates than needed, so that the ones of sparse cells can be kept.
         new = cv2.goodFeaturesToTrack(
-            grey, maxCorners=self.max_features - len(pts), qualityLevel=0.01, minDistance=md, blockSize=7,
+            grey, maxCorners=2 * self.max_features, qualityLevel=0.01, minDistance=md, blockSize=7,
             mask=_away_from(pts, grey.shape, md, half),
         )
-        if new is None or len(new) == 0:
-            return pts
-        return np.vstack([pts, np.asarray(new, np.float32).reshape(-1, 2)])
+        fresh = _EMPTY if new is None else np.asarray(new, np.float32).reshape(-1, 2)
+        return spread(pts, fresh, w, h, self.max_features)
 
     def _track(
         self,
