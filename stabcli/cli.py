@@ -328,7 +328,8 @@ def estimation_options(fn: F) -> F:
                      help="photometric: the paper's Algorithm 1 (minimum grey-level cost); "
                           "inliers: OpenCV's inlier-count RANSAC."),
         click.option("--hypotheses", type=click.IntRange(1, MAX_HYPOTHESES), default=d.hypotheses, show_default=True,
-                     help="Number of 4-point homography hypotheses of the photometric RANSAC."),
+                     help="Number of 4-point homography hypotheses of the photometric RANSAC (with klt's adaptive "
+                          "stop, up to 8x this many while the RANSAC bound asks for more)."),
         click.option("--analysis-scale", type=FiniteFloatRange(0.05, 1.0), default=None,
                      help="Scale of the frames the features are computed on "
                           "[default: 1.0 for klt, 0.5 for orb and sift; at most 1280 px wide]."),

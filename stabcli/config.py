@@ -55,7 +55,9 @@ class EstimationConfig:
         ``inliers``: OpenCV's inlier-count RANSAC.
     hypotheses : int
         Number of 4-point homography hypotheses of the photometric RANSAC
-        (the most evaluated per frame).
+        per batch: without the adaptive stop exactly these; with it, further
+        batches while the RANSAC bound asks for more, up to
+        :data:`~stabcli.motion.estimation.EXTENDED_FACTOR` batches.
     patience : int or None
         Adaptive stop of the photometric RANSAC: stop after this many
         hypotheses in a row that did not lower the best cost (by more than
