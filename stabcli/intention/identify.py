@@ -389,8 +389,15 @@ def _tanh_statics(commands: tuple[str, ...], params: Array) -> dict[str, Any]:
     return {c: _tanh(params[4 * i + 3]) for i, c in enumerate(commands)}
 
 
+#: Bounds of each input's ``(Kp, Tp, Td, L)`` in the joint fit. A multirotor answers its
+#: sticks within a fraction of a second; a time constant beyond 3 s or a dead time beyond
+#: 0.6 s (twice the slowest responses of the grid below) is a command fitted to the slow
+#: drift of the measured path, not a response to it. With the old bounds (10 s, 2 s) such
+#: fits were kept: ``--model auto`` on bench v3/p30 had x <- altitude with Tp 8.6 s and
+#: Td 1.4 s. On the synth tune set (10 random-shake flights) auto/none mean 0.595 -> 0.583;
+#: on ../shared/bench unchanged (0.636 -> 0.635).
 _LOWER = np.array([-np.inf, 0.005, 0.0, 0.2])
-_UPPER = np.array([np.inf, 10.0, 2.0, 5.0])
+_UPPER = np.array([np.inf, 3.0, 0.6, 5.0])
 #: Time constants and dead times (s) of the starting grid and of the screening of candidates.
 _GRID = [(tp, td) for tp in (0.05, 0.1, 0.2, 0.35, 0.6, 1.0, 1.6) for td in (0.0, 0.05, 0.1, 0.2, 0.35, 0.5)]
 
