@@ -15,7 +15,16 @@ runs ``stabcli stabilize`` in the configurations asked for and scores each outpu
   ``zoom=0``), when an ``ffmpeg`` with vid.stab is on the PATH (skipped otherwise).
 
 Prints a Markdown table (``rmse_center`` and ``itf_db`` per configuration) and writes every
-score as JSON lines into ``WORK/scores.jsonl``. These flights come from another generator:
+score as JSON lines into ``WORK/scores.jsonl``.
+
+``--no-encode`` scores ``rmse_center`` without writing any video, in seconds per flight: the
+run's plan (the causal filter over the analysis pass, bounded by the fitted crop: what
+``stabilize`` would warp each frame by) is computed in this process, and the view centre of
+every frame is carried through ``score.py``'s own camera geometry, where ``score.py`` registers
+every other frame of the encoded video. On the flights checked (v3/mov, v3/p30, v5/strong;
+none, auto, identified) the two agree to within 3 %.
+No ITF (it needs the pictures) and no vid.stab column in that mode; for tuning loops, with the
+full run to confirm. These flights come from another generator:
 never tune a constant to them, use them to check that a change generalises.
 
     python benchmarks/bench_flights.py --configs none,default,identified --work /tmp/bench
@@ -29,6 +38,9 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT.parent / "shared" / "bench"
@@ -89,12 +101,71 @@ def score(flight: Path, videos: list[Path]) -> list[dict[str, object]]:
     return [json.loads(line) for line in r.stdout.splitlines() if line.strip()]
 
 
+def plan_rmse(flight: Path, config: str, work: Path, geometry: Any) -> float:
+    """``rmse_center`` of one configuration from its plan's output matrices (``--no-encode``)."""
+    from stabcli import jobs
+    from stabcli.analysis import CausalPlan, OfflinePlan
+    from stabcli.io.video import VideoReader
+
+    controls = jobs.ControlsOptions(path=flight / "controls.csv") if config != "none" else jobs.ControlsOptions()
+    model: Any = None
+    if config in ("default", "auto"):
+        model = config
+    elif config == "identified":
+        model = identified_model(flight.parent, work)
+    settings = jobs.RunSettings(output_dir=work, controls=controls, model_path=model)
+    job = jobs.prepare_job(flight / "flight.mp4", settings)
+    with VideoReader(flight / "flight.mp4") as reader:
+        info = reader.info
+    plan = jobs.make_stepper(job, info)
+    if not isinstance(plan, (CausalPlan, OfflinePlan)):
+        raise SystemExit(f"{config}: --no-encode needs a two-pass run (the default fitted crop)")
+    meta, _, truth = geometry.load(flight)
+    width, height = meta["W"], meta["H"]
+    centre = np.array([width / 2, height / 2, 1.0])
+    sq = []
+    for out, r in zip(plan.outputs, truth):
+        src = np.linalg.solve(out.matrix, centre)  # the output centre in the input frame
+        seen = geometry.frame_to_texture(width, height, (float(r["x"]), float(r["y"])), float(r["scale"]),
+                                         float(r["theta"]))
+        at = seen[:, :2] @ src[:2] + seen[:, 2]
+        meant = geometry.frame_to_texture(width, height, (float(r["x_int"]), float(r["y_int"])),
+                                          float(r["scale_int"]), 0.0)
+        q = np.linalg.solve(meant[:, :2], at - meant[:, 2])
+        sq.append(((q[0] - width / 2) / width) ** 2 + ((q[1] - height / 2) / height) ** 2)
+    return round(float(np.sqrt(np.mean(sq))), 6)
+
+
+def main_no_encode(chosen: list[Path], configs: list[str], work: Path) -> int:
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_score", BENCH / "score.py")
+    assert spec is not None and spec.loader is not None
+    geometry = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(geometry)
+    configs = [c for c in configs if c != "vidstab"]
+    print("| flight | input | " + " | ".join(configs) + " |")
+    print("|---|" + "---|" * (len(configs) + 1))
+    with (work / "scores_no_encode.jsonl").open("a") as log:
+        for flight in chosen:
+            label = f"{flight.parent.name}/{flight.name}"
+            meta, _, truth = geometry.load(flight)
+            by = {"input": round(geometry.input_error(meta, truth), 6)}
+            by |= {c: plan_rmse(flight, c, work, geometry) for c in configs}
+            for cfg, value in by.items():
+                log.write(json.dumps({"flight": label, "config": cfg, "rmse_center": value}) + "\n")
+            print(f"| {label} | " + " | ".join(str(by[c]) for c in ["input", *configs]) + " |", flush=True)
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--configs", default="none,default,identified,vidstab",
                     help=f"comma-separated, from {', '.join(CONFIGS)}")
     ap.add_argument("--work", type=Path, default=Path("bench_flights_work"), help="folder for outputs and scores")
     ap.add_argument("--flights", default=None, help="comma-separated subset, e.g. v3/p30,v5/mov")
+    ap.add_argument("--no-encode", action="store_true",
+                    help="rmse_center from each run's plan, no video written (no ITF, no vid.stab)")
     args = ap.parse_args()
     if not BENCH.is_dir():
         print(f"{BENCH} is missing: nothing to benchmark", file=sys.stderr)
@@ -111,6 +182,8 @@ def main() -> int:
     if args.flights:
         wanted = set(args.flights.split(","))
         chosen = [f for f in chosen if f"{f.parent.name}/{f.name}" in wanted]
+    if args.no_encode:
+        return main_no_encode(chosen, configs, args.work)
     rows = []
     with (args.work / "scores.jsonl").open("a") as log:
         for flight in chosen:

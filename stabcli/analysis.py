@@ -234,6 +234,11 @@ class _Replay:
         ]
         self._k = 0
 
+    @property
+    def outputs(self) -> tuple[StepOutput, ...]:
+        """Every frame's precomputed output, in order (what :meth:`step` hands out)."""
+        return tuple(self._outputs)
+
     def step(self, grey: NDArray[np.uint8], timestamp_us: int, command: NDArray[np.float64] | None = None,
              command_in_log: bool = True) -> StepOutput:
         """The precomputed output of the next frame (``grey`` is not looked at again)."""
