@@ -52,6 +52,17 @@ def flights(bench: Path) -> list[Path]:
     return sorted(p.parent for p in bench.glob("v*/*/flight.mp4") if p.parent.name != "train")
 
 
+def load_score(bench: Path = BENCH) -> Any:
+    """The bench's own ``score.py`` as a module (its truth reader and camera geometry)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_score", bench / "score.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def _run(cmd: list[str]) -> None:
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
 
@@ -137,12 +148,7 @@ def plan_rmse(flight: Path, config: str, work: Path, geometry: Any) -> float:
 
 
 def main_no_encode(chosen: list[Path], configs: list[str], work: Path) -> int:
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("bench_score", BENCH / "score.py")
-    assert spec is not None and spec.loader is not None
-    geometry = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(geometry)
+    geometry = load_score()
     configs = [c for c in configs if c != "vidstab"]
     print("| flight | input | " + " | ".join(configs) + " |")
     print("|---|" + "---|" * (len(configs) + 1))

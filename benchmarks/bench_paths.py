@@ -22,33 +22,20 @@ from another generator: use them to check that a change generalises, never to tu
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
 import sys
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import numpy as np
+from bench_flights import BENCH, flights, load_score
 
 from stabcli.analysis import measure_motion
 from stabcli.motion.geometry import Similarity, image_centre, similarity_matrix
 
-ROOT = Path(__file__).resolve().parents[1]
-BENCH = ROOT.parent / "shared" / "bench"
 
-
-def load_score(bench: Path) -> ModuleType:
-    """The bench's own ``score.py`` (for its camera geometry and truth reader)."""
-    spec = importlib.util.spec_from_file_location("bench_score", bench / "score.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def path_errors(flight: Path, score: ModuleType) -> dict[str, Any]:
+def path_errors(flight: Path, score: Any) -> dict[str, Any]:
     """Measured against true camera path of one flight (see the module docstring)."""
     meta, _, truth = score.load(flight)
     width, height = int(meta["W"]), int(meta["H"])
@@ -95,7 +82,7 @@ def main() -> int:
     if args.flights:
         chosen = [args.bench / f for f in args.flights.split(",")]
     else:
-        chosen = sorted(p.parent for p in args.bench.glob("v*/*/flight.mp4") if p.parent.name != "train")
+        chosen = flights(args.bench)
     rows = [path_errors(f, score) for f in chosen]
     print("| flight | centre rms / max (px) | final angle (deg) | step rms (px) | steps > 1 px (first) | analysis fps |")
     print("|---|---|---|---|---|---|")

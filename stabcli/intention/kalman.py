@@ -390,9 +390,8 @@ class ChannelFilter:
 
     def update(self, z: float) -> float:
         """Measurement update; returns the innovation ``z - H x_prior`` (its predicted variance: :attr:`S`)."""
-        innovation = z - self.value()
         self.kf.update(z)
-        return innovation
+        return self.kf.y
 
     @property
     def S(self) -> float:

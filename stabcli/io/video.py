@@ -253,7 +253,7 @@ class VideoReader:
         answer: tuple[int, int | None] | None = None
         try:
             for packet in self.container.demux(*streams):
-                frames = [f for f in packet.decode()] if packet.stream.type == "video" else []
+                frames = list(packet.decode()) if packet.stream.type == "video" else []
                 self._peeked.append((packet, frames))
                 first = next((f for f in frames if isinstance(f, av.VideoFrame)), None)
                 if first is not None:

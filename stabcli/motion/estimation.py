@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from stabcli.config import EstimationConfig
+from stabcli.config import MAX_HYPOTHESES, EstimationConfig
 from stabcli.motion.features import COARSE_MIN_SIDE, half_size, make_matcher
 from stabcli.motion.geometry import Similarity, similarity_from_homography
 from stabcli.types import GreyImage, Matches, MotionEstimate, Status
@@ -233,9 +233,9 @@ def samples_needed(inlier_ratio: float, confidence: float = CONFIDENCE) -> float
 
 
 #: With the adaptive stop, the photometric RANSAC draws up to this many times
-#: ``hypotheses`` while the RANSAC bound asks for more (never beyond MAX_EXTENDED).
+#: ``hypotheses`` while the RANSAC bound asks for more (never beyond
+#: :data:`~stabcli.config.MAX_HYPOTHESES`).
 EXTENDED_FACTOR = 8
-MAX_EXTENDED = 1000
 
 #: A hypothesis counts as an improvement when it lowers the best cost by more
 #: than this fraction (hypotheses of the same motion differ by less: noise).
@@ -264,14 +264,17 @@ def ransac_photometric(
     ref, cur : array, shape (H, W), uint8
         Reference and current analysis frames.
     hypotheses : int
-        Number of random 4-point hypotheses ``N`` (the most evaluated).
+        Number of random 4-point hypotheses ``N`` per batch: all that are
+        evaluated without the adaptive stop; with it, further batches while
+        the RANSAC bound asks for more (at most :data:`EXTENDED_FACTOR` ``N``).
     cost_width : int
         Width of the grey pair the cost ``J_j`` is evaluated on.
     threshold_px : float
         Reprojection threshold defining the winner's consensus set.
     rng : numpy.random.Generator
-        All ``N`` samples are drawn from it, however many are evaluated, so
-        the stream of samples does not depend on where a frame stopped.
+        Each batch's ``N`` samples are drawn from it at once, however many of
+        them are evaluated, so the stream of samples depends only on how many
+        batches a frame needed.
     small : (ref_small, cur_small, factor), optional
         The downscaled pair, when the caller already has it.
     patience : int
@@ -311,9 +314,9 @@ def ransac_photometric(
     # ratio of 0.43 the bound is 133 samples, and 32 miss every all-inlier
     # sample one frame in three (the consensus then found is a wrong motion).
     adaptive = patience > 0 or noise_floor is not None
-    limit = min(MAX_EXTENDED, EXTENDED_FACTOR * hypotheses) if adaptive else hypotheses
+    limit = min(MAX_HYPOTHESES, EXTENDED_FACTOR * hypotheses) if adaptive else hypotheses
     src_h = _homogeneous(src)
-    best_h_j: NDArray[np.float64] | None = None
+    best: NDArray[np.float64] | None = None
     cost, since, needed, offset = math.inf, 0, math.inf, 0
     while offset < limit:
         batch = min(hypotheses, limit - offset)
@@ -331,7 +334,7 @@ def ransac_photometric(
             c = cost_small(on_small[j])
             if c < cost:
                 since = 0 if c < cost * (1.0 - IMPROVEMENT) else since + 1
-                best_h_j, cost = candidates[j], c
+                best, cost = candidates[j], c
                 if adaptive:
                     needed = samples_needed(np.count_nonzero(_inlier_mask(candidates[j], src_h, dst, threshold_px)) / n)
             else:
@@ -343,9 +346,9 @@ def ransac_photometric(
                 break
         if stop or offset >= needed:
             break
-    if best_h_j is None:
+    if best is None:
         return None
-    h = np.asarray(best_h_j, dtype=np.float64)
+    h = np.asarray(best, dtype=np.float64)
     # Re-estimate on the winner's consensus set (least squares, twice, as in
     # locally optimised RANSAC): the 4-point winner selects *which* motion,
     # the consensus set gives it sub-pixel precision. The re-estimate is kept
