@@ -20,13 +20,13 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 from stabcli.compensation.warping import Bounds, bounded_corrections, crop_zoom, fitted_bounds, output_matrix
-from stabcli.config import StabilizerConfig
+from stabcli.config import HorizonMode, StabilizerConfig
 from stabcli.errors import ConfigError, InputError
 from stabcli.intention.kalman import horizon_mode, level_horizon
 from stabcli.intention.noise import choose_noise
@@ -193,7 +193,7 @@ class Corrections:
 
 
 def corrections_of(poses: FloatArray, intended: FloatArray, valid: BoolArray, config: StabilizerConfig,
-                   width: int, height: int) -> Corrections:
+                   width: int, height: int, bounds: Bounds | None = None) -> Corrections:
     """Bound the corrections of an intended path by the budget, or by bounds fitted to them.
 
     With a fitted crop (``config.compensation.fitted``) each bound is the
@@ -201,7 +201,8 @@ def corrections_of(poses: FloatArray, intended: FloatArray, valid: BoolArray, co
     never beyond the budget, and the zoom is the one these bounds need.
     """
     comp = config.compensation
-    bounds = Bounds.from_config(comp, width, height)
+    if bounds is None:
+        bounds = Bounds.from_config(comp, width, height)
     if comp.fitted:
         raw, _ = bounded_corrections(poses, intended, None, width, height)
         bounds = fitted_bounds(raw[np.asarray(valid, dtype=bool)], bounds, comp.fit_percentile)
@@ -299,18 +300,24 @@ class CausalPlan(_Replay):
         config = replace(config, filter=filter_config)
         if measurement is not None:
             width, height = measurement.track.width, measurement.track.height
-            stab = CausalStabilizer(config, width, height, measurement.nominal_dt_s, model,
-                                    measurement.replay_estimator(), commands=controls)
+            dt_s = measurement.nominal_dt_s
+            stab = CausalStabilizer(config, width, height, dt_s, model, measurement.replay_estimator(),
+                                    commands=controls)
             unused = np.zeros((1, 1), dtype=np.uint8)
             run(stab, ((unused, r.timestamp_us) for r in measurement.results), replay_progress)
+            estimates: list[MotionEstimate] = list(measurement.estimates)
         else:
             with VideoReader(video) as reader:
                 info = reader.info
                 width, height = info.out_width, info.out_height
-                stab = CausalStabilizer(config, width, height, info.nominal_dt_s, model, commands=controls)
+                dt_s = info.nominal_dt_s
+                recorder = RecordingEstimator(MotionEstimator(config.estimation, width, height))
+                stab = CausalStabilizer(config, width, height, dt_s, model, recorder, commands=controls)
                 run(stab, ((frame.planes[0], frame.timestamp_us) for frame in reader.frames()), progress)
+            estimates = recorder.estimates
         if not results:
             raise InputError(f"{video}: no video frames could be decoded")
+        first = list(results)
         poses = np.array([r.accumulated.as_array() for r in results])
         intended = np.array([r.intended.as_array() for r in results])
         valid = np.array([not r.status.failed for r in results], dtype=bool)
@@ -323,6 +330,19 @@ class CausalPlan(_Replay):
             restart = np.array([r.status is Status.CUT for r in results], dtype=bool)
             intended[:, 0] = level_horizon(poses[:, 0], valid, time_s, restart, config.filter)
         corr = corrections_of(poses, intended, valid, config, width, height)
+        if config.compensation.project and config.compensation.fitted:
+            # The filter again, now kept inside the fitted window (not clamped after it).
+            results.clear()
+            horizon = cast("HorizonMode", self.horizon)  # "level" or "follow", as chosen above
+            level = replace(config, filter=replace(config.filter, horizon=horizon))
+            again = CausalStabilizer(level, width, height, dt_s, model, ReplayEstimator(estimates, stab.analysis_scale),
+                                     noise=stab.noise, commands=controls, bounds=corr.bounds)
+            unused = np.zeros((1, 1), dtype=np.uint8)
+            run(again, ((unused, r.timestamp_us) for r in first), None)
+            intended = np.array([r.intended.as_array() for r in results])
+            corr = corrections_of(poses, intended, valid, replace(config, compensation=replace(
+                config.compensation, crop="fixed")), width, height, bounds=corr.bounds)
+            stab = again
         self.bounds = corr.bounds
         self.analysis_scale = stab.analysis_scale
         self.model = stab.model

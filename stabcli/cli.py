@@ -231,9 +231,10 @@ def _estimation(features: str, ransac: str, hypotheses: int, analysis_scale: flo
 
 
 def _compensation(margin: float, max_shift: float | None, max_rotation: float, max_zoom: float,
-                  border: str, crop_mode: str) -> CompensationConfig:
+                  border: str, crop_mode: str, window: str) -> CompensationConfig:
     return CompensationConfig(margin=margin, max_shift_px=max_shift, max_rotation_deg=max_rotation,
-                              max_zoom=max_zoom, border=border, crop=crop_mode)  # type: ignore[arg-type]
+                              max_zoom=max_zoom, border=border, crop=crop_mode,  # type: ignore[arg-type]
+                              project=window == "project")
 
 
 def _controls(controls: Path | None, pattern: str | None, offset: float | str, sync_window: float, topic: str,
@@ -360,6 +361,11 @@ def compensation_options(fn: F) -> F:
                      help="With --border crop: fit (a first pass over the video sizes the zoom to the corrections it "
                           "needs, within the budget; the filter stays causal) or fixed (the zoom of the whole "
                           "budget, one pass, for streaming)."),
+        click.option("--window", type=click.Choice(("project", "clamp")), default="project" if d.project else "clamp",
+                     show_default=True,
+                     help="Where a correction reaches the crop window: project (the no-command filter continues "
+                          "from the pose shown, so its lag never grows beyond the window) or clamp (only the "
+                          "output is limited; the filter goes on from the pose it could not show)."),
     ]
     for opt in reversed(opts):
         fn = opt(fn)
@@ -467,7 +473,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
               topic: str,
               mapping: str | None, controls_pattern: str | None, model_path: Path | str | None, fallback: bool,
               horizon: str, noise: str, on_failure: str, method: str | None, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
-              margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str, crop_mode: str,
+              margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str, crop_mode: str, window: str,
               codec: str, crf: int, preset: str, side_by_side: bool, side_by_side_scale: float,
               side_by_side_preset: str, side_by_side_crf: int,
               output_dir: Path, jobs: int, skip_existing: bool, json_lines: bool, plot: bool, quiet: bool) -> None:
@@ -508,7 +514,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         config=StabilizerConfig(
             estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed),
             filter=FilterConfig(fallback=fallback, horizon=horizon, noise=noise),  # type: ignore[arg-type]
-            compensation=_compensation(margin, max_shift, max_rotation, max_zoom, border, crop_mode),
+            compensation=_compensation(margin, max_shift, max_rotation, max_zoom, border, crop_mode, window),
             on_failure=on_failure,  # type: ignore[arg-type]
         ),
         encoder=EncoderConfig(codec=codec, crf=crf, preset=preset, side_by_side=side_by_side,
@@ -679,7 +685,7 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
             topic: str, mapping: str | None, controls_pattern: str | None, model_path: Path | str | None,
             truth: Path | None, truth_pattern: str | None, methods: str | None, features: str, ransac: str,
             hypotheses: int, analysis_scale: float | None, seed: int, margin: float, max_shift: float | None,
-            max_rotation: float, max_zoom: float, border: str, crop_mode: str, plots: bool, write_videos: bool, output_dir: Path,
+            max_rotation: float, max_zoom: float, border: str, crop_mode: str, window: str, plots: bool, write_videos: bool, output_dir: Path,
             quiet: bool) -> None:
     """Compare smoothing methods on the same estimated motion (the paper's Tables 2-4).
 
@@ -712,7 +718,7 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
     options = _controls(controls, controls_pattern, controls_offset, sync_window, topic, log_map, videos[0])
     config = StabilizerConfig(
         estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed),
-        compensation=_compensation(margin, max_shift, max_rotation, max_zoom, border, crop_mode),
+        compensation=_compensation(margin, max_shift, max_rotation, max_zoom, border, crop_mode, window),
     )
 
     def check() -> None:

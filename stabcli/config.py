@@ -259,6 +259,11 @@ class CompensationConfig:
         Percentile of each correction's magnitude that its fitted bound covers
         (one outlier frame does not set the zoom; beyond it corrections ease
         into the bound).
+    project : bool
+        Where a correction eases into its bound, move the filter's state to the
+        pose shown (the filter then continues from inside the crop window, so
+        its lag never grows beyond it); False only limits the output, and the
+        filter goes on from the pose it could not show.
     """
 
     margin: float = 0.04
@@ -269,6 +274,7 @@ class CompensationConfig:
     knee: float = 0.6
     crop: CropMode = "fit"
     fit_percentile: float = 99.0
+    project: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.margin <= 0.3:

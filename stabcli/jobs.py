@@ -527,6 +527,7 @@ def _crop_report(job: StabilizeJob, stab: FrameStepper, info: VideoInfo) -> dict
     return {
         "mode": mode,
         "fit_percentile": comp.fit_percentile if comp.fitted else None,
+        "window": "project" if comp.project else "clamp",
         "zoom": round(stab.zoom, 6),
         "cropped_fraction": round(1.0 - 1.0 / stab.zoom, 6),
         "bounds": {"angle_deg": round(math.degrees(bounds.angle_rad), 6), "scale": round(math.exp(bounds.log_scale), 6),

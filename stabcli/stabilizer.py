@@ -139,6 +139,10 @@ class CausalStabilizer:
     estimator : FrameEstimator, optional
         Phase 1 (default: a :class:`MotionEstimator` of ``config.estimation``);
         a :class:`ReplayEstimator` replays an earlier pass's estimates.
+    bounds : Bounds, optional
+        The crop window (default: the budget of ``config.compensation``; a
+        fitted crop passes the bounds fitted to the video). With
+        ``config.compensation.project`` the filter is kept inside it.
     """
 
     def __init__(
@@ -151,6 +155,7 @@ class CausalStabilizer:
         estimator: FrameEstimator | None = None,
         noise: dict[str, Any] | None = None,
         commands: IntervalCommands | None = None,
+        bounds: Bounds | None = None,
     ) -> None:
         self.config = config
         self.width, self.height = width, height
@@ -160,7 +165,7 @@ class CausalStabilizer:
         #: own times (:meth:`IntervalCommands.mean_between`); else the frame's command is held.
         self.commands = commands if self.model is not None else None
         self.centre = image_centre(width, height)
-        self.bounds = Bounds.from_config(config.compensation, width, height)
+        self.bounds = Bounds.from_config(config.compensation, width, height) if bounds is None else bounds
         self.zoom = crop_zoom(self.bounds, width, height) if config.compensation.border == "crop" else 1.0
         self.estimator: FrameEstimator = (MotionEstimator(config.estimation, width, height) if estimator is None
                                           else estimator)
@@ -311,6 +316,8 @@ class CausalStabilizer:
         self._t_prev_us = timestamp_us
         self._index += 1
         corr, bounded = bounded_correction(intended, m, self.bounds, self.centre)
+        if bounded and self.config.compensation.project:
+            intended = self._project(intended, m, corr)
         result = FrameResult(
             index=k,
             timestamp_us=timestamp_us,
@@ -327,6 +334,15 @@ class CausalStabilizer:
         )
         self._last = StepOutput(result, output_matrix(corr, self.width, self.height, self.zoom))
         return self._last
+
+    def _project(self, intended: Similarity, m: NDArray[np.float64], corr: Similarity) -> Similarity:
+        """The intended pose the bounded correction ``corr`` shows (``N' = M C'^-1``); the
+        filter continues from it (:meth:`IntentionEstimator.shift`)."""
+        shown = matrix_similarity(m @ invert_similarity(similarity_matrix(corr, self.centre)), self.centre)
+        angle = intended.angle_rad + math.remainder(shown.angle_rad - intended.angle_rad, 2 * math.pi)
+        delta = Similarity(angle - intended.angle_rad, shown.log_scale - intended.log_scale,
+                           shown.tx_px - intended.tx_px, shown.ty_px - intended.ty_px)
+        return self.intention.shift(delta)
 
     def _dt(self, timestamp_us: int) -> float:
         if self._t_prev_us is None:

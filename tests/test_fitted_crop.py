@@ -70,11 +70,13 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 def test_fit_keeps_the_causal_intended_path_and_crops_less(tiny_flight: Path, tmp_path: Path) -> None:
+    """With ``--window clamp`` the fitted crop changes only the bounds and the zoom, never the filter
+    (with the default ``project`` the filter is kept inside the fitted window: tests/test_projection.py)."""
     outs = {}
     for mode in ("fit", "fixed"):
         r = CliRunner().invoke(cli, ["stabilize", str(tiny_flight / "flight.mp4"), "--controls",
                                      str(tiny_flight / "controls.csv"), "-o", str(tmp_path / mode), "-q",
-                                     "--no-side-by-side", "--crop", mode, "--horizon", "follow"])
+                                     "--no-side-by-side", "--crop", mode, "--horizon", "follow", "--window", "clamp"])
         assert r.exit_code == 0, r.output
         outs[mode] = tmp_path / mode
     fit, fixed = (_rows(outs[m] / "flight.params.csv") for m in ("fit", "fixed"))

@@ -401,6 +401,11 @@ class ChannelFilter:
     def value(self) -> float:
         return float((self.kf.H @ self.kf.x)[0, 0])
 
+    def shift(self, delta: float) -> None:
+        """Move the filtered position (the state's first element, which every model measures
+        with weight 1) by ``delta``; velocities, inputs and covariance are kept."""
+        self.kf.x[0, 0] += delta
+
 
 class ChannelSetup:
     """How one channel is filtered, in pixel / radian / log units."""
@@ -584,6 +589,22 @@ class IntentionEstimator:
             if self.config.fallback:
                 self._adapt_weights(alpha)
         self._u_prev = command.copy()
+        return self._output()
+
+    def shift(self, delta: Similarity) -> Similarity:
+        """Move every channel's no-input filter by ``delta``; returns the intended pose after it.
+
+        The crop window's projection (:class:`~stabcli.stabilizer.CausalStabilizer`): where the
+        correction reached its bound, the no-input filter continues from the pose that was
+        shown instead of the one that could not be, so its lag never grows beyond the window.
+        The commanded filters keep their state: their pose is the pilot's intention, which the
+        crop window limits on screen but does not change (a good model's path is right even
+        where the window cannot show it all).
+        """
+        d = _pose_values(delta)
+        for ch, f in self.filters_free.items():
+            if d[ch]:
+                f.shift(d[ch])
         return self._output()
 
     def _adapt_weights(self, alpha: float) -> None:
