@@ -29,7 +29,7 @@ from stabcli.compensation.warping import Bounds, bounded_corrections, crop_zoom,
 from stabcli.config import HorizonMode, StabilizerConfig
 from stabcli.errors import ConfigError, InputError
 from stabcli.intention.kalman import horizon_mode, level_horizon
-from stabcli.intention.noise import choose_noise
+from stabcli.intention.noise import HIGH_PASS_S, choose_noise, gaussian_smooth
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.video import VideoReader
@@ -211,6 +211,34 @@ def corrections_of(poses: FloatArray, intended: FloatArray, valid: BoolArray, co
     return Corrections(values, limited, bounds, zoom)
 
 
+def jitter_bounds(poses: FloatArray, valid: BoolArray, time_s: FloatArray, budget: Bounds,
+                  percentile: float) -> Bounds:
+    """The crop window the jitter needs: per parameter the ``percentile`` of the measured path's
+    high-pass residual over the valid frames, within ``budget``.
+
+    The residual is the path minus its zero-phase Gaussian smoothing over
+    :data:`~stabcli.intention.noise.HIGH_PASS_S` (the shake, as ``--noise auto``
+    measures it): what a smoother without lag would correct. A causal filter
+    also lags the pilot's motion; kept inside this window (``--window project``)
+    it follows that motion there instead of spending crop on it.
+    """
+    ok = np.asarray(valid, dtype=bool)
+    t = np.asarray(time_s, dtype=np.float64)
+    if ok.sum() < 2 or len(t) < 2:
+        return budget
+    dt = float(np.median(np.diff(t)))
+    sigma = HIGH_PASS_S / dt if dt > 0 else HIGH_PASS_S * 30.0
+    p = np.asarray(poses, dtype=np.float64)
+    residual = np.column_stack([p[:, i] - gaussian_smooth(p[:, i], sigma) for i in range(p.shape[1])])
+    return fitted_bounds(residual[ok], budget, percentile)
+
+
+def tighter(a: Bounds, b: Bounds) -> Bounds:
+    """Per parameter the smaller of two windows (``a``'s knee)."""
+    return Bounds(min(a.shift_x_px, b.shift_x_px), min(a.shift_y_px, b.shift_y_px), min(a.angle_rad, b.angle_rad),
+                  min(a.log_scale, b.log_scale), a.knee)
+
+
 class _Replay:
     """Precomputed outputs handed out frame by frame with the interface of :class:`CausalStabilizer`."""
 
@@ -331,17 +359,19 @@ class CausalPlan(_Replay):
             intended[:, 0] = level_horizon(poses[:, 0], valid, time_s, restart, config.filter)
         corr = corrections_of(poses, intended, valid, config, width, height)
         if config.compensation.project and config.compensation.fitted:
-            # The filter again, now kept inside the fitted window (not clamped after it).
+            # The filter again, now kept inside the window the jitter needs (not clamped after it).
+            window = tighter(corr.bounds, jitter_bounds(poses, valid, time_s, corr.bounds,
+                                                        config.compensation.fit_percentile))
             results.clear()
             horizon = cast("HorizonMode", self.horizon)  # "level" or "follow", as chosen above
-            level = replace(config, filter=replace(config.filter, horizon=horizon))
-            again = CausalStabilizer(level, width, height, dt_s, model, ReplayEstimator(estimates, stab.analysis_scale),
-                                     noise=stab.noise, commands=controls, bounds=corr.bounds)
+            inside = replace(config, filter=replace(config.filter, horizon=horizon))
+            again = CausalStabilizer(inside, width, height, dt_s, model, ReplayEstimator(estimates, stab.analysis_scale),
+                                     noise=stab.noise, commands=controls, bounds=window)
             unused = np.zeros((1, 1), dtype=np.uint8)
             run(again, ((unused, r.timestamp_us) for r in first), None)
             intended = np.array([r.intended.as_array() for r in results])
-            corr = corrections_of(poses, intended, valid, replace(config, compensation=replace(
-                config.compensation, crop="fixed")), width, height, bounds=corr.bounds)
+            fixed = replace(config, compensation=replace(config.compensation, crop="fixed"))
+            corr = corrections_of(poses, intended, valid, fixed, width, height, bounds=window)
             stab = again
         self.bounds = corr.bounds
         self.analysis_scale = stab.analysis_scale

@@ -136,13 +136,14 @@ def test_stabilize_reports_the_levels_it_measured_and_used(shaky: Path, tmp_path
 
 def test_measured_levels_smooth_more_where_the_shake_is_stronger(shaky: Path, tmp_path: Path) -> None:
     """On twice the shake the measured levels remove more of it than the built-in ones (params CSV:
-    the intended path's frame-to-frame steps are smaller)."""
+    the intended path's frame-to-frame steps are smaller). ``--window clamp``: the filter's own path,
+    not the one the crop window keeps it on."""
     import csv
 
     steps = {}
     for mode in ("auto", "fixed"):
         out = tmp_path / mode
-        _summary(shaky, out, "--noise", mode, "--horizon", "follow")
+        _summary(shaky, out, "--noise", mode, "--horizon", "follow", "--window", "clamp")
         with (out / "flight.params.csv").open() as fh:
             xs = np.array([float(r["intended_x_px"]) for r in csv.DictReader(fh)])
         steps[mode] = float(np.std(np.diff(xs, n=2)))

@@ -114,3 +114,24 @@ def replace_fixed(cfg: StabilizerConfig) -> StabilizerConfig:
     from dataclasses import replace
 
     return replace(cfg, compensation=replace(cfg.compensation, crop="fixed"))
+
+
+def test_the_jitter_window_is_the_shake_not_the_pan() -> None:
+    from stabcli.analysis import jitter_bounds
+
+    rng = np.random.default_rng(5)
+    n = int(20 * FPS)
+    t = np.arange(n) / FPS
+    shake = rng.normal(0.0, 2.0, n)
+    pan = 40.0 * t  # a steady pan: no lag-free smoother corrects it
+    poses = np.zeros((n, 4))
+    poses[:, 2] = pan + shake
+    poses[:, 3] = pan
+    budget = Bounds.from_config(CompensationConfig(), W, H)
+    b = jitter_bounds(poses, np.ones(n, dtype=bool), t, budget, 99.0)
+    # x: about the 99th percentile of the shake's high-pass part (a little below the shake's own, 2.58 sigma)
+    assert 3.0 < b.shift_x_px < 2.58 * 2.0
+    assert b.shift_y_px < 0.05  # the pan alone needs no window
+    assert b.angle_rad == 0.0 and b.log_scale == 0.0
+    # never beyond the budget
+    assert jitter_bounds(poses * 100, np.ones(n, dtype=bool), t, budget, 99.0).shift_x_px == budget.shift_x_px
