@@ -101,3 +101,21 @@ def test_latency_column_exposes_phantom_delays(small_flight: Path, tmp_path: Pat
     assert abs(float(by["kalman-control"]["latency_frames"])) < 1.5
     assert abs(float(by["gaussian"]["latency_frames"])) < 1.5
     assert float(by["butterworth"]["latency_frames"]) > 3
+
+
+def test_the_kalman_columns_are_what_stabilize_writes(tiny_flight: Path, tmp_path: Path) -> None:
+    """compare's causal Kalman column runs the filter exactly as stabilize does (the crop window's
+    projection included): the same zoom and the same corrections, frame by frame."""
+    from stabcli.evaluate.compare import evaluate
+
+    r = CliRunner().invoke(cli, ["stabilize", str(tiny_flight / "flight.mp4"), "-o", str(tmp_path / "s"), "-q",
+                                 "--no-side-by-side"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads((tmp_path / "s" / "flight.summary.json").read_text())
+    rows = list(csv.DictReader((tmp_path / "s" / "flight.params.csv").open()))
+    results, _, _ = evaluate(tiny_flight / "flight.mp4", methods=["kalman"])
+    res = results[0]
+    assert res.metrics["zoom"] == round(summary["crop_factor"], 4)
+    assert len(rows) == len(res.corrections)
+    for row, corr in zip(rows, res.corrections):
+        assert abs(float(row["corr_x_px"]) - corr[2]) < 1e-3 and abs(float(row["corr_y_px"]) - corr[3]) < 1e-3

@@ -18,14 +18,14 @@ import logging
 import math
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from stabcli.analysis import corrections_of, measure_motion
+from stabcli.analysis import CausalPlan, corrections_of, measure_motion
 from stabcli.compensation.warping import output_matrix, warp_plane
 from stabcli.config import EncoderConfig, StabilizerConfig
 from stabcli.errors import InputError
@@ -37,6 +37,7 @@ from stabcli.io.video import VideoReader
 from stabcli.jobs import ControlsOptions, StabilizeJob, pattern_path, read_log, stabilize_file
 from stabcli.motion.geometry import Similarity
 from stabcli.smoothers.base import WHOLE_SEQUENCE, Smoother
+from stabcli.smoothers.filters import KalmanSmoother
 from stabcli.smoothers.registry import AUTO_METHOD, build_smoother
 from stabcli.types import MotionTrack
 
@@ -121,10 +122,20 @@ def evaluate(
             results.append(res)
             continue
         t0 = time.perf_counter()
-        res.intended = smoother.smooth(track)
-        smooth_s = time.perf_counter() - t0
-        corr = corrections_of(track.poses, res.intended, track.valid, cfg, w, h)
-        res.corrections, zoom = corr.values, corr.zoom
+        if isinstance(smoother, KalmanSmoother) and comp.project:
+            # The causal filters exactly as stabilize runs them: kept inside the crop window
+            # (--window project), over this analysis pass's estimates.
+            use = replace(cfg, use_controls=smoother.model is not None)
+            plan = CausalPlan(video, use, smoother.model, controls if smoother.model is not None else None,
+                              measurement=measurement)
+            res.intended = np.array([o.result.intended.as_array() for o in plan.outputs])
+            smooth_s = time.perf_counter() - t0
+            res.corrections, zoom = np.array([o.result.correction.as_array() for o in plan.outputs]), plan.zoom
+        else:
+            res.intended = smoother.smooth(track)
+            smooth_s = time.perf_counter() - t0
+            corr = corrections_of(track.poses, res.intended, track.valid, cfg, w, h)
+            res.corrections, zoom = corr.values, corr.zoom
         mt = res.metrics
         mt["zoom"] = round(zoom, 4)
         mt["smoothing_ms_per_frame"] = round(1000 * smooth_s / max(1, len(track.time_s)), 4)
