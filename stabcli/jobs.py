@@ -12,6 +12,7 @@ everything succeeded. :func:`stabilize_many` runs inputs in worker processes.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import gc
 import json
@@ -64,6 +65,7 @@ from stabcli.io.logs.reader import read_controls
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.records import ParamsWriter, read_params_csv, read_params_poses
 from stabcli.io.video import (
+    THREADS,
     DecodedFrame,
     EncodeThread,
     Planes,
@@ -702,6 +704,26 @@ class _Writers:
             wr.abort()
 
 
+@contextlib.contextmanager
+def opencv_threads(n: int) -> Iterator[None]:
+    """OpenCV's thread count set to ``n`` for the block, then restored.
+
+    The encoding loop warps one frame while x264 keeps both cores busy: OpenCV's
+    own pool of a thread per core would only wait for them (its idle threads
+    spin before they sleep). Left alone in a ``--jobs`` worker, whose count the
+    parent set before forking (``cv2.setNumThreads`` hangs in a forked child).
+    """
+    if THREADS.per_codec:
+        yield
+        return
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(n)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
+
+
 def _encode_frames(job: StabilizeJob, reader: VideoReader, stab: FrameStepper, writers: _Writers,
                    params: ParamsWriter, tally: _Tally, progress: ProgressCallback | None) -> None:
     """The per-frame loop: decode, step, warp, queue for encoding, record."""
@@ -830,7 +852,8 @@ def _run_job(job: StabilizeJob, paths: OutputPaths, progress: ProgressCallback |
                     "offset_method": "" if job.controls is None else
                     str(job.controls_info.get("offset_method", "given")).split(" ")[0],
                 })
-                _encode_frames(job, reader, stab, writers, params, tally, progress)
+                with opencv_threads(1):
+                    _encode_frames(job, reader, stab, writers, params, tally, progress)
             writers.close()
             if tally.frames == 0:
                 raise InputError(f"{job.video}: no video frames could be decoded"
