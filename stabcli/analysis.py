@@ -362,6 +362,9 @@ class CausalPlan(_Replay):
             # The filter again, now kept inside the window the jitter needs (not clamped after it).
             window = tighter(corr.bounds, jitter_bounds(poses, valid, time_s, corr.bounds,
                                                         config.compensation.fit_percentile))
+            if self.horizon == "level":
+                # A level horizon is meant to correct the slow roll too, not only its shake.
+                window = replace(window, angle_rad=corr.bounds.angle_rad)
             results.clear()
             horizon = cast("HorizonMode", self.horizon)  # "level" or "follow", as chosen above
             inside = replace(config, filter=replace(config.filter, horizon=horizon))

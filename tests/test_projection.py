@@ -135,3 +135,32 @@ def test_the_jitter_window_is_the_shake_not_the_pan() -> None:
     assert b.angle_rad == 0.0 and b.log_scale == 0.0
     # never beyond the budget
     assert jitter_bounds(poses * 100, np.ones(n, dtype=bool), t, budget, 99.0).shift_x_px == budget.shift_x_px
+
+
+def test_a_level_horizon_still_corrects_the_slow_roll() -> None:
+    """The jitter window is for what the filter follows; a level horizon is meant to correct the slow
+    roll as well, so its angle window stays the one its corrections need: it corrects as much of a
+    slow roll as with ``--window clamp`` (a window sized to the shake alone would show all of it)."""
+    n = int(10 * FPS)
+    t = np.arange(n) / FPS
+    roll = np.radians(0.8) * np.sin(2 * math.pi * 0.2 * t)  # slow roll, well within the 2 deg of `auto`
+    estimates = [MotionEstimate(Status.REFERENCE)]
+    estimates += [MotionEstimate(Status.OK, Similarity(float(d), 0.0, 0.0, 0.0)) for d in np.diff(roll)]
+    times_us = [int(round(k / FPS * 1e6)) for k in range(n)]
+    shown_rms = {}
+    for project in (True, False):
+        cfg = StabilizerConfig(use_controls=False, compensation=CompensationConfig(project=project))
+        probe = CausalStabilizer(replace_fixed(cfg), W, H, 1 / FPS, None, ReplayEstimator(estimates, 1.0))
+        grey = np.zeros((1, 1), dtype=np.uint8)
+        results = tuple(probe.step(grey, tk).result for tk in times_us)
+        track = MotionTrack(time_s=np.array(times_us) / 1e6,
+                            poses=np.array([r.accumulated.as_array() for r in results]),
+                            valid=np.ones(n, dtype=bool), commands=None, width=W, height=H)
+        plan = CausalPlan(None, cfg, None, None,  # type: ignore[arg-type]
+                          measurement=Measurement(track, results, 1.0, 1.0, 0.0, tuple(estimates), 1 / FPS))
+        assert plan.horizon == "level"
+        shown = roll - np.array([o.result.correction.angle_rad for o in plan.outputs])
+        shown_rms[project] = float(np.sqrt(np.mean(shown[int(2 * FPS):] ** 2)))
+    roll_rms = float(np.sqrt(np.mean(roll[int(2 * FPS):] ** 2)))
+    assert shown_rms[True] < 0.85 * roll_rms
+    assert shown_rms[True] < 1.15 * shown_rms[False]
