@@ -164,3 +164,16 @@ def test_a_level_horizon_still_corrects_the_slow_roll() -> None:
     roll_rms = float(np.sqrt(np.mean(roll[int(2 * FPS):] ** 2)))
     assert shown_rms[True] < 0.85 * roll_rms
     assert shown_rms[True] < 1.15 * shown_rms[False]
+
+
+def test_a_level_horizon_is_not_moved_by_the_window() -> None:
+    """Moved, the level filter's random walk would stay where the roll took it: it keeps its state."""
+    from dataclasses import replace
+
+    est = IntentionEstimator(replace(FilterConfig(), horizon="level"), W, 1 / FPS, None)
+    est.start(Similarity(), np.zeros(4))
+    est.predict(1 / FPS)
+    before = est.filters_free["angle"].value(), est.filters_free["x"].value()
+    est.shift(Similarity(0.01, 0.0, 3.0, 0.0))
+    assert est.filters_free["angle"].value() == before[0]
+    assert est.filters_free["x"].value() == pytest.approx(before[1] + 3.0)

@@ -599,10 +599,13 @@ class IntentionEstimator:
         shown instead of the one that could not be, so its lag never grows beyond the window.
         The commanded filters keep their state: their pose is the pilot's intention, which the
         crop window limits on screen but does not change (a good model's path is right even
-        where the window cannot show it all).
+        where the window cannot show it all). So does a level horizon (``horizon="level"``):
+        moved, its random walk would stay where the roll took it instead of level.
         """
         d = _pose_values(delta)
         for ch, f in self.filters_free.items():
+            if ch == "angle" and self.config.horizon == "level":
+                continue  # a level horizon is an intention too: it stays level, the window limits the view
             if d[ch]:
                 f.shift(d[ch])
         return self._output()
