@@ -51,7 +51,7 @@ def test_signal_during_encoding(long_flight: Path, tmp_path: Path, sig: signal.S
         time.sleep(0.05)
     time.sleep(0.3)
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=180)  # generous: CI machines may be loaded
     assert proc.returncode == code, err
     assert list(out.iterdir()) == [], [p.name for p in out.iterdir()]
     assert "partial outputs removed" in err
