@@ -345,7 +345,7 @@ class CausalPlan(_Replay):
             estimates = recorder.estimates
         if not results:
             raise InputError(f"{video}: no video frames could be decoded")
-        first = list(results)
+        stamps = [r.timestamp_us for r in results]
         poses = np.array([r.accumulated.as_array() for r in results])
         intended = np.array([r.intended.as_array() for r in results])
         valid = np.array([not r.status.failed for r in results], dtype=bool)
@@ -371,7 +371,7 @@ class CausalPlan(_Replay):
             again = CausalStabilizer(inside, width, height, dt_s, model, ReplayEstimator(estimates, stab.analysis_scale),
                                      noise=stab.noise, commands=controls, bounds=window)
             unused = np.zeros((1, 1), dtype=np.uint8)
-            run(again, ((unused, r.timestamp_us) for r in first), None)
+            run(again, ((unused, t_us) for t_us in stamps), None)
             intended = np.array([r.intended.as_array() for r in results])
             fixed = replace(config, compensation=replace(config.compensation, crop="fixed"))
             corr = corrections_of(poses, intended, valid, fixed, width, height, bounds=window)

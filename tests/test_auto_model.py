@@ -215,6 +215,7 @@ def test_auto_is_causal_given_its_model(rich_flight: Path, tmp_path: Path) -> No
     assert rows == written[:cut]
 
 
+@pytest.mark.slow
 def test_compare_has_a_column_for_kalman_control_with_model_auto(rich_flight: Path, tmp_path: Path) -> None:
     methods = "kalman-control,kalman-control-auto,kalman"
     r = CliRunner().invoke(cli, ["compare", str(rich_flight / "flight.mp4"), "--controls",
@@ -267,6 +268,7 @@ def _rich_track(rich_flight: Path) -> MotionTrack:
     return measure_motion(rich_flight / "flight.mp4", StabilizerConfig(), controls=series).track
 
 
+@pytest.mark.slow
 def test_identification_in_a_child_process_gives_the_same_model(rich_flight: Path,
                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
     """--model auto identifies in a forked child (scipy stays out of the parent's memory): the same
