@@ -54,6 +54,10 @@ with av.open(src) as inp, av.open(dst, "w", format="mp4") as out:
     o.width, o.height, o.pix_fmt = s.codec_context.width, s.codec_context.height, "yuv420p"
     o.time_base = s.time_base
     for f in inp.decode(s):
+        # A decoded frame keeps its coded picture type, and libx264 honours it: without this
+        # reset the encoder copies the source's frame types (about 10 % less CPU and a 16 %
+        # smaller file here than the ffmpeg CLI, which clears them, and than stabcli's fresh frames).
+        f.pict_type = 0
         for p in o.encode(f if f.format.name == "yuv420p" else f.reformat(format="yuv420p")):
             out.mux(p)
     for p in o.encode(None):
