@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import av
@@ -12,8 +13,9 @@ from stabcli.config import StabilizerConfig
 from stabcli.intention.vehicle import default_model
 from stabcli.io.logs.csvlog import read_controls_csv
 from stabcli.io.records import params_row
-from stabcli.stabilizer import CausalStabilizer, stabilize_arrays
-from stabcli.types import Status
+from stabcli.motion.geometry import Similarity
+from stabcli.stabilizer import CausalStabilizer, ReplayEstimator, stabilize_arrays
+from stabcli.types import MotionEstimate, Status
 
 
 def _frames(path: Path) -> tuple[list[np.ndarray], list[int]]:
@@ -92,3 +94,29 @@ def test_scene_cut_restarts_the_path_and_duplicates_hold(small_flight: Path) -> 
     assert res[45].status is Status.DUPLICATE and not res[45].status.failed
     np.testing.assert_array_equal(out[45].matrix, out[44].matrix)
     assert res[46].status is Status.OK
+
+
+def _replayed(jump_inliers: int, matches: int = 300) -> list[object]:
+    """30 frames of small shake and one 9-degree turn at frame 10, as replayed estimates."""
+    rng = np.random.default_rng(3)
+    estimates = [MotionEstimate(Status.REFERENCE)]
+    for k in range(1, 30):
+        angle = math.radians(9.0) if k == 10 else rng.normal(0, 0.002)
+        inliers = jump_inliers if k == 10 else matches - 5
+        sim = Similarity(angle, 0.0, float(rng.normal(0, 2)), float(rng.normal(0, 2)))
+        estimates.append(MotionEstimate(Status.OK, similarity=sim, features=matches + 20, matches=matches,
+                                        inliers=inliers, cost=2.0))
+    st = CausalStabilizer(StabilizerConfig(), 640, 360, 1 / 30, None, ReplayEstimator(estimates, 1.0))
+    grey = np.zeros((360, 640), np.uint8)
+    return [st.step(grey, round(k * 1e6 / 30)).result for k in range(30)]
+
+
+def test_a_large_jump_most_points_follow_is_motion_not_a_cut() -> None:
+    # Strong vibration can turn a camera by 8-9 degrees in one frame; the tracked scene follows it.
+    res = _replayed(jump_inliers=290)
+    assert res[10].status is Status.OK
+    assert abs(res[10].correction.angle_rad) > math.radians(1.0)  # the turn is corrected (up to the 1.5° budget)
+    # A jump only a few matched points follow (a cut the matcher bridged) starts a new segment.
+    res = _replayed(jump_inliers=30)
+    assert res[10].status is Status.CUT
+    assert res[10].correction.as_array() == pytest.approx(np.zeros(4), abs=1e-9)
