@@ -7,7 +7,9 @@ Real videos have no truth, so the figures are what a user sees:
 * ``zoom``: the median scale of the output against the input, measured by registering
   every 5th output frame to its input frame (ORB + RANSAC similarity), the same way for
   stabcli and vid.stab (vid.stab's ``optzoom`` picks its own);
-* stabcli's own ``crop_factor`` from its summary, as a check of the measured zoom.
+* stabcli's own ``crop_factor`` from its summary, as a check of the measured zoom;
+* ``sharpness``: the mean absolute Laplacian of the luma (same cut, every 5th frame). ITF
+  rewards blur, so compare ITF figures at similar sharpness (:func:`sharpness`).
 
 vid.stab runs as ``vidstabdetect=shakiness=8:accuracy=15`` then
 ``vidstabtransform=smoothing=10:zoom=0`` (its defaults otherwise, ``optzoom=1``), encoded
@@ -61,6 +63,22 @@ def itf(frames: list[np.ndarray], crop: float = 0.1) -> float:
             mse = float(np.mean((cur - prev) ** 2))
             vals.append(10 * math.log10(255.0**2 / max(mse, 1e-10)))
         prev = cur
+    return float(np.mean(vals)) if vals else math.nan
+
+
+def sharpness(frames: list[np.ndarray], crop: float = 0.1, step: int = 5) -> float:
+    """Mean absolute Laplacian of every ``step``-th frame, ``crop`` cut from each side.
+
+    ITF rewards blur (consecutive blurred frames differ less), so a comparison
+    of ITF figures says which output is steadier only at similar sharpness:
+    a bicubic warp, for one, gives a visibly sharper video and a lower ITF
+    than a bilinear one of the same corrections.
+    """
+    vals = []
+    for g in frames[::step]:
+        h, w = g.shape
+        dy, dx = int(h * crop), int(w * crop)
+        vals.append(float(np.mean(np.abs(cv2.Laplacian(g[dy:h - dy, dx:w - dx], cv2.CV_64F)))))
     return float(np.mean(vals)) if vals else math.nan
 
 
@@ -132,23 +150,27 @@ def main() -> int:
     with (args.work / "scores.jsonl").open("a") as log:
         for v in chosen:
             src = greys(v)
-            row: dict[str, object] = {"video": v.name, "input_itf_db": round(itf(src), 2)}
+            row: dict[str, object] = {"video": v.name, "input_itf_db": round(itf(src), 2),
+                                      "input_sharpness": round(sharpness(src), 2)}
             out, crop = run_stabcli(v, args.work / "stabcli" / v.stem, extra)
             frames = greys(out)
             row.update(stabcli_itf_db=round(itf(frames), 2), stabcli_zoom=round(zoom(src, frames), 3),
-                       stabcli_crop_factor=round(crop, 3))
+                       stabcli_crop_factor=round(crop, 3), stabcli_sharpness=round(sharpness(frames), 2))
             if have_vidstab:
                 vs = greys(run_vidstab(v, args.work / "vidstab" / v.stem))
-                row.update(vidstab_itf_db=round(itf(vs), 2), vidstab_zoom=round(zoom(src, vs), 3))
+                row.update(vidstab_itf_db=round(itf(vs), 2), vidstab_zoom=round(zoom(src, vs), 3),
+                           vidstab_sharpness=round(sharpness(vs), 2))
             log.write(json.dumps({"args": args.args, **row}) + "\n")
             rows.append(row)
             print(json.dumps(row), file=sys.stderr)
     print(f"stabcli options: {args.args or '(defaults)'}\n")
-    print("| video | input ITF | stabcli ITF / zoom | vid.stab ITF / zoom |")
+    print("| video | input ITF / sharpness | stabcli ITF / zoom / sharpness | vid.stab ITF / zoom / sharpness |")
     print("|---|---|---|---|")
     for r in rows:
-        vs = f"{r['vidstab_itf_db']} / {r['vidstab_zoom']}" if "vidstab_itf_db" in r else "-"
-        print(f"| {r['video']} | {r['input_itf_db']} | {r['stabcli_itf_db']} / {r['stabcli_zoom']} | {vs} |")
+        vs = (f"{r['vidstab_itf_db']} / {r['vidstab_zoom']} / {r['vidstab_sharpness']}"
+              if "vidstab_itf_db" in r else "-")
+        print(f"| {r['video']} | {r['input_itf_db']} / {r['input_sharpness']} | {r['stabcli_itf_db']} / "
+              f"{r['stabcli_zoom']} / {r['stabcli_sharpness']} | {vs} |")
     return 0
 
 
