@@ -14,8 +14,9 @@ runs ``stabcli stabilize`` in the configurations asked for and scores each outpu
 * ``vidstab``: ffmpeg's vid.stab, two passes (``shakiness=8:accuracy=15``, ``smoothing=10``,
   ``zoom=0``), when an ``ffmpeg`` with vid.stab is on the PATH (skipped otherwise).
 
-Prints a Markdown table (``rmse_center`` and ``itf_db`` per configuration) and writes every
-score as JSON lines into ``WORK/scores.jsonl``.
+Prints a Markdown table (per configuration ``rmse_center``, ``itf_db``, ``rot_rms_deg`` and
+``zoom_median``, as ``score.py`` gives them) and writes every score as JSON lines into
+``WORK/scores.jsonl``.
 
 ``--no-encode`` scores ``rmse_center`` without writing any video, in seconds per flight: the
 run's plan (the causal filter over the analysis pass, bounded by the fitted crop: what
@@ -202,10 +203,14 @@ def main() -> int:
             rows.append((label, by))
             print(f"{label}: " + ", ".join(f"{c} {by[c]['rmse_center']}" for c in by), file=sys.stderr)
     cols = ["input", *configs]
-    print("| flight | " + " | ".join(f"{c} rmse_center / ITF" for c in cols) + " |")
+    print("| flight | input rmse_center / ITF | "
+          + " | ".join(f"{c} rmse_center / ITF / rot rms deg / zoom" for c in configs) + " |")
     print("|---|" + "---|" * len(cols))
     for label, by in rows:
-        print(f"| {label} | " + " | ".join(f"{by[c]['rmse_center']} / {by[c]['itf_db']}" for c in cols) + " |")
+        cells = [f"{by['input']['rmse_center']} / {by['input']['itf_db']}"]
+        cells += [f"{by[c].get('rmse_center')} / {by[c].get('itf_db')} / {by[c].get('rot_rms_deg')} / "
+                  f"{by[c].get('zoom_median')}" for c in configs]
+        print(f"| {label} | " + " | ".join(cells) + " |")
     return 0
 
 
