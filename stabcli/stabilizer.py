@@ -274,7 +274,7 @@ class CausalStabilizer:
                 self._last = StepOutput(result, prev.matrix)
                 return self._last
             sim = est.similarity if est else None
-            if sim is not None and est is not None and _abrupt(sim, self.width) and not _followed(est):
+            if sim is not None and _abrupt(sim, self.width) and not _followed(est):
                 # A jump no smooth camera motion makes, which most of the tracked
                 # points do not follow (a cut the matcher bridged): a new segment,
                 # as for a cut.

@@ -15,7 +15,7 @@ from stabcli.io.logs.csvlog import read_controls_csv
 from stabcli.io.records import params_row
 from stabcli.motion.geometry import Similarity
 from stabcli.stabilizer import CausalStabilizer, ReplayEstimator, stabilize_arrays
-from stabcli.types import MotionEstimate, Status
+from stabcli.types import FrameResult, MotionEstimate, Status
 
 
 def _frames(path: Path) -> tuple[list[np.ndarray], list[int]]:
@@ -96,7 +96,7 @@ def test_scene_cut_restarts_the_path_and_duplicates_hold(small_flight: Path) -> 
     assert res[46].status is Status.OK
 
 
-def _replayed(jump_inliers: int, matches: int = 300) -> list[object]:
+def _replayed(jump_inliers: int, matches: int = 300) -> list[FrameResult]:
     """30 frames of small shake and one 9-degree turn at frame 10, as replayed estimates."""
     rng = np.random.default_rng(3)
     estimates = [MotionEstimate(Status.REFERENCE)]
