@@ -162,12 +162,16 @@ class FilterConfig:
         Watch innovations and lower the command model's weight when it keeps
         disagreeing with the measured motion.
     fallback_evidence_low, fallback_evidence_high : float
-        Evidence against the command model, in nats per frame: the windowed
-        mean of the log-likelihood ratio of the no-input filter over the
-        model filter, from each filter's innovation normalised by its
-        predicted variance. Below ``low`` the model is fully trusted, above
+        Evidence against the command model, a rate in nats per second stated
+        per frame at 30 fps (nats per 1/30 s): the windowed mean of the
+        log-likelihood ratio of the no-input filter over the model filter,
+        from each filter's innovation normalised by its predicted variance,
+        per second of video. Below ``low`` the model is fully trusted, above
         ``high`` it is dropped (0.1 and 0.5 match innovation-energy ratios of
-        1.2 and 2 for filters of equal predicted variance).
+        1.2 and 2 for filters of equal predicted variance at 30 fps). As a
+        rate the thresholds hold at every frame rate: a frame at 10 fps
+        carries three 30 fps frames' worth of evidence, and per frame the
+        mean of the 3 frames a 0.3 s window holds at 10 fps would cross them by chance.
     innovation_window_s : float
         Time constant of the innovation-energy averages.
     horizon : {"auto", "level", "follow"}

@@ -420,3 +420,44 @@ def test_evidence_is_robust_to_outlying_measurements() -> None:
     assert evidence_against(2.0, 0.01, 0.1, 0.01) < 10 * evidence_against(0.2, 0.01, 0.1, 0.01)
     # A model whose every innovation is a few sigma off still loses.
     assert evidence_against(0.3, 0.01, 0.1, 0.01) > 1.0
+
+
+def _stick_flight(fps: float, seed: int, jitter_px: float = 3.0) -> tuple[float, np.ndarray, np.ndarray]:
+    """20 s of held roll steps through :func:`_model` (1 kHz truth), with white jitter of the
+    same per-frame RMS at every frame rate (a camera shake is a displacement: its sample RMS
+    does not depend on how often it is sampled)."""
+    dt = 1 / fps
+    n = int(20 * fps)
+    t = np.arange(n) * dt
+    rng = np.random.default_rng(seed)
+    levels = rng.choice([-0.6, -0.3, 0.0, 0.0, 0.3, 0.6], 10)
+    roll = levels[np.minimum((t / 2.0).astype(int), 9)]
+    fine = 1e-3
+    t_fine = np.arange(0, t[-1] + fine, fine)
+    cmds = np.zeros((len(t_fine), 4))
+    cmds[:, 0] = roll[np.minimum((t_fine / dt).astype(int), n - 1)]
+    v = _model().channel_rate("x", cmds, fine) * WIDTH
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * fine)])
+    return dt, roll, np.interp(t, t_fine, x) + rng.normal(0, jitter_px, n)
+
+
+def _dropped_share(fps: float, seed: int, model: VehicleModel) -> float:
+    dt, roll, z = _stick_flight(fps, seed)
+    est = IntentionEstimator(FilterConfig(), WIDTH, dt, model)
+    est.start(Similarity(0, 0, z[0], 0), np.array([roll[0], 0, 0, 0]))
+    for k in range(1, len(z)):
+        est.predict(dt)
+        est.update(Similarity(0, 0, z[k], 0), np.array([roll[k], 0, 0, 0]), dt)
+    return est.frames_dropped["x"] / len(z)
+
+
+@pytest.mark.parametrize("fps", [10.0, 30.0])
+def test_the_fallback_evidence_is_a_rate_a_right_model_is_kept_at_10_fps(fps: float) -> None:
+    """The evidence against the model is per second, not per frame: at 10 fps a 0.3 s window
+    holds 3 frames, whose mean log-likelihood ratio crossed the per-frame thresholds by chance
+    (a right model was dropped on 7-40 % of the frames of these flights at 10 fps, on none at
+    30 fps). A wrong model (sign flipped) is still dropped at both rates."""
+    right = [_dropped_share(fps, seed, _model()) for seed in range(6)]
+    wrong = [_dropped_share(fps, seed, _model(kp=-0.25)) for seed in range(6)]
+    assert max(right) <= 0.05, right
+    assert min(wrong) >= 0.6, wrong

@@ -424,7 +424,8 @@ class IntentionEstimator:
     ``S`` (state uncertainty plus jitter), so its log-likelihood. The
     evidence against the model is the exponentially weighted mean (time
     constant ``innovation_window_s``) of the log-likelihood ratio, free over
-    model (:func:`evidence_against`): innovations normalised by their
+    model (:func:`evidence_against`), per second of video (stated per 30 fps
+    frame, so the thresholds mean the same at every frame rate): innovations normalised by their
     predicted variance, so a filter that knows it is uncertain is not blamed
     for it, under a Student-t likelihood with :data:`EVIDENCE_DOF` degrees of
     freedom, so a few outlying measurements (a moving object, a frame whose
@@ -464,6 +465,11 @@ class IntentionEstimator:
         self._model_noise = {"angle": math.radians(c.model_angle_deg), "scale": c.model_log_scale,
                              "x": c.model_xy * w, "y": c.model_xy * w}
         self.nominal_dt_s = nominal_dt_s
+        # The evidence is a rate: nats per second, stated per frame at 30 fps. A frame at 10 fps
+        # spans three 30 fps frames, so its log-likelihood ratio counts a third per frame; the
+        # thresholds then ask the same evidence per second at every frame rate (per frame, a
+        # 0.3 s window holds 3 frames at 10 fps: their mean crosses a per-frame threshold by chance).
+        self._evidence_rate = REFERENCE_DT_S / nominal_dt_s
         self.reset()
 
     def _dynamics(self, channel: str, dt_s: float) -> list[InputDynamics]:
@@ -585,7 +591,7 @@ class IntentionEstimator:
                     fm = self.filters_model[ch]
                     e_model = fm.update(z[ch])
                     d = evidence_against(e_model, fm.S, e_free, f.S)
-                    self._evidence[ch] += alpha * (d - self._evidence[ch])
+                    self._evidence[ch] += alpha * (d * self._evidence_rate - self._evidence[ch])
             if self.config.fallback:
                 self._adapt_weights(alpha)
         self._u_prev = command.copy()
