@@ -29,7 +29,7 @@ from stabcli.compensation.warping import Bounds, bounded_corrections, crop_zoom,
 from stabcli.config import HorizonMode, StabilizerConfig
 from stabcli.errors import ConfigError, InputError
 from stabcli.intention.kalman import horizon_mode, level_horizon
-from stabcli.intention.noise import HIGH_PASS_S, choose_noise, gaussian_smooth
+from stabcli.intention.noise import HIGH_PASS_S, choose_model_noise, choose_noise, gaussian_smooth
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.video import VideoReader
@@ -326,11 +326,13 @@ class CausalPlan(_Replay):
             replay_progress = None  # one pass over the video, counted by the analysis
         filter_config, self.noise = choose_noise(config.filter, None if measurement is None else measurement.track)
         config = replace(config, filter=filter_config)
+        # --model-noise auto: the first pass also records what the commanded filters are given.
+        record = config.use_controls and model is not None and config.filter.model_noise == "auto"
         if measurement is not None:
             width, height = measurement.track.width, measurement.track.height
             dt_s = measurement.nominal_dt_s
             stab = CausalStabilizer(config, width, height, dt_s, model, measurement.replay_estimator(),
-                                    commands=controls)
+                                    commands=controls, record=record)
             unused = np.zeros((1, 1), dtype=np.uint8)
             run(stab, ((unused, r.timestamp_us) for r in measurement.results), replay_progress)
             estimates: list[MotionEstimate] = list(measurement.estimates)
@@ -340,12 +342,23 @@ class CausalPlan(_Replay):
                 width, height = info.out_width, info.out_height
                 dt_s = info.nominal_dt_s
                 recorder = RecordingEstimator(MotionEstimator(config.estimation, width, height))
-                stab = CausalStabilizer(config, width, height, dt_s, model, recorder, commands=controls)
+                stab = CausalStabilizer(config, width, height, dt_s, model, recorder, commands=controls,
+                                        record=record)
                 run(stab, ((frame.planes[0], frame.timestamp_us) for frame in reader.frames()), progress)
             estimates = recorder.estimates
         if not results:
             raise InputError(f"{video}: no video frames could be decoded")
         stamps = [r.timestamp_us for r in results]
+        factors: dict[str, float] = {}
+        if stab.intention.filters_model:
+            factors, report = choose_model_noise(stab.intention, config.filter.model_noise if record else "fixed")
+            self.noise = {**self.noise, "model_noise": report}
+        if any(f != 1.0 for f in factors.values()):
+            # Pass 1 again with the chosen model noise (the crop is fitted to its path).
+            results.clear()
+            stab = CausalStabilizer(config, width, height, dt_s, model, ReplayEstimator(estimates, stab.analysis_scale),
+                                    commands=controls, model_noise_factor=factors)
+            run(stab, ((np.zeros((1, 1), dtype=np.uint8), t_us) for t_us in stamps), None)
         poses = np.array([r.accumulated.as_array() for r in results])
         intended = np.array([r.intended.as_array() for r in results])
         valid = np.array([not r.status.failed for r in results], dtype=bool)
@@ -369,7 +382,7 @@ class CausalPlan(_Replay):
             horizon = cast("HorizonMode", self.horizon)  # "level" or "follow", as chosen above
             inside = replace(config, filter=replace(config.filter, horizon=horizon))
             again = CausalStabilizer(inside, width, height, dt_s, model, ReplayEstimator(estimates, stab.analysis_scale),
-                                     noise=stab.noise, commands=controls, bounds=window)
+                                     noise=stab.noise, commands=controls, bounds=window, model_noise_factor=factors)
             unused = np.zeros((1, 1), dtype=np.uint8)
             run(again, ((unused, t_us) for t_us in stamps), None)
             intended = np.array([r.intended.as_array() for r in results])

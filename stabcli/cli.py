@@ -447,6 +447,12 @@ def zoom_words(zoom: float) -> str:
                    "its first pass: the shake it should remove; a one-pass run, --crop fixed without --model "
                    "auto, keeps the built-in levels). auto smooths strong shake more but lags the intended path "
                    "more. The summary's noise section has both.")
+@click.option("--model-noise", type=click.Choice(NOISE_MODES), default="auto", show_default=True,
+              help="With commands: how far the filter trusts the command model. auto: per commanded channel, "
+                   "the model noise (0.1-1x the built-in level) under which the model predicts this flight's "
+                   "measured path best (maximum likelihood on the first pass of --crop fit): a model that fits "
+                   "the flight removes more shake. fixed: the built-in level. The summary's noise.model_noise "
+                   "has the choice and its evidence.")
 @click.option("--on-failure", type=click.Choice(FAILURE_POLICIES), default="predict", show_default=True,
               help="Policy for frames whose motion cannot be estimated: predict (use the filter's prediction) or "
                    "identity (assume no motion). Either way the frame's status is in the params CSV.")
@@ -472,7 +478,7 @@ def zoom_words(zoom: float) -> str:
 def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: float | str, sync_window: float,
               topic: str,
               mapping: str | None, controls_pattern: str | None, model_path: Path | str | None, fallback: bool,
-              horizon: str, noise: str, on_failure: str, method: str | None, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
+              horizon: str, noise: str, model_noise: str, on_failure: str, method: str | None, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
               margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str, crop_mode: str, window: str,
               codec: str, crf: int, preset: str, side_by_side: bool, side_by_side_scale: float,
               side_by_side_preset: str, side_by_side_crf: int,
@@ -513,7 +519,8 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         output_dir=output_dir,
         config=StabilizerConfig(
             estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed),
-            filter=FilterConfig(fallback=fallback, horizon=horizon, noise=noise),  # type: ignore[arg-type]
+            filter=FilterConfig(fallback=fallback, horizon=horizon, noise=noise,  # type: ignore[arg-type]
+                                model_noise=model_noise),  # type: ignore[arg-type]
             compensation=_compensation(margin, max_shift, max_rotation, max_zoom, border, crop_mode, window),
             on_failure=on_failure,  # type: ignore[arg-type]
         ),

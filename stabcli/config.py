@@ -156,6 +156,7 @@ class FilterConfig:
     model_xy, model_log_scale, model_angle_deg : float
         Process noise on the commanded velocity (model error), per sqrt(s)
         (the angle's only where a model drives it: an acro FPV model).
+        With ``model_noise="auto"`` the scale of a per-channel choice.
     free_accel_xy, free_accel_angle_deg, free_accel_log_scale : float
         Acceleration noise of the no-input constant-velocity filter, per s^1.5.
     fallback : bool
@@ -196,6 +197,15 @@ class FilterConfig:
         ``--model auto``, keeps the levels above). Opt-in: against the truth
         it costs fidelity to the intended path where the shake is strong (a
         larger R lags more), while it raises ITF and lowers the zoom on real videos.
+    model_noise : {"auto", "fixed"}
+        ``auto`` (the default): with commands and a first pass over the video
+        (the fitted crop, ``--model auto``), each commanded channel's model
+        noise is the configured one times the factor of
+        :data:`~stabcli.intention.noise.MODEL_NOISE_FACTORS` under which the
+        commanded filter predicts the measured path best (its innovations'
+        likelihood, :func:`~stabcli.intention.noise.choose_model_noise`): a
+        model that fits this flight is trusted more, one that fits it worse
+        less. ``fixed``: the configured levels.
     """
 
     jitter_xy: float = 0.004
@@ -217,12 +227,15 @@ class FilterConfig:
     horizon: HorizonMode = "auto"
     horizon_roll_deg: float = 2.0
     noise: NoiseMode = "fixed"
+    model_noise: NoiseMode = "auto"
 
     def __post_init__(self) -> None:
         if self.horizon not in HORIZON_MODES:
             raise ConfigError(f"unknown horizon mode {self.horizon!r} (choose from {', '.join(HORIZON_MODES)})")
         if self.noise not in NOISE_MODES:
             raise ConfigError(f"unknown noise mode {self.noise!r} (choose from {', '.join(NOISE_MODES)})")
+        if self.model_noise not in NOISE_MODES:
+            raise ConfigError(f"unknown model noise mode {self.model_noise!r} (choose from {', '.join(NOISE_MODES)})")
         for key, value in asdict(self).items():
             if isinstance(value, (bool, str)):
                 continue

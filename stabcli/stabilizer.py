@@ -12,7 +12,7 @@ matrix at once: the output depends only on frames ``0..k`` and commands up to
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -143,6 +143,11 @@ class CausalStabilizer:
         The crop window (default: the budget of ``config.compensation``; a
         fitted crop passes the bounds fitted to the video). With
         ``config.compensation.project`` the filter is kept inside it.
+    model_noise_factor : mapping, optional
+        Per commanded channel, a factor on its configured model noise
+        (:func:`~stabcli.intention.noise.choose_model_noise`, from a first pass).
+    record : bool
+        Keep what the commanded filters are given (:attr:`IntentionEstimator.trace`).
     """
 
     def __init__(
@@ -156,6 +161,8 @@ class CausalStabilizer:
         noise: dict[str, Any] | None = None,
         commands: IntervalCommands | None = None,
         bounds: Bounds | None = None,
+        model_noise_factor: Mapping[str, float] | None = None,
+        record: bool = False,
     ) -> None:
         self.config = config
         self.width, self.height = width, height
@@ -176,7 +183,8 @@ class CausalStabilizer:
         #: The summary's ``noise``: how the filter's jitter levels were chosen (``noise``: by the
         #: caller that measured them on a first pass; else the configured levels, one pass).
         self.noise = choose_noise(config.filter, None)[1] if noise is None else noise
-        self.intention = IntentionEstimator(config.filter, width, nominal_dt_s, self.model)
+        self.intention = IntentionEstimator(config.filter, width, nominal_dt_s, self.model,
+                                            model_noise_factor=model_noise_factor, record=record)
         self.reset()
 
     @property

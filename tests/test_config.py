@@ -41,7 +41,7 @@ def test_filter_defaults() -> None:
         "model_xy": 0.01, "model_log_scale": 0.01, "model_angle_deg": 1.5,
         "free_accel_xy": 0.015, "free_accel_angle_deg": 1.0, "free_accel_log_scale": 0.03,
         "fallback": True, "fallback_evidence_low": 0.1, "fallback_evidence_high": 0.5, "innovation_window_s": 0.3,
-        "horizon": "auto", "horizon_roll_deg": 2.0, "noise": "fixed",
+        "horizon": "auto", "horizon_roll_deg": 2.0, "noise": "fixed", "model_noise": "auto",
     }
 
 

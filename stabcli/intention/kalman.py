@@ -49,9 +49,10 @@ when the model had to be dropped.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from functools import partial
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -446,6 +447,8 @@ class IntentionEstimator:
         width: int,
         nominal_dt_s: float,
         model: VehicleModel | None,
+        model_noise_factor: Mapping[str, float] | None = None,
+        record: bool = False,
     ) -> None:
         self.config = config
         self.width = width
@@ -462,8 +465,15 @@ class IntentionEstimator:
         }
         self._accel = {"scale": c.free_accel_log_scale, "x": c.free_accel_xy * w, "y": c.free_accel_xy * w}
         self._accel_angle = math.radians(c.free_accel_angle_deg)
-        self._model_noise = {"angle": math.radians(c.model_angle_deg), "scale": c.model_log_scale,
-                             "x": c.model_xy * w, "y": c.model_xy * w}
+        #: The configured model noise; ``model_noise_factor`` (per channel, from
+        #: :func:`~stabcli.intention.noise.choose_model_noise`) multiplies it.
+        self.configured_model_noise = {"angle": math.radians(c.model_angle_deg), "scale": c.model_log_scale,
+                                       "x": c.model_xy * w, "y": c.model_xy * w}
+        self.model_noise_factor = dict(model_noise_factor or {})
+        self._model_noise = {ch: v * self.model_noise_factor.get(ch, 1.0)
+                             for ch, v in self.configured_model_noise.items()}
+        #: ``record``: what each commanded filter was given, per channel (:meth:`likelihood`).
+        self.trace: dict[str, list[tuple[Any, ...]]] | None = {} if record else None
         self.nominal_dt_s = nominal_dt_s
         # The evidence is a rate: nats per second, stated per frame at 30 fps. A frame at 10 fps
         # spans three 30 fps frames, so its log-likelihood ratio counts a third per frame; the
@@ -491,10 +501,38 @@ class IntentionEstimator:
             out.append(InputDynamics(a, g0 * unit, g1 * unit, d))
         return out
 
-    def _control_model(self, channel: str, dt_s: float) -> StateModel:
-        """The commanded channel's state-space model at interval ``dt_s``."""
+    def _control_model(self, channel: str, dt_s: float, model_noise: float | None = None) -> StateModel:
+        """The commanded channel's state-space model at interval ``dt_s`` (``model_noise``: instead of its own)."""
         j = self._jitter[channel]
-        return control_model(dt_s, self._dynamics(channel, dt_s), self._drift[channel], self._model_noise[channel], j)
+        noise = self._model_noise[channel] if model_noise is None else model_noise
+        return control_model(dt_s, self._dynamics(channel, dt_s), self._drift[channel], noise, j)
+
+    def likelihood(self, channel: str, model_noise: float) -> tuple[float, int]:
+        """The log-likelihood (nats, Student-t as :func:`innovation_log_likelihood`) of what the
+        commanded filter of ``channel`` was given (``record=True``), replayed through the same
+        filter with ``model_noise`` (channel units per sqrt(s)), and the number of updates."""
+        assert self.trace is not None, "record=True first"
+        j = self._jitter[channel]
+        f: ChannelFilter | None = None
+        total, updates = 0.0, 0
+        for event in self.trace.get(channel, []):
+            if event[0] == "start":
+                f = ChannelFilter(partial(self._control_model, channel, model_noise=model_noise), j,
+                                  self.nominal_dt_s)
+                f.start(event[1])
+            elif f is None:
+                continue
+            elif event[0] == "predict":
+                f.predict(event[1], event[2])
+            else:
+                e = f.update(event[1])
+                total += innovation_log_likelihood(float(e), f.S)
+                updates += 1
+        return total, updates
+
+    def _record(self, channel: str, *event: Any) -> None:
+        if self.trace is not None:
+            self.trace.setdefault(channel, []).append(event)
 
     def reset(self) -> None:
         """Start over (the next :meth:`start` defines the origin)."""
@@ -546,6 +584,7 @@ class IntentionEstimator:
             f.start(z[ch])
         for ch, f in self.filters_model.items():
             f.start(z[ch])
+            self._record(ch, "start", z[ch])
         self._u_prev = command.copy()
         self._k = 0
         return self._output()
@@ -578,6 +617,7 @@ class IntentionEstimator:
             f.predict(dt_s, np.zeros(0))
         for ch, f in self.filters_model.items():
             f.predict(dt_s, u[ch])
+            self._record(ch, "predict", dt_s, u[ch])
         return self._output()
 
     def update(self, pose: Similarity | None, command: NDArray[np.float64], dt_s: float) -> Similarity:
@@ -590,6 +630,7 @@ class IntentionEstimator:
                 if ch in self.filters_model:
                     fm = self.filters_model[ch]
                     e_model = fm.update(z[ch])
+                    self._record(ch, "update", z[ch])
                     d = evidence_against(e_model, fm.S, e_free, f.S)
                     self._evidence[ch] += alpha * (d * self._evidence_rate - self._evidence[ch])
             if self.config.fallback:
@@ -666,13 +707,17 @@ def evidence_against(e_model: float, s_model: float, e_free: float, s_free: floa
     ``sqrt(S)``: ``(nu + 1)/2 (ln(1 + e_m^2/(nu S_m)) - ln(1 + e_f^2/(nu S_f))) + ln(S_m/S_f)/2``.
     With ``dof = inf`` this is the Gaussian ratio ``(e_m^2/S_m - e_f^2/S_f)/2 + ln(S_m/S_f)/2``.
     """
-    sm, sf = max(s_model, 1e-300), max(s_free, 1e-300)
-    rm, rf = e_model * e_model / sm, e_free * e_free / sf
-    if math.isinf(dof):
-        fit = 0.5 * (rm - rf)
-    else:
-        fit = 0.5 * (dof + 1.0) * (math.log1p(rm / dof) - math.log1p(rf / dof))
-    return fit + 0.5 * math.log(sm / sf)
+    return innovation_log_likelihood(e_free, s_free, dof) - innovation_log_likelihood(e_model, s_model, dof)
+
+
+def innovation_log_likelihood(e: float, s: float, dof: float = EVIDENCE_DOF) -> float:
+    """One innovation's log-likelihood (nats, without the constant) under the Student-t of
+    :func:`evidence_against`: ``-ln(S)/2 - (nu + 1)/2 ln(1 + e^2/(nu S))``; their difference
+    between the two filters is :func:`evidence_against`."""
+    sv = max(s, 1e-300)
+    r = e * e / sv
+    fit = 0.5 * r if math.isinf(dof) else 0.5 * (dof + 1.0) * math.log1p(r / dof)
+    return -fit - 0.5 * math.log(sv)
 
 
 def _fractional(kp: float, tp_s: float, dt_s: float, theta: float) -> tuple[float, float, float, int]:

@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stabcli.config import FilterConfig
+from stabcli.intention.kalman import IntentionEstimator
 from stabcli.types import POSE_COLUMN, MotionTrack
 
 #: Standard deviation (s) of the Gaussian whose smoothing is taken as the slow (intended) path.
@@ -168,3 +169,56 @@ def choose_noise(config: FilterConfig, track: MotionTrack | None) -> tuple[Filte
     return used, noise_report(config, used, estimate,
                               f"measured on this video: high-pass ({HIGH_PASS_S:.2f} s Gaussian) residual of the "
                               f"measured path, robust RMS, within {FLOOR}x-{CEILING:.0f}x the configured levels")
+
+
+#: The factors of the configured model noise ``--model-noise auto`` chooses from (per commanded
+#: channel). None above 1: a larger likelihood under more model noise is as often shake the
+#: configured jitter level understates (non-white shake, or a low frame rate, where the per-frame
+#: jitter exceeds its 30 fps density) as model error, and more model noise would then pass more of
+#: it (measured: 4x chosen at 10 fps on bench flights with a good model, 30 % more error); a model
+#: that does not fit is the fallback's to drop. Below about 0.1 the likelihood is flat (the drift
+#: state and the jitter then set the filter), so the grid stops there.
+MODEL_NOISE_FACTORS = (0.1, 0.25, 0.5, 1.0)
+#: Log-likelihood differences below this many nats are not evidence: the larger factor (the less
+#: trusting filter, the configured one at most) wins such a tie.
+LIKELIHOOD_TIE_NATS = 1.0
+
+
+def choose_model_noise(intention: IntentionEstimator, mode: str) -> tuple[dict[str, float], dict[str, Any]]:
+    """Per commanded channel, the factor of its configured model noise that ``--model-noise auto`` uses,
+    and the summary's report.
+
+    ``intention`` has run over the first pass with ``record=True`` and the
+    configured levels. Per channel, its commanded filter is replayed on the same
+    measurements and inputs with each factor of :data:`MODEL_NOISE_FACTORS`;
+    the factor whose innovations are likeliest (Student-t, as the fallback's
+    evidence) is used; within :data:`LIKELIHOOD_TIE_NATS` of the best, the
+    largest. This is the innovation-based (maximum-likelihood) estimate of the
+    model error's level on this flight: where the model predicts the measured
+    path well the filter trusts it more (less of the shake passes), where it
+    predicts it worse less. Channels with fewer than :data:`MIN_FRAMES`
+    updates keep the configured level. Only the noise comes from the whole
+    video; the filter that uses it stays causal.
+    """
+    if mode == "fixed" or intention.trace is None:
+        return {}, {"mode": mode, "how": "the configured levels" + (" (--model-noise fixed)" if mode == "fixed"
+                                                                     else " (one pass: no first pass to measure on)")}
+    factors: dict[str, float] = {}
+    per_channel: dict[str, Any] = {}
+    for ch in intention.filters_model:
+        base = intention.configured_model_noise[ch]
+        scores = [(f, *intention.likelihood(ch, base * f)) for f in MODEL_NOISE_FACTORS]
+        updates = scores[0][2]
+        if updates < MIN_FRAMES:
+            per_channel[ch] = {"factor": 1.0, "updates": updates, "how": f"fewer than {MIN_FRAMES} updates"}
+            continue
+        best = max(ll for _, ll, _ in scores)
+        chosen = max(f for f, ll, _ in scores if ll >= best - LIKELIHOOD_TIE_NATS)
+        factors[ch] = chosen
+        reference = next(ll for f, ll, _ in scores if f == 1.0)
+        per_channel[ch] = {"factor": chosen, "updates": updates,
+                           "log_likelihood_vs_configured": {f"{f:g}": round(ll - reference, 2) for f, ll, _ in scores}}
+    return factors, {"mode": mode, "channels": per_channel,
+                     "how": f"maximum likelihood of the commanded filter's innovations on the first pass, factors "
+                            f"{', '.join(f'{f:g}' for f in MODEL_NOISE_FACTORS)} of the configured model noise "
+                            f"(ties within {LIKELIHOOD_TIE_NATS:g} nat: the largest)"}

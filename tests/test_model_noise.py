@@ -1,0 +1,123 @@
+"""--model-noise auto: the command model's noise chosen per channel by the likelihood of its innovations."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from stabcli.cli import cli
+from stabcli.config import FilterConfig
+from stabcli.intention.kalman import IntentionEstimator, innovation_log_likelihood
+from stabcli.intention.noise import MODEL_NOISE_FACTORS, choose_model_noise
+from stabcli.intention.vehicle import VehicleModel
+from stabcli.motion.geometry import Similarity
+from stabcli.synth.config import SynthConfig
+from stabcli.synth.flight import write_synthetic_flight
+from tests.test_smoothing import WIDTH, _model
+
+
+def _flight(seed: int, fps: float = 30.0, jitter_px: float = 3.0) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """20 s of held roll steps through :func:`_model` (1 kHz truth) plus white jitter: dt, roll, truth, measured."""
+    dt = 1 / fps
+    n = int(20 * fps)
+    t = np.arange(n) * dt
+    rng = np.random.default_rng(seed)
+    levels = rng.choice([-0.6, -0.3, 0.0, 0.0, 0.3, 0.6], 10)
+    roll = levels[np.minimum((t / 2.0).astype(int), 9)]
+    fine = 1e-3
+    t_fine = np.arange(0, t[-1] + fine, fine)
+    cmds = np.zeros((len(t_fine), 4))
+    cmds[:, 0] = roll[np.minimum((t_fine / dt).astype(int), n - 1)]
+    v = _model().channel_rate("x", cmds, fine) * WIDTH
+    truth = np.interp(t, t_fine, np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * fine)]))
+    return dt, roll, truth, truth + rng.normal(0, jitter_px, n)
+
+
+def _run(model: VehicleModel, dt: float, roll: np.ndarray, z: np.ndarray, factor: dict[str, float] | None = None,
+         record: bool = False) -> tuple[IntentionEstimator, np.ndarray, list[tuple[float, float]]]:
+    est = IntentionEstimator(FilterConfig(fallback=False), WIDTH, dt, model, model_noise_factor=factor, record=record)
+    out = [est.start(Similarity(0, 0, z[0], 0), np.array([roll[0], 0, 0, 0])).tx_px]
+    innovations = []
+    for k in range(1, len(z)):
+        est.predict(dt)
+        fm = est.filters_model["x"]
+        out.append(est.update(Similarity(0, 0, z[k], 0), np.array([roll[k], 0, 0, 0]), dt).tx_px)
+        innovations.append((float(fm.kf.y), fm.S))
+    return est, np.array(out), innovations
+
+
+def test_the_replayed_likelihood_is_the_recorded_filter_s() -> None:
+    """Replaying the record with the configured noise is the filter that ran: the same innovations."""
+    dt, roll, _, z = _flight(3)
+    est, _, innovations = _run(_model(), dt, roll, z, record=True)
+    ll, updates = est.likelihood("x", est.configured_model_noise["x"])
+    assert updates == len(z) - 1
+    assert ll == pytest.approx(sum(innovation_log_likelihood(e, s) for e, s in innovations), rel=1e-9)
+
+
+@pytest.mark.parametrize(("fps", "jitter_px"), [(30.0, 3.0), (10.0, 1.5)])
+def test_a_model_that_fits_is_trusted_more_and_the_path_gets_closer(fps: float, jitter_px: float) -> None:
+    """With the model the flight was flown with, the likeliest model noise is below the configured
+    one, and the intended path it gives is closer to the truth than the configured noise's. (At
+    10 fps with the jitter the filter expects there: a third of the variance per frame, its jitter
+    being a density. With 3 px per frame at 10 fps the configured level stays: the shake the filter
+    understates is not read as a better model.)"""
+    for seed in range(3):
+        dt, roll, truth, z = _flight(seed, fps, jitter_px)
+        est, configured, _ = _run(_model(), dt, roll, z, record=True)
+        factors, report = choose_model_noise(est, "auto")
+        assert factors["x"] < 1.0, report
+        _, chosen, _ = _run(_model(), dt, roll, z, factor=factors)
+        err = [float(np.sqrt(np.mean((p - truth - np.mean(p - truth)) ** 2))) for p in (configured, chosen)]
+        assert err[1] < 0.9 * err[0], err
+
+
+def test_a_model_that_does_not_fit_keeps_the_configured_noise() -> None:
+    """A model 60 % too strong predicts worse with less noise: the configured level stays (never more)."""
+    for seed in range(3):
+        dt, roll, _, z = _flight(seed)
+        est, _, _ = _run(_model(kp=0.4), dt, roll, z, record=True)
+        factors, report = choose_model_noise(est, "auto")
+        assert factors["x"] == 1.0, report
+        assert max(MODEL_NOISE_FACTORS) == 1.0
+
+
+def test_fixed_or_unrecorded_keeps_the_configured_noise() -> None:
+    dt, roll, _, z = _flight(0)
+    est, _, _ = _run(_model(), dt, roll, z, record=False)
+    assert choose_model_noise(est, "auto")[0] == {}
+    est, _, _ = _run(_model(), dt, roll, z, record=True)
+    factors, report = choose_model_noise(est, "fixed")
+    assert factors == {} and "--model-noise fixed" in report["how"]
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("model_noise") / "flight"
+    write_synthetic_flight(out, SynthConfig(seconds=4.0, width=192, height=108, seed=5))
+    return out
+
+
+def _summary(flight: Path, out: Path, *args: str) -> dict[str, object]:
+    r = CliRunner().invoke(cli, ["stabilize", str(flight / "flight.mp4"), "--controls", str(flight / "controls.csv"),
+                                 "--model", "default", "-o", str(out), "-q", "--no-side-by-side", *args])
+    assert r.exit_code == 0, r.output
+    summary: dict[str, object] = json.loads((out / "flight.summary.json").read_text())
+    return summary
+
+
+def test_stabilize_reports_the_model_noise_it_chose(flight: Path, tmp_path: Path) -> None:
+    auto = _summary(flight, tmp_path / "auto")["noise"]
+    assert isinstance(auto, dict)
+    chosen = auto["model_noise"]
+    assert chosen["mode"] == "auto" and set(chosen["channels"]) == {"scale", "x", "y"}
+    for ch in chosen["channels"].values():
+        assert ch["factor"] in MODEL_NOISE_FACTORS
+        assert set(ch["log_likelihood_vs_configured"]) == {f"{f:g}" for f in MODEL_NOISE_FACTORS}
+    fixed = _summary(flight, tmp_path / "fixed", "--model-noise", "fixed")["noise"]
+    assert isinstance(fixed, dict) and fixed["model_noise"]["mode"] == "fixed"
+    assert "channels" not in fixed["model_noise"]
