@@ -350,14 +350,17 @@ class CausalPlan(_Replay):
             raise InputError(f"{video}: no video frames could be decoded")
         stamps = [r.timestamp_us for r in results]
         factors: dict[str, float] = {}
+        jitter_factors: dict[str, float] = {}
         if stab.intention.filters_model:
-            factors, report = choose_model_noise(stab.intention, config.filter.model_noise if record else "fixed")
+            factors, jitter_factors, report = choose_model_noise(stab.intention,
+                                                                 config.filter.model_noise if record else "fixed")
             self.noise = {**self.noise, "model_noise": report}
-        if any(f != 1.0 for f in factors.values()):
+        if any(f != 1.0 for f in (*factors.values(), *jitter_factors.values())):
             # Pass 1 again with the chosen model noise (the crop is fitted to its path).
             results.clear()
             stab = CausalStabilizer(config, width, height, dt_s, model, ReplayEstimator(estimates, stab.analysis_scale),
-                                    commands=controls, model_noise_factor=factors)
+                                    commands=controls, model_noise_factor=factors,
+                                    model_jitter_factor=jitter_factors)
             run(stab, ((np.zeros((1, 1), dtype=np.uint8), t_us) for t_us in stamps), None)
         poses = np.array([r.accumulated.as_array() for r in results])
         intended = np.array([r.intended.as_array() for r in results])
@@ -382,7 +385,8 @@ class CausalPlan(_Replay):
             horizon = cast("HorizonMode", self.horizon)  # "level" or "follow", as chosen above
             inside = replace(config, filter=replace(config.filter, horizon=horizon))
             again = CausalStabilizer(inside, width, height, dt_s, model, ReplayEstimator(estimates, stab.analysis_scale),
-                                     noise=stab.noise, commands=controls, bounds=window, model_noise_factor=factors)
+                                     noise=stab.noise, commands=controls, bounds=window, model_noise_factor=factors,
+                                     model_jitter_factor=jitter_factors)
             unused = np.zeros((1, 1), dtype=np.uint8)
             run(again, ((unused, t_us) for t_us in stamps), None)
             intended = np.array([r.intended.as_array() for r in results])

@@ -199,13 +199,14 @@ class FilterConfig:
         larger R lags more), while it raises ITF and lowers the zoom on real videos.
     model_noise : {"auto", "fixed"}
         ``auto`` (the default): with commands and a first pass over the video
-        (the fitted crop, ``--model auto``), each commanded channel's model
-        noise is the configured one times the factor of
-        :data:`~stabcli.intention.noise.MODEL_NOISE_FACTORS` under which the
+        (the fitted crop's), each commanded channel's model noise and the
+        jitter of its commanded filter are the configured ones times the
+        factors of :data:`~stabcli.intention.noise.MODEL_NOISE_FACTORS` and
+        :data:`~stabcli.intention.noise.MODEL_JITTER_FACTORS` under which the
         commanded filter predicts the measured path best (its innovations'
         likelihood, :func:`~stabcli.intention.noise.choose_model_noise`): a
-        model that fits this flight is trusted more, one that fits it worse
-        less. ``fixed``: the configured levels.
+        model that fits this flight is trusted more. ``fixed``: the
+        configured levels.
     """
 
     jitter_xy: float = 0.004

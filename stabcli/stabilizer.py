@@ -163,6 +163,7 @@ class CausalStabilizer:
         bounds: Bounds | None = None,
         model_noise_factor: Mapping[str, float] | None = None,
         record: bool = False,
+        model_jitter_factor: Mapping[str, float] | None = None,
     ) -> None:
         self.config = config
         self.width, self.height = width, height
@@ -184,7 +185,8 @@ class CausalStabilizer:
         #: caller that measured them on a first pass; else the configured levels, one pass).
         self.noise = choose_noise(config.filter, None)[1] if noise is None else noise
         self.intention = IntentionEstimator(config.filter, width, nominal_dt_s, self.model,
-                                            model_noise_factor=model_noise_factor, record=record)
+                                            model_noise_factor=model_noise_factor, record=record,
+                                            model_jitter_factor=model_jitter_factor)
         self.reset()
 
     @property

@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from stabcli.cli import cli
 from stabcli.config import FilterConfig
 from stabcli.intention.kalman import IntentionEstimator, innovation_log_likelihood
-from stabcli.intention.noise import MODEL_NOISE_FACTORS, choose_model_noise
+from stabcli.intention.noise import MODEL_JITTER_FACTORS, MODEL_NOISE_FACTORS, choose_model_noise
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.motion.geometry import Similarity
 from stabcli.synth.config import SynthConfig
@@ -38,8 +38,10 @@ def _flight(seed: int, fps: float = 30.0, jitter_px: float = 3.0) -> tuple[float
 
 
 def _run(model: VehicleModel, dt: float, roll: np.ndarray, z: np.ndarray, factor: dict[str, float] | None = None,
-         record: bool = False) -> tuple[IntentionEstimator, np.ndarray, list[tuple[float, float]]]:
-    est = IntentionEstimator(FilterConfig(fallback=False), WIDTH, dt, model, model_noise_factor=factor, record=record)
+         record: bool = False, jitter_factor: dict[str, float] | None = None,
+         ) -> tuple[IntentionEstimator, np.ndarray, list[tuple[float, float]]]:
+    est = IntentionEstimator(FilterConfig(fallback=False), WIDTH, dt, model, model_noise_factor=factor, record=record,
+                             model_jitter_factor=jitter_factor)
     out = [est.start(Similarity(0, 0, z[0], 0), np.array([roll[0], 0, 0, 0])).tx_px]
     innovations = []
     for k in range(1, len(z)):
@@ -59,19 +61,21 @@ def test_the_replayed_likelihood_is_the_recorded_filter_s() -> None:
     assert ll == pytest.approx(sum(innovation_log_likelihood(e, s) for e, s in innovations), rel=1e-9)
 
 
-@pytest.mark.parametrize(("fps", "jitter_px"), [(30.0, 3.0), (10.0, 1.5)])
+@pytest.mark.parametrize(("fps", "jitter_px"), [(30.0, 3.0), (10.0, 1.5), (10.0, 3.0)])
 def test_a_model_that_fits_is_trusted_more_and_the_path_gets_closer(fps: float, jitter_px: float) -> None:
     """With the model the flight was flown with, the likeliest model noise is below the configured
-    one, and the intended path it gives is closer to the truth than the configured noise's. (At
-    10 fps with the jitter the filter expects there: a third of the variance per frame, its jitter
-    being a density. With 3 px per frame at 10 fps the configured level stays: the shake the filter
-    understates is not read as a better model.)"""
+    one or the likeliest jitter above it, and the intended path they give is closer to the truth
+    than the configured levels'. At 10 fps with 3 px per frame the shake is about twice what the
+    filter expects there (its jitter is a density: a third of the 30 fps variance per frame):
+    the jitter factor finds it."""
     for seed in range(3):
         dt, roll, truth, z = _flight(seed, fps, jitter_px)
         est, configured, _ = _run(_model(), dt, roll, z, record=True)
-        factors, report = choose_model_noise(est, "auto")
-        assert factors["x"] < 1.0, report
-        _, chosen, _ = _run(_model(), dt, roll, z, factor=factors)
+        factors, jitter_factors, report = choose_model_noise(est, "auto")
+        assert factors["x"] < 1.0 or jitter_factors["x"] > 1.0, report
+        if fps == 10.0 and jitter_px == 3.0:
+            assert jitter_factors["x"] > 1.0, report
+        _, chosen, _ = _run(_model(), dt, roll, z, factor=factors, jitter_factor=jitter_factors)
         err = [float(np.sqrt(np.mean((p - truth - np.mean(p - truth)) ** 2))) for p in (configured, chosen)]
         assert err[1] < 0.9 * err[0], err
 
@@ -81,18 +85,18 @@ def test_a_model_that_does_not_fit_keeps_the_configured_noise() -> None:
     for seed in range(3):
         dt, roll, _, z = _flight(seed)
         est, _, _ = _run(_model(kp=0.4), dt, roll, z, record=True)
-        factors, report = choose_model_noise(est, "auto")
-        assert factors["x"] == 1.0, report
-        assert max(MODEL_NOISE_FACTORS) == 1.0
+        factors, jitter_factors, report = choose_model_noise(est, "auto")
+        assert factors["x"] == 1.0 and jitter_factors["x"] == 1.0, report
+        assert max(MODEL_NOISE_FACTORS) == 1.0 and min(MODEL_JITTER_FACTORS) == 1.0
 
 
 def test_fixed_or_unrecorded_keeps_the_configured_noise() -> None:
     dt, roll, _, z = _flight(0)
     est, _, _ = _run(_model(), dt, roll, z, record=False)
-    assert choose_model_noise(est, "auto")[0] == {}
+    assert choose_model_noise(est, "auto")[:2] == ({}, {})
     est, _, _ = _run(_model(), dt, roll, z, record=True)
-    factors, report = choose_model_noise(est, "fixed")
-    assert factors == {} and "--model-noise fixed" in report["how"]
+    factors, jitter_factors, report = choose_model_noise(est, "fixed")
+    assert factors == jitter_factors == {} and "--model-noise fixed" in report["how"]
 
 
 @pytest.fixture(scope="module")
@@ -116,8 +120,9 @@ def test_stabilize_reports_the_model_noise_it_chose(flight: Path, tmp_path: Path
     chosen = auto["model_noise"]
     assert chosen["mode"] == "auto" and set(chosen["channels"]) == {"scale", "x", "y"}
     for ch in chosen["channels"].values():
-        assert ch["factor"] in MODEL_NOISE_FACTORS
-        assert set(ch["log_likelihood_vs_configured"]) == {f"{f:g}" for f in MODEL_NOISE_FACTORS}
+        assert ch["factor"] in MODEL_NOISE_FACTORS and ch["jitter_factor"] in MODEL_JITTER_FACTORS
+        assert set(ch["log_likelihood_vs_configured"]) == {f"{q:g}x{r:g}" for q in MODEL_NOISE_FACTORS
+                                                           for r in MODEL_JITTER_FACTORS}
     fixed = _summary(flight, tmp_path / "fixed", "--model-noise", "fixed")["noise"]
     assert isinstance(fixed, dict) and fixed["model_noise"]["mode"] == "fixed"
     assert "channels" not in fixed["model_noise"]

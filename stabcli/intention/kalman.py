@@ -449,6 +449,7 @@ class IntentionEstimator:
         model: VehicleModel | None,
         model_noise_factor: Mapping[str, float] | None = None,
         record: bool = False,
+        model_jitter_factor: Mapping[str, float] | None = None,
     ) -> None:
         self.config = config
         self.width = width
@@ -472,6 +473,11 @@ class IntentionEstimator:
         self.model_noise_factor = dict(model_noise_factor or {})
         self._model_noise = {ch: v * self.model_noise_factor.get(ch, 1.0)
                              for ch, v in self.configured_model_noise.items()}
+        #: The configured jitter (measurement noise) per channel; the commanded filters' is
+        #: ``model_jitter_factor`` times it.
+        self.configured_jitter = dict(self._jitter)
+        self.model_jitter_factor = dict(model_jitter_factor or {})
+        self._model_jitter = {ch: v * self.model_jitter_factor.get(ch, 1.0) for ch, v in self._jitter.items()}
         #: ``record``: what each commanded filter was given, per channel (:meth:`likelihood`).
         self.trace: dict[str, list[tuple[Any, ...]]] | None = {} if record else None
         self.nominal_dt_s = nominal_dt_s
@@ -501,24 +507,27 @@ class IntentionEstimator:
             out.append(InputDynamics(a, g0 * unit, g1 * unit, d))
         return out
 
-    def _control_model(self, channel: str, dt_s: float, model_noise: float | None = None) -> StateModel:
-        """The commanded channel's state-space model at interval ``dt_s`` (``model_noise``: instead of its own)."""
-        j = self._jitter[channel]
+    def _control_model(self, channel: str, dt_s: float, model_noise: float | None = None,
+                       jitter: float | None = None) -> StateModel:
+        """The commanded channel's state-space model at interval ``dt_s`` (``model_noise``,
+        ``jitter``: instead of its own)."""
+        j = self._model_jitter[channel] if jitter is None else jitter
         noise = self._model_noise[channel] if model_noise is None else model_noise
         return control_model(dt_s, self._dynamics(channel, dt_s), self._drift[channel], noise, j)
 
-    def likelihood(self, channel: str, model_noise: float) -> tuple[float, int]:
+    def likelihood(self, channel: str, model_noise: float, jitter: float | None = None) -> tuple[float, int]:
         """The log-likelihood (nats, Student-t as :func:`innovation_log_likelihood`) of what the
         commanded filter of ``channel`` was given (``record=True``), replayed through the same
-        filter with ``model_noise`` (channel units per sqrt(s)), and the number of updates."""
+        filter with ``model_noise`` (channel units per sqrt(s)) and ``jitter`` (its measurement
+        noise; None: the configured), and the number of updates."""
         assert self.trace is not None, "record=True first"
         j = self._jitter[channel]
         f: ChannelFilter | None = None
         total, updates = 0.0, 0
         for event in self.trace.get(channel, []):
             if event[0] == "start":
-                f = ChannelFilter(partial(self._control_model, channel, model_noise=model_noise), j,
-                                  self.nominal_dt_s)
+                f = ChannelFilter(partial(self._control_model, channel, model_noise=model_noise,
+                                          jitter=j if jitter is None else jitter), j, self.nominal_dt_s)
                 f.start(event[1])
             elif f is None:
                 continue

@@ -1,4 +1,4 @@
-"""Jitter levels measured on each video (``--noise auto``).
+"""Noise levels measured on each video: the jitter (``--noise auto``) and the command model's (``--model-noise auto``).
 
 The Kalman filter's measurement noise R is the jitter it should remove. A
 fixed level fits one kind of footage only (the shipped 0.004 of the frame
@@ -22,6 +22,12 @@ and are fps-free like the settings they replace (a band-limited shake has the
 same sample RMS at 10, 30 or 60 fps; :func:`~stabcli.intention.kalman.measurement_noise`
 turns it into a density). Only the filter's noise comes from the whole video;
 the filter that uses it stays causal.
+
+``--model-noise auto`` (:func:`choose_model_noise`, the default with commands and a
+first pass) sets how far the commanded filter trusts the vehicle model on this
+flight: its model noise and its jitter are chosen by the likelihood of its own
+innovations over the first pass (innovation-based maximum likelihood), only ever
+toward more trust than the configured levels.
 """
 
 from __future__ import annotations
@@ -179,46 +185,59 @@ def choose_noise(config: FilterConfig, track: MotionTrack | None) -> tuple[Filte
 #: that does not fit is the fallback's to drop. Below about 0.1 the likelihood is flat (the drift
 #: state and the jitter then set the filter), so the grid stops there.
 MODEL_NOISE_FACTORS = (0.1, 0.25, 0.5, 1.0)
+#: The factors of the jitter (standard deviation) the commanded filter's measurement noise is chosen
+#: from, with the model noise.
+MODEL_JITTER_FACTORS = (1.0, 1.5, 2.0, 3.0)
 #: Log-likelihood differences below this many nats are not evidence: the larger factor (the less
 #: trusting filter, the configured one at most) wins such a tie.
 LIKELIHOOD_TIE_NATS = 1.0
 
 
-def choose_model_noise(intention: IntentionEstimator, mode: str) -> tuple[dict[str, float], dict[str, Any]]:
-    """Per commanded channel, the factor of its configured model noise that ``--model-noise auto`` uses,
-    and the summary's report.
+def choose_model_noise(intention: IntentionEstimator,
+                       mode: str) -> tuple[dict[str, float], dict[str, float], dict[str, Any]]:
+    """Per commanded channel, the factors of its configured model noise and of its measurement
+    noise (jitter) that ``--model-noise auto`` uses in the commanded filter, and the summary's report.
 
     ``intention`` has run over the first pass with ``record=True`` and the
     configured levels. Per channel, its commanded filter is replayed on the same
-    measurements and inputs with each factor of :data:`MODEL_NOISE_FACTORS`;
-    the factor whose innovations are likeliest (Student-t, as the fallback's
-    evidence) is used; within :data:`LIKELIHOOD_TIE_NATS` of the best, the
-    largest. This is the innovation-based (maximum-likelihood) estimate of the
-    model error's level on this flight: where the model predicts the measured
-    path well the filter trusts it more (less of the shake passes), where it
-    predicts it worse less. Channels with fewer than :data:`MIN_FRAMES`
-    updates keep the configured level. Only the noise comes from the whole
+    measurements and inputs with each pair of :data:`MODEL_NOISE_FACTORS` and
+    :data:`MODEL_JITTER_FACTORS`; the pair whose innovations are likeliest
+    (Student-t, as the fallback's evidence) is used; within
+    :data:`LIKELIHOOD_TIE_NATS` of the best, the pair closest to the configured
+    levels (in log factors). This is the innovation-based (maximum-likelihood)
+    estimate of the model error and of the shake around the model's path on this
+    flight: where the model predicts the measured path well the filter trusts it
+    more (less of the shake passes). Channels with fewer than :data:`MIN_FRAMES`
+    updates keep the configured levels. Only the noise comes from the whole
     video; the filter that uses it stays causal.
     """
     if mode == "fixed" or intention.trace is None:
-        return {}, {"mode": mode, "how": "the configured levels" + (" (--model-noise fixed)" if mode == "fixed"
-                                                                     else " (one pass: no first pass to measure on)")}
-    factors: dict[str, float] = {}
+        return {}, {}, {"mode": mode, "how": "the configured levels" + (
+            " (--model-noise fixed)" if mode == "fixed" else " (one pass: no first pass to measure on)")}
+    q_factors: dict[str, float] = {}
+    r_factors: dict[str, float] = {}
     per_channel: dict[str, Any] = {}
     for ch in intention.filters_model:
-        base = intention.configured_model_noise[ch]
-        scores = [(f, *intention.likelihood(ch, base * f)) for f in MODEL_NOISE_FACTORS]
-        updates = scores[0][2]
+        base_q = intention.configured_model_noise[ch]
+        base_r = intention.configured_jitter[ch]
+        scores = [(q, r, *intention.likelihood(ch, base_q * q, base_r * r))
+                  for q in MODEL_NOISE_FACTORS for r in MODEL_JITTER_FACTORS]
+        updates = scores[0][3]
         if updates < MIN_FRAMES:
-            per_channel[ch] = {"factor": 1.0, "updates": updates, "how": f"fewer than {MIN_FRAMES} updates"}
+            per_channel[ch] = {"factor": 1.0, "jitter_factor": 1.0, "updates": updates,
+                               "how": f"fewer than {MIN_FRAMES} updates"}
             continue
-        best = max(ll for _, ll, _ in scores)
-        chosen = max(f for f, ll, _ in scores if ll >= best - LIKELIHOOD_TIE_NATS)
-        factors[ch] = chosen
-        reference = next(ll for f, ll, _ in scores if f == 1.0)
-        per_channel[ch] = {"factor": chosen, "updates": updates,
-                           "log_likelihood_vs_configured": {f"{f:g}": round(ll - reference, 2) for f, ll, _ in scores}}
-    return factors, {"mode": mode, "channels": per_channel,
-                     "how": f"maximum likelihood of the commanded filter's innovations on the first pass, factors "
-                            f"{', '.join(f'{f:g}' for f in MODEL_NOISE_FACTORS)} of the configured model noise "
-                            f"(ties within {LIKELIHOOD_TIE_NATS:g} nat: the largest)"}
+        best = max(ll for _, _, ll, _ in scores)
+        q, r = min(((q, r) for q, r, ll, _ in scores if ll >= best - LIKELIHOOD_TIE_NATS),
+                   key=lambda qr: abs(math.log(qr[0])) + abs(math.log(qr[1])))
+        q_factors[ch], r_factors[ch] = q, r
+        reference = next(ll for q0, r0, ll, _ in scores if q0 == 1.0 and r0 == 1.0)
+        per_channel[ch] = {"factor": q, "jitter_factor": r, "updates": updates,
+                           "log_likelihood_vs_configured": {f"{q0:g}x{r0:g}": round(ll - reference, 2)
+                                                            for q0, r0, ll, _ in scores}}
+    return q_factors, r_factors, {
+        "mode": mode, "channels": per_channel,
+        "how": f"maximum likelihood of the commanded filter's innovations on the first pass: model noise "
+               f"{', '.join(f'{f:g}' for f in MODEL_NOISE_FACTORS)} x the configured, jitter "
+               f"{', '.join(f'{f:g}' for f in MODEL_JITTER_FACTORS)} x (ties within {LIKELIHOOD_TIE_NATS:g} nat: "
+               f"the closest to the configured)"}
