@@ -202,6 +202,7 @@ def test_delayed_inputs_equal_the_former_delay_line_states() -> None:
     assert x.shape[0] == 2 + (2 + 7) + (2 + 0)
     x[0] = z[0]
     P = np.eye(x.shape[0]) * j**2 * 1e-2
+    P[0, 0] = _delay_line_model(DT, est._dynamics("scale", DT), 0.5, 0.5, j).R[0, 0]  # one measurement's variance
     want = [z[0]]
     for k in range(1, n):
         old = _delay_line_model(dt[k], est._dynamics("scale", dt[k]), 0.5, 0.5, j)

@@ -281,10 +281,13 @@ def step_noise(model: StateModel, before_start: NDArray[np.bool_], jitter: float
 
 
 def initial_covariance(model: StateModel, jitter: float) -> Array:
-    """Initial P: the first frame defines the origin, so positions start known
-    to within the jitter; velocities start at rest but uncertain."""
+    """Initial P: the first frame defines the origin, but its measurement carries that
+    frame's jitter, so the intended position starts known to within one measurement's
+    variance ``R`` (later frames then average the first frame's shake out instead of
+    keeping it as an offset of the whole path); velocities start at rest but uncertain."""
     n = model.F.shape[0]
     P = np.eye(n) * initial_variance(jitter)
+    P[0, 0] = model.R[0, 0]
     return P
 
 
