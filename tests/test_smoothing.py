@@ -462,3 +462,21 @@ def test_the_fallback_evidence_is_a_rate_a_right_model_is_kept_at_10_fps(fps: fl
     wrong = [_dropped_share(fps, seed, _model(kp=-0.25)) for seed in range(6)]
     assert max(right) <= 0.05, right
     assert min(wrong) >= 0.6, wrong
+
+
+@pytest.mark.parametrize("with_model", [False, True])
+def test_the_first_frame_s_shake_is_averaged_out_not_kept_as_an_offset(with_model: bool) -> None:
+    """The first measurement is the intention plus that frame's jitter: the filter starts unsure of
+    the intended position by one measurement's variance, so over the next frames the offset the first
+    frame's shake would leave shrinks from the start: over frames 1-9, 0.35x |z_0| on average (with
+    the former start, known to 1 % of R, 0.85x without a model and 0.66x with one)."""
+    jitter_px = 3.0
+    offsets, firsts = [], []
+    for seed in range(20):
+        rng = np.random.default_rng(100 + seed)
+        n = int(FPS)
+        z = rng.normal(0, jitter_px, n)  # hovering, sticks idle: the intention is 0 throughout
+        out = _run(_model() if with_model else None, np.zeros(n), z)
+        firsts.append(abs(z[0]))
+        offsets.append(abs(float(np.mean(out[1:10]))))
+    assert np.mean(offsets) < 0.5 * np.mean(firsts), (np.mean(offsets), np.mean(firsts))
