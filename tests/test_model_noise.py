@@ -126,3 +126,21 @@ def test_stabilize_reports_the_model_noise_it_chose(flight: Path, tmp_path: Path
     fixed = _summary(flight, tmp_path / "fixed", "--model-noise", "fixed")["noise"]
     assert isinstance(fixed, dict) and fixed["model_noise"]["mode"] == "fixed"
     assert "channels" not in fixed["model_noise"]
+
+
+def test_the_stacked_replay_is_one_filter_per_pair() -> None:
+    """likelihoods() runs every (model noise, jitter) pair in one pass; each equals its own filter's replay."""
+    dt, roll, _, z = _flight(2, 30.0)
+    z[[50, 51, 200]] = np.nan  # not measured: a failed frame (no update)
+    est = IntentionEstimator(FilterConfig(fallback=False), WIDTH, dt, _model(), record=True)
+    est.start(Similarity(0, 0, z[0], 0), np.array([roll[0], 0, 0, 0]))
+    for k in range(1, len(z)):
+        est.predict(dt * (1.1 if 300 <= k < 320 else 1.0))  # a variable frame rate for a while
+        pose = None if np.isnan(z[k]) else Similarity(0, 0, z[k], 0)
+        est.update(pose, np.array([roll[k], 0, 0, 0]), dt)
+    q0, r0 = est.configured_model_noise["x"], est.configured_jitter["x"]
+    pairs = [(q0 * q, r0 * r) for q in MODEL_NOISE_FACTORS for r in MODEL_JITTER_FACTORS]
+    stacked, updates = est.likelihoods("x", pairs)
+    one_by_one = [est.likelihood("x", q, r) for q, r in pairs]
+    assert updates == len(z) - 1 - 3 and all(n == updates for _, n in one_by_one)
+    np.testing.assert_allclose(stacked, [ll for ll, _ in one_by_one], rtol=1e-9)

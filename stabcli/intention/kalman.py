@@ -49,7 +49,7 @@ when the model had to be dropped.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import partial
 from typing import Any
@@ -542,6 +542,64 @@ class IntentionEstimator:
                 updates += 1
         return total, updates
 
+    def likelihoods(self, channel: str, pairs: Sequence[tuple[float, float]]) -> tuple[Array, int]:
+        """:meth:`likelihood` for many ``(model_noise, jitter)`` pairs at once, and the number of updates.
+
+        The same filter equations (:class:`~stabcli.intention.gaussian.LinearKalman`'s, Joseph
+        form) with the states and covariances of all pairs stacked: the matrices ``F``, ``B``
+        and ``H`` do not depend on the noise, so one pass over the record serves every pair
+        (:meth:`likelihood` is the reference, one filter per pair).
+        """
+        assert self.trace is not None, "record=True first"
+        j0 = self._jitter[channel]
+        g = len(pairs)
+        total = np.zeros(g)
+        updates = 0
+        models: list[StateModel] = []
+        Q = np.zeros((g, 0, 0))
+        built_dt: float | None = None
+        x = np.zeros((g, 0))
+        P = np.zeros((g, 0, 0))
+        inputs: DelayedInputs | None = None
+
+        def build(dt_s: float) -> list[StateModel]:
+            return [self._control_model(channel, dt_s, model_noise=q, jitter=r) for q, r in pairs]
+
+        for event in self.trace.get(channel, []):
+            if event[0] == "start":
+                models, built_dt = build(self.nominal_dt_s), self.nominal_dt_s
+                Q = np.stack([m.Q for m in models])
+                n = models[0].F.shape[0]
+                x = np.zeros((g, n))
+                x[:, 0] = event[1]
+                P = np.stack([initial_covariance(m, j0) for m in models])
+                inputs = DelayedInputs(models[0].delays)
+            elif inputs is None:
+                continue
+            elif event[0] == "predict":
+                dt_s = float(event[1])
+                if built_dt is None or abs(dt_s - built_dt) > 0.005 * built_dt:  # as ChannelFilter._set_dt
+                    models, built_dt = build(dt_s), dt_s
+                    Q = np.stack([m.Q for m in models])
+                m0 = models[0]
+                w, before = inputs.push(np.asarray(event[2], dtype=np.float64))  # a commanded filter has inputs
+                x = x @ m0.F.T + (m0.B @ w)[None, :]
+                step_q = np.stack([step_noise(m, before, j0) for m in models]) if before.any() else Q
+                P = m0.F @ P @ m0.F.T + step_q
+            else:
+                h = models[0].H[0]
+                R = np.array([m.R[0, 0] for m in models])
+                y = float(event[1]) - x @ h
+                PHT = P @ h
+                S = PHT @ h + R
+                K = PHT / S[:, None]
+                x = x + K * y[:, None]
+                I_KH = np.eye(len(h))[None, :, :] - K[:, :, None] * h[None, None, :]
+                P = I_KH @ P @ np.swapaxes(I_KH, 1, 2) + K[:, :, None] * K[:, None, :] * R[:, None, None]
+                total += innovation_log_likelihood(y, S)
+                updates += 1
+        return total, updates
+
     def _record(self, channel: str, *event: Any) -> None:
         if self.trace is not None:
             self.trace.setdefault(channel, []).append(event)
@@ -719,13 +777,18 @@ def evidence_against(e_model: float, s_model: float, e_free: float, s_free: floa
     ``sqrt(S)``: ``(nu + 1)/2 (ln(1 + e_m^2/(nu S_m)) - ln(1 + e_f^2/(nu S_f))) + ln(S_m/S_f)/2``.
     With ``dof = inf`` this is the Gaussian ratio ``(e_m^2/S_m - e_f^2/S_f)/2 + ln(S_m/S_f)/2``.
     """
-    return innovation_log_likelihood(e_free, s_free, dof) - innovation_log_likelihood(e_model, s_model, dof)
+    return float(innovation_log_likelihood(e_free, s_free, dof) - innovation_log_likelihood(e_model, s_model, dof))
 
 
-def innovation_log_likelihood(e: float, s: float, dof: float = EVIDENCE_DOF) -> float:
+def innovation_log_likelihood(e: Any, s: Any, dof: float = EVIDENCE_DOF) -> Any:
     """One innovation's log-likelihood (nats, without the constant) under the Student-t of
     :func:`evidence_against`: ``-ln(S)/2 - (nu + 1)/2 ln(1 + e^2/(nu S))``; their difference
-    between the two filters is :func:`evidence_against`."""
+    between the two filters is :func:`evidence_against`. ``e``, ``s``: floats, or arrays (elementwise)."""
+    if isinstance(e, np.ndarray) or isinstance(s, np.ndarray):
+        sa = np.maximum(s, 1e-300)
+        ra = e * e / sa
+        fa = 0.5 * ra if math.isinf(dof) else 0.5 * (dof + 1.0) * np.log1p(ra / dof)
+        return -fa - 0.5 * np.log(sa)
     sv = max(s, 1e-300)
     r = e * e / sv
     fit = 0.5 * r if math.isinf(dof) else 0.5 * (dof + 1.0) * math.log1p(r / dof)

@@ -220,9 +220,9 @@ def choose_model_noise(intention: IntentionEstimator,
     for ch in intention.filters_model:
         base_q = intention.configured_model_noise[ch]
         base_r = intention.configured_jitter[ch]
-        scores = [(q, r, *intention.likelihood(ch, base_q * q, base_r * r))
-                  for q in MODEL_NOISE_FACTORS for r in MODEL_JITTER_FACTORS]
-        updates = scores[0][3]
+        grid = [(q, r) for q in MODEL_NOISE_FACTORS for r in MODEL_JITTER_FACTORS]
+        lls, updates = intention.likelihoods(ch, [(base_q * q, base_r * r) for q, r in grid])
+        scores = [(q, r, float(ll), updates) for (q, r), ll in zip(grid, lls)]
         if updates < MIN_FRAMES:
             per_channel[ch] = {"factor": 1.0, "jitter_factor": 1.0, "updates": updates,
                                "how": f"fewer than {MIN_FRAMES} updates"}
