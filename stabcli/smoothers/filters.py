@@ -25,7 +25,7 @@ from scipy.signal import butter, lfilter, lfilter_zi
 from stabcli.config import FilterConfig
 from stabcli.errors import ConfigError
 from stabcli.intention.kalman import IntentionEstimator
-from stabcli.intention.noise import choose_noise
+from stabcli.intention.noise import choose_model_noise, choose_noise
 from stabcli.intention.vehicle import CHANNEL_INPUTS, VehicleModel
 from stabcli.motion.geometry import Similarity
 from stabcli.smoothers.base import SmootherBase, positive
@@ -95,7 +95,22 @@ class KalmanSmoother(SmootherBase):
         dt = track.intervals()
         # --noise auto: the jitter levels measured on the track, as stabilize measures them on its first pass.
         config, self.noise = choose_noise(self.config, track)
-        est = IntentionEstimator(config, track.width, float(dt[0]), self.model)
+        # --model-noise auto: as stabilize's first pass, the commanded filters record what they are
+        # given, and the run is repeated with the model noise and jitter their likelihood chooses.
+        record = self.model is not None and config.model_noise == "auto"
+        est = IntentionEstimator(config, track.width, float(dt[0]), self.model, record=record)
+        out = self._run(est, track, cmds, dt)
+        if self.model is not None:
+            factors, jitter_factors, report = choose_model_noise(est, config.model_noise if record else "fixed")
+            self.noise = {**self.noise, "model_noise": report}
+            if any(f != 1.0 for f in (*factors.values(), *jitter_factors.values())):
+                out = self._run(IntentionEstimator(config, track.width, float(dt[0]), self.model,
+                                                   model_noise_factor=factors, model_jitter_factor=jitter_factors),
+                                track, cmds, dt)
+        return out
+
+    def _run(self, est: IntentionEstimator, track: MotionTrack, cmds: FloatArray, dt: FloatArray) -> FloatArray:
+        n = track.n_frames
         # Each interval's commands at the log samples' own times, as stabilize integrates them.
         series = None
         if self.model is not None and track.log_times_s is not None and track.log_commands is not None \
