@@ -278,6 +278,30 @@ class _Replay:
         return with_command(out, command, command_in_log)
 
 
+def model_noise_of(measurement: Measurement, config: StabilizerConfig, model: VehicleModel | None,
+                   controls: ControlSeries | None) -> tuple[dict[str, float], dict[str, float], dict[str, Any] | None]:
+    """``--model-noise auto`` for a one-pass run that has an analysis pass (``--crop fixed`` with
+    ``--model auto``): the causal filter replayed over it once, recording, then
+    :func:`~stabcli.intention.noise.choose_model_noise`. The model noise and jitter factors per
+    channel and the report (None: no commanded channel, nothing to choose)."""
+    if not config.use_controls or model is None:
+        return {}, {}, None
+    record = config.filter.model_noise == "auto"
+    stab = CausalStabilizer(config, measurement.track.width, measurement.track.height, measurement.nominal_dt_s,
+                            model, measurement.replay_estimator(), commands=controls, record=record)
+    if not stab.intention.filters_model:
+        return {}, {}, None
+    if record:
+        unused = np.zeros((1, 1), dtype=np.uint8)
+        for r in measurement.results:
+            if controls is not None:
+                sample = controls.at(r.timestamp_us)
+                stab.step(unused, r.timestamp_us, sample.command.as_array(), sample.in_log)
+            else:
+                stab.step(unused, r.timestamp_us, np.zeros(4), False)
+    return choose_model_noise(stab.intention, config.filter.model_noise if record else "fixed")
+
+
 class CausalPlan(_Replay):
     """The causal stabilizer over the whole video, then its corrections bounded by a fitted crop.
 

@@ -451,9 +451,9 @@ def zoom_words(zoom: float) -> str:
               help="With commands: how far the filter trusts the command model. auto: per commanded channel, "
                    "the model noise (0.1-1x the built-in level) and the shake around the model's path (1-3x the "
                    "jitter level) under which the model predicts this flight's measured path best (maximum "
-                   "likelihood on the first pass of --crop fit): a model that fits the flight removes more "
-                   "shake. fixed: the built-in levels. The summary's noise.model_noise has the choice and its "
-                   "evidence.")
+                   "likelihood on the first pass: --crop fit's or --model auto's): a model that fits the "
+                   "flight removes more shake. fixed: the built-in levels. The summary's noise.model_noise has "
+                   "the choice and its evidence.")
 @click.option("--on-failure", type=click.Choice(FAILURE_POLICIES), default="predict", show_default=True,
               help="Policy for frames whose motion cannot be estimated: predict (use the filter's prediction) or "
                    "identity (assume no motion). Either way the frame's status is in the params CSV.")

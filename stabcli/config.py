@@ -199,7 +199,7 @@ class FilterConfig:
         larger R lags more), while it raises ITF and lowers the zoom on real videos.
     model_noise : {"auto", "fixed"}
         ``auto`` (the default): with commands and a first pass over the video
-        (the fitted crop's), each commanded channel's model noise and the
+        (the fitted crop's, or ``--model auto``'s analysis pass), each commanded channel's model noise and the
         jitter of its commanded filter are the configured ones times the
         factors of :data:`~stabcli.intention.noise.MODEL_NOISE_FACTORS` and
         :data:`~stabcli.intention.noise.MODEL_JITTER_FACTORS` under which the

@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stabcli import __version__
-from stabcli.analysis import CausalPlan, Measurement, OfflinePlan, measure_motion
+from stabcli.analysis import CausalPlan, Measurement, OfflinePlan, measure_motion, model_noise_of
 from stabcli.compensation.compositing import side_by_side_planes, side_by_side_size
 from stabcli.compensation.warping import Bounds, warp_yuv420
 from stabcli.config import AUTO_MODEL, EncoderConfig, StabilizerConfig
@@ -606,10 +606,14 @@ def make_stepper(job: StabilizeJob, info: VideoInfo, progress: ProgressCallback 
             return CausalPlan(job.video, cfg, job.model, job.controls, progress, measurement=replay)
         if replay is None:
             return CausalStabilizer(cfg, w, h, info.nominal_dt_s, job.model, commands=job.controls)
-        # --model auto's analysis pass is a first pass: the jitter levels are measured on it.
+        # --model auto's analysis pass is a first pass: the jitter levels, and the model noise, are measured on it.
         filter_cfg, noise = choose_noise(cfg.filter, replay.track)
-        return CausalStabilizer(replace(cfg, filter=filter_cfg), w, h, info.nominal_dt_s, job.model,
-                                replay.replay_estimator(), noise=noise, commands=job.controls)
+        cfg = replace(cfg, filter=filter_cfg)
+        factors, jitter_factors, report = model_noise_of(replay, cfg, job.model, job.controls)
+        if report is not None:
+            noise = {**noise, "model_noise": report}
+        return CausalStabilizer(cfg, w, h, info.nominal_dt_s, job.model, replay.replay_estimator(), noise=noise,
+                                commands=job.controls, model_noise_factor=factors, model_jitter_factor=jitter_factors)
     smoother = build_smoother(job.method, model=job.model, filter_config=job.config.filter,
                               compensation=job.config.compensation)
     return OfflinePlan(job.video, smoother, job.config, job.controls, progress)

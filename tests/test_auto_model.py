@@ -179,9 +179,9 @@ def _greys(path: Path) -> tuple[list[np.ndarray], list[int], float]:
 
 
 def test_auto_is_causal_given_its_model(rich_flight: Path, tmp_path: Path) -> None:
-    """Only the model's parameters (and the jitter levels, measured on the same analysis pass) come
-    from the whole flight: with them, frame k's intended pose is what a one-pass filter that has seen
-    frames 0..k only gives (the filter replayed estimates)."""
+    """Only the model's parameters (and the jitter levels and the model noise, measured on the same
+    analysis pass) come from the whole flight: with them, frame k's intended pose is what a one-pass
+    filter that has seen frames 0..k only gives (the filter replayed estimates)."""
     video, log = rich_flight / "flight.mp4", rich_flight / "controls.csv"
     r = CliRunner().invoke(cli, ["stabilize", str(video), "--controls", str(log), "-o", str(tmp_path),
                                  "--no-side-by-side", "--crop", "fixed", "--horizon", "follow", "--noise", "auto"])
@@ -202,7 +202,13 @@ def test_auto_is_causal_given_its_model(rich_flight: Path, tmp_path: Path) -> No
                      compensation=replace(base.compensation, crop="fixed"))
     cut = len(greys) // 2
     h, w = greys[0].shape
-    stab = CausalStabilizer(config, w, h, dt, model, commands=series)
+    chosen = noise["model_noise"]["channels"]
+    assert chosen and all(c["factor"] <= 1.0 <= c["jitter_factor"] for c in chosen.values()), chosen
+    # Some channel moved off the configured levels (else the replay below would not test them).
+    assert any(c["factor"] != 1.0 or c["jitter_factor"] != 1.0 for c in chosen.values()), chosen
+    stab = CausalStabilizer(config, w, h, dt, model, commands=series,
+                            model_noise_factor={ch: c["factor"] for ch, c in chosen.items()},
+                            model_jitter_factor={ch: c["jitter_factor"] for ch, c in chosen.items()})
     names = [c.name for c in PARAMS_COLUMNS]
     cols = [i for i, n in enumerate(names) if n.startswith(("intended_", "weight_", "acc_"))]
     rows = []
