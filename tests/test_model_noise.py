@@ -17,24 +17,7 @@ from stabcli.intention.vehicle import VehicleModel
 from stabcli.motion.geometry import Similarity
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.flight import write_synthetic_flight
-from tests.test_smoothing import WIDTH, _model
-
-
-def _flight(seed: int, fps: float = 30.0, jitter_px: float = 3.0) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
-    """20 s of held roll steps through :func:`_model` (1 kHz truth) plus white jitter: dt, roll, truth, measured."""
-    dt = 1 / fps
-    n = int(20 * fps)
-    t = np.arange(n) * dt
-    rng = np.random.default_rng(seed)
-    levels = rng.choice([-0.6, -0.3, 0.0, 0.0, 0.3, 0.6], 10)
-    roll = levels[np.minimum((t / 2.0).astype(int), 9)]
-    fine = 1e-3
-    t_fine = np.arange(0, t[-1] + fine, fine)
-    cmds = np.zeros((len(t_fine), 4))
-    cmds[:, 0] = roll[np.minimum((t_fine / dt).astype(int), n - 1)]
-    v = _model().channel_rate("x", cmds, fine) * WIDTH
-    truth = np.interp(t, t_fine, np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * fine)]))
-    return dt, roll, truth, truth + rng.normal(0, jitter_px, n)
+from tests.test_smoothing import WIDTH, _model, _stick_flight
 
 
 def _run(model: VehicleModel, dt: float, roll: np.ndarray, z: np.ndarray, factor: dict[str, float] | None = None,
@@ -54,7 +37,7 @@ def _run(model: VehicleModel, dt: float, roll: np.ndarray, z: np.ndarray, factor
 
 def test_the_replayed_likelihood_is_the_recorded_filter_s() -> None:
     """Replaying the record with the configured noise is the filter that ran: the same innovations."""
-    dt, roll, _, z = _flight(3)
+    dt, roll, _, z = _stick_flight(30.0, 3)
     est, _, innovations = _run(_model(), dt, roll, z, record=True)
     ll, updates = est.likelihood("x", est.configured_model_noise["x"])
     assert updates == len(z) - 1
@@ -69,7 +52,7 @@ def test_a_model_that_fits_is_trusted_more_and_the_path_gets_closer(fps: float, 
     filter expects there (its jitter is a density: a third of the 30 fps variance per frame):
     the jitter factor finds it."""
     for seed in range(3):
-        dt, roll, truth, z = _flight(seed, fps, jitter_px)
+        dt, roll, truth, z = _stick_flight(fps, seed, jitter_px)
         est, configured, _ = _run(_model(), dt, roll, z, record=True)
         factors, jitter_factors, report = choose_model_noise(est, "auto")
         assert factors["x"] < 1.0 or jitter_factors["x"] > 1.0, report
@@ -83,7 +66,7 @@ def test_a_model_that_fits_is_trusted_more_and_the_path_gets_closer(fps: float, 
 def test_a_model_that_does_not_fit_keeps_the_configured_noise() -> None:
     """A model 60 % too strong predicts worse with less noise: the configured level stays (never more)."""
     for seed in range(3):
-        dt, roll, _, z = _flight(seed)
+        dt, roll, _, z = _stick_flight(30.0, seed)
         est, _, _ = _run(_model(kp=0.4), dt, roll, z, record=True)
         factors, jitter_factors, report = choose_model_noise(est, "auto")
         assert factors["x"] == 1.0 and jitter_factors["x"] == 1.0, report
@@ -91,7 +74,7 @@ def test_a_model_that_does_not_fit_keeps_the_configured_noise() -> None:
 
 
 def test_fixed_or_unrecorded_keeps_the_configured_noise() -> None:
-    dt, roll, _, z = _flight(0)
+    dt, roll, _, z = _stick_flight(30.0, 0)
     est, _, _ = _run(_model(), dt, roll, z, record=False)
     assert choose_model_noise(est, "auto")[:2] == ({}, {})
     est, _, _ = _run(_model(), dt, roll, z, record=True)
@@ -130,7 +113,7 @@ def test_stabilize_reports_the_model_noise_it_chose(flight: Path, tmp_path: Path
 
 def test_the_stacked_replay_is_one_filter_per_pair() -> None:
     """likelihoods() runs every (model noise, jitter) pair in one pass; each equals its own filter's replay."""
-    dt, roll, _, z = _flight(2, 30.0)
+    dt, roll, _, z = _stick_flight(30.0, 2)
     z[[50, 51, 200]] = np.nan  # not measured: a failed frame (no update)
     est = IntentionEstimator(FilterConfig(fallback=False), WIDTH, dt, _model(), record=True)
     est.start(Similarity(0, 0, z[0], 0), np.array([roll[0], 0, 0, 0]))

@@ -423,10 +423,10 @@ def test_evidence_is_robust_to_outlying_measurements() -> None:
     assert evidence_against(0.3, 0.01, 0.1, 0.01) > 1.0
 
 
-def _stick_flight(fps: float, seed: int, jitter_px: float = 3.0) -> tuple[float, np.ndarray, np.ndarray]:
+def _stick_flight(fps: float, seed: int, jitter_px: float = 3.0) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
     """20 s of held roll steps through :func:`_model` (1 kHz truth), with white jitter of the
     same per-frame RMS at every frame rate (a camera shake is a displacement: its sample RMS
-    does not depend on how often it is sampled)."""
+    does not depend on how often it is sampled): dt, roll, the true path, the measured one."""
     dt = 1 / fps
     n = int(20 * fps)
     t = np.arange(n) * dt
@@ -439,11 +439,12 @@ def _stick_flight(fps: float, seed: int, jitter_px: float = 3.0) -> tuple[float,
     cmds[:, 0] = roll[np.minimum((t_fine / dt).astype(int), n - 1)]
     v = _model().channel_rate("x", cmds, fine) * WIDTH
     x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * fine)])
-    return dt, roll, np.interp(t, t_fine, x) + rng.normal(0, jitter_px, n)
+    truth = np.interp(t, t_fine, x)
+    return dt, roll, truth, truth + rng.normal(0, jitter_px, n)
 
 
 def _dropped_share(fps: float, seed: int, model: VehicleModel) -> float:
-    dt, roll, z = _stick_flight(fps, seed)
+    dt, roll, _, z = _stick_flight(fps, seed)
     est = IntentionEstimator(FilterConfig(), WIDTH, dt, model)
     est.start(Similarity(0, 0, z[0], 0), np.array([roll[0], 0, 0, 0]))
     for k in range(1, len(z)):
