@@ -127,3 +127,11 @@ def test_the_stacked_replay_is_one_filter_per_pair() -> None:
     one_by_one = [est.likelihood("x", q, r) for q, r in pairs]
     assert updates == len(z) - 1 - 3 and all(n == updates for _, n in one_by_one)
     np.testing.assert_allclose(stacked, [ll for ll, _ in one_by_one], rtol=1e-9)
+
+
+def test_too_few_updates_keep_the_configured_levels() -> None:
+    dt, roll, _, z = _stick_flight(30.0, 0)
+    est, _, _ = _run(_model(), dt, roll[:20], z[:20], record=True)
+    factors, jitter_factors, report = choose_model_noise(est, "auto")
+    assert factors == jitter_factors == {}
+    assert report["channels"]["x"]["factor"] == 1.0 and "fewer than" in report["channels"]["x"]["how"]
