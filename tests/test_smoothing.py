@@ -481,3 +481,35 @@ def test_the_first_frame_s_shake_is_averaged_out_not_kept_as_an_offset(with_mode
         firsts.append(abs(z[0]))
         offsets.append(abs(float(np.mean(out[1:10]))))
     assert np.mean(offsets) < 0.5 * np.mean(firsts), (np.mean(offsets), np.mean(firsts))
+
+
+def test_commanded_motion_is_turned_into_the_first_frame_s_axes() -> None:
+    """The path is measured in the axes of the first frame, which its roll jitter turns (here by 2
+    degrees); the model moves the camera along the level axes. A commanded sideways motion then
+    shows partly in y, and the commanded y filter must expect it (the level roll in frame 0's
+    axes turns the model's motion) instead of following it late as model error: trusting the
+    model, the intended y is 0.16 px RMS off the true y (1.40 px without the turn; the leak
+    itself, y's own motion, is 5 px RMS and more)."""
+    roll_0 = math.radians(2.0)
+    dt, roll, truth_x, _ = _stick_flight(FPS, 4, jitter_px=0.0)
+    rng = np.random.default_rng(4)
+    n = len(roll)
+    along = truth_x  # the commanded motion along the level x axis
+    x0 = math.cos(roll_0) * along + rng.normal(0, 1.0, n)
+    y0 = math.sin(roll_0) * along + rng.normal(0, 1.0, n)
+    angle = roll_0 + rng.normal(0, math.radians(0.3), n)
+    model = VehicleModel(channels={
+        "x": ChannelModel("x", (InputModel("roll", saturation_mlp(0.8), Fopdt(0.25, 0.3, 0.1)),)),
+        "y": ChannelModel("y", (InputModel("altitude", saturation_mlp(0.8), Fopdt(0.2, 0.3, 0.1)),)),
+    })
+    est = IntentionEstimator(FilterConfig(fallback=False), WIDTH, dt, model,
+                             model_noise_factor={"x": 0.1, "y": 0.1})
+    first = est.start(Similarity(0.0, 0.0, 0.0, 0.0), np.zeros(4))  # frame 0 is the origin
+    ys = [first.ty_px]
+    for k in range(1, n):
+        est.predict(dt)
+        ys.append(est.update(Similarity(angle[k], 0.0, x0[k], y0[k]), np.array([roll[k], 0, 0, 0]), dt).ty_px)
+    true_y = math.sin(roll_0) * along
+    err = np.asarray(ys) - true_y
+    assert float(np.sqrt(np.mean((true_y - np.mean(true_y)) ** 2))) > 5.0  # the leak is there to miss
+    assert float(np.sqrt(np.mean(err ** 2))) < 0.5, float(np.sqrt(np.mean(err ** 2)))

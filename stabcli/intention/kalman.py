@@ -536,6 +536,8 @@ class IntentionEstimator:
                 continue
             elif event[0] == "predict":
                 f.predict(event[1], event[2])
+            elif event[0] == "shift":
+                f.shift(event[1])
             else:
                 e = f.update(event[1])
                 total += innovation_log_likelihood(float(e), f.S)
@@ -586,6 +588,8 @@ class IntentionEstimator:
                 x = x @ m0.F.T + (m0.B @ w)[None, :]
                 step_q = np.stack([step_noise(m, before, j0) for m in models]) if before.any() else Q
                 P = m0.F @ P @ m0.F.T + step_q
+            elif event[0] == "shift":
+                x[:, 0] += event[1]
             else:
                 h = models[0].H[0]
                 R = np.array([m.R[0, 0] for m in models])
@@ -629,6 +633,10 @@ class IntentionEstimator:
             if self.model is not None and ch in self.model.channels and self.model.channels[ch].inputs:
                 self.inputs[ch] = tuple(i.command for i in self.model.channels[ch].inputs)
                 self.filters_model[ch] = ChannelFilter(partial(self._control_model, ch), j, dt0)
+        # The axes the commanded motion is in (:meth:`_rotate_commanded_motion`): the level roll
+        # (a slow random walk, as ``horizon="level"``), whatever the horizon shown.
+        self.axes = ChannelFilter(partial(level_model, drift=self._drift["angle"], jitter=self._jitter["angle"]),
+                                  self._jitter["angle"], dt0)
         self.weight = {ch: 1.0 for ch in self.filters_model}
         self._evidence = {ch: 0.0 for ch in self.filters_model}
         self.frames_dropped = {ch: 0 for ch in self.filters_model}
@@ -655,6 +663,7 @@ class IntentionEstimator:
         for ch, f in self.filters_model.items():
             f.start(z[ch])
             self._record(ch, "start", z[ch])
+        self.axes.start(z["angle"])
         self._u_prev = command.copy()
         self._k = 0
         return self._output()
@@ -683,18 +692,46 @@ class IntentionEstimator:
         self._k += 1
         held = self._u_prev if command is None else command
         u = self._static_inputs(held) if self.model is not None else {}
+        # The level roll before this step (frame k-1's): the axes the model's motion is in.
+        angle = self.axes.value() if self.filters_model else 0.0
+        self.axes.predict(dt_s, np.zeros(0))
         for ch, f in self.filters_free.items():
             f.predict(dt_s, np.zeros(0))
+        moved = {}
         for ch, f in self.filters_model.items():
+            before = f.value()
             f.predict(dt_s, u[ch])
+            moved[ch] = f.value() - before
             self._record(ch, "predict", dt_s, u[ch])
+        self._rotate_commanded_motion(angle, moved)
         return self._output()
+
+    def _rotate_commanded_motion(self, angle: float, moved: dict[str, float]) -> None:
+        """Turn this step's commanded translation into the axes of frame 0 (the path's coordinates).
+
+        The model moves the camera along the level (intended) axes; the path is measured in the
+        axes of the first frame, which that frame's roll jitter turns by ``angle`` (the level
+        roll in frame 0's axes, :attr:`axes`: it converges to minus the first frame's jitter).
+        Unturned, a commanded sideways motion leaks into the other axis by ``sin(angle)`` of it:
+        on a bench flight whose first frame is rolled by 1.4 degrees, 2 px/s of vertical drift per
+        100 px/s of yaw, which the filter then followed as model error. Applied to the commanded
+        filters' positions as a known shift (recorded, so :meth:`likelihood` replays it).
+        """
+        if not angle or not ({"x", "y"} & moved.keys()):
+            return
+        dx, dy = moved.get("x", 0.0), moved.get("y", 0.0)
+        c, s = math.cos(angle), math.sin(angle)
+        for ch, delta in (("x", (c - 1.0) * dx - s * dy), ("y", s * dx + (c - 1.0) * dy)):
+            if ch in self.filters_model and delta:
+                self.filters_model[ch].shift(delta)
+                self._record(ch, "shift", delta)
 
     def update(self, pose: Similarity | None, command: NDArray[np.float64], dt_s: float) -> Similarity:
         """Measurement update with the measured pose (None: no measurement)."""
         if pose is not None:
             z = _pose_values(pose)
             alpha = min(1.0, dt_s / self.config.innovation_window_s)
+            self.axes.update(z["angle"])
             for ch, f in self.filters_free.items():
                 e_free = f.update(z[ch])
                 if ch in self.filters_model:
