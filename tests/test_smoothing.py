@@ -513,3 +513,23 @@ def test_commanded_motion_is_turned_into_the_first_frame_s_axes() -> None:
     err = np.asarray(ys) - true_y
     assert float(np.sqrt(np.mean((true_y - np.mean(true_y)) ** 2))) > 5.0  # the leak is there to miss
     assert float(np.sqrt(np.mean(err ** 2))) < 0.5, float(np.sqrt(np.mean(err ** 2)))
+
+
+def test_no_turn_where_the_model_drives_the_angle() -> None:
+    """An acro FPV model rolls the camera on purpose, far from level: the level roll is not the
+    axes of its motion there, so its commanded motion is not turned (no shift recorded)."""
+    model = VehicleModel(channels={
+        "angle": ChannelModel("angle", (InputModel("roll", saturation_mlp(0.8), Fopdt(1.0, 0.1, 0.02)),)),
+        "x": ChannelModel("x", (InputModel("yaw", saturation_mlp(0.8), Fopdt(0.25, 0.3, 0.1)),)),
+        "y": ChannelModel("y", (InputModel("pitch", saturation_mlp(0.8), Fopdt(0.2, 0.3, 0.1)),)),
+    })
+    for fpv in (True, False):
+        m = model if fpv else VehicleModel(channels={k: v for k, v in model.channels.items() if k != "angle"})
+        est = IntentionEstimator(FilterConfig(fallback=False), WIDTH, DT, m, record=True)
+        est.start(Similarity(0.0, 0.0, 0.0, 0.0), np.zeros(4))
+        for k in range(1, 60):
+            est.predict(DT)
+            est.update(Similarity(math.radians(3.0), 0.0, 2.0 * k, 0.1 * k), np.array([0.5, 0.3, 0.6, 0.0]), DT)
+        assert est.trace is not None
+        shifts = [e for events in est.trace.values() for e in events if e[0] == "shift"]
+        assert (not shifts) if fpv else shifts

@@ -692,8 +692,10 @@ class IntentionEstimator:
         self._k += 1
         held = self._u_prev if command is None else command
         u = self._static_inputs(held) if self.model is not None else {}
-        # The level roll before this step (frame k-1's): the axes the model's motion is in.
-        angle = self.axes.value() if self.filters_model else 0.0
+        # The axes the model's motion is in, before this step (frame k-1's): the level roll. Not
+        # where the model drives the angle (acro FPV: the roll stick turns the camera on purpose,
+        # far from level; turning by the level roll cost 6 % on a synthetic FPV flight).
+        angle = 0.0 if "angle" in self.filters_model or not self.filters_model else self.axes.value()
         self.axes.predict(dt_s, np.zeros(0))
         for ch, f in self.filters_free.items():
             f.predict(dt_s, np.zeros(0))
