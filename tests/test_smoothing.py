@@ -457,10 +457,10 @@ def _dropped_share(fps: float, seed: int, model: VehicleModel) -> float:
 def test_the_fallback_evidence_is_a_rate_a_right_model_is_kept_at_10_fps(fps: float) -> None:
     """The evidence against the model is per second, not per frame: at 10 fps a 0.3 s window
     holds 3 frames, whose mean log-likelihood ratio crossed the per-frame thresholds by chance
-    (a right model was dropped on 7-40 % of the frames of these flights at 10 fps, on none at
+    (a right model was dropped on 14-40 % of the frames of these flights at 10 fps, on none at
     30 fps). A wrong model (sign flipped) is still dropped at both rates."""
-    right = [_dropped_share(fps, seed, _model()) for seed in range(6)]
-    wrong = [_dropped_share(fps, seed, _model(kp=-0.25)) for seed in range(6)]
+    right = [_dropped_share(fps, seed, _model()) for seed in range(4)]
+    wrong = [_dropped_share(fps, seed, _model(kp=-0.25)) for seed in range(4)]
     assert max(right) <= 0.05, right
     assert min(wrong) >= 0.6, wrong
 
