@@ -473,14 +473,14 @@ class IntentionEstimator:
         #: :func:`~stabcli.intention.noise.choose_model_noise`) multiplies it.
         self.configured_model_noise = {"angle": math.radians(c.model_angle_deg), "scale": c.model_log_scale,
                                        "x": c.model_xy * w, "y": c.model_xy * w}
-        self.model_noise_factor = dict(model_noise_factor or {})
-        self._model_noise = {ch: v * self.model_noise_factor.get(ch, 1.0)
+        noise_factor = dict(model_noise_factor or {})
+        self._model_noise = {ch: v * noise_factor.get(ch, 1.0)
                              for ch, v in self.configured_model_noise.items()}
         #: The configured jitter (measurement noise) per channel; the commanded filters' is
         #: ``model_jitter_factor`` times it.
         self.configured_jitter = dict(self._jitter)
-        self.model_jitter_factor = dict(model_jitter_factor or {})
-        self._model_jitter = {ch: v * self.model_jitter_factor.get(ch, 1.0) for ch, v in self._jitter.items()}
+        jitter_factor = dict(model_jitter_factor or {})
+        self._model_jitter = {ch: v * jitter_factor.get(ch, 1.0) for ch, v in self._jitter.items()}
         #: ``record``: what each commanded filter was given, per channel (:meth:`likelihood`).
         self.trace: dict[str, list[tuple[Any, ...]]] | None = {} if record else None
         self.nominal_dt_s = nominal_dt_s
@@ -637,6 +637,8 @@ class IntentionEstimator:
         # (a slow random walk, as ``horizon="level"``), whatever the horizon shown.
         self.axes = ChannelFilter(partial(level_model, drift=self._drift["angle"], jitter=self._jitter["angle"]),
                                   self._jitter["angle"], dt0)
+        # Not turned where the model drives the angle (acro FPV, see predict) or nothing is commanded.
+        self._turns_motion = bool(self.filters_model) and "angle" not in self.filters_model
         self.weight = {ch: 1.0 for ch in self.filters_model}
         self._evidence = {ch: 0.0 for ch in self.filters_model}
         self.frames_dropped = {ch: 0 for ch in self.filters_model}
@@ -694,9 +696,11 @@ class IntentionEstimator:
         u = self._static_inputs(held) if self.model is not None else {}
         # The axes the model's motion is in, before this step (frame k-1's): the level roll. Not
         # where the model drives the angle (acro FPV: the roll stick turns the camera on purpose,
-        # far from level; turning by the level roll cost 6 % on a synthetic FPV flight).
-        angle = 0.0 if "angle" in self.filters_model or not self.filters_model else self.axes.value()
-        self.axes.predict(dt_s, np.zeros(0))
+        # far from level; turning by the level roll cost 6 % on a synthetic FPV flight), nor
+        # without commanded channels (nothing to turn; the level filter is then not run).
+        angle = self.axes.value() if self._turns_motion else 0.0
+        if self._turns_motion:
+            self.axes.predict(dt_s, np.zeros(0))
         for ch, f in self.filters_free.items():
             f.predict(dt_s, np.zeros(0))
         moved = {}
@@ -733,7 +737,8 @@ class IntentionEstimator:
         if pose is not None:
             z = _pose_values(pose)
             alpha = min(1.0, dt_s / self.config.innovation_window_s)
-            self.axes.update(z["angle"])
+            if self._turns_motion:
+                self.axes.update(z["angle"])
             for ch, f in self.filters_free.items():
                 e_free = f.update(z[ch])
                 if ch in self.filters_model:
