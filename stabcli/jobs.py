@@ -1017,6 +1017,10 @@ def stabilize_many(videos: list[Path], settings: RunSettings, workers: int) -> I
             proc.terminate()
         for proc in procs:
             proc.join(timeout=30)
+        # A worker stopped before its own clean-up ran (a signal between creating a
+        # temporary and entering the code that removes it) left files under a dead
+        # run's lock: that lock is free now, so they are stale and go.
+        clean_stale_temporaries(settings.output_dir, keep=videos)
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)

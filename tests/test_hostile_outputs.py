@@ -170,6 +170,26 @@ def test_temporaries_carry_the_host_and_a_random_token(tmp_path: Path) -> None:
     assert list(tmp_path.iterdir()) == []
 
 
+
+@pytest.mark.parametrize("stage", ["rename", "body"])
+def test_a_signal_while_taking_the_lock_leaves_no_lock_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                            stage: str) -> None:
+    """A worker's SIGTERM is an exception (``Terminated``); raised right after the lock file
+    was renamed into place, or in the body, the lock file still goes (a CI run once found one
+    left behind a cancelled batch)."""
+    real_replace = os.replace
+
+    def replace_then_signal(src: object, dst: object) -> None:
+        real_replace(src, dst)  # type: ignore[arg-type]
+        raise KeyboardInterrupt
+
+    if stage == "rename":
+        monkeypatch.setattr(files.os, "replace", replace_then_signal)
+    with pytest.raises(KeyboardInterrupt):
+        with folder_lock(tmp_path):
+            raise KeyboardInterrupt
+    assert list(tmp_path.iterdir()) == []
+
 # --------------------------------------------------------------------------- all or nothing
 
 

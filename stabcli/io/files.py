@@ -77,22 +77,20 @@ def folder_lock(folder: Path) -> Iterator[None]:
     path = _lock_path(folder, run_token())
     staging = path.with_name(path.name + ".new")
     fd = os.open(staging, os.O_CREAT | os.O_RDWR, 0o644)
+    # One try from the open on: a signal raised (as an exception) anywhere after
+    # the rename, before the body, still removes the lock file under its final name.
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         os.replace(staging, path)
-    except BaseException:
-        os.close(fd)
-        staging.unlink(missing_ok=True)
-        raise
-    _held[key] = (os.getpid(), 1, path)
-    try:
+        _held[key] = (os.getpid(), 1, path)
         yield
     finally:
-        pid, count, held_path = _held.pop(key)
-        if count > 1:  # pragma: no cover - unbalanced nesting
-            _held[key] = (pid, count - 1, held_path)
+        entry = _held.pop(key, None)
+        if entry is not None and entry[1] > 1:  # pragma: no cover - unbalanced nesting
+            _held[key] = (entry[0], entry[1] - 1, entry[2])
         else:
-            held_path.unlink(missing_ok=True)
+            staging.unlink(missing_ok=True)
+            path.unlink(missing_ok=True)
             os.close(fd)
 
 
