@@ -307,6 +307,7 @@ def test_identification_in_a_child_process_gives_the_same_model(rich_flight: Pat
     assert out.stdout.strip() == "False", out.stderr
 
 
+@pytest.mark.slow  # a few seconds; the fast run is kept under 90 s
 def test_identification_without_a_child_runs_here(rich_flight: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """No fork (another OS, or a daemonic --jobs worker): the same result, in this process."""
     import os

@@ -117,6 +117,7 @@ def test_copy_of_flight_is_not_needed(tiny_flight: Path, tmp_path: Path) -> None
     assert json.loads(out.splitlines()[0])["skipped"] is True
 
 
+@pytest.mark.slow  # a few seconds; the fast run is kept under 90 s
 def test_stabilize_plot_writes_the_paths_figure(tiny_flight: Path, tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
     code, out = _run("stabilize", str(tiny_flight / "flight.mp4"), "--controls", str(tiny_flight / "controls.csv"),

@@ -6,11 +6,13 @@ import csv
 import json
 from pathlib import Path
 
+import pytest
 from click.testing import CliRunner
 
 from stabcli.cli import cli
 
 
+@pytest.mark.slow  # a few seconds; the fast run is kept under 90 s
 def test_compare_reports(small_flight: Path, tmp_path: Path) -> None:
     methods = "none,kalman-control,kalman,butterworth,gaussian,l1-optimal"
     r = CliRunner().invoke(cli, ["compare", str(small_flight / "flight.mp4"), "--controls",
@@ -67,6 +69,7 @@ def test_stabilize_with_offline_methods(tiny_flight: Path, tmp_path: Path) -> No
     assert r.exit_code == 1 and "needs --controls" in r.output
 
 
+@pytest.mark.slow  # a few seconds; the fast run is kept under 90 s
 def test_metrics_command(small_flight: Path, tmp_path: Path) -> None:
     r = CliRunner().invoke(cli, ["stabilize", str(small_flight / "flight.mp4"), "--controls",
                                  str(small_flight / "controls.csv"), "--model", "default", "-o", str(tmp_path), "-q",
@@ -91,6 +94,7 @@ def test_compare_writes_videos(tiny_flight: Path, tmp_path: Path) -> None:
         assert json.loads((tmp_path / "videos" / m / "flight.summary.json").read_text())["method"] == m
 
 
+@pytest.mark.slow  # a few seconds; the fast run is kept under 90 s
 def test_latency_column_exposes_phantom_delays(small_flight: Path, tmp_path: Path) -> None:
     r = CliRunner().invoke(cli, ["compare", str(small_flight / "flight.mp4"), "--controls",
                                  str(small_flight / "controls.csv"), "--truth", str(small_flight / "truth.csv"),
