@@ -257,3 +257,54 @@ def test_standard_errors_cover_the_error_under_coloured_jitter() -> None:
         z += [(f.tp_s - truth.tp_s) / f.tp_std, (f.td_s - truth.td_s) / f.td_std]
     rms = float(np.sqrt(np.mean(np.square(z))))
     assert 0.3 < rms < 1.25, z
+
+
+
+def _stopped_at(path: np.ndarray, limit: float) -> np.ndarray:
+    """``path`` kept within ``path[0] +- limit`` (a zoom or altitude limit, the ground):
+    increments that would take it beyond are lost; the commands do not move it there."""
+    out = np.empty_like(path)
+    level = path[0]
+    for k in range(len(path)):
+        level = float(np.clip(level + (path[k] - path[k - 1] if k else 0.0), path[0] - limit, path[0] + limit))
+        out[k] = level
+    return out
+
+
+def _held_at_a_limit(log: MotionTrack, clean: MotionTrack, column: int, share: float) -> MotionTrack:
+    """``log`` (``clean`` without its noise) with pose ``column`` held at the limit that
+    takes the motion of about ``share`` of the frames."""
+    path = clean.poses[:, column]
+    for limit in np.linspace(1.0, 0.05, 96) * np.ptp(path):
+        stopped = _stopped_at(path, float(limit))
+        if np.mean(np.abs(np.diff(stopped) - np.diff(path)) > 1e-12) >= share:
+            break
+    poses = log.poses.copy()
+    poses[:, column] += stopped - path
+    return replace(log, poses=poses)
+
+def test_a_stretch_where_the_camera_stops_following_the_commands_is_left_out(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    log = _log(seconds=40.0, seed=7)
+    stuck = _held_at_a_limit(log, _log(seconds=40.0, seed=7, noise_px=0.0), 1, 0.25)
+    frames_stuck = float(np.mean(np.abs(np.diff(stuck.poses[:, 1]) - np.diff(log.poses[:, 1])) > 1e-12))
+    assert 0.15 < frames_stuck < 0.6, frames_stuck
+    true = TRUE.channels["scale"].inputs[0].dynamics
+
+    def errors(fit: object) -> tuple[float, float]:
+        f = fit.inputs[0]  # type: ignore[attr-defined]
+        return abs(f.gain_at(1.0) / (true.kp * TRUE.channels["scale"].inputs[0].static(np.array([1.0]))[0]) - 1), \
+            abs(f.tp_s / true.tp_s - 1)
+
+    fit = identify_channel(stuck, "scale")
+    assert fit.stalled_s > 0.5 * frames_stuck * 40
+    assert max(errors(fit)) < 0.1, errors(fit)
+    monkeypatch.setattr("stabcli.intention.identify.STALL_PASSES", 0)
+    kept = identify_channel(stuck, "scale")
+    assert kept.stalled_s == 0
+    assert max(errors(kept)) > 2 * max(errors(fit)), (errors(kept), errors(fit))
+
+
+def test_nothing_is_left_out_of_a_flight_that_follows_its_commands(log30: MotionTrack) -> None:
+    for channel in ("scale", "x", "y"):
+        assert identify_channel(log30, channel).stalled_s == 0, channel

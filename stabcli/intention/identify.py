@@ -107,6 +107,14 @@ MIN_STATIC_POINTS = 6
 #: sees the commands of the flight it was fitted on, asks for fewer (``min_levels``).
 MIN_ACTIVE_SHARE = 0.05
 MIN_LEVELS = 3
+#: Stalls (:func:`stalled_samples`): the window (s), the factor by which the model's
+#: motion there exceeds the camera's, the largest share
+#: of a flight that may be left out, and how many times a channel is identified again.
+#: On ../shared/bench/v5/train the zoom stops at the generator's limit for 20 of 60 s.
+STALL_WINDOW_S = 0.5
+STALL_FACTOR = 2.0
+MAX_STALLED_SHARE = 0.5
+STALL_PASSES = 2
 
 
 def _samples(log: MotionTrack) -> tuple[Array, Array]:
@@ -176,6 +184,7 @@ class ChannelFit:
     time_s: Array = field(default_factory=lambda: np.zeros(0))
     measured_velocity: Array = field(default_factory=lambda: np.zeros(0))
     model_velocity: Array = field(default_factory=lambda: np.zeros(0))
+    stalled_s: float = 0.0
 
 
 def load_fitting_libraries() -> None:
@@ -602,6 +611,41 @@ def _check_excitation(log: MotionTrack, channel: str, commands: tuple[str, ...],
                 f"shows such a flight)")
 
 
+def stalled_samples(valid: Mask, measured: Array, model: Array, fps: float) -> Mask:
+    """Velocity samples where the vehicle did not follow its commands (see :data:`STALL_FACTOR`).
+
+    A sample is stalled when, over the :data:`STALL_WINDOW_S` window around it, the
+    model moves :data:`STALL_FACTOR` times more than the camera (RMS) and its error is
+    above its typical (median) error over the flight: the commands moved the model,
+    not the camera (a vehicle on the ground or at an
+    altitude, zoom or geofence limit, a stick the controller ignored). Motion the
+    model misses (a command not in the model) is not a stall: there the camera moves.
+    Dilated by :data:`GUARD_S` (the zero-phase low-pass spreads each sample); none
+    when more than :data:`MAX_STALLED_SHARE` of the flight would go (then the model is
+    wrong, not the flight).
+    """
+    w = max(3, round(STALL_WINDOW_S * fps))
+    kernel = np.ones(w)
+    count = np.maximum(np.convolve(valid.astype(np.float64), kernel, "same"), 1.0)
+
+    def mean_sq(x: Array) -> Array:
+        return np.asarray(np.convolve(np.where(valid, x, 0.0) ** 2, kernel, "same") / count, dtype=np.float64)
+
+    err, moved, modelled = mean_sq(model - measured), mean_sq(measured), mean_sq(model)
+    if not valid.any():
+        return np.zeros_like(valid)
+    typical = float(np.median(err[valid]))
+    bad = valid & (err > typical) & (modelled > STALL_FACTOR**2 * moved)
+    if not bad.any():
+        return bad
+    g = round(GUARD_S * fps)
+    bad = np.convolve(bad.astype(np.float64), np.ones(2 * g + 1), "same") > 0.5
+    bad &= valid
+    if bad.sum() > MAX_STALLED_SHARE * valid.sum():
+        return np.zeros_like(valid)
+    return np.asarray(bad, dtype=np.bool_)
+
+
 def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0,
                      commands: tuple[str, ...] | None = None, search: bool = True,
                      folds: int = FOLDS, unit_grids: dict[str, Array] | None = None,
@@ -613,8 +657,32 @@ def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0,
     held-out error; ``False``: fit exactly ``commands``. ``unit_grids``: each
     command's grid responses (:func:`_unit_grid`), shared by the channels of
     one flight (they depend on the log, not on the channel); filled as computed.
+
+    Stretches where the vehicle did not follow its commands (:func:`stalled_samples`
+    of the fitted model) are left out and the channel identified again, up to
+    :data:`STALL_PASSES` times; ``ChannelFit.stalled_s`` says how much went.
     """
     prob = _ChannelProblem(log, channel, lowpass_hz)
+    grids = {} if unit_grids is None else unit_grids
+    measured_valid = prob.valid.copy()
+    fit = _identify_channel(prob, log, channel, commands, search, folds, grids, min_levels)
+    excluded = np.zeros_like(measured_valid)
+    for _ in range(STALL_PASSES):
+        if not fit.inputs:
+            break
+        stalled = stalled_samples(measured_valid, prob.measured, fit.model_velocity, prob.fps)
+        if np.array_equal(stalled, excluded):
+            break
+        excluded = stalled
+        prob.valid = measured_valid & ~stalled
+        fit = _identify_channel(prob, log, channel, commands, search, folds, grids, min_levels)
+    fit.stalled_s = float(np.sum(np.diff(log.time_s)[excluded & measured_valid]))
+    return fit
+
+
+def _identify_channel(prob: _ChannelProblem, log: MotionTrack, channel: str, commands: tuple[str, ...] | None,
+                      search: bool, folds: int, grids: dict[str, Array], min_levels: int) -> ChannelFit:
+    """One identification of ``channel`` on the samples ``prob.valid``."""
     blocks = prob.folds(folds)
     candidates: tuple[str, ...] = (tuple(c for c in COMMAND_NAMES if _excited(log, c, min_levels)) if commands is None
                                    else tuple(commands))
@@ -622,7 +690,6 @@ def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0,
     none_rmse = float(np.sqrt(np.mean(prob.measured[valid] ** 2)))
     report: dict[str, Any] = {c: "too little excitation" for c in COMMAND_NAMES
                               if commands is None and c not in candidates}
-    grids = {} if unit_grids is None else unit_grids
     for c in candidates:
         if c not in grids:
             grids[c] = _unit_grid(prob, c)
@@ -791,7 +858,7 @@ def fit_report(fits: list[ChannelFit]) -> dict[str, Any]:
         out[cf.channel] = {
             "validated_r2": round(cf.r2, 4), "validated_nrmse": round(cf.nrmse, 4),
             "validated_rmse": round(cf.validation_rmse, 6), "no_input_rmse": round(cf.none_rmse, 6),
-            "candidates": cf.candidates,
+            "candidates": cf.candidates, "stalled_s": round(cf.stalled_s, 2),
             "inputs": {
                 f.command: {
                     "kp": f.kp, "kp_std": f.kp_std, "tp_s": f.tp_s, "tp_std": f.tp_std,
@@ -825,6 +892,10 @@ def format_report(fits: list[ChannelFit]) -> str:
                 f"{f.td_s:6.3f} ({f.td_std:6.3f})  {f.static_kind:10s} {_num(v.get('rmse_tanh'))} "
                 f"{_num(v.get('rmse_mlp'))} {_num(v.get('rmse_polynomial'))} {cf.r2:6.3f}  "
                 f"{cf.none_rmse:9.5f}")
+    stalls = [f"{cf.channel} {cf.stalled_s:.1f} s" for cf in fits if cf.stalled_s > 0]
+    if stalls:
+        lines.append("left out where the camera did not follow the commands (a limit, the ground): "
+                     + ", ".join(stalls))
     found = {cf.channel: tuple(f.command for f in cf.inputs) for cf in fits if cf.inputs}
     given = {cf.channel for cf in fits if cf.inputs and not cf.candidates}  # fixed (--map), not searched
     lines.append("mapping found: " + (", ".join(f"{ch} <- {' + '.join(c)}" + (" (given)" if ch in given else "")
