@@ -397,7 +397,8 @@ class CausalPlan(_Replay):
         if self.horizon == "level" and config.filter.horizon == "auto":
             restart = np.array([r.status is Status.CUT for r in results], dtype=bool)
             intended[:, 0] = level_horizon(poses[:, 0], valid, time_s, restart, config.filter)
-        corr = corrections_of(poses, intended, valid, config, width, height)
+        budget = Bounds.from_config(config.compensation, width, height, level=self.horizon == "level")
+        corr = corrections_of(poses, intended, valid, config, width, height, bounds=budget)
         if config.compensation.project and config.compensation.fitted:
             # The filter again, now kept inside the window the jitter needs (not clamped after it).
             window = tighter(corr.bounds, jitter_bounds(poses, valid, time_s, corr.bounds,

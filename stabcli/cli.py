@@ -25,9 +25,11 @@ from stabcli.config import (
     AUTO_MODEL,
     BORDERS,
     CROP_MODES,
+    DEFAULT_MAX_ROTATION_DEG,
     FAILURE_POLICIES,
     FEATURES,
     HORIZON_MODES,
+    LEVEL_MAX_ROTATION_DEG,
     MAX_HYPOTHESES,
     MODEL_NAMES,
     NOISE_MODES,
@@ -230,7 +232,7 @@ def _estimation(features: str, ransac: str, hypotheses: int, analysis_scale: flo
                             analysis_scale=analysis_scale, seed=seed)
 
 
-def _compensation(margin: float, max_shift: float | None, max_rotation: float, max_zoom: float,
+def _compensation(margin: float, max_shift: float | None, max_rotation: float | None, max_zoom: float,
                   border: str, crop_mode: str, window: str) -> CompensationConfig:
     return CompensationConfig(margin=margin, max_shift_px=max_shift, max_rotation_deg=max_rotation,
                               max_zoom=max_zoom, border=border, crop=crop_mode,  # type: ignore[arg-type]
@@ -350,8 +352,10 @@ def compensation_options(fn: F) -> F:
                      help="Crop budget: largest shift correction as a fraction of the width (x) and height (y)."),
         click.option("--max-shift", type=FiniteFloatRange(0.0, 10000.0), default=None,
                      help="Largest shift correction in pixels for both axes (overrides --margin)."),
-        click.option("--max-rotation", type=FiniteFloatRange(0.0, 30.0), default=d.max_rotation_deg,
-                     show_default=True, help="Largest rotation correction, degrees."),
+        click.option("--max-rotation", type=FiniteFloatRange(0.0, 30.0), default=None,
+                     help=f"Largest rotation correction, degrees [default: {DEFAULT_MAX_ROTATION_DEG:g}; "
+                          f"{LEVEL_MAX_ROTATION_DEG:g} for a level horizon with --crop fit, which takes only "
+                          f"what the video needs]."),
         click.option("--max-zoom", type=FiniteFloatRange(0.0, 0.3), default=d.max_zoom, show_default=True,
                      help="Largest scale correction as a fraction (0.03 = 3 %)."),
         click.option("--border", type=click.Choice(BORDERS), default=d.border, show_default=True,
@@ -480,7 +484,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
               topic: str,
               mapping: str | None, controls_pattern: str | None, model_path: Path | str | None, fallback: bool,
               horizon: str, noise: str, model_noise: str, on_failure: str, method: str | None, features: str, ransac: str, hypotheses: int, analysis_scale: float | None, seed: int,
-              margin: float, max_shift: float | None, max_rotation: float, max_zoom: float, border: str, crop_mode: str, window: str,
+              margin: float, max_shift: float | None, max_rotation: float | None, max_zoom: float, border: str, crop_mode: str, window: str,
               codec: str, crf: int, preset: str, side_by_side: bool, side_by_side_scale: float,
               side_by_side_preset: str, side_by_side_crf: int,
               output_dir: Path, jobs: int, skip_existing: bool, json_lines: bool, plot: bool, quiet: bool) -> None:
@@ -693,7 +697,7 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
             topic: str, mapping: str | None, controls_pattern: str | None, model_path: Path | str | None,
             truth: Path | None, truth_pattern: str | None, methods: str | None, features: str, ransac: str,
             hypotheses: int, analysis_scale: float | None, seed: int, margin: float, max_shift: float | None,
-            max_rotation: float, max_zoom: float, border: str, crop_mode: str, window: str, plots: bool, write_videos: bool, output_dir: Path,
+            max_rotation: float | None, max_zoom: float, border: str, crop_mode: str, window: str, plots: bool, write_videos: bool, output_dir: Path,
             quiet: bool) -> None:
     """Compare smoothing methods on the same estimated motion (the paper's Tables 2-4).
 

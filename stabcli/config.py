@@ -246,6 +246,17 @@ class FilterConfig:
             raise ConfigError("fallback_evidence_high must exceed fallback_evidence_low")
 
 
+#: The largest rotation correction by default (``--crop fixed``: the crop is sized to it
+#: from the first frame; a fitted crop following the horizon's slow roll needs less).
+DEFAULT_MAX_ROTATION_DEG = 1.5
+#: The same for a level horizon under a fitted crop. Holding the horizon corrects the
+#: whole roll: the slow roll that ``--horizon auto`` still calls level (its 2 s average
+#: within ``horizon_roll_deg``, 2 deg, of the start) plus the shake on it. 1.5 deg could not
+#: hold that; the fitted crop only takes what the video's corrections need (their
+#: ``fit_percentile``), up to this.
+LEVEL_MAX_ROTATION_DEG = 5.0
+
+
 @dataclass(frozen=True)
 class CompensationConfig:
     """Motion compensation: the crop budget and the border.
@@ -258,8 +269,10 @@ class CompensationConfig:
         ``margin * height`` vertically.
     max_shift_px : float or None
         Overrides ``margin`` with one bound in pixels for both axes.
-    max_rotation_deg : float
-        Largest rotation correction.
+    max_rotation_deg : float or None
+        Largest rotation correction, degrees. None (the default):
+        :data:`DEFAULT_MAX_ROTATION_DEG`, or with a fitted crop and a level horizon
+        :data:`LEVEL_MAX_ROTATION_DEG` (:meth:`rotation_budget_deg`).
     max_zoom : float
         Largest scale correction, as a fraction (0.03 = 3 %).
     border : {"crop", "black", "replicate", "reflect"}
@@ -286,7 +299,7 @@ class CompensationConfig:
 
     margin: float = 0.04
     max_shift_px: float | None = None
-    max_rotation_deg: float = 1.5
+    max_rotation_deg: float | None = None
     max_zoom: float = 0.02
     border: BorderName = "crop"
     knee: float = 0.6
@@ -299,7 +312,7 @@ class CompensationConfig:
             raise ConfigError("margin must be in [0, 0.3]")
         if self.max_shift_px is not None and not 0.0 <= self.max_shift_px <= 10000:
             raise ConfigError("max shift must be in [0, 10000] px")
-        if not 0.0 <= self.max_rotation_deg <= 30.0:
+        if self.max_rotation_deg is not None and not 0.0 <= self.max_rotation_deg <= 30.0:
             raise ConfigError("max rotation must be in [0, 30] degrees")
         if not 0.0 <= self.max_zoom <= 0.3:
             raise ConfigError("max zoom must be in [0, 0.3]")
@@ -311,6 +324,14 @@ class CompensationConfig:
             raise ConfigError(f"unknown crop mode {self.crop!r} (choose from {', '.join(CROP_MODES)})")
         if not 50.0 <= self.fit_percentile <= 100.0:
             raise ConfigError("fit percentile must be in [50, 100]")
+
+    def rotation_budget_deg(self, level: bool = False) -> float:
+        """The largest rotation correction: ``max_rotation_deg`` when set; otherwise
+        :data:`DEFAULT_MAX_ROTATION_DEG`, or :data:`LEVEL_MAX_ROTATION_DEG` for a
+        ``level`` horizon under a fitted crop (which then takes only what the video needs)."""
+        if self.max_rotation_deg is not None:
+            return self.max_rotation_deg
+        return LEVEL_MAX_ROTATION_DEG if level and self.fitted else DEFAULT_MAX_ROTATION_DEG
 
     @property
     def fitted(self) -> bool:

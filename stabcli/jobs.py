@@ -866,7 +866,7 @@ def _run_job(job: StabilizeJob, paths: OutputPaths, progress: ProgressCallback |
                 wr.finish()
             files = [(wr.tmp_path, wr.final_path) for wr in writers.all] + [(tmp_params, paths.params)]
             if job.plot:
-                files.append((_plot_run(job, tmp_params, paths, reader.info), paths.plot))
+                files.append((_plot_run(job, tmp_params, paths, stab.bounds), paths.plot))
             summary = build_summary(job, paths, reader, writers, stab, tally, t_start)
         summary["output_bytes"] = {
             "stabilized": writers.main.tmp_path.stat().st_size,
@@ -888,18 +888,18 @@ def _run_job(job: StabilizeJob, paths: OutputPaths, progress: ProgressCallback |
         raise
 
 
-def _plot_run(job: StabilizeJob, params: Path, paths: OutputPaths, info: VideoInfo) -> Path:
-    """``<stem>.paths.png`` (as a temporary) from the params CSV just written."""
+def _plot_run(job: StabilizeJob, params: Path, paths: OutputPaths, b: Bounds) -> Path:
+    """``<stem>.paths.png`` (as a temporary) from the params CSV just written; ``b``: the run's
+    correction bounds (the budget, or those fitted to the video)."""
     from stabcli.evaluate.plots import plot_run
 
     rows = read_params_csv(params)
     time_s = np.array([float(r["time_s"]) for r in rows])
-    b = Bounds.from_config(job.config.compensation, info.out_width, info.out_height)
     tmp = temporary_path(paths.plot)
     # plot_run saves atomically itself; here it writes the temporary that publish() renames.
     plot_run(tmp, time_s, read_params_poses(params, "acc"), read_params_poses(params, "intended"),
              read_params_poses(params, "corr"), (b.angle_rad, b.log_scale, b.shift_x_px, b.shift_y_px),
-             f"{job.video.name}: measured and intended paths, corrections within the crop budget ({job.method})")
+             f"{job.video.name}: measured and intended paths, corrections within the crop window ({job.method})")
     return tmp
 
 

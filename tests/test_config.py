@@ -47,7 +47,7 @@ def test_filter_defaults() -> None:
 
 def test_compensation_encoder_and_stabilizer_defaults() -> None:
     assert dataclasses.asdict(CompensationConfig()) == {
-        "margin": 0.04, "max_shift_px": None, "max_rotation_deg": 1.5, "max_zoom": 0.02, "border": "crop", "knee": 0.6, "crop": "fit", "fit_percentile": 99.0, "project": True,
+        "margin": 0.04, "max_shift_px": None, "max_rotation_deg": None, "max_zoom": 0.02, "border": "crop", "knee": 0.6, "crop": "fit", "fit_percentile": 99.0, "project": True,
     }
     assert dataclasses.asdict(EncoderConfig()) == {
         "codec": "libx264", "crf": 18, "preset": "medium", "side_by_side": True, "side_by_side_scale": 0.5,

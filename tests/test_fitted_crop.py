@@ -98,3 +98,35 @@ def test_a_still_camera_gets_almost_no_zoom(tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     summary = json.loads((tmp_path / "o" / "flight.summary.json").read_text())
     assert summary["crop_factor"] <= 1.01
+
+
+def test_the_rotation_budget_of_a_level_horizon_under_a_fitted_crop() -> None:
+    from stabcli.config import DEFAULT_MAX_ROTATION_DEG, LEVEL_MAX_ROTATION_DEG
+
+    fit, fixed = CompensationConfig(), CompensationConfig(crop="fixed")
+    assert fit.rotation_budget_deg() == fixed.rotation_budget_deg() == DEFAULT_MAX_ROTATION_DEG
+    assert fit.rotation_budget_deg(level=True) == LEVEL_MAX_ROTATION_DEG > DEFAULT_MAX_ROTATION_DEG
+    assert fixed.rotation_budget_deg(level=True) == DEFAULT_MAX_ROTATION_DEG  # sized from the first frame
+    assert CompensationConfig(max_rotation_deg=1.0).rotation_budget_deg(level=True) == 1.0  # given: it holds
+
+
+def test_a_level_horizon_is_held_beyond_the_default_budget_and_a_given_bound_holds(tmp_path: Path) -> None:
+    """Roll shake whose corrections exceed 1.5 deg: the level horizon (chosen by auto) gets the
+    fitted angle bound it needs (more than 1.5 deg, at most 5); --max-rotation given caps it."""
+    r = CliRunner().invoke(cli, ["synth", str(tmp_path / "f"), "--seconds", "2", "--width", "256", "--height", "144",
+                                 "--jitter", "4", "--commands", "none", "-q"])
+    assert r.exit_code == 0, r.output
+    out = {}
+    for name, extra in (("auto", []), ("given", ["--max-rotation", "1.5"])):
+        r = CliRunner().invoke(cli, ["stabilize", str(tmp_path / "f" / "flight.mp4"), "-o", str(tmp_path / name),
+                                     "-q", "--no-side-by-side", *extra])
+        assert r.exit_code == 0, r.output
+        out[name] = json.loads((tmp_path / name / "flight.summary.json").read_text())
+        assert out[name]["horizon"]["mode"] == "level"
+    level, given = out["auto"]["crop"], out["given"]["crop"]
+    assert 1.5 < level["bounds"]["angle_deg"] <= 5.0
+    assert given["bounds"]["angle_deg"] <= 1.5
+    # The corrections of the level run reach past 1.5 deg; the zoom hides them.
+    corr = [abs(float(row["corr_angle_deg"])) for row in _rows(tmp_path / "auto" / "flight.params.csv")]
+    assert max(corr) > 1.5
+    assert level["zoom"] > given["zoom"]

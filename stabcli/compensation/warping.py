@@ -64,9 +64,10 @@ class Bounds:
     knee: float
 
     @classmethod
-    def from_config(cls, cfg: CompensationConfig, width: int, height: int) -> Bounds:
+    def from_config(cls, cfg: CompensationConfig, width: int, height: int, level: bool = False) -> Bounds:
+        """The budget of ``cfg`` (``level``: for a level horizon, :meth:`~CompensationConfig.rotation_budget_deg`)."""
         sx, sy = cfg.shift_bounds_px(width, height)
-        return cls(sx, sy, math.radians(cfg.max_rotation_deg), math.log1p(cfg.max_zoom), cfg.knee)
+        return cls(sx, sy, math.radians(cfg.rotation_budget_deg(level)), math.log1p(cfg.max_zoom), cfg.knee)
 
 
 def bound_correction(corr: Similarity, bounds: Bounds) -> tuple[Similarity, bool]:
