@@ -1031,7 +1031,14 @@ def _worker_init(parent_pid: int, threads: int) -> None:
     """In each worker: die with the parent, end (after clean-up) on SIGTERM/SIGHUP, and use
     ``threads`` threads per codec (the cores shared among the workers)."""
     set_thread_budget(threads)
+
     def on_term(signum: int, frame: object) -> None:
+        # Once: the clean-up this starts must not be cut short by the next SIGTERM, which
+        # comes (the pool terminates its other workers when one exits; the parent's death
+        # sends another), and would leave that worker's temporaries without their lock.
+        for other in ("SIGTERM", "SIGHUP"):
+            if hasattr(signal, other):
+                signal.signal(getattr(signal, other), signal.SIG_IGN)
         raise Terminated(signum)
 
     for name in ("SIGTERM", "SIGHUP"):
