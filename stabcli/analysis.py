@@ -25,7 +25,14 @@ from typing import Any, cast
 import numpy as np
 from numpy.typing import NDArray
 
-from stabcli.compensation.warping import Bounds, bounded_corrections, crop_zoom, fitted_bounds, output_matrix
+from stabcli.compensation.warping import (
+    Bounds,
+    bounded_corrections,
+    crop_zoom,
+    fitted_bounds,
+    needed_zoom,
+    output_matrix,
+)
 from stabcli.config import HorizonMode, StabilizerConfig
 from stabcli.errors import ConfigError, InputError
 from stabcli.intention.kalman import horizon_mode, level_horizon
@@ -183,7 +190,9 @@ class Corrections:
         The bounds used: the crop budget, or with a fitted crop the bounds this
         video needs (:func:`~stabcli.compensation.warping.fitted_bounds`).
     zoom : float
-        The fixed crop zoom that hides every border for these bounds (1 without ``border=crop``).
+        The fixed crop zoom: with a fitted crop the largest any frame's own correction needs
+        (:func:`~stabcli.compensation.warping.needed_zoom`; the corrections are known), else
+        the one that hides every correction within the bounds; 1 without ``border=crop``.
     """
 
     values: FloatArray
@@ -193,12 +202,17 @@ class Corrections:
 
 
 def corrections_of(poses: FloatArray, intended: FloatArray, valid: BoolArray, config: StabilizerConfig,
-                   width: int, height: int, bounds: Bounds | None = None) -> Corrections:
+                   width: int, height: int, bounds: Bounds | None = None,
+                   fit_zoom: bool | None = None) -> Corrections:
     """Bound the corrections of an intended path by the budget, or by bounds fitted to them.
 
     With a fitted crop (``config.compensation.fitted``) each bound is the
     ``fit_percentile`` of its correction's magnitude over the measured frames,
-    never beyond the budget, and the zoom is the one these bounds need.
+    never beyond the budget (``bounds``, if given, is that budget). The zoom
+    (``fit_zoom``, default: with a fitted crop) is the largest that any frame's own
+    bounded correction needs: no frame shows a border, and the extremes of the
+    four bounds, which rarely meet in one frame, do not set it together.
+    Otherwise it is the zoom that hides every correction within the bounds.
     """
     comp = config.compensation
     if bounds is None:
@@ -207,7 +221,12 @@ def corrections_of(poses: FloatArray, intended: FloatArray, valid: BoolArray, co
         raw, _ = bounded_corrections(poses, intended, None, width, height)
         bounds = fitted_bounds(raw[np.asarray(valid, dtype=bool)], bounds, comp.fit_percentile)
     values, limited = bounded_corrections(poses, intended, bounds, width, height)
-    zoom = crop_zoom(bounds, width, height) if comp.border == "crop" else 1.0
+    if comp.border != "crop":
+        zoom = 1.0
+    elif (comp.fitted if fit_zoom is None else fit_zoom) and len(values):
+        zoom = min(float(np.max(needed_zoom(values, width, height))), crop_zoom(bounds, width, height))
+    else:
+        zoom = crop_zoom(bounds, width, height)
     return Corrections(values, limited, bounds, zoom)
 
 
@@ -416,7 +435,7 @@ class CausalPlan(_Replay):
             run(again, ((unused, t_us) for t_us in stamps), None)
             intended = np.array([r.intended.as_array() for r in results])
             fixed = replace(config, compensation=replace(config.compensation, crop="fixed"))
-            corr = corrections_of(poses, intended, valid, fixed, width, height, bounds=window)
+            corr = corrections_of(poses, intended, valid, fixed, width, height, bounds=window, fit_zoom=True)
             stab = again
         self.bounds = corr.bounds
         self.analysis_scale = stab.analysis_scale

@@ -130,3 +130,49 @@ def test_a_level_horizon_is_held_beyond_the_default_budget_and_a_given_bound_hol
     corr = [abs(float(row["corr_angle_deg"])) for row in _rows(tmp_path / "auto" / "flight.params.csv")]
     assert max(corr) > 1.5
     assert level["zoom"] > given["zoom"]
+
+
+def _covered(corr: np.ndarray, zoom: float, width: int, height: int) -> bool:
+    """No border in the view: every corner of the output frame shrunk by ``1/zoom`` comes from inside."""
+    centre = image_centre(width, height)
+    corners = np.array([[0, 0], [width - 1, 0], [0, height - 1], [width - 1, height - 1]], dtype=np.float64)
+    view = apply_points(similarity_matrix(Similarity(0.0, -math.log(zoom), 0.0, 0.0), centre), corners)
+    src = apply_points(np.linalg.inv(similarity_matrix(Similarity(*corr), centre)), view)
+    return bool(np.all(src >= -0.5) and np.all(src[:, 0] <= width - 0.5) and np.all(src[:, 1] <= height - 0.5))
+
+
+def test_the_zoom_each_frame_needs_is_the_smallest_that_hides_its_borders() -> None:
+    from stabcli.compensation.warping import needed_zoom
+
+    rng = np.random.default_rng(3)
+    w, h = 640, 360
+    corr = np.column_stack([rng.normal(0, 0.03, 300), rng.normal(0, 0.02, 300), rng.normal(0, 20, 300),
+                            rng.normal(0, 12, 300)])
+    zoom = needed_zoom(corr, w, h)
+    for c, z in zip(corr, zoom):
+        assert _covered(c, z * (1 + 1e-9), w, h)
+        assert z == 1.0 or not _covered(c, z * (1 - 1e-4), w, h)
+    assert needed_zoom(np.zeros((1, 4)), w, h)[0] == 1.0
+    assert np.isinf(needed_zoom(np.array([[0.0, 0.0, 2.0 * w, 0.0]]), w, h)[0])  # the centre leaves the frame
+    # The corners of a box of bounds need exactly the box's zoom (crop_zoom checks those extremes).
+    b = Bounds(15.0, 10.0, math.radians(2.0), math.log1p(0.02), 0.6)
+    box = np.array([(a, s, x, y) for a in np.linspace(-b.angle_rad, b.angle_rad, 9) for s in (-b.log_scale, b.log_scale)
+                    for x in (-15.0, 15.0) for y in (-10.0, 10.0)])
+    assert needed_zoom(box, w, h).max() == pytest.approx(crop_zoom(b, w, h), rel=1e-6)
+
+
+def test_the_fitted_zoom_is_what_the_frames_need_not_the_box_of_the_bounds(tiny_flight: Path, tmp_path: Path) -> None:
+    """The fitted crop's zoom is the largest any frame's correction needs: no frame shows a
+    border, and it is not larger than the zoom of the box of the bounds."""
+    r = CliRunner().invoke(cli, ["stabilize", str(tiny_flight / "flight.mp4"), "--controls",
+                                 str(tiny_flight / "controls.csv"), "-o", str(tmp_path), "-q", "--no-side-by-side"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads((tmp_path / "flight.summary.json").read_text())
+    zoom, b = summary["crop"]["zoom"], summary["crop"]["bounds"]
+    w, h = summary["video"]["output_width"], summary["video"]["output_height"]
+    box = crop_zoom(Bounds(b["x_px"], b["y_px"], math.radians(b["angle_deg"]), math.log(b["scale"]), 0.6), w, h)
+    assert 1.0 <= zoom < box  # the four bounds' extremes do not meet in one frame
+    rows = _rows(tmp_path / "flight.params.csv")
+    corr = np.array([[math.radians(float(x["corr_angle_deg"])), math.log(float(x["corr_scale"])),
+                      float(x["corr_x_px"]), float(x["corr_y_px"])] for x in rows])
+    assert all(_covered(c, zoom * (1 + 1e-4), w, h) for c in corr)

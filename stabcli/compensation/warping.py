@@ -209,6 +209,57 @@ def crop_zoom(bounds: Bounds, width: int, height: int) -> float:
     return hi
 
 
+def needed_zoom(corrections: FloatArray, width: int, height: int) -> FloatArray:
+    """Per frame, the smallest zoom that hides the borders of that frame's own correction.
+
+    The same test as :func:`crop_zoom` (every corner of the view, the output
+    frame shrunk by ``1/zoom`` about the centre, maps inside the input), solved
+    in closed form: a view corner ``v`` comes from the input point
+    ``p0 + d / zoom``, with ``p0 = c - R^-1 t / s`` (where the centre comes
+    from) and ``d = R^-1 (v - c) / s``, so each side of the frame bounds
+    ``1 / zoom`` linearly. A correction that moves the centre outside the frame
+    needs an infinite zoom.
+
+    Parameters
+    ----------
+    corrections : array, shape (n, 4)
+        ``[angle_rad, log_scale, tx_px, ty_px]`` per frame.
+
+    Returns
+    -------
+    array, shape (n,)
+        At least 1.
+    """
+    c = np.asarray(corrections, dtype=np.float64).reshape(-1, 4)
+    cx, cy = image_centre(width, height)
+    s = np.exp(c[:, 1])
+    cos, sin = np.cos(c[:, 0]), np.sin(c[:, 0])
+
+    def unrotate(x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``R^-1 (x, y) / s`` per frame."""
+        return (cos * x + sin * y) / s, (-sin * x + cos * y) / s
+
+    tx, ty = unrotate(c[:, 2], c[:, 3])
+    p0 = (cx - tx, cy - ty)
+    limits = ((-0.5, width - 0.5), (-0.5, height - 0.5))
+    u = np.ones(len(c))
+    inside = np.ones(len(c), dtype=bool)
+    for axis in (0, 1):
+        lo, hi = limits[axis]
+        inside &= (p0[axis] >= lo) & (p0[axis] <= hi)
+    for vx, vy in ((0.0, 0.0), (width - 1.0, 0.0), (0.0, height - 1.0), (width - 1.0, height - 1.0)):
+        d = unrotate(np.full(len(c), vx - cx), np.full(len(c), vy - cy))
+        for axis in (0, 1):
+            lo, hi = limits[axis]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                room = np.where(d[axis] > 0, (hi - p0[axis]) / d[axis],
+                                np.where(d[axis] < 0, (lo - p0[axis]) / d[axis], np.inf))
+            u = np.minimum(u, room)
+    with np.errstate(divide="ignore"):
+        zoom = np.where(inside & (u > 0), 1.0 / np.maximum(u, 1e-300), np.inf)
+    return np.asarray(np.maximum(zoom, 1.0), dtype=np.float64)
+
+
 def output_matrix(correction: Similarity, width: int, height: int, zoom: float) -> NDArray[np.float64]:
     """3x3 matrix applied to the frame: the zoom about the centre after the correction."""
     centre = image_centre(width, height)
