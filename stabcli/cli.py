@@ -362,9 +362,10 @@ def compensation_options(fn: F) -> F:
                      help="Uncovered borders: crop (one fixed zoom that hides them; its factor is in the summary), "
                           "black, replicate or reflect."),
         click.option("--crop", "crop_mode", type=click.Choice(CROP_MODES), default=d.crop, show_default=True,
-                     help="With --border crop: fit (a first pass over the video sizes the zoom to the corrections it "
-                          "needs, within the budget; the filter stays causal) or fixed (the zoom of the whole "
-                          "budget, one pass, for streaming)."),
+                     help="With --border crop: fit (a first pass over the video sizes the bounds to the corrections "
+                          "it needs, within the budget, and the zoom to the largest any frame's correction needs; "
+                          "the filter stays causal) or fixed (the zoom of the whole budget, one pass, for "
+                          "streaming)."),
         click.option("--window", type=click.Choice(("project", "clamp")), default="project" if d.project else "clamp",
                      show_default=True,
                      help="Where a correction reaches the crop window: project (the no-command filter continues "

@@ -281,11 +281,12 @@ class CompensationConfig:
         Fraction of each bound up to which the correction passes unchanged;
         beyond it the correction eases smoothly into the bound.
     crop : {"fit", "fixed"}
-        With ``border="crop"``: ``fit`` sizes the bounds (and so the zoom) to the
-        corrections this video needs, from a first pass over the whole video
-        (each bound the ``fit_percentile`` of its correction's magnitude, never
-        beyond the budget above); ``fixed`` uses the whole budget from the first
-        frame (one causal pass, for streaming).
+        With ``border="crop"``: ``fit`` sizes the bounds to the corrections this
+        video needs, from a first pass over the whole video (each bound the
+        ``fit_percentile`` of its correction's magnitude, never beyond the budget
+        above), and the zoom to the largest that any frame's bounded correction
+        needs; ``fixed`` uses the whole budget from the first frame (one causal
+        pass, for streaming), and the zoom that hides every correction within it.
     fit_percentile : float
         Percentile of each correction's magnitude that its fitted bound covers
         (one outlier frame does not set the zoom; beyond it corrections ease
