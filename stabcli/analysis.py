@@ -224,7 +224,11 @@ def corrections_of(poses: FloatArray, intended: FloatArray, valid: BoolArray, co
     if comp.border != "crop":
         zoom = 1.0
     elif (comp.fitted if fit_zoom is None else fit_zoom) and len(values):
-        zoom = min(float(np.max(needed_zoom(values, width, height))), crop_zoom(bounds, width, height))
+        box = crop_zoom(bounds, width, height)
+        need = needed_zoom(values, width, height)
+        # Every correction lies within the bounds, so the box's zoom covers it; a frame
+        # whose need is not finite (a degenerate correction) is left to the box.
+        zoom = box if not np.all(np.isfinite(need)) else min(float(np.max(need)), box)
     else:
         zoom = crop_zoom(bounds, width, height)
     return Corrections(values, limited, bounds, zoom)

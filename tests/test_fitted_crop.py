@@ -176,3 +176,26 @@ def test_the_fitted_zoom_is_what_the_frames_need_not_the_box_of_the_bounds(tiny_
     corr = np.array([[math.radians(float(x["corr_angle_deg"])), math.log(float(x["corr_scale"])),
                       float(x["corr_x_px"]), float(x["corr_y_px"])] for x in rows])
     assert all(_covered(c, zoom * (1 + 1e-4), w, h) for c in corr)
+
+
+def test_a_degenerate_correction_leaves_the_zoom_to_the_box_of_the_bounds(monkeypatch: pytest.MonkeyPatch) -> None:
+    from stabcli import analysis
+    from stabcli.config import StabilizerConfig
+
+    rng = np.random.default_rng(5)
+    poses = np.column_stack([rng.normal(0, 0.01, 60), rng.normal(0, 0.005, 60), rng.normal(0, 5, 60),
+                             rng.normal(0, 3, 60)])
+    intended, valid = np.zeros_like(poses), np.ones(60, dtype=bool)
+    good = analysis.corrections_of(poses, intended, valid, StabilizerConfig(), 320, 180)
+    box = crop_zoom(good.bounds, 320, 180)
+    assert 1.0 < good.zoom < box
+    real = analysis.needed_zoom
+
+    def one_not_finite(values: np.ndarray, width: int, height: int) -> np.ndarray:
+        out = real(values, width, height)
+        out[30] = np.nan
+        return out
+
+    monkeypatch.setattr(analysis, "needed_zoom", one_not_finite)
+    bad = analysis.corrections_of(poses, intended, valid, StabilizerConfig(), 320, 180)
+    assert bad.zoom == pytest.approx(box)
