@@ -201,7 +201,7 @@ def main() -> None:
     if args.bench is not None:
         rows = bench_truth(args.bench, work, args.intended)
         print("vehicle channel <- command   static  |gain(+1)| |gain(-1)| small-signal  Tp (true)          "
-              "Td s (true)           Td - (true - dt/2)  ok (10 %, 15 ms)")
+              "Td s (true)           Td - (true - dt/2)  ok (10 %, 15 ms)  ok (Td - dt/2)")
         for r in rows:
             if "mapping" in r:
                 print(f"{r['vehicle']}: mapping found {r['mapping']}, kind {r['kind']}")
@@ -209,13 +209,16 @@ def main() -> None:
             if "tp" not in r:
                 print(f"{r['vehicle']:7s} {r['channel']:5s} <- {r['command']:9s} NOT FOUND")
                 continue
-            ok = (max(abs(r["gain_p1_err_pct"]), abs(r["gain_m1_err_pct"]), abs(r["tp_err_pct"])) <= 10
-                  and abs(r["td_err_ms"]) <= 15)
+            shape_ok = max(abs(r["gain_p1_err_pct"]), abs(r["gain_m1_err_pct"]), abs(r["tp_err_pct"])) <= 10
+            ok = shape_ok and abs(r["td_err_ms"]) <= 15
+            # The same test against the bench's delay minus half a frame (its end-of-frame sums: see the README).
+            ok_half = shape_ok and abs(r["td_err_half_frame_ms"]) <= 15
             print(f"{r['vehicle']:7s} {r['channel']:5s} <- {r['command']:9s} {r['static']:7s} "
                   f"{r['gain_p1_err_pct']:+7.1f} %  {r['gain_m1_err_pct']:+7.1f} %  {r['small_signal_err_pct']:+7.1f} %   "
                   f"{r['tp']:.3f} ({r['tp_true']:.3f}) {r['tp_err_pct']:+5.1f} %  "
                   f"{r['td']:.3f} ({r['td_true']:.3f}) {r['td_err_ms']:+5.0f} ms  "
-                  f"{r['td_err_half_frame_ms']:+5.0f} ms            {'yes' if ok else 'NO'}")
+                  f"{r['td_err_half_frame_ms']:+5.0f} ms            {'yes' if ok else 'NO':3s}               "
+                  f"{'yes' if ok_half else 'NO'}")
         name = "bench_identify_intended.json" if args.intended else "bench_identify_truth.json"
         (work / name).write_text(json.dumps(rows, indent=2) + "\n")
         return
