@@ -529,6 +529,8 @@ def _crop_report(job: StabilizeJob, stab: FrameStepper, info: VideoInfo) -> dict
     return {
         "mode": mode,
         "fit_percentile": comp.fit_percentile if comp.fitted else None,
+        # The largest rotation correction allowed (--max-rotation, or its default for this horizon).
+        "rotation_budget_deg": comp.rotation_budget_deg(level=stab.horizon == "level"),
         "window": "project" if comp.project else "clamp",
         "zoom": round(stab.zoom, 6),
         "cropped_fraction": round(1.0 - 1.0 / stab.zoom, 6),

@@ -124,8 +124,8 @@ def test_a_level_horizon_is_held_beyond_the_default_budget_and_a_given_bound_hol
         out[name] = json.loads((tmp_path / name / "flight.summary.json").read_text())
         assert out[name]["horizon"]["mode"] == "level"
     level, given = out["auto"]["crop"], out["given"]["crop"]
-    assert 1.5 < level["bounds"]["angle_deg"] <= 5.0
-    assert given["bounds"]["angle_deg"] <= 1.5
+    assert 1.5 < level["bounds"]["angle_deg"] <= level["rotation_budget_deg"] == 5.0
+    assert given["bounds"]["angle_deg"] <= given["rotation_budget_deg"] == 1.5
     # The corrections of the level run reach past 1.5 deg; the zoom hides them.
     corr = [abs(float(row["corr_angle_deg"])) for row in _rows(tmp_path / "auto" / "flight.params.csv")]
     assert max(corr) > 1.5
