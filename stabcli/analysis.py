@@ -221,16 +221,13 @@ def corrections_of(poses: FloatArray, intended: FloatArray, valid: BoolArray, co
         raw, _ = bounded_corrections(poses, intended, None, width, height)
         bounds = fitted_bounds(raw[np.asarray(valid, dtype=bool)], bounds, comp.fit_percentile)
     values, limited = bounded_corrections(poses, intended, bounds, width, height)
-    if comp.border != "crop":
-        zoom = 1.0
-    elif (comp.fitted if fit_zoom is None else fit_zoom) and len(values):
-        box = crop_zoom(bounds, width, height)
-        need = needed_zoom(values, width, height)
+    zoom = crop_zoom(bounds, width, height) if comp.border == "crop" else 1.0
+    if comp.border == "crop" and (comp.fitted if fit_zoom is None else fit_zoom) and len(values):
         # Every correction lies within the bounds, so the box's zoom covers it; a frame
-        # whose need is not finite (a degenerate correction) is left to the box.
-        zoom = box if not np.all(np.isfinite(need)) else min(float(np.max(need)), box)
-    else:
-        zoom = crop_zoom(bounds, width, height)
+        # whose need is not finite (a degenerate correction) leaves the zoom to the box.
+        need = needed_zoom(values, width, height)
+        if np.all(np.isfinite(need)):
+            zoom = min(float(np.max(need)), zoom)
     return Corrections(values, limited, bounds, zoom)
 
 

@@ -19,7 +19,6 @@ from numpy.typing import NDArray
 from stabcli.config import CompensationConfig
 from stabcli.motion.geometry import (
     Similarity,
-    apply_points,
     image_centre,
     invert_similarity,
     matrix_similarity,
@@ -167,54 +166,12 @@ def fitted_bounds(corrections: FloatArray, budget: Bounds, percentile: float) ->
     )
 
 
-def crop_zoom(bounds: Bounds, width: int, height: int) -> float:
-    """Smallest fixed zoom that hides the borders for every correction in bounds.
-
-    The view (the output frame shrunk by ``1/zoom`` about the centre) must lie
-    inside the warped input for all corrections with ``|tx| <= shift_x``,
-    ``|ty| <= shift_y``, ``|angle| <= angle``, ``|log_scale| <= log_scale``.
-    Checked on the extreme corrections (a grid over the angle), solved by
-    bisection on the zoom.
-    """
-    centre = image_centre(width, height)
-    corners = np.array([[0, 0], [width - 1, 0], [0, height - 1], [width - 1, height - 1]], dtype=np.float64)
-    extremes = []
-    for angle in np.linspace(-bounds.angle_rad, bounds.angle_rad, 9):
-        for ls in (-bounds.log_scale, bounds.log_scale):
-            for sx in (-bounds.shift_x_px, bounds.shift_x_px):
-                for sy in (-bounds.shift_y_px, bounds.shift_y_px):
-                    extremes.append(invert_similarity(similarity_matrix(Similarity(float(angle), ls, sx, sy), centre)))
-
-    inverses = np.array(extremes)  # (E, 3, 3): all extremes at once
-
-    def covered(zoom: float) -> bool:
-        z = similarity_matrix(Similarity(0.0, -math.log(zoom), 0.0, 0.0), centre)
-        view = apply_points(z, corners)
-        hom = np.hstack([view, np.ones((len(view), 1))]) @ inverses.transpose(0, 2, 1)  # (E, 4, 3)
-        src = hom[..., :2] / hom[..., 2:3]
-        return not (np.any(src[..., 0] < -0.5) or np.any(src[..., 0] > width - 0.5)
-                    or np.any(src[..., 1] < -0.5) or np.any(src[..., 1] > height - 0.5))
-
-    lo, hi = 1.0, 4.0
-    if covered(lo):
-        return 1.0
-    if not covered(hi):
-        return hi
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        if covered(mid):
-            hi = mid
-        else:
-            lo = mid
-    return hi
-
-
 def needed_zoom(corrections: FloatArray, width: int, height: int) -> FloatArray:
     """Per frame, the smallest zoom that hides the borders of that frame's own correction.
 
-    The same test as :func:`crop_zoom` (every corner of the view, the output
-    frame shrunk by ``1/zoom`` about the centre, maps inside the input), solved
-    in closed form: a view corner ``v`` comes from the input point
+    Every corner of the view (the output frame shrunk by ``1/zoom`` about the
+    centre) must map inside the input, half a pixel beyond its edge pixels at most.
+    Solved in closed form: a view corner ``v`` comes from the input point
     ``p0 + d / zoom``, with ``p0 = c - R^-1 t / s`` (where the centre comes
     from) and ``d = R^-1 (v - c) / s``, so each side of the frame bounds
     ``1 / zoom`` linearly. A correction that moves the centre outside the frame
@@ -258,6 +215,27 @@ def needed_zoom(corrections: FloatArray, width: int, height: int) -> FloatArray:
     with np.errstate(divide="ignore"):
         zoom = np.where(inside & (u > 0), 1.0 / np.maximum(u, 1e-300), np.inf)
     return np.asarray(np.maximum(zoom, 1.0), dtype=np.float64)
+
+
+#: The largest crop zoom :func:`crop_zoom` returns (bounds that would need more are clipped to it).
+MAX_CROP_ZOOM = 4.0
+
+
+def crop_zoom(bounds: Bounds, width: int, height: int) -> float:
+    """Smallest fixed zoom that hides the borders for every correction in bounds.
+
+    The view (the output frame shrunk by ``1/zoom`` about the centre) must lie
+    inside the warped input for all corrections with ``|tx| <= shift_x``,
+    ``|ty| <= shift_y``, ``|angle| <= angle``, ``|log_scale| <= log_scale``:
+    the largest :func:`needed_zoom` of the extreme corrections (a grid over the
+    angle), at most :data:`MAX_CROP_ZOOM`.
+    """
+    extremes = np.array([(angle, ls, sx, sy)
+                         for angle in np.linspace(-bounds.angle_rad, bounds.angle_rad, 9)
+                         for ls in (-bounds.log_scale, bounds.log_scale)
+                         for sx in (-bounds.shift_x_px, bounds.shift_x_px)
+                         for sy in (-bounds.shift_y_px, bounds.shift_y_px)], dtype=np.float64)
+    return min(MAX_CROP_ZOOM, float(np.max(needed_zoom(extremes, width, height))))
 
 
 def output_matrix(correction: Similarity, width: int, height: int, zoom: float) -> NDArray[np.float64]:

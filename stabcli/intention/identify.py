@@ -107,10 +107,10 @@ MIN_STATIC_POINTS = 6
 #: sees the commands of the flight it was fitted on, asks for fewer (``min_levels``).
 MIN_ACTIVE_SHARE = 0.05
 MIN_LEVELS = 3
-#: Stalls (:func:`stalled_samples`): the window (s), the factor by which the model's
-#: motion there exceeds the camera's, the largest share
-#: of a flight that may be left out, and how many times a channel is identified again.
-#: On ../shared/bench/v5/train the zoom stops at the generator's limit for 20 of 60 s.
+#: Stalls (:func:`stalled_samples`): the window (s), the factor by which the model's motion
+#: there exceeds the camera's, the largest share of a flight that may be left out, and how
+#: many times a channel is identified again (chosen on a synthetic flight held at a zoom
+#: limit, tests/test_identify.py).
 STALL_WINDOW_S = 0.5
 STALL_FACTOR = 2.0
 MAX_STALLED_SHARE = 0.5
@@ -617,23 +617,22 @@ def stalled_samples(valid: Mask, measured: Array, model: Array, fps: float) -> M
     A sample is stalled when, over the :data:`STALL_WINDOW_S` window around it, the
     model moves :data:`STALL_FACTOR` times more than the camera (RMS) and its error is
     above its typical (median) error over the flight: the commands moved the model,
-    not the camera (a vehicle on the ground or at an
-    altitude, zoom or geofence limit, a stick the controller ignored). Motion the
+    not the camera (a vehicle on the ground or at an altitude, zoom or geofence limit,
+    a stick the controller ignored). Motion the
     model misses (a command not in the model) is not a stall: there the camera moves.
     Dilated by :data:`GUARD_S` (the zero-phase low-pass spreads each sample); none
     when more than :data:`MAX_STALLED_SHARE` of the flight would go (then the model is
     wrong, not the flight).
     """
-    w = max(3, round(STALL_WINDOW_S * fps))
-    kernel = np.ones(w)
+    if not valid.any():
+        return np.zeros_like(valid)
+    kernel = np.ones(max(3, round(STALL_WINDOW_S * fps)))
     count = np.maximum(np.convolve(valid.astype(np.float64), kernel, "same"), 1.0)
 
     def mean_sq(x: Array) -> Array:
         return np.asarray(np.convolve(np.where(valid, x, 0.0) ** 2, kernel, "same") / count, dtype=np.float64)
 
     err, moved, modelled = mean_sq(model - measured), mean_sq(measured), mean_sq(model)
-    if not valid.any():
-        return np.zeros_like(valid)
     typical = float(np.median(err[valid]))
     bad = valid & (err > typical) & (modelled > STALL_FACTOR**2 * moved)
     if not bad.any():
