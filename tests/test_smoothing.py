@@ -465,6 +465,46 @@ def test_the_fallback_evidence_is_a_rate_a_right_model_is_kept_at_10_fps(fps: fl
     assert min(wrong) >= 0.6, wrong
 
 
+def _dropped_share_coloured(fps: float, seed: int, model: VehicleModel, rms_px: float = 5.0,
+                            rho: float = 0.5) -> float:
+    """:func:`_dropped_share` under coloured shake (AR(1), ``rho`` per frame) of ``rms_px`` per
+    frame: about twice the configured jitter (0.004 of the width, 2.6 px)."""
+    dt, roll, truth, _ = _stick_flight(fps, seed, jitter_px=0.0)
+    rng = np.random.default_rng(1000 + seed)
+    w = rng.normal(0.0, rms_px * math.sqrt(1.0 - rho**2), len(truth))
+    shake = np.empty(len(truth))
+    shake[0] = rng.normal(0.0, rms_px)
+    for k in range(1, len(shake)):
+        shake[k] = rho * shake[k - 1] + w[k]
+    z = truth + shake
+    est = IntentionEstimator(FilterConfig(), WIDTH, dt, model)
+    est.start(Similarity(0, 0, z[0], 0), np.array([roll[0], 0, 0, 0]))
+    for k in range(1, len(z)):
+        est.predict(dt)
+        est.update(Similarity(0, 0, z[k], 0), np.array([roll[k], 0, 0, 0]), dt)
+    return est.frames_dropped["x"] / len(z)
+
+
+@pytest.mark.parametrize("fps", [10.0, 30.0])
+def test_the_evidence_compares_calibrated_filters_a_right_model_is_kept_under_strong_shake(
+        fps: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Under shake twice the configured level both filters' predicted variances understate their
+    innovations, the no-input filter's more: overconfident, it wins the frames where correlated
+    shake follows its constant velocity by a large likelihood. The evidence scales each filter's
+    variance by its running mean of e^2/S, so a right model is kept (dropped on at most 10 % of
+    the frames; measured 0-8 %), and a wrong one (sign flipped) is still dropped; without the
+    calibration the right model was dropped on 7-38 % of the frames."""
+    from stabcli.intention import kalman
+
+    right = [_dropped_share_coloured(fps, seed, _model()) for seed in range(4)]
+    wrong = [_dropped_share_coloured(fps, seed, _model(kp=-0.25)) for seed in range(4)]
+    assert max(right) <= 0.1, right
+    assert min(wrong) >= 0.6, wrong
+    monkeypatch.setattr(kalman, "EVIDENCE_CALIBRATION_S", 1e12)  # the calibration never moves from 1
+    uncalibrated = [_dropped_share_coloured(fps, seed, _model()) for seed in range(4)]
+    assert np.mean(uncalibrated) > 0.15 > np.mean(right), (uncalibrated, right)
+
+
 @pytest.mark.parametrize("with_model", [False, True])
 def test_the_first_frame_s_shake_is_averaged_out_not_kept_as_an_offset(with_model: bool) -> None:
     """The first measurement is the intention plus that frame's jitter: the filter starts unsure of

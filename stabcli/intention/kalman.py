@@ -431,10 +431,11 @@ class IntentionEstimator:
     model (:func:`evidence_against`), per second of video (stated per 30 fps
     frame, so the thresholds mean the same at every frame rate): innovations normalised by their
     predicted variance, so a filter that knows it is uncertain is not blamed
-    for it, under a Student-t likelihood with :data:`EVIDENCE_DOF` degrees of
-    freedom, so a few outlying measurements (a moving object, a frame whose
-    motion came out wrong) do not outweigh many that the model predicts
-    well. The model's target weight is 1
+    for it, and each variance scaled by how far it misstated that filter's
+    innovations over the last seconds (:data:`EVIDENCE_CALIBRATION_S`), under
+    a Student-t likelihood with :data:`EVIDENCE_DOF` degrees of freedom, so
+    a few outlying measurements (a moving object, a frame whose motion came
+    out wrong) do not outweigh many that the model predicts well. The model's target weight is 1
     for ``D <= fallback_evidence_low``, 0 for ``D >= fallback_evidence_high``
     and linear between; the weight moves toward its target by at most
     ``dt / innovation_window_s`` per frame (falling four times faster) and
@@ -641,6 +642,10 @@ class IntentionEstimator:
         self._turns_motion = bool(self.filters_model) and "angle" not in self.filters_model
         self.weight = {ch: 1.0 for ch in self.filters_model}
         self._evidence = {ch: 0.0 for ch in self.filters_model}
+        #: Per commanded channel, the running mean of ``e^2 / S`` of the model filter and of the
+        #: no-input filter (:data:`EVIDENCE_CALIBRATION_S`): how far each one's predicted variance
+        #: understates its innovations on this video.
+        self.calibration = {ch: [1.0, 1.0] for ch in self.filters_model}
         self.frames_dropped = {ch: 0 for ch in self.filters_model}
         self.first_drop_frame: dict[str, int | None] = {ch: None for ch in self.filters_model}
         self._u_prev: NDArray[np.float64] | None = None
@@ -675,9 +680,11 @@ class IntentionEstimator:
         weight = dict(self.weight)
         dropped = dict(self.frames_dropped)
         first = dict(self.first_drop_frame)
+        calibration = {ch: list(c) for ch, c in self.calibration.items()}
         k = self._k
         self.reset()
         self.weight, self.frames_dropped, self.first_drop_frame = weight, dropped, first
+        self.calibration = calibration
         out = self.start(pose, command)
         self._k = k
         return out
@@ -745,7 +752,11 @@ class IntentionEstimator:
                     fm = self.filters_model[ch]
                     e_model = fm.update(z[ch])
                     self._record(ch, "update", z[ch])
-                    d = evidence_against(e_model, fm.S, e_free, f.S)
+                    cal = self.calibration[ch]
+                    d = evidence_against(e_model, fm.S * cal[0], e_free, f.S * cal[1])
+                    beta = min(1.0, dt_s / EVIDENCE_CALIBRATION_S)
+                    cal[0] += beta * (min(e_model * e_model / fm.S, EVIDENCE_CALIBRATION_CLIP) - cal[0])
+                    cal[1] += beta * (min(e_free * e_free / f.S, EVIDENCE_CALIBRATION_CLIP) - cal[1])
                     self._evidence[ch] += alpha * (d * self._evidence_rate - self._evidence[ch])
             if self.config.fallback:
                 self._adapt_weights(alpha)
@@ -810,6 +821,22 @@ class IntentionEstimator:
 #: objects, and frames whose motion was estimated wrong, give innovations of
 #: tens of standard deviations that are not evidence about the vehicle.
 EVIDENCE_DOF = 4.0
+
+#: Time constant (s) of each filter's calibration in the evidence: the running mean of its
+#: squared normalised innovations ``e^2 / S``, by which the evidence multiplies its predicted
+#: variance, so the two filters are compared by the predictive densities they really have on this
+#: video, not by the ones their configured noise claims. Uncalibrated, a filter whose ``S``
+#: understates its innovations (the no-input filter under shake larger than the configured level,
+#: or coloured shake at 10 fps: RMS normalised innovation 2.0 against the model filter's 1.3 on a
+#: bench flight) is overconfident: the few frames where correlated shake happens to follow its
+#: constant velocity give it a large likelihood, which dropped a right model for about 2 s at a
+#: time. 2 s: long against the evidence's 0.3 s window (a model that starts to disagree is still
+#: caught before its calibration catches up), short against a flight. Chosen on stabcli's synthetic
+#: flights (1, 2 and 5 s gave the same errors within 2 %).
+EVIDENCE_CALIBRATION_S = 2.0
+#: A frame's squared normalised innovation counts at most this much in the calibration (4 sigma):
+#: a cut or a moving object must not make a filter look uncertain for seconds.
+EVIDENCE_CALIBRATION_CLIP = 16.0
 
 
 def evidence_against(e_model: float, s_model: float, e_free: float, s_free: float,
