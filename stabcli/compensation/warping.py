@@ -265,7 +265,7 @@ def chroma_matrix(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
     default siting ignored; centre siting), ``q' = D M D^{-1} q``.
     """
     d = np.array([[0.5, 0.0, -0.25], [0.0, 0.5, -0.25], [0.0, 0.0, 1.0]])
-    return d @ matrix @ np.linalg.inv(d)
+    return np.asarray(d @ matrix @ np.linalg.inv(d), dtype=np.float64)
 
 
 def warp_yuv420(

@@ -28,7 +28,8 @@ def white_acceleration_noise(dt_s: float, density: float) -> Array:
     (filterpy's ``Q_continuous_white_noise(dim=2, dt, q)``).
     """
     dt = dt_s
-    return np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]]) * density
+    q = float(density)
+    return np.array([[dt**3 / 3.0 * q, dt**2 / 2.0 * q], [dt**2 / 2.0 * q, dt * q]], dtype=np.float64)
 
 
 class LinearKalman:

@@ -161,7 +161,7 @@ def apply_points(matrix: NDArray[np.float64], points: NDArray[np.float64]) -> ND
     """Apply a 3x3 (projective or affine) matrix to points of shape (n, 2)."""
     pts = np.asarray(points, dtype=np.float64)
     hom = np.hstack([pts, np.ones((pts.shape[0], 1))]) @ np.asarray(matrix, dtype=np.float64).T
-    return hom[:, :2] / hom[:, 2:3]
+    return np.asarray(hom[:, :2] / hom[:, 2:3], dtype=np.float64)
 
 
 def similarity_from_homography(

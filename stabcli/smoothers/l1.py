@@ -156,7 +156,9 @@ class L1OptimalSmoother(SmootherBase):
         """Per-parameter bound on ``|measured - smoothed|``: [rad, log, px, px], shape (4,)."""
         c = self.compensation
         sx, sy = c.shift_bounds_px(width, height)
-        return self.budget * np.array([math.radians(c.rotation_budget_deg()), math.log1p(c.max_zoom), sx, sy])
+        b = float(self.budget)
+        return np.array([b * math.radians(c.rotation_budget_deg()), b * math.log1p(c.max_zoom), b * sx, b * sy],
+                        dtype=np.float64)
 
     def latency_at(self, fps: float) -> int:
         return WHOLE_SEQUENCE
