@@ -59,7 +59,7 @@ import itertools
 import logging
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -763,6 +763,33 @@ def _identify_channel(prob: _ChannelProblem, log: MotionTrack, channel: str, com
                       model_v)
 
 
+def level_axes(log: MotionTrack) -> MotionTrack:
+    """``log`` with its translation path turned from the first frame's axes into the level ones.
+
+    The path is measured in the axes of frame 0, which that frame's roll jitter turns; the
+    commands move the camera along the level axes. Unturned, a commanded sideways motion leaks
+    into the vertical channel by ``sin`` of that roll (1.3 degrees on a bench training flight:
+    2.3 % of the sideways motion, which the vertical fit then takes as noise or as a command). The
+    level axes are the median measured roll in frame 0's axes (the horizon is level on average;
+    the stabilize filter turns the model's motion by its causal estimate of the same angle,
+    :meth:`~stabcli.intention.kalman.IntentionEstimator.predict`). Only where no command drives the
+    angle (an acro FPV camera rolls on purpose: the filter then does not turn either).
+    """
+    valid = np.asarray(log.valid, dtype=bool)
+    if not valid.any():
+        return log
+    angle = float(np.median(log.poses[valid, POSE_COLUMN["angle"]]))
+    if angle == 0.0:
+        return log
+    c, s = math.cos(angle), math.sin(angle)
+    poses = np.array(log.poses, dtype=np.float64)
+    ix, iy = POSE_COLUMN["x"], POSE_COLUMN["y"]
+    x, y = poses[:, ix].copy(), poses[:, iy].copy()
+    poses[:, ix] = c * x + s * y
+    poses[:, iy] = -s * x + c * y
+    return replace(log, poses=poses)
+
+
 def identify_model(log: MotionTrack, source: str = "flight",
                    mapping: dict[str, tuple[str, ...]] | None = None,
                    min_levels: int = MIN_LEVELS) -> tuple[VehicleModel, list[ChannelFit]]:
@@ -800,7 +827,10 @@ def identify_model(log: MotionTrack, source: str = "flight",
                          f"signs (stabcli synth --commands rich shows such a flight)")
     fits = []
     grids: dict[str, Array] = {}
+    levelled = False
     for channel in COMMANDED_CHANNELS:
+        if channel in ("x", "y") and not levelled and not any(cf.inputs for cf in fits if cf.channel == "angle"):
+            log, levelled = level_axes(log), True
         if mapping is None or channel not in mapping:
             fits.append(identify_channel(log, channel, unit_grids=grids, min_levels=min_levels))
         elif mapping[channel]:
