@@ -443,14 +443,19 @@ def _stick_flight(fps: float, seed: int, jitter_px: float = 3.0) -> tuple[float,
     return dt, roll, truth, truth + rng.normal(0, jitter_px, n)
 
 
-def _dropped_share(fps: float, seed: int, model: VehicleModel) -> float:
-    dt, roll, _, z = _stick_flight(fps, seed)
+def _share_dropped_on(dt: float, roll: np.ndarray, z: np.ndarray, model: VehicleModel) -> float:
+    """The share of the frames on which the fallback dropped ``model`` on the measured path ``z``."""
     est = IntentionEstimator(FilterConfig(), WIDTH, dt, model)
     est.start(Similarity(0, 0, z[0], 0), np.array([roll[0], 0, 0, 0]))
     for k in range(1, len(z)):
         est.predict(dt)
         est.update(Similarity(0, 0, z[k], 0), np.array([roll[k], 0, 0, 0]), dt)
     return est.frames_dropped["x"] / len(z)
+
+
+def _dropped_share(fps: float, seed: int, model: VehicleModel) -> float:
+    dt, roll, _, z = _stick_flight(fps, seed)
+    return _share_dropped_on(dt, roll, z, model)
 
 
 @pytest.mark.parametrize("fps", [10.0, 30.0])
@@ -476,13 +481,7 @@ def _dropped_share_coloured(fps: float, seed: int, model: VehicleModel, rms_px: 
     shake[0] = rng.normal(0.0, rms_px)
     for k in range(1, len(shake)):
         shake[k] = rho * shake[k - 1] + w[k]
-    z = truth + shake
-    est = IntentionEstimator(FilterConfig(), WIDTH, dt, model)
-    est.start(Similarity(0, 0, z[0], 0), np.array([roll[0], 0, 0, 0]))
-    for k in range(1, len(z)):
-        est.predict(dt)
-        est.update(Similarity(0, 0, z[k], 0), np.array([roll[k], 0, 0, 0]), dt)
-    return est.frames_dropped["x"] / len(z)
+    return _share_dropped_on(dt, roll, truth + shake, model)
 
 
 @pytest.mark.parametrize("fps", [10.0, 30.0])
