@@ -178,6 +178,7 @@ def _greys(path: Path) -> tuple[list[np.ndarray], list[int], float]:
         return greys, ts, reader.info.nominal_dt_s
 
 
+@pytest.mark.slow
 def test_auto_is_causal_given_its_model(rich_flight: Path, tmp_path: Path) -> None:
     """Only the model's parameters (and the jitter levels and the model noise, measured on the same
     analysis pass) come from the whole flight: with them, frame k's intended pose is what a one-pass
@@ -240,6 +241,7 @@ def test_compare_has_a_column_for_kalman_control_with_model_auto(rich_flight: Pa
     assert r.exit_code == 2 and "kalman-control-auto" in r.output
 
 
+@pytest.mark.slow
 def test_auto_offset_and_auto_model_share_one_analysis_pass(rich_flight: Path, tmp_path: Path,
                                                              monkeypatch: pytest.MonkeyPatch) -> None:
     from stabcli import jobs

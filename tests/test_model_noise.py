@@ -97,6 +97,7 @@ def _summary(flight: Path, out: Path, *args: str) -> dict[str, object]:
     return summary
 
 
+@pytest.mark.slow
 def test_stabilize_reports_the_model_noise_it_chose(flight: Path, tmp_path: Path) -> None:
     auto = _summary(flight, tmp_path / "auto")["noise"]
     assert isinstance(auto, dict)

@@ -119,6 +119,7 @@ def _summary(flight: Path, out: Path, *args: str) -> dict[str, object]:
     return summary
 
 
+@pytest.mark.slow
 def test_stabilize_reports_the_levels_it_measured_and_used(shaky: Path, tmp_path: Path) -> None:
     d = FilterConfig()
     auto = _summary(shaky, tmp_path / "auto", "--noise", "auto")["noise"]
