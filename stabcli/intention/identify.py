@@ -825,7 +825,7 @@ def identify_model(log: MotionTrack, source: str = "flight",
         raise InputError(f"{source}: too little excitation: no command is used enough to identify anything (above 0.1 "
                          f"in: {shown}); identification needs holds of at least 0.5 s at several amplitudes of both "
                          f"signs (stabcli synth --commands rich shows such a flight)")
-    fits = []
+    fits: list[ChannelFit] = []
     grids: dict[str, Array] = {}
     levelled = False
     for channel in COMMANDED_CHANNELS:

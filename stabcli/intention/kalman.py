@@ -646,6 +646,7 @@ class IntentionEstimator:
         #: no-input filter (:data:`EVIDENCE_CALIBRATION_S`): how far each one's predicted variance
         #: understates its innovations on this video.
         self.calibration = {ch: [1.0, 1.0] for ch in self.filters_model}
+        self._calibrated = {ch: 0 for ch in self.filters_model}  # updates in the calibration so far
         self.frames_dropped = {ch: 0 for ch in self.filters_model}
         self.first_drop_frame: dict[str, int | None] = {ch: None for ch in self.filters_model}
         self._u_prev: NDArray[np.float64] | None = None
@@ -681,10 +682,11 @@ class IntentionEstimator:
         dropped = dict(self.frames_dropped)
         first = dict(self.first_drop_frame)
         calibration = {ch: list(c) for ch, c in self.calibration.items()}
+        calibrated = dict(self._calibrated)
         k = self._k
         self.reset()
         self.weight, self.frames_dropped, self.first_drop_frame = weight, dropped, first
-        self.calibration = calibration
+        self.calibration, self._calibrated = calibration, calibrated
         out = self.start(pose, command)
         self._k = k
         return out
@@ -754,9 +756,14 @@ class IntentionEstimator:
                     self._record(ch, "update", z[ch])
                     cal = self.calibration[ch]
                     d = evidence_against(e_model, fm.S * cal[0], e_free, f.S * cal[1])
-                    beta = min(1.0, dt_s / EVIDENCE_CALIBRATION_S)
-                    cal[0] += beta * (min(e_model * e_model / fm.S, EVIDENCE_CALIBRATION_CLIP) - cal[0])
-                    cal[1] += beta * (min(e_free * e_free / f.S, EVIDENCE_CALIBRATION_CLIP) - cal[1])
+                    if EVIDENCE_CALIBRATION_S > 0:
+                        # The running mean over the updates so far (the configured 1 counting as
+                        # one), an exponential one once they span EVIDENCE_CALIBRATION_S.
+                        self._calibrated[ch] += 1
+                        beta = max(min(1.0, dt_s / EVIDENCE_CALIBRATION_S),
+                                   1.0 / (self._calibrated[ch] + EVIDENCE_CALIBRATION_PRIOR_S / dt_s))
+                        cal[0] += beta * (min(e_model * e_model / fm.S, EVIDENCE_CALIBRATION_CLIP) - cal[0])
+                        cal[1] += beta * (min(e_free * e_free / f.S, EVIDENCE_CALIBRATION_CLIP) - cal[1])
                     self._evidence[ch] += alpha * (d * self._evidence_rate - self._evidence[ch])
             if self.config.fallback:
                 self._adapt_weights(alpha)
@@ -830,10 +837,16 @@ EVIDENCE_DOF = 4.0
 #: or coloured shake at 10 fps: RMS normalised innovation 2.0 against the model filter's 1.3 on a
 #: bench flight) is overconfident: the few frames where correlated shake happens to follow its
 #: constant velocity give it a large likelihood, which dropped a right model for about 2 s at a
-#: time. 2 s: long against the evidence's 0.3 s window (a model that starts to disagree is still
-#: caught before its calibration catches up), short against a flight. Chosen on stabcli's synthetic
-#: flights (1, 2 and 5 s gave the same errors within 2 %).
-EVIDENCE_CALIBRATION_S = 2.0
+#: time. 10 s: long against the evidence's 0.3 s window, so a model that starts to disagree
+#: mid-flight (a payload, the ground) is not calibrated into acceptance: on synthetic flights whose
+#: vehicle changes its gain halfway (x0, x0.5, x1.6) at 10 fps, 2 s cost 7-15 % of error in the
+#: changed half against no calibration, 10 s 3-5 %; on stabcli's synthetic tune set 1, 2, 5 and
+#: 10 s gave the same errors within 2 %. Until the updates span it, the mean is over those so far
+#: (the configured 1 counting as one), so the calibration holds from the first seconds. 0: none.
+EVIDENCE_CALIBRATION_S = 10.0
+#: The configured variance counts as this many seconds of updates in the calibration's mean, so the
+#: filters' start-up (their variances still settling) cannot calibrate either of them.
+EVIDENCE_CALIBRATION_PRIOR_S = 2.0
 #: A frame's squared normalised innovation counts at most this much in the calibration (4 sigma):
 #: a cut or a moving object must not make a filter look uncertain for seconds.
 EVIDENCE_CALIBRATION_CLIP = 16.0
