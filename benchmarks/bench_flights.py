@@ -15,8 +15,9 @@ runs ``stabcli stabilize`` in the configurations asked for and scores each outpu
   ``zoom=0``), when an ``ffmpeg`` with vid.stab is on the PATH (skipped otherwise).
 
 Prints a Markdown table (per configuration ``rmse_center``, ``itf_db``, ``rot_rms_deg`` and
-``zoom_median``, as ``score.py`` gives them) and writes every score as JSON lines into
-``WORK/scores.jsonl``.
+``zoom_median``, as ``score.py`` gives them), then one of the ratios the targets are stated in
+(``rmse_center`` with commands over the no-command run and over vid.stab's, ITF with commands
+minus without), and writes every score as JSON lines into ``WORK/scores.jsonl``.
 
 ``--no-encode`` scores ``rmse_center`` without writing any video, in seconds per flight: the
 run's plan (the causal filter over the analysis pass, bounded by the fitted crop: what
@@ -211,7 +212,33 @@ def main() -> int:
         cells += [f"{by[c].get('rmse_center')} / {by[c].get('itf_db')} / {by[c].get('rot_rms_deg')} / "
                   f"{by[c].get('zoom_median')}" for c in configs]
         print(f"| {label} | " + " | ".join(cells) + " |")
+    print_ratios(rows)
     return 0
+
+
+def print_ratios(rows: list[tuple[str, dict[str, dict[str, Any]]]]) -> None:
+    """The ratios issue 10 states its targets in, from the same run: ``rmse_center`` of commands over
+    the no-command run and over vid.stab's, and ITF with commands minus ITF without (dB)."""
+    commanded = [c for c in ("identified", "auto", "default") if any(c in by for _, by in rows)]
+    if not commanded or not all("none" in by for _, by in rows):
+        return
+    has_vidstab = all("vidstab" in by for _, by in rows)
+    head = []
+    for c in commanded:
+        head += [f"{c} / none"] + ([f"{c} / vid.stab"] if has_vidstab else []) + [f"{c} ITF - none (dB)"]
+    print()
+    print("| flight | " + " | ".join(head) + " |")
+    print("|---|" + "---|" * len(head))
+    for label, by in rows:
+        cells = []
+        none = by["none"]
+        for c in commanded:
+            got = by[c]
+            cells.append(f"{got['rmse_center'] / none['rmse_center']:.3f}")
+            if has_vidstab:
+                cells.append(f"{got['rmse_center'] / by['vidstab']['rmse_center']:.3f}")
+            cells.append(f"{got['itf_db'] - none['itf_db']:+.2f}")
+        print(f"| {label} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":
