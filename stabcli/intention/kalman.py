@@ -644,7 +644,7 @@ class IntentionEstimator:
         self._evidence = {ch: 0.0 for ch in self.filters_model}
         #: Per commanded channel, the running mean of ``e^2 / S`` of the model filter and of the
         #: no-input filter (:data:`EVIDENCE_CALIBRATION_S`): how far each one's predicted variance
-        #: understates its innovations on this video.
+        #: misstates its innovations on this video.
         self.calibration = {ch: [1.0, 1.0] for ch in self.filters_model}
         self._calibrated = {ch: 0 for ch in self.filters_model}  # updates in the calibration so far
         self.frames_dropped = {ch: 0 for ch in self.filters_model}
@@ -758,7 +758,8 @@ class IntentionEstimator:
                     d = evidence_against(e_model, fm.S * cal[0], e_free, f.S * cal[1])
                     if EVIDENCE_CALIBRATION_S > 0:
                         # The running mean over the updates so far (the configured 1 counting as
-                        # one), an exponential one once they span EVIDENCE_CALIBRATION_S.
+                        # EVIDENCE_CALIBRATION_PRIOR_S of them), exponential once they span
+                        # EVIDENCE_CALIBRATION_S.
                         self._calibrated[ch] += 1
                         beta = max(min(1.0, dt_s / EVIDENCE_CALIBRATION_S),
                                    1.0 / (self._calibrated[ch] + EVIDENCE_CALIBRATION_PRIOR_S / dt_s))
@@ -840,9 +841,10 @@ EVIDENCE_DOF = 4.0
 #: time. 10 s: long against the evidence's 0.3 s window, so a model that starts to disagree
 #: mid-flight (a payload, the ground) is not calibrated into acceptance: on synthetic flights whose
 #: vehicle changes its gain halfway (x0, x0.5, x1.6) at 10 fps, 2 s cost 7-15 % of error in the
-#: changed half against no calibration, 10 s 3-5 %; on stabcli's synthetic tune set 1, 2, 5 and
+#: changed half against no calibration, 10 s 3-6 %; on stabcli's synthetic tune set 1, 2, 5 and
 #: 10 s gave the same errors within 2 %. Until the updates span it, the mean is over those so far
-#: (the configured 1 counting as one), so the calibration holds from the first seconds. 0: none.
+#: (with :data:`EVIDENCE_CALIBRATION_PRIOR_S`), so the calibration holds from the first seconds.
+#: 0: no calibration.
 EVIDENCE_CALIBRATION_S = 10.0
 #: The configured variance counts as this many seconds of updates in the calibration's mean, so the
 #: filters' start-up (their variances still settling) cannot calibrate either of them.
