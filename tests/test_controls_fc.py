@@ -862,6 +862,7 @@ def test_a_broken_log_through_the_cli_is_one_line(tiny_flight: Path, tmp_path: P
 needs_logs = pytest.mark.skipif(not (LOGS / "btfl_002.bbl").is_file(), reason="../shared/logs is absent")
 
 
+@pytest.mark.slow
 @needs_logs
 @needs_orangebox
 def test_real_betaflight_logs_parse() -> None:

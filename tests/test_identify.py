@@ -240,6 +240,7 @@ def test_plots_are_written(log30: MotionTrack, tmp_path: Path) -> None:
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in written)
 
 
+@pytest.mark.slow
 def test_standard_errors_cover_the_error_under_coloured_jitter() -> None:
     """Low-passed residuals are correlated: standard errors from the Jacobian alone (independent
     residuals) are ~2.4x too small here (z-scores of Tp, Td with RMS 1.7); scaled by the
@@ -283,6 +284,8 @@ def _held_at_a_limit(log: MotionTrack, clean: MotionTrack, column: int, share: f
     poses[:, column] += stopped - path
     return replace(log, poses=poses)
 
+
+@pytest.mark.slow
 def test_a_stretch_where_the_camera_stops_following_the_commands_is_left_out(
         monkeypatch: pytest.MonkeyPatch) -> None:
     log = _log(seconds=40.0, seed=7)
@@ -337,3 +340,37 @@ def test_the_path_is_turned_into_the_level_axes_before_the_fit() -> None:
     assert turned < 0.01 and unturned > 2 * turned + 0.01, (turned, unturned)
     from_model = identify_model(rolled, "flight")[0].channels["y"].inputs[0].dynamics.kp  # identify turns it
     assert from_model == pytest.approx(reference, rel=0.01), (from_model, reference)
+
+
+def _held_once_log() -> MotionTrack:
+    """20 s at 10 fps of a pilot who moves roll often but holds pitch, yaw and altitude once each
+    (each in one of the five validation blocks)."""
+    fps, seconds, width = 10.0, 20.0, 640
+    ct = np.arange(0.0, seconds, 0.02)
+    cv = np.zeros((len(ct), 4))
+    for a, b, q in ((3.5, 6.1, 0.6), (6.6, 8.9, -0.5), (9.7, 12.5, 0.8), (13.3, 15.2, -0.4), (16.2, 17.4, 0.5)):
+        cv[(ct >= a) & (ct < b), 0] = q
+    for col, (a, b, q) in ((1, (0.6, 2.4, 0.7)), (2, (13.3, 15.2, -0.84)), (3, (18.7, 20.0, 0.6))):
+        cv[(ct >= a) & (ct < b), col] = q
+    t = np.arange(int(seconds * fps)) / fps
+    poses = intended_pose(ct, cv, t, width, TRUE)
+    rng = np.random.default_rng(7)
+    poses[:, 2:] += rng.normal(0, 1.0, (len(t), 2))
+    poses[:, :2] += rng.normal(0, 1.0 / width, (len(t), 2))
+    return MotionTrack(t, poses, np.ones(len(t), bool), None, width, 360, log_times_s=ct, log_commands=cv)
+
+
+def test_a_command_held_once_gets_a_held_out_error_not_a_blown_up_gain() -> None:
+    """A command in one time block only is absent from the training data of the fold that holds
+    that block out: its gain there must shrink to 0 (GRID_RIDGE), not fit the low-pass filter's
+    leakage, so no candidate's held-out RMSE is far above the error with no input."""
+    log = _held_once_log()
+    grids: dict[str, np.ndarray] = {}
+    fits = {ch: identify_channel(log, ch, min_levels=1, unit_grids=grids) for ch in ("angle", "x")}
+    for channel, fit in fits.items():
+        screened = {c: r["rmse"] for c, r in fit.candidates.items() if isinstance(r, dict)}
+        assert len(screened) == 4, channel
+        assert max(screened.values()) < 2 * fit.none_rmse, (channel, screened, fit.none_rmse)
+    assert not fits["angle"].inputs
+    assert "roll" in [f.command for f in fits["x"].inputs]
+    assert fits["x"].validation_rmse < 0.7 * fits["x"].none_rmse

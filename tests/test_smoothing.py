@@ -458,7 +458,7 @@ def _dropped_share(fps: float, seed: int, model: VehicleModel) -> float:
     return _share_dropped_on(dt, roll, z, model)
 
 
-@pytest.mark.parametrize("fps", [10.0, 30.0])
+@pytest.mark.parametrize("fps", [10.0, pytest.param(30.0, marks=pytest.mark.slow)])
 def test_the_fallback_evidence_is_a_rate_a_right_model_is_kept_at_10_fps(fps: float) -> None:
     """The evidence against the model is per second, not per frame: at 10 fps a 0.3 s window
     holds 3 frames, whose mean log-likelihood ratio crossed the per-frame thresholds by chance
@@ -484,7 +484,7 @@ def _dropped_share_coloured(fps: float, seed: int, model: VehicleModel, rms_px: 
     return _share_dropped_on(dt, roll, truth + shake, model)
 
 
-@pytest.mark.parametrize("fps", [10.0, 30.0])
+@pytest.mark.parametrize("fps", [10.0, pytest.param(30.0, marks=pytest.mark.slow)])
 def test_the_evidence_compares_calibrated_filters_a_right_model_is_kept_under_strong_shake(
         fps: float, monkeypatch: pytest.MonkeyPatch) -> None:
     """Under shake twice the configured level both filters' predicted variances understate their

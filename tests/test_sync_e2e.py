@@ -71,6 +71,7 @@ def test_auto_offset_log_gives_the_same_result_as_the_csv(flight: Path, tmp_path
     assert same_cmd > 0.9
 
 
+@pytest.mark.slow
 def test_auto_offset_refuses_unrelated_commands(flight: Path, tmp_path: Path) -> None:
     rng = np.random.default_rng(1)
     cmds = [tuple(rng.choice([-0.6, 0.0, 0.6], size=4)) for _ in range(700)]

@@ -10,7 +10,10 @@ one answer, an acro FPV quad another):
    guard of ``GUARD_S`` either side, so the zero-phase filter does not leak
    the held-out block into the training data) and its error measured on the
    held-out block. Every choice below is made on these **held-out errors**,
-   and they are what the fit report and the model JSON give.
+   and they are what the fit report and the model JSON give. On a fold's
+   training blocks the gains carry a small ridge (``GRID_RIDGE``), so a
+   command those blocks never show (one the pilot used only in the held-out
+   block) predicts nothing there instead of a gain fitted to nothing.
 2. **Mapping** (forward selection). Starting from no input (the no-command
    filter: zero modelled velocity), the command whose addition lowers the
    channel's held-out RMSE most is added, as long as it lowers it by at least
@@ -99,6 +102,19 @@ IMPROVEMENT = 0.10
 MIN_EXPLAINED = 0.02
 #: A network or polynomial replaces the saturation only when its held-out RMSE is lower by more than this share.
 STATIC_MARGIN = 0.02
+#: Tikhonov weight of the gains in the fits on a fold's training blocks (:func:`_grid_fit`,
+#: :func:`_fit`), relative to each response's energy over the whole flight (no ridge on the whole
+#: flight, so a model is fitted as before). A command used in only one time block has no excitation
+#: in the training data of the fold that holds that block out: unregularised, its gain there was
+#: fitted to the low-pass filter's leakage, and its held-out RMSE came out at up to 1e10 (a 20 s
+#: synthetic pilot flight holding pitch, yaw and altitude once each). With the ridge, such a gain
+#: shrinks to 0, the honest prediction of a command the training data never showed. A gain whose
+#: training blocks hold a share f of the command's energy shrinks by f / (f + this): under 0.5 %
+#: for f above 0.2. On stabcli's synthetic tune set (``benchmarks/bench_synth.py``), ``--model
+#: auto`` at 10 fps went from 0.741 to 0.540 of the no-command error (30 fps 0.629 both; the
+#: identified models unchanged); 1e-2 gave 0.681 and 0.621. On ../shared/bench (not tuned on)
+#: every figure is unchanged.
+GRID_RIDGE = 1e-3
 #: Steady-state points needed to fit (and validate) a network or a polynomial.
 MIN_STATIC_POINTS = 6
 #: Excitation a command needs to be a candidate: share of the flight above 0.1, distinct amplitudes.
@@ -439,11 +455,20 @@ def _fit(prob: _ChannelProblem, commands: tuple[str, ...], mask: Mask, p0: Array
             cache[key] = [unit(i, *p[4 * i + 1: 4 * i + 4]) for i in range(m)]
         return cache[key]
 
+    start = np.clip(p0, lower + 1e-9, upper - 1e-9)
+    # On a fold's training blocks, each gain's ridge (GRID_RIDGE of its starting response's energy
+    # over the flight): an input those blocks never excite gets gain 0, not any gain. None on the
+    # whole flight, where every input is excited.
+    ridge = np.zeros(m)
+    if not np.array_equal(mask, prob.valid):
+        ridge = np.sqrt(GRID_RIDGE * np.array([float(np.sum(unit(i, *start[4 * i + 1: 4 * i + 4])[prob.valid] ** 2))
+                                               for i in range(m)]))
+
     def residual(p: Array) -> Array:
         total = np.zeros_like(meas)
         for i, u in enumerate(units(p)):
             total += p[4 * i] * u
-        return (total - meas)[mask]
+        return np.concatenate([(total - meas)[mask], ridge * p[0::4]])
 
     def jacobian(p: Array) -> Array:
         cols = []
@@ -457,9 +482,10 @@ def _fit(prob: _ChannelProblem, commands: tuple[str, ...], mask: Mask, p0: Array
                 moved = list(shape)
                 moved[k] += h
                 cols.append(p[4 * i] * (unit(i, *moved) - base) / h)
-        return np.column_stack(cols)[mask]
+        penalty = np.zeros((m, 4 * m))
+        penalty[np.arange(m), 4 * np.arange(m)] = ridge
+        return np.vstack([np.column_stack(cols)[mask], penalty])
 
-    start = np.clip(p0, lower + 1e-9, upper - 1e-9)
     from scipy import optimize
 
     return optimize.least_squares(residual, start, jac=jacobian, bounds=(lower, upper), x_scale="jac",
@@ -474,13 +500,21 @@ def _unit_grid(prob: _ChannelProblem, command: str) -> Array:
 
 def _grid_fit(prob: _ChannelProblem, units: dict[str, Array], fixed: dict[str, int], command: str,
               mask: Mask) -> tuple[int, Array]:
-    """Grid point of ``command`` (others at their ``fixed`` points) and gains of least squares on ``mask``."""
+    """Grid point of ``command`` (others at their ``fixed`` points) and gains of least squares on ``mask``
+    (ridge-regularised by :data:`GRID_RIDGE`)."""
     meas = prob.measured[mask]
-    base = [units[c][j][mask] for c, j in fixed.items()]
+    base = [units[c][j] for c, j in fixed.items()]
+    target = np.concatenate([meas, np.zeros(len(base) + 1)])
+    held_out = not np.array_equal(mask, prob.valid)  # a fold's training blocks: the ridge
     best: tuple[float, int, Array] | None = None
     for j in range(len(_GRID)):
-        design = np.column_stack([*base, units[command][j][mask]])
-        gains, *_ = np.linalg.lstsq(design, meas, rcond=None)
+        cols = [*base, units[command][j]]
+        design = np.column_stack([col[mask] for col in cols])
+        if held_out:
+            ridge = np.sqrt(GRID_RIDGE * np.array([float(np.sum(col[prob.valid] ** 2)) for col in cols]))
+            gains, *_ = np.linalg.lstsq(np.vstack([design, np.diag(ridge)]), target, rcond=None)
+        else:
+            gains, *_ = np.linalg.lstsq(design, meas, rcond=None)
         cost = float(np.sum((design @ gains - meas) ** 2))
         if best is None or cost < best[0]:
             best = (cost, j, gains)
@@ -725,10 +759,11 @@ def _identify_channel(prob: _ChannelProblem, log: MotionTrack, channel: str, com
                           np.zeros_like(prob.measured))
     cmds, p = chosen.commands, chosen.params
     res = chosen.result
-    dof = max(1, len(res.fun) - len(p))
-    s2 = float(np.sum(res.fun**2)) / dof * _correlation_factor(res.fun)
+    fun, jac = res.fun[:-len(cmds)], res.jac[:-len(cmds)]  # without the gains' ridge rows
+    dof = max(1, len(fun) - len(p))
+    s2 = float(np.sum(fun**2)) / dof * _correlation_factor(fun)
     try:
-        std = np.sqrt(np.clip(np.diag(np.linalg.pinv(res.jac.T @ res.jac) * s2), 0, None))
+        std = np.sqrt(np.clip(np.diag(np.linalg.pinv(jac.T @ jac) * s2), 0, None))
     except np.linalg.LinAlgError:
         std = np.full(len(p), math.nan)
     statics_choice = _choose_statics(prob, chosen, blocks)
