@@ -28,8 +28,8 @@ import av
 import numpy as np
 
 from stabcli.config import EstimationConfig, StabilizerConfig
-from stabcli.stabilizer import CausalStabilizer
 from stabcli.io.records import read_truth_csv
+from stabcli.stabilizer import CausalStabilizer
 
 OPTIONS = [
     ("klt", 1.0, "photometric"),

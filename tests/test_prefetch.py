@@ -35,8 +35,7 @@ def test_closing_early_stops_and_closes_the_source() -> None:
 
     def items():
         try:
-            for k in range(10_000):
-                yield k
+            yield from range(10_000)
         finally:
             closed.set()
 
