@@ -456,13 +456,8 @@ def _fit(prob: _ChannelProblem, commands: tuple[str, ...], mask: Mask, p0: Array
         return cache[key]
 
     start = np.clip(p0, lower + 1e-9, upper - 1e-9)
-    # On a fold's training blocks, each gain's ridge (GRID_RIDGE of its starting response's energy
-    # over the flight): an input those blocks never excite gets gain 0, not any gain. None on the
-    # whole flight, where every input is excited.
-    ridge = np.zeros(m)
-    if not np.array_equal(mask, prob.valid):
-        ridge = np.sqrt(GRID_RIDGE * np.array([float(np.sum(unit(i, *start[4 * i + 1: 4 * i + 4])[prob.valid] ** 2))
-                                               for i in range(m)]))
+    # Each gain's ridge from its starting response (cached: the solver's first evaluation is at ``start``).
+    ridge = _fold_ridge(prob, units(start)) if _is_fold(prob, mask) else np.zeros(m)
 
     def residual(p: Array) -> Array:
         total = np.zeros_like(meas)
@@ -498,21 +493,34 @@ def _unit_grid(prob: _ChannelProblem, command: str) -> Array:
                      for tp, td in _GRID])
 
 
+def _is_fold(prob: _ChannelProblem, mask: Mask) -> bool:
+    """``mask`` is a fold's training blocks, not the whole flight (where the fits carry no ridge)."""
+    return not np.array_equal(mask, prob.valid)
+
+
+def _fold_ridge(prob: _ChannelProblem, responses: list[Array]) -> Array:
+    """The ridge row weights of the gains of ``responses`` on a fold's training blocks:
+    ``sqrt(GRID_RIDGE x`` each response's energy over the whole flight``)``."""
+    return np.sqrt(GRID_RIDGE * np.array([float(np.sum(r[prob.valid] ** 2)) for r in responses], dtype=np.float64))
+
+
 def _grid_fit(prob: _ChannelProblem, units: dict[str, Array], fixed: dict[str, int], command: str,
               mask: Mask) -> tuple[int, Array]:
     """Grid point of ``command`` (others at their ``fixed`` points) and gains of least squares on ``mask``
     (ridge-regularised by :data:`GRID_RIDGE`)."""
     meas = prob.measured[mask]
-    base = [units[c][j] for c, j in fixed.items()]
-    target = np.concatenate([meas, np.zeros(len(base) + 1)])
-    held_out = not np.array_equal(mask, prob.valid)  # a fold's training blocks: the ridge
+    base = [units[c][j][mask] for c, j in fixed.items()]
+    fold = _is_fold(prob, mask)
+    if fold:
+        target = np.concatenate([meas, np.zeros(len(base) + 1)])
+        base_ridge = _fold_ridge(prob, [units[c][j] for c, j in fixed.items()])
+        grid_ridge = _fold_ridge(prob, list(units[command]))
     best: tuple[float, int, Array] | None = None
     for j in range(len(_GRID)):
-        cols = [*base, units[command][j]]
-        design = np.column_stack([col[mask] for col in cols])
-        if held_out:
-            ridge = np.sqrt(GRID_RIDGE * np.array([float(np.sum(col[prob.valid] ** 2)) for col in cols]))
-            gains, *_ = np.linalg.lstsq(np.vstack([design, np.diag(ridge)]), target, rcond=None)
+        design = np.column_stack([*base, units[command][j][mask]])
+        if fold:
+            ridge = np.diag(np.append(base_ridge, grid_ridge[j]))
+            gains, *_ = np.linalg.lstsq(np.vstack([design, ridge]), target, rcond=None)
         else:
             gains, *_ = np.linalg.lstsq(design, meas, rcond=None)
         cost = float(np.sum((design @ gains - meas) ** 2))
