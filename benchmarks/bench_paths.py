@@ -32,7 +32,7 @@ import numpy as np
 from bench_flights import BENCH, flights, load_score
 
 from stabcli.analysis import measure_motion
-from stabcli.motion.geometry import Similarity, image_centre, similarity_matrix
+from stabcli.geometry import Similarity, image_centre, similarity_matrix
 
 
 def path_errors(flight: Path, score: Any) -> dict[str, Any]:

@@ -35,13 +35,13 @@ from stabcli.compensation.warping import (
 )
 from stabcli.config import HorizonMode, StabilizerConfig
 from stabcli.errors import ConfigError, InputError
+from stabcli.geometry import Similarity
 from stabcli.intention.kalman import horizon_mode, level_horizon
 from stabcli.intention.noise import HIGH_PASS_S, choose_model_noise, choose_noise, gaussian_smooth
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.video import VideoReader
 from stabcli.motion.estimation import MotionEstimator
-from stabcli.motion.geometry import Similarity
 from stabcli.smoothers.base import Smoother
 from stabcli.stabilizer import CausalStabilizer, RecordingEstimator, ReplayEstimator, StepOutput
 from stabcli.types import BoolArray, FloatArray, FrameResult, MotionEstimate, MotionTrack, Status

@@ -68,7 +68,6 @@ from stabcli.io.video import (
     THREADS,
     DecodedFrame,
     EncodeThread,
-    Planes,
     VideoInfo,
     VideoReader,
     VideoWriter,
@@ -79,7 +78,7 @@ from stabcli.io.video import (
 )
 from stabcli.smoothers.registry import STREAMING_METHODS, build_smoother
 from stabcli.stabilizer import CausalStabilizer, StepOutput
-from stabcli.types import MotionTrack, Status
+from stabcli.types import MotionTrack, Planes, Status
 
 if TYPE_CHECKING:
     from stabcli.intention.auto import AutoModel

@@ -22,11 +22,7 @@ from numpy.typing import NDArray
 from stabcli.compensation.warping import Bounds, bounded_correction, crop_zoom, output_matrix
 from stabcli.config import StabilizerConfig
 from stabcli.errors import InputError
-from stabcli.intention.kalman import IntentionEstimator
-from stabcli.intention.noise import choose_noise
-from stabcli.intention.vehicle import VehicleModel
-from stabcli.motion.estimation import MotionEstimator
-from stabcli.motion.geometry import (
+from stabcli.geometry import (
     IDENTITY,
     Similarity,
     image_centre,
@@ -34,6 +30,10 @@ from stabcli.motion.geometry import (
     matrix_similarity,
     similarity_matrix,
 )
+from stabcli.intention.kalman import IntentionEstimator
+from stabcli.intention.noise import choose_noise
+from stabcli.intention.vehicle import VehicleModel
+from stabcli.motion.estimation import MotionEstimator
 from stabcli.types import FrameResult, GreyImage, MotionEstimate, Status
 
 _ZERO_COMMAND = np.zeros(4)

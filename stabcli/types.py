@@ -12,11 +12,13 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from stabcli.motion.geometry import Similarity
+from stabcli.geometry import Similarity
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 GreyImage = NDArray[np.uint8]  # shape (H, W)
+#: A yuv420p frame's Y, U and V planes: shapes (H, W), (H/2, W/2), (H/2, W/2).
+Planes = tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]]
 Points = NDArray[np.float32]  # shape (n, 2), pixel coordinates (x, y)
 
 CommandName = Literal["roll", "pitch", "yaw", "altitude"]
@@ -25,7 +27,7 @@ COMMAND_NAMES: tuple[CommandName, ...] = ("roll", "pitch", "yaw", "altitude")
 
 ChannelName = Literal["angle", "scale", "x", "y"]
 #: The motion channels, in the column order of every pose array (n, 4):
-#: ``[angle_rad, log_scale, tx_px, ty_px]`` (see :mod:`stabcli.motion.geometry`).
+#: ``[angle_rad, log_scale, tx_px, ty_px]`` (see :mod:`stabcli.geometry`).
 CHANNEL_NAMES: tuple[ChannelName, ...] = ("angle", "scale", "x", "y")
 #: Column of each channel in a pose array.
 POSE_COLUMN: dict[str, int] = {name: i for i, name in enumerate(CHANNEL_NAMES)}
@@ -130,7 +132,7 @@ class FrameResult:
 
     This is the single per-frame record: the params CSV writer and the tests
     read it, never private state. Poses are in frame-0 pixels (see
-    :mod:`stabcli.motion.geometry` for the conventions).
+    :mod:`stabcli.geometry` for the conventions).
 
     Attributes
     ----------

@@ -11,6 +11,7 @@ import pytest
 
 from stabcli.config import EstimationConfig
 from stabcli.errors import ConfigError
+from stabcli.geometry import Similarity, image_centre, similarity_matrix
 from stabcli.motion import estimation
 from stabcli.motion.estimation import (
     MotionEstimator,
@@ -25,7 +26,6 @@ from stabcli.motion.estimation import (
     samples_needed,
 )
 from stabcli.motion.features import half_size
-from stabcli.motion.geometry import Similarity, image_centre, similarity_matrix
 from stabcli.types import Matches, Status
 
 W, H = 480, 270

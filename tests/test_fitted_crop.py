@@ -16,7 +16,7 @@ from stabcli.cli import cli
 from stabcli.compensation.warping import Bounds, bounded_correction, crop_zoom, fitted_bounds
 from stabcli.config import CompensationConfig
 from stabcli.errors import ConfigError
-from stabcli.motion.geometry import IDENTITY, Similarity, apply_points, image_centre, similarity_matrix
+from stabcli.geometry import IDENTITY, Similarity, apply_points, image_centre, similarity_matrix
 
 W, H = 320, 180
 BUDGET = Bounds(shift_x_px=12.8, shift_y_px=7.2, angle_rad=math.radians(1.5), log_scale=math.log1p(0.02), knee=0.6)

@@ -14,6 +14,7 @@ from click.testing import CliRunner
 
 from stabcli.cli import cli
 from stabcli.config import FilterConfig
+from stabcli.geometry import Similarity
 from stabcli.intention.kalman import IntentionEstimator, horizon_mode
 from stabcli.intention.vehicle import (
     FPV_CHANNEL_INPUTS,
@@ -22,7 +23,6 @@ from stabcli.intention.vehicle import (
     resolve_model,
     synthetic_vehicle,
 )
-from stabcli.motion.geometry import Similarity
 from stabcli.synth.commands import generate_commands
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.simulate import intended_pose

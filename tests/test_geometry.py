@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from stabcli.motion.geometry import (
+from stabcli.geometry import (
     IDENTITY,
     Similarity,
     accumulate,
@@ -16,9 +16,9 @@ from stabcli.motion.geometry import (
     image_centre,
     invert_similarity,
     matrix_similarity,
-    similarity_from_homography,
     similarity_matrix,
 )
+from stabcli.motion.homography import similarity_from_homography
 
 sims = st.builds(
     Similarity,

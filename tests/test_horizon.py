@@ -10,8 +10,8 @@ import pytest
 
 from stabcli.config import FilterConfig
 from stabcli.errors import ConfigError
+from stabcli.geometry import Similarity
 from stabcli.intention.kalman import IntentionEstimator, horizon_mode, level_horizon
-from stabcli.motion.geometry import Similarity
 
 FPS = 30.0
 

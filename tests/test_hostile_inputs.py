@@ -32,6 +32,7 @@ from click.testing import CliRunner
 from stabcli.cli import cli
 from stabcli.config import FilterConfig
 from stabcli.errors import ControlLogError, ModelError
+from stabcli.geometry import Similarity
 from stabcli.intention.kalman import IntentionEstimator
 from stabcli.intention.vehicle import (
     ChannelModel,
@@ -44,7 +45,6 @@ from stabcli.intention.vehicle import (
 )
 from stabcli.io.logs.csvlog import read_controls_csv
 from stabcli.io.logs.reader import read_controls, read_ros_controls
-from stabcli.motion.geometry import Similarity
 
 HEADER = "time,roll,pitch,yaw,altitude"
 ROWS = ["0.0,0.1,0.2,0.3,0.4", "0.1,-0.5,0.0,1.0,-1.0", "0.2,0.0,0.0,0.0,0.5"]

@@ -33,7 +33,7 @@ from stabcli.evaluate.metrics import (
     translations,
     view_centres,
 )
-from stabcli.motion.geometry import Similarity, image_centre, similarity_matrix
+from stabcli.geometry import Similarity, image_centre, similarity_matrix
 
 W, H = 64, 48
 
@@ -204,7 +204,7 @@ def test_intended_path_error_and_output_poses() -> None:
          @ similarity_matrix(Similarity.from_array(mk), c))
         for nk, mk in zip(intended, true, strict=True)
     ])
-    from stabcli.motion.geometry import matrix_similarity
+    from stabcli.geometry import matrix_similarity
 
     corr_poses = np.array([matrix_similarity(m, c).as_array() for m in corr])
     assert intended_path_error(true, intended, corr_poses, W, H) == pytest.approx(0.0, abs=1e-9)

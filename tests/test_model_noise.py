@@ -11,10 +11,10 @@ from click.testing import CliRunner
 
 from stabcli.cli import cli
 from stabcli.config import FilterConfig
+from stabcli.geometry import Similarity
 from stabcli.intention.kalman import IntentionEstimator, innovation_log_likelihood
 from stabcli.intention.noise import MODEL_JITTER_FACTORS, MODEL_NOISE_FACTORS, choose_model_noise
 from stabcli.intention.vehicle import VehicleModel
-from stabcli.motion.geometry import Similarity
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.flight import write_synthetic_flight
 from tests.test_smoothing import WIDTH, _model, _stick_flight

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from stabcli.config import StabilizerConfig
+from stabcli.geometry import Similarity
 from stabcli.intention.vehicle import default_model
 from stabcli.io.logs.csvlog import read_controls_csv
 from stabcli.io.records import params_row
-from stabcli.motion.geometry import Similarity
 from stabcli.stabilizer import CausalStabilizer, ReplayEstimator, stabilize_arrays
 from stabcli.types import FrameResult, MotionEstimate, Status
 

@@ -10,8 +10,8 @@ import pytest
 from stabcli.analysis import CausalPlan, Measurement
 from stabcli.compensation.warping import Bounds
 from stabcli.config import CompensationConfig, FilterConfig, StabilizerConfig
+from stabcli.geometry import Similarity
 from stabcli.intention.kalman import IntentionEstimator
-from stabcli.motion.geometry import Similarity
 from stabcli.stabilizer import CausalStabilizer, ReplayEstimator
 from stabcli.types import MotionEstimate, MotionTrack, Status
 

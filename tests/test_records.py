@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from stabcli.errors import InputError
+from stabcli.geometry import Similarity
 from stabcli.io.records import (
     PARAMS_COLUMNS,
     PARAMS_HEADER,
@@ -21,7 +22,6 @@ from stabcli.io.records import (
     read_params_poses,
     read_truth_csv,
 )
-from stabcli.motion.geometry import Similarity
 from stabcli.types import FrameResult, MotionEstimate, Status
 
 POSES = ("raw", "acc", "intended", "corr")

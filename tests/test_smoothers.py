@@ -8,8 +8,7 @@ import pytest
 
 from stabcli.config import CompensationConfig, FilterConfig
 from stabcli.errors import ConfigError
-from stabcli.intention.vehicle import synthetic_vehicle
-from stabcli.motion.geometry import (
+from stabcli.geometry import (
     Similarity,
     apply_points,
     image_centre,
@@ -17,6 +16,7 @@ from stabcli.motion.geometry import (
     matrix_similarity,
     similarity_matrix,
 )
+from stabcli.intention.vehicle import synthetic_vehicle
 from stabcli.smoothers.base import WHOLE_SEQUENCE, Smoother
 from stabcli.smoothers.filters import centred_moving_average, control_gate
 from stabcli.smoothers.registry import SMOOTHERS, make_smoother

@@ -9,6 +9,7 @@ import pytest
 
 from stabcli.config import FilterConfig
 from stabcli.errors import ModelError
+from stabcli.geometry import Similarity
 from stabcli.intention.kalman import (
     MAX_DELAY_FRAMES,
     ChannelFilter,
@@ -22,7 +23,6 @@ from stabcli.intention.kalman import (
     run_filter,
 )
 from stabcli.intention.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, saturation_mlp
-from stabcli.motion.geometry import Similarity
 
 FPS = 30.0
 DT = 1 / FPS

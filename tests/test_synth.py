@@ -18,8 +18,8 @@ from av.video.reformatter import Interpolation
 from numpy.typing import NDArray
 
 from stabcli.errors import ConfigError, OutputError
+from stabcli.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
 from stabcli.intention.vehicle import Fopdt, model_from_json, synthetic_vehicle
-from stabcli.motion.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
 from stabcli.synth import flight, simulate
 from stabcli.synth.commands import generate_commands
 from stabcli.synth.config import SynthConfig

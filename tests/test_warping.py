@@ -18,7 +18,7 @@ from stabcli.compensation.warping import (
     warp_yuv420,
 )
 from stabcli.config import CompensationConfig
-from stabcli.motion.geometry import Similarity, apply_points, image_centre, invert_similarity, similarity_matrix
+from stabcli.geometry import Similarity, apply_points, image_centre, invert_similarity, similarity_matrix
 
 # --- soft_limit -------------------------------------------------------------------------------------------------
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from stabcli.io.video import Planes
+from stabcli.types import Planes
 
 
 def side_by_side_size(width: int, height: int, scale: float) -> tuple[int, int]:

@@ -1,7 +1,7 @@
 """Motion compensation: bound the correction, choose the crop zoom, warp.
 
 The correction is one similarity about the image centre (see
-:mod:`stabcli.motion.geometry`). Each of its parameters passes unchanged up to
+:mod:`stabcli.geometry`). Each of its parameters passes unchanged up to
 ``knee`` times its bound and then eases smoothly into the bound
 (:func:`soft_limit`), so at the edge of the crop budget the view slows down
 and stops instead of jumping or flying off the frame.
@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stabcli.config import CompensationConfig
-from stabcli.motion.geometry import (
+from stabcli.geometry import (
     Similarity,
     image_centre,
     invert_similarity,

@@ -30,12 +30,12 @@ from stabcli.compensation.warping import output_matrix, warp_plane
 from stabcli.config import EncoderConfig, StabilizerConfig
 from stabcli.errors import InputError
 from stabcli.evaluate import metrics as M
+from stabcli.geometry import Similarity
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.records import read_params_poses, read_truth_csv
 from stabcli.io.video import VideoReader
 from stabcli.jobs import ControlsOptions, StabilizeJob, pattern_path, read_log, stabilize_file
-from stabcli.motion.geometry import Similarity
 from stabcli.smoothers.base import WHOLE_SEQUENCE, Smoother
 from stabcli.smoothers.filters import KalmanSmoother
 from stabcli.smoothers.registry import AUTO_METHOD, build_smoother

@@ -18,11 +18,11 @@ Transforms
 The transform metrics accept per-frame transforms in any of these forms:
 
 * ``(n, 4)`` similarity poses ``[angle_rad, log_scale, tx_px, ty_px]`` about
-  the image centre (:mod:`stabcli.motion.geometry`);
+  the image centre (:mod:`stabcli.geometry`);
 * ``(n, 2, 3)`` affine matrices (the ``cv2.warpAffine`` form);
 * ``(n, 3, 3)`` affine or projective matrices (normalised so ``M[2, 2] = 1``).
 
-Pixel coordinates follow :mod:`stabcli.motion.geometry` (OpenCV, y down). A frame
+Pixel coordinates follow :mod:`stabcli.geometry` (OpenCV, y down). A frame
 covers the pixel-edge rectangle ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``, which
 is symmetric about the image centre ``((W - 1) / 2, (H - 1) / 2)``.
 """
@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from stabcli.motion.geometry import (
+from stabcli.geometry import (
     Similarity,
     accumulate,
     apply_points,
@@ -579,7 +579,7 @@ def rotation_angles(transforms: FloatArray, *, unwrap: bool = True) -> FloatArra
     """Rotation of every transform, ``atan2(M[1, 0], M[0, 0])``, radians.
 
     For ``M = s R(a)`` (``R(a) = [[cos a, -sin a], [sin a, cos a]]``, the
-    convention of :mod:`stabcli.motion.geometry`; positive is clockwise on screen)
+    convention of :mod:`stabcli.geometry`; positive is clockwise on screen)
     this is exactly ``a``. (``atan2(M00, M11)``, seen in some public scripts,
     is wrong: it returns 45 degrees for every pure rotation with cos > 0.)
     For similarity poses the stored angle is returned.
@@ -714,7 +714,7 @@ def stability_score(
         output frame 0 or any fixed reference, e.g. :func:`output_poses`), or
         with ``inter_frame=True`` its inter-frame motions (``transforms[k]``
         maps frame ``k`` to ``k - 1``, ``transforms[0]`` the identity), which
-        are accumulated first (:func:`stabcli.motion.geometry.accumulate`).
+        are accumulated first (:func:`stabcli.geometry.accumulate`).
     width, height : int, optional
         Frame size, pixels (centre of poses and of the translation signal;
         required to accumulate inter-frame similarity poses).

@@ -59,9 +59,9 @@ from numpy.typing import NDArray
 
 from stabcli.config import FilterConfig
 from stabcli.errors import ModelError
+from stabcli.geometry import Similarity
 from stabcli.intention.gaussian import LinearKalman, predict, update, white_acceleration_noise
 from stabcli.intention.vehicle import VehicleModel, channel_unit
-from stabcli.motion.geometry import Similarity
 from stabcli.types import CHANNEL_NAMES, COMMAND_NAMES
 
 Array = NDArray[np.float64]

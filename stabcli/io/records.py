@@ -16,8 +16,8 @@ from typing import TextIO
 import numpy as np
 
 from stabcli.errors import InputError
+from stabcli.geometry import Similarity
 from stabcli.io.files import describe_os_error
-from stabcli.motion.geometry import Similarity
 from stabcli.types import COMMANDED_CHANNELS, FloatArray, FrameResult
 
 

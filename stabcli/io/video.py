@@ -40,10 +40,9 @@ from numpy.typing import NDArray
 
 from stabcli.errors import OutputError, VideoError
 from stabcli.io.files import describe_os_error, temporary_path
+from stabcli.types import Planes
 
 logger = logging.getLogger(__name__)
-
-Planes = tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]]
 
 
 @dataclass(frozen=True)

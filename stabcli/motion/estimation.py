@@ -34,8 +34,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stabcli.config import MAX_HYPOTHESES, EstimationConfig
+from stabcli.geometry import Similarity
 from stabcli.motion.features import COARSE_MIN_SIDE, half_size, make_matcher
-from stabcli.motion.geometry import Similarity, similarity_from_homography
+from stabcli.motion.homography import similarity_from_homography
 from stabcli.types import GreyImage, Matches, MotionEstimate, Status
 
 #: A frame whose grey standard deviation is below this is blank (black, fade, flat).

@@ -24,10 +24,10 @@ from scipy.signal import butter, lfilter, lfilter_zi
 
 from stabcli.config import FilterConfig
 from stabcli.errors import ConfigError
+from stabcli.geometry import Similarity
 from stabcli.intention.kalman import IntentionEstimator
 from stabcli.intention.noise import choose_model_noise, choose_noise
 from stabcli.intention.vehicle import CHANNEL_INPUTS, VehicleModel
-from stabcli.motion.geometry import Similarity
 from stabcli.smoothers.base import SmootherBase, positive
 from stabcli.types import CHANNEL_NAMES, COMMAND_NAMES, NOMINAL_FPS, BoolArray, FloatArray, MotionTrack
 

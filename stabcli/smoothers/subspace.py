@@ -13,7 +13,7 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from stabcli.errors import ConfigError
-from stabcli.motion.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
+from stabcli.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
 from stabcli.smoothers.base import SmootherBase
 from stabcli.types import FloatArray, MotionTrack
 

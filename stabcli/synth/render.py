@@ -27,11 +27,11 @@ from av.video.reformatter import Interpolation
 from numpy.typing import NDArray
 
 from stabcli.errors import ConfigError, InputError
-from stabcli.io.video import Planes, VideoWriter, frame_planes
-from stabcli.motion.geometry import Similarity, image_centre, invert_similarity, similarity_matrix
+from stabcli.geometry import Similarity, image_centre, invert_similarity, similarity_matrix
+from stabcli.io.video import VideoWriter, frame_planes
 from stabcli.synth.config import SynthConfig, random_streams
 from stabcli.synth.simulate import FlightTruth
-from stabcli.types import FloatArray
+from stabcli.types import FloatArray, Planes
 
 Matrix = NDArray[np.float64]  # shape (3, 3)
 

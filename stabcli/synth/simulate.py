@@ -13,8 +13,8 @@ or one given) into the ground truth of a flight (:class:`FlightTruth`):
   vibration, translational and scale shake) in the camera frame.
 
 Both are expressed, like every pose in stabcli, as
-:class:`~stabcli.motion.geometry.Similarity` parameters mapping frame ``k`` to
-frame 0 (see :mod:`stabcli.motion.geometry`).
+:class:`~stabcli.geometry.Similarity` parameters mapping frame ``k`` to
+frame 0 (see :mod:`stabcli.geometry`).
 
 Frame/world conventions: the *world* is the intended camera at ``t = 0``;
 ``N(t)`` is the intended camera pose and ``J(t)`` the jitter, so the true
