@@ -227,7 +227,7 @@ def test_mcap_twist_stamped_zero_stamps_fall_back_to_log_time(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     path = write_mcap(tmp_path / "zero.mcap", stamped=True, stamps_ns=[0] * len(COMMANDS))
-    with caplog.at_level(logging.WARNING, logger="stabcli.io.logs.ros"):
+    with caplog.at_level(logging.WARNING, logger="stabcli.io.logs.roscollect"):
         ros = read_ros_controls(path)
     assert ros.time_source == "log time"
     assert ros.start_ns == EPOCH_NS
@@ -237,7 +237,7 @@ def test_mcap_twist_stamped_zero_stamps_fall_back_to_log_time(
 def test_mcap_stamped_out_of_order_is_sorted(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     stamps = [EPOCH_NS + k * STEP_NS for k in (0, 2, 1, 3, 4)]
     path = write_mcap(tmp_path / "order.mcap", stamped=True, stamps_ns=stamps)
-    with caplog.at_level(logging.WARNING, logger="stabcli.io.logs.ros"):
+    with caplog.at_level(logging.WARNING, logger="stabcli.io.logs.roscollect"):
         ros = read_ros_controls(path)
     assert ros.series.times_us.tolist() == expected_times_us(5)
     np.testing.assert_array_equal(ros.series.values, expected_default([COMMANDS[i] for i in (0, 2, 1, 3, 4)]))

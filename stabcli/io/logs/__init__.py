@@ -11,8 +11,13 @@ Modules, each importing only those listed before it:
 * :mod:`~stabcli.io.logs.mapping`: the mapping language (which column or
   message field, scaled how, gives each command and the time).
 * :mod:`~stabcli.io.logs.csvlog`: the CSV parser, columns chosen by a mapping.
-* :mod:`~stabcli.io.logs.ros`: the MCAP, ROS 1 bag and ROS 2 bag readers
-  (optional packages, imported when a log of that format is read).
+* :mod:`~stabcli.io.logs.roscollect`: ROS messages (message objects or JSON)
+  mapped to commands and timed, what the MCAP and bag readers share.
+* :mod:`~stabcli.io.logs.mcaplog`, :mod:`~stabcli.io.logs.rosbag`: the MCAP
+  reader (with the bounded decoding of chunks) and the ROS 1 bag and ROS 2
+  bag reader (optional packages, imported when a log of that format is read).
+* :mod:`~stabcli.io.logs.ros`: :func:`~stabcli.io.logs.ros.read_ros_log`,
+  which reads a ROS log of either kind.
 * :mod:`~stabcli.io.logs.flightlog`: what the flight-controller readers share
   (topics with default mappings, mapping columns, boot clocks, quiet libraries).
 * :mod:`~stabcli.io.logs.blackbox`, :mod:`~stabcli.io.logs.ulog`,

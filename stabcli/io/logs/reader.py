@@ -48,16 +48,11 @@ from stabcli.io.logs.edgetx import is_edgetx_header, read_edgetx
 from stabcli.io.logs.flightlog import FcControls
 from stabcli.io.logs.flightlog import needs_regular_file as fc_needs_regular_file
 from stabcli.io.logs.mapping import CSV_MAPPING, Mapping, parse_mapping
+from stabcli.io.logs.mcaplog import MCAP_MAGIC
 from stabcli.io.logs.messages import read_error
-from stabcli.io.logs.ros import (
-    BAG1_MAGIC,
-    DEFAULT_TOPIC,
-    MCAP_MAGIC,
-    RosControls,
-    needs_regular_file,
-    read_ros_log,
-    ros_mapping,
-)
+from stabcli.io.logs.ros import DEFAULT_TOPIC, needs_regular_file, read_ros_log, ros_mapping
+from stabcli.io.logs.rosbag import BAG1_MAGIC
+from stabcli.io.logs.roscollect import RosControls
 from stabcli.io.logs.series import ControlSeries, offset_to_us
 from stabcli.io.logs.stream import LogStream, is_stream
 from stabcli.io.logs.ulog import ULOG_MAGIC, read_ulog
