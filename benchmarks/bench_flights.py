@@ -118,7 +118,7 @@ def plan_rmse(flight: Path, config: str, work: Path, geometry: Any) -> float:
     """``rmse_center`` of one configuration from its plan's output matrices (``--no-encode``)."""
     from stabcli import jobs
     from stabcli.analysis import CausalPlan, OfflinePlan
-    from stabcli.io.video import VideoReader
+    from stabcli.io.videoreader import VideoReader
 
     controls = jobs.ControlsOptions(path=flight / "controls.csv") if config != "none" else jobs.ControlsOptions()
     model: Any = None

@@ -68,7 +68,7 @@ with av.open(src) as inp, av.open(dst, "w", format="mp4") as out:
 #: and the wall-clock time of the first decoded frame.
 _WRAPPER = """
 import atexit, os, sys, time
-import stabcli.io.video as video
+import stabcli.io.videoreader as video
 _first = []
 _items = video.VideoReader.items
 def items(self, *a, **k):

@@ -40,7 +40,7 @@ from stabcli.intention.kalman import horizon_mode, level_horizon
 from stabcli.intention.noise import HIGH_PASS_S, choose_model_noise, choose_noise, gaussian_smooth
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
-from stabcli.io.video import VideoReader
+from stabcli.io.videoreader import VideoReader
 from stabcli.motion.estimation import MotionEstimator
 from stabcli.smoothers.base import Smoother
 from stabcli.stabilizer import CausalStabilizer, RecordingEstimator, ReplayEstimator, StepOutput

@@ -311,7 +311,7 @@ def _steps(quiet: bool, total: int) -> Iterator[Callable[[str], None] | None]:
 
 def _frame_count(video: Path) -> int | None:
     """The container's frame count for a progress bar (None when unknown or unreadable)."""
-    from stabcli.io.video import VideoReader
+    from stabcli.io.videoreader import VideoReader
 
     try:
         with VideoReader(video) as r:
@@ -378,7 +378,7 @@ def compensation_options(fn: F) -> F:
 
 
 def _check_codec(ctx: click.Context, param: click.Parameter, value: str) -> str:
-    from stabcli.io.video import video_encoder_problem
+    from stabcli.io.videowriter import video_encoder_problem
 
     problem = video_encoder_problem(value)
     if problem is not None:

@@ -64,18 +64,9 @@ from stabcli.io.files import (
 from stabcli.io.logs.reader import read_controls
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.records import ParamsWriter, read_params_csv, read_params_poses
-from stabcli.io.video import (
-    THREADS,
-    DecodedFrame,
-    EncodeThread,
-    VideoInfo,
-    VideoReader,
-    VideoWriter,
-    copy_packet,
-    creation_time_tag,
-    prefetched,
-    set_thread_budget,
-)
+from stabcli.io.threads import THREADS, EncodeThread, prefetched, set_thread_budget
+from stabcli.io.videoreader import DecodedFrame, VideoInfo, VideoReader, creation_time_tag
+from stabcli.io.videowriter import VideoWriter, copy_packet
 from stabcli.smoothers.registry import STREAMING_METHODS, build_smoother
 from stabcli.stabilizer import CausalStabilizer, StepOutput
 from stabcli.types import MotionTrack, Planes, Status

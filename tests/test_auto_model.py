@@ -38,7 +38,7 @@ from stabcli.intention.vehicle import (
 )
 from stabcli.io.logs.csvlog import read_controls_csv
 from stabcli.io.records import PARAMS_COLUMNS, params_row
-from stabcli.io.video import VideoReader
+from stabcli.io.videoreader import VideoReader
 from stabcli.jobs import is_auto_model
 from stabcli.stabilizer import CausalStabilizer
 from stabcli.synth.commands import generate_commands

@@ -14,7 +14,7 @@ from click.testing import CliRunner
 from stabcli.cli import cli
 from stabcli.evaluate.metrics import intended_path_error, itf
 from stabcli.io.records import PARAMS_HEADER, read_params_poses, read_truth_csv
-from stabcli.io.video import probe_timestamps
+from stabcli.io.videoreader import probe_timestamps
 
 
 def _greys(path: Path) -> Iterator[np.ndarray]:

@@ -21,7 +21,7 @@ from click.testing import CliRunner
 
 from stabcli.cli import cli
 from stabcli.config import EstimationConfig
-from stabcli.io.video import VideoReader, creation_time_tag, probe_timestamps
+from stabcli.io.videoreader import VideoReader, creation_time_tag, probe_timestamps
 from stabcli.motion.estimation import MotionEstimator, downscale, photometric_cost
 from stabcli.types import Status
 

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from stabcli.io.video import VideoReader, prefetched
+from stabcli.io.threads import prefetched
+from stabcli.io.videoreader import VideoReader
 
 from .videos import make_video
 

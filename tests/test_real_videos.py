@@ -20,7 +20,7 @@ from click.testing import CliRunner
 
 from stabcli.cli import cli
 from stabcli.evaluate.metrics import itf
-from stabcli.io.video import probe_timestamps
+from stabcli.io.videoreader import probe_timestamps
 
 from .conftest import SHARED_VIDEOS
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import cv2
 
-from stabcli.io.video import THREADS
+from stabcli.io.threads import THREADS
 from stabcli.jobs import opencv_threads
 
 

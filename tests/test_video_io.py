@@ -11,7 +11,8 @@ import pytest
 
 from stabcli.config import EncoderConfig
 from stabcli.errors import OutputError, VideoError
-from stabcli.io.video import VideoReader, available_encoders, probe_timestamps
+from stabcli.io.videoreader import VideoReader, probe_timestamps
+from stabcli.io.videowriter import available_encoders
 from stabcli.jobs import StabilizeJob, stabilize_file
 
 from .videos import make_video
@@ -125,7 +126,7 @@ def test_first_reader_hands_out_what_it_read_to_find_the_first_frame(tmp_path: P
     # The first reader of a file decodes its first frame itself (rotation, first pts) and
     # keeps the packets it demuxed on the way; later readers only look the answer up.
     # Either way every frame and every audio packet comes out once, in demux order.
-    import stabcli.io.video as video
+    import stabcli.io.videoreader as video
 
     src = tmp_path / "a.mp4"
     make_video(src, n=12, audio=True)

@@ -34,7 +34,7 @@ from stabcli.geometry import Similarity
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.records import read_params_poses, read_truth_csv
-from stabcli.io.video import VideoReader
+from stabcli.io.videoreader import VideoReader
 from stabcli.jobs import ControlsOptions, StabilizeJob, pattern_path, read_log, stabilize_file
 from stabcli.smoothers.base import WHOLE_SEQUENCE, Smoother
 from stabcli.smoothers.filters import KalmanSmoother

@@ -37,7 +37,7 @@ from typing import Any, TextIO
 from stabcli.errors import OutputError
 from stabcli.intention.vehicle import VehicleModel, synthetic_vehicle
 from stabcli.io.files import describe_os_error, folder_lock, publish, temporary_path
-from stabcli.io.video import VideoWriter
+from stabcli.io.videowriter import VideoWriter
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.render import SCENE_MARGIN, render_frames, write_video
 from stabcli.synth.simulate import FlightTruth, shake_spec, simulate_flight

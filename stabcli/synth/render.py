@@ -3,7 +3,7 @@
 :func:`render_frames` draws a planar scene (the shipped photo, tiled without
 end by ``BORDER_WRAP``) seen through each frame's true pose, optional moving
 textured patches, and Gaussian sensor noise. :func:`write_video` encodes the
-frames with :class:`stabcli.io.video.VideoWriter` (H.264, yuv420p, BT.601
+frames with :class:`stabcli.io.videowriter.VideoWriter` (H.264, yuv420p, BT.601
 limited range) into a temporary file for the caller to commit.
 
 Moving objects and sensor noise have their own random streams
@@ -28,7 +28,8 @@ from numpy.typing import NDArray
 
 from stabcli.errors import ConfigError, InputError
 from stabcli.geometry import Similarity, image_centre, invert_similarity, similarity_matrix
-from stabcli.io.video import VideoWriter, frame_planes
+from stabcli.io.frames import frame_planes
+from stabcli.io.videowriter import VideoWriter
 from stabcli.synth.config import SynthConfig, random_streams
 from stabcli.synth.simulate import FlightTruth
 from stabcli.types import FloatArray, Planes

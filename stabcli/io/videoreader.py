@@ -1,10 +1,4 @@
-"""Video in and out with PyAV: streaming decode, yuv420p planes, encode, audio remux.
-
-Frames travel as yuv420p planes (Y full size, U and V half size): the luma
-plane is the grey image the analysis needs, and warping three planes costs
-half of warping BGR. Odd widths or heights are padded by one replicated
-row/column to the even size yuv420p requires (as ``pad=ceil(iw/2)*2`` would);
-the padded size is the output size and is reported in the summary.
+"""Video in with PyAV: streaming decode to yuv420p planes, frame times, the first frame looked at once per file.
 
 Timestamps are the container's pts in the stream's time base; the output
 keeps every frame's pts (and so variable frame rates), in the same order and
@@ -25,21 +19,19 @@ from __future__ import annotations
 import logging
 import math
 import os
-import queue
 import stat
-import threading
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
-from typing import Any, Self, TypeVar
+from typing import Any, Self
 
 import av
-import numpy as np
-from numpy.typing import NDArray
 
-from stabcli.errors import OutputError, VideoError
-from stabcli.io.files import describe_os_error, temporary_path
+from stabcli.errors import VideoError
+from stabcli.io.files import describe_os_error
+from stabcli.io.frames import ffmpeg_url, frame_planes
+from stabcli.io.threads import THREADS, prefetched
 from stabcli.types import Planes
 
 logger = logging.getLogger(__name__)
@@ -95,16 +87,6 @@ class DecodedFrame:
     planes: Planes
 
 
-def ffmpeg_url(path: Path) -> str:
-    """The FFmpeg URL of a local file: ``file:`` and the absolute path.
-
-    FFmpeg reads the part of a name before a ``:`` as a protocol, so a plain
-    ``2024-05-01T10:30:00.mp4`` would be "Protocol not found"; every video
-    stabcli opens or writes goes through this.
-    """
-    return "file:" + os.path.abspath(path)
-
-
 def check_video_file(path: Path) -> None:
     """Refuse, without opening it, a path that cannot be a seekable video file.
 
@@ -127,40 +109,6 @@ def check_video_file(path: Path) -> None:
         raise VideoError(f"{path}: not a regular file (a pipe or device); stabcli needs a seekable video file")
     if st.st_size == 0:
         raise VideoError(f"{path}: empty file")
-
-
-def _plane_array(plane: Any) -> NDArray[np.uint8]:
-    buf = np.frombuffer(memoryview(plane), dtype=np.uint8)
-    return buf.reshape(plane.height, plane.line_size)[:, : plane.width]
-
-
-def frame_planes(frame: av.VideoFrame, out_w: int, out_h: int) -> Planes:
-    """yuv420p planes of ``frame``, padded to the even size ``out_w`` x ``out_h``."""
-    if frame.format.name != "yuv420p":
-        frame = frame.reformat(format="yuv420p")
-    y = _plane_array(frame.planes[0])
-    u = _plane_array(frame.planes[1])
-    v = _plane_array(frame.planes[2])
-    if y.shape != (out_h, out_w):
-        y = np.pad(y, ((0, out_h - y.shape[0]), (0, out_w - y.shape[1])), mode="edge")
-    cu = (out_h // 2, out_w // 2)
-    if u.shape != cu:
-        u = np.ascontiguousarray(u[: cu[0], : cu[1]])
-        v = np.ascontiguousarray(v[: cu[0], : cu[1]])
-    return (np.ascontiguousarray(y), u, v)
-
-
-def planes_frame(planes: Planes) -> av.VideoFrame:
-    """A yuv420p ``av.VideoFrame`` from three planes (even size)."""
-    y, u, v = planes
-    h, w = y.shape
-    frame = av.VideoFrame(w, h, "yuv420p")
-    for plane, arr in zip(frame.planes, (y, u, v)):
-        ls = plane.line_size
-        if arr.shape[1] != ls:
-            arr = np.pad(arr, ((0, 0), (0, ls - arr.shape[1])))
-        plane.update(np.ascontiguousarray(arr).tobytes())
-    return frame
 
 
 class VideoReader:
@@ -378,7 +326,7 @@ class VideoReader:
             logger.warning("%s: %s", self.path, self.decode_error)
 
     def frames(self, prefetch: bool = True) -> Iterator[DecodedFrame]:
-        """Only the decoded video frames (decoded ahead in a background thread: :func:`prefetched`)."""
+        """Only the decoded video frames (decoded ahead in a background thread: :func:`~stabcli.io.threads.prefetched`)."""
         frames = (item for item in self.items(audio=False) if isinstance(item, DecodedFrame))
         yield from (prefetched(frames) if prefetch else frames)
 
@@ -399,161 +347,6 @@ def _file_key(path: Path) -> tuple[str, int, int, int] | None:
 _FIRST_FRAMES: dict[tuple[str, int, int, int], tuple[int, int | None]] = {}
 
 
-def encoder_options(codec: str, crf: int, preset: str) -> dict[str, str]:
-    """Encoder options for a quality/speed request, per encoder family."""
-    if codec in ("libx264", "libx265"):
-        return {"crf": str(crf), "preset": preset}
-    if codec in ("libvpx-vp9", "libvpx"):
-        return {"crf": str(crf), "b": "0", "row-mt": "1"}
-    if codec in ("libaom-av1", "libsvtav1"):
-        return {"crf": str(crf)}
-    if codec == "mpeg4":
-        return {"qscale": str(max(1, min(31, round(crf / 2))))}
-    return {}
-
-
-def available_encoders() -> set[str]:
-    """Video encoders of the PyAV build that stabcli can drive."""
-    out = set()
-    for name in ("libx264", "libx265", "libvpx-vp9", "libaom-av1", "libsvtav1", "mpeg4", "libopenh264"):
-        try:
-            codec = av.Codec(name, "w")
-        except (av.error.FFmpegError, ValueError):
-            continue
-        if codec.type == "video":
-            out.add(name)
-    return out
-
-
-class VideoWriter:
-    """Encodes yuv420p planes (and remuxes audio) into a temporary file.
-
-    ``commit()`` renames the temporary file to the final name; ``abort()``
-    (and leaving the ``with`` block on an exception) removes it. Nothing ever
-    appears under the final name unless the whole file was written.
-    """
-
-    def __init__(
-        self,
-        final_path: Path,
-        width: int,
-        height: int,
-        time_base: Fraction,
-        rate: Fraction,
-        codec: str = "libx264",
-        crf: int = 18,
-        preset: str = "medium",
-        audio_template: Any = None,
-        metadata: dict[str, str] | None = None,
-        rotation_deg: int = 0,
-    ) -> None:
-        self.final_path = final_path
-        self.tmp_path = temporary_path(final_path)
-        fmt = "mp4" if final_path.suffix.lower() in (".mp4", ".m4v", ".mov") else None
-        try:
-            self.container = av.open(ffmpeg_url(self.tmp_path), mode="w", format=fmt or final_path.suffix.lstrip(".") or "mp4",
-                                     options={"movflags": "+faststart"} if fmt == "mp4" else {})
-        except (av.error.FFmpegError, ValueError, OSError) as exc:
-            raise OutputError(f"{final_path}: cannot create output ({describe_os_error(exc)})") from None
-        problem = video_encoder_problem(codec)
-        if problem is not None:
-            self._discard()
-            raise OutputError(f"{final_path}: {problem}")
-        try:
-            stream = self.container.add_stream(codec, rate=rate, options=encoder_options(codec, crf, preset))
-        except (av.error.FFmpegError, ValueError) as exc:
-            self._discard()
-            raise OutputError(f"{final_path}: encoder {codec!r} not available ({describe_os_error(exc)})") from None
-        if not isinstance(stream, av.video.stream.VideoStream):
-            self._discard()
-            raise OutputError(f"{final_path}: {codec!r} is not a video encoder")
-        self.stream = stream
-        if THREADS.per_codec:
-            self.stream.codec_context.thread_count = THREADS.per_codec
-        self.stream.width = width
-        self.stream.height = height
-        self.stream.pix_fmt = "yuv420p"
-        self.stream.time_base = time_base
-        self.stream.codec_context.time_base = time_base
-        if rotation_deg:
-            # Carry the input's display matrix over: players show the output
-            # turned as they show the input (the pixels stay as coded).
-            self.stream.set_display_rotation(rotation_deg)
-        self.time_base = time_base
-        for key, value in (metadata or {}).items():
-            self.container.metadata[key] = value
-        self.audio_out = None
-        self.audio_note = "none in input" if audio_template is None else "remuxed"
-        if audio_template is not None:
-            try:
-                self.audio_out = self.container.add_stream_from_template(audio_template)
-            except (av.error.FFmpegError, ValueError) as exc:
-                self.audio_note = f"dropped: {describe_os_error(exc)}"
-                logger.warning("%s: audio not copied (%s)", final_path, self.audio_note)
-        self.frames_written = 0
-        self._closed = False
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(self, exc_type: object, *rest: object) -> None:
-        if exc_type is not None or not self._closed:
-            self.abort()
-
-    def write(self, planes: Planes, pts: int) -> None:
-        frame = planes_frame(planes)
-        frame.pts = pts
-        frame.time_base = self.time_base
-        try:
-            for packet in self.stream.encode(frame):
-                self.container.mux(packet)
-        except (av.error.FFmpegError, OSError) as exc:
-            raise OutputError(f"{self.final_path}: cannot write ({describe_os_error(exc)})") from None
-        self.frames_written += 1
-
-    def mux_audio(self, packet: av.Packet[Any]) -> None:
-        if self.audio_out is None:
-            return
-        packet.stream = self.audio_out
-        try:
-            self.container.mux(packet)
-        except av.error.FFmpegError as exc:
-            if "dropped" not in self.audio_note:
-                self.audio_note = f"dropped: {describe_os_error(exc)}"
-                logger.warning("%s: audio packet not muxed (%s)", self.final_path, self.audio_note)
-            self.audio_out = None
-
-    def finish(self) -> None:
-        """Flush the encoder and close the temporary file (not yet renamed)."""
-        try:
-            for packet in self.stream.encode(None):
-                self.container.mux(packet)
-            self.container.close()
-        except (av.error.FFmpegError, OSError) as exc:
-            self.abort()
-            raise OutputError(f"{self.final_path}: cannot write ({describe_os_error(exc)})") from None
-        self._closed = True
-
-    def commit(self) -> None:
-        """Rename the finished temporary file to its final name."""
-        os.replace(self.tmp_path, self.final_path)
-
-    def _discard(self) -> None:
-        try:
-            self.container.close()
-        except Exception:
-            pass
-        self.tmp_path.unlink(missing_ok=True)
-
-    def abort(self) -> None:
-        """Close and delete the temporary file."""
-        if not self._closed:
-            self._closed = True
-            self._discard()
-        else:
-            self.tmp_path.unlink(missing_ok=True)
-
-
 def probe_timestamps(path: Path) -> list[float]:
     """Presentation times (s) of every frame of ``path``, in decode order (for tests)."""
     out = []
@@ -565,158 +358,6 @@ def probe_timestamps(path: Path) -> list[float]:
     return out
 
 
-@dataclass
-class ThreadBudget:
-    """Threads each decoder and encoder of this process may use (0: FFmpeg's own choice, by the cores).
-
-    Set by :func:`set_thread_budget` in the workers of a batch (``--jobs N``):
-    N processes whose codecs each start a thread per core would oversubscribe
-    the machine.
-    """
-
-    per_codec: int = 0
-
-
-THREADS = ThreadBudget()
-
-
-def set_thread_budget(threads: int) -> None:
-    """Give each codec of this process ``threads`` threads (OpenCV's count is set by the
-    parent before it forks the workers: ``cv2.setNumThreads`` hangs in a forked child)."""
-    THREADS.per_codec = max(1, threads)
-
-
-_T = TypeVar("_T")
-_END = object()
-
-
-def prefetched(items: Iterable[_T], depth: int = 4) -> Iterator[_T]:
-    """``items`` produced by a background thread, at most ``depth`` ahead.
-
-    Decoding (FFmpeg releases the GIL) then runs on the other core while this
-    thread analyses or warps the previous frame. The order, the items and the
-    exceptions are those of ``items`` (an exception is re-raised here, at the
-    point where the item would have come). Closing this generator early (a
-    ``break``, an error in the consumer, Ctrl-C) stops the producer after at
-    most one more item and waits for it, so the reader can be closed safely.
-    """
-    q: queue.Queue[Any] = queue.Queue(maxsize=max(1, depth))
-    stop = threading.Event()
-    failure: list[BaseException] = []
-
-    def produce() -> None:
-        try:
-            for item in items:
-                while not stop.is_set():
-                    try:
-                        q.put(item, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
-                    return
-        except BaseException as exc:
-            failure.append(exc)
-        finally:
-            close = getattr(items, "close", None)
-            if stop.is_set() and close is not None:
-                close()  # finish the source generator in its own thread
-            while not stop.is_set():
-                try:
-                    q.put(_END, timeout=0.1)
-                    break
-                except queue.Full:
-                    continue
-
-    thread = threading.Thread(target=produce, name="stabcli-decode", daemon=True)
-    thread.start()
-    try:
-        while True:
-            item = q.get()
-            if item is _END:
-                break
-            yield item
-        if failure:
-            raise failure[0]
-    finally:
-        stop.set()
-        thread.join()
-
-
-class EncodeThread:
-    """Runs the encoders in a background thread while the next frame is analysed.
-
-    PyAV releases the GIL while encoding, so analysis (OpenCV, also GIL-free)
-    and encoding overlap. The queue is bounded: memory does not grow with the
-    video. The writers are touched only by this thread until :meth:`close` or
-    :meth:`cancel` returns, and the first exception raised here is re-raised in
-    the caller.
-
-    Parameters
-    ----------
-    work : callable
-        Called with each item given to :meth:`put`.
-    maxsize : int
-        Items queued at most (frames in flight).
-    """
-
-    def __init__(self, work: Callable[..., None], maxsize: int = 4) -> None:
-        self._work = work
-        self._queue: queue.Queue[tuple[Any, ...] | None] = queue.Queue(maxsize=maxsize)
-        self.error: BaseException | None = None
-        self._cancelled = False
-        self._thread = threading.Thread(target=self._loop, name="stabcli-encode", daemon=True)
-        self._thread.start()
-
-    def _loop(self) -> None:
-        while True:
-            item = self._queue.get()
-            if item is None:
-                return
-            if self.error is not None or self._cancelled:
-                continue  # drain after a failure or a cancel
-            try:
-                self._work(*item)
-            except BaseException as exc:
-                self.error = exc
-
-    def put(self, *item: Any) -> None:
-        """Queue one item (blocks while the queue is full); re-raises the thread's error."""
-        if self.error is not None:
-            raise self.error
-        self._queue.put(item)
-
-    def close(self) -> None:
-        """Wait for the queued work; re-raise its first error."""
-        self._queue.put(None)
-        self._thread.join()
-        if self.error is not None:
-            raise self.error
-
-    def cancel(self) -> None:
-        """Drop the queued work and wait until the thread has stopped.
-
-        Called on the way out of an error or a signal, before the writers are
-        aborted: closing a container while this thread still encodes into it
-        crashes FFmpeg. A second Ctrl-C or SIGTERM during the wait does not
-        cut it short (the wait is at most one frame's encoding).
-        """
-        self._cancelled = True
-        while self._thread.is_alive():
-            try:
-                while True:
-                    self._queue.get_nowait()
-            except queue.Empty:
-                pass
-            try:
-                self._queue.put_nowait(None)
-                self._thread.join()
-            except queue.Full:
-                continue
-            except BaseException:
-                continue
-
-
 def creation_time_tag(path: Path) -> str | None:
     """The container's (or the video stream's) ``creation_time`` tag, None if absent."""
     check_video_file(path)
@@ -726,23 +367,3 @@ def creation_time_tag(path: Path) -> str | None:
     except (av.error.FFmpegError, IndexError, OSError) as exc:
         raise VideoError(f"{path}: not a readable video ({describe_os_error(exc)})") from None
     return str(tag) if tag else None
-
-
-def video_encoder_problem(codec: str) -> str | None:
-    """Why ``codec`` cannot encode video in this PyAV build, or None when it can."""
-    try:
-        kind = av.Codec(codec, "w").type
-    except (ValueError, av.error.FFmpegError):
-        return f"encoder {codec!r} is not available in this FFmpeg build"
-    if kind != "video":
-        return f"{codec!r} is not a video encoder (it encodes {kind})"
-    return None
-
-
-def copy_packet(packet: av.Packet[Any]) -> av.Packet[Any]:
-    """A new packet with the same data and timing (muxing hands a packet's data to the muxer,
-    so one packet cannot go into two files)."""
-    out = av.Packet(bytes(packet))
-    out.pts, out.dts, out.time_base = packet.pts, packet.dts, packet.time_base
-    out.duration = packet.duration
-    return out

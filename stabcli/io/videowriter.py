@@ -1,0 +1,200 @@
+"""Video out with PyAV: yuv420p planes encoded, audio remuxed, into a temporary file renamed once complete.
+
+:class:`VideoWriter` keeps every frame's pts as given (and so variable frame
+rates) and carries a display rotation over as the output's display matrix;
+:func:`encoder_options` turns a quality/speed request into each encoder
+family's options.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from fractions import Fraction
+from pathlib import Path
+from typing import Any, Self
+
+import av
+
+from stabcli.errors import OutputError
+from stabcli.io.files import describe_os_error, temporary_path
+from stabcli.io.frames import ffmpeg_url, planes_frame
+from stabcli.io.threads import THREADS
+from stabcli.types import Planes
+
+logger = logging.getLogger(__name__)
+
+
+def encoder_options(codec: str, crf: int, preset: str) -> dict[str, str]:
+    """Encoder options for a quality/speed request, per encoder family."""
+    if codec in ("libx264", "libx265"):
+        return {"crf": str(crf), "preset": preset}
+    if codec in ("libvpx-vp9", "libvpx"):
+        return {"crf": str(crf), "b": "0", "row-mt": "1"}
+    if codec in ("libaom-av1", "libsvtav1"):
+        return {"crf": str(crf)}
+    if codec == "mpeg4":
+        return {"qscale": str(max(1, min(31, round(crf / 2))))}
+    return {}
+
+
+def available_encoders() -> set[str]:
+    """Video encoders of the PyAV build that stabcli can drive."""
+    out = set()
+    for name in ("libx264", "libx265", "libvpx-vp9", "libaom-av1", "libsvtav1", "mpeg4", "libopenh264"):
+        try:
+            codec = av.Codec(name, "w")
+        except (av.error.FFmpegError, ValueError):
+            continue
+        if codec.type == "video":
+            out.add(name)
+    return out
+
+
+class VideoWriter:
+    """Encodes yuv420p planes (and remuxes audio) into a temporary file.
+
+    ``commit()`` renames the temporary file to the final name; ``abort()``
+    (and leaving the ``with`` block on an exception) removes it. Nothing ever
+    appears under the final name unless the whole file was written.
+    """
+
+    def __init__(
+        self,
+        final_path: Path,
+        width: int,
+        height: int,
+        time_base: Fraction,
+        rate: Fraction,
+        codec: str = "libx264",
+        crf: int = 18,
+        preset: str = "medium",
+        audio_template: Any = None,
+        metadata: dict[str, str] | None = None,
+        rotation_deg: int = 0,
+    ) -> None:
+        self.final_path = final_path
+        self.tmp_path = temporary_path(final_path)
+        fmt = "mp4" if final_path.suffix.lower() in (".mp4", ".m4v", ".mov") else None
+        try:
+            self.container = av.open(ffmpeg_url(self.tmp_path), mode="w", format=fmt or final_path.suffix.lstrip(".") or "mp4",
+                                     options={"movflags": "+faststart"} if fmt == "mp4" else {})
+        except (av.error.FFmpegError, ValueError, OSError) as exc:
+            raise OutputError(f"{final_path}: cannot create output ({describe_os_error(exc)})") from None
+        problem = video_encoder_problem(codec)
+        if problem is not None:
+            self._discard()
+            raise OutputError(f"{final_path}: {problem}")
+        try:
+            stream = self.container.add_stream(codec, rate=rate, options=encoder_options(codec, crf, preset))
+        except (av.error.FFmpegError, ValueError) as exc:
+            self._discard()
+            raise OutputError(f"{final_path}: encoder {codec!r} not available ({describe_os_error(exc)})") from None
+        if not isinstance(stream, av.video.stream.VideoStream):
+            self._discard()
+            raise OutputError(f"{final_path}: {codec!r} is not a video encoder")
+        self.stream = stream
+        if THREADS.per_codec:
+            self.stream.codec_context.thread_count = THREADS.per_codec
+        self.stream.width = width
+        self.stream.height = height
+        self.stream.pix_fmt = "yuv420p"
+        self.stream.time_base = time_base
+        self.stream.codec_context.time_base = time_base
+        if rotation_deg:
+            # Carry the input's display matrix over: players show the output
+            # turned as they show the input (the pixels stay as coded).
+            self.stream.set_display_rotation(rotation_deg)
+        self.time_base = time_base
+        for key, value in (metadata or {}).items():
+            self.container.metadata[key] = value
+        self.audio_out = None
+        self.audio_note = "none in input" if audio_template is None else "remuxed"
+        if audio_template is not None:
+            try:
+                self.audio_out = self.container.add_stream_from_template(audio_template)
+            except (av.error.FFmpegError, ValueError) as exc:
+                self.audio_note = f"dropped: {describe_os_error(exc)}"
+                logger.warning("%s: audio not copied (%s)", final_path, self.audio_note)
+        self.frames_written = 0
+        self._closed = False
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, exc_type: object, *rest: object) -> None:
+        if exc_type is not None or not self._closed:
+            self.abort()
+
+    def write(self, planes: Planes, pts: int) -> None:
+        frame = planes_frame(planes)
+        frame.pts = pts
+        frame.time_base = self.time_base
+        try:
+            for packet in self.stream.encode(frame):
+                self.container.mux(packet)
+        except (av.error.FFmpegError, OSError) as exc:
+            raise OutputError(f"{self.final_path}: cannot write ({describe_os_error(exc)})") from None
+        self.frames_written += 1
+
+    def mux_audio(self, packet: av.Packet[Any]) -> None:
+        if self.audio_out is None:
+            return
+        packet.stream = self.audio_out
+        try:
+            self.container.mux(packet)
+        except av.error.FFmpegError as exc:
+            if "dropped" not in self.audio_note:
+                self.audio_note = f"dropped: {describe_os_error(exc)}"
+                logger.warning("%s: audio packet not muxed (%s)", self.final_path, self.audio_note)
+            self.audio_out = None
+
+    def finish(self) -> None:
+        """Flush the encoder and close the temporary file (not yet renamed)."""
+        try:
+            for packet in self.stream.encode(None):
+                self.container.mux(packet)
+            self.container.close()
+        except (av.error.FFmpegError, OSError) as exc:
+            self.abort()
+            raise OutputError(f"{self.final_path}: cannot write ({describe_os_error(exc)})") from None
+        self._closed = True
+
+    def commit(self) -> None:
+        """Rename the finished temporary file to its final name."""
+        os.replace(self.tmp_path, self.final_path)
+
+    def _discard(self) -> None:
+        try:
+            self.container.close()
+        except Exception:
+            pass
+        self.tmp_path.unlink(missing_ok=True)
+
+    def abort(self) -> None:
+        """Close and delete the temporary file."""
+        if not self._closed:
+            self._closed = True
+            self._discard()
+        else:
+            self.tmp_path.unlink(missing_ok=True)
+
+
+def video_encoder_problem(codec: str) -> str | None:
+    """Why ``codec`` cannot encode video in this PyAV build, or None when it can."""
+    try:
+        kind = av.Codec(codec, "w").type
+    except (ValueError, av.error.FFmpegError):
+        return f"encoder {codec!r} is not available in this FFmpeg build"
+    if kind != "video":
+        return f"{codec!r} is not a video encoder (it encodes {kind})"
+    return None
+
+
+def copy_packet(packet: av.Packet[Any]) -> av.Packet[Any]:
+    """A new packet with the same data and timing (muxing hands a packet's data to the muxer,
+    so one packet cannot go into two files)."""
+    out = av.Packet(bytes(packet))
+    out.pts, out.dts, out.time_base = packet.pts, packet.dts, packet.time_base
+    out.duration = packet.duration
+    return out
