@@ -116,22 +116,23 @@ def score(flight: Path, videos: list[Path]) -> list[dict[str, object]]:
 
 def plan_rmse(flight: Path, config: str, work: Path, geometry: Any) -> float:
     """``rmse_center`` of one configuration from its plan's output matrices (``--no-encode``)."""
-    from stabcli import jobs
-    from stabcli.analysis import CausalPlan, OfflinePlan
+    from stabcli.analysis.plan import Replay, finish
     from stabcli.io.videoreader import VideoReader
+    from stabcli.jobs.prepare import prepare_job
+    from stabcli.jobs.settings import ControlsOptions, RunSettings
 
-    controls = jobs.ControlsOptions(path=flight / "controls.csv") if config != "none" else jobs.ControlsOptions()
+    controls = ControlsOptions(path=flight / "controls.csv") if config != "none" else ControlsOptions()
     model: Any = None
     if config in ("default", "auto"):
         model = config
     elif config == "identified":
         model = identified_model(flight.parent, work)
-    settings = jobs.RunSettings(output_dir=work, controls=controls, model_path=model)
-    job = jobs.prepare_job(flight / "flight.mp4", settings)
+    settings = RunSettings(output_dir=work, controls=controls, model_path=model)
+    job = prepare_job(flight / "flight.mp4", settings)
     with VideoReader(flight / "flight.mp4") as reader:
         info = reader.info
-    plan = jobs.make_stepper(job, info)
-    if not isinstance(plan, (CausalPlan, OfflinePlan)):
+    _, plan = finish(job.plan, info.out_width, info.out_height, info.nominal_dt_s)
+    if not isinstance(plan, Replay):
         raise SystemExit(f"{config}: --no-encode needs a two-pass run (the default fitted crop)")
     meta, _, truth = geometry.load(flight)
     width, height = meta["W"], meta["H"]

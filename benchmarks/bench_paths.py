@@ -2,7 +2,7 @@
 
 ``rmse_center`` (``bench_flights.py``) scores the output, where a wrong motion estimate and a
 wrong intention look alike. This script checks the motion estimation alone: it runs the
-analysis pass of ``stabilize`` (:func:`stabcli.analysis.measure_motion`, the same estimator and
+analysis pass of ``stabilize`` (:func:`stabcli.analysis.measure.measure_motion`, the same estimator and
 accumulation) on each flight and compares the measured camera pose of every frame with the
 truth's (``truth.csv`` through ``score.py``'s ``frame_to_texture``): where the centre of frame
 ``k`` lands in frame 0, measured against true, and the same for the angle. It prints per flight
@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from bench_flights import BENCH, flights, load_score
 
-from stabcli.analysis import measure_motion
+from stabcli.analysis.measure import measure_motion
 from stabcli.geometry import Similarity, image_centre, similarity_matrix
 
 

@@ -7,7 +7,7 @@ pilot's commands through a learned vehicle model, and one-frame-lag
 compensation.
 
 Library entry points: :class:`stabcli.stabilizer.CausalStabilizer` (one frame at
-a time, arrays in and out) and :func:`stabcli.jobs.stabilize_file` (files).
+a time, arrays in and out) and :func:`stabcli.jobs.run.stabilize_file` (files).
 """
 
 #: The package version (``pyproject.toml`` reads it from here; a constant, so

@@ -41,12 +41,12 @@ from stabcli.config import (
     StabilizerConfig,
 )
 from stabcli.errors import ConfigError, OverwriteError, StabcliError, Terminated
-from stabcli.smoothers.registry import AUTO_METHOD as AUTO_METHOD_NAME
-from stabcli.smoothers.registry import COMPARE_METHODS, METHOD_NAMES
+from stabcli.smoothers.registry import COMPARE_METHODS, METHOD_NAMES, auto_variant
 from stabcli.synth.config import SHAKE_KINDS
 
 if TYPE_CHECKING:
-    from stabcli.jobs import ControlsOptions, InputResult
+    from stabcli.jobs.batch import InputResult
+    from stabcli.jobs.settings import ControlsOptions
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -242,7 +242,7 @@ def _compensation(margin: float, max_shift: float | None, max_rotation: float | 
 def _controls(controls: Path | None, pattern: str | None, offset: float | str, sync_window: float, topic: str,
               mapping: str | None, first_video: Path | None = None) -> ControlsOptions:
     """The controls options; a pattern that cannot be formatted is a usage error."""
-    from stabcli.jobs import ControlsOptions, pattern_path
+    from stabcli.jobs.settings import ControlsOptions, pattern_path
 
     if pattern is not None and first_video is not None:
         try:
@@ -496,16 +496,9 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
     <stem>.summary.json into --output-dir. With several inputs, a failing one
     does not stop the others; the exit code is 1 if any failed.
     """
-    from stabcli.jobs import (
-        OutputPaths,
-        RunSettings,
-        check_batch,
-        is_auto_model,
-        passes,
-        skipped_result,
-        stabilize_input,
-        stabilize_many,
-    )
+    from stabcli.jobs.batch import skipped_result, stabilize_input, stabilize_many
+    from stabcli.jobs.prepare import check_batch, input_plan
+    from stabcli.jobs.settings import OutputPaths, RunSettings
 
     if output_dir.suffix.lower() in VIDEO_SUFFIXES and not output_dir.is_dir():
         raise click.UsageError(f"-o {output_dir}: names the output folder, and this looks like a video file name "
@@ -561,22 +554,9 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         if not res.ok:
             click.echo(f"Error: {res.error}", err=True)
         elif not quiet and res.summary is not None:
-            s = res.summary
-            fr = s["frames"]
-            auto = s.get("model", {}).get("auto")
-            if auto:
-                from stabcli.intention.auto import auto_line
-            click.echo(f"{res.input}: {fr['total']} frames, {fr['failed']} failed, {zoom_words(s['crop_factor'])} "
-                       f"-> {s['outputs']['stabilized']}"
-                       + (f"; {auto_line(auto)}" if auto else ""), err=True)
-            for warning in s.get("warnings", []):
-                click.echo(f"warning: {res.input}: {warning}", err=True)
-            if not s.get("complete", True):
-                click.echo(f"warning: {res.input}: incomplete input, only the good part was written "
-                           f"({s.get('decode_error')})", err=True)
-            if fr.get("commands_outside_log"):
-                click.echo(f"warning: {fr['commands_outside_log']} frames outside the control log used zero commands",
-                           err=True)
+            click.echo(res.summary.final_line(), err=True)
+            for line in res.summary.warning_lines():
+                click.echo(line, err=True)
 
     def run_all() -> None:
         todo: list[Path] = []
@@ -589,10 +569,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         if jobs == 1 or len(todo) <= 1:
             for v in todo:
                 frames = _frame_count(v) if not quiet and sys.stderr.isatty() else None
-                has_log = controls is not None or controls_pattern is not None
-                method = settings.method or ("kalman-control" if has_log else "kalman")
-                auto = has_log and is_auto_model(settings.model_path)
-                total = frames * passes(settings.config, method, auto) if frames else None
+                total = frames * input_plan(settings, settings.controls.given).passes if frames else None
                 with _progress(v.name, quiet, total) as bar:
                     report(stabilize_input(v, settings, bar))
             return
@@ -605,7 +582,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         if len(videos) > 1 and not quiet:
             click.echo(f"{len(failed)} of {len(results)} inputs failed", err=True)
         sys.exit(1)
-    if any(r.summary is not None and not r.summary.get("complete", True) for r in results):
+    if any(r.summary is not None and not r.summary.complete for r in results):
         sys.exit(EXIT_INCOMPLETE)
 
 
@@ -635,11 +612,10 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
     the flight looks like (angle-mode forward camera, Table 1; or acro FPV),
     and writes the model JSON.
     """
-    from stabcli.analysis import measure_motion
     from stabcli.evaluate.plots import identification_plot_paths
-    from stabcli.intention.identify import format_report, identify_model
-    from stabcli.intention.vehicle import save_model
-    from stabcli.jobs import read_log, refuse_overwriting_inputs
+    from stabcli.intention.identify import format_report
+    from stabcli.jobs.identify import identify_file
+    from stabcli.jobs.prepare import refuse_overwriting_inputs
 
     if not isinstance(controls_offset, float):
         raise click.UsageError("identify needs --controls-offset SECONDS (find it once with stabilize "
@@ -650,18 +626,10 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
     _run(lambda: refuse_overwriting_inputs(written, [video, controls]))
 
     def job() -> Any:
-        series, _ = read_log(controls, options, controls_offset)
-        config = StabilizerConfig(estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed))
         with _progress(video.name, quiet) as bar:
-            track = measure_motion(video, config, controls=series, progress=bar).track
-        model, fits = identify_model(track, str(video), mapping=channel_map or None)
-        if plot_dir is not None:
-            from stabcli.evaluate.plots import plot_identification
-
-            plot_identification(fits, plot_dir)
-        output.parent.mkdir(parents=True, exist_ok=True)
-        save_model(model, output)
-        return fits
+            return identify_file(video, controls, output, controls=options,
+                                 estimation=_estimation(features, ransac, hypotheses, analysis_scale, seed),
+                                 channels=channel_map or None, plot_dir=plot_dir, progress=bar)
 
     fits = _run(job)
     if not quiet:
@@ -683,7 +651,7 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
               help="truth.csv of each input from its name, e.g. '{dir}/truth.csv' or '{stem}.truth.csv'.")
 @click.option("--methods", default=None, metavar="A,B,...",
               help=f"Comma-separated smoothing methods [default: all: {', '.join(COMPARE_METHODS)}; "
-                   f"{AUTO_METHOD_NAME}: kalman-control with the model identified on each video, as "
+                   f"{auto_variant().name}: kalman-control with the model identified on each video, as "
                    f"stabilize --model auto].")
 @estimation_options
 @compensation_options
@@ -710,7 +678,8 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
     """
     from stabcli.evaluate.compare import compare_outputs, compare_videos
     from stabcli.intention.vehicle import resolve_model
-    from stabcli.jobs import pattern_path, refuse_overwriting_inputs
+    from stabcli.jobs.prepare import refuse_overwriting_inputs
+    from stabcli.jobs.settings import pattern_path
 
     chosen = list(COMPARE_METHODS) if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
     unknown = [m for m in chosen if m not in COMPARE_METHODS]
@@ -725,7 +694,7 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
         raise click.UsageError("compare needs --controls-offset SECONDS (stabilize --controls-offset auto finds it)")
     if model_path == AUTO_MODEL:
         raise click.BadParameter("compare takes one model for every video (a model JSON, default or fpv); the "
-                                 f"model identified on each video is the method {AUTO_METHOD_NAME}",
+                                 f"model identified on each video is the method {auto_variant().name}",
                                  param_hint="--model")
     log_map, channel_map = _split_map(mapping)
     options = _controls(controls, controls_pattern, controls_offset, sync_window, topic, log_map, videos[0])
@@ -824,7 +793,7 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
     frame) and synth.json.
     """
     from stabcli.intention.vehicle import load_model, synthetic_vehicle
-    from stabcli.jobs import refuse_overwriting_inputs
+    from stabcli.jobs.prepare import refuse_overwriting_inputs
     from stabcli.synth.config import SynthConfig
     from stabcli.synth.flight import SynthOutputs, write_synthetic_flight
 

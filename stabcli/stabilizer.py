@@ -31,7 +31,6 @@ from stabcli.geometry import (
     similarity_matrix,
 )
 from stabcli.intention.kalman import IntentionEstimator
-from stabcli.intention.noise import choose_noise
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.motion.estimation import MotionEstimator
 from stabcli.types import FrameResult, GreyImage, MotionEstimate, Status
@@ -143,6 +142,9 @@ class CausalStabilizer:
         The crop window (default: the budget of ``config.compensation``; a
         fitted crop passes the bounds fitted to the video). With
         ``config.compensation.project`` the filter is kept inside it.
+    zoom : float, optional
+        The fixed crop zoom (default: the one that hides ``bounds`` with
+        ``--border crop``, else 1).
     model_noise_factor : mapping, optional
         Per commanded channel, a factor on its configured model noise
         (:func:`~stabcli.intention.noise.choose_model_noise`, from a first pass).
@@ -158,9 +160,9 @@ class CausalStabilizer:
         nominal_dt_s: float,
         model: VehicleModel | None = None,
         estimator: FrameEstimator | None = None,
-        noise: dict[str, Any] | None = None,
         commands: IntervalCommands | None = None,
         bounds: Bounds | None = None,
+        zoom: float | None = None,
         model_noise_factor: Mapping[str, float] | None = None,
         record: bool = False,
         model_jitter_factor: Mapping[str, float] | None = None,
@@ -174,16 +176,11 @@ class CausalStabilizer:
         self.commands = commands if self.model is not None else None
         self.centre = image_centre(width, height)
         self.bounds = Bounds.from_config(config.compensation, width, height) if bounds is None else bounds
-        self.zoom = crop_zoom(self.bounds, width, height) if config.compensation.border == "crop" else 1.0
+        if zoom is None:
+            zoom = crop_zoom(self.bounds, width, height) if config.compensation.border == "crop" else 1.0
+        self.zoom = zoom
         self.estimator: FrameEstimator = (MotionEstimator(config.estimation, width, height) if estimator is None
                                           else estimator)
-        #: The roll model: ``auto`` needs the whole video (see :class:`stabcli.analysis.CausalPlan`),
-        #: so one pass follows the roll.
-        self.horizon = "level" if config.filter.horizon == "level" else "follow"
-        self.horizon_reason = "set" if config.filter.horizon != "auto" else "auto in one pass: the roll is followed"
-        #: The summary's ``noise``: how the filter's jitter levels were chosen (``noise``: by the
-        #: caller that measured them on a first pass; else the configured levels, one pass).
-        self.noise = choose_noise(config.filter, None)[1] if noise is None else noise
         self.intention = IntentionEstimator(config.filter, width, nominal_dt_s, self.model,
                                             model_noise_factor=model_noise_factor, record=record,
                                             model_jitter_factor=model_jitter_factor)

@@ -5,6 +5,7 @@ Each of these is defined here once; every other module imports it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any, Literal
@@ -20,6 +21,8 @@ GreyImage = NDArray[np.uint8]  # shape (H, W)
 #: A yuv420p frame's Y, U and V planes: shapes (H, W), (H/2, W/2), (H/2, W/2).
 Planes = tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]]
 Points = NDArray[np.float32]  # shape (n, 2), pixel coordinates (x, y)
+#: Called with the number of frames just done (a progress bar's ``update``).
+ProgressCallback = Callable[[int], None]
 
 CommandName = Literal["roll", "pitch", "yaw", "altitude"]
 #: The pilot's commands, in the column order of every command array (n, 4).

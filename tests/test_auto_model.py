@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from stabcli.analysis import CausalPlan, measure_motion
+from stabcli.analysis.measure import measure_motion
 from stabcli.cli import cli
 from stabcli.config import StabilizerConfig
 from stabcli.intention.auto import (
@@ -39,7 +39,8 @@ from stabcli.intention.vehicle import (
 from stabcli.io.logs.csvlog import read_controls_csv
 from stabcli.io.records import PARAMS_COLUMNS, params_row
 from stabcli.io.videoreader import VideoReader
-from stabcli.jobs import is_auto_model
+from stabcli.jobs.prepare import input_plan, is_auto_model
+from stabcli.jobs.settings import ControlsOptions, RunSettings
 from stabcli.stabilizer import CausalStabilizer
 from stabcli.synth.commands import generate_commands
 from stabcli.synth.config import SynthConfig
@@ -144,12 +145,16 @@ def test_replayed_estimates_give_the_same_plan_as_estimating_again(tiny_flight: 
     config = StabilizerConfig()
     m = measure_motion(video, config, controls=series)
     assert len(m.estimates) == len(m.results) > 10
-    fresh = CausalPlan(video, config, default_model(), series)
-    replayed = CausalPlan(video, config, default_model(), series, measurement=m)
-    for a, b in zip(fresh._outputs, replayed._outputs, strict=True):
-        assert a.result.intended == b.result.intended and a.result.correction == b.result.correction
-        assert a.result.control_weight == b.result.control_weight and np.array_equal(a.matrix, b.matrix)
-    assert fresh.bounds == replayed.bounds and fresh.zoom == replayed.zoom
+    fresh = CausalStabilizer(config, m.track.width, m.track.height, m.nominal_dt_s, default_model(), commands=series)
+    replayed = CausalStabilizer(config, m.track.width, m.track.height, m.nominal_dt_s, default_model(),
+                                m.replay_estimator(), commands=series)
+    with VideoReader(video) as reader:
+        for frame in reader.frames():
+            sample = series.at(frame.timestamp_us)
+            a = fresh.step(frame.planes[0], frame.timestamp_us, sample.command.as_array(), sample.in_log)
+            b = replayed.step(frame.planes[0], frame.timestamp_us, sample.command.as_array(), sample.in_log)
+            assert a.result.intended == b.result.intended and a.result.correction == b.result.correction
+            assert a.result.control_weight == b.result.control_weight and np.array_equal(a.matrix, b.matrix)
     # A replay longer than its pass is an error, not a silent reuse.
     stab = CausalStabilizer(config, m.track.width, m.track.height, m.nominal_dt_s, None,
                             replace(m, estimates=m.estimates[:3]).replay_estimator())
@@ -244,31 +249,44 @@ def test_compare_has_a_column_for_kalman_control_with_model_auto(rich_flight: Pa
 @pytest.mark.slow
 def test_auto_offset_and_auto_model_share_one_analysis_pass(rich_flight: Path, tmp_path: Path,
                                                              monkeypatch: pytest.MonkeyPatch) -> None:
-    from stabcli import jobs
+    from stabcli.analysis import plan
+    from stabcli.jobs.prepare import prepare_job
 
     calls = []
-    real = jobs.measure_motion
+    real = plan.measure_motion
 
     def counting(*args: object, **kwargs: object) -> object:
         calls.append(args)
         return real(*args, **kwargs)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(jobs, "measure_motion", counting)
+    monkeypatch.setattr(plan, "measure_motion", counting)
     ticks: list[int] = []
-    job = jobs.prepare_job(rich_flight / "flight.mp4", jobs.RunSettings(
-        tmp_path, controls=jobs.ControlsOptions(path=rich_flight / "controls.csv", offset="auto", sync_window_s=2.0)),
+    job = prepare_job(rich_flight / "flight.mp4", RunSettings(
+        tmp_path, controls=ControlsOptions(path=rich_flight / "controls.csv", offset="auto", sync_window_s=2.0)),
         ticks.append)
     assert len(calls) == 1
-    # The progress bar counts that pass (passes() adds one for it).
-    assert job.measurement is not None and sum(ticks) == len(job.measurement.results) == 270
-    fixed = replace(StabilizerConfig(), compensation=replace(StabilizerConfig().compensation, crop="fixed"))
-    assert jobs.passes(StabilizerConfig(), "kalman-control", True) == 3
-    assert jobs.passes(fixed, "kalman-control", True) == 2 and jobs.passes(fixed, "kalman-control") == 1
-    assert jobs.passes(fixed, "kalman", True) == 1
-    assert abs(job.controls_offset_s) < 0.02 and job.auto is not None and job.model is not None
-    assert job.measurement is not None and job.measurement.track.log_times_s is not None
+    # The progress bar counts that pass (InputPlan.passes counts it).
+    m = job.plan.measurement
+    assert m is not None and sum(ticks) == len(m.results) == 270
+    offset, decisions = job.decisions.offset, job.decisions
+    assert offset is not None and abs(offset.value) < 0.02
+    assert decisions.auto is not None and decisions.model.value is not None
+    assert m.track.log_times_s is not None and job.controls is not None
     # The identification saw the log shifted by the offset found.
-    assert job.measurement.track.log_times_s[0] == pytest.approx(job.controls.times_us[0] / 1e6)
+    assert m.track.log_times_s[0] == pytest.approx(job.controls.times_us[0] / 1e6)
+
+
+def test_the_passes_over_the_video_are_counted_for_the_progress_bar(tmp_path: Path) -> None:
+    log = ControlsOptions(path=tmp_path / "c.csv")
+    fixed = replace(StabilizerConfig(), compensation=replace(StabilizerConfig().compensation, crop="fixed"))
+    assert input_plan(RunSettings(tmp_path, controls=log), True).passes == 2  # analysis pass, then encoding
+    assert input_plan(RunSettings(tmp_path, fixed, controls=log), True).passes == 2  # --model auto's pass
+    assert input_plan(RunSettings(tmp_path, fixed, controls=log, model_path="default"), True).passes == 1
+    assert input_plan(RunSettings(tmp_path, fixed, controls=log, method="kalman"), True).passes == 1
+    assert input_plan(RunSettings(tmp_path, fixed), False).passes == 1
+    offset_auto = ControlsOptions(path=tmp_path / "c.csv", offset="auto")
+    assert input_plan(RunSettings(tmp_path, fixed, controls=offset_auto, method="kalman"), True).passes == 2
+    assert input_plan(RunSettings(tmp_path, fixed, method="gaussian"), False).passes == 2
 
 
 def _rich_track(rich_flight: Path) -> MotionTrack:
@@ -285,7 +303,7 @@ def test_identification_in_a_child_process_gives_the_same_model(rich_flight: Pat
     import subprocess
     import sys
 
-    from stabcli.jobs import IdentifyProcess
+    from stabcli.jobs.processes import IdentifyProcess
 
     track = _rich_track(rich_flight)
     here = self_identify(track, "flight")
@@ -300,7 +318,7 @@ def test_identification_in_a_child_process_gives_the_same_model(rich_flight: Pat
     assert json.dumps(there.model.to_json()) == json.dumps(here.model.to_json())  # (nan != nan in a dict)
     assert not child.is_alive() and process._proc is None
     # The parent itself never imports scipy for it (a fresh interpreter, so nothing else did).
-    code = ("import pickle, sys; from stabcli.jobs import IdentifyProcess; "
+    code = ("import pickle, sys; from stabcli.jobs.processes import IdentifyProcess; "
             f"t = pickle.load(open({str(rich_flight / 'track.pkl')!r}, 'rb')); "
             "IdentifyProcess().identify(t, 'flight', None); "
             "print(any(m.startswith('scipy.signal') or m.startswith('scipy.optimize') for m in sys.modules))")
@@ -314,7 +332,7 @@ def test_identification_without_a_child_runs_here(rich_flight: Path, monkeypatch
     """No fork (another OS, or a daemonic --jobs worker): the same result, in this process."""
     import os
 
-    from stabcli.jobs import IdentifyProcess
+    from stabcli.jobs.processes import IdentifyProcess
 
     track = _rich_track(rich_flight)
     monkeypatch.delattr(os, "fork")

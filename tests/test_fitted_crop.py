@@ -179,7 +179,7 @@ def test_the_fitted_zoom_is_what_the_frames_need_not_the_box_of_the_bounds(tiny_
 
 
 def test_a_degenerate_correction_leaves_the_zoom_to_the_box_of_the_bounds(monkeypatch: pytest.MonkeyPatch) -> None:
-    from stabcli import analysis
+    from stabcli.compensation import crop as analysis
     from stabcli.config import StabilizerConfig
 
     rng = np.random.default_rng(5)

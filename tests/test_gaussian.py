@@ -67,7 +67,7 @@ def test_the_stabilize_path_imports_no_heavy_module() -> None:
     the CLI and a streaming stabilizer with a model are built without them."""
     code = (
         "import sys\n"
-        "import stabcli.cli, stabcli.jobs\n"
+        "import stabcli.cli, stabcli.jobs.batch\n"
         "from stabcli.config import StabilizerConfig\n"
         "from stabcli.stabilizer import CausalStabilizer\n"
         "from stabcli.intention.vehicle import default_model\n"

@@ -276,20 +276,20 @@ def test_publish_undoes_everything_when_the_marker_cannot_be_renamed(tmp_path: P
 
 def test_an_unexpected_error_in_one_input_does_not_stop_the_batch(tiny_flight: Path, tmp_path: Path,
                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
-    from stabcli import jobs
+    from stabcli.jobs import batch
 
     d = tmp_path / "v"
     d.mkdir()
     for n in ("a", "b", "c"):
         shutil.copy(tiny_flight / "flight.mp4", d / f"{n}.mp4")
-    real = jobs.prepare_job
+    real = batch.prepare_job
 
-    def buggy(video: Path, settings: jobs.RunSettings, progress: object = None) -> jobs.StabilizeJob:
+    def buggy(video: Path, settings: batch.RunSettings, progress: object = None) -> object:
         if video.stem == "b":
             raise ZeroDivisionError("a bug")
         return real(video, settings, progress)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(jobs, "prepare_job", buggy)
+    monkeypatch.setattr(batch, "prepare_job", buggy)
     r = CliRunner().invoke(cli, ["stabilize", *(str(d / f"{n}.mp4") for n in "abc"), "-o", str(tmp_path / "o"),
                                  "-q", "--no-side-by-side"])
     assert r.exit_code == 1

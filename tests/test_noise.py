@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from stabcli.analysis import measure_motion
+from stabcli.analysis.measure import measure_motion
 from stabcli.cli import cli
 from stabcli.config import FilterConfig, StabilizerConfig
 from stabcli.errors import ConfigError

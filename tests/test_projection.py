@@ -7,11 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from stabcli.analysis import CausalPlan, Measurement
+from stabcli.analysis.measure import Measurement
+from stabcli.analysis.plan import causal_plan
 from stabcli.compensation.warping import Bounds
 from stabcli.config import CompensationConfig, FilterConfig, StabilizerConfig
 from stabcli.geometry import Similarity
 from stabcli.intention.kalman import IntentionEstimator
+from stabcli.smoothers.registry import default_method
 from stabcli.stabilizer import CausalStabilizer, ReplayEstimator
 from stabcli.types import MotionEstimate, MotionTrack, Status
 
@@ -103,8 +105,9 @@ def test_the_fitted_crop_keeps_its_filter_inside_the_fitted_window() -> None:
     track = MotionTrack(time_s=np.array(times_us) / 1e6, poses=np.array([r.accumulated.as_array() for r in results]),
                         valid=np.ones(len(x), dtype=bool), commands=None, width=W, height=H)
     m = Measurement(track, results, 1.0, 1.0, 0.0, tuple(estimates), 1 / FPS)
-    plan = CausalPlan(None, cfg, None, None, measurement=m)  # type: ignore[arg-type]
-    bounds: Bounds = plan.bounds
+    decided, plan = causal_plan(cfg, default_method(False), m)
+    assert decided.bounds is not None
+    bounds: Bounds = decided.bounds.value
     shown = np.array([o.result.intended.tx_px for o in plan.outputs])
     assert bounds.shift_x_px < 0.1 * W  # fitted: below the budget
     assert np.max(np.abs(x - shown)) <= bounds.shift_x_px + 1e-6
@@ -117,7 +120,7 @@ def replace_fixed(cfg: StabilizerConfig) -> StabilizerConfig:
 
 
 def test_the_jitter_window_is_the_shake_not_the_pan() -> None:
-    from stabcli.analysis import jitter_bounds
+    from stabcli.compensation.crop import jitter_bounds
 
     rng = np.random.default_rng(5)
     n = int(20 * FPS)
@@ -156,9 +159,9 @@ def test_a_level_horizon_still_corrects_the_slow_roll() -> None:
         track = MotionTrack(time_s=np.array(times_us) / 1e6,
                             poses=np.array([r.accumulated.as_array() for r in results]),
                             valid=np.ones(n, dtype=bool), commands=None, width=W, height=H)
-        plan = CausalPlan(None, cfg, None, None,  # type: ignore[arg-type]
-                          measurement=Measurement(track, results, 1.0, 1.0, 0.0, tuple(estimates), 1 / FPS))
-        assert plan.horizon == "level"
+        decided, plan = causal_plan(cfg, default_method(False),
+                                    Measurement(track, results, 1.0, 1.0, 0.0, tuple(estimates), 1 / FPS))
+        assert decided.horizon.value == "level"
         shown = roll - np.array([o.result.correction.angle_rad for o in plan.outputs])
         shown_rms[project] = float(np.sqrt(np.mean(shown[int(2 * FPS):] ** 2)))
     roll_rms = float(np.sqrt(np.mean(roll[int(2 * FPS):] ** 2)))

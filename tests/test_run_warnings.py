@@ -12,7 +12,7 @@ from click.testing import CliRunner
 
 from stabcli.cli import cli
 from stabcli.io.logs.series import ControlSeries
-from stabcli.jobs import run_warnings
+from stabcli.jobs.summary import run_warnings
 
 
 def _series(t0_s: float, t1_s: float, n: int = 50) -> ControlSeries:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 
 from stabcli.io.threads import THREADS
-from stabcli.jobs import opencv_threads
+from stabcli.jobs.run import opencv_threads
 
 
 def test_opencv_is_single_threaded_in_the_block_and_restored_after() -> None:

@@ -13,13 +13,15 @@ from stabcli.config import EncoderConfig
 from stabcli.errors import OutputError, VideoError
 from stabcli.io.videoreader import VideoReader, probe_timestamps
 from stabcli.io.videowriter import available_encoders
-from stabcli.jobs import StabilizeJob, stabilize_file
+from stabcli.jobs.prepare import prepare_job
+from stabcli.jobs.run import stabilize_file
+from stabcli.jobs.settings import RunSettings, StabilizeJob
 
 from .videos import make_video
 
 
 def _job(video: Path, out: Path, **enc: object) -> StabilizeJob:
-    return StabilizeJob(video=video, output_dir=out, encoder=EncoderConfig(**enc))  # type: ignore[arg-type]
+    return prepare_job(video, RunSettings(output_dir=out, encoder=EncoderConfig(**enc)))  # type: ignore[arg-type]
 
 
 def test_variable_frame_rate_timestamps_are_kept(tmp_path: Path) -> None:
@@ -27,7 +29,7 @@ def test_variable_frame_rate_timestamps_are_kept(tmp_path: Path) -> None:
     src = tmp_path / "vfr.mp4"
     make_video(src, pts=pts)
     summary = stabilize_file(_job(src, tmp_path / "out"))
-    assert summary["frames"]["total"] == len(pts)
+    assert summary.frames.total == len(pts)
     got = probe_timestamps(tmp_path / "out" / "vfr.stabilized.mp4")
     assert got == pytest.approx([p / 1000 for p in pts], abs=1e-6)
     rows = (tmp_path / "out" / "vfr.params.csv").read_text().splitlines()[1:]
@@ -43,7 +45,7 @@ def test_odd_size_is_padded_to_even(tmp_path: Path) -> None:
     assert frames[0].planes[0].shape == (98, 162)
     assert frames[0].planes[1].shape == (49, 81)
     summary = stabilize_file(_job(src, tmp_path / "out"))
-    assert summary["video"]["output_width"] == 162 and summary["video"]["output_height"] == 98
+    assert summary.video["output_width"] == 162 and summary.video["output_height"] == 98
     with av.open(str(tmp_path / "out" / "odd.stabilized.mp4")) as c:
         s = c.streams.video[0]
         assert (s.codec_context.width, s.codec_context.height) == (162, 98)
@@ -59,7 +61,7 @@ def test_audio_is_remuxed_unchanged(tmp_path: Path) -> None:
             return [bytes(pk) for pk in c.demux(c.streams.audio[0]) if pk.size]
 
     summary = stabilize_file(_job(src, tmp_path / "out"))
-    assert summary["video"]["audio"] == "remuxed"
+    assert summary.video["audio"] == "remuxed"
     out = tmp_path / "out" / "audio.stabilized.mp4"
     assert audio_packets(out) == audio_packets(src)
     with av.open(str(out)) as c:

@@ -25,7 +25,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from stabcli.analysis import CausalPlan, corrections_of, measure_motion
+from stabcli.analysis.measure import measure_motion
+from stabcli.analysis.plan import AUTO_SOURCE, Decided, PlanState, RunDecisions, causal_plan
+from stabcli.compensation.crop import corrections_of
 from stabcli.compensation.warping import output_matrix, warp_plane
 from stabcli.config import EncoderConfig, StabilizerConfig
 from stabcli.errors import InputError
@@ -35,10 +37,12 @@ from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.records import read_params_poses, read_truth_csv
 from stabcli.io.videoreader import VideoReader
-from stabcli.jobs import ControlsOptions, StabilizeJob, pattern_path, read_log, stabilize_file
+from stabcli.jobs.prepare import read_log
+from stabcli.jobs.run import stabilize_file
+from stabcli.jobs.settings import ControlsOptions, StabilizeJob, pattern_path
+from stabcli.smoothers import registry
 from stabcli.smoothers.base import WHOLE_SEQUENCE, Smoother
 from stabcli.smoothers.filters import KalmanSmoother
-from stabcli.smoothers.registry import AUTO_METHOD, build_smoother
 from stabcli.types import MotionTrack
 
 logger = logging.getLogger(__name__)
@@ -87,7 +91,11 @@ def evaluate(
 ) -> tuple[list[MethodResult], dict[str, Any], MotionTrack]:
     """Run every method on one video; returns per-method results, video-level facts and the track."""
     cfg = config or StabilizerConfig()
-    measurement = measure_motion(video, cfg, controls=controls, with_tracks="subspace" in methods)
+    specs = [registry.method(name) for name in methods]
+    builds = {spec.name: spec.build(filter_config=cfg.filter, compensation=cfg.compensation, model=model)
+              for spec in specs if not spec.identifies_model}
+    measurement = measure_motion(video, cfg, controls=controls,
+                                 with_tracks=any(sm.needs_tracks for sm in builds.values()))
     track, est_s = measurement.track, measurement.seconds
     w, h = track.width, track.height
     comp = cfg.compensation
@@ -106,15 +114,17 @@ def evaluate(
             M.view_centres(true, None, w, h), M.view_centres(intended_truth, None, w, h), w, h), 6)
         facts["rmse_centre_input"] = round(M.intended_path_error(true, intended_truth, None, w, h), 6)
     results = []
-    for name in methods:
+    for spec in specs:
+        name = spec.name
         if progress is not None:
             progress(name)
         auto_model: VehicleModel | None = None
-        if name == AUTO_METHOD and track.commands is not None:
+        if spec.identifies_model and track.commands is not None:
             smoother, auto_model, facts["model_auto"] = _auto_smoother(video, track, cfg)
+        elif spec.identifies_model:
+            smoother = spec.build(model=model, filter_config=cfg.filter, compensation=comp)
         else:
-            smoother = build_smoother("kalman-control" if name == AUTO_METHOD else name, model=model,
-                                      filter_config=cfg.filter, compensation=comp)
+            smoother = builds[name]
         res = MethodResult(str(video), name, smoother.causal, smoother.latency_at(track.fps),
                            np.zeros((0, 4)), np.zeros((0, 4)), model=auto_model)
         if smoother.needs_commands and track.commands is None:
@@ -126,11 +136,13 @@ def evaluate(
             # The causal filters exactly as stabilize runs them: kept inside the crop window
             # (--window project), over this analysis pass's estimates.
             use = replace(cfg, use_controls=smoother.model is not None)
-            plan = CausalPlan(video, use, smoother.model, controls if smoother.model is not None else None,
-                              measurement=measurement)
+            runs = spec.base if smoother.model is not None else registry.default_method(False)
+            decided, plan = causal_plan(use, runs, measurement, smoother.model,
+                                        controls if smoother.model is not None else None, video)
             res.intended = np.array([o.result.intended.as_array() for o in plan.outputs])
             smooth_s = time.perf_counter() - t0
-            res.corrections, zoom = np.array([o.result.correction.as_array() for o in plan.outputs]), plan.zoom
+            res.corrections = np.array([o.result.correction.as_array() for o in plan.outputs])
+            zoom = decided.zoom.value
         else:
             res.intended = smoother.smooth(track)
             smooth_s = time.perf_counter() - t0
@@ -163,11 +175,10 @@ def _auto_smoother(video: Path, track: MotionTrack, cfg: StabilizerConfig) -> tu
     """``kalman-control-auto``: the causal Kalman filter with the model identified on ``track``, on the
     channels where it validates (:func:`stabcli.intention.auto.self_identify`, as ``stabilize --model auto``)."""
     from stabcli.intention.auto import self_identify
-    from stabcli.smoothers.filters import KalmanSmoother
 
     auto = self_identify(track, str(video))
-    smoother = KalmanSmoother(model=auto.model, config=cfg.filter, use_model=auto.model is not None)
-    return smoother, auto.model, auto.line()
+    spec = registry.auto_variant().base if auto.model is not None else registry.default_method(False)
+    return spec.build(model=auto.model, filter_config=cfg.filter), auto.model, auto.line()
 
 
 def _latency(target: Array, estimate: Array, fps: float) -> float:
@@ -224,7 +235,7 @@ def write_reports(out_dir: Path, results: list[MethodResult], facts: list[dict[s
         md.append(f"- `{Path(f['video']).name}`: {f['frames']} frames {f['width']}x{f['height']} at {f['fps']} fps, "
                   f"input ITF {f['itf_input_db']} dB" + (f", input RMSE (eq. 10) {f['rmse_eq10_input']}"
                                                           if "rmse_eq10_input" in f else "")
-                  + (f"; {AUTO_METHOD}: {f['model_auto']}" if "model_auto" in f else ""))
+                  + (f"; {registry.auto_variant().name}: {f['model_auto']}" if "model_auto" in f else ""))
     md.append("")
     videos = [Path(f["video"]).name for f in facts]
     metric_cols = [c for c in COLUMNS if any(c in r.metrics for r in results)]
@@ -310,12 +321,14 @@ def compare_videos(
                     continue
                 if progress is not None:
                     progress(f"writing {res.method} video")
-                auto = res.method == AUTO_METHOD
-                stabilize_file(StabilizeJob(
-                    video=video, output_dir=output_dir / "videos" / res.method, config=config,
-                    encoder=EncoderConfig(side_by_side=False), controls=series, model=res.model if auto else model,
-                    model_source="auto (identified from this flight)" if auto else model_source,
-                    controls_offset_s=offset, method="kalman-control" if auto else res.method))
+                spec = registry.method(res.method)
+                auto = spec.identifies_model
+                decided = RunDecisions(offset=None if series is None else Decided(offset, "given"),
+                                       model=Decided(res.model if auto else model,
+                                                     AUTO_SOURCE if auto else model_source))
+                plan = PlanState(video, config, spec.base, controls=series, decisions=decided)
+                stabilize_file(StabilizeJob(video=video, output_dir=output_dir / "videos" / res.method, plan=plan,
+                                            encoder=EncoderConfig(side_by_side=False)))
         if plots:
             from stabcli.evaluate.plots import plot_paths
 

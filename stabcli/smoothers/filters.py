@@ -26,7 +26,7 @@ from stabcli.config import FilterConfig
 from stabcli.errors import ConfigError
 from stabcli.geometry import Similarity
 from stabcli.intention.kalman import IntentionEstimator
-from stabcli.intention.noise import choose_model_noise, choose_noise
+from stabcli.intention.tuning import tune_filter
 from stabcli.intention.vehicle import CHANNEL_INPUTS, VehicleModel
 from stabcli.smoothers.base import SmootherBase, positive
 from stabcli.types import CHANNEL_NAMES, COMMAND_NAMES, NOMINAL_FPS, BoolArray, FloatArray, MotionTrack
@@ -35,7 +35,6 @@ from stabcli.types import CHANNEL_NAMES, COMMAND_NAMES, NOMINAL_FPS, BoolArray, 
 class NoSmoothing(SmootherBase):
     """``none``: the intended path is the measured one (identity correction)."""
 
-    name = "none"
     description = "no stabilization: intended = measured (identity correction)"
 
     def smooth(self, track: MotionTrack) -> FloatArray:
@@ -77,11 +76,9 @@ class KalmanSmoother(SmootherBase):
         #: How the last :meth:`smooth` chose the jitter levels (``noise_report``).
         self.noise: dict[str, Any] = {}
         if use_model:
-            self.name = "kalman-control"
             self.needs_commands = True
             self.description = "Kalman filter with the MAV model and the pilot's commands (the paper; causal, no lag)"
         else:
-            self.name = "kalman"
             self.needs_commands = False
             self.description = "Kalman filter without input (constant velocity; causal, lags commanded motion)"
 
@@ -93,21 +90,22 @@ class KalmanSmoother(SmootherBase):
             raise ConfigError("kalman-control needs a vehicle model")
         cmds = track.commands if track.commands is not None else np.zeros((n, 4))
         dt = track.intervals()
-        # --noise auto: the jitter levels measured on the track, as stabilize measures them on its first pass.
-        config, self.noise = choose_noise(self.config, track)
-        # --model-noise auto: as stabilize's first pass, the commanded filters record what they are
-        # given, and the run is repeated with the model noise and jitter their likelihood chooses.
-        record = self.model is not None and config.model_noise == "auto"
-        est = IntentionEstimator(config, track.width, float(dt[0]), self.model, record=record)
-        out = self._run(est, track, cmds, dt)
-        if self.model is not None:
-            factors, jitter_factors, report = choose_model_noise(est, config.model_noise if record else "fixed")
-            self.noise = {**self.noise, "model_noise": report}
-            if any(f != 1.0 for f in (*factors.values(), *jitter_factors.values())):
-                out = self._run(IntentionEstimator(config, track.width, float(dt[0]), self.model,
-                                                   model_noise_factor=factors, model_jitter_factor=jitter_factors),
-                                track, cmds, dt)
-        return out
+
+        def run_pass(config: FilterConfig, record: bool) -> tuple[IntentionEstimator, FloatArray]:
+            est = IntentionEstimator(config, track.width, float(dt[0]), self.model, record=record)
+            return est, self._run(est, track, cmds, dt)
+
+        # --noise auto and --model-noise auto: chosen on this track as stabilize chooses them on its first pass.
+        tuning = tune_filter(self.config, track, self.model is not None, run_pass)
+        self.noise = tuning.report()
+        if tuning.first_pass is None:
+            return run_pass(tuning.config, False)[1]
+        if not tuning.changed:
+            return tuning.first_pass
+        return self._run(IntentionEstimator(tuning.config, track.width, float(dt[0]), self.model,
+                                            model_noise_factor=tuning.model_noise_factor,
+                                            model_jitter_factor=tuning.model_jitter_factor),
+                         track, cmds, dt)
 
     def _run(self, est: IntentionEstimator, track: MotionTrack, cmds: FloatArray, dt: FloatArray) -> FloatArray:
         n = track.n_frames
@@ -207,7 +205,6 @@ class ButterworthSmoother(SmootherBase):
         Gate hysteresis (see :func:`control_gate`).
     """
 
-    name = "butterworth"
     causal = True
     latency_frames = 0
 
@@ -297,7 +294,6 @@ class MovingAverageSmoother(SmootherBase):
     a constant stays constant, a ramp stays a ramp. Latency ``h`` frames.
     """
 
-    name = "moving-average"
     causal = False
 
     def __init__(self, window_s: float = 1.0) -> None:
@@ -321,7 +317,6 @@ class GaussianSmoother(SmootherBase):
     ``int(truncate * sigma + 0.5)`` frames.
     """
 
-    name = "gaussian"
     causal = False
 
     def __init__(self, sigma_s: float = 0.5, truncate: float = 4.0) -> None:

@@ -133,7 +133,6 @@ class L1OptimalSmoother(SmootherBase):
         Tie-breaking weight of ``|P - x|_1`` (see :func:`l1_optimal_path`).
     """
 
-    name = "l1-optimal"
     causal = False
     latency_frames = WHOLE_SEQUENCE
 

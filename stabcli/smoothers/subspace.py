@@ -285,7 +285,6 @@ class SubspaceSmoother(SmootherBase):
     pixels (:func:`track_features`). Latency ``window // 2`` frames.
     """
 
-    name = "subspace"
     causal = False
     needs_tracks = True
 

@@ -1,0 +1,626 @@
+"""The plan of a run: every automatic decision made by one named step, in a fixed order, with its reason.
+
+A ``stabilize`` run decides, per input, the log's offset, the vehicle model,
+the filter's noise, the roll model (horizon), the crop window and its zoom,
+and then what steps through the frames. Each decision is made by one step of
+the plan and recorded, with its reason, in :class:`RunDecisions`; the summary,
+the final line and ``--plot`` read that record (never the stepper's
+attributes). The steps, in the order they run:
+
+==================  ==========================================================
+step                decides
+==================  ==========================================================
+``measure``         the analysis pass, when a later step needs the whole video
+``sync``            the log's time offset (given, ``auto``, ``creation-time``)
+``identify``        the vehicle model (a file, a shipped model, ``auto``)
+``tune noise``      the jitter levels and the model noise (the first pass)
+``choose horizon``  the roll model (``--horizon``)
+``fit crop``        the correction bounds and the zoom (``--crop``, ``--window``)
+``replay``          the frame stepper the encoding loop runs
+==================  ==========================================================
+
+Each step reads a frozen :class:`PlanState` and returns a new one. The plan
+runs in two stages: :data:`PREPARE_STEPS` before the outputs are checked
+(the log and the model are inputs, and their errors come first), and
+:data:`RUN_STEPS` inside the output folder's lock. A run goes over the video
+once (a streaming method with a fixed crop: the causal stabilizer runs while
+encoding) or twice (the ``measure`` pass first; then the encoding replays the
+outputs computed from it). The filter stays causal either way: only the
+settings (noise, horizon, crop) come from the whole video.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field, replace
+from datetime import datetime
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Generic, Literal, Protocol, TypeVar, cast
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stabcli.analysis.measure import Measurement, measure_motion
+from stabcli.compensation.crop import Corrections, corrections_of, jitter_bounds, tighter
+from stabcli.compensation.warping import Bounds, crop_zoom, output_matrix
+from stabcli.config import HorizonMode, StabilizerConfig
+from stabcli.errors import ConfigError, ControlLogError, InputError, VideoError
+from stabcli.geometry import Similarity
+from stabcli.intention.kalman import horizon_mode, level_horizon
+from stabcli.intention.tuning import FilterTuning, tune_filter
+from stabcli.intention.vehicle import VehicleModel
+from stabcli.io.logs.series import ControlSeries
+from stabcli.io.videoreader import creation_time_tag
+from stabcli.smoothers.base import Smoother
+from stabcli.smoothers.registry import MethodSpec
+from stabcli.stabilizer import CausalStabilizer, StepOutput
+from stabcli.types import FloatArray, FrameResult, MotionTrack, ProgressCallback, Status
+
+if TYPE_CHECKING:
+    from stabcli.intention.auto import AutoModel
+
+T = TypeVar("T")
+OffsetSpec = float | Literal["auto", "creation-time"]
+#: ``--model auto``'s identification: ``(track, source, --map channel items) -> AutoModel``
+#: (in a child process when the job can fork one).
+Identifier = Callable[[MotionTrack, str, "Mapping[str, tuple[str, ...]] | None"], "AutoModel"]
+
+#: How the summary names the model of ``--model auto``.
+AUTO_SOURCE = "auto (identified from this flight)"
+AUTO_NONE_SOURCE = "auto: no channel's fit validated on this flight (no-input filter)"
+NO_MODEL_SOURCE = "none (no-input filter)"
+
+
+@dataclass(frozen=True)
+class Decided(Generic[T]):
+    """One decision: its value, why, and what the summary reports of it.
+
+    Attributes
+    ----------
+    value
+        What was decided.
+    reason : str
+        Why, in a sentence (``"set"``, ``"auto in one pass: the roll is followed"``, ...).
+    details : mapping
+        The evidence, JSON-ready, as the summary reports it.
+    """
+
+    value: T
+    reason: str
+    details: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RunDecisions:
+    """Every automatic decision of one run, each with its reason.
+
+    Attributes
+    ----------
+    offset : Decided[float] or None
+        Seconds added to the log's times (None: no log).
+    model : Decided[VehicleModel or None]
+        The model the filter runs (None: the no-input filter); the reason is the summary's ``model.source``.
+    auto : AutoModel or None
+        ``--model auto``'s outcome per channel.
+    noise : Decided[dict]
+        The summary's ``noise`` (jitter levels, and the model noise when chosen).
+    horizon : Decided[str]
+        ``level``, ``follow`` or ``method's own``.
+    bounds : Decided[Bounds]
+        The correction bounds (the budget, or those fitted to the video).
+    zoom : Decided[float]
+        The fixed crop zoom (1 without ``--border crop``).
+    analysis_scale : float
+        Scale of the frames the features are computed on.
+    warnings : tuple of str
+        What a step wants the user to hear (the run adds its own).
+    """
+
+    offset: Decided[float] | None = None
+    model: Decided[VehicleModel | None] = Decided(None, NO_MODEL_SOURCE)
+    auto: AutoModel | None = None
+    noise: Decided[dict[str, Any]] = Decided({}, "not chosen yet")
+    horizon: Decided[str] = Decided("follow", "not chosen yet")
+    bounds: Decided[Bounds] | None = None
+    zoom: Decided[float] = Decided(1.0, "not chosen yet")
+    analysis_scale: float = 1.0
+    warnings: tuple[str, ...] = ()
+
+
+class FrameStepper(Protocol):
+    """What the encoding loop steps through: :class:`CausalStabilizer` or a :class:`Replay`."""
+
+    def fallback_report(self) -> dict[str, dict[str, Any]]: ...
+
+    def step(self, grey: NDArray[np.uint8], timestamp_us: int, command: NDArray[np.float64] | None = None,
+             command_in_log: bool = True) -> StepOutput: ...
+
+
+def with_command(out: StepOutput, command: NDArray[np.float64] | None, in_log: bool) -> StepOutput:
+    """``out`` with the command actually looked up for the frame (recorded, not used)."""
+    cmd = np.zeros(4) if command is None else np.asarray(command, dtype=np.float64)
+    return StepOutput(replace(out.result, command=cmd.copy(), command_in_log=in_log), out.matrix)
+
+
+class Replay:
+    """Precomputed outputs handed out frame by frame with the interface of :class:`CausalStabilizer`.
+
+    Parameters
+    ----------
+    results : sequence of FrameResult
+        The first pass's record of every frame.
+    intended : array, shape (n, 4)
+        The intended path.
+    corrections : Corrections
+        The bounded corrections and the zoom.
+    width, height : int
+    fallback : dict
+        The command model's fallback report of the first pass (empty without a model).
+    keep_weights : bool
+        Keep the first pass's per-frame command-model weights in the results.
+    """
+
+    def __init__(self, results: Iterable[FrameResult], intended: FloatArray, corrections: Corrections, width: int,
+                 height: int, fallback: dict[str, dict[str, Any]], keep_weights: bool) -> None:
+        corr = corrections
+        self._outputs = [
+            StepOutput(
+                replace(r, intended=Similarity.from_array(it), correction=Similarity.from_array(c),
+                        control_weight=r.control_weight if keep_weights else {}, bounded=bool(b)),
+                output_matrix(Similarity.from_array(c), width, height, corr.zoom),
+            )
+            for r, it, c, b in zip(results, intended, corr.values, corr.limited)
+        ]
+        self._fallback = fallback
+        self._k = 0
+
+    @property
+    def outputs(self) -> tuple[StepOutput, ...]:
+        """Every frame's precomputed output, in order (what :meth:`step` hands out)."""
+        return tuple(self._outputs)
+
+    def fallback_report(self) -> dict[str, dict[str, Any]]:
+        """The command model's fallback report of the first pass (the same as a one-pass run's)."""
+        return self._fallback
+
+    def step(self, grey: NDArray[np.uint8], timestamp_us: int, command: NDArray[np.float64] | None = None,
+             command_in_log: bool = True) -> StepOutput:
+        """The precomputed output of the next frame (``grey`` is not looked at again)."""
+        if self._k >= len(self._outputs):
+            raise InputError("the video decoded differently on the second pass")
+        out = self._outputs[self._k]
+        self._k += 1
+        return with_command(out, command, command_in_log)
+
+
+@dataclass(frozen=True)
+class LogInput:
+    """A run's control log as read, and how to align it with the video.
+
+    Attributes
+    ----------
+    path : Path
+    series : ControlSeries
+        Its samples, shifted by the given offset (by 0 when the offset is found by ``sync``).
+    info : mapping
+        What the reader reports of the log (the summary's ``controls``).
+    offset : float or "auto" or "creation-time"
+    sync_window_s : float
+        With ``offset="auto"``: offsets searched within +- this.
+    """
+
+    path: Path
+    series: ControlSeries
+    info: Mapping[str, Any]
+    offset: OffsetSpec = 0.0
+    sync_window_s: float = 10.0
+
+
+@dataclass(frozen=True)
+class FirstPass:
+    """The causal filter over the whole video: every frame's record and the intended path."""
+
+    results: tuple[FrameResult, ...]
+    intended: FloatArray
+    fallback: dict[str, dict[str, Any]]
+
+
+@dataclass(frozen=True)
+class PlanState:
+    """The frozen snapshot each step reads (and replaces with its own additions).
+
+    Attributes
+    ----------
+    video : Path
+    config : StabilizerConfig
+        The run's settings (``use_controls``: whether this input has a log).
+    method : MethodSpec
+    log : LogInput or None
+    given_model : Decided[VehicleModel or None]
+        The model ``--model`` names (with ``--model auto``, the shipped default, which syncs the log).
+    auto_model : bool
+        ``--model auto``: the model is identified on this flight.
+    channels : mapping or None
+        ``--map``'s channel items (``--model auto`` fits exactly those commands).
+    identifier : callable or None
+        Runs ``--model auto``'s identification (default: in this process).
+    progress : callable or None
+        Called with 1 per frame of a pass that decodes the video.
+    two_pass : bool or None
+        Force the causal first pass (``compare``); default: a fitted crop or an offline method.
+    """
+
+    video: Path
+    config: StabilizerConfig
+    method: MethodSpec
+    log: LogInput | None = None
+    given_model: Decided[VehicleModel | None] = Decided(None, NO_MODEL_SOURCE)
+    auto_model: bool = False
+    channels: Mapping[str, tuple[str, ...]] | None = None
+    identifier: Identifier | None = None
+    progress: ProgressCallback | None = None
+    two_pass: bool | None = None
+    decisions: RunDecisions = field(default_factory=RunDecisions)
+    #: The log aligned by ``sync``.
+    controls: ControlSeries | None = None
+    measurement: Measurement | None = None
+    #: Wall time of the analysis pass and the identification of ``--model auto``.
+    model_auto_s: float = 0.0
+    smoother: Smoother | None = None
+    tuning: FilterTuning[Any] | None = None
+    first_pass: FirstPass | None = None
+    corrections: Corrections | None = None
+    #: Frame size and nominal interval of a one-pass run (from the reader).
+    frame: tuple[int, int, float] | None = None
+    stepper: FrameStepper | None = None
+
+    @property
+    def mode(self) -> Literal["stream", "causal", "offline"]:
+        """``stream``: the causal stabilizer runs while encoding; ``causal``: its first pass over
+        the whole video, then a replay; ``offline``: a whole-path smoother, then a replay."""
+        if not self.method.streaming:
+            return "offline"
+        two = self.config.compensation.fitted if self.two_pass is None else self.two_pass
+        return "causal" if two else "stream"
+
+    @property
+    def filter_model(self) -> VehicleModel | None:
+        """The model the filter runs (None: the no-input filter)."""
+        uses = self.config.use_controls and self.method.uses_commands
+        return self.decisions.model.value if uses else None
+
+    def size(self) -> tuple[int, int, float]:
+        """Frame width, height and nominal interval."""
+        if self.measurement is not None:
+            t = self.measurement.track
+            return t.width, t.height, self.measurement.nominal_dt_s
+        assert self.frame is not None, "a one-pass run is given its frame size by the reader"
+        return self.frame
+
+    def decide(self, **decisions: Any) -> PlanState:
+        """This state with some decisions replaced."""
+        return replace(self, decisions=replace(self.decisions, **decisions))
+
+
+# --------------------------------------------------------------------------- the steps
+
+
+def measure(state: PlanState) -> PlanState:
+    """``measure``: the analysis pass, when this stage's later steps need the whole video.
+
+    Before the outputs are checked, ``sync`` (``--controls-offset auto``) and
+    ``identify`` (``--model auto``) need it; inside the run, every mode but
+    ``stream`` does. An offline method is built first: whether it needs KLT
+    feature tracks decides what the pass collects.
+    """
+    in_run = state.frame is not None
+    if state.mode == "offline" and state.smoother is None:
+        state = replace(state, smoother=state.method.build(filter_config=state.config.filter,
+                                                           compensation=state.config.compensation))
+    if in_run and state.smoother is not None and state.smoother.needs_commands and state.controls is None:
+        raise ConfigError(f"method {state.method.name} needs --controls")
+    needed = (state.mode != "stream") if in_run else (
+        state.log is not None and (state.log.offset == "auto" or state.auto_model))
+    tracks = state.smoother is not None and state.smoother.needs_tracks
+    m = state.measurement
+    if not needed or (m is not None and (not tracks or m.track.tracks is not None)):
+        return state
+    controls = state.controls if in_run else (state.log.series if state.log is not None else None)
+    m = measure_motion(state.video, state.config, controls=controls, with_tracks=tracks, progress=state.progress)
+    return replace(state, measurement=m)
+
+
+def sync(state: PlanState) -> PlanState:
+    """``sync``: the log's time offset: given, found by cross-correlation (``auto``) or from the clocks."""
+    log = state.log
+    if log is None:
+        return state
+    if log.offset == "auto":
+        from stabcli.intention.sync import estimate_offset  # scipy.optimize: only when asked for
+
+        assert state.measurement is not None and state.given_model.value is not None
+        track = state.measurement.track
+        assert track.log_times_s is not None and track.log_commands is not None
+        res = estimate_offset(track.time_s, track.poses, track.width, track.log_times_s, track.log_commands,
+                              state.given_model.value, window_s=(-log.sync_window_s, log.sync_window_s),
+                              source=str(log.path), valid=track.valid)
+        offset = Decided(res.offset_s, "auto (cross-correlation of predicted and measured motion)",
+                         {"offset_confidence": round(res.confidence, 4),
+                          "offset_correlation": round(res.correlation, 4),
+                          "offset_channels": list(res.channels), "sync_window_s": log.sync_window_s})
+        controls = log.series.shifted(res.offset_s)
+    elif log.offset == "creation-time":
+        offset = _creation_time_offset(state.video, log)
+        controls = log.series.shifted(offset.value)
+    else:
+        offset = Decided(float(log.offset), "given")
+        controls = log.series
+    state = replace(state, controls=controls)
+    if state.measurement is not None:
+        state = replace(state, measurement=state.measurement.with_controls(controls))
+    return state.decide(offset=offset)
+
+
+def _creation_time_offset(video: Path, log: LogInput) -> Decided[float]:
+    """``--controls-offset creation-time``: the MP4's creation_time against the log's absolute start."""
+    from stabcli.intention.sync import offset_from_creation_time
+
+    start_ns = log.info.get("start_ns")
+    if not start_ns:
+        raise ControlLogError(f"{log.path}: --controls-offset creation-time needs a log with an absolute clock "
+                              f"(MCAP, a ROS bag, or a flight-controller log with GPS or RTC time); this one has "
+                              f"none: give --controls-offset SECONDS or auto")
+    tag = creation_time_tag(video)
+    if not tag:
+        raise VideoError(f"{video}: no creation_time tag; give --controls-offset SECONDS or auto")
+    try:
+        created = datetime.fromisoformat(tag.replace("Z", "+00:00"))
+    except ValueError:
+        raise VideoError(f"{video}: unreadable creation_time {tag!r}") from None
+    return Decided(offset_from_creation_time(created, int(start_ns)), f"creation-time ({tag})")
+
+
+def identify(state: PlanState) -> PlanState:
+    """``identify``: the model the filter runs: the one ``--model`` names, or (``--model auto``) the
+    one identified on this flight's analysis pass, per channel where its fit validates."""
+    if state.log is None or not state.method.uses_commands:
+        return state.decide(model=Decided(None, NO_MODEL_SOURCE))
+    if not state.auto_model:
+        return state.decide(model=state.given_model)
+    assert state.measurement is not None
+    t0 = time.perf_counter()
+    track = state.measurement.track
+    if state.identifier is not None:
+        auto = state.identifier(track, str(state.video), state.channels)
+    else:
+        from stabcli.intention.auto import self_identify  # scipy.optimize: only when asked for
+
+        auto = self_identify(track, str(state.video), mapping=dict(state.channels) if state.channels else None)
+    seconds = time.perf_counter() - t0 + state.measurement.seconds
+    warnings = () if not auto.error else (
+        f"--model auto: the flight could not be identified ({auto.error}); every channel ran the no-command filter",)
+    model = Decided(auto.model, AUTO_SOURCE if auto.model is not None else AUTO_NONE_SOURCE)
+    return replace(state, model_auto_s=seconds).decide(model=model, auto=auto,
+                                                        warnings=state.decisions.warnings + warnings)
+
+
+def _causal_pass(state: PlanState, config: StabilizerConfig, *, record: bool = False, bounds: Bounds | None = None,
+                 tuning: FilterTuning[Any] | None = None) -> tuple[CausalStabilizer, list[FrameResult]]:
+    """The causal stabilizer over the analysis pass's estimates, with the commands as a one-pass run
+    looks them up: every intended pose depends only on frames ``0..k`` and commands up to ``t_k``."""
+    m = state.measurement
+    assert m is not None
+    width, height, dt_s = state.size()
+    stab = CausalStabilizer(config, width, height, dt_s, state.filter_model, m.replay_estimator(),
+                            commands=state.controls, bounds=bounds, record=record,
+                            model_noise_factor=None if tuning is None else tuning.model_noise_factor,
+                            model_jitter_factor=None if tuning is None else tuning.model_jitter_factor)
+    unused = np.zeros((1, 1), dtype=np.uint8)
+    results = []
+    controls = state.controls
+    for r in m.results:
+        if controls is not None:
+            sample = controls.at(r.timestamp_us)
+            cmd, in_log = sample.command.as_array(), sample.in_log
+        else:
+            cmd, in_log = np.zeros(4), False
+        results.append(stab.step(unused, r.timestamp_us, cmd, in_log).result)
+    return stab, results
+
+
+def _first_pass(stab: CausalStabilizer, results: list[FrameResult]) -> FirstPass:
+    return FirstPass(tuple(results), np.array([r.intended.as_array() for r in results]), stab.fallback_report())
+
+
+def tune_noise(state: PlanState) -> PlanState:
+    """``tune noise``: the jitter levels (``--noise``) and the model noise (``--model-noise``),
+    measured on the first pass when the run has one (:func:`~stabcli.intention.tuning.tune_filter`)."""
+    cfg = state.config
+    if state.mode == "offline":
+        name = state.method.name
+        return state.decide(noise=Decided({"mode": cfg.filter.noise, "how": f"not used: the {name} smoother's own"},
+                                          "offline method"))
+    # A first pass to measure on: the causal mode's, or --model auto's analysis pass.
+    first = state.measurement if state.mode == "causal" or state.auto_model else None
+
+    def run_pass(filter_config: Any, record: bool) -> tuple[Any, FirstPass]:
+        stab, results = _causal_pass(state, replace(cfg, filter=filter_config), record=record)
+        return stab.intention, _first_pass(stab, results)
+
+    tuning = tune_filter(cfg.filter, None if first is None else first.track, state.filter_model is not None,
+                         run_pass)
+    report = tuning.report()
+    return replace(state, tuning=tuning).decide(noise=Decided(report, str(report.get("how", ""))))
+
+
+def choose_horizon(state: PlanState) -> PlanState:
+    """``choose horizon``: level or follow. ``auto`` needs the whole measured roll, so it is decided
+    from the causal first pass (whose roll path is then levelled frame by frame, causally); one
+    pass follows the roll."""
+    f = state.config.filter
+    if state.mode == "offline":
+        return state.decide(horizon=Decided("method's own", f"the {state.method.name} smoother's path"))
+    if state.mode == "stream":
+        mode = "level" if f.horizon == "level" else "follow"
+        return state.decide(horizon=Decided(mode, "set" if f.horizon != "auto" else
+                                            "auto in one pass: the roll is followed"))
+    tuning = state.tuning
+    assert tuning is not None
+    first = tuning.first_pass if tuning.first_pass is not None and not tuning.changed else None
+    if first is None:
+        # With the chosen model noise (or without a model: the pass tuning did not need).
+        stab, results = _causal_pass(state, replace(state.config, filter=tuning.config), tuning=tuning)
+        first = _first_pass(stab, results)
+    poses, valid, time_s = _path_of(first.results)
+    mode, reason = horizon_mode(poses[:, 0], valid, time_s, tuning.config, commanded="angle" in tuning.commanded)
+    if mode == "level" and f.horizon == "auto":
+        restart = np.array([r.status is Status.CUT for r in first.results], dtype=bool)
+        intended = first.intended.copy()
+        intended[:, 0] = level_horizon(poses[:, 0], valid, time_s, restart, tuning.config)
+        first = replace(first, intended=intended)
+    return replace(state, first_pass=first).decide(horizon=Decided(mode, reason))
+
+
+def _path_of(results: tuple[FrameResult, ...]) -> tuple[FloatArray, NDArray[np.bool_], FloatArray]:
+    poses = np.array([r.accumulated.as_array() for r in results])
+    valid = np.array([not r.status.failed for r in results], dtype=bool)
+    time_s = np.array([r.timestamp_us for r in results], dtype=np.float64) / 1e6
+    return poses, valid, time_s
+
+
+def fit_crop(state: PlanState) -> PlanState:
+    """``fit crop``: the correction bounds and the fixed zoom.
+
+    One pass: the budget and the zoom that hides it. Two passes: bounded
+    corrections of the whole path (:func:`~stabcli.compensation.crop.corrections_of`:
+    by the budget, or with ``--crop fit`` by the bounds this video needs and the
+    largest zoom any frame's correction needs); with ``--window project`` the
+    causal filter runs again inside the window the jitter needs, so it
+    follows the pilot's motion there instead of spending crop on it.
+    """
+    cfg, comp = state.config, state.config.compensation
+    width, height, _ = state.size()
+    level = state.decisions.horizon.value == "level"
+    if state.mode == "stream":
+        bounds = Bounds.from_config(comp, width, height, level=level)
+        zoom = crop_zoom(bounds, width, height) if comp.border == "crop" else 1.0
+        return state.decide(bounds=Decided(bounds, "the crop budget"),
+                            zoom=Decided(zoom, "the zoom that hides the whole budget" if comp.border == "crop"
+                                         else f"none (border {comp.border})"))
+    if state.mode == "offline":
+        assert state.measurement is not None and state.smoother is not None
+        track = state.measurement.track
+        intended = state.smoother.smooth(track)
+        corr = corrections_of(track.poses, intended, track.valid, cfg, width, height)
+        state = replace(state, first_pass=FirstPass(state.measurement.results, intended, {}), corrections=corr)
+        return state.decide(bounds=Decided(corr.bounds, _bounds_reason(cfg)), zoom=Decided(corr.zoom, _zoom_reason(cfg)))
+    tuning = state.tuning
+    first = state.first_pass
+    assert first is not None and tuning is not None
+    tuned = replace(cfg, filter=tuning.config)
+    poses, valid, time_s = _path_of(first.results)
+    budget = Bounds.from_config(comp, width, height, level=level)
+    corr = corrections_of(poses, first.intended, valid, tuned, width, height, bounds=budget)
+    if comp.project and comp.fitted:
+        window = tighter(corr.bounds, jitter_bounds(poses, valid, time_s, corr.bounds, comp.fit_percentile))
+        if level:
+            # A level horizon is meant to correct the slow roll too, not only its shake.
+            window = replace(window, angle_rad=corr.bounds.angle_rad)
+        horizon = cast("HorizonMode", state.decisions.horizon.value)
+        inside = replace(tuned, filter=replace(tuned.filter, horizon=horizon))
+        stab, results = _causal_pass(state, inside, bounds=window, tuning=tuning)
+        first = _first_pass(stab, results)
+        fixed = replace(tuned, compensation=replace(comp, crop="fixed"))
+        corr = corrections_of(poses, first.intended, valid, fixed, width, height, bounds=window, fit_zoom=True)
+    state = replace(state, first_pass=first, corrections=corr)
+    return state.decide(bounds=Decided(corr.bounds, _bounds_reason(cfg)), zoom=Decided(corr.zoom, _zoom_reason(cfg)))
+
+
+def _bounds_reason(cfg: StabilizerConfig) -> str:
+    comp = cfg.compensation
+    if not comp.fitted:
+        return "the crop budget"
+    return (f"fitted: the {comp.fit_percentile:g} percentile of the corrections within the budget"
+            + (", then the window the shake needs (--window project)" if comp.project else ""))
+
+
+def _zoom_reason(cfg: StabilizerConfig) -> str:
+    comp = cfg.compensation
+    if comp.border != "crop":
+        return f"none (border {comp.border})"
+    return "the largest any frame's correction needs" if comp.fitted else "the zoom that hides the bounds"
+
+
+def replay(state: PlanState) -> PlanState:
+    """``replay``: what the encoding loop steps through: the causal stabilizer (one pass, over the
+    analysis pass's estimates when there is one) or the first pass's outputs."""
+    if state.mode != "stream":
+        first, corr = state.first_pass, state.corrections
+        assert first is not None and corr is not None and state.measurement is not None
+        width, height, _ = state.size()
+        stepper = Replay(first.results, first.intended, corr, width, height, first.fallback,
+                         keep_weights=state.mode == "causal")
+        return replace(state, stepper=stepper, decisions=replace(
+            state.decisions, analysis_scale=state.measurement.analysis_scale))
+    width, height, dt_s = state.size()
+    tuning = state.tuning
+    assert tuning is not None and state.decisions.bounds is not None
+    cfg = replace(state.config, filter=tuning.config)
+    estimator = None if state.measurement is None else state.measurement.replay_estimator()
+    stab = CausalStabilizer(cfg, width, height, dt_s, state.filter_model, estimator, commands=state.controls,
+                            bounds=state.decisions.bounds.value, zoom=state.decisions.zoom.value,
+                            model_noise_factor=tuning.model_noise_factor,
+                            model_jitter_factor=tuning.model_jitter_factor)
+    return replace(state, stepper=stab, decisions=replace(state.decisions, analysis_scale=stab.analysis_scale))
+
+
+@dataclass(frozen=True)
+class Step:
+    """One named step of the plan."""
+
+    name: str
+    run: Callable[[PlanState], PlanState]
+
+
+#: Before the outputs are checked: the log and the model (inputs; their errors come first).
+PREPARE_STEPS: tuple[Step, ...] = (Step("measure", measure), Step("sync", sync), Step("identify", identify))
+#: Inside the output folder's lock, once the frame size is known.
+RUN_STEPS: tuple[Step, ...] = (Step("measure", measure), Step("tune noise", tune_noise),
+                               Step("choose horizon", choose_horizon), Step("fit crop", fit_crop),
+                               Step("replay", replay))
+#: The plan, in order (``measure`` runs in the stage whose steps first need it).
+STEPS: tuple[str, ...] = ("measure", "sync", "identify", "tune noise", "choose horizon", "fit crop", "replay")
+
+
+def run_steps(state: PlanState, steps: tuple[Step, ...]) -> PlanState:
+    """Run ``steps`` in order, each on the state the one before returned."""
+    for step in steps:
+        state = step.run(state)
+    return state
+
+
+def prepare(state: PlanState) -> PlanState:
+    """The plan's first stage (:data:`PREPARE_STEPS`): the log aligned and the model decided."""
+    return run_steps(state, PREPARE_STEPS)
+
+
+def finish(state: PlanState, width: int, height: int, nominal_dt_s: float) -> tuple[RunDecisions, FrameStepper]:
+    """The plan's second stage (:data:`RUN_STEPS`) for a video of that frame size: the decisions and the stepper."""
+    state = run_steps(replace(state, frame=(width, height, nominal_dt_s)), RUN_STEPS)
+    assert state.stepper is not None
+    return state.decisions, state.stepper
+
+
+def causal_plan(config: StabilizerConfig, method: MethodSpec, measurement: Measurement,
+                model: VehicleModel | None = None, controls: ControlSeries | None = None,
+                video: Path | None = None) -> tuple[RunDecisions, Replay]:
+    """The causal filter's first pass over ``measurement``, its crop and its replay, as a
+    ``--crop fit`` run makes them (``compare`` and the tests use it with any crop)."""
+    track = measurement.track
+    state = PlanState(video or Path(), config, method, two_pass=True, controls=controls,
+                      measurement=measurement if controls is None else measurement.with_controls(controls),
+                      decisions=RunDecisions(model=Decided(model, "given")))
+    decisions, stepper = finish(state, track.width, track.height, measurement.nominal_dt_s)
+    assert isinstance(stepper, Replay)
+    return decisions, stepper

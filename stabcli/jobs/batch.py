@@ -1,0 +1,155 @@
+"""A batch of inputs: each one's result (never an exception), ``--skip-existing``, and ``--jobs`` workers.
+
+:func:`stabilize_input` runs one input and turns its failure into a result,
+so a failing input never stops the others; :func:`stabilize_many` runs inputs
+in worker processes (:mod:`stabcli.jobs.processes`) and yields results in
+completion order.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+
+from stabcli.errors import StabcliError, Terminated
+from stabcli.io.files import clean_stale_temporaries
+from stabcli.jobs.prepare import prepare_job
+from stabcli.jobs.processes import frozen_for_fork, worker_init
+from stabcli.jobs.run import stabilize_file
+from stabcli.jobs.settings import OutputPaths, RunSettings
+from stabcli.jobs.summary import Summary
+from stabcli.types import ProgressCallback
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class InputResult:
+    """The outcome of one input of a batch: its summary, the one-line error, or where the outputs of an
+    earlier run are (``--skip-existing``)."""
+
+    input: str
+    ok: bool
+    summary: Summary | None = None
+    error: str | None = None
+    #: ``--skip-existing``: the earlier run's summary file (its outputs are complete).
+    skipped_summary: Path | None = None
+
+    @property
+    def skipped(self) -> bool:
+        return self.skipped_summary is not None
+
+    def json_line(self) -> str:
+        """The ``--json-lines`` record of this input."""
+        if not self.ok:
+            return json.dumps({"input": self.input, "ok": False, "error": self.error})
+        if self.skipped_summary is not None:
+            return json.dumps({"input": self.input, "ok": True, "skipped": True, "summary": str(self.skipped_summary)})
+        s = self.summary
+        assert s is not None
+        return json.dumps({
+            "input": self.input, "ok": True, "complete": s.complete, "frames": s.frames.total,
+            "failed_frames": s.frames.failed, "crop_factor": s.crop_factor,
+            "stabilized": s.outputs["stabilized"], "summary": s.outputs["summary"],
+            "seconds": s.timings["total_s"],
+        })
+
+
+def stabilize_input(video: Path, settings: RunSettings, progress: ProgressCallback | None = None) -> InputResult:
+    """One input of a batch: a result, never an exception (but for Ctrl-C and signals).
+
+    An unexpected error (a bug) is reported as this input's failure too, so it
+    never stops the other inputs of a batch.
+    """
+    try:
+        return InputResult(str(video), True, stabilize_file(prepare_job(video, settings, progress), progress))
+    except StabcliError as exc:
+        return InputResult(str(video), False, error=str(exc))
+    except Exception as exc:
+        logger.debug("%s: internal error", video, exc_info=True)
+        return InputResult(str(video), False,
+                           error=f"{video}: internal error ({type(exc).__name__}: {exc}); please report it")
+
+
+def skipped_result(video: Path, settings: RunSettings) -> InputResult | None:
+    """With ``--skip-existing``: the result of an input whose outputs are complete, None otherwise.
+
+    Complete means the summary (written last) parses and every output it lists
+    exists with the size it records; anything less is run again.
+    """
+    path = OutputPaths.for_input(video, settings.output_dir).summary
+    if not _complete_set(path):
+        return None
+    return InputResult(str(video), True, skipped_summary=path)
+
+
+def _complete_set(summary_path: Path) -> bool:
+    try:
+        summary = json.loads(summary_path.read_text(encoding="utf-8"))
+        outputs, sizes = summary["outputs"], summary["output_bytes"]
+        for key, size in sizes.items():
+            if size is None:
+                continue
+            if (summary_path.parent / Path(outputs[key]).name).stat().st_size != size:
+                return False
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return False
+    return True
+
+
+def stabilize_many(videos: list[Path], settings: RunSettings, workers: int) -> Iterator[InputResult]:
+    """Inputs in ``workers`` processes; results in completion order.
+
+    On Ctrl-C or a terminating signal, every queued input is cancelled, the
+    running workers are stopped (each removes its temporaries and exits) and
+    waited for, then the interruption is re-raised. Workers die with this
+    process even when it is killed (``PR_SET_PDEATHSIG``, or a watchdog).
+    """
+    from concurrent.futures import ProcessPoolExecutor, as_completed  # only for --jobs > 1 (start-up)
+
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    # The workers share the cores: OpenCV's count is inherited through fork
+    # (set here, in the parent; restored afterwards), the codecs' is set in
+    # each worker (worker_init).
+    cv_threads = cv2.getNumThreads()
+    cv2.setNumThreads(threads)
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=worker_init, initargs=(os.getpid(), threads))
+    try:
+        # The workers are forked as work is submitted, from a process that may have run
+        # identification and decoding before: see frozen_for_fork.
+        with frozen_for_fork():
+            futures = [pool.submit(_worker_run, v, settings) for v in videos]
+        for fut in as_completed(futures):
+            yield fut.result()
+    except BaseException:
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            proc.join(timeout=30)
+        # A worker stopped before its own clean-up ran (a signal between creating a
+        # temporary and entering the code that removes it) left files under a dead
+        # run's lock: that lock is free now, so they are stale and go.
+        clean_stale_temporaries(settings.output_dir, keep=videos)
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        cv2.setNumThreads(cv_threads)
+
+
+def _worker_run(video: Path, settings: RunSettings) -> InputResult:
+    """A worker's input; on an interruption the worker exits (its temporaries already removed)
+    instead of taking the next queued input."""
+    try:
+        return stabilize_input(video, settings)
+    except KeyboardInterrupt:
+        os._exit(130)
+    except Terminated as exc:
+        os._exit(128 + exc.signum)

@@ -1,0 +1,137 @@
+"""One input made ready: which method, whether the model is identified, how many passes; its log and model.
+
+:func:`input_plan` answers, without reading anything, what a run will do with
+an input (the CLI sizes its progress bar with it). :func:`prepare_job` reads
+the input's log, resolves ``--model`` and runs the plan's first stage
+(:data:`~stabcli.analysis.plan.PREPARE_STEPS`: measure, sync, identify).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from stabcli.analysis.plan import Decided, LogInput, PlanState, prepare
+from stabcli.config import AUTO_MODEL
+from stabcli.errors import ConfigError, OverwriteError
+from stabcli.intention.vehicle import ModelChoice, ModelSpec, model_file, resolve_model
+from stabcli.io.files import same_file
+from stabcli.io.logs.reader import read_controls
+from stabcli.io.logs.series import ControlSeries
+from stabcli.jobs.processes import IdentifyProcess
+from stabcli.jobs.settings import ControlsOptions, OutputPaths, RunSettings, StabilizeJob
+from stabcli.smoothers.registry import MethodSpec, default_method, method
+from stabcli.types import ProgressCallback
+
+
+@dataclass(frozen=True)
+class InputPlan:
+    """What a run does with one input, known before anything is read.
+
+    Attributes
+    ----------
+    method : MethodSpec
+        ``--method``, or the default with or without a log.
+    auto : bool
+        ``--model auto`` (the default with a log): the model is identified on this flight.
+    passes : int
+        How often the video is decoded: once while encoding, and once more
+        for an analysis pass first (a fitted crop, an offline method,
+        ``--model auto`` or ``--controls-offset auto``).
+    """
+
+    method: MethodSpec
+    auto: bool
+    passes: int
+
+
+def is_auto_model(spec: ModelSpec) -> bool:
+    """Whether a run's ``--model`` means self-identification: ``auto``, or not given (the default with a log)."""
+    if isinstance(spec, ModelChoice):
+        return is_auto_model(spec.source)
+    return spec is None or spec == AUTO_MODEL
+
+
+def input_plan(settings: RunSettings, has_log: bool) -> InputPlan:
+    """The method, ``--model auto`` and the passes of an input with or without a log."""
+    spec = method(settings.method) if settings.method is not None else default_method(has_log)
+    auto = has_log and spec.uses_commands and is_auto_model(settings.model_path)
+    analysis = (not spec.streaming or settings.config.compensation.fitted
+                or (has_log and (auto or settings.controls.offset == "auto")))
+    return InputPlan(spec, auto, 2 if analysis else 1)
+
+
+def read_log(path: Path, options: ControlsOptions, offset_s: float = 0.0) -> tuple[ControlSeries, dict[str, Any]]:
+    """Read a control log with the run's topic and mapping, shifted by ``offset_s``."""
+    return read_controls(path, topic=options.topic, mapping=options.mapping, offset_s=offset_s)
+
+
+def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback | None = None) -> StabilizeJob:
+    """The job of one input: its log read and aligned (``--controls-offset``), its model and method.
+
+    With ``--model auto`` (the default with a log and ``kalman-control``) the
+    model is identified on this flight; the analysis pass that measured its
+    motion is kept in the job, and the causal filter replays its estimates
+    instead of estimating the motion again. ``progress`` is called with 1 per
+    frame of that pass (:attr:`InputPlan.passes` counts it).
+    """
+    log = settings.controls.log_for(video)
+    plan = input_plan(settings, log is not None)
+    if plan.method.uses_commands and log is None:
+        raise ConfigError(f"{video}: --method {plan.method.name} needs --controls")
+    config = replace(settings.config, use_controls=log is not None)
+    spec = settings.model_path
+    channels = spec.channels if isinstance(spec, ModelChoice) else None
+    # Forked before the analysis pass starts any thread (scipy is imported in the child meanwhile).
+    identifier = IdentifyProcess() if plan.auto else None
+    try:
+        state = PlanState(video, config, plan.method, auto_model=plan.auto, channels=channels, progress=progress,
+                          identifier=None if identifier is None else identifier.identify)
+        if log is not None:
+            state = replace(state, log=_log_input(log, settings.controls), given_model=_given_model(spec, plan.auto))
+        state = prepare(state)
+    finally:
+        if identifier is not None:
+            identifier.close()
+    return StabilizeJob(video=video, output_dir=settings.output_dir, plan=replace(state, identifier=None),
+                        encoder=settings.encoder, other_inputs=other_inputs(log, settings), plot=settings.plot)
+
+
+def _log_input(log: Path, options: ControlsOptions) -> LogInput:
+    offset = options.offset
+    series, info = read_log(log, options, offset if isinstance(offset, float) else 0.0)
+    return LogInput(log, series, info, offset, options.sync_window_s)
+
+
+def _given_model(spec: ModelSpec, auto: bool) -> Decided[Any]:
+    """The model ``--model`` names. With ``auto`` (or none given) the shipped default: it syncs the
+    log (its gains and signs do not matter there) and drives the methods other than the model's own."""
+    if is_auto_model(spec):
+        spec = ModelChoice(None, spec.channels) if isinstance(spec, ModelChoice) and not auto else None
+    model, source = resolve_model(spec)
+    return Decided(model, source)
+
+
+def other_inputs(log: Path | None, settings: RunSettings) -> tuple[Path, ...]:
+    """The files a run reads besides the video: its log and its model file."""
+    return tuple(p for p in (log, model_file(settings.model_path)) if p is not None)
+
+
+def refuse_overwriting_inputs(outputs: list[Path], inputs: list[Path]) -> None:
+    """Raise :class:`OverwriteError` when an output names (after symlinks) one of the inputs."""
+    for out in outputs:
+        for inp in inputs:
+            if same_file(out, inp):
+                raise OverwriteError(f"{out}: output would overwrite the input {inp}")
+
+
+def check_batch(videos: list[Path], settings: RunSettings) -> None:
+    """Before any work: no output of any input may be an input of the batch (exit 2 in the CLI)."""
+    inputs: list[Path] = []
+    for v in videos:
+        inputs += [v, *other_inputs(settings.controls.log_path(v), settings)]
+    for v in videos:
+        refuse_overwriting_inputs(
+            OutputPaths.for_input(v, settings.output_dir).written(settings.encoder.side_by_side, settings.plot), inputs)
+

@@ -1,0 +1,199 @@
+"""The summary of a finished run: ``<stem>.summary.json``, its final line and its warnings.
+
+:class:`Summary` is the record the CLI, the batch runner and ``--skip-existing``
+read; :func:`build_summary` makes it from the run's :class:`~stabcli.analysis.plan.RunDecisions`
+(every automatic decision and its reason) and the per-frame tally. The
+README's summary section describes each key.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import av
+import cv2
+import numpy as np
+
+from stabcli import __version__
+from stabcli.analysis.plan import NO_MODEL_SOURCE, RunDecisions
+from stabcli.config import EncoderConfig, StabilizerConfig
+from stabcli.intention.vehicle import VehicleModel
+from stabcli.io.logs.series import ControlSeries
+
+#: A channel whose command model was dropped for more of the flight than this is worth a warning.
+DROPPED_WARNING_SHARE = 0.2
+
+
+@dataclass(frozen=True)
+class FrameCounts:
+    """The summary's ``frames``."""
+
+    total: int
+    failed: int
+    by_status: dict[str, int]
+    bounded_by_crop_budget: int
+    #: Frames whose time lies outside the control log (None: no log).
+    commands_outside_log: int | None
+
+
+@dataclass(frozen=True)
+class Summary:
+    """What one run did, as ``<stem>.summary.json`` records it (one attribute per top-level key)."""
+
+    input: str
+    outputs: dict[str, str | None]
+    complete: bool
+    decode_error: str | None
+    video: dict[str, Any]
+    frames: FrameCounts
+    controls: dict[str, Any] | None
+    model: dict[str, Any]
+    method: str
+    crop_factor: float
+    crop: dict[str, Any]
+    warnings: list[str]
+    horizon: dict[str, str]
+    noise: dict[str, Any]
+    analysis_scale: float
+    settings: dict[str, Any]
+    versions: dict[str, str]
+    timings: dict[str, float]
+    output_bytes: dict[str, int | None] | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON document (keys in the order of the attributes; no ``output_bytes`` until known)."""
+        out = asdict(self)
+        if self.output_bytes is None:
+            del out["output_bytes"]
+        return out
+
+    def final_line(self) -> str:
+        """The CLI's line for a finished input: frames, failures, the crop and ``--model auto``'s choice."""
+        auto = self.model.get("auto")
+        line = (f"{self.input}: {self.frames.total} frames, {self.frames.failed} failed, "
+                f"{zoom_words(self.crop_factor)} -> {self.outputs['stabilized']}")
+        if auto:
+            from stabcli.intention.auto import auto_line
+
+            line += f"; {auto_line(auto)}"
+        return line
+
+    def warning_lines(self) -> list[str]:
+        """What the CLI prints after the final line (each begins with ``warning:``)."""
+        out = [f"warning: {self.input}: {w}" for w in self.warnings]
+        if not self.complete:
+            out.append(f"warning: {self.input}: incomplete input, only the good part was written "
+                       f"({self.decode_error})")
+        if self.frames.commands_outside_log:
+            out.append(f"warning: {self.frames.commands_outside_log} frames outside the control log used zero "
+                       f"commands")
+        return out
+
+
+def zoom_words(zoom: float) -> str:
+    """The crop in plain words for the final line: ``zoom 1.050: 4.8 % of the width and height cropped``
+    (the summary's ``crop.cropped_fraction``)."""
+    cropped = 100.0 * (1.0 - 1.0 / zoom) if zoom > 0 else 0.0
+    if cropped < 0.05:
+        return f"zoom {zoom:.3f}: nothing cropped"
+    return f"zoom {zoom:.3f}: {cropped:.1f} % of the width and height cropped"
+
+
+def run_warnings(controls: ControlSeries | None, video_span_s: float, frames: int,
+                 fallback: dict[str, dict[str, Any]]) -> list[str]:
+    """What a user should hear about a finished run (the summary's ``warnings``; the CLI prints them).
+
+    * The log's time span does not fit the video's: times in milliseconds (the
+      span is about a thousand times the video's), or the log of a longer (or
+      another) flight, or a log that covers little of the video.
+    * The command model was dropped (weight below 0.5) on a channel for more
+      than :data:`DROPPED_WARNING_SHARE` of the frames: its commands did not
+      explain the measured motion, so that channel ran as the no-input filter.
+    """
+    out: list[str] = []
+    if controls is not None and len(controls.times_us) > 1 and video_span_s > 0:
+        t0, t1 = controls.times_us[0] / 1e6, controls.times_us[-1] / 1e6
+        span = t1 - t0
+        overlap = max(0.0, min(t1, video_span_s) - max(t0, 0.0))
+        if 300.0 <= span / video_span_s <= 3000.0:
+            out.append(f"the control log spans {span:.0f} s against the video's {video_span_s:.1f} s: are its times "
+                       f"in milliseconds? (--map 'time=0.001*t' reads them as seconds)")
+        elif span > 3.0 * video_span_s:
+            out.append(f"the control log spans {span:.1f} s, the video {video_span_s:.1f} s: the log of a longer or "
+                       f"another flight? Check --controls-offset (or use --controls-offset auto)")
+        elif overlap < 0.5 * video_span_s:
+            out.append(f"the control log covers {overlap:.1f} s of the video's {video_span_s:.1f} s "
+                       f"(log {t0:.2f}-{t1:.2f} s): check --controls-offset (or use --controls-offset auto)")
+    for channel, report in fallback.items():
+        share = report.get("frames_below_half", 0) / max(1, frames)
+        if share > DROPPED_WARNING_SHARE:
+            out.append(f"the command model was dropped on channel {channel} for {100 * share:.0f} % of the flight "
+                       f"(its commands did not explain the measured motion there): identify the vehicle "
+                       f"(stabcli identify) or check --map")
+    return out
+
+
+def crop_report(config: StabilizerConfig, decisions: RunDecisions) -> dict[str, Any]:
+    """How the crop zoom was chosen, and the correction bounds it hides (the summary's ``crop``)."""
+    comp = config.compensation
+    assert decisions.bounds is not None
+    bounds = decisions.bounds.value
+    zoom = decisions.zoom.value
+    mode = "fitted" if comp.fitted else ("fixed" if comp.border == "crop" else f"none (border {comp.border})")
+    return {
+        "mode": mode,
+        "fit_percentile": comp.fit_percentile if comp.fitted else None,
+        # The largest rotation correction allowed (--max-rotation, or its default for this horizon).
+        "rotation_budget_deg": comp.rotation_budget_deg(level=decisions.horizon.value == "level"),
+        "window": "project" if comp.project else "clamp",
+        "zoom": round(zoom, 6),
+        "cropped_fraction": round(1.0 - 1.0 / zoom, 6),
+        "bounds": {"angle_deg": round(math.degrees(bounds.angle_rad), 6), "scale": round(math.exp(bounds.log_scale), 6),
+                   "x_px": round(bounds.shift_x_px, 4), "y_px": round(bounds.shift_y_px, 4)},
+    }
+
+
+def controls_report(controls: ControlSeries | None, log_info: dict[str, Any],
+                    decisions: RunDecisions) -> dict[str, Any] | None:
+    """The summary's ``controls``: the log's source, the offset and how it was found, what the reader reported."""
+    if controls is None:
+        return None
+    offset = decisions.offset
+    offset_s = 0.0 if offset is None else offset.value
+    return {
+        "source": controls.source, "offset_s": offset_s,
+        "offset_method": "given" if offset is None else offset.reason,
+        **{k: v for k, v in log_info.items() if k not in ("path", "offset_s", "offset_method")},
+        **({} if offset is None else dict(offset.details)),
+    }
+
+
+def model_report(decisions: RunDecisions, filter_model: VehicleModel | None,
+                 fallback: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The summary's ``model``: which model ran (``filter_model``) and why, its fallback, and
+    ``--model auto``'s outcome."""
+    model, auto = decisions.model, decisions.auto
+    return {"source": model.reason if filter_model is not None or auto is not None else NO_MODEL_SOURCE,
+            "fallback": fallback,
+            **({"auto": auto.to_json()} if auto is not None else {}),
+            **({"identified": model.value.to_json()} if auto is not None and model.value is not None else {})}
+
+
+def settings_report(config: StabilizerConfig, encoder: EncoderConfig) -> dict[str, Any]:
+    """The effective settings, so every output can be traced."""
+    return {"stabilizer": config.to_json(), "encoder": vars(encoder)}
+
+
+def versions() -> dict[str, str]:
+    """Versions of stabcli and the libraries that shape its output."""
+    return {
+        "stabcli": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "opencv": cv2.__version__,
+        "pyav": av.__version__,
+        "ffmpeg_libavcodec": ".".join(str(x) for x in av.library_versions.get("libavcodec", ())),
+    }
