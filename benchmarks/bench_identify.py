@@ -11,7 +11,7 @@ from the training flight only; the test flight is then stabilized with
 * no commands (the no-input filter),
 
 and the error of each output's view against the intended path is compared
-(``stabcli.evaluate.metrics.intended_path_error``, normalised by the frame size). Also
+(``stabcli.evaluate.path_error.intended_path_error``, normalised by the frame size). Also
 reports the recovered Kp, Tp, Td against the truth.
 
 Usage: ``python benchmarks/bench_identify.py [--workdir DIR] [--train-seconds 60]``.
@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from stabcli.evaluate.metrics import intended_path_error
+from stabcli.evaluate.path_error import intended_path_error
 from stabcli.intention.vehicle import (
     ChannelModel,
     Fopdt,

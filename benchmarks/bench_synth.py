@@ -18,7 +18,7 @@ flight is stabilized in the configurations asked for:
 * ``identified``: the model ``stabcli identify`` fits on the vehicle's training flight;
 * ``true``: the vehicle's own model JSON (what a perfect identification would give).
 
-and scored by :func:`stabcli.evaluate.metrics.intended_path_error` (the view centre against the
+and scored by :func:`stabcli.evaluate.path_error.intended_path_error` (the view centre against the
 intended path, a fraction of the frame size, mean offset removed) from the run's params CSV and
 the flight's ``truth.csv``. Prints a Markdown table, per configuration the mean ratio to the
 no-command run at 30 and at 10 fps, and writes every score to ``WORK/scores.jsonl``.
@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 from bench_identify import UNSEEN
 
-from stabcli.evaluate.metrics import intended_path_error
+from stabcli.evaluate.path_error import intended_path_error
 from stabcli.intention.vehicle import save_model, synthetic_vehicle
 from stabcli.io.records import read_params_poses, read_truth_csv
 

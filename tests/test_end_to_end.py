@@ -12,7 +12,8 @@ import pytest
 from click.testing import CliRunner
 
 from stabcli.cli import cli
-from stabcli.evaluate.metrics import intended_path_error, itf
+from stabcli.evaluate.fidelity import itf
+from stabcli.evaluate.path_error import intended_path_error
 from stabcli.io.records import PARAMS_HEADER, read_params_poses, read_truth_csv
 from stabcli.io.video import probe_timestamps
 

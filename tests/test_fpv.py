@@ -109,7 +109,7 @@ def test_synth_flies_the_fpv_vehicle_by_name(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_fpv_flight_identified_on_another_flight_halves_the_no_command_error(tmp_path: Path) -> None:
     """Issue 12's Done-when: rmse_center at most 0.5x the no-command run (stabcli's own metric on synth truth)."""
-    from stabcli.evaluate.metrics import intended_path_error
+    from stabcli.evaluate.path_error import intended_path_error
     from stabcli.io.records import read_params_poses, read_truth_csv
 
     runner = CliRunner()

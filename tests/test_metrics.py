@@ -1,4 +1,4 @@
-"""Known-answer and property tests of stabcli.evaluate.metrics."""
+"""Known-answer and property tests of the metrics: stabcli.evaluate.fidelity, path_error, transform_metrics, latency."""
 
 from __future__ import annotations
 
@@ -10,28 +10,21 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from stabcli.evaluate.metrics import (
-    PSNR_CAP_DB,
+from stabcli.evaluate.fidelity import PSNR_CAP_DB, itf, itf_masked, psnr
+from stabcli.evaluate.latency import latency_frames
+from stabcli.evaluate.path_error import intended_path_error, output_poses, rmse_centre, rmse_eq10, view_centres
+from stabcli.evaluate.transform_metrics import (
     as_matrices,
     cropping_ratio,
     cropping_ratios,
     distortion_score,
     distortions,
     frequency_energy_ratio,
-    intended_path_error,
-    itf,
-    itf_masked,
-    latency_frames,
     output_coverage,
-    output_poses,
-    psnr,
     retained_area,
-    rmse_centre,
-    rmse_eq10,
     rotation_angles,
     stability_score,
     translations,
-    view_centres,
 )
 from stabcli.geometry import Similarity, image_centre, similarity_matrix
 

@@ -19,7 +19,7 @@ import pytest
 from click.testing import CliRunner
 
 from stabcli.cli import cli
-from stabcli.evaluate.metrics import itf
+from stabcli.evaluate.fidelity import itf
 from stabcli.io.video import probe_timestamps
 
 from .conftest import SHARED_VIDEOS

@@ -1,3 +1,3 @@
-"""Evaluation: metrics (ITF, RMSE against the truth, Liu et al.'s scores), compare (the compare and
-metrics commands), plots.
+"""Evaluation: the metrics (fidelity: PSNR and ITF; path_error: RMSE against the truth; transform_metrics:
+Liu et al.'s scores; latency: lag of a path), compare (the compare and metrics commands), plots.
 """

@@ -3,11 +3,14 @@
 The inter-frame motion of a video is estimated **once** (the same estimator
 as ``stabilize``); every method of :data:`stabcli.smoothers.registry.SMOOTHERS` then
 turns the same measured path into an intended path; the corrections are
-bounded by the same crop budget; the metrics of :mod:`stabcli.evaluate.metrics` are
+bounded by the same crop budget; the metrics of the evaluate package are
 computed for each: ITF of the stabilized frames (rendered in memory, not
-encoded), RMSE against the truth (eq. 10 and a plain view-centre RMSE) when a
-``stabcli synth`` truth is given, Liu et al.'s
-stability, cropping and distortion, and the method's own processing time.
+encoded; :mod:`stabcli.evaluate.fidelity`), RMSE against the truth (eq. 10
+and a plain view-centre RMSE, :mod:`stabcli.evaluate.path_error`) and the
+lag behind it (:mod:`stabcli.evaluate.latency`) when a ``stabcli synth``
+truth is given, Liu et al.'s stability, cropping and distortion
+(:mod:`stabcli.evaluate.transform_metrics`), and the method's own processing
+time.
 """
 
 from __future__ import annotations
@@ -29,7 +32,10 @@ from stabcli.analysis import CausalPlan, corrections_of, measure_motion
 from stabcli.compensation.warping import output_matrix, warp_plane
 from stabcli.config import EncoderConfig, StabilizerConfig
 from stabcli.errors import InputError
-from stabcli.evaluate import metrics as M
+from stabcli.evaluate.fidelity import itf, itf_masked
+from stabcli.evaluate.latency import latency_frames
+from stabcli.evaluate.path_error import intended_path_error, output_poses, rmse_eq10, view_centres
+from stabcli.evaluate.transform_metrics import cropping_ratio, distortion_score, stability_score
 from stabcli.geometry import Similarity
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
@@ -96,15 +102,15 @@ def evaluate(
         "fps": round(track.fps, 3), "estimation_s": round(est_s, 3),
         "failed_frames": int((~track.valid).sum()),
         "crop": "fitted to each method's corrections" if comp.fitted else "fixed by the budget",
-        "itf_input_db": round(M.itf(_input_greys(video)), 3),
+        "itf_input_db": round(itf(_input_greys(video)), 3),
     }
     if truth is not None:
         true, intended_truth = truth
         if len(true) != len(track.time_s):
             raise ValueError(f"truth has {len(true)} frames, the video {len(track.time_s)}")
-        facts["rmse_eq10_input"] = round(M.rmse_eq10(
-            M.view_centres(true, None, w, h), M.view_centres(intended_truth, None, w, h), w, h), 6)
-        facts["rmse_centre_input"] = round(M.intended_path_error(true, intended_truth, None, w, h), 6)
+        facts["rmse_eq10_input"] = round(rmse_eq10(
+            view_centres(true, None, w, h), view_centres(intended_truth, None, w, h), w, h), 6)
+        facts["rmse_centre_input"] = round(intended_path_error(true, intended_truth, None, w, h), 6)
     results = []
     for name in methods:
         if progress is not None:
@@ -139,22 +145,22 @@ def evaluate(
         mt = res.metrics
         mt["zoom"] = round(zoom, 4)
         mt["smoothing_ms_per_frame"] = round(1000 * smooth_s / max(1, len(track.time_s)), 4)
-        mt["itf_db"] = round(M.itf(_stabilized_greys(video, res.corrections, w, h, zoom, comp.border)), 3)
-        mt["itf_masked_db"] = round(M.itf_masked(_stabilized_greys(video, res.corrections, w, h, zoom,
-                                                                   comp.border)), 3)
-        out_path = M.output_poses(track.poses, res.corrections, w, h)
-        st = M.stability_score(out_path, w, h)
+        mt["itf_db"] = round(itf(_stabilized_greys(video, res.corrections, w, h, zoom, comp.border)), 3)
+        mt["itf_masked_db"] = round(itf_masked(_stabilized_greys(video, res.corrections, w, h, zoom,
+                                                                 comp.border)), 3)
+        out_path = output_poses(track.poses, res.corrections, w, h)
+        st = stability_score(out_path, w, h)
         mt["stability"] = round(st.score, 4)
-        mt["cropping"] = round(M.cropping_ratio(res.corrections, zoom=zoom) if comp.border == "crop"
-                               else M.cropping_ratio(res.corrections), 4)
-        mt["distortion"] = round(M.distortion_score(res.corrections), 4)
+        mt["cropping"] = round(cropping_ratio(res.corrections, zoom=zoom) if comp.border == "crop"
+                               else cropping_ratio(res.corrections), 4)
+        mt["distortion"] = round(distortion_score(res.corrections), 4)
         if truth is not None:
             true, intended_truth = truth
-            view = M.view_centres(true, res.corrections, w, h)
-            target = M.view_centres(intended_truth, None, w, h)
-            mt["rmse_eq10"] = round(M.rmse_eq10(view, target, w, h), 6)
-            mt["rmse_centre"] = round(M.intended_path_error(true, intended_truth, res.corrections, w, h), 6)
-            mt["latency_frames"] = _latency(target, M.view_centres(res.intended, None, w, h), track.fps)
+            view = view_centres(true, res.corrections, w, h)
+            target = view_centres(intended_truth, None, w, h)
+            mt["rmse_eq10"] = round(rmse_eq10(view, target, w, h), 6)
+            mt["rmse_centre"] = round(intended_path_error(true, intended_truth, res.corrections, w, h), 6)
+            mt["latency_frames"] = _latency(target, view_centres(res.intended, None, w, h), track.fps)
         results.append(res)
     return results, facts, track
 
@@ -184,7 +190,7 @@ def _latency(target: Array, estimate: Array, fps: float) -> float:
     a = np.convolve(target[:, axis], kernel, mode="same")[k:-k]
     b = np.convolve(estimate[:, axis], kernel, mode="same")[k:-k]
     try:
-        return round(M.latency_frames(a, b, max_lag=max(1, min(20, len(a) // 4)), subframe=True), 2)
+        return round(latency_frames(a, b, max_lag=max(1, min(20, len(a) // 4)), subframe=True), 2)
     except ValueError:
         return math.nan
 
@@ -193,13 +199,13 @@ COLUMNS = ["itf_db", "itf_masked_db", "zoom", "rmse_eq10", "rmse_centre", "laten
            "distortion", "smoothing_ms_per_frame"]
 
 
-def _look_ahead(latency_frames: int) -> tuple[int | str, str]:
+def _look_ahead(frames: int) -> tuple[int | str, str]:
     """The by-design look-ahead as a CSV cell ("" for whole-clip methods) and in words."""
-    if latency_frames == WHOLE_SEQUENCE:
+    if frames == WHOLE_SEQUENCE:
         return "", "offline (whole clip)"
-    if latency_frames == 0:
+    if frames == 0:
         return 0, "causal (none)"
-    return latency_frames, f"{latency_frames} frames"
+    return frames, f"{frames} frames"
 
 
 def write_reports(out_dir: Path, results: list[MethodResult], facts: list[dict[str, Any]]) -> list[Path]:
@@ -346,8 +352,8 @@ def video_metrics(video: Path, truth: tuple[Array, Array] | None = None, truth_s
     corrections; with ``truth`` (true and intended poses of a ``stabcli synth``
     flight) the RMSE against the intended path (eq. 10 and view centre).
     """
-    row: dict[str, Any] = {"video": str(video), "itf_db": round(M.itf(_input_greys(video)), 3),
-                           "itf_masked_db": round(M.itf_masked(_input_greys(video)), 3)}
+    row: dict[str, Any] = {"video": str(video), "itf_db": round(itf(_input_greys(video)), 3),
+                           "itf_masked_db": round(itf_masked(_input_greys(video)), 3)}
     with VideoReader(video) as r:
         w, h = r.info.out_width, r.info.out_height
     stem = video.name[: -len(".stabilized.mp4")] if video.name.endswith(".stabilized.mp4") else None
@@ -357,22 +363,22 @@ def video_metrics(video: Path, truth: tuple[Array, Array] | None = None, truth_s
         summary_path = video.with_name(f"{stem}.summary.json")
         zoom = _recorded_zoom(summary_path)
         acc = read_params_poses(params, "acc")
-        row.update(stability=round(M.stability_score(M.output_poses(acc, corr, w, h), w, h).score, 4),
-                   cropping=round(M.cropping_ratio(corr, zoom=zoom), 4),
-                   distortion=round(M.distortion_score(corr), 4))
+        row.update(stability=round(stability_score(output_poses(acc, corr, w, h), w, h).score, 4),
+                   cropping=round(cropping_ratio(corr, zoom=zoom), 4),
+                   distortion=round(distortion_score(corr), 4))
         if truth is not None:
             true, intended = truth
             if len(true) != len(corr):
                 raise InputError(f"{truth_source}: {len(true)} frames, {params} has {len(corr)}")
-            view = M.view_centres(true, corr, w, h)
-            row.update(rmse_eq10=round(M.rmse_eq10(view, M.view_centres(intended, None, w, h), w, h), 6),
-                       rmse_centre=round(M.intended_path_error(true, intended, corr, w, h), 6))
+            view = view_centres(true, corr, w, h)
+            row.update(rmse_eq10=round(rmse_eq10(view, view_centres(intended, None, w, h), w, h), 6),
+                       rmse_centre=round(intended_path_error(true, intended, corr, w, h), 6))
     elif truth is not None:
         true, intended = truth
         if len(true) == sum(1 for _ in _input_greys(video)):
-            row.update(rmse_eq10=round(M.rmse_eq10(M.view_centres(true, None, w, h),
-                                                   M.view_centres(intended, None, w, h), w, h), 6),
-                       rmse_centre=round(M.intended_path_error(true, intended, None, w, h), 6))
+            row.update(rmse_eq10=round(rmse_eq10(view_centres(true, None, w, h),
+                                                 view_centres(intended, None, w, h), w, h), 6),
+                       rmse_centre=round(intended_path_error(true, intended, None, w, h), 6))
     return row
 
 
