@@ -539,7 +539,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         plot=plot,
     )
     if plot:
-        from stabcli.evaluate.plots import pyplot
+        from stabcli.io.figures import pyplot
 
         _run(pyplot)  # matplotlib missing: say so before any work
     _run(lambda: check_batch(list(videos), settings))
@@ -636,9 +636,9 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
     and writes the model JSON.
     """
     from stabcli.analysis import measure_motion
-    from stabcli.evaluate.plots import identification_plot_paths
     from stabcli.intention.identify import format_report, identify_model
     from stabcli.intention.vehicle import save_model
+    from stabcli.io.figures import identification_plot_paths
     from stabcli.jobs import read_log, refuse_overwriting_inputs
 
     if not isinstance(controls_offset, float):
@@ -656,7 +656,7 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
             track = measure_motion(video, config, controls=series, progress=bar).track
         model, fits = identify_model(track, str(video), mapping=channel_map or None)
         if plot_dir is not None:
-            from stabcli.evaluate.plots import plot_identification
+            from stabcli.io.figures import plot_identification
 
             plot_identification(fits, plot_dir)
         output.parent.mkdir(parents=True, exist_ok=True)

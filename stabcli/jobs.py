@@ -892,7 +892,7 @@ def _run_job(job: StabilizeJob, paths: OutputPaths, progress: ProgressCallback |
 def _plot_run(job: StabilizeJob, params: Path, paths: OutputPaths, b: Bounds) -> Path:
     """``<stem>.paths.png`` (as a temporary) from the params CSV just written; ``b``: the run's
     correction bounds (the budget, or those fitted to the video)."""
-    from stabcli.evaluate.plots import plot_run
+    from stabcli.io.figures import plot_run
 
     rows = read_params_csv(params)
     time_s = np.array([float(r["time_s"]) for r in rows])

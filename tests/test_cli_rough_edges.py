@@ -134,11 +134,11 @@ def test_stabilize_plot_writes_the_paths_figure(tiny_flight: Path, tmp_path: Pat
 
 def test_compare_plots_draw_truth_and_measurement_in_styles_of_their_own(tiny_flight: Path, tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
-    from stabcli.evaluate import plots
+    from stabcli.io import figures
 
-    assert plots._TRUTH["color"] != plots._MEASURED["color"]
-    assert min(plots._TRUTH["zorder"], plots._MEASURED["zorder"]) > 2  # above every method's line
-    assert all("(" in label for label in plots.POSE_LABELS)  # units on every axis
+    assert figures._TRUTH["color"] != figures._MEASURED["color"]
+    assert min(figures._TRUTH["zorder"], figures._MEASURED["zorder"]) > 2  # above every method's line
+    assert all("(" in label for label in figures.POSE_LABELS)  # units on every axis
 
 
 def test_wrong_columns_and_unscaled_values_suggest_map(tiny_flight: Path, tmp_path: Path) -> None:

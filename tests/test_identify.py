@@ -232,7 +232,7 @@ def test_mismatched_durations_and_short_videos() -> None:
 @pytest.mark.slow
 def test_plots_are_written(log30: MotionTrack, tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
-    from stabcli.evaluate.plots import plot_identification
+    from stabcli.io.figures import plot_identification
 
     fits = [identify_channel(log30, "y")]
     written = plot_identification(fits, tmp_path / "plots")

@@ -1,3 +1,3 @@
 """Evaluation: the metrics (fidelity: PSNR and ITF; path_error: RMSE against the truth; transform_metrics:
-Liu et al.'s scores; latency: lag of a path), compare (the compare and metrics commands), plots.
+Liu et al.'s scores; latency: lag of a path), and compare (the compare and metrics commands).
 """

@@ -323,7 +323,7 @@ def compare_videos(
                     model_source="auto (identified from this flight)" if auto else model_source,
                     controls_offset_s=offset, method="kalman-control" if auto else res.method))
         if plots:
-            from stabcli.evaluate.plots import plot_paths
+            from stabcli.io.figures import plot_paths
 
             output_dir.mkdir(parents=True, exist_ok=True)
             plot_paths(output_dir, results, track.poses, track.time_s, tr[1] if tr is not None else None, video.stem)

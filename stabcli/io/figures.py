@@ -1,4 +1,10 @@
-"""PNG figures (matplotlib, optional: ``pip install 'stabcli[plot]'``)."""
+"""PNG figures (matplotlib, optional: ``pip install 'stabcli[plot]'``).
+
+Drawn from arrays and from duck-typed results (the fits of ``identify``, the
+per-method results of ``compare``), so this module needs nothing from the
+layers that produce them; every figure is saved whole or not at all
+(:func:`save_figure`).
+"""
 
 from __future__ import annotations
 
