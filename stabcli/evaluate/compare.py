@@ -10,7 +10,8 @@ and a plain view-centre RMSE, :mod:`stabcli.evaluate.path_error`) and the
 lag behind it (:mod:`stabcli.evaluate.latency`) when a ``stabcli synth``
 truth is given, Liu et al.'s stability, cropping and distortion
 (:mod:`stabcli.evaluate.transform_metrics`), and the method's own processing
-time.
+time. The reports are rendered here as text and written by
+:mod:`stabcli.io.reports`, all three or none.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
+from io import StringIO
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +42,7 @@ from stabcli.geometry import Similarity
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.records import read_params_poses, read_truth_csv
+from stabcli.io.reports import write_reports
 from stabcli.io.video import VideoReader
 from stabcli.jobs import ControlsOptions, StabilizeJob, pattern_path, read_log, stabilize_file
 from stabcli.smoothers.base import WHOLE_SEQUENCE, Smoother
@@ -208,23 +211,71 @@ def _look_ahead(frames: int) -> tuple[int | str, str]:
     return frames, f"{frames} frames"
 
 
-def write_reports(out_dir: Path, results: list[MethodResult], facts: list[dict[str, Any]]) -> list[Path]:
-    """``compare.csv``, ``compare.json``, ``compare.md`` (Table 2 style) in ``out_dir``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = [out_dir / "compare.csv", out_dir / "compare.json", out_dir / "compare.md"]
-    with paths[0].open("w", newline="") as fh:
-        wr = csv.writer(fh, lineterminator="\n")
-        wr.writerow(["video", "method", "causal", "latency_frames_by_design", *COLUMNS, "error"])
-        for r in results:
-            wr.writerow([r.video, r.method, int(r.causal), _look_ahead(r.latency_frames)[0],
-                         *[r.metrics.get(c, "") for c in COLUMNS], r.error])
-    paths[1].write_text(json.dumps({
+#: The report files of ``compare``, in the order written; the last is published last.
+REPORT_NAMES = ("compare.csv", "compare.json", "compare.md")
+
+
+def render_csv(results: list[MethodResult]) -> str:
+    """``compare.csv``: one row per video and method, the metrics of :data:`COLUMNS`.
+
+    Parameters
+    ----------
+    results : list of MethodResult
+        Every method on every video, in report order.
+
+    Returns
+    -------
+    str
+        The whole file, ``\n`` line ends.
+    """
+    buf = StringIO()
+    wr = csv.writer(buf, lineterminator="\n")
+    wr.writerow(["video", "method", "causal", "latency_frames_by_design", *COLUMNS, "error"])
+    for r in results:
+        wr.writerow([r.video, r.method, int(r.causal), _look_ahead(r.latency_frames)[0],
+                     *[r.metrics.get(c, "") for c in COLUMNS], r.error])
+    return buf.getvalue()
+
+
+def render_json(results: list[MethodResult], facts: list[dict[str, Any]]) -> str:
+    """``compare.json``: the facts of every video and every result with its metrics.
+
+    Parameters
+    ----------
+    results : list of MethodResult
+        Every method on every video, in report order.
+    facts : list of dict
+        Video-level facts, one per video (from :func:`evaluate`).
+
+    Returns
+    -------
+    str
+        The whole file (indented JSON and a final newline).
+    """
+    return json.dumps({
         "videos": facts,
         "results": [{"video": r.video, "method": r.method, "causal": r.causal,
                      "latency_frames_by_design": None if r.latency_frames == WHOLE_SEQUENCE else r.latency_frames,
                      "look_ahead": _look_ahead(r.latency_frames)[1], "metrics": r.metrics, "error": r.error}
                     for r in results],
-    }, indent=2, default=float) + "\n")
+    }, indent=2, default=float) + "\n"
+
+
+def render_markdown(results: list[MethodResult], facts: list[dict[str, Any]]) -> str:
+    """``compare.md``: a Table 2 style summary (one video), or one column per video (as Tables 2-4).
+
+    Parameters
+    ----------
+    results : list of MethodResult
+        Every method on every video, in report order.
+    facts : list of dict
+        Video-level facts, one per video (from :func:`evaluate`).
+
+    Returns
+    -------
+    str
+        The whole file, ending with a newline.
+    """
     md = ["# stabcli compare", ""]
     for f in facts:
         md.append(f"- `{Path(f['video']).name}`: {f['frames']} frames {f['width']}x{f['height']} at {f['fps']} fps, "
@@ -258,13 +309,18 @@ def write_reports(out_dir: Path, results: list[MethodResult], facts: list[dict[s
            "the method's intended path behind the true one (cross-correlation of the smoothed velocities, on "
            "the axis that moves most; positive = a phantom delay); stability, cropping and "
            "distortion as in Liu et al. 2013 (see stabcli.evaluate.metrics)."]
-    paths[2].write_text("\n".join(md) + "\n")
-    return paths
+    return "\n".join(md) + "\n"
+
+
+def report_texts(results: list[MethodResult], facts: list[dict[str, Any]]) -> list[tuple[str, str]]:
+    """The three reports as ``(file name, text)``, in the order of :data:`REPORT_NAMES`."""
+    texts = (render_csv(results), render_json(results, facts), render_markdown(results, facts))
+    return list(zip(REPORT_NAMES, texts, strict=True))
 
 
 def compare_outputs(output_dir: Path, videos: list[Path], plots: bool) -> list[Path]:
     """The files ``compare`` writes at the top of ``output_dir`` (reports, and plots per video)."""
-    out = [output_dir / "compare.csv", output_dir / "compare.json", output_dir / "compare.md"]
+    out = [output_dir / name for name in REPORT_NAMES]
     if plots:
         out += [output_dir / f"{v.stem}.{kind}.png" for v in videos for kind in ("paths", "corrections")]
     return out
@@ -289,7 +345,8 @@ def compare_videos(
 
     Each video's log comes from ``controls`` (one path, or a pattern), its
     truth from ``truth`` or ``truth_pattern``. Returns the report paths
-    (``compare.csv``, ``compare.json``, ``compare.md``); writes the plots and,
+    (``compare.csv``, ``compare.json``, ``compare.md``, published together:
+    a failed write leaves an earlier set whole); writes the plots and,
     with ``write_videos``, each method's stabilized video into
     ``output_dir/videos/METHOD/``.
     """
@@ -327,7 +384,7 @@ def compare_videos(
 
             output_dir.mkdir(parents=True, exist_ok=True)
             plot_paths(output_dir, results, track.poses, track.time_s, tr[1] if tr is not None else None, video.stem)
-    return write_reports(output_dir, all_results, facts)
+    return write_reports(output_dir, report_texts(all_results, facts))
 
 
 def _recorded_zoom(summary_path: Path) -> float:
