@@ -532,7 +532,7 @@ def stabilize(videos: tuple[Path, ...], controls: Path | None, controls_offset: 
         plot=plot,
     )
     if plot:
-        from stabcli.evaluate.plots import pyplot
+        from stabcli.io.figures import pyplot
 
         _run(pyplot)  # matplotlib missing: say so before any work
     _run(lambda: check_batch(list(videos), settings))
@@ -612,8 +612,8 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
     the flight looks like (angle-mode forward camera, Table 1; or acro FPV),
     and writes the model JSON.
     """
-    from stabcli.evaluate.plots import identification_plot_paths
     from stabcli.intention.identify import format_report
+    from stabcli.io.figures import identification_plot_paths
     from stabcli.jobs.identify import identify_file
     from stabcli.jobs.prepare import refuse_overwriting_inputs
 

@@ -3,11 +3,15 @@
 The inter-frame motion of a video is estimated **once** (the same estimator
 as ``stabilize``); every method of :data:`stabcli.smoothers.registry.SMOOTHERS` then
 turns the same measured path into an intended path; the corrections are
-bounded by the same crop budget; the metrics of :mod:`stabcli.evaluate.metrics` are
+bounded by the same crop budget; the metrics of the evaluate package are
 computed for each: ITF of the stabilized frames (rendered in memory, not
-encoded), RMSE against the truth (eq. 10 and a plain view-centre RMSE) when a
-``stabcli synth`` truth is given, Liu et al.'s
-stability, cropping and distortion, and the method's own processing time.
+encoded; :mod:`stabcli.evaluate.fidelity`), RMSE against the truth (eq. 10
+and a plain view-centre RMSE, :mod:`stabcli.evaluate.path_error`) and the
+lag behind it (:mod:`stabcli.evaluate.latency`) when a ``stabcli synth``
+truth is given, Liu et al.'s stability, cropping and distortion
+(:mod:`stabcli.evaluate.transform_metrics`), and the method's own processing
+time. The reports are rendered here as text and written by
+:mod:`stabcli.io.reports`, all three or none.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
+from io import StringIO
 from pathlib import Path
 from typing import Any
 
@@ -31,11 +36,15 @@ from stabcli.compensation.crop import corrections_of
 from stabcli.compensation.warping import output_matrix, warp_plane
 from stabcli.config import EncoderConfig, StabilizerConfig
 from stabcli.errors import InputError
-from stabcli.evaluate import metrics as M
+from stabcli.evaluate.fidelity import itf, itf_masked
+from stabcli.evaluate.latency import latency_frames
+from stabcli.evaluate.path_error import intended_path_error, output_poses, rmse_eq10, view_centres
+from stabcli.evaluate.transform_metrics import cropping_ratio, distortion_score, stability_score
 from stabcli.geometry import Similarity
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.records import read_params_poses, read_truth_csv
+from stabcli.io.reports import write_reports
 from stabcli.io.videoreader import VideoReader
 from stabcli.jobs.prepare import read_log
 from stabcli.jobs.run import stabilize_file
@@ -104,15 +113,15 @@ def evaluate(
         "fps": round(track.fps, 3), "estimation_s": round(est_s, 3),
         "failed_frames": int((~track.valid).sum()),
         "crop": "fitted to each method's corrections" if comp.fitted else "fixed by the budget",
-        "itf_input_db": round(M.itf(_input_greys(video)), 3),
+        "itf_input_db": round(itf(_input_greys(video)), 3),
     }
     if truth is not None:
         true, intended_truth = truth
         if len(true) != len(track.time_s):
             raise ValueError(f"truth has {len(true)} frames, the video {len(track.time_s)}")
-        facts["rmse_eq10_input"] = round(M.rmse_eq10(
-            M.view_centres(true, None, w, h), M.view_centres(intended_truth, None, w, h), w, h), 6)
-        facts["rmse_centre_input"] = round(M.intended_path_error(true, intended_truth, None, w, h), 6)
+        facts["rmse_eq10_input"] = round(rmse_eq10(
+            view_centres(true, None, w, h), view_centres(intended_truth, None, w, h), w, h), 6)
+        facts["rmse_centre_input"] = round(intended_path_error(true, intended_truth, None, w, h), 6)
     results = []
     for spec in specs:
         name = spec.name
@@ -151,22 +160,22 @@ def evaluate(
         mt = res.metrics
         mt["zoom"] = round(zoom, 4)
         mt["smoothing_ms_per_frame"] = round(1000 * smooth_s / max(1, len(track.time_s)), 4)
-        mt["itf_db"] = round(M.itf(_stabilized_greys(video, res.corrections, w, h, zoom, comp.border)), 3)
-        mt["itf_masked_db"] = round(M.itf_masked(_stabilized_greys(video, res.corrections, w, h, zoom,
-                                                                   comp.border)), 3)
-        out_path = M.output_poses(track.poses, res.corrections, w, h)
-        st = M.stability_score(out_path, w, h)
+        mt["itf_db"] = round(itf(_stabilized_greys(video, res.corrections, w, h, zoom, comp.border)), 3)
+        mt["itf_masked_db"] = round(itf_masked(_stabilized_greys(video, res.corrections, w, h, zoom,
+                                                                 comp.border)), 3)
+        out_path = output_poses(track.poses, res.corrections, w, h)
+        st = stability_score(out_path, w, h)
         mt["stability"] = round(st.score, 4)
-        mt["cropping"] = round(M.cropping_ratio(res.corrections, zoom=zoom) if comp.border == "crop"
-                               else M.cropping_ratio(res.corrections), 4)
-        mt["distortion"] = round(M.distortion_score(res.corrections), 4)
+        mt["cropping"] = round(cropping_ratio(res.corrections, zoom=zoom) if comp.border == "crop"
+                               else cropping_ratio(res.corrections), 4)
+        mt["distortion"] = round(distortion_score(res.corrections), 4)
         if truth is not None:
             true, intended_truth = truth
-            view = M.view_centres(true, res.corrections, w, h)
-            target = M.view_centres(intended_truth, None, w, h)
-            mt["rmse_eq10"] = round(M.rmse_eq10(view, target, w, h), 6)
-            mt["rmse_centre"] = round(M.intended_path_error(true, intended_truth, res.corrections, w, h), 6)
-            mt["latency_frames"] = _latency(target, M.view_centres(res.intended, None, w, h), track.fps)
+            view = view_centres(true, res.corrections, w, h)
+            target = view_centres(intended_truth, None, w, h)
+            mt["rmse_eq10"] = round(rmse_eq10(view, target, w, h), 6)
+            mt["rmse_centre"] = round(intended_path_error(true, intended_truth, res.corrections, w, h), 6)
+            mt["latency_frames"] = _latency(target, view_centres(res.intended, None, w, h), track.fps)
         results.append(res)
     return results, facts, track
 
@@ -195,7 +204,7 @@ def _latency(target: Array, estimate: Array, fps: float) -> float:
     a = np.convolve(target[:, axis], kernel, mode="same")[k:-k]
     b = np.convolve(estimate[:, axis], kernel, mode="same")[k:-k]
     try:
-        return round(M.latency_frames(a, b, max_lag=max(1, min(20, len(a) // 4)), subframe=True), 2)
+        return round(latency_frames(a, b, max_lag=max(1, min(20, len(a) // 4)), subframe=True), 2)
     except ValueError:
         return math.nan
 
@@ -204,32 +213,80 @@ COLUMNS = ["itf_db", "itf_masked_db", "zoom", "rmse_eq10", "rmse_centre", "laten
            "distortion", "smoothing_ms_per_frame"]
 
 
-def _look_ahead(latency_frames: int) -> tuple[int | str, str]:
+def _look_ahead(frames: int) -> tuple[int | str, str]:
     """The by-design look-ahead as a CSV cell ("" for whole-clip methods) and in words."""
-    if latency_frames == WHOLE_SEQUENCE:
+    if frames == WHOLE_SEQUENCE:
         return "", "offline (whole clip)"
-    if latency_frames == 0:
+    if frames == 0:
         return 0, "causal (none)"
-    return latency_frames, f"{latency_frames} frames"
+    return frames, f"{frames} frames"
 
 
-def write_reports(out_dir: Path, results: list[MethodResult], facts: list[dict[str, Any]]) -> list[Path]:
-    """``compare.csv``, ``compare.json``, ``compare.md`` (Table 2 style) in ``out_dir``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = [out_dir / "compare.csv", out_dir / "compare.json", out_dir / "compare.md"]
-    with paths[0].open("w", newline="") as fh:
-        wr = csv.writer(fh, lineterminator="\n")
-        wr.writerow(["video", "method", "causal", "latency_frames_by_design", *COLUMNS, "error"])
-        for r in results:
-            wr.writerow([r.video, r.method, int(r.causal), _look_ahead(r.latency_frames)[0],
-                         *[r.metrics.get(c, "") for c in COLUMNS], r.error])
-    paths[1].write_text(json.dumps({
+#: The report files of ``compare``, in the order written; the last is published last.
+REPORT_NAMES = ("compare.csv", "compare.json", "compare.md")
+
+
+def render_csv(results: list[MethodResult]) -> str:
+    """``compare.csv``: one row per video and method, the metrics of :data:`COLUMNS`.
+
+    Parameters
+    ----------
+    results : list of MethodResult
+        Every method on every video, in report order.
+
+    Returns
+    -------
+    str
+        The whole file, ``\n`` line ends.
+    """
+    buf = StringIO()
+    wr = csv.writer(buf, lineterminator="\n")
+    wr.writerow(["video", "method", "causal", "latency_frames_by_design", *COLUMNS, "error"])
+    for r in results:
+        wr.writerow([r.video, r.method, int(r.causal), _look_ahead(r.latency_frames)[0],
+                     *[r.metrics.get(c, "") for c in COLUMNS], r.error])
+    return buf.getvalue()
+
+
+def render_json(results: list[MethodResult], facts: list[dict[str, Any]]) -> str:
+    """``compare.json``: the facts of every video and every result with its metrics.
+
+    Parameters
+    ----------
+    results : list of MethodResult
+        Every method on every video, in report order.
+    facts : list of dict
+        Video-level facts, one per video (from :func:`evaluate`).
+
+    Returns
+    -------
+    str
+        The whole file (indented JSON and a final newline).
+    """
+    return json.dumps({
         "videos": facts,
         "results": [{"video": r.video, "method": r.method, "causal": r.causal,
                      "latency_frames_by_design": None if r.latency_frames == WHOLE_SEQUENCE else r.latency_frames,
                      "look_ahead": _look_ahead(r.latency_frames)[1], "metrics": r.metrics, "error": r.error}
                     for r in results],
-    }, indent=2, default=float) + "\n")
+    }, indent=2, default=float) + "\n"
+
+
+def render_markdown(results: list[MethodResult], facts: list[dict[str, Any]]) -> str:
+    """``compare.md``: a Table 2 style summary (one video), or one column per video (as Tables 2-4).
+
+    Parameters
+    ----------
+    results : list of MethodResult
+        Every method on every video, in report order.
+    facts : list of dict
+        Video-level facts, one per video (from :func:`evaluate`).
+
+    Returns
+    -------
+    str
+        The whole file, ending with a newline.
+    """
     md = ["# stabcli compare", ""]
     for f in facts:
         md.append(f"- `{Path(f['video']).name}`: {f['frames']} frames {f['width']}x{f['height']} at {f['fps']} fps, "
@@ -262,14 +319,19 @@ def write_reports(out_dir: Path, results: list[MethodResult], facts: list[dict[s
            "y / height); `rmse_centre` the plain RMSE after removing the mean offset; `latency_frames` the lag of "
            "the method's intended path behind the true one (cross-correlation of the smoothed velocities, on "
            "the axis that moves most; positive = a phantom delay); stability, cropping and "
-           "distortion as in Liu et al. 2013 (see stabcli.evaluate.metrics)."]
-    paths[2].write_text("\n".join(md) + "\n")
-    return paths
+           "distortion as in Liu et al. 2013 (see stabcli.evaluate.transform_metrics)."]
+    return "\n".join(md) + "\n"
+
+
+def report_texts(results: list[MethodResult], facts: list[dict[str, Any]]) -> list[tuple[str, str]]:
+    """The three reports as ``(file name, text)``, in the order of :data:`REPORT_NAMES`."""
+    texts = (render_csv(results), render_json(results, facts), render_markdown(results, facts))
+    return list(zip(REPORT_NAMES, texts, strict=True))
 
 
 def compare_outputs(output_dir: Path, videos: list[Path], plots: bool) -> list[Path]:
     """The files ``compare`` writes at the top of ``output_dir`` (reports, and plots per video)."""
-    out = [output_dir / "compare.csv", output_dir / "compare.json", output_dir / "compare.md"]
+    out = [output_dir / name for name in REPORT_NAMES]
     if plots:
         out += [output_dir / f"{v.stem}.{kind}.png" for v in videos for kind in ("paths", "corrections")]
     return out
@@ -294,7 +356,8 @@ def compare_videos(
 
     Each video's log comes from ``controls`` (one path, or a pattern), its
     truth from ``truth`` or ``truth_pattern``. Returns the report paths
-    (``compare.csv``, ``compare.json``, ``compare.md``); writes the plots and,
+    (``compare.csv``, ``compare.json``, ``compare.md``, published together:
+    a failed write leaves an earlier set whole); writes the plots and,
     with ``write_videos``, each method's stabilized video into
     ``output_dir/videos/METHOD/``.
     """
@@ -330,11 +393,11 @@ def compare_videos(
                 stabilize_file(StabilizeJob(video=video, output_dir=output_dir / "videos" / res.method, plan=plan,
                                             encoder=EncoderConfig(side_by_side=False)))
         if plots:
-            from stabcli.evaluate.plots import plot_paths
+            from stabcli.io.figures import plot_paths
 
             output_dir.mkdir(parents=True, exist_ok=True)
             plot_paths(output_dir, results, track.poses, track.time_s, tr[1] if tr is not None else None, video.stem)
-    return write_reports(output_dir, all_results, facts)
+    return write_reports(output_dir, report_texts(all_results, facts))
 
 
 def _recorded_zoom(summary_path: Path) -> float:
@@ -359,8 +422,8 @@ def video_metrics(video: Path, truth: tuple[Array, Array] | None = None, truth_s
     corrections; with ``truth`` (true and intended poses of a ``stabcli synth``
     flight) the RMSE against the intended path (eq. 10 and view centre).
     """
-    row: dict[str, Any] = {"video": str(video), "itf_db": round(M.itf(_input_greys(video)), 3),
-                           "itf_masked_db": round(M.itf_masked(_input_greys(video)), 3)}
+    row: dict[str, Any] = {"video": str(video), "itf_db": round(itf(_input_greys(video)), 3),
+                           "itf_masked_db": round(itf_masked(_input_greys(video)), 3)}
     with VideoReader(video) as r:
         w, h = r.info.out_width, r.info.out_height
     stem = video.name[: -len(".stabilized.mp4")] if video.name.endswith(".stabilized.mp4") else None
@@ -370,22 +433,22 @@ def video_metrics(video: Path, truth: tuple[Array, Array] | None = None, truth_s
         summary_path = video.with_name(f"{stem}.summary.json")
         zoom = _recorded_zoom(summary_path)
         acc = read_params_poses(params, "acc")
-        row.update(stability=round(M.stability_score(M.output_poses(acc, corr, w, h), w, h).score, 4),
-                   cropping=round(M.cropping_ratio(corr, zoom=zoom), 4),
-                   distortion=round(M.distortion_score(corr), 4))
+        row.update(stability=round(stability_score(output_poses(acc, corr, w, h), w, h).score, 4),
+                   cropping=round(cropping_ratio(corr, zoom=zoom), 4),
+                   distortion=round(distortion_score(corr), 4))
         if truth is not None:
             true, intended = truth
             if len(true) != len(corr):
                 raise InputError(f"{truth_source}: {len(true)} frames, {params} has {len(corr)}")
-            view = M.view_centres(true, corr, w, h)
-            row.update(rmse_eq10=round(M.rmse_eq10(view, M.view_centres(intended, None, w, h), w, h), 6),
-                       rmse_centre=round(M.intended_path_error(true, intended, corr, w, h), 6))
+            view = view_centres(true, corr, w, h)
+            row.update(rmse_eq10=round(rmse_eq10(view, view_centres(intended, None, w, h), w, h), 6),
+                       rmse_centre=round(intended_path_error(true, intended, corr, w, h), 6))
     elif truth is not None:
         true, intended = truth
         if len(true) == sum(1 for _ in _input_greys(video)):
-            row.update(rmse_eq10=round(M.rmse_eq10(M.view_centres(true, None, w, h),
-                                                   M.view_centres(intended, None, w, h), w, h), 6),
-                       rmse_centre=round(M.intended_path_error(true, intended, None, w, h), 6))
+            row.update(rmse_eq10=round(rmse_eq10(view_centres(true, None, w, h),
+                                                 view_centres(intended, None, w, h), w, h), 6),
+                       rmse_centre=round(intended_path_error(true, intended, None, w, h), 6))
     return row
 
 

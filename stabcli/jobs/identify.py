@@ -32,9 +32,9 @@ def identify_file(video: Path, log: Path, output: Path, *, controls: ControlsOpt
     StabcliError
         On a broken input or an output that cannot be written.
     """
-    from stabcli.evaluate.plots import identification_plot_paths
     from stabcli.intention.identify import identify_model
     from stabcli.intention.vehicle import save_model
+    from stabcli.io.figures import identification_plot_paths
 
     offset = controls.offset
     assert isinstance(offset, float), "identify takes an offset in seconds"
@@ -45,7 +45,7 @@ def identify_file(video: Path, log: Path, output: Path, *, controls: ControlsOpt
     track = measure_motion(video, config, controls=series, progress=progress).track
     model, fits = identify_model(track, str(video), mapping=dict(channels) if channels else None)
     if plot_dir is not None:
-        from stabcli.evaluate.plots import plot_identification
+        from stabcli.io.figures import plot_identification
 
         plot_identification(fits, plot_dir)
     output.parent.mkdir(parents=True, exist_ok=True)

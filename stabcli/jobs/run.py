@@ -332,7 +332,7 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
 def _plot_run(job: StabilizeJob, params: Path, paths: OutputPaths, decisions: RunDecisions) -> Path:
     """``<stem>.paths.png`` (as a temporary) from the params CSV just written, with the run's
     correction bounds (the budget, or those fitted to the video)."""
-    from stabcli.evaluate.plots import plot_run
+    from stabcli.io.figures import plot_run
 
     assert decisions.bounds is not None
     b = decisions.bounds.value
