@@ -39,15 +39,8 @@ from typing import Any
 import numpy as np
 
 from stabcli.evaluate.metrics import intended_path_error
-from stabcli.intention.vehicle import (
-    ChannelModel,
-    Fopdt,
-    InputModel,
-    VehicleModel,
-    load_model,
-    saturation_mlp,
-    save_model,
-)
+from stabcli.intention.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, saturation_mlp
+from stabcli.io.models import load_model, save_model
 from stabcli.io.records import read_params_poses, read_truth_csv
 
 UNSEEN = VehicleModel(

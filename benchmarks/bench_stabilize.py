@@ -126,8 +126,8 @@ def analysis_fps(flight: Path) -> float:
     import av
 
     from stabcli.config import StabilizerConfig
-    from stabcli.intention.vehicle import default_model
     from stabcli.io.logs.csvlog import read_controls_csv
+    from stabcli.io.models import default_model
     from stabcli.stabilizer import CausalStabilizer
 
     frames = []

@@ -39,7 +39,7 @@ import numpy as np
 from bench_identify import UNSEEN
 
 from stabcli.evaluate.metrics import intended_path_error
-from stabcli.intention.vehicle import save_model, synthetic_vehicle
+from stabcli.io.models import save_model, synthetic_vehicle
 from stabcli.io.records import read_params_poses, read_truth_csv
 
 CONFIGS = ("none", "auto", "identified", "true")

@@ -221,7 +221,7 @@ def _with_channels(model_path: Path | str | None, channels: dict[str, tuple[str,
     """``--model`` with ``--map``'s channel items (a :class:`~stabcli.intention.vehicle.ModelChoice`)."""
     if not channels:
         return model_path
-    from stabcli.intention.vehicle import ModelChoice
+    from stabcli.intention.model_choice import ModelChoice
 
     return ModelChoice(model_path, channels)
 
@@ -638,7 +638,7 @@ def identify(video: Path, controls: Path, controls_offset: float | str, sync_win
     from stabcli.analysis import measure_motion
     from stabcli.evaluate.plots import identification_plot_paths
     from stabcli.intention.identify import format_report, identify_model
-    from stabcli.intention.vehicle import save_model
+    from stabcli.io.models import save_model
     from stabcli.jobs import read_log, refuse_overwriting_inputs
 
     if not isinstance(controls_offset, float):
@@ -709,7 +709,7 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
     several inputs give one table across videos) and PNG plots.
     """
     from stabcli.evaluate.compare import compare_outputs, compare_videos
-    from stabcli.intention.vehicle import resolve_model
+    from stabcli.intention.model_choice import resolve_model
     from stabcli.jobs import pattern_path, refuse_overwriting_inputs
 
     chosen = list(COMPARE_METHODS) if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
@@ -823,7 +823,7 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
     Writes flight.mp4, controls.csv, truth.csv (true and intended pose of every
     frame) and synth.json.
     """
-    from stabcli.intention.vehicle import load_model, synthetic_vehicle
+    from stabcli.io.models import load_model, synthetic_vehicle
     from stabcli.jobs import refuse_overwriting_inputs
     from stabcli.synth.config import SynthConfig
     from stabcli.synth.flight import SynthOutputs, write_synthetic_flight

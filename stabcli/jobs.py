@@ -51,8 +51,9 @@ from stabcli.errors import (
     Terminated,
     VideoError,
 )
+from stabcli.intention.model_choice import ModelChoice, ModelSpec, model_file, resolve_model
 from stabcli.intention.noise import choose_noise
-from stabcli.intention.vehicle import ModelChoice, ModelSpec, VehicleModel, model_file, resolve_model
+from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.files import (
     clean_stale_temporaries,
     describe_os_error,

@@ -27,16 +27,9 @@ from stabcli.intention.auto import (
     self_identify,
 )
 from stabcli.intention.identify import ChannelFit, InputFit, identify_model
-from stabcli.intention.vehicle import (
-    ChannelModel,
-    Fopdt,
-    InputModel,
-    VehicleModel,
-    default_model,
-    model_from_json,
-    saturation_mlp,
-)
+from stabcli.intention.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, saturation_mlp
 from stabcli.io.logs.csvlog import read_controls_csv
+from stabcli.io.models import default_model, model_from_json
 from stabcli.io.records import PARAMS_COLUMNS, params_row
 from stabcli.io.video import VideoReader
 from stabcli.jobs import is_auto_model

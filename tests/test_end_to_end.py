@@ -79,7 +79,7 @@ def test_outputs_frames_timestamps_and_files(small_flight: Path, stabilized: Pat
 @pytest.mark.slow  # a few seconds; the fast run is kept under 90 s
 def test_wrong_model_is_never_much_worse_than_no_commands(small_flight: Path, tmp_path: Path) -> None:
     """A model with every sign wrong (as the generic model may be on an unknown drone)."""
-    from stabcli.intention.vehicle import default_model
+    from stabcli.io.models import default_model
 
     model = default_model().to_json()
     for ch in model["channels"].values():

@@ -16,13 +16,9 @@ from stabcli.cli import cli
 from stabcli.config import FilterConfig
 from stabcli.geometry import Similarity
 from stabcli.intention.kalman import IntentionEstimator, horizon_mode
-from stabcli.intention.vehicle import (
-    FPV_CHANNEL_INPUTS,
-    builtin_model,
-    model_kind,
-    resolve_model,
-    synthetic_vehicle,
-)
+from stabcli.intention.model_choice import model_kind, resolve_model
+from stabcli.intention.vehicle import FPV_CHANNEL_INPUTS
+from stabcli.io.models import builtin_model, synthetic_vehicle
 from stabcli.synth.commands import generate_commands
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.simulate import intended_pose
@@ -144,7 +140,7 @@ def test_fpv_flight_identified_on_another_flight_halves_the_no_command_error(tmp
 
 def test_map_channel_items_choose_the_models_pairs() -> None:
     from stabcli.errors import ConfigError, ModelError
-    from stabcli.intention.vehicle import ModelChoice, route_channels
+    from stabcli.intention.model_choice import ModelChoice, route_channels
     from stabcli.io.logs.mapping import split_channel_items
 
     assert split_channel_items("roll=ail,angle=roll,x=roll+yaw,scale=none,time=t") == (

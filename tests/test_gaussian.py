@@ -70,7 +70,7 @@ def test_the_stabilize_path_imports_no_heavy_module() -> None:
         "import stabcli.cli, stabcli.jobs\n"
         "from stabcli.config import StabilizerConfig\n"
         "from stabcli.stabilizer import CausalStabilizer\n"
-        "from stabcli.intention.vehicle import default_model\n"
+        "from stabcli.io.models import default_model\n"
         "import numpy as np\n"
         "st = CausalStabilizer(StabilizerConfig(), 64, 48, 1 / 30, default_model())\n"
         "g = np.zeros((48, 64), np.uint8)\n"

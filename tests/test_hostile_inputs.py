@@ -34,17 +34,10 @@ from stabcli.config import FilterConfig
 from stabcli.errors import ControlLogError, ModelError
 from stabcli.geometry import Similarity
 from stabcli.intention.kalman import IntentionEstimator
-from stabcli.intention.vehicle import (
-    ChannelModel,
-    Fopdt,
-    InputModel,
-    VehicleModel,
-    default_model,
-    load_model,
-    saturation_mlp,
-)
+from stabcli.intention.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, saturation_mlp
 from stabcli.io.logs.csvlog import read_controls_csv
 from stabcli.io.logs.reader import read_controls, read_ros_controls
+from stabcli.io.models import default_model, load_model
 
 HEADER = "time,roll,pitch,yaw,altitude"
 ROWS = ["0.0,0.1,0.2,0.3,0.4", "0.1,-0.5,0.0,1.0,-1.0", "0.2,0.0,0.0,0.0,0.5"]
@@ -472,7 +465,7 @@ def test_huge_polynomial_coefficient_is_refused_naming_the_key(tmp_path: Path, h
     ],
 )
 def test_model_number_limits_are_inclusive(path: tuple[Any, ...], ok: float, too_big: float) -> None:
-    from stabcli.intention.vehicle import model_from_json
+    from stabcli.io.models import model_from_json
 
     model_from_json(_set(_model_doc(), path, ok), "m.json")
     with pytest.raises(ModelError, match=r"must be within"):
@@ -519,7 +512,7 @@ def test_a_command_twice_on_one_channel_is_refused(tmp_path: Path) -> None:
 
 
 def test_four_different_commands_on_one_channel_load() -> None:
-    from stabcli.intention.vehicle import model_from_json
+    from stabcli.io.models import model_from_json
 
     doc = _model_doc()
     one = doc["channels"]["x"]["inputs"][0]

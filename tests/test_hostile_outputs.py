@@ -80,7 +80,7 @@ def test_synth_refuses_a_non_empty_folder_without_force(tmp_path: Path) -> None:
 
 
 def test_synth_never_writes_over_its_vehicle_file(tmp_path: Path) -> None:
-    from stabcli.intention.vehicle import default_model, save_model
+    from stabcli.io.models import default_model, save_model
 
     out = tmp_path / "s"
     out.mkdir()

@@ -25,10 +25,9 @@ from stabcli.intention.vehicle import (
     PolynomialStatic,
     TanhStatic,
     VehicleModel,
-    load_model,
     saturation_mlp,
-    save_model,
 )
+from stabcli.io.models import load_model, save_model
 from stabcli.synth.commands import generate_commands
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.simulate import intended_pose
@@ -206,7 +205,8 @@ def test_validation_picks_the_saturation_for_a_saturation_and_not_for_a_convex_c
 
 @pytest.mark.slow
 def test_the_mapping_of_an_acro_fpv_vehicle_is_found() -> None:
-    from stabcli.intention.vehicle import FPV_CHANNEL_INPUTS, synthetic_vehicle
+    from stabcli.intention.vehicle import FPV_CHANNEL_INPUTS
+    from stabcli.io.models import synthetic_vehicle
 
     log = _log(seconds=30.0, vehicle=synthetic_vehicle("fpv"))
     model, fits = identify_model(log, "flight")

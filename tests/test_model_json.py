@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from stabcli.errors import ModelError
-from stabcli.intention.vehicle import MAX_ABS_KP, default_model, load_model, model_from_json, save_model
+from stabcli.io.models import MAX_ABS_KP, default_model, load_model, model_from_json, save_model
 
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=8),
@@ -223,9 +223,8 @@ def test_new_static_forms_validation_and_the_angle_round_trip(tmp_path: Path) ->
         PolynomialStatic,
         TanhStatic,
         VehicleModel,
-        load_model,
-        save_model,
     )
+    from stabcli.io.models import load_model, save_model
 
     model = VehicleModel(channels={
         "angle": ChannelModel("angle", (InputModel("roll", TanhStatic(0.8), Fopdt(0.9, 0.1, 0.05),

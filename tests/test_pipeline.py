@@ -11,8 +11,8 @@ import pytest
 
 from stabcli.config import StabilizerConfig
 from stabcli.geometry import Similarity
-from stabcli.intention.vehicle import default_model
 from stabcli.io.logs.csvlog import read_controls_csv
+from stabcli.io.models import default_model
 from stabcli.io.records import params_row
 from stabcli.stabilizer import CausalStabilizer, ReplayEstimator, stabilize_arrays
 from stabcli.types import FrameResult, MotionEstimate, Status

@@ -75,7 +75,7 @@ def test_inside_the_window_projection_changes_nothing() -> None:
 
 
 def test_shift_moves_the_no_input_filter_only() -> None:
-    from stabcli.intention.vehicle import default_model
+    from stabcli.io.models import default_model
 
     est = IntentionEstimator(FilterConfig(), W, 1 / FPS, default_model())
     est.start(Similarity(), np.zeros(4))

@@ -16,7 +16,7 @@ from stabcli.geometry import (
     matrix_similarity,
     similarity_matrix,
 )
-from stabcli.intention.vehicle import synthetic_vehicle
+from stabcli.io.models import synthetic_vehicle
 from stabcli.smoothers.base import WHOLE_SEQUENCE, Smoother
 from stabcli.smoothers.filters import centred_moving_average, control_gate
 from stabcli.smoothers.registry import SMOOTHERS, make_smoother

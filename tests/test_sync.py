@@ -17,7 +17,8 @@ from numpy.typing import NDArray
 
 from stabcli.errors import ConfigError, ControlLogError
 from stabcli.intention.sync import SyncResult, estimate_offset, offset_from_creation_time
-from stabcli.intention.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel, default_model, synthetic_vehicle
+from stabcli.intention.vehicle import ChannelModel, Fopdt, InputModel, VehicleModel
+from stabcli.io.models import default_model, synthetic_vehicle
 from stabcli.synth.commands import generate_commands
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.simulate import intended_pose, jitter_pose

@@ -19,7 +19,8 @@ from numpy.typing import NDArray
 
 from stabcli.errors import ConfigError, OutputError
 from stabcli.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
-from stabcli.intention.vehicle import Fopdt, model_from_json, synthetic_vehicle
+from stabcli.intention.vehicle import Fopdt
+from stabcli.io.models import model_from_json, synthetic_vehicle
 from stabcli.synth import flight, simulate
 from stabcli.synth.commands import generate_commands
 from stabcli.synth.config import SynthConfig

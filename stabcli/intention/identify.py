@@ -69,6 +69,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stabcli.errors import InputError, ModelError
+from stabcli.intention.model_choice import model_kind
 from stabcli.intention.vehicle import (
     ChannelModel,
     Fopdt,
@@ -80,9 +81,8 @@ from stabcli.intention.vehicle import (
     VehicleModel,
     channel_unit,
     hold_samples,
-    model_from_json,
-    model_kind,
 )
+from stabcli.io.models import model_from_json
 from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN, MotionTrack
 
 logger = logging.getLogger(__name__)
@@ -843,7 +843,7 @@ def identify_model(log: MotionTrack, source: str = "flight",
     the other channels' commands are found from every command/channel pair
     (:func:`identify_channel`). The model's ``extra`` holds the fit report
     (held-out errors), the mapping found and the kind of vehicle it looks
-    like (:func:`stabcli.intention.vehicle.model_kind`). ``min_levels``: the
+    like (:func:`stabcli.intention.model_choice.model_kind`). ``min_levels``: the
     distinct amplitudes a command needs to be fitted (:data:`MIN_LEVELS`).
     """
     duration = float(log.time_s[-1] - log.time_s[0]) if len(log.time_s) else 0.0

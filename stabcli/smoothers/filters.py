@@ -50,7 +50,7 @@ class KalmanSmoother(SmootherBase):
     Parameters
     ----------
     model : VehicleModel or None
-        Vehicle model (``kalman-control`` needs one: :func:`stabcli.intention.vehicle.resolve_model`
+        Vehicle model (``kalman-control`` needs one: :func:`stabcli.intention.model_choice.resolve_model`
         picks it). The no-input filter (``kalman``) uses none.
     config : FilterConfig
         Noise levels (default ``FilterConfig()``); with ``noise="auto"`` the jitter

@@ -35,8 +35,9 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from stabcli.errors import OutputError
-from stabcli.intention.vehicle import VehicleModel, synthetic_vehicle
+from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.files import describe_os_error, folder_lock, publish, temporary_path
+from stabcli.io.models import synthetic_vehicle
 from stabcli.io.video import VideoWriter
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.render import SCENE_MARGIN, render_frames, write_video
@@ -158,7 +159,7 @@ def write_synthetic_flight(outdir: Path, cfg: SynthConfig, model: VehicleModel |
         Folder, created if missing. Existing files of the same names are replaced.
     cfg : SynthConfig
     model : VehicleModel, optional
-        Default :func:`stabcli.intention.vehicle.synthetic_vehicle`.
+        Default :func:`stabcli.io.models.synthetic_vehicle`.
 
     Returns
     -------

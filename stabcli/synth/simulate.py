@@ -40,7 +40,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stabcli.errors import ConfigError
-from stabcli.intention.vehicle import Fopdt, VehicleModel, channel_unit, hold_samples, synthetic_vehicle
+from stabcli.intention.vehicle import Fopdt, VehicleModel, channel_unit, hold_samples
+from stabcli.io.models import synthetic_vehicle
 from stabcli.synth.commands import generate_commands
 from stabcli.synth.config import SynthConfig, random_streams
 from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN, FloatArray
@@ -417,7 +418,7 @@ def simulate_flight(
     ----------
     cfg : SynthConfig
     model : VehicleModel, optional
-        Vehicle model; default :func:`stabcli.intention.vehicle.synthetic_vehicle`.
+        Vehicle model; default :func:`stabcli.io.models.synthetic_vehicle`.
     commands : (times_s (m,), values (m, 4)), optional
         Use this command history instead of generating one (e.g. a single
         step for a test, or a real control log). Values are clipped to
