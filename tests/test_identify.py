@@ -173,7 +173,7 @@ def test_monotone_network_stays_monotone_and_flat_outside_its_range() -> None:
 
 
 def test_correlation_factor_of_an_ar1_sequence() -> None:
-    from stabcli.intention.identify import _correlation_factor
+    from stabcli.intention.identify.dynamics import _correlation_factor
 
     rng = np.random.default_rng(0)
     rho = 0.8
@@ -302,7 +302,7 @@ def test_a_stretch_where_the_camera_stops_following_the_commands_is_left_out(
     fit = identify_channel(stuck, "scale")
     assert fit.stalled_s > 0.5 * frames_stuck * 40
     assert max(errors(fit)) < 0.1, errors(fit)
-    monkeypatch.setattr("stabcli.intention.identify.STALL_PASSES", 0)
+    monkeypatch.setattr("stabcli.intention.identify.channel.STALL_PASSES", 0)
     kept = identify_channel(stuck, "scale")
     assert kept.stalled_s == 0
     assert max(errors(kept)) > 2 * max(errors(fit)), (errors(kept), errors(fit))
@@ -366,7 +366,7 @@ def test_a_command_held_once_gets_a_held_out_error_not_a_blown_up_gain() -> None
     leakage, so no candidate's held-out RMSE is far above the error with no input."""
     log = _held_once_log()
     grids: dict[str, np.ndarray] = {}
-    fits = {ch: identify_channel(log, ch, min_levels=1, unit_grids=grids) for ch in ("angle", "x")}
+    fits = {ch: identify_channel(log, ch, min_levels=1, response_grids=grids) for ch in ("angle", "x")}
     for channel, fit in fits.items():
         screened = {c: r["rmse"] for c, r in fit.candidates.items() if isinstance(r, dict)}
         assert len(screened) == 4, channel

@@ -35,9 +35,8 @@ from stabcli.types import COMMANDED_CHANNELS, MotionTrack
 #: (:data:`~stabcli.intention.identify.MIN_LEVELS`), so that a model meant for other flights
 #: tells the static part from a gain. The model of ``--model auto`` only ever meets the commands
 #: of the flight it was fitted on, so one amplitude held long enough is enough: a pilot who holds
-#: yaw at 0.4 and 0.9 for half the flight gives the filter that much to use. Measured on
-#: stabcli's random-shake synth flights (10, 4 with moving objects), auto/none rmse mean 0.663 ->
-#: 0.610; on ../shared/bench (not tuned on) the 30 fps mean 0.688 -> 0.591.
+#: yaw at 0.4 and 0.9 for half the flight gives the filter that much to use
+#: (docs/decisions.md: AUTO_MIN_LEVELS).
 AUTO_MIN_LEVELS = 1
 
 #: A channel's fitted inputs are used when its held-out RMSE is below (1 - this) x the no-input RMSE.
