@@ -218,10 +218,10 @@ def _split_map(mapping: str | None) -> tuple[str | None, dict[str, tuple[str, ..
 
 
 def _with_channels(model_path: Path | str | None, channels: dict[str, tuple[str, ...]]) -> Any:
-    """``--model`` with ``--map``'s channel items (a :class:`~stabcli.intention.vehicle.ModelChoice`)."""
+    """``--model`` with ``--map``'s channel items (a :class:`~stabcli.intention.model_choice.ModelChoice`)."""
     if not channels:
         return model_path
-    from stabcli.intention.vehicle import ModelChoice
+    from stabcli.intention.model_choice import ModelChoice
 
     return ModelChoice(model_path, channels)
 
@@ -677,7 +677,7 @@ def compare(videos: tuple[Path, ...], controls: Path | None, controls_offset: fl
     several inputs give one table across videos) and PNG plots.
     """
     from stabcli.evaluate.compare import compare_outputs, compare_videos
-    from stabcli.intention.vehicle import resolve_model
+    from stabcli.intention.model_choice import resolve_model
     from stabcli.jobs.prepare import refuse_overwriting_inputs
     from stabcli.jobs.settings import pattern_path
 
@@ -792,7 +792,7 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
     Writes flight.mp4, controls.csv, truth.csv (true and intended pose of every
     frame) and synth.json.
     """
-    from stabcli.intention.vehicle import load_model, synthetic_vehicle
+    from stabcli.io.models import load_model, synthetic_vehicle
     from stabcli.jobs.prepare import refuse_overwriting_inputs
     from stabcli.synth.config import SynthConfig
     from stabcli.synth.flight import SynthOutputs, write_synthetic_flight

@@ -33,8 +33,8 @@ def identify_file(video: Path, log: Path, output: Path, *, controls: ControlsOpt
         On a broken input or an output that cannot be written.
     """
     from stabcli.intention.identify import identify_model
-    from stabcli.intention.vehicle import save_model
     from stabcli.io.figures import identification_plot_paths
+    from stabcli.io.models import save_model
 
     offset = controls.offset
     assert isinstance(offset, float), "identify takes an offset in seconds"

@@ -15,7 +15,7 @@ from typing import Any
 from stabcli.analysis.plan import Decided, LogInput, PlanState, prepare
 from stabcli.config import AUTO_MODEL
 from stabcli.errors import ConfigError, OverwriteError
-from stabcli.intention.vehicle import ModelChoice, ModelSpec, model_file, resolve_model
+from stabcli.intention.model_choice import ModelChoice, ModelSpec, model_file, resolve_model
 from stabcli.io.files import same_file
 from stabcli.io.logs.reader import read_controls
 from stabcli.io.logs.series import ControlSeries

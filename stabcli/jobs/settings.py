@@ -14,7 +14,7 @@ from pathlib import Path
 from stabcli.analysis.plan import OffsetSpec, PlanState, RunDecisions
 from stabcli.config import EncoderConfig, StabilizerConfig
 from stabcli.errors import ConfigError, ControlLogError
-from stabcli.intention.vehicle import ModelSpec
+from stabcli.intention.model_choice import ModelSpec
 from stabcli.io.logs.series import ControlSeries
 from stabcli.smoothers.registry import MethodSpec
 
