@@ -280,6 +280,22 @@ def test_constant_path_stays_constant() -> None:
     assert math.isclose(out.tx_px, 5.0, abs_tol=1e-9) and math.isclose(out.angle_rad, 0.01, abs_tol=1e-12)
 
 
+@pytest.mark.parametrize(("td_s", "dt_s"), [(0.1, DT), (0.07, DT), (0.0, 0.05), (0.23, 1 / 60)])
+def test_discretise_with_the_fractional_delay_given(td_s: float, dt_s: float) -> None:
+    """``Fopdt.discretise(dt, theta_s)``: given the default part of the dead time within the frame it
+    is the default discretisation exactly; given another, the recursion of that fractional delay,
+    with the steady-state gain ``kp`` and all of it in ``g0`` at ``theta_s = 0``."""
+    fo = Fopdt(0.4, 0.25, td_s)
+    a, g0, g1, d = fo.discretise(dt_s)
+    assert fo.discretise(dt_s, max(0.0, td_s - d * dt_s)) == (a, g0, g1, d)
+    for theta in (0.0, 0.3 * dt_s, 0.9 * dt_s):
+        a_t, g0_t, g1_t, d_t = fo.discretise(dt_s, theta)
+        assert a_t == a and d_t == d
+        assert g0_t + g1_t == pytest.approx(0.4 * (1 - a), rel=1e-12)
+        assert g0_t == pytest.approx(0.4 * (1 - math.exp(-(dt_s - theta) / 0.25)), rel=1e-12)
+    assert fo.discretise(dt_s, 0.0)[2] == pytest.approx(0.0, abs=1e-15)
+
+
 @pytest.mark.parametrize(("channel", "unit"), [("scale", 1.0), ("x", float(WIDTH))])
 def test_dynamics_at_the_nominal_interval_is_the_exact_discretisation(channel: str, unit: float) -> None:
     """``_dynamics`` at the nominal interval: ``Fopdt.discretise`` in channel units per input."""

@@ -411,15 +411,6 @@ class ChannelFilter:
         self.kf.x[0, 0] += delta
 
 
-class ChannelSetup:
-    """How one channel is filtered, in pixel / radian / log units."""
-
-    name: str
-    jitter: float
-    controlled: bool
-    input_commands: tuple[str, ...]
-
-
 class IntentionEstimator:
     """All four channels; the commanded filter blended with the no-input one.
 
@@ -507,7 +498,7 @@ class IntentionEstimator:
                     f"at {1.0 / self.nominal_dt_s:.6g} fps, more than {MAX_DELAY_FRAMES} (an implausible frame rate?)"
                 )
             theta = min(max(0.0, fo.td_s - d * dt_s), dt_s * (1.0 - 1e-9))
-            a, g0, g1, _ = _fractional(fo.kp, fo.tp_s, dt_s, theta)
+            a, g0, g1, _ = fo.discretise(dt_s, theta)
             out.append(InputDynamics(a, g0 * unit, g1 * unit, d))
         return out
 
@@ -879,13 +870,6 @@ def innovation_log_likelihood(e: Any, s: Any, dof: float = EVIDENCE_DOF) -> Any:
     r = e * e / sv
     fit = 0.5 * r if math.isinf(dof) else 0.5 * (dof + 1.0) * math.log1p(r / dof)
     return -fit - 0.5 * math.log(sv)
-
-
-def _fractional(kp: float, tp_s: float, dt_s: float, theta: float) -> tuple[float, float, float, int]:
-    tp = max(tp_s, 1e-6)
-    a = math.exp(-dt_s / tp)
-    e = math.exp(-(dt_s - theta) / tp)
-    return a, kp * (1.0 - e), kp * (e - a), 0
 
 
 def _pose_values(pose: Similarity) -> dict[str, float]:

@@ -173,7 +173,7 @@ class Fopdt:
     tp_s: float
     td_s: float
 
-    def discretise(self, dt_s: float) -> tuple[float, float, float, int]:
+    def discretise(self, dt_s: float, theta_s: float | None = None) -> tuple[float, float, float, int]:
         """Exact zero-order-hold discretisation at sample interval ``dt_s``.
 
         With ``Td = d dt + theta`` (``0 <= theta < dt``) and ``a = exp(-dt/Tp)``
@@ -182,16 +182,25 @@ class Fopdt:
         ``v_{k+1} = a v_k + g0 u_{k-d} + g1 u_{k-d-1}``,
         ``g0 = Kp (1 - exp(-(dt - theta)/Tp))``, ``g1 = Kp (exp(-(dt - theta)/Tp) - a)``.
 
+        Parameters
+        ----------
+        dt_s : float
+            Sample interval, s (positive).
+        theta_s : float, optional
+            ``theta``, the part of the dead time within the sample (``0 <= theta_s < dt_s``),
+            where the caller holds the rest of it in whole samples of another interval (a
+            delay line whose length is set at the nominal frame rate). None: ``Td - d dt``.
+
         Returns
         -------
         a, g0, g1 : float
         d : int
-            Whole samples of delay.
+            Whole samples of ``Td`` at ``dt_s`` (whatever ``theta_s``).
         """
         if dt_s <= 0:
             raise ValueError("dt_s must be positive")
         d = math.floor(self.td_s / dt_s + 1e-9)
-        theta = max(0.0, self.td_s - d * dt_s)
+        theta = max(0.0, self.td_s - d * dt_s) if theta_s is None else theta_s
         tp = max(self.tp_s, 1e-6)
         a = math.exp(-dt_s / tp)
         e = math.exp(-(dt_s - theta) / tp)
