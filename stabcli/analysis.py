@@ -36,7 +36,7 @@ from stabcli.compensation.warping import (
 from stabcli.config import HorizonMode, StabilizerConfig
 from stabcli.errors import ConfigError, InputError
 from stabcli.geometry import Similarity
-from stabcli.intention.kalman import horizon_mode, level_horizon
+from stabcli.intention.horizon import horizon_mode, level_horizon
 from stabcli.intention.noise import HIGH_PASS_S, choose_model_noise, choose_noise, gaussian_smooth
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries

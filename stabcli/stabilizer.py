@@ -200,11 +200,11 @@ class CausalStabilizer:
         it = self.intention
         return {
             ch: {
-                "final_weight": round(it.weight[ch], 4),
-                "frames_below_half": it.frames_dropped[ch],
-                "first_frame_below_half": it.first_drop_frame[ch],
+                "final_weight": round(it.fallback[ch].weight, 4),
+                "frames_below_half": it.fallback[ch].frames_dropped,
+                "first_frame_below_half": it.fallback[ch].first_drop_frame,
             }
-            for ch in it.weight
+            for ch in it.fallback
         }
 
     def reset(self) -> None:
@@ -278,7 +278,7 @@ class CausalStabilizer:
                 result = FrameResult(
                     index=k, timestamp_us=timestamp_us, status=status, estimate=est, raw=IDENTITY,
                     accumulated=pose, intended=prev.result.intended, correction=prev.result.correction,
-                    command=cmd.copy(), command_in_log=command_in_log, control_weight=dict(self.intention.weight),
+                    command=cmd.copy(), command_in_log=command_in_log, control_weight=self.intention.weights(),
                     bounded=prev.result.bounded,
                 )
                 self._last = StepOutput(result, prev.matrix)
@@ -340,7 +340,7 @@ class CausalStabilizer:
             correction=corr,
             command=cmd.copy(),
             command_in_log=command_in_log,
-            control_weight=dict(self.intention.weight),
+            control_weight=self.intention.weights(),
             bounded=bounded,
         )
         self._last = StepOutput(result, output_matrix(corr, self.width, self.height, self.zoom))

@@ -15,7 +15,8 @@ from click.testing import CliRunner
 from stabcli.cli import cli
 from stabcli.config import FilterConfig
 from stabcli.geometry import Similarity
-from stabcli.intention.kalman import IntentionEstimator, horizon_mode
+from stabcli.intention.horizon import horizon_mode
+from stabcli.intention.kalman import IntentionEstimator
 from stabcli.intention.vehicle import (
     FPV_CHANNEL_INPUTS,
     builtin_model,
@@ -53,7 +54,7 @@ def _run(est: IntentionEstimator, angle: np.ndarray, commands: np.ndarray) -> np
 def test_a_model_on_the_angle_replaces_follow_and_level_keeps_level() -> None:
     fpv = synthetic_vehicle("fpv")
     follow = IntentionEstimator(FilterConfig(horizon="follow"), 640, 1 / FPS, fpv)
-    assert set(follow.filters_model) == {"angle", "x", "y"} and "angle" in follow.weight
+    assert set(follow.filters_model) == {"angle", "x", "y"} and "angle" in follow.fallback
     level = IntentionEstimator(FilterConfig(horizon="level"), 640, 1 / FPS, fpv)
     assert set(level.filters_model) == {"x", "y"}  # the horizon is held level; no angle model
     # The default model (Table 1) leaves the angle to the no-input filter.

@@ -1,4 +1,5 @@
-"""The streaming Kalman equations equal filterpy's, and the stabilize path imports no heavy module."""
+"""The streaming Kalman equations equal filterpy's, the stacked ones the single-state ones, and the stabilize
+path imports no heavy module."""
 
 from __future__ import annotations
 
@@ -8,7 +9,14 @@ import sys
 import numpy as np
 import pytest
 
-from stabcli.intention.gaussian import LinearKalman, predict, update, white_acceleration_noise
+from stabcli.intention.gaussian import (
+    LinearKalman,
+    predict,
+    predict_stacked,
+    update,
+    update_stacked,
+    white_acceleration_noise,
+)
 
 
 def _random_model(rng: np.random.Generator, n: int, m: int) -> tuple[np.ndarray, ...]:
@@ -60,6 +68,37 @@ def test_same_numbers_as_filterpy(n: int, m: int) -> None:
     for dt in (1 / 60, 1 / 30, 0.1, 1.0):
         np.testing.assert_allclose(white_acceleration_noise(dt, 2.5),
                                    Q_continuous_white_noise(dim=2, dt=dt, spectral_density=2.5), rtol=1e-12)
+
+
+@pytest.mark.parametrize("n,m", [(1, 0), (2, 0), (4, 1), (6, 2)])
+def test_the_stacked_steps_are_the_single_state_ones(n: int, m: int) -> None:
+    """predict_stacked / update_stacked on g states that share F, B and H but not Q and R: each row
+    is what predict / update give that state alone, with the innovation and its predicted variance."""
+    rng = np.random.default_rng(100 + n * 10 + m)
+    F, B, H, Q, _ = _random_model(rng, n, m)
+    g = 5
+    Qs = np.stack([Q * (0.5 + i) for i in range(g)])
+    R = rng.uniform(0.1, 2.0, g)
+    x = rng.normal(0, 1, (g, n))
+    a = rng.normal(0, 0.5, (g, n, n))
+    P = a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(n)
+    singles = [(x[i].copy(), P[i].copy()) for i in range(g)]
+    for k in range(100):
+        u = rng.normal(0, 1, m)
+        shared_q = k % 4 == 0  # one Q for all, as the replay uses while no input lies before the first frame
+        x, P = predict_stacked(x, P, F, Q if shared_q else Qs, u=u if m else None, B=B if m else None)
+        singles = [predict(xi, Pi, F, Q if shared_q else Qs[i], u=u if m else None, B=B if m else None)
+                   for i, (xi, Pi) in enumerate(singles)]
+        if k % 7 != 3:  # some frames without a measurement
+            z = float(rng.normal(0, 3))
+            ys = [z - float(H[0] @ xi) for xi, _ in singles]
+            ss = [float(H[0] @ Pi @ H[0] + R[i]) for i, (_, Pi) in enumerate(singles)]
+            x, P, y, S = update_stacked(x, P, z, R, H)
+            singles = [update(xi, Pi, z, R[i : i + 1, None], H) for i, (xi, Pi) in enumerate(singles)]
+            np.testing.assert_allclose(y, ys, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(S, ss, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(x, [xi for xi, _ in singles], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(P, [Pi for _, Pi in singles], rtol=1e-12, atol=1e-12)
 
 
 def test_the_stabilize_path_imports_no_heavy_module() -> None:

@@ -11,7 +11,8 @@ import pytest
 from stabcli.config import FilterConfig
 from stabcli.errors import ConfigError
 from stabcli.geometry import Similarity
-from stabcli.intention.kalman import IntentionEstimator, horizon_mode, level_horizon
+from stabcli.intention.horizon import horizon_mode, level_horizon
+from stabcli.intention.kalman import IntentionEstimator
 
 FPS = 30.0
 

@@ -12,8 +12,10 @@ from click.testing import CliRunner
 from stabcli.cli import cli
 from stabcli.config import FilterConfig
 from stabcli.geometry import Similarity
-from stabcli.intention.kalman import IntentionEstimator, innovation_log_likelihood
+from stabcli.intention.fallback import innovation_log_likelihood
+from stabcli.intention.kalman import IntentionEstimator
 from stabcli.intention.noise import MODEL_JITTER_FACTORS, MODEL_NOISE_FACTORS, choose_model_noise
+from stabcli.intention.replay import likelihood, likelihoods
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.flight import write_synthetic_flight
@@ -39,7 +41,7 @@ def test_the_replayed_likelihood_is_the_recorded_filter_s() -> None:
     """Replaying the record with the configured noise is the filter that ran: the same innovations."""
     dt, roll, _, z = _stick_flight(30.0, 3)
     est, _, innovations = _run(_model(), dt, roll, z, record=True)
-    ll, updates = est.likelihood("x", est.configured_model_noise["x"])
+    ll, updates = likelihood(est, "x", est.configured_model_noise["x"])
     assert updates == len(z) - 1
     assert ll == pytest.approx(sum(innovation_log_likelihood(e, s) for e, s in innovations), rel=1e-9)
 
@@ -124,8 +126,8 @@ def test_the_stacked_replay_is_one_filter_per_pair() -> None:
         est.update(pose, np.array([roll[k], 0, 0, 0]), dt)
     q0, r0 = est.configured_model_noise["x"], est.configured_jitter["x"]
     pairs = [(q0 * q, r0 * r) for q in MODEL_NOISE_FACTORS for r in MODEL_JITTER_FACTORS]
-    stacked, updates = est.likelihoods("x", pairs)
-    one_by_one = [est.likelihood("x", q, r) for q, r in pairs]
+    stacked, updates = likelihoods(est, "x", pairs)
+    one_by_one = [likelihood(est, "x", q, r) for q, r in pairs]
     assert updates == len(z) - 1 - 3 and all(n == updates for _, n in one_by_one)
     np.testing.assert_allclose(stacked, [ll for ll, _ in one_by_one], rtol=1e-9)
 

@@ -105,7 +105,7 @@ def test_wrong_model_falls_back_to_the_no_input_filter() -> None:
     for k in range(1, len(z)):
         est.predict(DT)
         est.update(Similarity(0, 0, z[k], 0), np.array([roll[k], 0, 0, 0]), DT)
-    assert est.frames_dropped["x"] > 0 and est.first_drop_frame["x"] is not None
+    assert est.fallback["x"].frames_dropped > 0 and est.fallback["x"].first_drop_frame is not None
 
 
 def test_no_fallback_when_model_is_right() -> None:
@@ -115,7 +115,7 @@ def test_no_fallback_when_model_is_right() -> None:
     for k in range(1, len(t)):
         est.predict(DT)
         est.update(Similarity(0, 0, data[k, 1], 0), np.array([roll[k], 0, 0, 0]), DT)
-    assert est.weight["x"] > 0.9 and est.frames_dropped["x"] == 0
+    assert est.fallback["x"].weight > 0.9 and est.fallback["x"].frames_dropped == 0
 
 
 @pytest.mark.parametrize(("delay_s", "n"), [(0.0, 60), (0.05, 60), (0.1, 60), (0.2, 60), (10.0, 400)])
@@ -403,15 +403,37 @@ def test_a_falling_weight_never_moves_the_output_by_more_than_the_jitter_in_one_
     for _ in range(1, 150):
         est.predict(DT)
         est.update(Similarity(), cmd, DT)  # the camera does not move
-        weights.append(est.weight["scale"])
+        weights.append(est.fallback["scale"].weight)
         gaps.append(est.filters_model["scale"].value() - est.filters_free["scale"].value())
     assert weights[-1] < 0.5 and max(abs(g) for g in gaps) > 10 * cfg.jitter_log_scale  # dropped, far apart
     jumps = np.abs(np.diff(weights)) * np.abs(np.array(gaps[1:]))
     assert np.max(jumps) <= cfg.jitter_log_scale * (1 + 1e-9)
 
 
+def test_a_scene_cut_keeps_the_fallback_and_starts_its_evidence_over() -> None:
+    """``restart``: the filters start again at the new pose; the model's weight, its drop counts and
+    both filters' calibration carry over the cut, the evidence starts from 0."""
+    est = IntentionEstimator(FilterConfig(), WIDTH, DT, _scale_model(Fopdt(8.0, 0.2, 0.0)))  # far too strong
+    cmd = np.zeros(4)
+    cmd[1] = 0.8
+    est.start(Similarity(), cmd)
+    for _ in range(1, 90):
+        est.predict(DT)
+        est.update(Similarity(), cmd, DT)
+    fb = est.fallback["scale"]
+    kept = (fb.weight, fb.frames_dropped, fb.first_drop_frame, fb.calibration_model, fb.calibration_free)
+    assert fb.weight < 0.5 and fb.evidence > 0.0
+    out = est.restart(Similarity(0.0, 0.1, 0.0, 0.0), cmd)
+    assert est.fallback["scale"] is fb and fb.evidence == 0.0
+    assert (fb.weight, fb.frames_dropped, fb.first_drop_frame, fb.calibration_model, fb.calibration_free) == kept
+    assert out.log_scale == pytest.approx(0.1, abs=1e-12)
+    est.predict(DT)
+    est.update(Similarity(0.0, 0.1, 0.0, 0.0), cmd, DT)
+    assert fb.frames_dropped == kept[1] + 1  # the frame count goes on across the cut
+
+
 def test_evidence_uses_innovations_normalised_by_their_predicted_variance() -> None:
-    from stabcli.intention.kalman import evidence_against
+    from stabcli.intention.fallback import evidence_against
 
     for dof in (math.inf, 4.0):
         assert evidence_against(0.3, 0.04, 0.3, 0.04, dof) == 0.0
@@ -425,7 +447,7 @@ def test_evidence_uses_innovations_normalised_by_their_predicted_variance() -> N
 
 
 def test_evidence_is_robust_to_outlying_measurements() -> None:
-    from stabcli.intention.kalman import EVIDENCE_DOF, evidence_against
+    from stabcli.intention.fallback import EVIDENCE_DOF, evidence_against
 
     assert EVIDENCE_DOF == 4.0
     # Within about two standard deviations the Student-t ratio is close to the Gaussian one...
@@ -466,7 +488,7 @@ def _share_dropped_on(dt: float, roll: np.ndarray, z: np.ndarray, model: Vehicle
     for k in range(1, len(z)):
         est.predict(dt)
         est.update(Similarity(0, 0, z[k], 0), np.array([roll[k], 0, 0, 0]), dt)
-    return est.frames_dropped["x"] / len(z)
+    return est.fallback["x"].frames_dropped / len(z)
 
 
 def _dropped_share(fps: float, seed: int, model: VehicleModel) -> float:
@@ -509,13 +531,13 @@ def test_the_evidence_compares_calibrated_filters_a_right_model_is_kept_under_st
     variance by its running mean of e^2/S, so a right model is kept (measured: dropped on 0-11 %
     of the frames, 2-6 % on average, against 13-39 % and 22-28 % without the calibration), and a
     wrong one (sign flipped) is still dropped on most."""
-    from stabcli.intention import kalman
+    from stabcli.intention import fallback
 
     right = [_dropped_share_coloured(fps, seed, _model()) for seed in range(4)]
     wrong = [_dropped_share_coloured(fps, seed, _model(kp=-0.25)) for seed in range(4)]
     assert max(right) <= 0.15 and np.mean(right) <= 0.1, right
     assert min(wrong) >= 0.6, wrong
-    monkeypatch.setattr(kalman, "EVIDENCE_CALIBRATION_S", 0.0)  # no calibration
+    monkeypatch.setattr(fallback, "EVIDENCE_CALIBRATION_S", 0.0)  # no calibration
     uncalibrated = [_dropped_share_coloured(fps, seed, _model()) for seed in range(4)]
     assert np.mean(uncalibrated) > 2 * np.mean(right) + 0.05, (uncalibrated, right)
 

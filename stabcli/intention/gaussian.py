@@ -3,14 +3,18 @@
 These are the equations of ``filterpy.kalman.KalmanFilter`` (the same
 operations in the same order: ``x = F x + B u``, ``P = F P F' + Q``; the update
 with the Joseph form ``P = (I - K H) P (I - K H)' + K R K'``), for a scalar
-measurement. They are written out here instead of imported because
-``filterpy.kalman`` cannot be imported alone: its package imports every filter
-it has and ``filterpy.stats``, which imports ``scipy.stats`` -- 1.3 s of the
-interpreter's start-up on this kind of machine, 10 % of a 10 s clip's whole
-run, for a class whose per-frame work is a few 2x2 to 6x6 products. filterpy
-stays the reference: the tests run the same flights through filterpy's
-functional ``predict``/``update`` and require the same numbers
-(``tests/test_gaussian.py``, ``tests/test_smoothing.py``).
+measurement: as a class (:class:`LinearKalman`), as functions of one state
+(:func:`predict`, :func:`update`) and as functions of a stack of states that
+share ``F``, ``B`` and ``H`` but not their noise (:func:`predict_stacked`,
+:func:`update_stacked`: one pass over a record serves many noise levels).
+They are written out here instead of imported because ``filterpy.kalman``
+cannot be imported alone: its package imports every filter it has and
+``filterpy.stats``, which imports ``scipy.stats``, a large share of the
+interpreter's start-up for a class whose per-frame work is a few 2x2 to 6x6
+products (docs/decisions.md: stabcli.intention.gaussian). filterpy stays the
+reference: the tests run the same flights through filterpy's functional
+``predict``/``update`` and require the same numbers (``tests/test_gaussian.py``,
+``tests/test_smoothing.py``).
 """
 
 from __future__ import annotations
@@ -91,3 +95,66 @@ def update(x: Array, P: Array, z: float, R: Array, H: Array) -> tuple[Array, Arr
     K = PHT / S
     I_KH = np.eye(len(x)) - np.outer(K, h)
     return x + K * y, I_KH @ P @ I_KH.T + np.outer(K, K) * R[0, 0]
+
+
+def predict_stacked(x: Array, P: Array, F: Array, Q: Array, u: Array | None = None,
+                    B: Array | None = None) -> tuple[Array, Array]:
+    """:func:`predict` of ``g`` states at once that share ``F`` and ``B``.
+
+    Parameters
+    ----------
+    x : array, shape (g, n)
+        The states, one per row.
+    P : array, shape (g, n, n)
+        Their covariances.
+    F : array, shape (n, n)
+    Q : array, shape (n, n) or (g, n, n)
+        The process noise: one for all, or one per state.
+    u : array, shape (m,), optional
+        The known input, the same for every state.
+    B : array, shape (n, m), optional
+
+    Returns
+    -------
+    x : array, shape (g, n)
+    P : array, shape (g, n, n)
+    """
+    x = x @ F.T
+    if B is not None and u is not None:
+        x = x + (B @ u)[None, :]
+    return x, F @ P @ F.T + Q
+
+
+def update_stacked(x: Array, P: Array, z: float, R: Array, H: Array) -> tuple[Array, Array, Array, Array]:
+    """:func:`update` of ``g`` states at once with the same scalar ``z`` (Joseph form).
+
+    Parameters
+    ----------
+    x : array, shape (g, n)
+        The prior states, one per row.
+    P : array, shape (g, n, n)
+        Their covariances.
+    z : float
+        The measurement.
+    R : array, shape (g,)
+        The measurement variance of each state.
+    H : array, shape (1, n)
+        The measurement row, the same for every state.
+
+    Returns
+    -------
+    x : array, shape (g, n)
+    P : array, shape (g, n, n)
+    y : array, shape (g,)
+        The innovations ``z - H x_prior``.
+    S : array, shape (g,)
+        Their predicted variances ``H P_prior H' + R``.
+    """
+    h = H[0]
+    y = z - x @ h
+    PHT = P @ h
+    S = PHT @ h + R
+    K = PHT / S[:, None]
+    I_KH = np.eye(len(h))[None, :, :] - K[:, :, None] * h[None, None, :]
+    P = I_KH @ P @ np.swapaxes(I_KH, 1, 2) + K[:, :, None] * K[:, None, :] * R[:, None, None]
+    return x + K * y[:, None], P, y, S

@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 
 from stabcli.config import FilterConfig
 from stabcli.intention.kalman import IntentionEstimator
+from stabcli.intention.replay import likelihoods
 from stabcli.types import POSE_COLUMN, MotionTrack
 
 #: Standard deviation (s) of the Gaussian whose smoothing is taken as the slow (intended) path.
@@ -221,7 +222,7 @@ def choose_model_noise(intention: IntentionEstimator,
         base_q = intention.configured_model_noise[ch]
         base_r = intention.configured_jitter[ch]
         grid = [(q, r) for q in MODEL_NOISE_FACTORS for r in MODEL_JITTER_FACTORS]
-        lls, updates = intention.likelihoods(ch, [(base_q * q, base_r * r) for q, r in grid])
+        lls, updates = likelihoods(intention, ch, [(base_q * q, base_r * r) for q, r in grid])
         scores = [(q, r, float(ll), updates) for (q, r), ll in zip(grid, lls)]
         if updates < MIN_FRAMES:
             per_channel[ch] = {"factor": 1.0, "jitter_factor": 1.0, "updates": updates,
