@@ -47,7 +47,7 @@ from stabcli.compensation.warping import Bounds, crop_zoom, output_matrix
 from stabcli.config import HorizonMode, StabilizerConfig
 from stabcli.errors import ConfigError, ControlLogError, InputError, VideoError
 from stabcli.geometry import Similarity
-from stabcli.intention.kalman import horizon_mode, level_horizon
+from stabcli.intention.horizon import horizon_mode, level_horizon
 from stabcli.intention.tuning import FilterTuning, tune_filter
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
