@@ -41,7 +41,7 @@ def test_unknown_method_is_a_usage_error(small_flight: Path, tmp_path: Path) -> 
 def test_stabilize_method_choices_are_the_registry() -> None:
     import click
 
-    from stabcli.cli import stabilize
+    from stabcli.cli.stabilize import stabilize
     from stabcli.smoothers.registry import SMOOTHERS
 
     (method,) = [p for p in stabilize.params if p.name == "method"]

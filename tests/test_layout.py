@@ -264,7 +264,7 @@ def test_the_graph_sees_the_real_imports(stabcli_graph: tuple[dict[str, set[str]
     assert "stabcli.motion.estimation" in graph["stabcli.stabilizer"]
     assert "stabcli.errors" in graph["stabcli.config"]
     # A function-level import in the CLI.
-    assert any(e.source == "stabcli.cli" and e.where == "in function" for e in edges)
+    assert any(e.source.startswith("stabcli.cli.") and e.where == "in function" for e in edges)
 
 
 def test_no_import_cycle(stabcli_graph: tuple[dict[str, set[str]], list[Import]]) -> None:

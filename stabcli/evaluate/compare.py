@@ -41,12 +41,13 @@ from stabcli.evaluate.latency import latency_frames
 from stabcli.evaluate.path_error import intended_path_error, output_poses, rmse_eq10, view_centres
 from stabcli.evaluate.transform_metrics import cropping_ratio, distortion_score, stability_score
 from stabcli.geometry import Similarity
+from stabcli.intention.model_choice import ModelSpec, model_file, resolve_model
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.records import read_params_poses, read_truth_csv
 from stabcli.io.reports import write_reports
 from stabcli.io.videoreader import VideoReader
-from stabcli.jobs.prepare import read_log
+from stabcli.jobs.prepare import read_log, refuse_overwriting_inputs
 from stabcli.jobs.run import stabilize_file
 from stabcli.jobs.settings import ControlsOptions, StabilizeJob, pattern_path
 from stabcli.smoothers import registry
@@ -344,8 +345,7 @@ def compare_videos(
     methods: list[str],
     config: StabilizerConfig,
     controls: ControlsOptions,
-    model: VehicleModel,
-    model_source: str,
+    model: ModelSpec = None,
     truth: Path | None = None,
     truth_pattern: str | None = None,
     plots: bool = True,
@@ -355,12 +355,24 @@ def compare_videos(
     """``stabcli compare``: every method on each video, one report across them.
 
     Each video's log comes from ``controls`` (one path, or a pattern), its
-    truth from ``truth`` or ``truth_pattern``. Returns the report paths
-    (``compare.csv``, ``compare.json``, ``compare.md``, published together:
-    a failed write leaves an earlier set whole); writes the plots and,
-    with ``write_videos``, each method's stabilized video into
-    ``output_dir/videos/METHOD/``.
+    truth from ``truth`` or ``truth_pattern``; ``model`` is ``--model`` (one
+    model for every video: a file, a shipped name or a
+    :class:`~stabcli.intention.model_choice.ModelChoice`). Returns the report
+    paths (``compare.csv``, ``compare.json``, ``compare.md``, published together:
+    a failed write leaves an earlier set whole); writes the plots and, with
+    ``write_videos``, each method's stabilized video into ``output_dir/videos/METHOD/``.
+
+    Raises
+    ------
+    OverwriteError
+        Before any work, when an output names one of the inputs.
     """
+    inputs = [*videos, *([p] if (p := model_file(model)) is not None else []), *([truth] if truth else [])]
+    for v in videos:
+        inputs += [p for p in (controls.log_path(v), pattern_path(truth_pattern, v) if truth_pattern else None)
+                   if p is not None]
+    refuse_overwriting_inputs(compare_outputs(output_dir, list(videos), plots), inputs)
+    vehicle, model_source = resolve_model(model)
     offset = controls.offset if isinstance(controls.offset, float) else 0.0
     all_results: list[MethodResult] = []
     facts: list[dict[str, Any]] = []
@@ -372,7 +384,7 @@ def compare_videos(
         if progress is not None:
             progress(f"{video}: estimating motion")
         try:
-            results, fact, track = evaluate(video, methods=methods, controls=series, model=model, truth=tr,
+            results, fact, track = evaluate(video, methods=methods, controls=series, model=vehicle, truth=tr,
                                             config=config, progress=progress)
         except ValueError as exc:
             raise InputError(f"{tpath or video}: {exc}") from None
@@ -387,7 +399,7 @@ def compare_videos(
                 spec = registry.method(res.method)
                 auto = spec.identifies_model
                 decided = RunDecisions(offset=None if series is None else Decided(offset, "given"),
-                                       model=Decided(res.model if auto else model,
+                                       model=Decided(res.model if auto else vehicle,
                                                      AUTO_SOURCE if auto else model_source))
                 plan = PlanState(video, config, spec.base, controls=series, decisions=decided)
                 stabilize_file(StabilizeJob(video=video, output_dir=output_dir / "videos" / res.method, plan=plan,

@@ -11,7 +11,8 @@ from __future__ import annotations
 import json
 import logging
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,7 +20,7 @@ import cv2
 
 from stabcli.errors import StabcliError, Terminated
 from stabcli.io.files import clean_stale_temporaries
-from stabcli.jobs.prepare import prepare_job
+from stabcli.jobs.prepare import input_plan, prepare_job
 from stabcli.jobs.processes import frozen_for_fork, worker_init
 from stabcli.jobs.run import stabilize_file
 from stabcli.jobs.settings import OutputPaths, RunSettings
@@ -101,6 +102,34 @@ def _complete_set(summary_path: Path) -> bool:
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return False
     return True
+
+
+#: A progress bar for one input: ``(video, passes over it) -> context giving the per-frame callback``.
+ProgressFor = Callable[[Path, int], AbstractContextManager[ProgressCallback | None]]
+
+
+def stabilize_batch(videos: list[Path], settings: RunSettings, *, workers: int = 1, skip_existing: bool = False,
+                    progress: ProgressFor | None = None) -> Iterator[InputResult]:
+    """Every input of a ``stabilize`` run, each one's result as it ends.
+
+    With ``skip_existing``, an input whose outputs are complete is not run
+    again (:func:`skipped_result`). The rest run here one by one (``progress``
+    draws a bar for each), or in ``workers`` processes (:func:`stabilize_many`).
+    """
+    todo: list[Path] = []
+    for v in dict.fromkeys(videos):
+        done = skipped_result(v, settings) if skip_existing else None
+        if done is not None:
+            yield done
+        else:
+            todo.append(v)
+    if workers > 1 and len(todo) > 1:
+        yield from stabilize_many(todo, settings, workers)
+        return
+    passes = input_plan(settings, settings.controls.given).passes
+    for v in todo:
+        with progress(v, passes) if progress is not None else nullcontext() as bar:
+            yield stabilize_input(v, settings, bar)
 
 
 def stabilize_many(videos: list[Path], settings: RunSettings, workers: int) -> Iterator[InputResult]:

@@ -1,0 +1,155 @@
+"""``stabcli stabilize``: check the arguments, build the run's settings, report each input's result."""
+
+from __future__ import annotations
+
+import sys
+from contextlib import AbstractContextManager
+from pathlib import Path
+
+import click
+
+from stabcli.cli.options import (
+    MODEL_METAVAR,
+    Commands,
+    InputFile,
+    ModelOption,
+    OutputOptions,
+    commands_options,
+    compensation_options,
+    encoder_options,
+    estimation_options,
+    filter_options,
+    output_options,
+)
+from stabcli.cli.progress import frame_count, frames_bar, on_terminal
+from stabcli.cli.running import EXIT_INCOMPLETE, run
+from stabcli.config import (
+    FAILURE_POLICIES,
+    CompensationConfig,
+    EncoderConfig,
+    EstimationConfig,
+    FilterConfig,
+    StabilizerConfig,
+)
+from stabcli.errors import ConfigError
+from stabcli.smoothers.registry import METHOD_NAMES
+from stabcli.types import ProgressCallback
+
+#: An output folder named like this is almost surely a mistyped output file.
+VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v", ".mkv", ".avi", ".webm", ".ts")
+
+
+@click.command(short_help="Stabilize videos, with the pilot's commands when given.")
+@click.argument("videos", metavar="VIDEO...", nargs=-1, required=True, type=InputFile)
+@commands_options(required=False, pattern_help=(
+    "Control log of each input from its name, e.g. '{stem}.mcap' or 'logs/{stem}.csv' "
+    "(relative to the video's folder; {stem}, {name}, {dir} are replaced). For batch runs."))
+@click.option("--model", "model_path", type=ModelOption, default=None, metavar=MODEL_METAVAR,
+              help="Vehicle model: auto (identified on this flight by an analysis pass, as stabcli identify does; "
+                   "each channel uses its fitted commands only where their held-out error is clearly below no "
+                   "input, else the no-command filter; the final line and the summary's model.auto say which), "
+                   "a model JSON file (stabcli identify writes one) or a shipped model: default "
+                   "(an angle-mode quadrotor with a forward camera, paper Table 1: scale <- pitch, x <- roll + yaw, "
+                   "y <- altitude) or fpv (an acro FPV quad with a hard-mounted camera: angle <- roll, x <- yaw, "
+                   "y <- pitch) [default: auto; other methods than kalman-control: default].")
+@filter_options
+@click.option("--on-failure", type=click.Choice(FAILURE_POLICIES), default="predict", show_default=True,
+              help="Policy for frames whose motion cannot be estimated: predict (use the filter's prediction) or "
+                   "identity (assume no motion). Either way the frame's status is in the params CSV.")
+@click.option("--method", type=click.Choice(METHOD_NAMES), default=None,
+              help="Smoothing method [default: kalman-control with commands, kalman without]. The Kalman filters "
+                   "run in one causal pass; the others (as in compare) read the whole motion first.")
+@estimation_options
+@compensation_options
+@encoder_options
+@output_options
+def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | str | None, filter_config: FilterConfig,
+              on_failure: str, method: str | None, estimation: EstimationConfig, compensation: CompensationConfig,
+              encoder: EncoderConfig, output: OutputOptions) -> None:
+    """Stabilize each VIDEO, using the pilot's commands when --controls (or --controls-pattern) is given.
+
+    Writes <stem>.stabilized.mp4 (same frame count and timestamps, audio
+    copied), <stem>.side_by_side.mp4, <stem>.params.csv (one row per frame) and
+    <stem>.summary.json into --output-dir. With several inputs, a failing one
+    does not stop the others; the exit code is 1 if any failed.
+    """
+    from stabcli.io.stdout import StdoutLines
+    from stabcli.jobs.batch import InputResult, stabilize_batch
+    from stabcli.jobs.prepare import check_batch
+    from stabcli.jobs.settings import OutputPaths, RunSettings, pattern_path
+
+    out_dir, quiet, controls = output.output_dir, output.quiet, commands.controls
+    _check_arguments(videos, controls.path, controls.pattern, out_dir)
+    if controls.pattern is not None:
+        try:
+            pattern_path(controls.pattern, videos[0])
+        except ConfigError as exc:
+            raise click.UsageError(f"--controls-pattern {exc}") from None
+    try:
+        config = StabilizerConfig(estimation=estimation, filter=filter_config, compensation=compensation,
+                                  on_failure=on_failure)  # type: ignore[arg-type]
+    except ConfigError as exc:
+        raise click.UsageError(str(exc)) from None
+    settings = RunSettings(output_dir=out_dir, config=config, encoder=encoder, controls=controls,
+                           model_path=commands.model(model_path), method=method, plot=output.plot)
+    if output.plot:
+        from stabcli.io.figures import pyplot
+
+        run(pyplot)  # matplotlib missing: say so before any work
+    run(lambda: check_batch(list(videos), settings))
+    earlier = {str(v) for v in videos if OutputPaths.for_input(v, out_dir).summary.exists()}
+    stdout = StdoutLines()
+    results: list[InputResult] = []
+
+    def report(res: InputResult) -> None:
+        results.append(res)
+        if output.json_lines:
+            stdout.line(res.json_line())
+        if res.skipped:
+            if not quiet:
+                click.echo(f"{res.input}: skipped: outputs exist in {out_dir}", err=True)
+            return
+        if res.ok and res.input in earlier and not quiet:
+            click.echo(f"{res.input}: replaced existing outputs in {out_dir}", err=True)
+        if not res.ok:
+            click.echo(f"Error: {res.error}", err=True)
+        elif not quiet and res.summary is not None:
+            click.echo(res.summary.final_line(), err=True)
+            for line in res.summary.warning_lines():
+                click.echo(line, err=True)
+
+    def bar(video: Path, passes: int) -> AbstractContextManager[ProgressCallback | None]:
+        frames = frame_count(video) if on_terminal(quiet) else None
+        return frames_bar(video.name, quiet, frames * passes if frames else None)
+
+    def run_all() -> None:
+        for res in stabilize_batch(list(videos), settings, workers=output.jobs, skip_existing=output.skip_existing,
+                                   progress=bar):
+            report(res)
+
+    run(run_all)
+    failed = [r for r in results if not r.ok]
+    if failed:
+        if len(videos) > 1 and not quiet:
+            click.echo(f"{len(failed)} of {len(results)} inputs failed", err=True)
+        sys.exit(1)
+    if any(r.summary is not None and not r.summary.complete for r in results):
+        sys.exit(EXIT_INCOMPLETE)
+
+
+def _check_arguments(videos: tuple[Path, ...], controls: Path | None, pattern: str | None, out_dir: Path) -> None:
+    """Usage errors a run would only find later: an output folder named like a video, two ways to the
+    logs, one log for several videos, two inputs writing the same outputs."""
+    if out_dir.suffix.lower() in VIDEO_SUFFIXES and not out_dir.is_dir():
+        raise click.UsageError(f"-o {out_dir}: names the output folder, and this looks like a video file name "
+                               f"(stabcli writes <stem>.stabilized.mp4 and the other outputs into the folder)")
+    if controls is not None and pattern is not None:
+        raise click.UsageError("give --controls or --controls-pattern, not both")
+    if controls is not None and len(videos) > 1:
+        raise click.UsageError("--controls names one log; for several videos use --controls-pattern '{stem}.csv'")
+    stems: dict[str, Path] = {}
+    for v in videos:
+        if v.stem in stems and stems[v.stem].resolve() != v.resolve():
+            raise click.UsageError(f"{stems[v.stem]} and {v} would write the same outputs in {out_dir} "
+                                   f"(same name): run them into different --output-dir folders")
+        stems[v.stem] = v
