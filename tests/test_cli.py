@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import re
 from pathlib import Path
@@ -163,3 +164,25 @@ def test_readme_documents_every_params_column() -> None:
 @pytest.mark.parametrize("cmd", ["stabilize", "synth"])
 def test_man_page_lists_commands(cmd: str) -> None:
     assert cmd in (ROOT / "man" / "stabcli.1").read_text()
+
+
+def test_the_cli_reference_is_current() -> None:
+    """docs/cli.md is generated from --help: stale, it fails here (regenerate it, as the message says)."""
+    spec = importlib.util.spec_from_file_location("make_cli_md", ROOT / "docs" / "make_cli_md.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert (ROOT / "docs" / "cli.md").read_text() == module.render_cli_md(), (
+        "docs/cli.md is stale: run python docs/make_cli_md.py > docs/cli.md")
+
+
+def test_a_stale_cli_reference_is_found(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The check above can fail: a help text changed after the page was written."""
+    spec = importlib.util.spec_from_file_location("make_cli_md", ROOT / "docs" / "make_cli_md.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    before = module.render_cli_md()
+    synth = module.cli.commands["synth"]
+    monkeypatch.setattr(synth, "help", (synth.help or "") + " Changed.")
+    assert module.render_cli_md() != before

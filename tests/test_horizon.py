@@ -1,4 +1,4 @@
-"""The level horizon (issue 11): a slow random walk holds the roll level under pure roll jitter,
+"""The level horizon (intention/horizon.py): a slow random walk holds the roll level under pure roll jitter,
 and auto picks 'follow' when the measured roll wanders on purpose."""
 
 from __future__ import annotations

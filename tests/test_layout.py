@@ -383,3 +383,154 @@ def test_a_layering_violation_is_found_directly_and_through_another_module(tmp_p
     assert bad[0].startswith("fakepkg.phase.direct reaches fakepkg.jobs: fakepkg.phase.direct -> fakepkg.jobs")
     assert bad[1].startswith("fakepkg.phase.indirect reaches fakepkg.jobs: fakepkg.phase.indirect -> fakepkg.core")
     assert "core.py:2, in function" in bad[1]
+
+
+# --- the layers, bottom to top ----------------------------------------------------------------------------------
+
+#: The base layer: the nouns every layer uses (config, errors, types, geometry) ...
+BASE = ("stabcli.config", "stabcli.errors", "stabcli.types", "stabcli.geometry")
+#: ... and the layers above it, in order: a module imports only its own layer and those below.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    BASE,
+    PHASES,
+    ("stabcli.stabilizer",),
+    ("stabcli.analysis",),
+    ("stabcli.jobs",),
+    ("stabcli.evaluate", "stabcli.synth"),
+    ("stabcli.cli", "stabcli.__main__"),
+)
+
+
+def layer_of(module: str) -> int | None:
+    for i, layer in enumerate(LAYERS):
+        if _in(module, layer):
+            return i
+    return None
+
+
+def upward_arrows(edges: list[Import]) -> list[str]:
+    """Edges from a module to a module of a higher layer."""
+    out = []
+    for e in edges:
+        a, b = layer_of(e.source), layer_of(e.target)
+        if a is not None and b is not None and b > a:
+            out.append(str(e))
+    return out
+
+
+def test_every_module_has_a_layer(stabcli_graph: tuple[dict[str, set[str]], list[Import]]) -> None:
+    graph, _ = stabcli_graph
+    assert [m for m in graph if m != "stabcli" and layer_of(m) is None] == []
+
+
+def test_the_base_layer_imports_only_the_base_layer(stabcli_graph: tuple[dict[str, set[str]], list[Import]]) -> None:
+    _, edges = stabcli_graph
+    bad = [str(e) for e in edges if _in(e.source, BASE) and not _in(e.target, BASE)]
+    assert not bad, "\n" + "\n".join(bad)
+
+
+def test_no_upward_arrow(stabcli_graph: tuple[dict[str, set[str]], list[Import]]) -> None:
+    _, edges = stabcli_graph
+    bad = upward_arrows(edges)
+    assert not bad, "\n" + "\n".join(bad)
+
+
+def test_an_upward_arrow_is_found(tmp_path: Path) -> None:
+    pkg = _package(tmp_path, {"__init__.py": "", "types.py": "from fakepkg import jobs\n", "jobs.py": ""})
+    _, edges = import_graph(pkg)
+    renamed = [Import(e.source.replace("fakepkg", "stabcli"), e.target.replace("fakepkg", "stabcli"), e.path, e.line,
+                      e.where) for e in edges]
+    assert upward_arrows(renamed) == ["stabcli.types -> stabcli.jobs  (types.py:1, top level)"]
+
+
+# --- only io/ opens files for writing ---------------------------------------------------------------------------
+
+#: Calls that write a file whatever their arguments.
+WRITING_CALLS = {"write_text", "write_bytes", "savefig", "imwrite", "replace", "rename", "copyfile", "copy",
+                 "copy2", "move", "save", "savez", "savez_compressed", "dump"}
+#: Receivers of ``replace``/``rename``/``copy``/``dump``/``save`` that make them file writes.
+WRITING_RECEIVERS = {"os": {"replace", "rename", "open"}, "shutil": {"copyfile", "copy", "copy2", "move"},
+                     "np": {"save", "savez", "savez_compressed"}, "numpy": {"save", "savez", "savez_compressed"},
+                     "json": {"dump"}, "pickle": {"dump"}, "cv2": {"imwrite"}}
+
+
+def _mode_writes(node: ast.Call, position: int) -> bool:
+    mode: ast.expr | None = node.args[position] if len(node.args) > position else None
+    for kw in node.keywords:
+        if kw.arg == "mode":
+            mode = kw.value
+    return isinstance(mode, ast.Constant) and isinstance(mode.value, str) and any(c in mode.value for c in "wax+")
+
+
+def file_writes(tree: ast.AST) -> list[tuple[int, str]]:
+    """``(line, what)`` of every call in ``tree`` that opens or replaces a file for writing."""
+    out = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Call):
+            continue
+        f = node.func
+        if isinstance(f, ast.Name) and f.id == "open" and _mode_writes(node, 1):
+            out.append((node.lineno, "open(..., write mode)"))
+        elif isinstance(f, ast.Attribute):
+            receiver = f.value.id if isinstance(f.value, ast.Name) else None
+            if f.attr == "open" and receiver not in WRITING_RECEIVERS and receiver != "av" and _mode_writes(node, 0):
+                out.append((node.lineno, ".open(write mode)"))
+            elif f.attr == "open" and receiver == "av" and _mode_writes(node, 1):
+                out.append((node.lineno, "av.open(..., write mode)"))
+            elif receiver in WRITING_RECEIVERS and f.attr in WRITING_RECEIVERS[receiver]:
+                out.append((node.lineno, f"{receiver}.{f.attr}"))
+            elif receiver not in WRITING_RECEIVERS and f.attr in ("write_text", "write_bytes", "savefig"):
+                out.append((node.lineno, f".{f.attr}"))
+    return sorted(out)
+
+
+def test_only_io_opens_files_for_writing() -> None:
+    bad = []
+    for name, path in module_names(PACKAGE_DIR).items():
+        if _in(name, ("stabcli.io",)):
+            continue
+        for line, what in file_writes(ast.parse(path.read_text(encoding="utf-8"))):
+            bad.append(f"{name}:{line}: {what}")
+    assert not bad, "\n" + "\n".join(bad)
+
+
+@pytest.mark.parametrize("code", [
+    "open(p, 'w')", "open(p, mode='ab')", "p.open('w', encoding='utf-8')", "p.write_text('x')", "p.write_bytes(b'')",
+    "fig.savefig(p)", "os.replace(a, b)", "os.rename(a, b)", "shutil.copy(a, b)", "np.save(p, a)",
+    "json.dump(d, fh)", "cv2.imwrite(p, img)", "av.open(p, 'w')", "os.open(p, os.O_WRONLY)",
+])
+def test_a_file_write_is_found(code: str) -> None:
+    assert len(file_writes(ast.parse(code))) == 1
+
+
+@pytest.mark.parametrize("code", ["open(p)", "p.open()", "p.open('rb')", "av.open(p)", "p.read_text()", "s.replace('a', 'b')"])
+def test_a_read_is_not_a_write(code: str) -> None:
+    assert file_writes(ast.parse(code)) == []
+
+
+# --- methods know themselves ------------------------------------------------------------------------------------
+
+
+def method_literals(tree: ast.AST, names: set[str]) -> list[tuple[int, str]]:
+    """``(line, name)`` of every string constant that is exactly a method name."""
+    return sorted((n.lineno, n.value) for n in ast.walk(tree)
+                  if isinstance(n, ast.Constant) and isinstance(n.value, str) and n.value in names)
+
+
+def test_no_method_name_is_compared_outside_the_registry() -> None:
+    """A method's name is a literal only in ``smoothers/registry.py``; everything else asks its ``MethodSpec``.
+    ``none`` is left out: it is also the word for "no command" and "no model" in ``--map`` and the summary."""
+    from stabcli.smoothers.registry import METHODS
+
+    names = {m.name for m in METHODS} - {"none"}
+    bad = []
+    for name, path in module_names(PACKAGE_DIR).items():
+        if name == "stabcli.smoothers.registry":
+            continue
+        bad += [f"{name}:{line}: {value!r}" for line, value in method_literals(ast.parse(path.read_text()), names)]
+    assert not bad, "\n" + "\n".join(bad)
+
+
+def test_a_method_literal_is_found() -> None:
+    code = 'if method == "kalman-control":\n    pass\nhelp = "kalman-control with commands"\n'
+    assert method_literals(ast.parse(code), {"kalman-control"}) == [(1, "kalman-control")]

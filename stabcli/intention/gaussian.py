@@ -14,7 +14,7 @@ interpreter's start-up for a class whose per-frame work is a few 2x2 to 6x6
 products (docs/decisions.md: stabcli.intention.gaussian). filterpy stays the
 reference: the tests run the same flights through filterpy's functional
 ``predict``/``update`` and require the same numbers (``tests/test_gaussian.py``,
-``tests/test_smoothing.py``).
+``tests/test_kalman.py``).
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ Channels and their states (all causal, one frame at a time):
   first frame are not known: they are taken as 0 with the variance of the
   initial state (:func:`step_noise`), as a delay line of ``d + 1`` such
   states would hold them. The filter equals that delay-line filter
-  (``tests/test_smoothing.py``) with ``2 + 2 m`` states whatever the dead
+  (``tests/test_kalman.py``) with ``2 + 2 m`` states whatever the dead
   time: a dead time of ``d`` frames costs a ring buffer of ``d + 1`` numbers
   per input, not ``d`` states.
 * The **no-input filter** (:func:`free_model`) for the same channels is a

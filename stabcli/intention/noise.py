@@ -182,8 +182,7 @@ def choose_noise(config: FilterConfig, track: MotionTrack | None) -> tuple[Filte
 #: channel). None above 1: a larger likelihood under more model noise is as often shake the
 #: configured jitter level understates (non-white shake, or a low frame rate, where the per-frame
 #: jitter exceeds its 30 fps density) as model error, and more model noise would then pass more of
-#: it (measured: 4x chosen at 10 fps on bench flights with a good model, 30 % more error); a model
-#: that does not fit is the fallback's to drop. Below about 0.1 the likelihood is flat (the drift
+#: it (docs/decisions.md: MODEL_NOISE_FACTORS); a model that does not fit is the fallback's to drop. Below about 0.1 the likelihood is flat (the drift
 #: state and the jitter then set the filter), so the grid stops there.
 MODEL_NOISE_FACTORS = (0.1, 0.25, 0.5, 1.0)
 #: The factors of the jitter (standard deviation) the commanded filter's measurement noise is chosen

@@ -208,6 +208,15 @@ def describe_os_error(exc: BaseException) -> str:
     return str(msg).strip().rstrip(".") or type(exc).__name__
 
 
+def text_output(path: Path) -> TextIO:
+    """Open ``path`` to write a text output: UTF-8, ``\\n`` line ends (the caller closes it).
+
+    Outputs are written under a temporary name (:func:`temporary_path`) and
+    published when complete (:func:`publish`); this is where they are opened.
+    """
+    return path.open("w", encoding="utf-8", newline="\n")
+
+
 @contextmanager
 def atomic_write(path: Path) -> Iterator[TextIO]:
     """Write text to a temporary file next to ``path``; rename it to ``path`` when the block ends cleanly.

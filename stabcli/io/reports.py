@@ -9,11 +9,13 @@ and renames them into place together only once every one is written
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from stabcli.errors import OutputError
-from stabcli.io.files import describe_os_error, folder_lock, publish, temporary_path
+from stabcli.io.files import describe_os_error, folder_lock, publish, temporary_path, text_output
 
 
 def write_reports(folder: Path, reports: Sequence[tuple[str, str]]) -> list[Path]:
@@ -64,3 +66,12 @@ def write_reports(folder: Path, reports: Sequence[tuple[str, str]]) -> list[Path
     except OSError as exc:
         raise OutputError(f"{folder}: cannot write the reports ({describe_os_error(exc)})") from None
     return finals
+
+
+def write_json(path: Path, document: Any) -> None:
+    """Write a JSON document whole to ``path`` (indented, a final newline; values JSON cannot hold as text).
+
+    ``path`` is a temporary that the caller publishes with the other outputs of its set.
+    """
+    with text_output(path) as fh:
+        fh.write(json.dumps(document, indent=2, default=str) + "\n")

@@ -11,7 +11,6 @@ folder, renaming them all only when everything succeeded.
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import time
 from collections import Counter
@@ -28,8 +27,16 @@ from stabcli.analysis.plan import FrameStepper, RunDecisions, finish
 from stabcli.compensation.compositing import side_by_side_planes, side_by_side_size
 from stabcli.compensation.warping import warp_yuv420
 from stabcli.errors import InputError, OutputError
-from stabcli.io.files import clean_stale_temporaries, describe_os_error, folder_lock, publish, temporary_path
+from stabcli.io.files import (
+    clean_stale_temporaries,
+    describe_os_error,
+    folder_lock,
+    publish,
+    temporary_path,
+    text_output,
+)
 from stabcli.io.records import ParamsWriter, read_params_csv, read_params_poses
+from stabcli.io.reports import write_json
 from stabcli.io.threads import THREADS, EncodeThread, prefetched
 from stabcli.io.videoreader import DecodedFrame, VideoReader
 from stabcli.io.videowriter import VideoWriter, copy_packet
@@ -241,7 +248,7 @@ def _run_job(job: StabilizeJob, paths: OutputPaths, progress: ProgressCallback |
                                         info.nominal_dt_s)
             writers = _Writers(job, paths, reader, tally)
             offset = decisions.offset
-            with tmp_params.open("w", newline="", encoding="utf-8") as fh:
+            with text_output(tmp_params) as fh:
                 params = ParamsWriter(fh, {
                     "controls_offset_s": "" if job.controls is None else f"{0.0 if offset is None else offset.value:.6f}",
                     "offset_method": "" if job.controls is None else
@@ -265,7 +272,7 @@ def _run_job(job: StabilizeJob, paths: OutputPaths, progress: ProgressCallback |
             "side_by_side": writers.sbs.tmp_path.stat().st_size if writers.sbs is not None else None,
             "params": tmp_params.stat().st_size,
         })
-        tmp_summary.write_text(json.dumps(summary.to_json(), indent=2, default=str) + "\n", encoding="utf-8")
+        write_json(tmp_summary, summary.to_json())
         # Everything is written: publish all outputs, the summary last (the
         # commit marker); a side-by-side video or plot of an earlier run goes
         # with the old set.

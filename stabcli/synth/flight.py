@@ -32,11 +32,11 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 from stabcli.errors import OutputError
 from stabcli.intention.vehicle import VehicleModel
-from stabcli.io.files import describe_os_error, folder_lock, publish, temporary_path
+from stabcli.io.files import describe_os_error, folder_lock, publish, temporary_path, text_output
 from stabcli.io.models import synthetic_vehicle
 from stabcli.io.videowriter import VideoWriter
 from stabcli.synth.config import SynthConfig
@@ -92,19 +92,15 @@ def _fmt(value: float, decimals: int) -> str:
     return s
 
 
-def _open_text(path: Path) -> TextIO:
-    return open(path, "w", encoding="utf-8", newline="\n")
-
-
 def _write_controls(path: Path, truth: FlightTruth) -> None:
-    with _open_text(path) as fh:
+    with text_output(path) as fh:
         fh.write(CONTROLS_HEADER + "\n")
         for t, row in zip(truth.control_times_s, truth.controls):
             fh.write(_fmt(float(t), 6) + "," + ",".join(_fmt(float(v), 4) for v in row) + "\n")
 
 
 def _write_truth(path: Path, truth: FlightTruth) -> None:
-    with _open_text(path) as fh:
+    with text_output(path) as fh:
         fh.write(TRUTH_HEADER + "\n")
         for k in range(truth.time_s.shape[0]):
             cells = [str(k), _fmt(float(truth.time_s[k]), 6)]
@@ -137,7 +133,7 @@ def _write_metadata(path: Path, cfg: SynthConfig, model: VehicleModel) -> None:
         "scene": {"image": "stabcli/data/scene.jpg", "margin": SCENE_MARGIN},
         "model": model.to_json(),
     }
-    with _open_text(path) as fh:
+    with text_output(path) as fh:
         fh.write(json.dumps(doc, indent=2) + "\n")
 
 

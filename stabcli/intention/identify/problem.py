@@ -218,8 +218,8 @@ def level_axes(log: MotionTrack) -> MotionTrack:
 
     The path is measured in the axes of frame 0, which that frame's roll jitter turns; the
     commands move the camera along the level axes. Unturned, a commanded sideways motion leaks
-    into the vertical channel by ``sin`` of that roll (1.3 degrees on a bench training flight:
-    2.3 % of the sideways motion, which the vertical fit then takes as noise or as a command). The
+    into the vertical channel by ``sin`` of that roll (docs/decisions.md: level_axes), which the
+    vertical fit then takes as noise or as a command. The
     level axes are the median measured roll in frame 0's axes (the horizon is level on average;
     the stabilize filter turns the model's motion by its causal estimate of the same angle,
     :meth:`~stabcli.intention.kalman.IntentionEstimator.predict`). Only where no command drives the

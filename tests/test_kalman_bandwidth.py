@@ -1,4 +1,4 @@
-"""Issue 11: the filters' bandwidth in Hz does not depend on the frame rate (noise stated as a
+"""The filters' bandwidth in Hz does not depend on the frame rate (noise stated as a
 density: the per-frame jitter holds at 30 fps)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Hostile control logs and model files (issue 13): inputs the formats allow that used to
+"""Bad control logs and model files: inputs the formats allow that could
 crash, hang or exhaust memory.
 
 * CR-only line endings in a CSV log (old Mac style);
@@ -195,7 +195,7 @@ def test_fifo_that_stays_empty_says_so(tmp_path: Path) -> None:
 
 def test_mcap_from_a_fifo_is_streamed(tmp_path: Path) -> None:
     pytest.importorskip("mcap_ros2")
-    from tests.test_controls_ros import COMMANDS, expected_default, write_mcap
+    from tests.test_ros import COMMANDS, expected_default, write_mcap
 
     path = write_mcap(tmp_path / "log.mcap")
     want, want_info = read_controls(path)
@@ -214,7 +214,7 @@ def test_mcap_from_a_fifo_is_streamed(tmp_path: Path) -> None:
 
 def test_truncated_mcap_from_a_pipe_is_one_line(tmp_path: Path) -> None:
     pytest.importorskip("mcap_ros2")
-    from tests.test_controls_ros import write_mcap
+    from tests.test_ros import write_mcap
 
     data = write_mcap(tmp_path / "log.mcap").read_bytes()
     with pipe_path(data[: len(data) // 2]) as p, pytest.raises(ControlLogError) as info:
@@ -224,7 +224,7 @@ def test_truncated_mcap_from_a_pipe_is_one_line(tmp_path: Path) -> None:
 
 def test_bag_from_a_pipe_needs_a_regular_file(tmp_path: Path) -> None:
     pytest.importorskip("rosbags")
-    from tests.test_controls_ros import write_bag1
+    from tests.test_ros import write_bag1
 
     data = write_bag1(tmp_path / "log.bag").read_bytes()
     with pipe_path(data) as p, pytest.raises(ControlLogError) as info:

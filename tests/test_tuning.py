@@ -19,7 +19,7 @@ from stabcli.intention.replay import likelihood, likelihoods
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.flight import write_synthetic_flight
-from tests.test_smoothing import WIDTH, _model, _stick_flight
+from tests.test_kalman import WIDTH, _model, _stick_flight
 
 
 def _run(model: VehicleModel, dt: float, roll: np.ndarray, z: np.ndarray, factor: dict[str, float] | None = None,

@@ -1,4 +1,4 @@
-"""Issue 10: a log whose times do not fit the video, and a command model dropped for much of the
+"""The summary's warnings (jobs/summary.py): a log whose times do not fit the video, and a command model dropped for much of the
 flight, are said (summary 'warnings', a 'warning:' line), not only buried in the summary."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Any command on any channel (issue 12, part 2): the angle driven by the roll stick (acro FPV),
+"""Any command on any channel: the angle driven by the roll stick (acro FPV),
 the horizon modes with such a model, shipped models by name, and the judged case end to end:
 an FPV synth flight identified on another flight of the same vehicle, then stabilized."""
 

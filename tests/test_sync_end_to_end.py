@@ -15,7 +15,7 @@ from stabcli.cli import cli
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.flight import write_synthetic_flight
 
-from .test_controls_ros import write_bag1, write_mcap
+from .test_ros import write_bag1, write_mcap
 
 pytest.importorskip("mcap_ros2")
 pytest.importorskip("rosbags")

@@ -1,4 +1,4 @@
-"""The crop fitted to each video (issue 11): bounds from the corrections it needs, a zoom that
+"""The crop fitted to each video (compensation/crop.py): bounds from the corrections it needs, a zoom that
 hides every border, the causal filter unchanged."""
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 def test_fit_keeps_the_causal_intended_path_and_crops_less(tiny_flight: Path, tmp_path: Path) -> None:
     """With ``--window clamp`` the fitted crop changes only the bounds and the zoom, never the filter
-    (with the default ``project`` the filter is kept inside the fitted window: tests/test_projection.py)."""
+    (with the default ``project`` the filter is kept inside the fitted window: tests/test_plan.py)."""
     outs = {}
     for mode in ("fit", "fixed"):
         r = CliRunner().invoke(cli, ["stabilize", str(tiny_flight / "flight.mp4"), "--controls",

@@ -1,4 +1,4 @@
-"""Issue 13, outputs: inputs are never touched, outputs appear all or nothing, temporaries are
+"""Outputs (io/files.py and the run): inputs are never touched, outputs appear all or nothing, temporaries are
 host-safe, batches survive bugs, signals and closed pipes, option values are checked first."""
 
 from __future__ import annotations

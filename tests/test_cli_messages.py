@@ -1,4 +1,4 @@
-"""Issue 12, rough edges a new user hits: each fixed behaviour as the CLI shows it."""
+"""What the CLI says to a new user at its rough edges: each behaviour as the CLI shows it."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Hostile video input (issue 13): negative pts, extreme aspect ratios, a size change
+"""Bad video input (io/videoreader.py): negative pts, extreme aspect ratios, a size change
 mid-stream, trimmed MP4s, pipes, and names FFmpeg could read as a protocol.
 
 Every input is built here with PyAV; nothing comes from ../shared.
