@@ -381,7 +381,7 @@ class EncoderConfig:
         Size of each half of the comparison video relative to the input.
     side_by_side_preset : str
         Encoder preset of the side-by-side video (a comparison to look at:
-        a fast preset keeps its cost small, see the README's performance section).
+        a fast preset keeps its cost small, see the speed section of docs/results.md).
     side_by_side_crf : int
         Constant rate factor of the side-by-side video.
     """

@@ -147,18 +147,49 @@ def test_man_page_is_generated_from_the_cli() -> None:
         "man/stabcli.1 is stale: run python man/make_manpage.py > man/stabcli.1")
 
 
-def test_man_page_and_readme_list_every_option() -> None:
+def test_man_page_and_cli_reference_list_every_option() -> None:
     man = (ROOT / "man" / "stabcli.1").read_text().replace("\\-", "-")
-    readme = (ROOT / "README.md").read_text()
+    reference = (ROOT / "docs" / "cli.md").read_text()
     for opt in sorted(_options()):
         assert re.search(re.escape(opt) + r"\b", man), f"{opt} missing from man/stabcli.1"
-        assert re.search(re.escape(opt) + r"\b", readme), f"{opt} missing from README.md"
+        assert re.search(re.escape(opt) + r"\b", reference), f"{opt} missing from docs/cli.md"
 
 
-def test_readme_documents_every_params_column() -> None:
-    readme = (ROOT / "README.md").read_text()
+def test_the_guide_documents_every_params_column() -> None:
+    guide = (ROOT / "docs" / "guide.md").read_text()
     for col in PARAMS_COLUMNS:
-        assert f"`{col.name}`" in readme, f"column {col.name} not documented in README.md"
+        assert f"`{col.name}`" in guide, f"column {col.name} not documented in docs/guide.md"
+
+
+def test_the_readme_is_short() -> None:
+    """The README is for a newcomer: what stabcli is, the quick start, the map; the rest is in docs/."""
+    lines = (ROOT / "README.md").read_text().splitlines()
+    assert len(lines) <= 250, f"README.md has {len(lines)} lines; at most 250 (move details to docs/)"
+
+
+def _relative_links(markdown: str) -> list[str]:
+    """The targets of inline links ``[text](target)`` outside code, without a URL scheme or a bare ``#anchor``."""
+    text = re.sub(r"^```.*?^```", "", markdown, flags=re.S | re.M)  # fenced code blocks
+    text = re.sub(r"`[^`\n]*`", "", text)  # inline code
+    targets = re.findall(r"\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)", text)
+    return [t for t in targets if not re.match(r"[A-Za-z][A-Za-z0-9+.-]*:", t) and not t.startswith("#")]
+
+
+def test_relative_links_in_the_documents_point_to_existing_files() -> None:
+    documents = [ROOT / "README.md", ROOT / "CONTRIBUTING.md", *sorted((ROOT / "docs").glob("*.md"))]
+    broken = []
+    for doc in documents:
+        for target in _relative_links(doc.read_text()):
+            path = target.split("#", 1)[0]
+            if not (doc.parent / path).exists():
+                broken.append(f"{doc.relative_to(ROOT)}: {target}")
+    assert not broken, "links to missing files:\n" + "\n".join(broken)
+
+
+def test_link_extraction_skips_code_urls_and_anchors() -> None:
+    text = "See [the guide](docs/guide.md#inputs), [a site](https://example.org), [here](#top).\n" \
+           "```\n[not](a-link.md)\n```\n`[nor](this.md)`\n"
+    assert _relative_links(text) == ["docs/guide.md#inputs"]
 
 
 @pytest.mark.parametrize("cmd", ["stabilize", "synth"])

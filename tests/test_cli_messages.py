@@ -156,3 +156,11 @@ def test_wrong_columns_and_unscaled_values_suggest_map(tiny_flight: Path, tmp_pa
                      str(tmp_path / "o"), "-q", "--no-side-by-side")
     assert code == 0, out
     assert not list((tmp_path / "o").glob("*.stabcli-tmp*"))
+
+
+def test_synth_offers_only_vehicles_it_can_fly(tmp_path: Path) -> None:
+    """``synth --vehicle``: default, fpv or a file; ``auto`` (a model identified from a flight) is not one."""
+    r = CliRunner().invoke(cli, ["synth", "--help"])
+    assert "--vehicle default|fpv|FILE" in r.output and "auto|" not in r.output
+    r = CliRunner().invoke(cli, ["synth", str(tmp_path / "s"), "--vehicle", "auto", "--seconds", "0.5"])
+    assert r.exit_code == 2 and "give a vehicle: default, fpv or a model JSON file" in r.output, r.output

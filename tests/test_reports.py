@@ -112,7 +112,7 @@ def test_a_failed_rename_while_publishing_restores_the_earlier_reports(
 def test_a_folder_at_a_report_name_is_an_output_error_and_nothing_is_published(tmp_path: Path) -> None:
     folder = tmp_path / "cmp"
     (folder / REPORT_NAMES[2]).mkdir(parents=True)
-    with pytest.raises(OutputError, match=f"^{re.escape(str(folder))}: cannot write the reports"):
+    with pytest.raises(OutputError, match=f"^{re.escape(str(folder / REPORT_NAMES[2]))}: exists and is not a file"):
         write_reports(folder, report_texts(*_results(21.5)))
     assert sorted(p.name for p in folder.iterdir()) == [REPORT_NAMES[2]]
 

@@ -62,3 +62,26 @@ def test_the_cli_prints_the_millisecond_warning(tiny_flight: Path, tmp_path: Pat
     assert "warning:" in r.output and "milliseconds" in r.output
     summary = json.loads((tmp_path / "o" / "flight.summary.json").read_text())
     assert any("milliseconds" in w for w in summary["warnings"])
+
+
+def test_a_control_log_cut_short_is_said_and_exits_3(tiny_flight: Path, tmp_path: Path) -> None:
+    """A .bbl without its end marker: the frames up to the cut are used, the summary's warnings say it,
+    and the run ends with exit 3 (an input was incomplete), as a truncated video does."""
+    import pytest
+
+    from tests.test_flightlog import HAS_ORANGEBOX, bb_log, bb_rows, write_bbl
+
+    if not HAS_ORANGEBOX:
+        pytest.skip("orangebox is not installed (stabcli[blackbox])")
+    rows = list(csv.DictReader((tiny_flight / "controls.csv").open()))
+    cmds = [(float(r["roll"]), float(r["pitch"]), float(r["yaw"]), float(r["altitude"])) for r in rows]
+    full = bb_log(bb_rows(cmds[: len(cmds) // 2]), end=False)
+    log = write_bbl(tmp_path / "cut.bbl", full[:-3])
+    out = tmp_path / "o"
+    r = CliRunner().invoke(cli, ["stabilize", str(tiny_flight / "flight.mp4"), "--controls", str(log),
+                                 "--controls-offset", "-5", "-o", str(out), "--no-side-by-side", "--model", "default"])
+    assert r.exit_code == 3, r.output
+    summary = json.loads((out / "flight.summary.json").read_text())
+    assert summary["complete"] is True and summary["controls"]["complete"] is False
+    assert any("control log ends early" in w for w in summary["warnings"]), summary["warnings"]
+    assert "control log ends early" in r.output

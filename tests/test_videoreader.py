@@ -178,7 +178,9 @@ def test_resolution_change_stops_with_the_good_part_kept(tmp_path: Path) -> None
     r = _run_cli(["stabilize", str(src), "-o", str(tmp_path / "o"), "-q", "--no-side-by-side"])
     assert r.returncode == 3, r.stderr
     assert "Traceback" not in r.stderr and "internal error" not in r.stderr
-    assert f"warning: {src}: frame size changes from 160x96 to 120x72 at frame 20; stopped there" in r.stderr
+    assert (f"warning: {src}: incomplete input, only the good part was written (frame size changes from 160x96 "
+            f"to 120x72 at frame 20; stopped there") in r.stderr
+    assert r.stderr.count("frame size changes") == 1
     summary = json.loads((tmp_path / "o" / "resize.summary.json").read_text())
     assert summary["complete"] is False
     assert "frame size changes from 160x96 to 120x72 at frame 20" in summary["decode_error"]

@@ -50,6 +50,8 @@ class Measurement:
         motion again).
     nominal_dt_s : float
         The video's nominal frame interval.
+    decode_error : str or None
+        Where decoding stopped early (a truncated or damaged file), else None.
     """
 
     track: MotionTrack
@@ -59,6 +61,7 @@ class Measurement:
     seconds: float
     estimates: tuple[MotionEstimate, ...] = ()
     nominal_dt_s: float = 0.0
+    decode_error: str | None = None
 
     def replay_estimator(self) -> ReplayEstimator:
         """A phase 1 that hands out this pass's estimates again, frame by frame."""
@@ -118,6 +121,7 @@ def measure_motion(
                 greys.append(frame.planes[0].copy())
             if progress is not None:
                 progress(1)
+        decode_error = reader.decode_error
     seconds = time.perf_counter() - t0
     if not results:
         raise InputError(f"{video}: no video frames could be decoded")
@@ -139,7 +143,7 @@ def measure_motion(
         log_commands=log_commands,
     )
     return Measurement(track, tuple(results), stab.zoom, stab.analysis_scale, seconds, tuple(recorder.estimates),
-                       info.nominal_dt_s)
+                       info.nominal_dt_s, decode_error)
 
 
 def _tracks(greys: list[NDArray[np.uint8]]) -> NDArray[np.float32]:

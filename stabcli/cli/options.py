@@ -98,11 +98,16 @@ class ModelType(_ModelBase):
     A name wins over a file of that name in the working folder (write ``./fpv`` for the file).
     """
 
-    name = "|".join((AUTO_MODEL, *MODEL_NAMES)) + "|FILE"
+    def __init__(self, allow_auto: bool = True) -> None:
+        self.allow_auto = allow_auto
+        self.name = "|".join(((AUTO_MODEL,) if allow_auto else ()) + MODEL_NAMES) + "|FILE"
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Path | str:
         if isinstance(value, Path):
             return value
+        if str(value) == AUTO_MODEL and not self.allow_auto:
+            self.fail(f"{AUTO_MODEL!r} identifies a model from a flight; here give a vehicle: "
+                      f"{', '.join(MODEL_NAMES)} or a model JSON file", param, ctx)
         if str(value) in MODEL_NAMES or str(value) == AUTO_MODEL:
             return str(value)
         path = InputFile.convert(value, param, ctx)
@@ -110,7 +115,9 @@ class ModelType(_ModelBase):
 
 
 ModelOption = ModelType()
-MODEL_METAVAR = "|".join((AUTO_MODEL, *MODEL_NAMES)) + "|FILE"
+MODEL_METAVAR = ModelOption.name
+#: A vehicle to fly (``synth --vehicle``): a shipped model or a file, never ``auto``.
+VehicleOption = ModelType(allow_auto=False)
 
 
 
@@ -315,7 +322,7 @@ def commands_options(required: bool, pattern_help: str | None = None) -> Callabl
                      help="Where each command comes from: comma-separated NAME=SOURCE items. SOURCE is a "
                           "message field (ROS logs; default: roll=-linear.y, pitch=linear.x, yaw=-angular.z, "
                           "altitude=linear.z), a flight-log field (roll=rcCommand[0]/500, "
-                          "pitch=-(C2-1500)/500; defaults in the README) or a CSV column (roll=ail, pitch=-ele, "
+                          "pitch=-(C2-1500)/500; defaults in docs/guide.md) or a CSV column (roll=ail, pitch=-ele, "
                           "time=t), with an optional sign, factor, divisor and offset: yaw=0.01*yaw_deg. "
                           "Items named after a motion channel say which commands drive it in the vehicle model: "
                           "angle=roll, x=roll+yaw, scale=none (stabilize, compare: the model's inputs of those "

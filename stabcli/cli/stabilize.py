@@ -113,9 +113,10 @@ def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | s
             click.echo(f"{res.input}: replaced existing outputs in {out_dir}", err=True)
         if not res.ok:
             click.echo(f"Error: {res.error}", err=True)
-        elif not quiet and res.summary is not None:
-            click.echo(res.summary.final_line(), err=True)
-            for line in res.summary.warning_lines():
+        elif res.summary is not None:
+            if not quiet:
+                click.echo(res.summary.final_line(), err=True)
+            for line in res.summary.warning_lines():  # warnings even with -q
                 click.echo(line, err=True)
 
     def bar(video: Path, passes: int) -> AbstractContextManager[ProgressCallback | None]:
@@ -133,7 +134,7 @@ def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | s
         if len(videos) > 1 and not quiet:
             click.echo(f"{len(failed)} of {len(results)} inputs failed", err=True)
         sys.exit(1)
-    if any(r.summary is not None and not r.summary.complete for r in results):
+    if any(r.summary is not None and r.summary.incomplete for r in results):
         sys.exit(EXIT_INCOMPLETE)
 
 

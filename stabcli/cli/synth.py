@@ -7,7 +7,7 @@ from typing import Any
 
 import click
 
-from stabcli.cli.options import MODEL_METAVAR, FiniteFloatRange, ModelOption
+from stabcli.cli.options import FiniteFloatRange, VehicleOption
 from stabcli.cli.running import run
 from stabcli.synth.config import SHAKE_KINDS
 
@@ -30,7 +30,7 @@ from stabcli.synth.config import SHAKE_KINDS
 @click.option("--commands", type=click.Choice(["pilot", "rich", "none"]), default="pilot", show_default=True,
               help="pilot: sparse teleoperation; rich: dense excitation for model identification; none: hover.")
 @click.option("--crf", type=click.IntRange(0, 51), default=18, show_default=True, help="x264 quality of flight.mp4.")
-@click.option("--vehicle", type=ModelOption, default=None, metavar=MODEL_METAVAR,
+@click.option("--vehicle", type=VehicleOption, default=None, metavar=VehicleOption.name,
               help="The vehicle flown: default (an angle-mode quadrotor with a forward camera), fpv (an acro FPV "
                    "quad with a hard-mounted camera: the roll stick rotates the image, pitch moves it vertically, "
                    "yaw horizontally) or a model JSON file [default: default].")
@@ -43,6 +43,7 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
     Writes flight.mp4, controls.csv, truth.csv (true and intended pose of every
     frame) and synth.json.
     """
+    from stabcli.io.files import refuse_special
     from stabcli.io.models import load_model, synthetic_vehicle
     from stabcli.jobs.prepare import refuse_overwriting_inputs
     from stabcli.synth.config import SynthConfig
@@ -54,8 +55,9 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
             shown = ", ".join(present[:4]) + (", ..." if len(present) > 4 else "")
             raise click.UsageError(f"{outdir}: folder is not empty ({shown}); choose an empty folder or give --force "
                                    f"to replace an earlier flight there")
-    run(lambda: refuse_overwriting_inputs(SynthOutputs.in_folder(outdir).all(),
-                                           [vehicle] if isinstance(vehicle, Path) else []))
+    outputs = SynthOutputs.in_folder(outdir).all()
+    run(lambda: refuse_overwriting_inputs(outputs, [vehicle] if isinstance(vehicle, Path) else []))
+    run(lambda: refuse_special(outputs))
 
     def job() -> Any:
         cfg = SynthConfig(seconds=seconds, fps=fps, width=width, height=height, seed=seed,
@@ -63,7 +65,6 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
                           commands=commands,  # type: ignore[arg-type]
                           crf=crf)
         model = load_model(vehicle) if isinstance(vehicle, Path) else synthetic_vehicle(vehicle or "default")
-        outdir.mkdir(parents=True, exist_ok=True)
         return write_synthetic_flight(outdir, cfg, model)
 
     out = run(job)

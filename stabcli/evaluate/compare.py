@@ -43,13 +43,14 @@ from stabcli.evaluate.transform_metrics import cropping_ratio, distortion_score,
 from stabcli.geometry import Similarity
 from stabcli.intention.model_choice import ModelSpec, model_file, resolve_model
 from stabcli.intention.vehicle import VehicleModel
+from stabcli.io.files import make_folder, refuse_special
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.records import read_params_poses, read_truth_csv
 from stabcli.io.reports import write_reports
 from stabcli.io.videoreader import VideoReader
 from stabcli.jobs.prepare import read_log, refuse_overwriting_inputs
 from stabcli.jobs.run import stabilize_file
-from stabcli.jobs.settings import ControlsOptions, StabilizeJob, pattern_path
+from stabcli.jobs.settings import ControlsOptions, OutputPaths, StabilizeJob, pattern_path
 from stabcli.smoothers import registry
 from stabcli.smoothers.base import WHOLE_SEQUENCE, Smoother
 from stabcli.smoothers.filters import KalmanSmoother
@@ -330,11 +331,16 @@ def report_texts(results: list[MethodResult], facts: list[dict[str, Any]]) -> li
     return list(zip(REPORT_NAMES, texts, strict=True))
 
 
-def compare_outputs(output_dir: Path, videos: list[Path], plots: bool) -> list[Path]:
-    """The files ``compare`` writes at the top of ``output_dir`` (reports, and plots per video)."""
+def compare_outputs(output_dir: Path, videos: list[Path], plots: bool, video_methods: list[str] | None = None) -> list[Path]:
+    """The files ``compare`` writes: the reports, the plots per video, and with ``--videos`` each
+    method's stabilized video, params CSV and summary in ``videos/METHOD/``."""
     out = [output_dir / name for name in REPORT_NAMES]
     if plots:
         out += [output_dir / f"{v.stem}.{kind}.png" for v in videos for kind in ("paths", "corrections")]
+    for method in video_methods or []:
+        for v in videos:
+            paths = OutputPaths.for_input(v, output_dir / "videos" / method)
+            out += [paths.stabilized, paths.params, paths.summary]
     return out
 
 
@@ -371,7 +377,9 @@ def compare_videos(
     for v in videos:
         inputs += [p for p in (controls.log_path(v), pattern_path(truth_pattern, v) if truth_pattern else None)
                    if p is not None]
-    refuse_overwriting_inputs(compare_outputs(output_dir, list(videos), plots), inputs)
+    outputs = compare_outputs(output_dir, list(videos), plots, methods if write_videos else None)
+    refuse_overwriting_inputs(outputs, inputs)
+    refuse_special(outputs)
     vehicle, model_source = resolve_model(model)
     offset = controls.offset if isinstance(controls.offset, float) else 0.0
     all_results: list[MethodResult] = []
@@ -407,7 +415,7 @@ def compare_videos(
         if plots:
             from stabcli.io.figures import plot_paths
 
-            output_dir.mkdir(parents=True, exist_ok=True)
+            make_folder(output_dir)
             plot_paths(output_dir, results, track.poses, track.time_s, tr[1] if tr is not None else None, video.stem)
     return write_reports(output_dir, report_texts(all_results, facts))
 
@@ -434,14 +442,27 @@ def video_metrics(video: Path, truth: tuple[Array, Array] | None = None, truth_s
     corrections; with ``truth`` (true and intended poses of a ``stabcli synth``
     flight) the RMSE against the intended path (eq. 10 and view centre).
     """
-    row: dict[str, Any] = {"video": str(video), "itf_db": round(itf(_input_greys(video)), 3),
-                           "itf_masked_db": round(itf_masked(_input_greys(video)), 3)}
+    frames = [0]
+
+    def counted() -> Iterator[NDArray[np.uint8]]:
+        for grey in _input_greys(video):
+            frames[0] += 1
+            yield grey
+
+    try:
+        row: dict[str, Any] = {"video": str(video), "itf_db": round(itf(counted()), 3),
+                               "itf_masked_db": round(itf_masked(_input_greys(video)), 3)}
+    except ValueError as exc:  # fewer than two frames
+        raise InputError(f"{video}: {exc} (it has {frames[0]})") from None
     with VideoReader(video) as r:
         w, h = r.info.out_width, r.info.out_height
     stem = video.name[: -len(".stabilized.mp4")] if video.name.endswith(".stabilized.mp4") else None
     params = video.with_name(f"{stem}.params.csv") if stem else None
     if params is not None and params.exists():
         corr = read_params_poses(params)
+        if len(corr) != frames[0]:
+            raise InputError(f"{params}: {len(corr)} rows for the {frames[0]} frames of {video}: not the params of "
+                             f"this video (stabilize it again)")
         summary_path = video.with_name(f"{stem}.summary.json")
         zoom = _recorded_zoom(summary_path)
         acc = read_params_poses(params, "acc")

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from stabcli.config import MODEL_NAMES
 from stabcli.errors import ModelError
 from stabcli.intention.vehicle import VEHICLE_KINDS, ChannelModel, VehicleModel
 from stabcli.io.models import builtin_model, load_model
@@ -81,15 +82,30 @@ def route_channels(model: VehicleModel, channels: dict[str, tuple[str, ...]], na
         if missing:
             raise ModelError(
                 f"--map {ch}={'+'.join(cmds)}: the model ({name}) has no {' or '.join(missing)} -> {ch} input "
-                f"(it has: {', '.join(f'{c} <- ' + '+'.join(i.command for i in cm.inputs) for c, cm in model.channels.items())}); "
-                f"use a model that has it: --model fpv (angle <- roll, x <- yaw, y <- pitch), a model written by "
-                f"stabcli identify, or a model JSON with that input")
+                f"(it has: {_pairs(model)}); use a model that has it: "
+                + "".join(f"--model {n} ({_pairs(m)}), " for n, m in _shipped_with(ch, cmds, name))
+                + "a model written by stabcli identify, or a model JSON with that input")
         if cmds:
             out[ch] = ChannelModel(ch, tuple(have[c] for c in cmds))
         else:
             out.pop(ch, None)
     return VehicleModel(out, model.description, model.identified_fps, model.identified_width,
                         model.identified_height, model.extra)
+
+
+def _pairs(model: VehicleModel) -> str:
+    return ", ".join(f"{c} <- " + "+".join(i.command for i in cm.inputs) for c, cm in model.channels.items())
+
+
+def _shipped_with(channel: str, commands: tuple[str, ...], current: str) -> list[tuple[str, VehicleModel]]:
+    """The shipped models, other than ``current``, that have every ``commands -> channel`` input."""
+    out = []
+    for n in MODEL_NAMES:
+        m = builtin_model(n)
+        have = {i.command for i in m.channels[channel].inputs} if channel in m.channels else set()
+        if set(commands) <= have and not current.startswith(n):
+            out.append((n, m))
+    return out
 
 
 def model_kind(channels: dict[str, tuple[str, ...]]) -> str:

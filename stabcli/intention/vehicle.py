@@ -18,7 +18,7 @@ Units of ``Kp`` (resolution- and frame-rate-free, so a model transfers):
 * ``scale``: natural-log scale per second per unit ``u``.
 
 ``Tp`` and ``Td`` are in seconds. The sign conventions of the commands are
-those of the CSV (README): roll > 0 moves right, pitch > 0 forward, yaw > 0
+those of the CSV (docs/guide.md): roll > 0 moves right, pitch > 0 forward, yaw > 0
 turns right (clockwise seen from above), altitude > 0 climbs.
 
 Sampled signals: :meth:`Fopdt.discretise` is the one discretisation of the

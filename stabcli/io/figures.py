@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from stabcli.errors import ConfigError
-from stabcli.io.files import temporary_path
+from stabcli.errors import ConfigError, OutputError
+from stabcli.io.files import describe_os_error, make_folder, refuse_special, temporary_path
 from stabcli.types import COMMANDED_CHANNELS, FloatArray
 
 
@@ -40,7 +40,7 @@ def identification_plot_paths(folder: Path) -> list[Path]:
 def plot_identification(fits: list[Any], folder: Path) -> list[Path]:
     """Fig. 4-like static models and Fig. 6-like measured vs model velocity, one PNG each per channel."""
     plt = pyplot()
-    folder.mkdir(parents=True, exist_ok=True)
+    make_folder(folder)
     written = []
     for cf in fits:
         if not cf.inputs:
@@ -98,13 +98,18 @@ def _display(poses: FloatArray, i: int) -> FloatArray:
 
 
 def save_figure(fig: Any, path: Path, dpi: int = 100) -> Path:
-    """Save a figure whole or not at all (a temporary next to ``path``, then a rename) and close it."""
+    """Save a figure whole or not at all (a temporary next to ``path``, then a rename) and close it.
+
+    Raises :class:`~stabcli.errors.OutputError` when it cannot be written (or a special file is at ``path``)."""
     import matplotlib.pyplot as plt
 
     tmp = temporary_path(path)
     try:
+        refuse_special([path])
         fig.savefig(tmp, dpi=dpi, format="png")
         os.replace(tmp, path)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write ({describe_os_error(exc)})") from None
     finally:
         tmp.unlink(missing_ok=True)
         plt.close(fig)

@@ -18,10 +18,13 @@ import os
 import re
 import secrets
 import socket
+import stat
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TextIO
+
+from stabcli.errors import OutputError
 
 TMP_PREFIX = ".stabcli-tmp-"
 LOCK_SUFFIX = ".lock"
@@ -217,11 +220,82 @@ def text_output(path: Path) -> TextIO:
     return path.open("w", encoding="utf-8", newline="\n")
 
 
+def _kind(mode: int) -> str:
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def refuse_special(outputs: Iterable[Path]) -> None:
+    """Refuse output names that hold anything but a regular file: a folder, a device (``/dev/null``),
+    a FIFO, a socket, or a symlink to one. Publishing renames over the name, which would replace
+    the device itself (as root, the system's ``/dev/null``).
+
+    Raises
+    ------
+    OutputError
+        Naming the output and what is there.
+    """
+    for path in outputs:
+        try:
+            mode = os.stat(path).st_mode  # through symlinks: what a write would reach
+        except OSError:
+            continue  # nothing there (or a dangling link, which the rename replaces)
+        if not stat.S_ISREG(mode):
+            raise OutputError(f"{path}: exists and is not a file ({_kind(mode)}); cannot write an output there")
+
+
+def make_folder(folder: Path) -> None:
+    """Create an output folder (and its parents), or raise :class:`OutputError` saying why not."""
+    if folder.exists() and not folder.is_dir():
+        raise OutputError(f"{folder}: output folder is a file")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{folder}: cannot create output folder ({describe_os_error(exc)})") from None
+
+
+#: The most a small record file (a summary) may hold to be read back (``--skip-existing``).
+SMALL_FILE_BYTES = 16 << 20
+
+
+def read_small_text(path: Path, limit: int = SMALL_FILE_BYTES) -> str | None:
+    """The text of a regular file of at most ``limit`` bytes; None for anything else (missing,
+    a FIFO, a device, a folder, larger, unreadable, not UTF-8). Never blocks, never reads more."""
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode) or st.st_size > limit:
+            return None
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):  # replaced meanwhile
+                return None
+            data = os.read(fd, limit + 1)
+        finally:
+            os.close(fd)
+    except OSError:
+        return None
+    if len(data) > limit:
+        return None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        return None
+
+
 @contextmanager
 def atomic_write(path: Path) -> Iterator[TextIO]:
     """Write text to a temporary file next to ``path``; rename it to ``path`` when the block ends cleanly.
 
-    On any exception the temporary is removed and ``path`` is left as it was.
+    On any exception the temporary is removed and ``path`` is left as it was. A
+    special file at ``path`` is refused (:func:`refuse_special`) and a failed
+    write is an :class:`~stabcli.errors.OutputError` naming ``path``.
 
     >>> import tempfile
     >>> with tempfile.TemporaryDirectory() as d:
@@ -230,10 +304,13 @@ def atomic_write(path: Path) -> Iterator[TextIO]:
     ...     (Path(d) / "a.txt").read_text()
     'done'
     """
+    refuse_special([path])
     tmp = temporary_path(path)
     try:
         with tmp.open("w", encoding="utf-8", newline="") as fh:
             yield fh
         os.replace(tmp, path)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write ({describe_os_error(exc)})") from None
     finally:
         tmp.unlink(missing_ok=True)

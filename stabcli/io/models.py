@@ -317,7 +317,7 @@ def default_model() -> VehicleModel:
     """The generic model shipped with stabcli (``stabcli/data/default_model.json``).
 
     It was identified by ``stabcli identify`` from a long synthetic excitation
-    flight of :func:`synthetic_vehicle` (README: "Default model"); it is not
+    flight of :func:`synthetic_vehicle` (docs/guide.md: "The shipped models"); it is not
     the model of any real drone.
     """
     return builtin_model("default")

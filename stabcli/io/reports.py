@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from stabcli.errors import OutputError
-from stabcli.io.files import describe_os_error, folder_lock, publish, temporary_path, text_output
+from stabcli.io.files import describe_os_error, folder_lock, publish, refuse_special, temporary_path, text_output
 
 
 def write_reports(folder: Path, reports: Sequence[tuple[str, str]]) -> list[Path]:
@@ -51,6 +51,7 @@ def write_reports(folder: Path, reports: Sequence[tuple[str, str]]) -> list[Path
     if not reports:
         raise ValueError("no reports to write")
     finals = [folder / name for name, _ in reports]
+    refuse_special(finals)
     temporaries = [temporary_path(path) for path in finals]
     try:
         folder.mkdir(parents=True, exist_ok=True)

@@ -290,7 +290,7 @@ class VideoReader:
                             f"frame size changes from {info.width}x{info.height} to {frame.width}x{frame.height} "
                             f"at frame {index}; stopped there (stabcli does not follow a size change: split the "
                             f"video at that frame)")
-                        logger.warning("%s: %s", self.path, self.decode_error)
+                        logger.info("%s: %s", self.path, self.decode_error)
                         return
                     pts = frame.pts
                     if self.synthesize_pts:
@@ -308,7 +308,7 @@ class VideoReader:
         except av.error.FFmpegError as exc:
             # Damaged data: keep what was decoded, report where it stopped.
             self.decode_error = f"decoding stopped after frame {index}: {describe_os_error(exc)}"
-            logger.warning("%s: %s", self.path, self.decode_error)
+            logger.info("%s: %s", self.path, self.decode_error)
             return
         expected = self.info.frames
         # The header's count includes the frames an edit list hides (a trimmed
@@ -323,7 +323,7 @@ class VideoReader:
             else:
                 self.decode_error = (f"only {index} of the {shown} frames its header announces could be decoded "
                                      f"(damaged data?)")
-            logger.warning("%s: %s", self.path, self.decode_error)
+            logger.info("%s: %s", self.path, self.decode_error)
 
     def frames(self, prefetch: bool = True) -> Iterator[DecodedFrame]:
         """Only the decoded video frames (decoded ahead in a background thread: :func:`~stabcli.io.threads.prefetched`)."""

@@ -11,17 +11,19 @@ from __future__ import annotations
 import json
 import logging
 import os
+import signal
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 
 from stabcli.errors import StabcliError, Terminated
-from stabcli.io.files import clean_stale_temporaries
+from stabcli.io.files import clean_stale_temporaries, read_small_text
 from stabcli.jobs.prepare import input_plan, prepare_job
-from stabcli.jobs.processes import frozen_for_fork, worker_init
+from stabcli.jobs.processes import TERMINATING_SIGNALS, frozen_for_fork, worker_init
 from stabcli.jobs.run import stabilize_file
 from stabcli.jobs.settings import OutputPaths, RunSettings
 from stabcli.jobs.summary import Summary
@@ -91,8 +93,13 @@ def skipped_result(video: Path, settings: RunSettings) -> InputResult | None:
 
 
 def _complete_set(summary_path: Path) -> bool:
+    """Whether the summary at ``summary_path`` is a regular file of bounded size that parses, and every
+    output it lists has the size it records (a FIFO, a device or a huge file there is not a summary)."""
+    text = read_small_text(summary_path)
+    if text is None:
+        return False
     try:
-        summary = json.loads(summary_path.read_text(encoding="utf-8"))
+        summary = json.loads(text)
         outputs, sizes = summary["outputs"], summary["output_bytes"]
         for key, size in sizes.items():
             if size is None:
@@ -133,52 +140,105 @@ def stabilize_batch(videos: list[Path], settings: RunSettings, *, workers: int =
 
 
 def stabilize_many(videos: list[Path], settings: RunSettings, workers: int) -> Iterator[InputResult]:
-    """Inputs in ``workers`` processes; results in completion order.
+    """Inputs in up to ``workers`` processes at a time; results in completion order.
 
-    On Ctrl-C or a terminating signal, every queued input is cancelled, the
-    running workers are stopped (each removes its temporaries and exits) and
-    waited for, then the interruption is re-raised. Workers die with this
-    process even when it is killed (``PR_SET_PDEATHSIG``, or a watchdog).
+    Each input runs in a process of its own, forked for it, which sends back
+    its result through a pipe and exits: no queue or lock is shared, so a
+    worker that dies cannot leave another one blocked. Workers ignore Ctrl-C
+    (a terminal sends it to the whole process group); this process decides:
+    on Ctrl-C or a terminating signal the queued inputs are dropped, the
+    running workers are stopped with SIGTERM (each removes its temporaries
+    and exits; SIGKILL after 30 s), their leftovers are cleaned up, and the
+    interruption is re-raised. Workers die with this process even when it is
+    killed (``PR_SET_PDEATHSIG``, or a watchdog).
     """
-    from concurrent.futures import ProcessPoolExecutor, as_completed  # only for --jobs > 1 (start-up)
+    import multiprocessing
+    from multiprocessing.connection import wait
 
+    ctx = multiprocessing.get_context("fork")
     threads = max(1, (os.cpu_count() or 1) // workers)
-    # The workers share the cores: OpenCV's count is inherited through fork
-    # (set here, in the parent; restored afterwards), the codecs' is set in
-    # each worker (worker_init).
+    # The workers share the cores: OpenCV's count is inherited through fork (set here, in the
+    # parent; restored afterwards), the codecs' is set in each worker (worker_init).
     cv_threads = cv2.getNumThreads()
     cv2.setNumThreads(threads)
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=worker_init, initargs=(os.getpid(), threads))
+    pending = list(videos)
+    running: dict[Any, tuple[Any, Path]] = {}
     try:
-        # The workers are forked as work is submitted, from a process that may have run
-        # identification and decoding before: see frozen_for_fork.
-        with frozen_for_fork():
-            futures = [pool.submit(_worker_run, v, settings) for v in videos]
-        for fut in as_completed(futures):
-            yield fut.result()
+        while pending or running:
+            while pending and len(running) < workers:
+                video = pending.pop(0)
+                conn, proc = _start_worker(ctx, video, settings, threads)
+                running[conn] = (proc, video)
+            for conn in wait(list(running)):
+                proc, video = running.pop(conn)
+                yield _worker_result(conn, proc, video)
     except BaseException:
-        procs = list((getattr(pool, "_processes", None) or {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for proc in procs:
-            proc.terminate()
-        for proc in procs:
-            proc.join(timeout=30)
-        # A worker stopped before its own clean-up ran (a signal between creating a
-        # temporary and entering the code that removes it) left files under a dead
-        # run's lock: that lock is free now, so they are stale and go.
+        stop_workers([proc for proc, _ in running.values()])
+        # A worker stopped before its own clean-up ran left files under a dead run's lock:
+        # that lock is free now, so they are stale and go.
         clean_stale_temporaries(settings.output_dir, keep=videos)
         raise
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        for conn in running:
+            conn.close()
         cv2.setNumThreads(cv_threads)
 
 
-def _worker_run(video: Path, settings: RunSettings) -> InputResult:
-    """A worker's input; on an interruption the worker exits (its temporaries already removed)
-    instead of taking the next queued input."""
+#: Signals held back while a worker is forked: it installs its own handlers before it takes them.
+_HELD_SIGNALS = {signal.SIGINT, *TERMINATING_SIGNALS}
+
+
+def _start_worker(ctx: Any, video: Path, settings: RunSettings, threads: int) -> tuple[Any, Any]:
+    parent_end, child_end = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_worker_main, args=(child_end, video, settings, os.getpid(), threads),
+                       name=f"stabcli-{video.name}", daemon=True)
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
     try:
-        return stabilize_input(video, settings)
-    except KeyboardInterrupt:
-        os._exit(130)
+        with frozen_for_fork():
+            proc.start()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
+        child_end.close()
+    return parent_end, proc
+
+
+def _worker_result(conn: Any, proc: Any, video: Path) -> InputResult:
+    try:
+        result: InputResult = conn.recv()
+    except (EOFError, OSError):
+        proc.join()
+        result = InputResult(str(video), False, error=f"{video}: the worker process ended without a result "
+                                                      f"(exit code {proc.exitcode})")
+    finally:
+        conn.close()
+    proc.join()
+    return result
+
+
+def stop_workers(procs: list[Any], grace_s: float = 30.0) -> None:
+    """SIGTERM to each (it removes its temporaries and exits), SIGKILL to any still there after ``grace_s``."""
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in procs:
+        proc.join(timeout=grace_s)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+
+
+def _worker_main(conn: Any, video: Path, settings: RunSettings, parent_pid: int, threads: int) -> None:
+    """A worker: one input, its result through ``conn``; on an interruption it exits (its temporaries
+    already removed)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    worker_init(parent_pid, threads)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD_SIGNALS)
+    try:
+        result = stabilize_input(video, settings)
+        conn.send(result)
     except Terminated as exc:
         os._exit(128 + exc.signum)
+    except (KeyboardInterrupt, BrokenPipeError, OSError):
+        os._exit(130)
+    finally:
+        conn.close()

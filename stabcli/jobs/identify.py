@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from stabcli.analysis.measure import measure_motion
 from stabcli.config import EstimationConfig, StabilizerConfig
+from stabcli.io.files import make_folder, refuse_special
 from stabcli.jobs.prepare import read_log, refuse_overwriting_inputs
 from stabcli.jobs.settings import ControlsOptions
 from stabcli.types import ProgressCallback
+
+logger = logging.getLogger(__name__)
 
 
 def identify_file(video: Path, log: Path, output: Path, *, controls: ControlsOptions,
@@ -38,16 +42,20 @@ def identify_file(video: Path, log: Path, output: Path, *, controls: ControlsOpt
 
     offset = controls.offset
     assert isinstance(offset, float), "identify takes an offset in seconds"
-    refuse_overwriting_inputs([output, *(identification_plot_paths(plot_dir) if plot_dir is not None else [])],
-                              [video, log])
+    outputs = [output, *(identification_plot_paths(plot_dir) if plot_dir is not None else [])]
+    refuse_overwriting_inputs(outputs, [video, log])
+    refuse_special(outputs)
     series, _ = read_log(log, controls, offset)
     config = StabilizerConfig(estimation=estimation or EstimationConfig())
-    track = measure_motion(video, config, controls=series, progress=progress).track
+    measurement = measure_motion(video, config, controls=series, progress=progress)
+    if measurement.decode_error:
+        logger.warning("%s: %s; identified on the frames before it", video, measurement.decode_error)
+    track = measurement.track
     model, fits = identify_model(track, str(video), mapping=dict(channels) if channels else None)
     if plot_dir is not None:
         from stabcli.io.figures import plot_identification
 
         plot_identification(fits, plot_dir)
-    output.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(output.parent)
     save_model(model, output)
     return list(fits)

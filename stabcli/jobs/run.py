@@ -31,7 +31,9 @@ from stabcli.io.files import (
     clean_stale_temporaries,
     describe_os_error,
     folder_lock,
+    make_folder,
     publish,
+    refuse_special,
     temporary_path,
     text_output,
 )
@@ -47,6 +49,7 @@ from stabcli.jobs.summary import (
     Summary,
     controls_report,
     crop_report,
+    log_warnings,
     model_report,
     run_warnings,
     settings_report,
@@ -59,16 +62,9 @@ def check_outputs(job: StabilizeJob, paths: OutputPaths) -> None:
     """Refuse jobs that would overwrite an input, cannot write, or find a non-file at an output's name."""
     written = paths.written(job.encoder.side_by_side, job.plot)
     refuse_overwriting_inputs(written, list(job.inputs))
-    for p in written:
-        if p.exists() and not p.is_file():
-            raise OutputError(f"{p}: exists and is not a file (a folder?); cannot write an output there")
+    refuse_special(written)
     out = job.output_dir
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{out}: output folder is a file")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"{out}: cannot create output folder ({describe_os_error(exc)})") from None
+    make_folder(out)
     if not os.access(out, os.W_OK | os.X_OK):
         raise OutputError(f"{out}: output folder is not writable")
 
@@ -323,7 +319,8 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
         method=job.method.name,
         crop_factor=round(decisions.zoom.value, 6),
         crop=crop_report(job.config, decisions),
-        warnings=run_warnings(job.controls, tally.last_us / 1e6, tally.frames, fallback) + list(decisions.warnings),
+        warnings=(run_warnings(job.controls, tally.last_us / 1e6, tally.frames, fallback)
+                  + log_warnings(job.controls, log_info) + list(decisions.warnings)),
         horizon={"mode": decisions.horizon.value, "how": decisions.horizon.reason},
         noise=dict(decisions.noise.value),
         analysis_scale=round(decisions.analysis_scale, 6),

@@ -3,7 +3,7 @@
 :class:`Summary` is the record the CLI, the batch runner and ``--skip-existing``
 read; :func:`build_summary` makes it from the run's :class:`~stabcli.analysis.plan.RunDecisions`
 (every automatic decision and its reason) and the per-frame tally. The
-README's summary section describes each key.
+summary section of docs/guide.md describes each key.
 """
 
 from __future__ import annotations
@@ -70,6 +70,11 @@ class Summary:
             del out["output_bytes"]
         return out
 
+    @property
+    def incomplete(self) -> bool:
+        """Whether an input was cut short: the video (``complete``) or the control log (``controls.complete``)."""
+        return not self.complete or (self.controls or {}).get("complete") is False
+
     def final_line(self) -> str:
         """The CLI's line for a finished input: frames, failures, the crop and ``--model auto``'s choice."""
         auto = self.model.get("auto")
@@ -134,6 +139,15 @@ def run_warnings(controls: ControlSeries | None, video_span_s: float, frames: in
                        f"(its commands did not explain the measured motion there): identify the vehicle "
                        f"(stabcli identify) or check --map")
     return out
+
+
+def log_warnings(controls: ControlSeries | None, log_info: dict[str, Any]) -> list[str]:
+    """What the log reader found wrong with the log (the summary's ``warnings``): a log cut short."""
+    if controls is None or log_info.get("complete") is not False:
+        return []
+    end = controls.times_us[-1] / 1e6 if len(controls.times_us) else 0.0
+    return [f"the control log ends early (cut short?): it stops at {end:.2f} s of the video; later frames have "
+            f"no commands"]
 
 
 def crop_report(config: StabilizerConfig, decisions: RunDecisions) -> dict[str, Any]:

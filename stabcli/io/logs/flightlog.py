@@ -91,7 +91,7 @@ class Preset:
         The default mappings, tried in order: the first whose fields all
         exist in the log is used (firmware versions name fields differently).
     what : str
-        A short description for messages and the README (``"sticks"``).
+        A short description for messages and docs/guide.md (``"sticks"``).
     """
 
     topic: str
