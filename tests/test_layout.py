@@ -534,3 +534,27 @@ def test_no_method_name_is_compared_outside_the_registry() -> None:
 def test_a_method_literal_is_found() -> None:
     code = 'if method == "kalman-control":\n    pass\nhelp = "kalman-control with commands"\n'
     assert method_literals(ast.parse(code), {"kalman-control"}) == [(1, "kalman-control")]
+
+
+# --- sizes --------------------------------------------------------------------------------------------------------
+
+#: A module longer than this holds more than one concept: split it.
+MAX_MODULE_LINES = 700
+
+
+def test_no_module_outgrows_one_concept() -> None:
+    long = {name: n for name, path in module_names(PACKAGE_DIR).items()
+            if (n := len(path.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES}
+    assert not long, long
+
+
+def test_the_stabilize_command_takes_its_options_in_bundles() -> None:
+    """Options arrive as one config per bundle, not one parameter each (at most 15)."""
+    import inspect
+
+    from stabcli.cli.stabilize import stabilize
+
+    assert stabilize.callback is not None
+    parameters = inspect.signature(inspect.unwrap(stabilize.callback)).parameters
+    assert len(parameters) <= 15, list(parameters)
+    assert len(stabilize.params) > 30  # the options themselves are all still there

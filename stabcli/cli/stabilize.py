@@ -75,7 +75,6 @@ def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | s
     """
     from stabcli.io.stdout import StdoutLines
     from stabcli.jobs.batch import InputResult, stabilize_batch
-    from stabcli.jobs.prepare import check_batch
     from stabcli.jobs.settings import OutputPaths, RunSettings, pattern_path
 
     out_dir, quiet, controls = output.output_dir, output.quiet, commands.controls
@@ -92,11 +91,6 @@ def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | s
         raise click.UsageError(str(exc)) from None
     settings = RunSettings(output_dir=out_dir, config=config, encoder=encoder, controls=controls,
                            model_path=commands.model(model_path), method=method, plot=output.plot)
-    if output.plot:
-        from stabcli.io.figures import pyplot
-
-        run(pyplot)  # matplotlib missing: say so before any work
-    run(lambda: check_batch(list(videos), settings))
     earlier = {str(v) for v in videos if OutputPaths.for_input(v, out_dir).summary.exists()}
     stdout = StdoutLines()
     results: list[InputResult] = []

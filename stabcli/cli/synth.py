@@ -43,11 +43,8 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
     Writes flight.mp4, controls.csv, truth.csv (true and intended pose of every
     frame) and synth.json.
     """
-    from stabcli.io.files import refuse_special
-    from stabcli.io.models import load_model, synthetic_vehicle
-    from stabcli.jobs.prepare import refuse_overwriting_inputs
     from stabcli.synth.config import SynthConfig
-    from stabcli.synth.flight import SynthOutputs, write_synthetic_flight
+    from stabcli.synth.flight import synthesize
 
     if outdir.is_dir() and not force:
         present = sorted(p.name for p in outdir.iterdir())
@@ -55,17 +52,13 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
             shown = ", ".join(present[:4]) + (", ..." if len(present) > 4 else "")
             raise click.UsageError(f"{outdir}: folder is not empty ({shown}); choose an empty folder or give --force "
                                    f"to replace an earlier flight there")
-    outputs = SynthOutputs.in_folder(outdir).all()
-    run(lambda: refuse_overwriting_inputs(outputs, [vehicle] if isinstance(vehicle, Path) else []))
-    run(lambda: refuse_special(outputs))
 
     def job() -> Any:
         cfg = SynthConfig(seconds=seconds, fps=fps, width=width, height=height, seed=seed,
                           moving_objects=moving_objects, jitter=jitter, shake=shake,  # type: ignore[arg-type]
                           commands=commands,  # type: ignore[arg-type]
                           crf=crf)
-        model = load_model(vehicle) if isinstance(vehicle, Path) else synthetic_vehicle(vehicle or "default")
-        return write_synthetic_flight(outdir, cfg, model)
+        return synthesize(outdir, cfg, vehicle)
 
     out = run(job)
     if not quiet:

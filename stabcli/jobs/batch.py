@@ -22,7 +22,7 @@ import cv2
 
 from stabcli.errors import StabcliError, Terminated
 from stabcli.io.files import clean_stale_temporaries, read_small_text
-from stabcli.jobs.prepare import input_plan, prepare_job
+from stabcli.jobs.prepare import check_batch, input_plan, prepare_job
 from stabcli.jobs.processes import TERMINATING_SIGNALS, frozen_for_fork, worker_init
 from stabcli.jobs.run import stabilize_file
 from stabcli.jobs.settings import OutputPaths, RunSettings
@@ -119,10 +119,18 @@ def stabilize_batch(videos: list[Path], settings: RunSettings, *, workers: int =
                     progress: ProgressFor | None = None) -> Iterator[InputResult]:
     """Every input of a ``stabilize`` run, each one's result as it ends.
 
-    With ``skip_existing``, an input whose outputs are complete is not run
-    again (:func:`skipped_result`). The rest run here one by one (``progress``
-    draws a bar for each), or in ``workers`` processes (:func:`stabilize_many`).
+    Before any work, no output of any input may be an input of the batch
+    (:func:`~stabcli.jobs.prepare.check_batch`: an :class:`~stabcli.errors.OverwriteError`),
+    and ``--plot`` needs matplotlib. With ``skip_existing``, an input whose
+    outputs are complete is not run again (:func:`skipped_result`). The rest
+    run here one by one (``progress`` draws a bar for each), or in ``workers``
+    processes (:func:`stabilize_many`).
     """
+    check_batch(videos, settings)
+    if settings.plot:
+        from stabcli.io.figures import pyplot
+
+        pyplot()  # matplotlib missing: say so before any work
     todo: list[Path] = []
     for v in dict.fromkeys(videos):
         done = skipped_result(v, settings) if skip_existing else None

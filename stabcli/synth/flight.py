@@ -200,3 +200,25 @@ def write_synthetic_flight(outdir: Path, cfg: SynthConfig, model: VehicleModel |
                 logger.warning("could not remove temporary file %s", tmp)
     logger.info("wrote synthetic flight (%d frames) to %s", cfg.n_frames, outdir)
     return outputs
+
+
+def synthesize(outdir: Path, cfg: SynthConfig, vehicle: Path | str | None = None) -> SynthOutputs:
+    """``stabcli synth``: the vehicle flown and the flight written into ``outdir``.
+
+    ``vehicle`` is a shipped vehicle's name (``default``, ``fpv``), a model
+    JSON file, or None (the default). Before any work, an output that names
+    the vehicle file, or a device, FIFO or folder at an output's name, is refused.
+
+    Raises
+    ------
+    OverwriteError, OutputError, ModelError
+    """
+    from stabcli.io.files import refuse_special
+    from stabcli.io.models import load_model
+    from stabcli.jobs.prepare import refuse_overwriting_inputs
+
+    outputs = SynthOutputs.in_folder(outdir).all()
+    refuse_overwriting_inputs(outputs, [vehicle] if isinstance(vehicle, Path) else [])
+    refuse_special(outputs)
+    model = load_model(vehicle) if isinstance(vehicle, Path) else synthetic_vehicle(vehicle or "default")
+    return write_synthetic_flight(outdir, cfg, model)
