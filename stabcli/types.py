@@ -114,6 +114,10 @@ class MotionEstimate:
         difference, 0-255), NaN when not computed.
     reason : str
         Human-readable detail for failures ("" when OK).
+    variances : tuple of 4 float, or None
+        The estimate's own uncertainty: variances of ``similarity``'s
+        ``(angle_rad, log_scale, tx_px, ty_px)`` from its inliers' residuals
+        and spread (None when not measured).
     """
 
     status: Status
@@ -124,6 +128,7 @@ class MotionEstimate:
     inliers: int = 0
     cost: float = float("nan")
     reason: str = ""
+    variances: tuple[float, float, float, float] | None = None
 
     def __bool__(self) -> bool:
         return self.status is Status.OK

@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from stabcli.config import MAX_HYPOTHESES, EstimationConfig
 from stabcli.geometry import Similarity
 from stabcli.motion.features import COARSE_MIN_SIDE, half_size, make_matcher
-from stabcli.motion.homography import similarity_from_homography
+from stabcli.motion.homography import similarity_from_homography, similarity_variances
 from stabcli.types import GreyImage, Matches, MotionEstimate, Status
 
 #: A frame whose grey standard deviation is below this is blank (black, fade, flat).
@@ -617,5 +617,10 @@ class MotionEstimator:
         if not all(math.isfinite(v) for v in full.as_array()):
             return MotionEstimate(Status.DEGENERATE, reason="non-finite motion")
         self._floor = fit.cost
+        variances = None
+        if fit.mask is not None:
+            v = similarity_variances(matches.ref_pts[fit.mask], matches.cur_pts[fit.mask], fit.homography, aw, ah)
+            if v is not None:
+                variances = (v[0], v[1], v[2] / (fx * fx), v[3] / (fy * fy))
         return MotionEstimate(Status.OK, similarity=full, homography=fit.homography, features=matches.n_features,
-                              matches=len(matches), inliers=fit.inliers, cost=fit.cost)
+                              matches=len(matches), inliers=fit.inliers, cost=fit.cost, variances=variances)

@@ -70,3 +70,40 @@ def similarity_from_homography(
     centre = image_centre(width, height)
     moved = apply_points(h, np.array([centre]))[0]
     return Similarity(angle, math.log(scale), float(moved[0] - centre[0]), float(moved[1] - centre[1]))
+
+
+def similarity_variances(ref_pts: NDArray[np.float32], cur_pts: NDArray[np.float32],
+                         homography: NDArray[np.float64], width: int,
+                         height: int) -> tuple[float, float, float, float] | None:
+    """The variances of a frame's similarity ``(angle_rad, log_scale, tx_px, ty_px)``, from its inliers.
+
+    The inliers' residuals under ``homography`` (``ref - H cur``, current ->
+    reference, analysis pixels) give the point noise ``sigma^2`` (8 degrees
+    of freedom used); a least-squares similarity about the image centre on
+    those points has the covariance ``sigma^2 (J'J)^-1``, with ``J`` the
+    Jacobian of ``q -> (-q_y, q_x) theta + q log_s + t`` at the centred
+    points ``q``: few inliers, or inliers close together, give a large
+    variance, as do large residuals. Translations in the pixels of the
+    frames the points are in. None with fewer than 5 points or a degenerate spread.
+    """
+    ref = np.asarray(ref_pts, dtype=np.float64).reshape(-1, 2)
+    cur = np.asarray(cur_pts, dtype=np.float64).reshape(-1, 2)
+    n = len(cur)
+    if n < 5:
+        return None
+    mapped = apply_points(homography, cur)
+    residual = ref - mapped
+    sigma2 = float(np.sum(residual**2) / max(2 * n - 8, 1))
+    cx, cy = image_centre(width, height)
+    qx, qy = cur[:, 0] - cx, cur[:, 1] - cy
+    jac = np.zeros((2 * n, 4))
+    jac[0::2, 0], jac[0::2, 1], jac[0::2, 2] = -qy, qx, 1.0
+    jac[1::2, 0], jac[1::2, 1], jac[1::2, 3] = qx, qy, 1.0
+    try:
+        cov = sigma2 * np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return None
+    var = np.diag(cov)
+    if not np.all(np.isfinite(var)) or np.any(var < 0):
+        return None
+    return float(var[0]), float(var[1]), float(var[2]), float(var[3])
