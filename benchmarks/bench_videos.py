@@ -46,7 +46,10 @@ every figure, the commands, the versions.
 
     python benchmarks/bench_videos.py --work /tmp/bench_videos --json /tmp/bench_videos/head.json
     python benchmarks/bench_videos.py --work /tmp/bench_videos --config lookahead="--lookahead 1.0" \\
-        [--only gopro_hero7.mp4,dut_sample_unstable] [--args "--margin 0.03"] [--force]
+        [--only gopro_hero7.mp4,dut_sample_unstable] [--args "--margin 0.03"] [--force] [--label TEXT]
+
+To measure a commit while the checkout is being edited, run the script of an export of it (``git archive``)
+with ``--videos`` pointing at the clips: it runs that export's stabcli.
 
 An option string without a space needs the ``=`` form: ``--args=--some-flag``.
 """
@@ -128,7 +131,7 @@ def git_state(root: Path) -> dict[str, Any] | None:
                           check=False)
     if head.returncode != 0:
         return None
-    dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--", "stabcli"],
+    dirty = subprocess.run(["git", "--no-optional-locks", "-C", str(root), "status", "--porcelain", "--", "stabcli"],
                            capture_output=True, text=True, check=False).stdout.strip()
     return {"head": head.stdout.strip(), "stabcli_modified": bool(dirty)}
 
@@ -222,7 +225,7 @@ def measured(ctx: Context, method: Method, video: Path, path: Path,
     if not ctx.force and cache.is_file():
         stored = json.loads(cache.read_text())
         if stored.get("key") == key:
-            return dict(stored["values"])
+            return {**stored["values"], "measures_cached": True}
     t0 = time.monotonic()
     score = ctx.tool.measure(path)
     itf, frames, samples = vm.itf_and_samples(path)
@@ -237,7 +240,7 @@ def measured(ctx: Context, method: Method, video: Path, path: Path,
     cache.parent.mkdir(parents=True, exist_ok=True)
     cache.write_text(json.dumps({"key": key, "values": {k: v for k, v in values.items() if k != "samples"}},
                                 indent=1))
-    return values
+    return {**values, "measures_cached": False}
 
 
 def finite(x: float) -> float | None:
@@ -266,7 +269,8 @@ def bench_clip(ctx: Context, methods: list[Method], video: Path) -> dict[str, An
             samples[:] = [values.pop("samples")]
         results[method.name] = {**values, **info}
         made = "the clip" if method.kind == "input" else "cached" if info["cached"] else f"{info['seconds']} s"
-        print(f"  {method.name}: {made}, measured {values['measure_seconds']} s", file=sys.stderr)
+        how = "measures cached" if values["measures_cached"] else f"measured {values['measure_seconds']} s"
+        print(f"  {method.name}: {made}, {how}", file=sys.stderr)
     notes = []
     n_in = results.get("input", {}).get("frames")
     for name, r in results.items():
@@ -410,6 +414,7 @@ def main() -> int:
                     help="stability_score.py (default: tools/stability_score.py beside --videos)")
     ap.add_argument("--json", type=Path, default=None, help="write every figure to this file")
     ap.add_argument("--force", action="store_true", help="recompute every output and measure")
+    ap.add_argument("--label", default="", help="a note printed first and kept in the JSON (e.g. the commit)")
     args = ap.parse_args()
     t_start = time.monotonic()
     if not args.videos.is_dir():
@@ -448,7 +453,7 @@ def main() -> int:
         clips.append(bench_clip(ctx, methods, v))
     run_s = time.monotonic() - t_start
 
-    out = [f"stabcli options: {args.args or '(defaults)'}"
+    out = [f"{args.label}: " * bool(args.label) + f"stabcli options: {args.args or '(defaults)'}"
            + "".join(f"; {m.name}: {shlex.join(m.options)}" for m in methods[2:] if m.kind == "stabcli"), ""]
     out += table(clips, methods)
     notes = [f"{c['video']}: {n}" for c in clips for n in c["notes"]]
@@ -465,7 +470,7 @@ def main() -> int:
     print("\n".join(out))
     if args.json:
         record = {
-            "created": datetime.now(UTC).isoformat(timespec="seconds"),
+            "label": args.label, "created": datetime.now(UTC).isoformat(timespec="seconds"),
             "root": str(ROOT), "git": git_state(ROOT), "stabcli_sha256": ctx.stamps["stabcli"]["stabcli_sha256"],
             "ffmpeg": ffmpeg, "score_tool": tool_record, "measures_sha256": measures_sha,
             "methods": {m.name: ({"command": ["stabcli", "stabilize", "VIDEO", "-o", "DIR", "-q",

@@ -18,11 +18,14 @@ RANSAC_VARIANTS: tuple[str, ...] = ("photometric", "inliers")
 FAILURE_POLICIES: tuple[str, ...] = ("predict", "identity")
 BORDERS: tuple[str, ...] = ("crop", "black", "replicate", "reflect")
 CropMode = Literal["fit", "fixed"]
+Interpolation = Literal["linear", "cubic", "lanczos"]
 HorizonMode = Literal["auto", "level", "follow"]
 HORIZON_MODES: tuple[str, ...] = ("auto", "level", "follow")
 NoiseMode = Literal["auto", "fixed"]
 NOISE_MODES: tuple[str, ...] = ("auto", "fixed")
 CROP_MODES: tuple[str, ...] = ("fit", "fixed")
+#: Resampling of the warp (OpenCV's INTER_LINEAR, INTER_CUBIC, INTER_LANCZOS4).
+INTERPOLATIONS: tuple[str, ...] = ("linear", "cubic", "lanczos")
 
 #: Analysis scale per feature type when none is given: chosen by measured
 #: accumulated drift on synthetic flights (benchmarks/bench_features.py).
@@ -296,6 +299,10 @@ class CompensationConfig:
         pose shown (the filter then continues from inside the crop window, so
         its lag never grows beyond it); False only limits the output, and the
         filter goes on from the pose it could not show.
+    interpolation : {"linear", "cubic", "lanczos"}
+        How the warp resamples the frame: bilinear blurs a little on every
+        frame (it averages neighbours at sub-pixel shifts); bicubic and Lanczos
+        keep more of the input's sharpness at a higher cost per frame.
     """
 
     margin: float = 0.04
@@ -307,6 +314,7 @@ class CompensationConfig:
     crop: CropMode = "fit"
     fit_percentile: float = 99.0
     project: bool = True
+    interpolation: Interpolation = "linear"
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.margin <= 0.3:
@@ -325,6 +333,8 @@ class CompensationConfig:
             raise ConfigError(f"unknown crop mode {self.crop!r} (choose from {', '.join(CROP_MODES)})")
         if not 50.0 <= self.fit_percentile <= 100.0:
             raise ConfigError("fit percentile must be in [50, 100]")
+        if self.interpolation not in INTERPOLATIONS:
+            raise ConfigError(f"unknown interpolation {self.interpolation!r} (choose from {', '.join(INTERPOLATIONS)})")
 
     def rotation_budget_deg(self, level: bool = False) -> float:
         """The largest rotation correction: ``max_rotation_deg`` when set; otherwise

@@ -271,3 +271,22 @@ def test_chroma_matrix_known_answers() -> None:
     cc = np.array([image_centre(w // 2, h // 2)])
     np.testing.assert_allclose(apply_points(chroma_matrix(m), cc), cc, atol=1e-12)
     np.testing.assert_allclose(chroma_matrix(m)[:2, :2], m[:2, :2], atol=1e-15)
+
+
+@pytest.mark.parametrize("interpolation", ["cubic", "lanczos"])
+def test_a_sharper_interpolation_keeps_more_detail_at_a_sub_pixel_shift(interpolation: str) -> None:
+    """Bilinear averages neighbours at a half-pixel shift (the sharpness the issue measured); cubic and Lanczos
+    keep more of a fine texture's contrast."""
+    from stabcli.compensation.warping import warp_plane
+
+    rng = np.random.default_rng(0)
+    plane = rng.integers(0, 256, (64, 64), dtype=np.uint8)
+    shift = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]])
+    inner = (slice(8, -8), slice(8, -8))
+
+    def detail(img: np.ndarray) -> float:
+        return float(np.abs(np.diff(img[inner].astype(np.float64), axis=1)).mean())
+
+    linear = warp_plane(plane, shift, "replicate", interpolation="linear")
+    sharper = warp_plane(plane, shift, "replicate", interpolation=interpolation)
+    assert detail(sharper) > 1.1 * detail(linear)

@@ -26,6 +26,7 @@ from stabcli.config import (
     DEFAULT_MAX_ROTATION_DEG,
     FEATURES,
     HORIZON_MODES,
+    INTERPOLATIONS,
     LEVEL_MAX_ROTATION_DEG,
     MAX_HYPOTHESES,
     MODEL_NAMES,
@@ -171,10 +172,10 @@ estimation_options = bundle("estimation", [
 
 
 def _compensation(margin: float, max_shift: float | None, max_rotation: float | None, max_zoom: float,
-                  border: str, crop_mode: str, window: str) -> CompensationConfig:
+                  border: str, crop_mode: str, window: str, interpolation: str) -> CompensationConfig:
     return CompensationConfig(margin=margin, max_shift_px=max_shift, max_rotation_deg=max_rotation,
                               max_zoom=max_zoom, border=border, crop=crop_mode,  # type: ignore[arg-type]
-                              project=window == "project")
+                              project=window == "project", interpolation=interpolation)  # type: ignore[arg-type]
 
 
 _d_comp = CompensationConfig()
@@ -203,6 +204,10 @@ compensation_options = bundle("compensation", [
                  help="Where a correction reaches the crop window: project (the no-command filter continues "
                       "from the pose shown, so its lag never grows beyond the window) or clamp (only the "
                       "output is limited; the filter goes on from the pose it could not show)."),
+    click.option("--interpolation", type=click.Choice(INTERPOLATIONS), default=_d_comp.interpolation,
+                 show_default=True,
+                 help="How the warp resamples each frame: linear (bilinear: fastest, softens a little), cubic "
+                      "(bicubic) or lanczos (Lanczos-4: sharpest, slowest)."),
 ], lambda **v: _compensation(**v))
 
 

@@ -247,13 +247,19 @@ def output_matrix(correction: Similarity, width: int, height: int, zoom: float) 
     return m
 
 
+#: OpenCV's flag of each ``--interpolation``.
+INTERPOLATION_FLAGS = {"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC, "lanczos": cv2.INTER_LANCZOS4}
+
+
 def warp_plane(
-    plane: NDArray[np.uint8], matrix: NDArray[np.float64], border: str, fill: int = 0
+    plane: NDArray[np.uint8], matrix: NDArray[np.float64], border: str, fill: int = 0,
+    interpolation: str = "linear",
 ) -> NDArray[np.uint8]:
     """Warp one image plane with a 3x3 affine matrix (source -> destination)."""
     h, w = plane.shape[:2]
     out = cv2.warpAffine(
-        plane, matrix[:2], (w, h), flags=cv2.INTER_LINEAR, borderMode=_BORDER_MODES[border], borderValue=fill
+        plane, matrix[:2], (w, h), flags=INTERPOLATION_FLAGS[interpolation], borderMode=_BORDER_MODES[border],
+        borderValue=fill,
     )
     return np.asarray(out, dtype=np.uint8)
 
@@ -272,8 +278,10 @@ def warp_yuv420(
     planes: tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]],
     matrix: NDArray[np.float64],
     border: str,
+    interpolation: str = "linear",
 ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]]:
     """Warp the Y, U, V planes of a yuv420p frame (black = Y 16, U = V = 128)."""
     y, u, v = planes
     cm = chroma_matrix(matrix)
-    return (warp_plane(y, matrix, border, 16), warp_plane(u, cm, border, 128), warp_plane(v, cm, border, 128))
+    return (warp_plane(y, matrix, border, 16, interpolation), warp_plane(u, cm, border, 128, interpolation),
+            warp_plane(v, cm, border, 128, interpolation))

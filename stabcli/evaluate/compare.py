@@ -34,7 +34,7 @@ from stabcli.analysis.measure import measure_motion
 from stabcli.analysis.plan import AUTO_SOURCE, Decided, PlanState, RunDecisions, causal_plan
 from stabcli.compensation.crop import corrections_of
 from stabcli.compensation.warping import output_matrix, warp_plane
-from stabcli.config import EncoderConfig, StabilizerConfig
+from stabcli.config import CompensationConfig, EncoderConfig, StabilizerConfig
 from stabcli.errors import InputError
 from stabcli.evaluate.fidelity import itf, itf_masked
 from stabcli.evaluate.latency import latency_frames
@@ -77,11 +77,11 @@ class MethodResult:
 
 
 def _stabilized_greys(video: Path, corrections: Array, width: int, height: int, zoom: float,
-                      border: str) -> Iterator[NDArray[np.uint8]]:
+                      comp: CompensationConfig) -> Iterator[NDArray[np.uint8]]:
     with VideoReader(video) as reader:
         for k, frame in enumerate(reader.frames()):
             m = output_matrix(Similarity.from_array(corrections[k]), width, height, zoom)
-            yield warp_plane(frame.planes[0], m, border, 16)
+            yield warp_plane(frame.planes[0], m, comp.border, 16, comp.interpolation)
 
 
 def _input_greys(video: Path) -> Iterator[NDArray[np.uint8]]:
@@ -162,9 +162,8 @@ def evaluate(
         mt = res.metrics
         mt["zoom"] = round(zoom, 4)
         mt["smoothing_ms_per_frame"] = round(1000 * smooth_s / max(1, len(track.time_s)), 4)
-        mt["itf_db"] = round(itf(_stabilized_greys(video, res.corrections, w, h, zoom, comp.border)), 3)
-        mt["itf_masked_db"] = round(itf_masked(_stabilized_greys(video, res.corrections, w, h, zoom,
-                                                                 comp.border)), 3)
+        mt["itf_db"] = round(itf(_stabilized_greys(video, res.corrections, w, h, zoom, comp)), 3)
+        mt["itf_masked_db"] = round(itf_masked(_stabilized_greys(video, res.corrections, w, h, zoom, comp)), 3)
         out_path = output_poses(track.poses, res.corrections, w, h)
         st = stability_score(out_path, w, h)
         mt["stability"] = round(st.score, 4)

@@ -197,7 +197,8 @@ def _encode_frames(job: StabilizeJob, reader: VideoReader, stab: FrameStepper, w
             cmd, in_log = np.zeros(4), False
         out = stab.step(item.planes[0], item.timestamp_us, cmd, in_log)
         t2 = time.perf_counter()
-        warped = warp_yuv420(item.planes, out.matrix, job.config.compensation.border)
+        comp = job.config.compensation
+        warped = warp_yuv420(item.planes, out.matrix, comp.border, comp.interpolation)
         t3 = time.perf_counter()
         writers.put_video(warped, item.planes, item.pts)
         params.write(out.result)
