@@ -85,6 +85,9 @@ __all__ = [
     "Mapping",
     "Source",
     "as_mapping",
+    "check_map_spec",
+    "not_finite",
+    "number_text",
     "parse_mapping",
     "split_channel_items",
 ]
@@ -129,7 +132,7 @@ class Source:
             return repr(float(self.scale))
         body = self.field
         if self.offset:
-            body = f"({self.field}{'+' if self.offset > 0 else '-'}{_number_text(abs(self.offset))})"
+            body = f"({self.field}{'+' if self.offset > 0 else '-'}{number_text(abs(self.offset))})"
         if self.scale == 1.0:
             return body
         if self.scale == -1.0:
@@ -137,10 +140,35 @@ class Source:
         return f"{float(self.scale)!r}*{body}"
 
 
-def _number_text(x: float) -> str:
-    """A number as the spec shows it: ``1500`` rather than ``1500.0`` (it parses back to ``x``)."""
+def number_text(x: float) -> str:
+    """A number as a spec and a message show it: ``1500`` rather than ``1500.0`` (it parses back to ``x``).
+
+    Examples
+    --------
+    >>> number_text(1500.0), number_text(-0.5), number_text(1e308)
+    ('1500', '-0.5', '1e+308')
+    """
     text = repr(float(x))
     return text.removesuffix(".0")
+
+
+def not_finite(label: str, src: Source, raw: float) -> str:
+    """Why the value ``src`` maps ``raw`` to is not finite, in plain numbers: the field's value or the arithmetic.
+
+    Examples
+    --------
+    >>> not_finite("yaw", Source("rcCommand[2]", 1e308), -71.0)
+    'yaw=1e+308*rcCommand[2] overflows: rcCommand[2] = -71 is finite, 1e+308 * -71 is not'
+    >>> not_finite("roll", Source("C1", 0.002, -1500.0), math.nan)
+    'roll=0.002*(C1-1500) is not finite: C1 = nan'
+    """
+    item = f"{label}={src}"
+    if not math.isfinite(raw):
+        return f"{item} is not finite: {src.field} = {number_text(raw)}"
+    shown = number_text(raw)
+    if src.offset:
+        shown = f"({shown} {'+' if src.offset > 0 else '-'} {number_text(abs(src.offset))})"
+    return f"{item} overflows: {src.field} = {number_text(raw)} is finite, {number_text(src.scale)} * {shown} is not"
 
 
 @dataclass(frozen=True)
@@ -367,15 +395,74 @@ def _parse_source(key: str, text: str) -> Source:
     return Source(body, scale + 0.0, offset + 0.0)
 
 
-_OFFSET = re.compile(r"\(\s*(?P<field>.+?)\s*(?P<sign>[+-])\s*(?P<number>(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?)\s*\)")
+_UNSIGNED = re.compile(r"(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?")
 
 
 def _parse_offset(body: str, where: str) -> tuple[str, float]:
-    """``(FIELD+NUMBER)`` or ``(FIELD-NUMBER)``: the field and the offset added to it."""
-    m = _OFFSET.fullmatch(body)
-    if m is None or not m.group("field") or m.group("field")[0] in "+-":
-        raise ConfigError(f"{where}: expected (FIELD+NUMBER) or (FIELD-NUMBER) in parentheses")
-    offset = float(m.group("number"))
-    if not math.isfinite(offset):
-        raise ConfigError(f"{where}: the offset is not finite")
-    return m.group("field"), -offset if m.group("sign") == "-" else offset
+    """``(FIELD+NUMBER)`` or ``(FIELD-NUMBER)``: the field and the offset added to it.
+
+    The sign is the first ``+`` or ``-`` after which only a number follows
+    (``(C1-1e-5)`` is ``C1`` less 1e-5, ``(a-b-5)`` is ``a-b`` less 5). Such a
+    number holds at most one sign, in its exponent, so the sign is one of the
+    last two in the body: a few scans of it, linear in its length whatever
+    the spaces and signs in it.
+    """
+    inner = body[1:-1] if body.endswith(")") else None
+    problem = ConfigError(f"{where}: expected (FIELD+NUMBER) or (FIELD-NUMBER) in parentheses")
+    if inner is None:
+        raise problem
+    last = max(inner.rfind("+"), inner.rfind("-"))
+    before = max(inner.rfind("+", 0, max(last, 0)), inner.rfind("-", 0, max(last, 0)))
+    for sign_at in (before, last):
+        if sign_at < 0:
+            continue
+        field = inner[:sign_at].strip()
+        number = inner[sign_at + 1:].strip()
+        if field and field[0] not in "+-" and _UNSIGNED.fullmatch(number):
+            offset = float(number)
+            if not math.isfinite(offset):
+                raise ConfigError(f"{where}: the offset is not finite")
+            return field, -offset if inner[sign_at] == "-" else offset
+    raise problem
+
+
+def check_map_spec(spec: str | None) -> tuple[str | None, dict[str, tuple[str, ...]]]:
+    """Check the syntax of a whole ``--map`` spec, with no log: its channel items and its log items.
+
+    What :func:`split_channel_items` returns, once every log item has parsed
+    too (over :data:`CSV_MAPPING`: the syntax is that of every format). So a
+    caller can refuse any spec error before a log is read. What depends on
+    the log (a mapped field it lacks, ``time`` for a flight-controller log)
+    is left to the reader.
+
+    Parameters
+    ----------
+    spec : str or None
+        The ``--map`` value (``None``: none given).
+
+    Returns
+    -------
+    log_spec : str or None
+        The log items (``None`` when there are none).
+    channels : dict
+        Channel -> its commands, as :func:`split_channel_items` gives them.
+
+    Raises
+    ------
+    ConfigError
+        For any syntax error of the spec, with the message
+        :func:`split_channel_items` or :func:`parse_mapping` gives it
+        (``control mapping roll='roll/0': divisor '0' must be a finite,
+        non-zero number``).
+
+    Examples
+    --------
+    >>> check_map_spec("roll=-Roll/500,angle=roll")
+    ('roll=-Roll/500', {'angle': ('roll',)})
+    """
+    if spec is not None and not spec.strip():
+        parse_mapping(spec)  # raises: an empty spec
+    log_spec, channels = split_channel_items(spec)
+    if log_spec is not None:
+        parse_mapping(log_spec, base=CSV_MAPPING)
+    return log_spec, channels
