@@ -430,6 +430,18 @@ def test_blackbox_32_bit_clock_wrap_is_unwrapped(tmp_path: Path) -> None:
 
 
 @needs_orangebox
+def test_blackbox_clock_wrapping_just_after_the_start_keeps_every_frame(tmp_path: Path) -> None:
+    """Two frames before the 32-bit wrap, 298 after: the first two are not times far outside the log
+    (they are, before the clock is unwrapped: the wrap is undone first)."""
+    rows = bb_rows(COMMANDS * 60, start_us=(1 << 32) - 2 * STEP_US)
+    for r in rows:
+        r[1] %= 1 << 32
+    series, info = read_controls(write_bbl(tmp_path / "wrap.bbl", bb_log(rows)))
+    assert info["dropped_bad_times"] == 0
+    assert series.times_us.tolist() == [i * STEP_US for i in range(len(rows))]
+
+
+@needs_orangebox
 def test_blackbox_missing_package_names_the_extra(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     path = write_bbl(tmp_path / "a.bbl")
     monkeypatch.setitem(sys.modules, "orangebox", None)
@@ -739,6 +751,138 @@ def test_a_log_without_the_mapped_fields(tmp_path: Path) -> None:
     gps_only = tmp_path / "gps.ulg"
     gps_only.write_bytes(ulog_bytes({"vehicle_gps_position": (GPS_FIELDS, [(1, 2, 3)])}))
     assert "no topic 'manual_control_setpoint' (topics: vehicle_gps_position)" in one_line_error(gps_only)
+
+
+# ---------------------------------------------------------------- a bad time in one record
+
+BAD_TIMES_N = 40  # samples of the logs below (a log needs 20 before far times are dropped)
+
+
+def _bad_time_log(tmp_path: Path, ext: str, k: int, bad: int) -> Path:
+    """A log of BAD_TIMES_N samples 20 ms apart from boot + 5 s, sample ``k`` timed ``bad`` us instead."""
+    cmds = COMMANDS * (BAD_TIMES_N // len(COMMANDS))
+    ts = times_us(len(cmds))
+    ts[k] = bad
+    if ext == "bbl":
+        rows = bb_rows(cmds)
+        for row, t in zip(rows, ts):
+            row[1] = t
+        return write_bbl(tmp_path / "bad.bbl", bb_log(rows))
+    if ext == "ulg":
+        path = tmp_path / "bad.ulg"
+        path.write_bytes(ulog_bytes({"manual_control_setpoint": (
+            MANUAL_FIELDS, [(t, r, p, y, a, 1) for t, (r, p, y, a) in zip(ts, cmds)])}))
+        return path
+    out = bytearray(_df_fmt(128, "FMT", "BBnNZ", "Type,Length,Name,Format,Columns"))
+    out += _df_fmt(65, "RCIN", "QHHHHHH", "TimeUS,C1,C2,C3,C4,C5,C6")
+    for t, (r, p, y, a) in zip(ts, cmds):
+        out += _df_msg(65, "QHHHHHH", t, round(1500 + 500 * r), round(1500 - 500 * p), round(1500 + 500 * a),
+                       round(1500 + 500 * y), 1000, 2000)
+    path = tmp_path / "bad.bin"
+    path.write_bytes(bytes(out))
+    return path
+
+
+BAD_TIMES = [("bbl", 0), ("bbl", (1 << 32) - 1), ("ulg", 0), ("ulg", (1 << 64) - 1), ("bin", 0), ("bin", (1 << 64) - 1)]
+
+
+@pytest.mark.parametrize("k", [0, 17, BAD_TIMES_N - 1], ids=["first", "middle", "last"])
+@pytest.mark.parametrize(("ext", "bad"), BAD_TIMES, ids=[f"{e}-{b}" for e, b in BAD_TIMES])
+def test_one_bad_time_is_dropped_not_sorted_first(tmp_path: Path, ext: str, bad: int, k: int,
+                                                  caplog: pytest.LogCaptureFixture) -> None:
+    """A sample at time 0 or 2**64-1 (-1 as int64) among samples 5 s after boot: dropped, and said so;
+    the other samples keep their times and commands (it used to be sorted first, the whole log
+    then shifted by the boot time)."""
+    _need(ext)
+    (tmp_path / "good").mkdir()
+    ref, _ = read_controls(_bad_time_log(tmp_path / "good", ext, k, times_us(BAD_TIMES_N)[k]))
+    with caplog.at_level(logging.WARNING):
+        series, info = read_controls(_bad_time_log(tmp_path, ext, k, bad))
+    keep = np.arange(BAD_TIMES_N) != k
+    assert info["dropped_bad_times"] == 1 and info["count"] == BAD_TIMES_N - 1
+    expected_times = ref.times_us[keep] - ref.times_us[keep][0]
+    np.testing.assert_array_equal(series.times_us, expected_times)
+    np.testing.assert_array_equal(series.values, ref.values[keep])
+    shown = repr(float(bad)).removesuffix(".0") if ext == "bin" else bad  # dataflash fields are read as floats
+    text = " ".join(r.getMessage() for r in caplog.records)
+    assert f"1 sample dropped: a time far outside the log (the first: {shown} us, sample {k};" in text, text
+    assert "out of time order" not in text and "time goes backwards" not in text
+
+
+def test_times_in_order_far_from_the_rest_are_kept(tmp_path: Path) -> None:
+    """Two stick samples at boot, then 300 at 600 s: in order, so kept, though far from the middle."""
+    ts = [BOOT_US, BOOT_US + 20_000] + [600_000_000 + i * STEP_US for i in range(300)]
+    path = tmp_path / "early.ulg"
+    path.write_bytes(ulog_bytes({"manual_control_setpoint": (MANUAL_FIELDS, [(t, 0.1, 0.0, 0.0, 0.0, 1) for t in ts])}))
+    series, info = read_controls(path)
+    assert info["dropped_bad_times"] == 0 and len(series) == len(ts)
+    assert series.times_us[-1] == ts[-1] - ts[0]
+
+
+def test_one_sample_out_of_order_is_sorted_and_said_in_good_grammar(tmp_path: Path,
+                                                                   caplog: pytest.LogCaptureFixture) -> None:
+    ts = times_us(BAD_TIMES_N)
+    ts[10], ts[11] = ts[11], ts[10]  # two samples swapped: out of order, not far
+    path = tmp_path / "swap.ulg"
+    path.write_bytes(ulog_bytes({"manual_control_setpoint": (
+        MANUAL_FIELDS, [(t, 0.0, 0.0, 0.0, 0.0, 1) for t in ts])}))
+    with caplog.at_level(logging.WARNING):
+        series, info = read_controls(path)
+    assert info["dropped_bad_times"] == 0 and len(series) == BAD_TIMES_N
+    assert f"{path}: topic 'manual_control_setpoint': 1 sample out of time order; sorted by time" in caplog.text
+
+
+@pytest.mark.parametrize("ext", ["ulg", "bin"])
+def test_a_bad_time_in_a_short_log_is_one_clear_line(tmp_path: Path, ext: str) -> None:
+    """Too few samples to tell the log's span: 2**64-1 is refused as a span too long, in plain seconds
+    (it used to read as 'time goes backwards (-9223372036849.775391 s after 0.00 s)')."""
+    _need(ext)
+    ts = times_us(len(COMMANDS))
+    ts[2] = (1 << 64) - 1
+    if ext == "ulg":
+        path = tmp_path / "short.ulg"
+        path.write_bytes(ulog_bytes({"manual_control_setpoint": (
+            MANUAL_FIELDS, [(t, 0.0, 0.0, 0.0, 0.0, 1) for t in ts])}))
+    else:
+        out = bytearray(_df_fmt(128, "FMT", "BBnNZ", "Type,Length,Name,Format,Columns"))
+        out += _df_fmt(65, "RCIN", "QHHHHHH", "TimeUS,C1,C2,C3,C4,C5,C6")
+        for t in ts:
+            out += _df_msg(65, "QHHHHHH", t, 1500, 1500, 1500, 1500, 1000, 2000)
+        path = tmp_path / "short.bin"
+        path.write_bytes(bytes(out))
+    text = one_line_error(path)
+    assert re.search(r"samples span 230584300920\d s, more than 1e\+07 s \(a corrupt clock\?\)$", text), text
+    assert "-9223372036" not in text
+
+
+@needs_orangebox
+def test_a_mapped_value_that_overflows_says_so_in_plain_numbers(tmp_path: Path) -> None:
+    """--map 'yaw=1e308*rcCommand[2]': rcCommand[2] is finite, the product is not."""
+    path = write_bbl(tmp_path / "a.bbl")
+    text = one_line_error(path, mapping="yaw=1e308*rcCommand[2]")
+    assert text == (f"{path}: topic 'rcCommand' sample 1: yaw=1e+308*rcCommand[2] overflows: rcCommand[2] = 50 "
+                    "is finite, 1e+308 * 50 is not"), text
+
+
+def test_a_csv_value_that_overflows_says_so_in_plain_numbers(tmp_path: Path) -> None:
+    path = write_bb_csv(tmp_path / "a.csv")
+    text = one_line_error(path, mapping="roll=1e308*(rcCommand[0]+1e308)")
+    assert text == (f"{path} line 2: roll=1e+308*(rcCommand[0]+1e+308) overflows: rcCommand[0] = 0 is finite, "
+                    "1e+308 * (0 + 1e+308) is not"), text
+
+
+def test_a_leading_comment_line_is_not_the_header(tmp_path: Path) -> None:
+    """blackbox_decode CSV and EdgeTX logs with '#' comment (and blank) lines before the header read
+    as without them (the format was told past them; the readers took the comment for the header)."""
+    for write, name in ((write_bb_csv, "bb.csv"), (write_edgetx, "radio.csv")):
+        plain = write(tmp_path / name)
+        ref, ref_info = read_controls(plain)
+        commented = tmp_path / f"commented-{name}"
+        commented.write_text("# exported 2025-02-26 by someone\n\n# another note\n" + plain.read_text())
+        series, info = read_controls(commented)
+        assert info["format"] == ref_info["format"]
+        np.testing.assert_array_equal(series.values, ref.values)
+        np.testing.assert_array_equal(series.times_us, ref.times_us)
 
 
 # ---------------------------------------------------------------- end to end through the CLI

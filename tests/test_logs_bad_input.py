@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import os
 import resource
@@ -579,3 +580,281 @@ def test_identify_refuses_to_write_a_model_the_loader_would_refuse() -> None:
     bad = VehicleModel({"x": ChannelModel("x", (InputModel("roll", saturation_mlp(0.5), Fopdt(1e6, 0.4, 0.1)),))})
     with pytest.raises(InputError, match="flight: the identified model is degenerate and was not written"):
         check_loadable(bad, "flight")
+
+
+# ------------------------------------------------------------------ 7. padding after a binary log's last record
+
+# SD cards hold a log in a file sized in advance: after the last record, zeros, 0xFF or an older
+# file's bytes. The decoders read such padding byte by byte (seconds per MB); the readers find the
+# end of the records first and give the decoder only those.
+
+_FRAME_LETTERS = b"IPEGHS"  # what orangebox takes for the start of a blackbox frame
+
+
+def _records(ext: str, tmp_path: Path) -> bytes:
+    """A small log of each binary format, the blackbox one without its end marker (cut short)."""
+    from tests.test_flightlog import COMMANDS, bb_log, bb_rows, dataflash_bytes, write_ulog
+
+    if ext == "bbl":
+        return bb_log(bb_rows(COMMANDS * 8), end=False)
+    if ext == "ulg":
+        return write_ulog(tmp_path / "records.ulg", COMMANDS * 8).read_bytes()
+    return dataflash_bytes(COMMANDS * 8)
+
+
+def _padding(kind: str, n: int) -> bytes:
+    """``n`` bytes of zeros, 0xFF, random bytes, or random 7-bit bytes (an older file's text, say: not
+    uniformly random, so only a blackbox parse can tell it is not frames)."""
+    if kind == "zeros":
+        return bytes(n)
+    if kind == "ff":
+        return b"\xff" * n
+    pad = bytearray(np.random.default_rng(7).bytes(n))
+    if kind == "ascii":
+        pad = bytearray(b & 0x7F or 0x20 for b in pad)
+    # orangebox keeps a frame only when the byte after it starts one: a random first byte that is
+    # one of those six letters would keep the last frame, which the end of the file drops.
+    pad[0] = 0x00 if pad[0] in _FRAME_LETTERS else pad[0]
+    return bytes(pad)
+
+
+def _need_package(ext: str) -> None:
+    import importlib.util
+
+    if ext == "bbl" and importlib.util.find_spec("orangebox") is None:
+        pytest.skip("orangebox is not installed")
+    if ext == "bin" and importlib.util.find_spec("pymavlink") is None:
+        pytest.skip("pymavlink is not installed")
+
+
+class _Decoded:
+    """Spies on the decoding library of a format: how many bytes of the file it was given to read."""
+
+    def __init__(self, ext: str, monkeypatch: pytest.MonkeyPatch) -> None:
+        self.sizes: list[int] = []
+        self.readers: list[Any] = []
+        if ext == "ulg":
+            import pyulog
+
+            real_ulog = pyulog.ULog
+
+            def ulog(log_file: Any, *args: Any) -> Any:
+                if isinstance(log_file, str):
+                    self.sizes.append(os.path.getsize(log_file))
+                else:
+                    self.sizes.append(log_file.seek(0, os.SEEK_END))
+                    log_file.seek(0)
+                return real_ulog(log_file, *args)
+
+            monkeypatch.setattr(pyulog, "ULog", ulog)
+        elif ext == "bin":
+            from pymavlink import DFReader
+
+            real_df = DFReader.DFReader_binary
+
+            def binary(filename: str, *args: Any) -> Any:
+                self.sizes.append(os.path.getsize(filename))
+                return real_df(filename, *args)
+
+            monkeypatch.setattr(DFReader, "DFReader_binary", binary)
+        else:
+            import orangebox.reader
+
+            real_reader = orangebox.reader.Reader
+
+            def reader(path: str, *args: Any) -> Any:
+                self.sizes.append(os.path.getsize(path))
+                self.readers.append(real_reader(path, *args))
+                return self.readers[-1]
+
+            monkeypatch.setattr(orangebox.reader, "Reader", reader)
+
+
+def _check_padded(tmp_path: Path, ext: str, kind: str, pad_bytes: int, monkeypatch: pytest.MonkeyPatch,
+                  capfd: pytest.CaptureFixture[str]) -> None:
+    """The same commands with and without the padding; the decoder given only the records (blackbox:
+    its parser stopped within 256 kB of them); the info says how much padding; nothing printed."""
+    _need_package(ext)
+    records = _records(ext, tmp_path)
+    plain = tmp_path / f"plain.{ext}"
+    plain.write_bytes(records)
+    ref, ref_info = read_controls(plain)
+    padded = tmp_path / f"padded.{ext}"
+    pad = _padding(kind, pad_bytes + (12_345 if kind in ("random", "ascii") else 0))  # not whole blocks
+    padded.write_bytes(records + pad)
+    decoded = _Decoded(ext, monkeypatch)
+    series, info = read_controls(padded)
+    np.testing.assert_array_equal(series.times_us, ref.times_us)
+    np.testing.assert_array_equal(series.values, ref.values)
+    # Blackbox frames cannot be found without decoding them: random bytes are left out by the block
+    # (256 kB); other bytes, and what is left of those, are parsed up to 256 kB past the last valid frame.
+    random_bbl = ext == "bbl" and kind in ("random", "ascii")
+    if random_bbl:
+        assert len(decoded.sizes) == 1
+        assert decoded.sizes[0] <= len(records) + (256 << 10) or kind == "ascii"
+        assert decoded.readers[0].tell() <= len(records) + (256 << 10) + 256
+    else:
+        assert max(decoded.sizes) <= len(records) + 256, (decoded.sizes, len(records))
+    out, err = capfd.readouterr()
+    assert out == "" and err == "", (out[:200], err[:200])
+    assert info["complete"] == ref_info["complete"] and ref_info["padding_bytes"] == 0
+    if random_bbl:
+        assert len(pad) <= info["padding_bytes"] <= len(pad) + 256
+    else:
+        assert info["padding_bytes"] == len(pad)
+
+
+@pytest.mark.parametrize("kind", ["zeros", "ff", "random", "ascii"])
+@pytest.mark.parametrize("ext", ["bbl", "ulg", "bin"])
+def test_padding_after_the_last_record_is_not_decoded(tmp_path: Path, ext: str, kind: str,
+                                                      monkeypatch: pytest.MonkeyPatch,
+                                                      capfd: pytest.CaptureFixture[str]) -> None:
+    _check_padded(tmp_path, ext, kind, 2 << 20, monkeypatch, capfd)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["zeros", "ff", "random"])
+@pytest.mark.parametrize("ext", ["bbl", "ulg", "bin"])
+def test_200_mb_of_padding_after_the_last_record_is_not_decoded(tmp_path: Path, ext: str, kind: str,
+                                                                monkeypatch: pytest.MonkeyPatch,
+                                                                capfd: pytest.CaptureFixture[str]) -> None:
+    _check_padded(tmp_path, ext, kind, 200 << 20, monkeypatch, capfd)
+
+
+def test_padding_is_reported(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """A zero/0xFF fill is what cards hold (info); other bytes after the records are a warning."""
+    records = _records("ulg", tmp_path)
+    fill, junk = tmp_path / "fill.ulg", tmp_path / "junk.ulg"
+    fill.write_bytes(records + bytes(300_000))
+    junk.write_bytes(records + _padding("random", 300_000))
+    with caplog.at_level(logging.INFO, logger="stabcli"):
+        read_controls(fill)
+        read_controls(junk)
+    by_level = {(r.levelno, r.getMessage()) for r in caplog.records if "padding" in r.getMessage()}
+    assert (logging.INFO, f"{fill}: 300 kB of zero/0xFF padding after the last message, not read") in by_level
+    assert (logging.WARNING, f"{junk}: the last 300 kB of the file are not messages (padding or damage); "
+                             "not read") in by_level
+
+
+def test_blackbox_padding_read_through_the_byte_guard_is_the_same(tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """The wrapper the blackbox reader falls back to (an orangebox without the reader state it moves)
+    reads a log padded with bytes that are not frames like the default path."""
+    _need_package("bbl")
+    import stabcli.io.logs.blackbox as blackbox
+
+    records = _records("bbl", tmp_path)
+    path = tmp_path / "padded.bbl"
+    path.write_bytes(records + _padding("ascii", 1 << 20))
+    fast, fast_info = read_controls(path)
+    monkeypatch.setattr(blackbox, "_FAST_BOUNDS", False)
+    guarded, guarded_info = read_controls(path)
+    np.testing.assert_array_equal(guarded.values, fast.values)
+    np.testing.assert_array_equal(guarded.times_us, fast.times_us)
+    assert guarded_info == fast_info
+
+
+def test_blackbox_damage_inside_a_log_is_read_past(tmp_path: Path) -> None:
+    """100 kB of zeros between two frames (a bad sector): the frames after them are read, the log is
+    not cut at the damage (the stretch that ends a log is 256 kB)."""
+    _need_package("bbl")
+    from tests.test_flightlog import COMMANDS, bb_log, bb_rows
+
+    whole = bb_log(bb_rows(COMMANDS * 8))
+    first_i = whole.index(b"\nI") + 1
+    second_i = whole.index(b"I", whole.index(b"I", first_i + 1) + 1)
+    for k in range(20):  # move to the start of the 20th frame
+        second_i = whole.index(b"I", second_i + 1)
+    path = tmp_path / "damaged.bbl"
+    path.write_bytes(whole[:second_i] + bytes(100_000) + whole[second_i:])
+    series, info = read_controls(path)
+    assert len(series) >= len(COMMANDS) * 8 - 2 and info["complete"] is True
+
+
+# ------------------------------------------------------------------ 8. what pymavlink prints
+
+def test_pymavlink_prints_nothing_to_the_terminal(tmp_path: Path, capfd: pytest.CaptureFixture[str],
+                                                  caplog: pytest.LogCaptureFixture) -> None:
+    """pymavlink's compiled indexer writes "bad header" to file descriptor 2 for every stray byte,
+    past Python's sys.stderr: held back, and one debug line counts it."""
+    _need_package("bin")
+    from tests.test_flightlog import COMMANDS, dataflash_bytes
+
+    whole = dataflash_bytes(COMMANDS * 8)
+    cut = whole.index(b"\xa3\x95\x41", len(whole) // 2)  # an RCIN message in the middle
+    path = tmp_path / "stray.bin"
+    path.write_bytes(whole[:cut] + bytes(3000) + whole[cut:] + bytes(100_000))
+    with caplog.at_level(logging.DEBUG, logger="stabcli"):
+        series, info = read_controls(path)
+    out, err = capfd.readouterr()
+    assert err == "" and out == "", err[:300]
+    assert len(series) == len(COMMANDS) * 8 and info["padding_bytes"] == 100_000
+    printed = [r.getMessage() for r in caplog.records if "the decoder printed" in r.getMessage()]
+    assert printed and printed[0].startswith(f"{path}: the decoder printed 3000 lines (first: bad header"), printed
+
+
+def test_native_stderr_is_restored(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    """After a read (and after a read that fails), file descriptor 2 is the terminal's again."""
+    _need_package("bin")
+    from tests.test_flightlog import dataflash_bytes
+
+    bad = tmp_path / "bad.bin"
+    bad.write_bytes(dataflash_bytes()[:120])
+    with pytest.raises(ControlLogError):
+        read_controls(bad)
+    os.write(2, b"after\n")
+    assert capfd.readouterr().err == "after\n"
+
+
+# ------------------------------------------------------------------ 9. every reader says whether the log is whole
+
+def _cut_logs(tmp_path: Path) -> dict[str, tuple[Path, Path, int]]:
+    """Per format: a whole log, the same cut inside its last record, and how many samples the cut one keeps."""
+    from tests.test_flightlog import (
+        COMMANDS,
+        MANUAL_FIELDS,
+        bb_log,
+        bb_rows,
+        dataflash_bytes,
+        times_us,
+        ulog_bytes,
+        write_bb_csv,
+        write_edgetx,
+    )
+
+    n = len(COMMANDS) * 2
+    out: dict[str, tuple[Path, Path, int]] = {}
+
+    def pair(name: str, whole: bytes, cut_at: int, kept: int) -> None:
+        a, b = tmp_path / f"whole-{name}", tmp_path / f"cut-{name}"
+        a.write_bytes(whole)
+        b.write_bytes(whole[:cut_at])
+        out[name] = (a, b, kept)
+
+    bbl = bb_log(bb_rows(COMMANDS * 2))
+    pair("log.bbl", bbl, len(bbl) - 16, n - 1)  # the end marker and the last frame's end cut off
+    sticks = [(t, r, p, y, a, 1) for t, (r, p, y, a) in zip(times_us(n), COMMANDS * 2)]
+    ulg = ulog_bytes({"manual_control_setpoint": (MANUAL_FIELDS, sticks)})
+    pair("log.ulg", ulg, len(ulg) - 5, n - 1)
+    pair("log.bin", dataflash_bytes(COMMANDS * 2, att=False, gps=False),
+         len(dataflash_bytes(COMMANDS * 2, att=False, gps=False)) - 5, n - 1)
+    edgetx = write_edgetx(tmp_path / "e.csv", COMMANDS * 2).read_bytes()
+    pair("radio.csv", edgetx, len(edgetx) - 6, n - 1)
+    bb_csv = write_bb_csv(tmp_path / "b.csv", COMMANDS * 2).read_bytes()
+    pair("bb.csv", bb_csv, len(bb_csv) - 30, n - 1)
+    return out
+
+
+@pytest.mark.parametrize("name", ["log.bbl", "log.ulg", "log.bin", "radio.csv", "bb.csv"])
+def test_every_reader_says_whether_the_log_is_complete(tmp_path: Path, name: str,
+                                                       caplog: pytest.LogCaptureFixture) -> None:
+    _need_package(name.rsplit(".", 1)[1])
+    whole, cut, kept = _cut_logs(tmp_path)[name]
+    ref, info = read_controls(whole)
+    assert info["complete"] is True and info["padding_bytes"] == 0 and info["dropped_bad_times"] == 0
+    with caplog.at_level(logging.WARNING):
+        series, info = read_controls(cut)
+    assert info["complete"] is False and info["padding_bytes"] == 0, info
+    assert len(series) == kept
+    np.testing.assert_array_equal(series.values, ref.values[:kept])
+    assert any(str(cut) in r.getMessage() and "cut short" in r.getMessage() for r in caplog.records), caplog.text

@@ -9,7 +9,12 @@ Modules, each importing only those listed before it:
 * :mod:`~stabcli.io.logs.series`: :class:`~stabcli.io.logs.series.ControlSeries`,
   the commands as a zero-order hold over integer-microsecond times; no file parsing.
 * :mod:`~stabcli.io.logs.mapping`: the mapping language (which column or
-  message field, scaled how, gives each command and the time).
+  message field, scaled how, gives each command and the time), and
+  :func:`~stabcli.io.logs.mapping.check_map_spec`, a whole ``--map`` spec's
+  syntax checked without a log.
+* :mod:`~stabcli.io.logs.padding`: where a binary log's records end, found
+  from the end of the file (the zero, 0xFF or random padding after them is
+  never given to a decoder).
 * :mod:`~stabcli.io.logs.csvlog`: the CSV parser, columns chosen by a mapping.
 * :mod:`~stabcli.io.logs.roscollect`: ROS messages (message objects or JSON)
   mapped to commands and timed, what the MCAP and bag readers share.
@@ -19,7 +24,10 @@ Modules, each importing only those listed before it:
 * :mod:`~stabcli.io.logs.ros`: :func:`~stabcli.io.logs.ros.read_ros_log`,
   which reads a ROS log of either kind.
 * :mod:`~stabcli.io.logs.flightlog`: what the flight-controller readers share
-  (topics with default mappings, mapping columns, boot clocks, quiet libraries).
+  (topics with default mappings, mapping columns, boot clocks and the samples
+  whose time is far outside the log, quiet libraries). Every reader's result
+  carries ``complete`` (False: the log was cut short and read up to its last
+  whole record), ``padding_bytes`` and ``dropped_bad_times`` in its ``extra``.
 * :mod:`~stabcli.io.logs.blackbox`, :mod:`~stabcli.io.logs.ulog`,
   :mod:`~stabcli.io.logs.dataflash`, :mod:`~stabcli.io.logs.edgetx`: Betaflight/INAV
   blackbox (binary with ``orangebox``, or ``blackbox_decode`` CSV), PX4 ULog

@@ -51,14 +51,22 @@ a GPS), gives the absolute time of the log's start (taken as its first frame).
 A ``blackbox_decode`` CSV has no such header, so no absolute time.
 
 A log cut short (a battery pulled, a crash: no "End of log" marker) is read
-up to its last whole frame, with a warning; a log with no frame is an error.
+up to its last whole frame, with a warning (``complete`` false in the
+result); a log with no frame is an error. A zero/0xFF fill after the last
+frame (an SD card's unused space) is not given to orangebox, and where the
+frames stop being valid (no valid frame in 256 kB: random bytes, an older
+file's leftovers) the rest of the log is taken as padding, with a warning;
+``padding_bytes`` counts what was not read as frames.
 """
 
 from __future__ import annotations
 
 import array
+import contextlib
 import dataclasses
 import logging
+import math
+import mmap
 import os
 from datetime import UTC, datetime
 from pathlib import Path
@@ -81,9 +89,11 @@ from stabcli.io.logs.flightlog import (
     no_topic,
     quiet_library,
     split_topic,
+    usable_times,
 )
 from stabcli.io.logs.mapping import Mapping, Source, parse_mapping
-from stabcli.io.logs.messages import format_s, read_error
+from stabcli.io.logs.messages import format_s, format_size, read_error
+from stabcli.io.logs.padding import fill_start, noise_start, records_copy
 from stabcli.io.logs.stream import LogStream, is_stream
 from stabcli.types import COMMAND_NAMES
 
@@ -183,15 +193,36 @@ def read_blackbox(path: Path, *, topic: str | None = None, mapping: Mapping | st
         raise missing_package("Betaflight/INAV blackbox logs", "orangebox", "blackbox") from exc
     _check_head(path, name)
     try:
-        with quiet_library(name, ("orangebox",)):
-            reader = Reader(name, None)
+        size = os.path.getsize(name)
+        with open(name, "rb") as fh:
+            fill = fill_start(fh, size)
+            noise = noise_start(fh, fill)
+        # The last frame may end in zero bytes: keep a frame's worth of the fill.
+        keep = min(size, fill + _MAX_FRAME_BYTES) if noise == fill else noise
+        copy = size - keep >= _COPY_FROM
+        with (records_copy(name, keep) if copy else contextlib.nullcontext(name)) as source, \
+                quiet_library(name, ("orangebox",)):
+            reader = Reader(source, None)
             count = int(reader.log_count)
             if count == 0:  # pragma: no cover - the magic check above finds at least one
                 raise ControlLogError(f"{name}: not a blackbox log (no 'H Product:Blackbox' header)")
-            index = _log_index(reader, number, count, name, preset, os.path.getsize(name))
+            index = _log_index(reader, number, count, name, preset, keep)
             reader.set_log_index(index)
-            parser = Parser(reader)  # reads the log the reader stands at
-            return _decode(parser, index, count, name, preset, mapping)
+            last = index == count
+            n_bytes = len(reader)
+            end = n_bytes - (0 if copy or not last else size - keep)  # the frames, before a fill
+            tail = (size - keep if copy else 0) if last else 0  # the fill bytes not in the frames read
+            facts: dict[str, Any] = {"fill": size - fill if last else 0, "total": n_bytes + tail,
+                                     "noisy": last and noise < fill}
+            if _FAST_BOUNDS and all(hasattr(reader, a) for a in _READER_STATE):
+                parser = Parser(reader)  # reads the log the reader stands at
+                return _decode(parser, _Bounds(reader, end), index, count, name, preset, mapping, **facts)
+            with open(source, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mapped, \
+                    memoryview(mapped) as whole:
+                start = _frame_start(reader, index, count, len(mapped))
+                with whole[start:start + n_bytes] as data:
+                    guard = _Guard(reader, data, end)
+                    return _decode(Parser(guard), guard, index, count, name, preset, mapping, **facts)
     except StabcliError:
         raise
     except MemoryError as exc:
@@ -239,7 +270,7 @@ def _log_list(reader: Any, count: int, size: int) -> str:
     items = []
     for i in range(1, count + 1):
         end = pointers[i] if i < count else size
-        text = f"{i}: {_size(max(0, end - pointers[i - 1]))}"
+        text = f"{i}: {format_size(max(0, end - pointers[i - 1]))}"
         try:
             reader.set_log_index(i)
             start = _start_datetime(reader.headers.get("Log start datetime"))
@@ -257,13 +288,145 @@ def _log_list(reader: Any, count: int, size: int) -> str:
 _LOGS_SHOWN = 12
 
 
-def _size(n: int) -> str:
-    return f"{n / 1e6:.1f} MB" if n >= 1_000_000 else f"{max(1, round(n / 1000))} kB"
+class _Guard:
+    """The bytes of one blackbox log as orangebox's parser reads them: they end at :attr:`limit`.
+
+    orangebox reads a log byte by byte and, where bytes are not frames,
+    retries one byte further on (seeking back): seconds per megabyte of
+    padding, and random bytes decode now and then to a frame of nonsense.
+    :func:`_decode` moves the limit on as frames prove valid, to at most
+    :data:`_STRETCH` bytes past the last valid frame, so a stretch without
+    one ends the log. :attr:`seeks` counts the parser's retries. The bytes
+    are those orangebox's reader holds (the log's frames, after its headers),
+    read from a map of the file (only the pages parsed are loaded);
+    everything else is asked of that reader.
+
+    Parameters
+    ----------
+    reader : orangebox.reader.Reader
+        Standing at the chosen log.
+    data : memoryview
+        The log's frame bytes (of a map of the file).
+    end : int
+        How many frame bytes there are (before a zero/0xFF fill).
+    """
+
+    __slots__ = ("_data", "_reader", "end", "limit", "pos", "seeks")
+
+    def __init__(self, reader: Any, data: memoryview, end: int) -> None:
+        self._reader = reader
+        self._data = data
+        self.pos = 0
+        self.end = end
+        self.limit = min(end, _STRETCH)
+        self.seeks = 0
+
+    def __iter__(self) -> _Guard:
+        return self
+
+    def __next__(self) -> int | None:
+        pos = self.pos
+        if pos >= self.limit:
+            return None  # what orangebox's reader returns at the end of its bytes
+        self.pos = pos + 1
+        return self._data[pos]
+
+    def seek(self, n: int) -> None:
+        self.seeks += 1
+        self.pos = n
+
+    def tell(self) -> int:
+        return self.pos
+
+    def value(self) -> int:
+        if self.pos >= self.end:
+            raise IndexError("no byte after the last frame")  # as orangebox's reader at its end
+        return self._data[self.pos]
+
+    def has_subsequent(self, data: bytes) -> bool:
+        return self._data[self.pos:self.pos + len(data)] == data
+
+    def __len__(self) -> int:
+        return self.end
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._reader, name)
 
 
-def _decode(parser: Any, index: int, count: int, name: str, preset: Preset,
-            spec: Mapping | str | None) -> FcControls:
-    """Decode the chosen log's frames and map them."""
+class _Bounds:
+    """orangebox's reader itself, its end moved: what :class:`_Guard` does, without a call per byte.
+
+    orangebox's reader (every release: 0.4 and 0.5) keeps the position of
+    its next byte and the number of its bytes in ``_frame_data_ptr`` and
+    ``_frame_data_len`` and stops where they meet: :attr:`limit` sets the
+    latter. Its ``seek`` is wrapped to count the parser's retries. Used when
+    the reader has those attributes (else :class:`_Guard` is).
+    """
+
+    def __init__(self, reader: Any, end: int) -> None:
+        self._reader = reader
+        self.end = end
+        self.seeks = 0
+        seek = reader.seek
+
+        def counted(n: int) -> None:
+            self.seeks += 1
+            seek(n)
+
+        reader.seek = counted
+        self.limit = min(end, _STRETCH)
+
+    @property
+    def limit(self) -> int:
+        return int(self._reader._frame_data_len)
+
+    @limit.setter
+    def limit(self, n: int) -> None:
+        self._reader._frame_data_len = n
+
+    @property
+    def pos(self) -> int:
+        return int(self._reader._frame_data_ptr)
+
+
+_READER_STATE = ("_frame_data_len", "_frame_data_ptr")
+_FAST_BOUNDS = True  # False: always _Guard (tests check that it reads the same)
+
+
+def _frame_start(reader: Any, index: int, count: int, size: int) -> int:
+    """Offset of log ``index``'s first frame byte: ``len(reader)`` bytes before the next log (or the file's end)."""
+    end = int(reader.log_pointers[index]) if index < count else size
+    return end - len(reader)
+
+
+_END_OF_LOG = b"End of log\x00"  # after the end event's type byte
+_STRETCH = 256 << 10  # bytes without a valid frame after which the rest of a log is padding
+_MAX_FRAME_BYTES = 256  # orangebox's MAX_FRAME_SIZE
+_COPY_FROM = 64 << 10  # a zero/0xFF fill at least this long is left out of the copy orangebox reads
+_MAX_STEP_US = 10_000_000  # frames further apart than this (orangebox's MAX_TIME_JUMP) do not follow each other
+_RESYNC_FRAMES = 8  # frames in a row, no byte skipped between them, that are valid again after skipped bytes
+_WRAP = 1 << 32
+
+
+def _decode(parser: Any, guard: _Guard | _Bounds, index: int, count: int, name: str, preset: Preset,
+            spec: Mapping | str | None, *, fill: int, total: int, noisy: bool) -> FcControls:
+    """Decode the chosen log's frames and map them.
+
+    ``fill`` is the length of the zero/0xFF run that ends the file (for the
+    last log), ``total`` the number of bytes of the log's frames in the file
+    (the padding included), ``noisy`` true when random bytes were left out
+    before the fill: what is after the end marker or the last valid frame is
+    ``padding_bytes``.
+
+    A frame is *valid* when it continues the stream of the last valid one
+    (the parser skipped no byte since, and its time is not before it or more
+    than 10 s after it), or when it is the :data:`_RESYNC_FRAMES`-th frame
+    in a row so parsed since the parser last skipped bytes (damage inside a
+    log: the frames after it count again). Random bytes decode to a frame
+    now and then, but hardly ever to two in a row: orangebox keeps a frame
+    only if the byte after it starts one. The frames after the last valid
+    one are dropped when the log ends without its end marker.
+    """
     fields = [str(f) for f in parser.field_names]
     where = f"{name}: log {index}" if count > 1 else name
     maps = choose_mapping(preset, spec, fields, f"{where}: topic '{preset.topic}'")
@@ -273,44 +436,81 @@ def _decode(parser: Any, index: int, count: int, name: str, preset: Preset,
     wanted = [s.field for s in maps.commands() if s.field is not None]
     cols = [_TIME_FIELD, *dict.fromkeys(wanted)]
     idx = [fields.index(c) for c in cols]
+    k_time = fields.index(_TIME_FIELD)
     data: list[array.array[float]] = [array.array("d") for _ in cols]
     cut: str | None = None
+    good = 0  # frames up to the last valid one
+    good_pos = 0
+    good_seeks = 0
     frames = parser.frames()
+    good_time = math.nan  # NaN: no valid frame yet (every comparison with it is false)
+    prev_time = math.nan
+    run = 0  # frames since the parser last skipped bytes, each following the one before
+    run_seeks = 0
+    end = guard.end
     try:
         for frame in frames:
             row = frame.data
             for store, k in zip(data, idx):
                 v = row[k]
                 store.append(float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else np.nan)
+            t = row[k_time]
+            if not isinstance(t, (int, float)):
+                run = 0
+                continue
+            t = float(t)
+            if guard.seeks != run_seeks:
+                run, run_seeks = 0, guard.seeks
+            run = run + 1 if run == 0 or not (t - prev_time) % _WRAP > _MAX_STEP_US else 1
+            prev_time = t
+            if run >= _RESYNC_FRAMES or (guard.seeks == good_seeks and not (t - good_time) % _WRAP > _MAX_STEP_US):
+                good = len(data[0])
+                good_pos = guard.pos
+                good_seeks = guard.seeks
+                good_time = t
+                guard.limit = good_pos + _STRETCH if good_pos + _STRETCH < end else end
     except (RuntimeError, TypeError, ValueError, IndexError, KeyError) as exc:
         # orangebox raises when the bytes end inside a frame or before the
         # end marker: a log cut short. The frames before it are good.
         cut = describe(exc)
-        # the last frame may be half-read: drop any ragged tail
-        n_min = min(len(d) for d in data)
-        data = [d[:n_min] for d in data]
-    n = len(data[0])
+    n_read = min(len(d) for d in data)  # the last frame may be half-read
+    n = good if cut is not None else n_read
+    data = [d[:n] for d in data]
+    stopped = guard.limit < guard.end and guard.pos >= guard.limit
+    if cut is None:  # after the end marker
+        padding = max(0, total - guard.pos - len(_END_OF_LOG))
+        if padding:
+            log.info("%s: %s after the end marker, not read", where, format_size(padding))
+    elif n < n_read or stopped or noisy:
+        padding = total - good_pos
+        log.warning("%s: no valid frame in the last %s of the log (padding or damage); read up to frame %d",
+                    where, format_size(padding), n)
+    else:
+        padding = fill
+        if fill:
+            log.info("%s: %s of zero/0xFF padding after the last frame, not read", where, format_size(fill))
     if n == 0:
         raise ControlLogError(f"{where}: no frames (the log is empty or cut short before its first frame)")
     columns = {c: np.frombuffer(d, dtype=np.float64) for c, d in zip(cols, data)}
     headers = parser.headers
     firmware = str(headers.get("Firmware revision", "") or "").strip()
-    times = columns[_TIME_FIELD]
-    if not np.all(np.isfinite(times)):
+    if not np.all(np.isfinite(columns[_TIME_FIELD])):
         raise ControlLogError(f"{where}: a frame has no time")
-    values, clipped = map_columns(columns, maps, n, f"{where}: topic '{preset.topic}'")
+    topic_where = f"{where}: topic '{preset.topic}'"
+    times, columns, dropped = usable_times(columns[_TIME_FIELD], columns, topic_where, wrap_bits=32)
+    values, clipped = map_columns(columns, maps, int(times.shape[0]), topic_where)
     start = _start_datetime(headers.get("Log start datetime"))
     utc_of_boot_us = None if start is None else start - float(times[0])
     if cut is not None:
         log.warning("%s: the log ends without its end marker (cut short?); read %d frames, %s s",
-                    where, n, format_s(round(float(times[-1] - times[0]))))
+                    where, n, format_s(int(times.max() - times.min())))
     source = "boot clock (time, us)" + ("; UTC from the 'Log start datetime' header" if start is not None else "")
     return build_controls(
-        times, values, clipped, name=name, where=f"{where}: topic '{preset.topic}'",
+        times, values, clipped, name=name, where=topic_where,
         utc_of_boot_us=utc_of_boot_us, topic=preset.topic,
         message_type=f"{firmware or 'blackbox'} blackbox main frames, log {index} of {count}",
-        time_source=source, mapping=maps, fmt="blackbox", wrap_bits=32,
-        extra={"log_index": index, "log_count": count, "complete": cut is None},
+        time_source=source, mapping=maps, fmt="blackbox", dropped=dropped, complete=cut is None,
+        extra={"log_index": index, "log_count": count, "padding_bytes": padding},
     )
 
 
@@ -382,35 +582,38 @@ def read_blackbox_csv(path: Path, *, topic: str | None = None, mapping: Mapping 
         raise ControlLogError(f"{name}: no time column ('time (us)') in the blackbox_decode header")
     maps = choose_mapping(preset, mapping, names, f"{name}: topic '{preset.topic}'")
     timed = dataclasses.replace(maps, time=Source(time_col, _TIME_COLUMNS[time_col]))
-    csv_log = read_csv_log(path, timed, 0.0, clip=True, stream=stream)
+    csv_log = read_csv_log(path, timed, 0.0, clip=True, stream=stream, allow_cut=True)
     series = csv_log.series
     clipped = np.array([csv_log.clipped_by_command[c] for c in COMMAND_NAMES], dtype=np.int64)
     return build_controls(
         series.times_us, np.array(series.values), clipped, name=name, where=f"{name}: topic '{preset.topic}'",
         utc_of_boot_us=None, topic=preset.topic, message_type="blackbox_decode CSV",
         time_source=f"boot clock (column '{time_col}')", mapping=maps, fmt="blackbox-csv",
+        complete=csv_log.complete, extra={"padding_bytes": 0},
     )
 
 
 def _first_line(path: Path, name: str, stream: LogStream | None) -> str:
-    """The header line of a CSV (a stream: peeked, so the parser still reads it)."""
-    if stream is not None:
-        size = 4096
-        while True:
+    """The header line of a CSV, after any comment (``#``) and blank lines (a stream: peeked, so the parser still reads it)."""
+    size = 4096
+    while True:
+        if stream is not None:
             head = stream.peek(size)
-            if b"\n" in head or b"\r" in head or len(head) < size or size > MAX_LINE_BYTES:
-                break
-            size *= 4
-    else:
-        try:
-            with open(path, "rb") as fh:
-                head = fh.read(4096)
-                while head and b"\n" not in head and b"\r" not in head and len(head) <= MAX_LINE_BYTES:
-                    more = fh.read(len(head))
-                    if not more:
-                        break
-                    head += more
-        except OSError as exc:
-            raise read_error(name, exc) from None
-    line = head.replace(b"\r", b"\n").split(b"\n", 1)[0]
-    return line.decode("utf-8", errors="replace")
+        else:
+            try:
+                with open(path, "rb") as fh:
+                    head = fh.read(size)
+            except OSError as exc:
+                raise read_error(name, exc) from None
+        at_end = len(head) < size or size > _MAX_HEAD_BYTES
+        pieces = head.replace(b"\r", b"\n").split(b"\n")
+        for piece in pieces if at_end else pieces[:-1]:  # the last piece may be cut
+            line = piece.decode("utf-8", errors="replace")
+            if line.strip() and not line.lstrip("\ufeff").lstrip().startswith("#"):
+                return line
+        if at_end:
+            return ""
+        size *= 4
+
+
+_MAX_HEAD_BYTES = 4 * MAX_LINE_BYTES  # comment lines and the header are looked for in at most this many bytes

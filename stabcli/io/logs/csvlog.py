@@ -55,7 +55,7 @@ import numpy as np
 import numpy.typing as npt
 
 from stabcli.errors import ConfigError, ControlLogError
-from stabcli.io.logs.mapping import CSV_MAPPING, TIME_COLUMN, Mapping, Source, as_mapping
+from stabcli.io.logs.mapping import CSV_MAPPING, TIME_COLUMN, Mapping, Source, as_mapping, not_finite
 from stabcli.io.logs.messages import clip_text, format_s, read_error, show_name
 from stabcli.io.logs.series import MAX_ABS_TIME_S, ControlSeries, clip_commands, offset_to_us
 from stabcli.io.logs.stream import Readable
@@ -64,6 +64,7 @@ from stabcli.types import COMMAND_NAMES
 __all__ = [
     "MAX_LINE_BYTES",
     "CsvControls",
+    "Lines",
     "read_controls_csv",
     "read_csv_log",
     "read_csv_mapped",
@@ -93,11 +94,14 @@ class CsvControls:
     clipped_by_command : dict of str to int
         Number of command values clipped to ``[-1, 1]``, per command name
         (all zero when out-of-range values are errors).
+    complete : bool, optional
+        False when the last line had no line end (``allow_cut``).
     """
 
     series: ControlSeries
     mapping: Mapping
     clipped_by_command: dict[str, int]
+    complete: bool = True
 
     @property
     def clipped(self) -> int:
@@ -166,7 +170,8 @@ def read_csv_mapped(path: Path, mapping: Mapping | str, offset_s: float = 0.0) -
 
 
 def read_csv_log(
-    path: Path, mapping: Mapping, offset_s: float = 0.0, *, clip: bool, stream: Readable | None = None
+    path: Path, mapping: Mapping, offset_s: float = 0.0, *, clip: bool, stream: Readable | None = None,
+    allow_cut: bool = False,
 ) -> CsvControls:
     """Read a CSV control log through a mapping.
 
@@ -186,6 +191,11 @@ def read_csv_log(
     stream : Readable or None, optional
         The log already open (a pipe or FIFO, read once from where it
         stands); ``path`` then only names it. ``None``: open ``path``.
+    allow_cut : bool, optional
+        True: a last line without its line end is a file cut short
+        (``complete`` false in the result, and a warning): it is left out
+        unless it is a whole row whose last field, where the cut may be, is
+        not read. False (the default): such a line is read as any other.
 
     Returns
     -------
@@ -209,10 +219,10 @@ def read_csv_log(
     name = str(path)
     try:
         if stream is not None:
-            times, flat = _parse(stream, name, time_src, maps.commands(), clip=clip)
+            times, flat, cut = _parse(stream, name, time_src, maps.commands(), clip=clip, allow_cut=allow_cut)
         else:
             with open(path, "rb") as fh:
-                times, flat = _parse(fh, name, time_src, maps.commands(), clip=clip)
+                times, flat, cut = _parse(fh, name, time_src, maps.commands(), clip=clip, allow_cut=allow_cut)
     except OSError as exc:
         raise read_error(name, exc) from None
     times_us = np.frombuffer(times, dtype=np.int64) + np.int64(offset_us)
@@ -223,7 +233,13 @@ def read_csv_log(
         "read %d control samples from %s with mapping %s (%d us .. %d us, hold %d us)",
         len(series), name, maps.spec(), series.start_us, series.end_us, series.hold_us,
     )
-    return CsvControls(series, maps, {c: int(k) for c, k in zip(COMMAND_NAMES, clipped)})
+    if cut:
+        log.warning("%s: the last line is cut short (%s); read up to the line before", name,
+                    cut.removeprefix(f"{name} "))
+    elif cut is not None:
+        log.warning("%s: the last line has no line end (cut short?); the fields read are before its last, so "
+                    "it is read", name)
+    return CsvControls(series, maps, {c: int(k) for c, k in zip(COMMAND_NAMES, clipped)}, complete=cut is None)
 
 
 # ---------------------------------------------------------------- internals
@@ -233,14 +249,16 @@ _READ_BYTES = 1 << 16  # bytes read at a time
 _EOL = re.compile(rb"\r\n?|\n")
 
 
-class _Lines:
+class Lines:
     """Physical lines of a binary stream, decoded, counted and length-limited.
 
     Lines end with LF, CRLF or a lone CR (universal newlines, as an old Mac or
     some ground stations write them); each is returned with a single ``"\n"``.
     The stream is read in blocks and only once, front to back, so a pipe works
     as well as a file, and a file without line ends (or ``/dev/zero``) is never
-    held in memory beyond :data:`MAX_LINE_BYTES`.
+    held in memory beyond :data:`MAX_LINE_BYTES`. :attr:`terminated` says
+    whether the line last returned had its line end (only the last line of a
+    file can lack one: a file cut inside its last line).
     """
 
     def __init__(self, fh: Readable, name: str) -> None:
@@ -250,6 +268,7 @@ class _Lines:
         self._pos = 0
         self._eof = False
         self.line_no = 0
+        self.terminated = True
 
     def __iter__(self) -> Iterator[str]:
         return self
@@ -261,6 +280,7 @@ class _Lines:
             if m is not None and (m.end() < len(self._buf) or m.group() != b"\r" or self._eof):
                 body = self._buf[self._pos:m.start()]
                 self._pos = m.end()
+                self.terminated = True
                 break
             if len(self._buf) - self._pos > MAX_LINE_BYTES + 1:
                 self._too_long(self.line_no + 1)
@@ -269,6 +289,7 @@ class _Lines:
                     raise StopIteration
                 body = self._buf[self._pos:]
                 self._pos = len(self._buf)
+                self.terminated = False
                 break
             more = self._fh.read(_READ_BYTES)
             self._eof = not more
@@ -293,11 +314,17 @@ class _Lines:
 
 
 def _parse(
-    fh: Readable, name: str, time_src: Source, command_srcs: Sequence[Source], *, clip: bool
-) -> tuple[array.array[int], array.array[float]]:
-    """Parse an open log into flat arrays of times (us) and commands (row by row)."""
+    fh: Readable, name: str, time_src: Source, command_srcs: Sequence[Source], *, clip: bool, allow_cut: bool
+) -> tuple[array.array[int], array.array[float], str | None]:
+    """Parse an open log into flat arrays of times (us) and commands (row by row).
+
+    With ``allow_cut``, a last line without its line end ends the data
+    instead of failing a check (its problem is returned), and is read only
+    when its last field, where the cut may be, is not among those read (then
+    ``""`` is returned); else ``None``.
+    """
     sources = (time_src, *command_srcs)
-    lines = _Lines(fh, name)
+    lines = Lines(fh, name)
     first = ""
     for line in lines:
         stripped = line.strip()
@@ -313,7 +340,8 @@ def _parse(
     try:
         header = [h.strip() for h in next(reader)]
         columns = _columns(header, sources, name, skipped + reader.line_num)
-        time_col, command_cols = columns[0], columns[1:]
+        cut: str | None = None  # a last line cut short, left out: why
+        bare = False  # a last line without its line end, read (allow_cut)
         blank_line = 0  # first blank line since the last data row
         prev_us = 0
         for row in reader:
@@ -321,33 +349,19 @@ def _parse(
             if not row or (len(row) == 1 and not row[0].strip()):
                 blank_line = blank_line or line_no
                 continue
-            where = f"{name} line {line_no}"
-            if blank_line:
-                raise ControlLogError(
-                    f"{name} line {blank_line}: blank line inside the data (allowed only at the end)"
-                )
-            if row[0].lstrip().startswith("#"):
-                raise ControlLogError(f"{where}: comment lines are allowed only before the header")
-            if len(row) != len(header):
-                raise ControlLogError(f"{where}: expected {len(header)} fields, found {len(row)}")
-            time_s = _value(row, header, time_col, time_src, TIME_COLUMN, where)
-            if abs(time_s) > MAX_ABS_TIME_S:
-                raise ControlLogError(
-                    f"{where}: {_item(TIME_COLUMN, time_src)} = {time_s} s is out of range "
-                    f"(|time| must be <= {MAX_ABS_TIME_S:g} s)"
-                )
-            t_us = round(time_s * _US_PER_S)
-            if times and t_us < prev_us:
-                raise ControlLogError(
-                    f"{where}: time goes backwards ({format_s(t_us)} s after {format_s(prev_us)} s)"
-                )
-            for cname, src, col in zip(COMMAND_NAMES, command_srcs, command_cols):
-                v = _value(row, header, col, src, cname, where)
-                if not clip and abs(v) > 1.0:
-                    raise ControlLogError(
-                        f"{where}: {_item(cname, src)} = {v} is outside [-1, 1] (commands are normalised; "
-                        f"scale the column with --map, e.g. --map '{_scaled_example(cname, src, v)}')")
-                flat.append(v)
+            try:
+                t_us, row_values = _row(row, header, line_no, blank_line, prev_us if times else None, sources,
+                                        columns, name, clip)
+                if allow_cut and not lines.terminated and len(header) - 1 in columns:
+                    raise ControlLogError(f"{name} line {line_no}: no line end, and its last field "
+                                          f"'{show_name(header[-1])}' is read: it may be cut")
+            except ControlLogError as exc:
+                if not (allow_cut and not lines.terminated):
+                    raise
+                cut = str(exc)  # the last line, without its line end: the file was cut inside it
+                break
+            bare = allow_cut and not lines.terminated
+            flat.extend(row_values)
             times.append(t_us)
             prev_us = t_us
     except csv.Error as exc:
@@ -357,10 +371,51 @@ def _parse(
             raise ControlLogError(
                 f"{where}: field longer than {csv.field_size_limit()} characters"
             ) from None
-        raise ControlLogError(f"{where}: malformed CSV ({exc})") from None
+        if not (allow_cut and not lines.terminated):
+            raise ControlLogError(f"{where}: malformed CSV ({exc})") from None
+        cut = f"{where}: malformed CSV ({exc})"
     if not times:
-        raise ControlLogError(f"{name}: no data rows")
-    return times, flat
+        raise ControlLogError(f"{name}: no data rows" + (" (the only one is cut short)" if cut else ""))
+    if bare and cut is None:
+        cut = ""  # read, but the file was cut (or lacks its final line end)
+    return times, flat, cut
+
+
+def _row(row: list[str], header: list[str], line_no: int, blank_line: int, prev_us: int | None,
+         sources: Sequence[Source], columns: list[int | None], name: str,
+         clip: bool) -> tuple[int, list[float]]:
+    """One data row's time (us) and commands, checked."""
+    time_src, command_srcs = sources[0], sources[1:]
+    time_col, command_cols = columns[0], columns[1:]
+    where = f"{name} line {line_no}"
+    if blank_line:
+        raise ControlLogError(
+            f"{name} line {blank_line}: blank line inside the data (allowed only at the end)"
+        )
+    if row[0].lstrip().startswith("#"):
+        raise ControlLogError(f"{where}: comment lines are allowed only before the header")
+    if len(row) != len(header):
+        raise ControlLogError(f"{where}: expected {len(header)} fields, found {len(row)}")
+    time_s = _value(row, header, time_col, time_src, TIME_COLUMN, where)
+    if abs(time_s) > MAX_ABS_TIME_S:
+        raise ControlLogError(
+            f"{where}: {_item(TIME_COLUMN, time_src)} = {time_s} s is out of range "
+            f"(|time| must be <= {MAX_ABS_TIME_S:g} s)"
+        )
+    t_us = round(time_s * _US_PER_S)
+    if prev_us is not None and t_us < prev_us:
+        raise ControlLogError(
+            f"{where}: time goes backwards ({format_s(t_us)} s after {format_s(prev_us)} s)"
+        )
+    out = []
+    for cname, src, col in zip(COMMAND_NAMES, command_srcs, command_cols):
+        v = _value(row, header, col, src, cname, where)
+        if not clip and abs(v) > 1.0:
+            raise ControlLogError(
+                f"{where}: {_item(cname, src)} = {v} is outside [-1, 1] (commands are normalised; "
+                f"scale the column with --map, e.g. --map '{_scaled_example(cname, src, v)}')")
+        out.append(v)
+    return t_us, out
 
 
 def _scaled_example(label: str, src: Source, value: float) -> str:
@@ -431,8 +486,7 @@ def _value(row: list[str], header: list[str], col: int | None, src: Source, labe
     raw = _number(row[col], header[col], where)
     v = src.value(raw)
     if not math.isfinite(v):
-        shown = f"({raw!r}{src.offset:+})" if src.offset else repr(raw)
-        raise ControlLogError(f"{where}: {label} = {src.scale!r} * {shown} is not finite")
+        raise ControlLogError(f"{where}: {not_finite(label, src, raw)}")
     return v
 
 

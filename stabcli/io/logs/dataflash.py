@@ -45,14 +45,20 @@ milliseconds of the week, less the leap seconds of that date), and
 ``start_ns`` is set.
 
 A log cut short (ArduPilot logs have no end marker) is read up to its last
-whole message; stray bytes are skipped by DFReader.
+whole message (``complete`` false in the result); stray bytes are skipped by
+DFReader. Padding after the last message (zeros, 0xFF or other bytes:
+:mod:`stabcli.io.logs.padding`; for a text log a zero/0xFF fill) is not
+given to pymavlink, and what pymavlink prints, from Python or its compiled
+indexer, never reaches the terminal.
 """
 
 from __future__ import annotations
 
 import array
+import contextlib
 import logging
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -72,10 +78,13 @@ from stabcli.io.logs.flightlog import (
     needs_regular_file,
     no_topic,
     quiet_library,
+    report_extent,
     split_topic,
+    usable_times,
 )
 from stabcli.io.logs.mapping import Mapping, Source, parse_mapping
 from stabcli.io.logs.messages import read_error
+from stabcli.io.logs.padding import Extent, dataflash_extent, fill_start, records_copy
 from stabcli.io.logs.stream import is_stream
 
 __all__ = ["DATAFLASH_MAGIC", "DEFAULT_TOPIC", "PRESETS", "is_text_dataflash", "read_dataflash"]
@@ -109,6 +118,8 @@ _WEEK_S = 604_800
 # GPS - UTC leap seconds: (first UTC second it applies from, count)
 _LEAP_SECONDS = ((1_483_228_800, 18), (1_435_708_800, 17), (1_341_100_800, 16), (1_230_768_000, 15))
 _MAX_TOPICS_SHOWN = 60
+_COPY_FROM = 512  # bytes after the last message from which pymavlink is given a copy without them (it ignores
+# up to 528 bytes of end-of-file garbage itself, and prints a line per byte of more)
 
 
 def is_text_dataflash(head: bytes) -> bool:
@@ -159,8 +170,11 @@ def read_dataflash(path: Path, *, topic: str | None = None, mapping: Mapping | s
     except ImportError as exc:
         raise missing_package("ArduPilot dataflash logs", "pymavlink", "ardupilot") from exc
     try:
-        with quiet_library(name):
-            reader = DFReader.DFReader_text(name, True) if text else DFReader.DFReader_binary(name, True)
+        extent = _extent(name, text)
+        copy = extent.size - extent.end > _COPY_FROM
+        with (records_copy(name, extent.end) if copy else contextlib.nullcontext(name)) as source, \
+                quiet_library(name, native=True):
+            reader = DFReader.DFReader_text(source, True) if text else DFReader.DFReader_binary(source, True)
             try:
                 present = _present_types(reader)
                 if tname not in present:
@@ -168,17 +182,17 @@ def read_dataflash(path: Path, *, topic: str | None = None, mapping: Mapping | s
                 fields, columns, gps = _collect(reader, tname)
             finally:
                 _close(reader)
+        clock = next((c for c in ("TimeUS", "TimeMS") if c in columns), None)
+        dropped = 0
+        times: npt.NDArray[np.int64] = np.zeros(0, dtype=np.int64)
+        if clock is not None and columns[clock].shape[0]:
+            scale = 1.0 if clock == "TimeUS" else 1000.0
+            times, columns, dropped = usable_times(columns[clock] * scale, columns, where)
         if tname == "ATT":
             _add_yaw_rate(columns)
         maps = choose_mapping(preset, mapping, [f for f in fields if f not in ("TimeUS", "TimeMS")], where)
         check_fields(maps, list(columns), where)
-        if "TimeUS" in columns:
-            times = columns["TimeUS"]
-            clock = "TimeUS"
-        elif "TimeMS" in columns:
-            times = columns["TimeMS"] * 1000.0
-            clock = "TimeMS"
-        else:
+        if clock is None:
             raise ControlLogError(f"{where}: no TimeUS or TimeMS field")
         n = int(times.shape[0])
         if n == 0:
@@ -193,11 +207,13 @@ def read_dataflash(path: Path, *, topic: str | None = None, mapping: Mapping | s
         raise read_error(name, exc) from exc
     except Exception as exc:  # DFReader raises many kinds on damaged files
         raise ControlLogError(f"{name}: corrupt dataflash log ({describe(exc)})") from exc
-    source = f"boot clock ({clock}, us)" + ("; UTC from GPS week and time of week" if utc is not None else "")
+    clock_source = f"boot clock ({clock}, us)" + ("; UTC from GPS week and time of week" if utc is not None else "")
+    report_extent(name, extent, "line" if text else "message")
     return build_controls(
         times, values, clipped, name=name, where=where, utc_of_boot_us=utc, topic=tname,
-        message_type=f"dataflash {tname}" + (" (text log)" if text else ""), time_source=source,
-        mapping=maps, fmt="dataflash",
+        message_type=f"dataflash {tname}" + (" (text log)" if text else ""), time_source=clock_source,
+        mapping=maps, fmt="dataflash", dropped=dropped, complete=not extent.cut,
+        extra={"padding_bytes": extent.padding},
     )
 
 
@@ -217,6 +233,18 @@ def _check_head(path: Path, name: str) -> bool:
     if is_text_dataflash(head):
         return True
     raise ControlLogError(f"{name}: not a dataflash log (it does not start with an FMT message)")
+
+
+def _extent(name: str, text: bool) -> Extent:
+    """Where the log's last whole message (binary) or line (text, before a zero/0xFF fill) ends."""
+    with open(name, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        if not text:
+            return dataflash_extent(fh, size)
+        end = fill_start(fh, size)
+        fh.seek(max(0, end - 1))
+        last = fh.read(1)
+    return Extent(end, size, cut=last not in (b"\n", b"\r"))
 
 
 def _present_types(reader: Any) -> set[str]:

@@ -15,9 +15,12 @@ work is the same and lives here:
   preset's; a ``time=`` item is refused (the log's own clock is used);
 * :func:`map_columns`: the commands from the columns through a mapping,
   checked finite and clipped to ``[-1, 1]`` (counted, as the ROS readers do);
+* :func:`usable_times`: the boot-clock times as integers, unwrapped, with
+  the samples whose time is far outside the log (a corrupt record's 0 or
+  ``2**64 - 1``) dropped and counted;
 * :func:`build_controls`: the :class:`FcControls` result, its series starting
-  at time 0 (the first sample), with the boot clock unwrapped, sorted and
-  checked;
+  at time 0 (the first sample), sorted and checked, with ``complete`` and
+  ``dropped_bad_times`` in its ``extra``;
 * :func:`quiet_library`: the libraries print to stdout/stderr and log
   warnings without naming the file; while they decode, their output is held
   back and at most a summary is logged, naming the file;
@@ -38,7 +41,10 @@ import contextlib
 import dataclasses
 import io
 import logging
+import os
 import re
+import sys
+import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -47,8 +53,9 @@ import numpy as np
 import numpy.typing as npt
 
 from stabcli.errors import ConfigError, ControlLogError
-from stabcli.io.logs.mapping import Mapping, Source, as_mapping
-from stabcli.io.logs.messages import clip_text, format_s, show_name
+from stabcli.io.logs.mapping import Mapping, Source, as_mapping, not_finite, number_text
+from stabcli.io.logs.messages import clip_text, format_s, format_size, show_name
+from stabcli.io.logs.padding import Extent
 from stabcli.io.logs.series import MAX_ABS_TIME_S, ControlSeries, clip_commands
 from stabcli.types import COMMAND_NAMES
 
@@ -67,7 +74,9 @@ __all__ = [
     "needs_regular_file",
     "no_topic",
     "quiet_library",
+    "report_extent",
     "split_topic",
+    "usable_times",
 ]
 
 log = logging.getLogger(__name__)
@@ -293,11 +302,110 @@ def map_columns(
         bad = ~np.isfinite(mapped)
         if bad.any():
             i = int(np.argmax(bad))
-            raise ControlLogError(
-                f"{where} sample {i}: {cname} ({src.field} = {raw[i]!r}) is not finite"
-            )
+            raise ControlLogError(f"{where} sample {i}: {not_finite(cname, src, float(raw[i]))}")
         values[:, j] = mapped + 0.0  # no negative zero
     return clip_commands(values, where)
+
+
+_TIME_LIMIT_US = 1 << 61  # boot-clock values are clipped to +-2^61 us (73,000 years), so differences fit int64
+_ROBUST_MIN_SAMPLES = 20  # samples a log needs before times far outside it are dropped
+
+
+def usable_times(
+    times_us: npt.NDArray[Any], columns: dict[str, npt.NDArray[Any]], where: str, *, wrap_bits: int | None = None
+) -> tuple[npt.NDArray[np.int64], dict[str, npt.NDArray[Any]], int]:
+    """Boot-clock sample times as int64 microseconds, unwrapped, the samples with a time far outside the log dropped.
+
+    A corrupt record can carry any time: 0, or ``2**64 - 1`` (``-1`` as a
+    signed number). Sorted first or last, it would shift the whole log by the
+    boot time. A time is dropped when it is farther from the log's median
+    time than the log's robust span (its 1st to 99th percentile) and it
+    breaks the order of the log: it is earlier than a time before it or later
+    than one after it, or it is the first or last sample and that far from
+    its neighbour (a log needs :data:`_ROBUST_MIN_SAMPLES` samples for this).
+    A warning names the number dropped and the first of them.
+
+    Parameters
+    ----------
+    times_us : numpy.ndarray
+        Shape ``(n,)``, in log order; integer or float (rounded; values
+        beyond +-2**61 us, and unsigned ones beyond, are clipped rather than
+        wrapped).
+    columns : dict of str to numpy.ndarray
+        The samples' fields, each of shape ``(n,)``: returned with the same rows dropped.
+    where : str
+        The file and topic, for messages.
+    wrap_bits : int or None, optional
+        The width of a boot clock that wraps (Betaflight's 32-bit
+        microseconds wrap after 71.6 minutes): backward jumps by more than
+        half its range are unwrapped.
+
+    Returns
+    -------
+    times : numpy.ndarray
+        Shape ``(m,)``, int64.
+    columns : dict
+        The columns of the kept samples.
+    dropped : int
+        ``n - m``.
+
+    Raises
+    ------
+    ControlLogError
+        If a time is not finite.
+    """
+    raw = np.asarray(times_us)
+    if raw.dtype.kind == "f" and not np.all(np.isfinite(raw)):
+        raise ControlLogError(f"{where}: a sample time is not finite")
+    limit = _TIME_LIMIT_US
+    if raw.dtype.kind == "f":
+        t = np.round(np.clip(raw.astype(np.float64), -limit, limit)).astype(np.int64)
+    elif raw.dtype.kind == "u":
+        t = np.minimum(raw, np.uint64(limit)).astype(np.int64)
+    else:
+        t = np.clip(raw.astype(np.int64), -limit, limit)
+    if wrap_bits is not None and t.shape[0] > 1:
+        # A step back by more than half the clock's range is a wrap; one forward by as much is a step
+        # back over a wrap (a bad time near the top of the range, and back): counted against it.
+        steps = np.diff(t)
+        half = (np.int64(1) << np.int64(wrap_bits)) // 2
+        wraps = np.concatenate([[0], np.cumsum(steps < -half) - np.cumsum(steps > half)]).astype(np.int64)
+        if wraps.any():
+            log.debug("%s: the %d-bit boot clock wrapped %d times; unwrapped", where, wrap_bits, int(wraps[-1]))
+            t = t + wraps * (2 * half)
+    keep = _in_the_log(t)
+    dropped = int(t.shape[0] - np.count_nonzero(keep))
+    if not dropped:
+        return t, columns, 0
+    first = int(np.argmin(keep))
+    log.warning("%s: %d %s dropped: a time far outside the log (the first: %s us, sample %d; the log runs "
+                "from %s s to %s s of the boot clock)", where, dropped, "sample" if dropped == 1 else "samples",
+                number_text(raw[first]) if raw.dtype.kind == "f" else int(raw[first]), first,
+                format_s(int(t[keep].min())), format_s(int(t[keep].max())))
+    return t[keep], {k: np.asarray(v)[keep] for k, v in columns.items()}, dropped
+
+
+def _in_the_log(t: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
+    """Which times to keep: False for those far outside the log that break its order (see :func:`usable_times`)."""
+    n = int(t.shape[0])
+    keep = np.ones(n, dtype=bool)
+    if n < _ROBUST_MIN_SAMPLES:
+        return keep
+    tf = t.astype(np.float64)
+    lo, mid, hi = np.percentile(tf, [1.0, 50.0, 99.0])
+    span = float(hi - lo)
+    far = np.abs(tf - mid) > span
+    if not far.any():
+        return keep
+    before = np.maximum.accumulate(t)  # the latest time up to each sample
+    after = np.minimum.accumulate(t[::-1])[::-1]  # the earliest time from each sample on
+    disorder = np.zeros(n, dtype=bool)
+    disorder[1:] |= t[1:] < before[:-1]
+    disorder[:-1] |= t[:-1] > after[1:]
+    disorder[0] |= float(t[1] - t[0]) > span
+    disorder[-1] |= float(t[-1] - t[-2]) > span
+    keep &= ~(far & disorder)
+    return keep
 
 
 def build_controls(
@@ -313,7 +421,8 @@ def build_controls(
     time_source: str,
     mapping: Mapping,
     fmt: str,
-    wrap_bits: int | None = None,
+    dropped: int = 0,
+    complete: bool = True,
     extra: dict[str, Any] | None = None,
 ) -> FcControls:
     """The result of a read: a series whose time 0 is the first sample, and its clock.
@@ -321,7 +430,8 @@ def build_controls(
     Parameters
     ----------
     times_us : numpy.ndarray
-        Shape ``(n,)``, boot-clock times in microseconds, in log order.
+        Shape ``(n,)``, int64 boot-clock times in microseconds, in log order
+        (from :func:`usable_times` for a binary log).
     values, clipped : numpy.ndarray
         From :func:`map_columns`.
     name : str
@@ -330,37 +440,28 @@ def build_controls(
         The path and topic, for messages.
     utc_of_boot_us : float or None
         UTC time of boot-clock 0 in microseconds since the epoch, when known.
-    wrap_bits : int or None, optional
-        The width of a boot clock that wraps (Betaflight's 32-bit
-        microseconds wrap after 71.6 minutes): backward jumps by more than
-        half its range are unwrapped.
+    dropped : int, optional
+        Samples :func:`usable_times` dropped: ``extra["dropped_bad_times"]``.
+    complete : bool, optional
+        False when the log was cut short (read up to its last whole
+        record): ``extra["complete"]``.
     topic, message_type, time_source, mapping, fmt, extra
         Copied into the :class:`FcControls`.
 
     Raises
     ------
     ControlLogError
-        If there are no samples, a time is not finite, or the samples span
-        more than :data:`~stabcli.io.logs.series.MAX_ABS_TIME_S`.
+        If there are no samples, or the samples span more than
+        :data:`~stabcli.io.logs.series.MAX_ABS_TIME_S`.
     """
     n = int(values.shape[0])
     if n == 0:
         raise ControlLogError(f"{where}: no samples (an empty log)")
-    raw = np.asarray(times_us)
-    if raw.dtype.kind == "f" and not np.all(np.isfinite(raw)):
-        raise ControlLogError(f"{where}: a sample time is not finite")
-    with np.errstate(all="ignore"):
-        t = np.round(raw.astype(np.float64)).astype(np.int64) if raw.dtype.kind == "f" else raw.astype(np.int64)
-    if wrap_bits is not None and n > 1:
-        steps = np.diff(t)
-        period = np.int64(1) << np.int64(wrap_bits)
-        wraps = np.concatenate([[0], np.cumsum(steps < -(period // 2))]).astype(np.int64)
-        if wraps[-1]:
-            log.debug("%s: the %d-bit boot clock wrapped %d times; unwrapped", where, wrap_bits, int(wraps[-1]))
-            t = t + wraps * period
-    if n > 1 and np.any(np.diff(t) < 0):
-        back = int(np.count_nonzero(np.diff(t) < 0))
-        log.warning("%s: %d samples out of time order; sorted by time", where, back)
+    t = np.asarray(times_us)
+    t = np.asarray(np.round(t) if t.dtype.kind == "f" else t, dtype=np.int64)
+    back = int(np.count_nonzero(np.diff(t) < 0)) if n > 1 else 0
+    if back:
+        log.warning("%s: %d %s out of time order; sorted by time", where, back, "sample" if back == 1 else "samples")
         order = np.argsort(t, kind="stable")
         t = t[order]
         values = values[order]
@@ -372,7 +473,8 @@ def build_controls(
     start_ns: int | None = None
     if utc_of_boot_us is not None:
         start_ns = round(utc_of_boot_us + start_us) * _NS_PER_US
-    series = ControlSeries(rel, values, name)
+    # rel is new, and values is the readers' own (from map_columns): handed over, not copied
+    series = ControlSeries(rel, values, name, copy=False)
     log.debug("%s: read %d samples (%s, %s s long)", where, n, time_source, format_s(int(rel[-1])))
     return FcControls(
         series=series,
@@ -384,7 +486,7 @@ def build_controls(
         clipped_by_command={c: int(k) for c, k in zip(COMMAND_NAMES, clipped)},
         mapping=mapping,
         format=fmt,
-        extra=dict(extra or {}),
+        extra={"complete": complete, "dropped_bad_times": dropped, **(extra or {})},
     )
 
 
@@ -400,14 +502,67 @@ class _Held(logging.Handler):
             self.records.append(record)
 
 
+class _Sink(io.TextIOBase):
+    """Where a library's ``print`` goes while it decodes: counted, its first line kept, the rest dropped."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.lines = 0
+        self.first = ""
+
+    def write(self, text: str) -> int:
+        if not self.first and text.strip():
+            self.first = text.strip().split("\n", 1)[0][:_FIRST_LINE_CHARS]
+        self.lines += text.count("\n")
+        return len(text)
+
+
+_FIRST_LINE_CHARS = 200
+
+
 @contextlib.contextmanager
-def quiet_library(name: str, loggers: Sequence[str] = ()) -> Iterator[None]:
+def _native_stderr(sink: _Sink) -> Iterator[None]:
+    """File descriptor 2 pointed at a temporary file (what compiled code prints there), counted into ``sink``.
+
+    Python's own streams are flushed first, so nothing they held back is
+    caught; the descriptor is restored on exit. A process without a usable
+    descriptor 2 is left as it is.
+    """
+    for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__):
+        with contextlib.suppress(Exception):
+            if stream is not None:
+                stream.flush()
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield
+        return
+    try:
+        with tempfile.TemporaryFile() as held:
+            os.dup2(held.fileno(), 2)
+            try:
+                yield
+            finally:
+                os.dup2(saved, 2)
+                held.seek(0)
+                while chunk := held.read(1 << 20):
+                    if not sink.first and chunk.strip():
+                        sink.first = chunk.strip().split(b"\n", 1)[0][:_FIRST_LINE_CHARS].decode(errors="replace")
+                    sink.lines += chunk.count(b"\n")
+    finally:
+        os.close(saved)
+
+
+@contextlib.contextmanager
+def quiet_library(name: str, loggers: Sequence[str] = (), *, native: bool = False) -> Iterator[None]:
     """Hold back what a decoding library prints and logs; log at most one summary naming the file.
 
-    ``print`` output to stdout and stderr is discarded (the libraries print
-    progress and "skipped bad bytes" notes); warnings of ``loggers`` are
-    collected and, if any, one debug line names the file, their count and the
-    first. Everything is restored on exit.
+    ``print`` output to stdout and stderr is dropped (the libraries print
+    progress and "skipped bad bytes" notes), and with ``native`` so is what
+    compiled code writes to file descriptor 2 (pymavlink's indexer prints a
+    line per bad byte); warnings of ``loggers`` are collected. One debug line
+    names the file, the number of lines printed and problems noted, and the
+    first of each. Everything is restored on exit.
     """
     held = _Held()
     saved: list[tuple[logging.Logger, bool]] = []
@@ -416,17 +571,35 @@ def quiet_library(name: str, loggers: Sequence[str] = ()) -> Iterator[None]:
         saved.append((lg, lg.propagate))
         lg.addHandler(held)
         lg.propagate = False
-    sink = io.StringIO()
+    sink = _Sink()
     try:
-        with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
+        with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink), \
+                (_native_stderr(sink) if native else contextlib.nullcontext()):
             yield
     finally:
         for lg, propagate in saved:
             lg.removeHandler(held)
             lg.propagate = propagate
+        if sink.lines:
+            log.debug("%s: the decoder printed %d lines (first: %s)", name, sink.lines, clip_text(sink.first, 120))
         if held.records:
             first = " ".join(held.records[0].getMessage().split())
             log.debug("%s: the decoder noted %d problems (first: %s)", name, len(held.records), clip_text(first, 120))
+
+
+def report_extent(name: str, extent: Extent, what: str) -> None:
+    """Log what was left out of a binary log: a record cut short (a warning) or padding after the last one.
+
+    A zero/0xFF fill is what SD cards hold after a log (info); other bytes
+    there are damage or the rest of an older file (a warning).
+    """
+    if extent.cut:
+        log.warning("%s: the file ends inside a %s (cut short?); read up to the last whole one", name, what)
+    elif extent.padding and extent.filled:
+        log.info("%s: %s of zero/0xFF padding after the last %s, not read", name, format_size(extent.padding), what)
+    elif extent.padding:
+        log.warning("%s: the last %s of the file are not %ss (padding or damage); not read",
+                    name, format_size(extent.padding), what)
 
 
 def missing_package(what: str, package: str, extra: str | None) -> ConfigError:

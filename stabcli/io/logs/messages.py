@@ -16,7 +16,8 @@ the log format:
 * :func:`show_name`: a column, field or topic name, quoted when it is empty or
   holds non-printable characters (a newline would break the one line);
 * :func:`format_s`: a time in integer microseconds as seconds with 2 to 6
-  decimals.
+  decimals;
+* :func:`format_size`: a number of bytes in kB or MB.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from __future__ import annotations
 from stabcli.errors import ControlLogError
 from stabcli.io.files import describe_os_error
 
-__all__ = ["SHOW_CHARS", "clip_text", "format_s", "read_error", "show_name"]
+__all__ = ["SHOW_CHARS", "clip_text", "format_s", "format_size", "read_error", "show_name"]
 
 SHOW_CHARS = 40
 """Longest piece of a file quoted in a message, in characters (before ``...``)."""
@@ -95,3 +96,14 @@ def format_s(t_us: int) -> str:
     text = f"{t_us / _US_PER_S:.6f}".rstrip("0")
     whole, _, frac = text.partition(".")
     return f"{whole}.{frac.ljust(2, '0')}"
+
+
+def format_size(n: int) -> str:
+    """Return a number of bytes as ``"25 kB"`` (at least 1 kB) or ``"1.2 MB"``.
+
+    Examples
+    --------
+    >>> format_size(300), format_size(25_400), format_size(1_234_567)
+    ('1 kB', '25 kB', '1.2 MB')
+    """
+    return f"{n / 1e6:.1f} MB" if n >= 1_000_000 else f"{max(1, round(n / 1000))} kB"

@@ -342,9 +342,12 @@ def read_controls(
         absolute UTC time of the first sample in ns; ``None`` for CSV and
         for flight-controller logs without a GPS or real-time clock),
         ``offset_s``, ``clipped``, ``clipped_by_command`` and ``mapping``
-        (the spec string used); for a binary blackbox log also
-        ``log_index``, ``log_count`` and ``complete``, for a ULog
-        ``instance``.
+        (the spec string used); for a flight-controller or radio log
+        also ``complete`` (False: cut short, read up to its last whole
+        record), ``padding_bytes`` (bytes after the last record not read
+        as records) and ``dropped_bad_times`` (samples dropped for a time
+        far outside the log), for a binary blackbox log ``log_index`` and
+        ``log_count``, for a ULog ``instance``.
 
     Raises
     ------

@@ -149,6 +149,11 @@ class ControlSeries:
     source : str
         Where the commands came from (a file path or a description); starts
         every error message.
+    copy : bool, optional
+        True (the default): the series holds copies of the arrays. False:
+        it holds the arrays themselves (when they have the dtypes above) and
+        makes them read-only; for a caller that hands over arrays it has
+        just made (a reader of a large log, saving a copy of each).
 
     Raises
     ------
@@ -178,14 +183,17 @@ class ControlSeries:
         times_us: npt.NDArray[np.integer[Any]],
         values: npt.NDArray[np.floating[Any]],
         source: str,
+        *,
+        copy: bool = True,
     ) -> None:
         times_in = np.asarray(times_us)
         if times_in.ndim != 1:
             raise ValueError(f"times_us must have shape (n,), got {times_in.shape}")
         if times_in.size and not np.issubdtype(times_in.dtype, np.integer):
             raise ValueError(f"times_us must be integer microseconds, got dtype {times_in.dtype}")
-        times = np.array(times_in, dtype=np.int64)
-        vals = np.array(values, dtype=np.float64)
+        as_array = np.array if copy else np.asarray  # asarray: no copy of an array of the right dtype
+        times = as_array(times_in, dtype=np.int64)
+        vals = as_array(values, dtype=np.float64)
         if vals.ndim != 2 or vals.shape[1] != len(COMMAND_NAMES):
             raise ValueError(f"values must have shape (n, 4), got {vals.shape}")
         if vals.shape[0] != times.shape[0]:
@@ -199,7 +207,7 @@ class ControlSeries:
                 f"{source}: sample {i}: time goes backwards "
                 f"({format_s(int(times[i]))} s after {format_s(int(times[i - 1]))} s)"
             )
-        bad = ~np.isfinite(vals) | (np.abs(vals) > 1.0)
+        bad = ~((vals >= -1.0) & (vals <= 1.0))  # NaN compares false: caught too
         if np.any(bad):
             i, j = (int(k) for k in np.argwhere(bad)[0])
             raise ControlLogError(

@@ -44,13 +44,17 @@ topic (``vehicle_gps_position`` or ``sensor_gps``) with ``time_utc_usec``,
 the boot clock's UTC offset is the median of ``time_utc_usec - timestamp``
 (within the receiver's latency, about 0.1 s), and ``start_ns`` is set.
 
-A file cut short is read up to its last whole message (pyulog's own
-recovery); damaged messages are skipped, with a warning.
+A file cut short is read up to its last whole message (``complete`` false in
+the result); damaged messages are skipped, with a warning. Padding after the
+last message (zeros, 0xFF or other bytes: :mod:`stabcli.io.logs.padding`) is
+not given to pyulog; ``padding_bytes`` counts it.
 """
 
 from __future__ import annotations
 
+import io
 import logging
+import os
 from pathlib import Path
 from typing import Any
 
@@ -70,10 +74,13 @@ from stabcli.io.logs.flightlog import (
     needs_regular_file,
     no_topic,
     quiet_library,
+    report_extent,
     split_topic,
+    usable_times,
 )
 from stabcli.io.logs.mapping import Mapping, Source, parse_mapping
 from stabcli.io.logs.messages import read_error
+from stabcli.io.logs.padding import Extent, Window, ulog_extent
 from stabcli.io.logs.stream import is_stream
 
 __all__ = ["DEFAULT_TOPIC", "PRESETS", "ULOG_MAGIC", "read_ulog"]
@@ -169,12 +176,13 @@ def read_ulog(path: Path, *, topic: str | None = None, mapping: Mapping | str | 
     shown = tname if instance == 0 else f"{tname}:{instance}"
     where = f"{name}: topic '{shown}'"
     try:
+        extent = _extent(name)
         with quiet_library(name):
-            ulog = ULog(name, [tname, *_GPS_TOPICS], True)
+            ulog = _load(ULog, name, extent, [tname, *_GPS_TOPICS])
         datasets = {(d.name, d.multi_id): d for d in ulog.data_list}
         data = datasets.get((tname, instance))
         if data is None:
-            raise _missing_topic(path, name, shown, ULog)
+            raise _missing_topic(name, extent, shown, ULog)
         columns: dict[str, npt.NDArray[Any]] = dict(data.data)
         if tname == "vehicle_attitude_setpoint":
             _add_euler(columns)
@@ -184,10 +192,10 @@ def read_ulog(path: Path, *, topic: str | None = None, mapping: Mapping | str | 
         times = columns.get("timestamp")
         if times is None:  # pragma: no cover - pyulog needs a timestamp field
             raise ControlLogError(f"{where}: no timestamp field")
-        n = int(np.asarray(times).shape[0])
-        if n == 0:
+        if int(np.asarray(times).shape[0]) == 0:
             raise ControlLogError(f"{where}: no samples (the topic is declared but never logged)")
-        values, clipped = map_columns(columns, maps, n, where)
+        times, columns, dropped = usable_times(times, columns, where)
+        values, clipped = map_columns(columns, maps, int(times.shape[0]), where)
         if ulog.file_corruption:
             log.warning("%s: the file is damaged; the messages pyulog could not read were skipped", name)
         utc = _utc_of_boot_us(datasets)
@@ -200,11 +208,30 @@ def read_ulog(path: Path, *, topic: str | None = None, mapping: Mapping | str | 
     except Exception as exc:  # pyulog raises many kinds on damaged files
         raise ControlLogError(f"{name}: corrupt ULog file ({describe(exc)})") from exc
     source = "boot clock (timestamp, us)" + ("; UTC from the GPS time_utc_usec" if utc is not None else "")
+    report_extent(name, extent, "message")
     return build_controls(
-        np.asarray(times, dtype=np.int64), values, clipped, name=name, where=where, utc_of_boot_us=utc,
-        topic=shown, message_type=f"uORB {tname}", time_source=source, mapping=maps, fmt="ulog",
-        extra={"instance": instance},
+        times, values, clipped, name=name, where=where, utc_of_boot_us=utc, topic=shown,
+        message_type=f"uORB {tname}", time_source=source, mapping=maps, fmt="ulog", dropped=dropped,
+        complete=not extent.cut, extra={"instance": instance, "padding_bytes": extent.padding},
     )
+
+
+def _extent(name: str) -> Extent:
+    """Where the file's last whole message ends (padding after it is not given to pyulog)."""
+    with open(name, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        return ulog_extent(fh, size)
+
+
+def _load(ulog_class: Any, name: str, extent: Extent, topics: list[str] | None) -> Any:
+    """pyulog's ULog of the file's messages (the file read only up to ``extent.end``)."""
+    if extent.end >= extent.size:
+        return ulog_class(name, topics, True)
+    view = io.BufferedReader(Window(name, extent.end), buffer_size=1 << 16)
+    try:
+        return ulog_class(view, topics, True)
+    finally:
+        view.close()
 
 
 def _check_head(path: Path, name: str) -> None:
@@ -223,13 +250,13 @@ def _check_head(path: Path, name: str) -> None:
         raise ControlLogError(f"{name}: truncated ULog file (it ends inside its 16-byte header)")
 
 
-def _missing_topic(path: Path, name: str, shown: str, ulog_class: Any) -> ControlLogError:
+def _missing_topic(name: str, extent: Extent, shown: str, ulog_class: Any) -> ControlLogError:
     """The no-topic error, listing the topics (and instances) the file logs."""
     topics: list[str] = []
     try:
-        if path.stat().st_size <= _MAX_LIST_BYTES:
+        if extent.end <= _MAX_LIST_BYTES:
             with quiet_library(name):
-                full = ulog_class(name, None, True)
+                full = _load(ulog_class, name, extent, None)
             topics = sorted({d.name if d.multi_id == 0 else f"{d.name}:{d.multi_id}" for d in full.data_list})
     except Exception:
         topics = []
