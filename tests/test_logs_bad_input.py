@@ -754,6 +754,27 @@ def test_blackbox_padding_read_through_the_byte_guard_is_the_same(tmp_path: Path
     assert guarded_info == fast_info
 
 
+def test_blackbox_bytes_that_end_the_parse_count_as_padding(tmp_path: Path,
+                                                          caplog: pytest.LogCaptureFixture) -> None:
+    """Bytes after the last frame that stop orangebox at once (a bogus end-of-log event): every frame
+    is read (the 'E' vouches for the last one, as an end marker would), and the bytes are padding,
+    said so (not a log merely cut)."""
+    _need_package("bbl")
+    from tests.test_flightlog import COMMANDS, bb_log, bb_rows
+
+    records = _records("bbl", tmp_path)
+    plain, padded = tmp_path / "plain.bbl", tmp_path / "padded.bbl"
+    plain.write_bytes(bb_log(bb_rows(COMMANDS * 8)))  # with its end marker: every frame
+    junk = b"E\xff" + _padding("ascii", 50_000)
+    padded.write_bytes(records + junk)
+    ref, _ = read_controls(plain)
+    with caplog.at_level(logging.WARNING):
+        series, info = read_controls(padded)
+    np.testing.assert_array_equal(series.values, ref.values)
+    assert len(junk) <= info["padding_bytes"] <= len(junk) + 256 and info["complete"] is False
+    assert f"{padded}: after frame {len(ref)}, the last 50 kB of the log are not valid frames" in caplog.text
+
+
 def test_blackbox_damage_inside_a_log_is_read_past(tmp_path: Path) -> None:
     """100 kB of zeros between two frames (a bad sector): the frames after them are read, the log is
     not cut at the damage (the stretch that ends a log is 256 kB)."""

@@ -481,10 +481,10 @@ def _decode(parser: Any, guard: _Guard | _Bounds, index: int, count: int, name: 
         padding = max(0, total - guard.pos - len(_END_OF_LOG))
         if padding:
             log.info("%s: %s after the end marker, not read", where, format_size(padding))
-    elif n < n_read or stopped or noisy:
-        padding = total - good_pos
-        log.warning("%s: no valid frame in the last %s of the log (padding or damage); read up to frame %d",
-                    where, format_size(padding), n)
+    elif n < n_read or stopped or noisy or total - good_pos - fill > _MAX_FRAME_BYTES:
+        padding = total - good_pos  # more than a cut frame, and not a fill
+        log.warning("%s: after frame %d, the last %s of the log are not valid frames (padding or damage); "
+                    "not read", where, n, format_size(padding))
     else:
         padding = fill
         if fill:
