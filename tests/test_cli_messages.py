@@ -164,3 +164,12 @@ def test_synth_offers_only_vehicles_it_can_fly(tmp_path: Path) -> None:
     assert "--vehicle default|fpv|FILE" in r.output and "auto|" not in r.output
     r = CliRunner().invoke(cli, ["synth", str(tmp_path / "s"), "--vehicle", "auto", "--seconds", "0.5"])
     assert r.exit_code == 2 and "give a vehicle: default, fpv or a model JSON file" in r.output, r.output
+
+
+@pytest.mark.parametrize("spec", ["roll=roll/0", "x=banana", "roll=", "time=5"])
+def test_every_map_spec_error_is_a_usage_error(tiny_flight: Path, tmp_path: Path, spec: str) -> None:
+    """A ``--map`` spec that cannot parse is refused before any log is read, as a usage error (exit 2)."""
+    r = CliRunner().invoke(cli, ["stabilize", str(tiny_flight / "flight.mp4"), "--controls",
+                                 str(tiny_flight / "controls.csv"), "--map", spec, "-o", str(tmp_path / "o"), "-q"])
+    assert r.exit_code == 2 and "--map" in r.output, r.output
+    assert not (tmp_path / "o").exists()

@@ -875,3 +875,28 @@ def test_every_reader_says_whether_the_log_is_complete(tmp_path: Path, name: str
     assert len(series) == kept
     np.testing.assert_array_equal(series.values, ref.values[:kept])
     assert any(str(cut) in r.getMessage() and "cut short" in r.getMessage() for r in caplog.records), caplog.text
+
+
+def test_ctrl_c_while_a_library_reads_is_an_interruption_not_a_corrupt_log(tmp_path: Path,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """pymavlink's C code catches Ctrl-C and raises SystemError instead: the run must still end as interrupted
+    (exit 130 in the CLI, and a batch stops), never as "corrupt dataflash log"."""
+    import os
+    import signal
+
+    from stabcli.io.logs import reader
+
+    def swallowing(*args: object, **kwargs: object) -> object:
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):  # the signal is handled between bytecodes
+                pass
+        except KeyboardInterrupt:
+            raise ControlLogError("x.bin: corrupt dataflash log (SystemError: error return without exception set)")
+        raise AssertionError("no interruption arrived")
+
+    monkeypatch.setattr(reader, "_read", swallowing)
+    log = tmp_path / "x.csv"
+    log.write_text("time,roll,pitch,yaw,altitude\n0,0,0,0,0\n")
+    with pytest.raises(KeyboardInterrupt):
+        reader.read_controls(log)

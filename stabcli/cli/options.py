@@ -287,11 +287,11 @@ class Commands:
 
 def _commands(controls: Path | None, controls_offset: float | str, sync_window: float, topic: str,
               mapping: str | None, controls_pattern: str | None = None) -> Commands:
-    from stabcli.io.logs.mapping import split_channel_items
+    from stabcli.io.logs.mapping import check_map_spec
     from stabcli.jobs.settings import ControlsOptions
 
     try:
-        log_map, channels = split_channel_items(mapping)
+        log_map, channels = check_map_spec(mapping)
     except ConfigError as exc:
         raise click.BadParameter(str(exc), param_hint="--map") from None
     return Commands(ControlsOptions(path=controls, pattern=controls_pattern, offset=controls_offset,  # type: ignore[arg-type]

@@ -36,6 +36,8 @@ that says so.
 from __future__ import annotations
 
 import contextlib
+import signal
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal
@@ -358,9 +360,60 @@ def read_controls(
         missing.
     """
     offset_to_us(offset_s)  # bad options fail before a long read
-    if is_stream(path):
-        return _read_stream(path, topic=topic, mapping=mapping, offset_s=offset_s)
-    return _read(path, detect_format(path), None, topic=topic, mapping=mapping, offset_s=offset_s)
+    with _interrupts_kept() as arrived:
+        try:
+            if is_stream(path):
+                return _read_stream(path, topic=topic, mapping=mapping, offset_s=offset_s)
+            return _read(path, detect_format(path), None, topic=topic, mapping=mapping, offset_s=offset_s)
+        except Exception:
+            if arrived:
+                # A library's C code turned the interruption into an error of its own (pymavlink:
+                # SystemError, MemoryError): the user interrupted, the log is not corrupt.
+                raise arrived[0] from None
+            raise
+
+
+@contextlib.contextmanager
+def _interrupts_kept() -> Iterator[list[BaseException]]:
+    """Within the block, remember each Ctrl-C (and each signal whose handler raises) that arrives.
+
+    The previous handlers still run (and raise as they do); the list they
+    yield gets the interruption, so the caller can raise it again when a
+    library caught it and raised something else. Only in the main thread,
+    where signal handlers run; elsewhere the list stays empty.
+    """
+    arrived: list[BaseException] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield arrived
+        return
+    previous: dict[int, Any] = {}
+
+    def keep(signum: int, frame: Any) -> None:
+        handler = previous[signum]
+        try:
+            if callable(handler):
+                handler(signum, frame)
+            elif signum == signal.SIGINT:
+                raise KeyboardInterrupt
+        except BaseException as exc:
+            arrived.append(exc)
+            raise
+
+    for sig in _KEPT_SIGNALS:
+        handler = signal.getsignal(sig)
+        if handler in (signal.SIG_IGN, None):
+            continue
+        previous[sig] = handler
+        signal.signal(sig, keep)
+    try:
+        yield arrived
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+#: Signals whose interruption a reader must not turn into "a corrupt log".
+_KEPT_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
 
 
 def _read_stream(path: Path, *, topic: str, mapping: str | None, offset_s: float) -> tuple[ControlSeries, dict[str, Any]]:
