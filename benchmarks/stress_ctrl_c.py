@@ -39,11 +39,17 @@ def make_inputs(work: Path) -> list[Path]:
     return videos
 
 
+def _ctrl_c_as_from_a_terminal() -> None:
+    """In the child: SIGINT as a terminal's foreground job has it (a script started with ``&`` in a
+    non-interactive shell ignores SIGINT, and so would every process it starts)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def one_round(videos: list[Path], out: Path, delay_s: float) -> str | None:
     """One interrupted run; None when it ended cleanly, else what was wrong."""
     proc = subprocess.Popen([sys.executable, "-m", "stabcli", "stabilize", *map(str, videos), "-o", str(out), "-j",
                              "2", "-q", "--no-side-by-side"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+                            text=True, start_new_session=True, preexec_fn=_ctrl_c_as_from_a_terminal)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and proc.poll() is None:
         if out.exists() and any(p.name.startswith(".stabcli-tmp-") and not p.name.endswith(".lock")
