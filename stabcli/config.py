@@ -81,6 +81,11 @@ class EstimationConfig:
         Reprojection threshold (analysis pixels) for inliers and refinement.
     seed : int
         Seed of RANSAC's random sampling (reset at every run: byte-identical output).
+    noise_probe_every : int
+        Every this many estimated frames, the RANSAC runs once more on the
+        same matches with another seed (the estimate itself is not changed):
+        the difference of the two is the estimator's own noise on this video
+        (:attr:`~stabcli.types.MotionEstimate.probe`). 0: never.
     """
 
     features: FeatureName = "klt"
@@ -93,6 +98,7 @@ class EstimationConfig:
     min_matches: int = 12
     inlier_threshold_px: float = 2.0
     seed: int = 0
+    noise_probe_every: int = 4
 
     def __post_init__(self) -> None:
         if self.features not in FEATURES:
@@ -118,6 +124,9 @@ class EstimationConfig:
             raise ConfigError("min_matches must be at least 4 (a homography needs 4 pairs)")
         if self.max_features < self.min_matches:
             raise ConfigError("max_features must be at least min_matches")
+        if isinstance(self.noise_probe_every, bool) or not isinstance(self.noise_probe_every, int) \
+                or self.noise_probe_every < 0:
+            raise ConfigError("noise_probe_every must be a non-negative integer")
 
     def effective_patience(self) -> int:
         """Adaptive-stop patience of the photometric RANSAC (0: all hypotheses)."""
@@ -127,6 +136,15 @@ class EstimationConfig:
         """Analysis scale for a frame ``width`` pixels wide."""
         base = self.analysis_scale if self.analysis_scale is not None else DEFAULT_ANALYSIS_SCALE[self.features]
         return min(base, MAX_ANALYSIS_WIDTH / width) if width > 0 else base
+
+
+#: The range of ``--smoothness`` (seconds).
+MIN_SMOOTHNESS_S = 0.02
+MAX_SMOOTHNESS_S = 30.0
+#: ``--lookahead all``: the whole video.
+LOOKAHEAD_ALL = "all"
+#: The longest look-ahead in seconds (beyond it, ``all``).
+MAX_LOOKAHEAD_S = 60.0
 
 
 #: The vehicle models shipped with stabcli, by the name ``--model`` (and ``synth --vehicle``) takes:
@@ -200,6 +218,21 @@ class FilterConfig:
         ``--model auto``, keeps the levels above). Opt-in: against the truth
         it costs fidelity to the intended path where the shake is strong (a
         larger R lags more), while it raises ITF and lowers the zoom on real videos.
+    smoothness_s : float or None
+        ``--smoothness``: the time constant of the intended path in seconds
+        (the inverse of the no-input filters' natural frequency; larger is
+        smoother and follows slow motion later). It sets every channel's
+        ``free_accel_*`` (constant velocity: ``jitter / sqrt(30) / tau^2``),
+        and the level horizon's and the commanded filters' drift
+        (``jitter / sqrt(30) / tau``: how fast the intended path follows what
+        the commands do not explain). None (the default): the levels above
+        (about 0.2 s for x and y, 0.3 s for the roll, 0.15 s for the scale).
+    lookahead : float or "all"
+        Seconds of look-ahead (``--lookahead``): 0 (the default) is the causal
+        filter, one frame of lag; more smooths each frame's intended pose with
+        the frames (and commands) that follow, by the Rauch-Tung-Striebel
+        smoother of the same model (:mod:`stabcli.intention.lookahead`); ``all``
+        uses the whole video. Needs a first pass over the video.
     model_noise : {"auto", "fixed"}
         ``auto`` (the default): with commands and a first pass over the video
         (the fitted crop's, or ``--model auto``'s analysis pass), each commanded channel's model noise and the
@@ -232,6 +265,8 @@ class FilterConfig:
     horizon_roll_deg: float = 2.0
     noise: NoiseMode = "fixed"
     model_noise: NoiseMode = "auto"
+    lookahead: float | str = 0.0
+    smoothness_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.horizon not in HORIZON_MODES:
@@ -240,13 +275,26 @@ class FilterConfig:
             raise ConfigError(f"unknown noise mode {self.noise!r} (choose from {', '.join(NOISE_MODES)})")
         if self.model_noise not in NOISE_MODES:
             raise ConfigError(f"unknown model noise mode {self.model_noise!r} (choose from {', '.join(NOISE_MODES)})")
+        if self.lookahead != LOOKAHEAD_ALL and (
+                isinstance(self.lookahead, (bool, str)) or not isinstance(self.lookahead, (int, float))
+                or not (math.isfinite(self.lookahead) and 0.0 <= self.lookahead <= MAX_LOOKAHEAD_S)):
+            raise ConfigError(f"look-ahead must be 'all' or a number of seconds in [0, {MAX_LOOKAHEAD_S:g}]")
+        if self.smoothness_s is not None and not (
+                isinstance(self.smoothness_s, (int, float)) and not isinstance(self.smoothness_s, bool)
+                and math.isfinite(self.smoothness_s) and MIN_SMOOTHNESS_S <= self.smoothness_s <= MAX_SMOOTHNESS_S):
+            raise ConfigError(f"smoothness must be between {MIN_SMOOTHNESS_S:g} and {MAX_SMOOTHNESS_S:g} s")
         for key, value in asdict(self).items():
-            if isinstance(value, (bool, str)):
+            if isinstance(value, (bool, str)) or key in ("lookahead", "smoothness_s"):
                 continue
             if not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"filter setting {key} must be a positive number")
         if self.fallback_evidence_high <= self.fallback_evidence_low:
             raise ConfigError("fallback_evidence_high must exceed fallback_evidence_low")
+
+    @property
+    def looks_ahead(self) -> bool:
+        """Whether the intended path is smoothed with the frames that follow (``lookahead`` not 0)."""
+        return self.lookahead == LOOKAHEAD_ALL or float(self.lookahead) > 0.0
 
 
 #: The largest rotation correction by default (``--crop fixed``: the crop is sized to it

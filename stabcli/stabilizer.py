@@ -150,6 +150,8 @@ class CausalStabilizer:
         (:func:`~stabcli.intention.noise.choose_model_noise`, from a first pass).
     record : bool
         Keep what the commanded filters are given (:attr:`IntentionEstimator.trace`).
+    keep_history : bool
+        Keep every filter's states (:attr:`IntentionEstimator.histories`, for the look-ahead).
     """
 
     def __init__(
@@ -166,6 +168,7 @@ class CausalStabilizer:
         model_noise_factor: Mapping[str, float] | None = None,
         record: bool = False,
         model_jitter_factor: Mapping[str, float] | None = None,
+        keep_history: bool = False,
     ) -> None:
         self.config = config
         self.width, self.height = width, height
@@ -183,7 +186,7 @@ class CausalStabilizer:
                                           else estimator)
         self.intention = IntentionEstimator(config.filter, width, nominal_dt_s, self.model,
                                             model_noise_factor=model_noise_factor, record=record,
-                                            model_jitter_factor=model_jitter_factor)
+                                            model_jitter_factor=model_jitter_factor, keep_history=keep_history)
         self.reset()
 
     @property

@@ -118,6 +118,11 @@ class MotionEstimate:
         The estimate's own uncertainty: variances of ``similarity``'s
         ``(angle_rad, log_scale, tx_px, ty_px)`` from its inliers' residuals
         and spread (None when not measured).
+    probe : tuple of 4 float, or None
+        On the frames the noise probe ran (:attr:`~stabcli.config.EstimationConfig.noise_probe_every`):
+        the similarity the RANSAC gives on the same matches with another seed,
+        minus ``similarity`` (``angle_rad, log_scale, tx_px, ty_px``); twice
+        the variance of the estimator's noise is the mean of its square.
     """
 
     status: Status
@@ -129,6 +134,7 @@ class MotionEstimate:
     cost: float = float("nan")
     reason: str = ""
     variances: tuple[float, float, float, float] | None = None
+    probe: tuple[float, float, float, float] | None = None
 
     def __bool__(self) -> bool:
         return self.status is Status.OK

@@ -30,7 +30,7 @@ def test_estimation_defaults() -> None:
     assert dataclasses.asdict(EstimationConfig()) == {
         "features": "klt", "ransac": "photometric", "hypotheses": 32, "patience": None, "analysis_scale": None,
         "cost_width": 128,
-        "max_features": 400, "min_matches": 12, "inlier_threshold_px": 2.0, "seed": 0,
+        "max_features": 400, "min_matches": 12, "inlier_threshold_px": 2.0, "seed": 0, "noise_probe_every": 4,
     }
 
 
@@ -41,7 +41,8 @@ def test_filter_defaults() -> None:
         "model_xy": 0.01, "model_log_scale": 0.01, "model_angle_deg": 1.5,
         "free_accel_xy": 0.015, "free_accel_angle_deg": 1.0, "free_accel_log_scale": 0.03,
         "fallback": True, "fallback_evidence_low": 0.1, "fallback_evidence_high": 0.5, "innovation_window_s": 0.3,
-        "horizon": "auto", "horizon_roll_deg": 2.0, "noise": "fixed", "model_noise": "auto",
+        "horizon": "auto", "horizon_roll_deg": 2.0, "noise": "fixed", "model_noise": "auto", "lookahead": 0.0,
+        "smoothness_s": None,
     }
 
 
@@ -143,7 +144,8 @@ def test_estimation_limits_are_inclusive(kwargs: dict[str, object]) -> None:
     assert all(getattr(cfg, k) == v for k, v in kwargs.items())
 
 
-FILTER_FLOATS = [f.name for f in dataclasses.fields(FilterConfig) if isinstance(f.default, float)]
+#: The noise levels and thresholds: positive numbers (the look-ahead may be 0 or "all", the smoothness None).
+FILTER_FLOATS = [f.name for f in dataclasses.fields(FilterConfig) if isinstance(f.default, float) and f.name != "lookahead"]
 
 
 def test_every_float_filter_setting_is_checked() -> None:
@@ -155,6 +157,20 @@ def test_every_float_filter_setting_is_checked() -> None:
 def test_filter_errors_name_the_setting(key: str, value: float) -> None:
     with pytest.raises(ConfigError, match=f"^filter setting {key} must be a positive number$"):
         FilterConfig(**{key: value})  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("value", [-0.5, float("nan"), float("inf"), 61.0, "half", True])
+def test_lookahead_is_seconds_or_all(value: object) -> None:
+    with pytest.raises(ConfigError, match="^look-ahead must be 'all' or a number of seconds in \\[0, 60\\]$"):
+        FilterConfig(lookahead=value)  # type: ignore[arg-type]
+    assert FilterConfig(lookahead="all").looks_ahead and FilterConfig(lookahead=0.5).looks_ahead
+    assert not FilterConfig().looks_ahead
+
+
+@pytest.mark.parametrize("value", [0.0, 0.01, 31.0, float("nan"), True])
+def test_smoothness_is_a_time_constant_in_range(value: object) -> None:
+    with pytest.raises(ConfigError, match="^smoothness must be between 0.02 and 30 s$"):
+        FilterConfig(smoothness_s=value)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("value", [0, -1])

@@ -26,6 +26,7 @@ from stabcli.intention.noise import (
 )
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.flight import write_synthetic_flight
+from stabcli.types import MotionTrack
 
 
 def test_robust_rms_measures_vibration_lines_and_broadband_shake_alike() -> None:
@@ -149,3 +150,38 @@ def test_measured_levels_smooth_more_where_the_shake_is_stronger(shaky: Path, tm
             xs = np.array([float(r["intended_x_px"]) for r in csv.DictReader(fh)])
         steps[mode] = float(np.std(np.diff(xs, n=2)))
     assert steps["auto"] < 0.8 * steps["fixed"], steps
+
+
+def _track_of(path: np.ndarray, fps: float = 30.0) -> MotionTrack:
+    n = len(path)
+    poses = np.zeros((n, 4))
+    poses[:, 2] = path
+    return MotionTrack(time_s=np.arange(n) / fps, poses=poses, valid=np.ones(n, dtype=bool), commands=None,
+                       width=640, height=360)
+
+
+def test_shake_below_the_estimators_noise_is_not_corrected() -> None:
+    """Do no harm: where the measured shake is the estimator's own noise (a gimbal, a tripod), the gain
+    on the correction goes to 0; where the shake is far above the noise, it stays near 1."""
+    from stabcli.intention.noise import shake_gains
+
+    rng = np.random.default_rng(0)
+    n = 300
+    noise_sd = 0.3  # px per frame, the estimator's
+    probes = np.zeros((80, 4))
+    probes[:, 2] = rng.normal(0, noise_sd * np.sqrt(2), 80)  # two estimates' difference: twice the variance
+    smooth = np.linspace(0, 50, n)  # a steady pan
+    still = smooth + np.cumsum(rng.normal(0, noise_sd, n))  # only estimator noise on the pan
+    gains, report = shake_gains(_track_of(still), probes)
+    assert gains["x"] < 0.3, report
+    shaky = smooth + 6.0 * np.sin(np.arange(n) * 1.7) + np.cumsum(rng.normal(0, noise_sd, n))
+    gains, report = shake_gains(_track_of(shaky), probes)
+    assert gains["x"] > 0.95, report
+    assert report["channels"]["x"]["noise_sd"] == pytest.approx(noise_sd, rel=0.25)
+
+
+def test_too_few_probes_keep_the_whole_correction() -> None:
+    from stabcli.intention.noise import shake_gains
+
+    gains, report = shake_gains(_track_of(np.zeros(100)), np.zeros((3, 4)))
+    assert set(gains.values()) == {1.0} and "fewer than" in report["how"]

@@ -15,6 +15,7 @@ step                decides
 ``identify``        the vehicle model (a file, a shipped model, ``auto``)
 ``tune noise``      the jitter levels and the model noise (the first pass)
 ``choose horizon``  the roll model (``--horizon``)
+``weigh shake``     how much of each channel's correction is shake, not the estimator's noise
 ``fit crop``        the correction bounds and the zoom (``--crop``, ``--window``)
 ``replay``          the frame stepper the encoding loop runs
 ==================  ==========================================================
@@ -48,6 +49,8 @@ from stabcli.config import HorizonMode, StabilizerConfig
 from stabcli.errors import ConfigError, ControlLogError, InputError, VideoError
 from stabcli.geometry import Similarity
 from stabcli.intention.horizon import horizon_mode, level_horizon
+from stabcli.intention.lookahead import blended_path, lag_frames
+from stabcli.intention.noise import shake_gains
 from stabcli.intention.tuning import FilterTuning, tune_filter
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
@@ -55,7 +58,7 @@ from stabcli.io.videoreader import creation_time_tag
 from stabcli.smoothers.base import Smoother
 from stabcli.smoothers.registry import MethodSpec
 from stabcli.stabilizer import CausalStabilizer, StepOutput
-from stabcli.types import FloatArray, FrameResult, MotionTrack, ProgressCallback, Status
+from stabcli.types import CHANNEL_NAMES, POSE_COLUMN, FloatArray, FrameResult, MotionTrack, ProgressCallback, Status
 
 if TYPE_CHECKING:
     from stabcli.intention.auto import AutoModel
@@ -107,6 +110,8 @@ class RunDecisions:
         The summary's ``noise`` (jitter levels, and the model noise when chosen).
     horizon : Decided[str]
         ``level``, ``follow`` or ``method's own``.
+    shake : Decided[dict]
+        Per channel, the factor on its correction (1: all of it); its details are the summary's ``shake``.
     bounds : Decided[Bounds]
         The correction bounds (the budget, or those fitted to the video).
     zoom : Decided[float]
@@ -122,6 +127,7 @@ class RunDecisions:
     auto: AutoModel | None = None
     noise: Decided[dict[str, Any]] = Decided({}, "not chosen yet")
     horizon: Decided[str] = Decided("follow", "not chosen yet")
+    shake: Decided[dict[str, float]] = Decided({}, "not chosen yet")
     bounds: Decided[Bounds] | None = None
     zoom: Decided[float] = Decided(1.0, "not chosen yet")
     analysis_scale: float = 1.0
@@ -281,7 +287,8 @@ class PlanState:
         the whole video, then a replay; ``offline``: a whole-path smoother, then a replay."""
         if not self.method.streaming:
             return "offline"
-        two = self.config.compensation.fitted if self.two_pass is None else self.two_pass
+        two = self.config.compensation.fitted or self.config.filter.looks_ahead if self.two_pass is None \
+            else self.two_pass
         return "causal" if two else "stream"
 
     @property
@@ -406,7 +413,8 @@ def identify(state: PlanState) -> PlanState:
 
 
 def _causal_pass(state: PlanState, config: StabilizerConfig, *, record: bool = False, bounds: Bounds | None = None,
-                 tuning: FilterTuning[Any] | None = None) -> tuple[CausalStabilizer, list[FrameResult]]:
+                 tuning: FilterTuning[Any] | None = None,
+                 keep_history: bool = False) -> tuple[CausalStabilizer, list[FrameResult]]:
     """The causal stabilizer over the analysis pass's estimates, with the commands as a one-pass run
     looks them up: every intended pose depends only on frames ``0..k`` and commands up to ``t_k``."""
     m = state.measurement
@@ -415,7 +423,8 @@ def _causal_pass(state: PlanState, config: StabilizerConfig, *, record: bool = F
     stab = CausalStabilizer(config, width, height, dt_s, state.filter_model, m.replay_estimator(),
                             commands=state.controls, bounds=bounds, record=record,
                             model_noise_factor=None if tuning is None else tuning.model_noise_factor,
-                            model_jitter_factor=None if tuning is None else tuning.model_jitter_factor)
+                            model_jitter_factor=None if tuning is None else tuning.model_jitter_factor,
+                            keep_history=keep_history)
     unused = np.zeros((1, 1), dtype=np.uint8)
     results = []
     controls = state.controls
@@ -489,6 +498,37 @@ def _path_of(results: tuple[FrameResult, ...]) -> tuple[FloatArray, NDArray[np.b
     return poses, valid, time_s
 
 
+def weigh_shake(state: PlanState) -> PlanState:
+    """``weigh shake``: per channel, how much of the correction to apply: the share of the measured
+    shake that is not the estimator's own noise (:func:`~stabcli.intention.noise.shake_gains`).
+    Where the shake is below what the estimator can measure (a gimbal, in-camera stabilisation, a
+    tripod), less is corrected, so the output is never less stable than the input. Needs the
+    first pass: one pass corrects all."""
+    m = state.measurement
+    if state.mode == "stream" or m is None:
+        return state.decide(shake=Decided({}, "one pass: full corrections (no first pass to measure the "
+                                              "estimator's noise on)"))
+    probes = np.array([e.probe for e in m.estimates if e.probe is not None], dtype=np.float64).reshape(-1, 4)
+    # The causal first pass's intended path (the offline methods' is made in fit crop).
+    first = state.first_pass if state.mode == "causal" else None
+    if first is not None and len(first.results) == m.track.n_frames:
+        gains, report = shake_gains(m.track, probes, first.intended)
+    else:
+        gains, report = shake_gains(m.track, probes)
+    return state.decide(shake=Decided(gains, str(report["how"]), report))
+
+
+def _weighed(intended: FloatArray, poses: FloatArray, gains: Mapping[str, float]) -> FloatArray:
+    """The intended path with each channel's correction scaled by its gain: ``M + g (N - M)``."""
+    if not gains or all(g == 1.0 for g in gains.values()):
+        return intended
+    out = np.array(intended, dtype=np.float64, copy=True)
+    for ch, g in gains.items():
+        i = POSE_COLUMN[ch]
+        out[:, i] = poses[:, i] + g * (intended[:, i] - poses[:, i])
+    return out
+
+
 def fit_crop(state: PlanState) -> PlanState:
     """``fit crop``: the correction bounds and the fixed zoom.
 
@@ -511,7 +551,7 @@ def fit_crop(state: PlanState) -> PlanState:
     if state.mode == "offline":
         assert state.measurement is not None and state.smoother is not None
         track = state.measurement.track
-        intended = state.smoother.smooth(track)
+        intended = _weighed(state.smoother.smooth(track), track.poses, state.decisions.shake.value)
         corr = corrections_of(track.poses, intended, track.valid, cfg, width, height)
         state = replace(state, first_pass=FirstPass(state.measurement.results, intended, {}), corrections=corr)
         return state.decide(bounds=Decided(corr.bounds, _bounds_reason(cfg)), zoom=Decided(corr.zoom, _zoom_reason(cfg)))
@@ -520,7 +560,16 @@ def fit_crop(state: PlanState) -> PlanState:
     assert first is not None and tuning is not None
     tuned = replace(cfg, filter=tuning.config)
     poses, valid, time_s = _path_of(first.results)
+    gains = state.decisions.shake.value
     budget = Bounds.from_config(comp, width, height, level=level)
+    if cfg.filter.looks_ahead:
+        first = _looked_ahead(state, tuned, tuning)
+        first = replace(first, intended=_weighed(first.intended, poses, gains))
+        corr = corrections_of(poses, first.intended, valid, tuned, width, height, bounds=budget)
+        state = replace(state, first_pass=first, corrections=corr)
+        return state.decide(bounds=Decided(corr.bounds, _bounds_reason(cfg)),
+                            zoom=Decided(corr.zoom, _zoom_reason(cfg)))
+    first = replace(first, intended=_weighed(first.intended, poses, gains))
     corr = corrections_of(poses, first.intended, valid, tuned, width, height, bounds=budget)
     if comp.project and comp.fitted:
         window = tighter(corr.bounds, jitter_bounds(poses, valid, time_s, corr.bounds, comp.fit_percentile))
@@ -531,10 +580,27 @@ def fit_crop(state: PlanState) -> PlanState:
         inside = replace(tuned, filter=replace(tuned.filter, horizon=horizon))
         stab, results = _causal_pass(state, inside, bounds=window, tuning=tuning)
         first = _first_pass(stab, results)
+        first = replace(first, intended=_weighed(first.intended, poses, gains))
         fixed = replace(tuned, compensation=replace(comp, crop="fixed"))
         corr = corrections_of(poses, first.intended, valid, fixed, width, height, bounds=window, fit_zoom=True)
     state = replace(state, first_pass=first, corrections=corr)
     return state.decide(bounds=Decided(corr.bounds, _bounds_reason(cfg)), zoom=Decided(corr.zoom, _zoom_reason(cfg)))
+
+
+def _looked_ahead(state: PlanState, tuned: StabilizerConfig, tuning: FilterTuning[Any]) -> FirstPass:
+    """The causal filter over the whole video with the horizon decided, then smoothed with
+    ``--lookahead`` of the frames that follow (:mod:`stabcli.intention.lookahead`). The crop window
+    only bounds the output: the smoother sees the whole path, so there is no lag to keep inside it."""
+    horizon = cast("HorizonMode", state.decisions.horizon.value)
+    run = replace(tuned, filter=replace(tuned.filter, horizon=horizon),
+                  compensation=replace(tuned.compensation, project=False))
+    stab, results = _causal_pass(state, run, tuning=tuning, keep_history=True)
+    histories = stab.intention.histories
+    assert histories is not None
+    width, height, dt_s = state.size()
+    lag = lag_frames(tuned.filter.lookahead, 1.0 / dt_s if dt_s > 0 else 30.0)
+    intended = blended_path(histories, [r.control_weight for r in results], CHANNEL_NAMES, lag)
+    return FirstPass(tuple(results), intended, stab.fallback_report())
 
 
 def _bounds_reason(cfg: StabilizerConfig) -> str:
@@ -587,10 +653,11 @@ class Step:
 PREPARE_STEPS: tuple[Step, ...] = (Step("measure", measure), Step("sync", sync), Step("identify", identify))
 #: Inside the output folder's lock, once the frame size is known.
 RUN_STEPS: tuple[Step, ...] = (Step("measure", measure), Step("tune noise", tune_noise),
-                               Step("choose horizon", choose_horizon), Step("fit crop", fit_crop),
-                               Step("replay", replay))
+                               Step("choose horizon", choose_horizon), Step("weigh shake", weigh_shake),
+                               Step("fit crop", fit_crop), Step("replay", replay))
 #: The plan, in order (``measure`` runs in the stage whose steps first need it).
-STEPS: tuple[str, ...] = ("measure", "sync", "identify", "tune noise", "choose horizon", "fit crop", "replay")
+STEPS: tuple[str, ...] = ("measure", "sync", "identify", "tune noise", "choose horizon", "weigh shake", "fit crop",
+                          "replay")
 
 
 def run_steps(state: PlanState, steps: tuple[Step, ...]) -> PlanState:

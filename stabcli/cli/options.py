@@ -28,7 +28,11 @@ from stabcli.config import (
     HORIZON_MODES,
     INTERPOLATIONS,
     LEVEL_MAX_ROTATION_DEG,
+    LOOKAHEAD_ALL,
     MAX_HYPOTHESES,
+    MAX_LOOKAHEAD_S,
+    MAX_SMOOTHNESS_S,
+    MIN_SMOOTHNESS_S,
     MODEL_NAMES,
     NOISE_MODES,
     RANSAC_VARIANTS,
@@ -211,9 +215,37 @@ compensation_options = bundle("compensation", [
 ], lambda **v: _compensation(**v))
 
 
-def _filter(fallback: bool, horizon: str, noise: str, model_noise: str) -> FilterConfig:
+def _filter(fallback: bool, horizon: str, noise: str, model_noise: str, lookahead: float | str,
+            smoothness_s: float | None) -> FilterConfig:
     return FilterConfig(fallback=fallback, horizon=horizon, noise=noise,  # type: ignore[arg-type]
-                        model_noise=model_noise)  # type: ignore[arg-type]
+                        model_noise=model_noise, lookahead=lookahead, smoothness_s=smoothness_s)  # type: ignore[arg-type]
+
+
+if TYPE_CHECKING:
+    _LookaheadBase = click.ParamType[float | str]
+else:
+    _LookaheadBase = click.ParamType
+
+
+class LookaheadType(_LookaheadBase):
+    """Seconds of look-ahead (0 to :data:`~stabcli.config.MAX_LOOKAHEAD_S`) or ``all``."""
+
+    name = "SECONDS|all"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> float | str:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            text = str(value)
+        else:
+            text = str(value).strip().lower()
+        if text == LOOKAHEAD_ALL:
+            return LOOKAHEAD_ALL
+        try:
+            seconds = float(text)
+        except ValueError:
+            self.fail(f"{value!r} is not a number of seconds or 'all'", param, ctx)
+        if not (math.isfinite(seconds) and 0.0 <= seconds <= MAX_LOOKAHEAD_S):
+            self.fail(f"{value!r} is not within 0-{MAX_LOOKAHEAD_S:g} s (or 'all')", param, ctx)
+        return seconds
 
 
 #: Options of the motion intention filter: ``filter_config``.
@@ -236,6 +268,16 @@ filter_options = bundle("filter_config", [
                    "likelihood on the first pass: --crop fit's or --model auto's): a model that fits the "
                    "flight removes more shake. fixed: the built-in levels. The summary's noise.model_noise has "
                    "the choice and its evidence."),
+    click.option("--lookahead", type=LookaheadType(), default=0.0, show_default=True, metavar="SECONDS|all",
+                 help="Seconds of look-ahead: 0, the causal filter (frame k depends only on frames 0..k: one frame "
+                      "of lag, for live use); more smooths each frame with the frames and commands that follow "
+                      "(a Rauch-Tung-Striebel smoother of the same model, over a first pass: the best picture "
+                      "offline); all: the whole video."),
+    click.option("--smoothness", "smoothness_s", type=FiniteFloatRange(MIN_SMOOTHNESS_S, MAX_SMOOTHNESS_S),
+                 default=None,
+                 help="Time constant of the intended path, seconds: larger is smoother and follows slow motion "
+                      "later (the no-input filters' bandwidth; with commands, how fast the intended path follows "
+                      "what the commands do not explain) [default: the built-in levels, about 0.2 s]."),
 ], lambda **v: _filter(**v))
 
 

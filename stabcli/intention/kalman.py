@@ -69,6 +69,7 @@ from stabcli.errors import ModelError
 from stabcli.geometry import Similarity
 from stabcli.intention.fallback import ModelFallback
 from stabcli.intention.gaussian import LinearKalman, predict, update, white_acceleration_noise
+from stabcli.intention.lookahead import History
 from stabcli.intention.vehicle import VehicleModel, channel_unit
 from stabcli.types import CHANNEL_NAMES, COMMAND_NAMES
 
@@ -326,12 +327,16 @@ class ChannelFilter:
     trace : list of Event, optional
         Where to append every :meth:`start`, :meth:`predict`, :meth:`shift` and
         :meth:`update` the filter is given (:mod:`stabcli.intention.replay` replays them).
+    history : History, optional
+        Where to keep every frame's filtered and predicted state
+        (:mod:`stabcli.intention.lookahead` smooths them).
     """
 
     def __init__(self, model_at: Callable[[float], StateModel], jitter: float, nominal_dt_s: float,
-                 trace: list[Event] | None = None) -> None:
+                 trace: list[Event] | None = None, history: History | None = None) -> None:
         self._model_at = model_at
         self._trace = trace
+        self._history = history
         self._jitter = jitter
         self._dt: float | None = None
         self._model = model_at(nominal_dt_s)
@@ -361,6 +366,9 @@ class ChannelFilter:
         self._inputs = DelayedInputs(self._model.delays)
         if self._trace is not None:
             self._trace.append(("start", z0))
+        if self._history is not None:
+            self._history.start(self.kf.H)
+            self._history.filtered(self.kf.x, self.kf.P)
         return self.value()
 
     def predict(self, dt_s: float, u_prev: Array) -> float:
@@ -373,6 +381,8 @@ class ChannelFilter:
             self.kf.predict()
         if self._trace is not None:
             self._trace.append(("predict", dt_s, u_prev))
+        if self._history is not None:
+            self._history.predicted(self.kf.F, self.kf.x, self.kf.P)
         return self.value()
 
     def update(self, z: float) -> float:
@@ -380,6 +390,8 @@ class ChannelFilter:
         self.kf.update(z)
         if self._trace is not None:
             self._trace.append(("update", z))
+        if self._history is not None:
+            self._history.filtered(self.kf.x, self.kf.P)
         return self.kf.y
 
     @property
@@ -396,6 +408,8 @@ class ChannelFilter:
         self.kf.x[0, 0] += delta
         if self._trace is not None:
             self._trace.append(("shift", delta))
+        if self._history is not None:
+            self._history.filtered(self.kf.x, self.kf.P)
 
 
 class IntentionEstimator:
@@ -421,6 +435,7 @@ class IntentionEstimator:
         model_noise_factor: Mapping[str, float] | None = None,
         record: bool = False,
         model_jitter_factor: Mapping[str, float] | None = None,
+        keep_history: bool = False,
     ) -> None:
         self.config = config
         self.width = width
@@ -437,6 +452,14 @@ class IntentionEstimator:
         }
         self._accel = {"scale": c.free_accel_log_scale, "x": c.free_accel_xy * w, "y": c.free_accel_xy * w}
         self._accel_angle = math.radians(c.free_accel_angle_deg)
+        if c.smoothness_s is not None:
+            # --smoothness tau: the no-input filter's natural frequency 1 / tau, from its measurement
+            # noise density r = jitter^2 / 30 (per s): accel = sqrt(r) / tau^2, drift = sqrt(r) / tau.
+            tau = c.smoothness_s
+            root_r = {ch: j / math.sqrt(1.0 / REFERENCE_DT_S) for ch, j in self._jitter.items()}
+            self._accel = {ch: root_r[ch] / tau**2 for ch in ("scale", "x", "y")}
+            self._accel_angle = root_r["angle"] / tau**2
+            self._drift = {ch: root_r[ch] / tau for ch in self._drift}
         #: The configured model noise; ``model_noise_factor`` (per channel, from
         #: :func:`~stabcli.intention.noise.choose_model_noise`) multiplies it.
         self.configured_model_noise = {"angle": math.radians(c.model_angle_deg), "scale": c.model_log_scale,
@@ -451,6 +474,9 @@ class IntentionEstimator:
         self._model_jitter = {ch: v * jitter_factor.get(ch, 1.0) for ch, v in self._jitter.items()}
         #: ``record``: what each commanded filter was given, per channel (:class:`ChannelFilter`'s ``trace``).
         self.trace: dict[str, list[Event]] | None = {} if record else None
+        #: ``keep_history``: each filter's states frame by frame, keyed ``("free", channel)`` and
+        #: ``("model", channel)``, across restarts (:mod:`stabcli.intention.lookahead` smooths them).
+        self.histories: dict[tuple[str, str], History] | None = {} if keep_history else None
         self.nominal_dt_s = nominal_dt_s
         self.reset()
 
@@ -497,16 +523,17 @@ class IntentionEstimator:
             if ch == "angle":
                 if self.config.horizon == "level":
                     model_at = partial(level_model, drift=self._drift["angle"], jitter=j)
-                    self.filters_free[ch] = ChannelFilter(model_at, j, dt0)
+                    self.filters_free[ch] = ChannelFilter(model_at, j, dt0, history=self._history("free", ch))
                     continue
                 model_at = partial(free_model, accel=self._accel_angle, jitter=j)
             else:
                 model_at = partial(free_model, accel=self._accel[ch], jitter=j)
-            self.filters_free[ch] = ChannelFilter(model_at, j, dt0)
+            self.filters_free[ch] = ChannelFilter(model_at, j, dt0, history=self._history("free", ch))
             if self.model is not None and ch in self.model.channels and self.model.channels[ch].inputs:
                 self.inputs[ch] = tuple(i.command for i in self.model.channels[ch].inputs)
                 trace = None if self.trace is None else self.trace.setdefault(ch, [])
-                self.filters_model[ch] = ChannelFilter(partial(self.commanded_model, ch), j, dt0, trace=trace)
+                self.filters_model[ch] = ChannelFilter(partial(self.commanded_model, ch), j, dt0, trace=trace,
+                                                       history=self._history("model", ch))
         # The axes the commanded motion is in (:meth:`_rotate_commanded_motion`): the level roll
         # (a slow random walk, as ``horizon="level"``), whatever the horizon shown.
         self.axes = ChannelFilter(partial(level_model, drift=self._drift["angle"], jitter=self._jitter["angle"]),
@@ -518,6 +545,9 @@ class IntentionEstimator:
                          for ch in self.filters_model}
         self._u_prev: NDArray[np.float64] | None = None
         self._k = 0
+
+    def _history(self, kind: str, channel: str) -> History | None:
+        return None if self.histories is None else self.histories.setdefault((kind, channel), History())
 
     def weights(self) -> dict[str, float]:
         """The commanded filter's weight in the intended pose, per commanded channel."""
@@ -549,6 +579,8 @@ class IntentionEstimator:
     def restart(self, pose: Similarity, command: NDArray[np.float64]) -> Similarity:
         """Start over at ``pose`` (a scene cut), keeping the fallback weights."""
         fallback, k = self.fallback, self._k
+        for h in (self.histories or {}).values():
+            h.drop_pending()  # this frame starts a new segment instead of following the last one
         self.reset()
         for fb in fallback.values():
             fb.restart()

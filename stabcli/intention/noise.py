@@ -37,12 +37,11 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from stabcli.config import FilterConfig
 from stabcli.intention.kalman import IntentionEstimator
 from stabcli.intention.replay import likelihoods
-from stabcli.types import POSE_COLUMN, MotionTrack
+from stabcli.types import COMMANDED_CHANNELS, POSE_COLUMN, FloatArray, MotionTrack
 
 #: Standard deviation (s) of the Gaussian whose smoothing is taken as the slow (intended) path.
 HIGH_PASS_S = 0.15
@@ -55,7 +54,6 @@ MIN_SECONDS = 2.0
 #: Residuals beyond this many robust sigmas are clipped (cuts, failed frames).
 CLIP_SIGMAS = 3.0
 
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -241,3 +239,81 @@ def choose_model_noise(intention: IntentionEstimator,
                f"{', '.join(f'{f:g}' for f in MODEL_NOISE_FACTORS)} x the configured, jitter "
                f"{', '.join(f'{f:g}' for f in MODEL_JITTER_FACTORS)} x (ties within {LIKELIHOOD_TIE_NATS:g} nat: "
                f"the closest to the configured)"}
+
+
+#: Fewer noise probes than this on a video say too little of the estimator's noise: full corrections.
+MIN_PROBES = 10
+
+
+def shake_gains(track: MotionTrack, probes: FloatArray, intended: FloatArray | None = None,
+                high_pass_s: float = HIGH_PASS_S) -> tuple[dict[str, float], dict[str, Any]]:
+    """Per channel, how much of the correction to apply: the share of the measured shake that is
+    shake, not the estimator's own noise ("do no harm").
+
+    The correction of a frame is the high-passed measured path, which holds
+    the camera's shake and the estimator's error alike; applied whole, the
+    error is shown as motion the camera never made (on footage a gimbal or
+    in-camera stabilisation already steadied, most of what is "corrected").
+    With ``V`` the variance of the frame-to-frame increments of the measured
+    path's high-pass residual (as :func:`estimate_jitter`) and ``E`` the
+    estimator's noise variance per increment (half the mean square of
+    ``probes``, the differences of a second RANSAC on the same matches), the
+    least-squares (Wiener) share of shake is ``g = max(0, 1 - E / V)``.
+
+    With the causal filter's ``intended`` path of the first pass, the gain is
+    also at most the shake's power over the corrections' (``g var(residual) /
+    var(M - N)``): a correction larger than the shake it is meant to remove is
+    mostly the filter's lag behind the camera's intended motion, which shown
+    would move the picture more than the shake did (smooth footage under a
+    pilot's manoeuvres).
+
+    Parameters
+    ----------
+    track : MotionTrack
+        The first pass's measured path.
+    probes : array, shape (m, 4)
+        The noise probes' differences (``angle_rad, log_scale, tx_px, ty_px``).
+
+    Returns
+    -------
+    gains : dict
+        Channel -> factor in [0, 1] on its correction (1: all of it).
+    report : dict
+        The summary's ``shake``: per channel the measured shake and the noise
+        floor (standard deviations per frame), the gain, and how.
+    """
+    p = np.asarray(probes, dtype=np.float64).reshape(-1, 4)
+    ok = np.asarray(track.valid, dtype=bool)
+    if len(p) < MIN_PROBES or ok.sum() < MIN_FRAMES:
+        return ({ch: 1.0 for ch in COMMANDED_CHANNELS},
+                {"how": f"full corrections: fewer than {MIN_PROBES} noise probes or {MIN_FRAMES} measured frames"})
+    dt = float(np.median(np.diff(track.time_s))) if track.n_frames > 1 else 1.0 / 30.0
+    sigma = high_pass_s / dt if dt > 0 else high_pass_s * 30.0
+    gains: dict[str, float] = {}
+    channels: dict[str, Any] = {}
+    for i, ch in enumerate(COMMANDED_CHANNELS):
+        x = np.asarray(track.poses[:, i], dtype=np.float64)
+        residual = x - gaussian_smooth(x, sigma)
+        step_ok = ok[1:] & ok[:-1]
+        inc = np.diff(residual)[step_ok]
+        shake = float(np.var(inc)) if len(inc) else 0.0
+        noise = float(np.mean(p[:, i] ** 2) / 2.0)
+        g = max(0.0, 1.0 - noise / shake) if shake > 0 else 1.0
+        entry: dict[str, Any] = {"shake_sd": _unit(ch, math.sqrt(shake)), "noise_sd": _unit(ch, math.sqrt(noise))}
+        if intended is not None:
+            corr = (x - np.asarray(intended[:, i], dtype=np.float64))[ok]
+            power = float(np.var(corr)) if len(corr) > 1 else 0.0
+            shake_power = g * float(np.var(residual[ok]))
+            if power > shake_power > 0.0:
+                g = shake_power / power
+            entry["correction_sd"] = _unit(ch, math.sqrt(power))
+        gains[ch] = g
+        channels[ch] = {**entry, "gain": round(g, 4)}
+    return gains, {"channels": channels, "probes": len(p),
+                   "how": "per channel, the share of the measured shake that is not the estimator's own noise "
+                          "(a second RANSAC on the same matches every few frames): 1 - noise / shake, at least 0"}
+
+
+def _unit(channel: str, value: float) -> float:
+    """A per-frame standard deviation in the summary's units: degrees for the angle, px, log scale."""
+    return round(math.degrees(value), 6) if channel == "angle" else round(value, 6)

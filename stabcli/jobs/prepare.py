@@ -57,7 +57,7 @@ def input_plan(settings: RunSettings, has_log: bool) -> InputPlan:
     """The method, ``--model auto`` and the passes of an input with or without a log."""
     spec = method(settings.method) if settings.method is not None else default_method(has_log)
     auto = has_log and spec.uses_commands and is_auto_model(settings.model_path)
-    analysis = (not spec.streaming or settings.config.compensation.fitted
+    analysis = (not spec.streaming or settings.config.compensation.fitted or settings.config.filter.looks_ahead
                 or (has_log and (auto or settings.controls.offset == "auto")))
     return InputPlan(spec, auto, 2 if analysis else 1)
 

@@ -323,6 +323,7 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
         warnings=(run_warnings(job.controls, tally.last_us / 1e6, tally.frames, fallback)
                   + log_warnings(job.controls, log_info) + list(decisions.warnings)),
         horizon={"mode": decisions.horizon.value, "how": decisions.horizon.reason},
+        shake={**dict(decisions.shake.details), "how": decisions.shake.reason},
         noise=dict(decisions.noise.value),
         analysis_scale=round(decisions.analysis_scale, 6),
         settings=settings_report(job.config, enc),

@@ -56,6 +56,7 @@ class Summary:
     crop: dict[str, Any]
     warnings: list[str]
     horizon: dict[str, str]
+    shake: dict[str, Any]
     noise: dict[str, Any]
     analysis_scale: float
     settings: dict[str, Any]

@@ -551,6 +551,9 @@ class MotionEstimator:
         """Forget the previous frame and reseed the RANSAC sampler."""
         self._matcher.reset()
         self._rng = np.random.default_rng(self.config.seed)
+        # Another stream for the noise probe, so the estimates do not depend on whether it runs.
+        self._probe_rng = np.random.default_rng([self.config.seed, 1])
+        self._estimated = 0
         self._prev: GreyImage | None = None
         self._prev_small: GreyImage | None = None
         # The noise floor of the adaptive RANSAC stop: the last estimate's cost.
@@ -616,11 +619,36 @@ class MotionEstimator:
         full = Similarity(sim.angle_rad, sim.log_scale, sim.tx_px / fx, sim.ty_px / fy)
         if not all(math.isfinite(v) for v in full.as_array()):
             return MotionEstimate(Status.DEGENERATE, reason="non-finite motion")
+        floor = self._floor
         self._floor = fit.cost
+        probe = self._probe(matches, prev, grey, pair, floor, full, fx, fy)
         variances = None
         if fit.mask is not None:
             v = similarity_variances(matches.ref_pts[fit.mask], matches.cur_pts[fit.mask], fit.homography, aw, ah)
             if v is not None:
                 variances = (v[0], v[1], v[2] / (fx * fx), v[3] / (fy * fy))
         return MotionEstimate(Status.OK, similarity=full, homography=fit.homography, features=matches.n_features,
-                              matches=len(matches), inliers=fit.inliers, cost=fit.cost, variances=variances)
+                              matches=len(matches), inliers=fit.inliers, cost=fit.cost, variances=variances,
+                              probe=probe)
+
+    def _probe(self, matches: Matches, prev: GreyImage, grey: GreyImage, pair: SmallPair | None,
+               floor: float | None, full: Similarity, fx: float, fy: float) -> tuple[float, float, float, float] | None:
+        """Every ``noise_probe_every``-th estimate: the RANSAC once more on the same matches with the
+        probe's own seed stream; the difference of its similarity from ``full`` (None otherwise)."""
+        cfg = self.config
+        self._estimated += 1
+        if not cfg.noise_probe_every or self._estimated % cfg.noise_probe_every:
+            return None
+        fit = self._ransac(matches, prev, grey, hypotheses=cfg.hypotheses, cost_width=cfg.cost_width,
+                           threshold_px=cfg.inlier_threshold_px, rng=self._probe_rng, small=pair,
+                           patience=self._patience, noise_floor=floor if self._patience else None)
+        if fit is None:
+            return None
+        ah, aw = grey.shape
+        try:
+            sim = similarity_from_homography(fit.homography, aw, ah)
+        except (ValueError, np.linalg.LinAlgError):
+            return None
+        d = (sim.angle_rad - full.angle_rad, sim.log_scale - full.log_scale, sim.tx_px / fx - full.tx_px,
+             sim.ty_px / fy - full.ty_px)
+        return (float(d[0]), float(d[1]), float(d[2]), float(d[3])) if all(map(math.isfinite, d)) else None
