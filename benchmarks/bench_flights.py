@@ -116,7 +116,8 @@ def score(flight: Path, videos: list[Path]) -> list[dict[str, object]]:
 
 def plan_rmse(flight: Path, config: str, work: Path, geometry: Any) -> float:
     """``rmse_center`` of one configuration from its plan's output matrices (``--no-encode``)."""
-    from stabcli.analysis.plan import Replay, finish
+    from stabcli.analysis.decisions import Replay
+    from stabcli.analysis.plan import finish
     from stabcli.io.videoreader import VideoReader
     from stabcli.jobs.prepare import prepare_job
     from stabcli.jobs.settings import ControlsOptions, RunSettings

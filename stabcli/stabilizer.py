@@ -298,7 +298,7 @@ class CausalStabilizer:
             elif sim is not None:
                 m = self._m_ref @ similarity_matrix(sim, self.centre)
                 pose = self._pose(m)
-                intended = self.intention.update(pose, cmd, dt_s)
+                intended = self.intention.update(pose, cmd, dt_s, est.variances)
             else:
                 if status is Status.REFERENCE:
                     # The matcher had no previous frame (after blank frames).

@@ -292,3 +292,25 @@ def test_patience_defaults_per_feature_type() -> None:
     assert EstimationConfig(features="sift").effective_patience() == 0
     assert EstimationConfig(features="orb", patience=5).effective_patience() == 5
     assert EstimationConfig(patience=0).effective_patience() == 0
+
+
+def test_the_estimates_variance_grows_when_its_inliers_fall() -> None:
+    """Per-frame R: the same motion measured from fewer points, or from points huddled together, is less
+    certain, and the estimate says so."""
+    from stabcli.motion.homography import similarity_variances
+
+    rng = np.random.default_rng(7)
+    h = similarity_matrix(Similarity(0.01, 0.002, 3.0, -2.0), image_centre(W, H))
+
+    def variances(n: int, spread: float = 1.0) -> tuple[float, float, float, float]:
+        cur = (np.array([W / 2, H / 2]) + spread * (rng.random((n, 2)) - 0.5) * [W, H]).astype(np.float32)
+        ref = cv2.perspectiveTransform(cur.reshape(-1, 1, 2).astype(np.float64), h).reshape(-1, 2)
+        ref = (ref + rng.normal(0, 0.3, ref.shape)).astype(np.float32)
+        v = similarity_variances(ref, cur, h, W, H)
+        assert v is not None
+        return v
+
+    many, few, huddled = variances(400), variances(25), variances(400, spread=0.2)
+    assert all(f > 5 * m for f, m in zip(few, many))
+    assert huddled[0] > 10 * many[0] and huddled[1] > 10 * many[1]  # rotation and scale need spread
+    assert similarity_variances(np.zeros((3, 2), np.float32), np.zeros((3, 2), np.float32), h, W, H) is None

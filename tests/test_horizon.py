@@ -65,3 +65,25 @@ def test_level_restarts_at_a_cut() -> None:
 def test_horizon_setting_is_validated() -> None:
     with pytest.raises(ConfigError, match="unknown horizon mode"):
         FilterConfig(horizon="tilted")  # type: ignore[arg-type]
+
+
+def test_a_level_flight_whose_roll_drifts_only_by_estimator_noise_stays_level() -> None:
+    """A gimbal holds the horizon; its estimated roll is a random walk of the estimator's per-frame noise,
+    which over a minute wanders beyond 2 degrees. The horizon stays level when that wander is what the
+    noise explains, and follows a real banked turn of the same size."""
+    from stabcli.config import FilterConfig
+    from stabcli.intention.horizon import horizon_mode
+
+    rng = np.random.default_rng(11)
+    n = 1800  # 60 s at 30 fps
+    t = np.arange(n) / FPS
+    noise_sd = math.radians(0.12)
+    drift = np.cumsum(rng.normal(0, noise_sd, n))
+    walk_wander = np.degrees(np.max(np.abs(np.convolve(drift, np.ones(60) / 60, mode="valid") - drift[0])))
+    assert walk_wander > 2.0  # the old rule alone would have followed it
+    valid = np.ones(n, dtype=bool)
+    mode, reason = horizon_mode(drift, valid, t, FilterConfig(), noise_sd_rad=noise_sd)
+    assert mode == "level" and "estimator's own noise" in reason
+    banked = np.radians(25.0) * np.clip((t - 20) / 5, 0, 1) * np.clip((40 - t) / 5, 0, 1)  # a 25 degree turn
+    mode, _ = horizon_mode(banked + drift * 0.1, valid, t, FilterConfig(), noise_sd_rad=noise_sd)
+    assert mode == "follow"

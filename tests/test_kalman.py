@@ -10,12 +10,11 @@ import pytest
 from stabcli.config import FilterConfig
 from stabcli.errors import ModelError
 from stabcli.geometry import Similarity
-from stabcli.intention.kalman import (
+from stabcli.intention.kalman import ChannelFilter, IntentionEstimator
+from stabcli.intention.state_space import (
     MAX_DELAY_FRAMES,
-    ChannelFilter,
     DelayedInputs,
     InputDynamics,
-    IntentionEstimator,
     StateModel,
     control_model,
     free_model,
@@ -610,3 +609,20 @@ def test_no_turn_where_the_model_drives_the_angle() -> None:
         assert est.trace is not None
         shifts = [e for events in est.trace.values() for e in events if e[0] == "shift"]
         assert (not shifts) if fpv else shifts
+
+
+def test_an_uncertain_frame_moves_the_intended_path_less() -> None:
+    """Per-frame R: a measurement with a large variance of its own pulls the filter less."""
+    from stabcli.intention.kalman import IntentionEstimator
+
+    def after_jump(variance: float) -> float:
+        est = IntentionEstimator(FilterConfig(), 640, DT, None)
+        est.start(Similarity(), np.zeros(4))
+        for _ in range(30):
+            est.predict(DT)
+            est.update(Similarity(), np.zeros(4), DT)
+        est.predict(DT)
+        return est.update(Similarity(0, 0, 10.0, 0), np.zeros(4), DT, (0.0, 0.0, variance, 0.0)).tx_px
+
+    sure, unsure = after_jump(0.0), after_jump(100.0)
+    assert 0 < unsure < 0.5 * sure

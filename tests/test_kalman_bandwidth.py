@@ -10,7 +10,7 @@ from functools import partial
 import numpy as np
 import pytest
 
-from stabcli.intention.kalman import StateModel, free_model, level_model, run_filter
+from stabcli.intention.state_space import StateModel, free_model, level_model, run_filter
 
 JITTER = 0.004 * 640
 

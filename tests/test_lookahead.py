@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stabcli.intention.kalman import ChannelFilter, free_model
+from stabcli.intention.kalman import ChannelFilter
 from stabcli.intention.lookahead import ALL, History, blended_path, smoothed_positions
+from stabcli.intention.state_space import free_model
 
 DT = 1 / 30
 

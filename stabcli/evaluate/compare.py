@@ -30,8 +30,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from stabcli.analysis.decisions import AUTO_SOURCE, Decided, RunDecisions
 from stabcli.analysis.measure import measure_motion
-from stabcli.analysis.plan import AUTO_SOURCE, Decided, PlanState, RunDecisions, causal_plan
+from stabcli.analysis.plan import PlanState, causal_plan
 from stabcli.compensation.crop import corrections_of
 from stabcli.compensation.warping import output_matrix, warp_plane
 from stabcli.config import CompensationConfig, EncoderConfig, StabilizerConfig

@@ -19,7 +19,7 @@ analysis pass) the level is measured on the video's own path instead:
 
 The levels are in the filter's own units (frame widths, degrees, log scale)
 and are fps-free like the settings they replace (a band-limited shake has the
-same sample RMS at 10, 30 or 60 fps; :func:`~stabcli.intention.kalman.measurement_noise`
+same sample RMS at 10, 30 or 60 fps; :func:`~stabcli.intention.state_space.measurement_noise`
 turns it into a density). Only the filter's noise comes from the whole video;
 the filter that uses it stays causal.
 

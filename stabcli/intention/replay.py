@@ -25,14 +25,8 @@ from numpy.typing import NDArray
 
 from stabcli.intention.fallback import innovation_log_likelihood
 from stabcli.intention.gaussian import predict_stacked, update_stacked
-from stabcli.intention.kalman import (
-    ChannelFilter,
-    DelayedInputs,
-    IntentionEstimator,
-    StateModel,
-    initial_covariance,
-    step_noise,
-)
+from stabcli.intention.kalman import ChannelFilter, IntentionEstimator
+from stabcli.intention.state_space import DelayedInputs, StateModel, initial_covariance, step_noise
 
 Array = NDArray[np.float64]
 
@@ -75,7 +69,7 @@ def likelihood(intention: IntentionEstimator, channel: str, model_noise: float,
         elif event[0] == "shift":
             f.shift(event[1])
         else:
-            e = f.update(event[1])
+            e = f.update(event[1], event[2] if len(event) > 2 else 0.0)
             total += innovation_log_likelihood(float(e), f.S)
             updates += 1
     return total, updates
@@ -137,7 +131,8 @@ def likelihoods(intention: IntentionEstimator, channel: str,
         elif event[0] == "shift":
             x[:, 0] += event[1]
         else:
-            x, P, y, S = update_stacked(x, P, float(event[1]), R, models[0].H)
+            extra = float(event[2]) if len(event) > 2 else 0.0
+            x, P, y, S = update_stacked(x, P, float(event[1]), R + extra, models[0].H)
             total += innovation_log_likelihood(y, S)
             updates += 1
     return total, updates

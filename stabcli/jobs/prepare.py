@@ -12,7 +12,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from stabcli.analysis.plan import Decided, LogInput, PlanState, prepare
+from stabcli.analysis.decisions import Decided
+from stabcli.analysis.plan import LogInput, PlanState, prepare
 from stabcli.config import AUTO_MODEL
 from stabcli.errors import ConfigError, OverwriteError
 from stabcli.intention.model_choice import ModelChoice, ModelSpec, model_file, resolve_model

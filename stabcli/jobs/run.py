@@ -23,7 +23,8 @@ import cv2
 import numpy as np
 
 from stabcli import __version__
-from stabcli.analysis.plan import FrameStepper, RunDecisions, finish
+from stabcli.analysis.decisions import FrameStepper, RunDecisions
+from stabcli.analysis.plan import finish
 from stabcli.compensation.compositing import side_by_side_planes, side_by_side_size
 from stabcli.compensation.warping import warp_yuv420
 from stabcli.errors import InputError, OutputError

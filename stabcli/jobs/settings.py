@@ -11,7 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from stabcli.analysis.plan import OffsetSpec, PlanState, RunDecisions
+from stabcli.analysis.decisions import RunDecisions
+from stabcli.analysis.plan import OffsetSpec, PlanState
 from stabcli.config import EncoderConfig, StabilizerConfig
 from stabcli.errors import ConfigError, ControlLogError
 from stabcli.intention.model_choice import ModelSpec

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from stabcli import __version__
-from stabcli.analysis.plan import NO_MODEL_SOURCE, RunDecisions
+from stabcli.analysis.decisions import NO_MODEL_SOURCE, RunDecisions
 from stabcli.config import EncoderConfig, StabilizerConfig
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.series import ControlSeries
