@@ -362,7 +362,7 @@ class CompensationConfig:
     crop: CropMode = "fit"
     fit_percentile: float = 99.0
     project: bool = True
-    interpolation: Interpolation = "linear"
+    interpolation: Interpolation = "cubic"
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.margin <= 0.3:

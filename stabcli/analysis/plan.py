@@ -395,8 +395,9 @@ def weigh_shake(state: PlanState) -> PlanState:
         return state.decide(shake=Decided({}, "one pass: full corrections (no first pass to measure the "
                                               "estimator's noise on)"))
     probes = np.array([e.probe for e in m.estimates if e.probe is not None], dtype=np.float64).reshape(-1, 4)
-    # The causal first pass's intended path (the offline methods' is made in fit crop).
-    first = state.first_pass if state.mode == "causal" else None
+    # The causal first pass's intended path: its lag (the offline methods' path is made in fit crop; the
+    # look-ahead's has no lag to weigh).
+    first = state.first_pass if state.mode == "causal" and not state.config.filter.looks_ahead else None
     if first is not None and len(first.results) == m.track.n_frames:
         gains, report = shake_gains(m.track, probes, first.intended)
     else:

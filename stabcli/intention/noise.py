@@ -260,7 +260,8 @@ def shake_gains(track: MotionTrack, probes: FloatArray, intended: FloatArray | N
     ``probes``, the differences of a second RANSAC on the same matches), the
     least-squares (Wiener) share of shake is ``g = max(0, 1 - E / V)``.
 
-    With the causal filter's ``intended`` path of the first pass, the gain is
+    With the causal filter's ``intended`` path of the first pass (not with a
+    look-ahead, which does not lag), the gain is
     also at most the shake's power over the corrections' (``g var(residual) /
     var(M - N)``): a correction larger than the shake it is meant to remove is
     mostly the filter's lag behind the camera's intended motion, which shown
