@@ -19,6 +19,8 @@ Prints a Markdown table (per configuration ``rmse_center``, ``itf_db``, ``rot_rm
 (``rmse_center`` with commands over the no-command run and over vid.stab's, ITF with commands
 minus without), and writes every score as JSON lines into ``WORK/scores.jsonl``.
 
+``--lookahead SECONDS`` runs every stabcli configuration with that look-ahead.
+
 ``--no-encode`` scores ``rmse_center`` without writing any video, in seconds per flight: the
 run's plan (the causal filter over the analysis pass, bounded by the fitted crop: what
 ``stabilize`` would warp each frame by) is computed in this process, and the view centre of
@@ -79,9 +81,14 @@ def identified_model(vehicle_dir: Path, work: Path) -> Path:
     return model
 
 
+#: ``--lookahead``: the seconds of look-ahead every stabcli configuration runs with (0: the causal filter).
+LOOKAHEAD: list[str] = ["0"]
+
+
 def stabilize(flight: Path, config: str, work: Path) -> Path:
     """The output video of one configuration on one flight."""
-    name = f"{flight.parent.name}_{flight.name}_{config}"
+    suffix = "" if config == "vidstab" or LOOKAHEAD[0] in ("0", "0.0") else f"_la{LOOKAHEAD[0]}"
+    name = f"{flight.parent.name}_{flight.name}_{config}{suffix}"
     out = work / name
     video = out / f"{name}.stabilized.mp4"
     if video.exists():
@@ -97,7 +104,8 @@ def stabilize(flight: Path, config: str, work: Path) -> Path:
         _run(["ffmpeg", "-y", "-v", "error", "-i", str(src), "-vf",
               f"vidstabtransform=input={trf}:smoothing=10:zoom=0", "-c:v", "libx264", "-crf", "18", str(video)])
         return video
-    cmd = [sys.executable, "-m", "stabcli", "stabilize", str(src), "-o", str(out), "-q", "--no-side-by-side"]
+    cmd = [sys.executable, "-m", "stabcli", "stabilize", str(src), "-o", str(out), "-q", "--no-side-by-side",
+           "--lookahead", LOOKAHEAD[0]]
     if config in ("default", "identified", "auto"):
         cmd += ["--controls", str(flight / "controls.csv")]
     if config in ("default", "auto"):
@@ -116,8 +124,11 @@ def score(flight: Path, videos: list[Path]) -> list[dict[str, object]]:
 
 def plan_rmse(flight: Path, config: str, work: Path, geometry: Any) -> float:
     """``rmse_center`` of one configuration from its plan's output matrices (``--no-encode``)."""
+    from dataclasses import replace
+
     from stabcli.analysis.decisions import Replay
     from stabcli.analysis.plan import finish
+    from stabcli.config import StabilizerConfig
     from stabcli.io.videoreader import VideoReader
     from stabcli.jobs.prepare import prepare_job
     from stabcli.jobs.settings import ControlsOptions, RunSettings
@@ -128,7 +139,10 @@ def plan_rmse(flight: Path, config: str, work: Path, geometry: Any) -> float:
         model = config
     elif config == "identified":
         model = identified_model(flight.parent, work)
-    settings = RunSettings(output_dir=work, controls=controls, model_path=model)
+    la: float | str = LOOKAHEAD[0] if LOOKAHEAD[0] == "all" else float(LOOKAHEAD[0])
+    base = StabilizerConfig()
+    config_la = replace(base, filter=replace(base.filter, lookahead=la))
+    settings = RunSettings(output_dir=work, config=config_la, controls=controls, model_path=model)
     job = prepare_job(flight / "flight.mp4", settings)
     with VideoReader(flight / "flight.mp4") as reader:
         info = reader.info
@@ -174,12 +188,15 @@ def main() -> int:
                     help=f"comma-separated, from {', '.join(CONFIGS)}")
     ap.add_argument("--work", type=Path, default=Path("bench_flights_work"), help="folder for outputs and scores")
     ap.add_argument("--flights", default=None, help="comma-separated subset, e.g. v3/p30,v5/mov")
+    ap.add_argument("--lookahead", default="0",
+                    help="stabcli's --lookahead for every stabcli configuration (seconds or all; default 0, causal)")
     ap.add_argument("--no-encode", action="store_true",
                     help="rmse_center from each run's plan, no video written (no ITF, no vid.stab)")
     args = ap.parse_args()
     if not BENCH.is_dir():
         print(f"{BENCH} is missing: nothing to benchmark", file=sys.stderr)
         return 0
+    LOOKAHEAD[0] = args.lookahead
     configs = [c for c in args.configs.split(",") if c]
     unknown = set(configs) - set(CONFIGS)
     if unknown:
