@@ -119,12 +119,13 @@ def test_border_modes(tiny_flight: Path, tmp_path: Path, border: str) -> None:
 
 @pytest.mark.slow
 def test_an_already_smooth_flight_is_left_no_worse_than_its_input(tmp_path: Path) -> None:
-    """Do no harm: a flight whose shake is at a gimbal's level (about 0.02 % of the width) is stabilized
-    no farther from its intended path than the input already is."""
+    """Do no harm: a flight whose shake is at a gimbal's level (about 0.02 % of the width) is stabilized,
+    with its commands, no farther from its intended path than the input already is (12 s: long enough
+    for --model auto to identify the vehicle)."""
     from stabcli.synth.config import SynthConfig
     from stabcli.synth.flight import write_synthetic_flight
 
-    write_synthetic_flight(tmp_path, SynthConfig(seconds=6.0, fps=30.0, width=320, height=240, seed=3, jitter=0.05))
+    write_synthetic_flight(tmp_path, SynthConfig(seconds=12.0, fps=30.0, width=320, height=240, seed=3, jitter=0.05))
     out = tmp_path / "out"
     r = CliRunner().invoke(cli, ["stabilize", str(tmp_path / "flight.mp4"), "--controls",
                                  str(tmp_path / "controls.csv"), "-o", str(out), "-q", "--no-side-by-side"])
@@ -133,4 +134,4 @@ def test_an_already_smooth_flight_is_left_no_worse_than_its_input(tmp_path: Path
                                  "--truth", str(tmp_path / "truth.csv"), "--json"])
     assert r.exit_code == 0, r.output
     before, after = (json.loads(line)["rmse_centre"] for line in r.output.strip().splitlines())
-    assert after <= before * 1.05, (before, after)
+    assert after <= before, (before, after)

@@ -99,8 +99,9 @@ def _gains(h: History, a: int, b: int) -> tuple[Array, Array]:
         F, P_p = h.F[k], h.P_p[k]
         x_p = h.x_p[k]
         assert F is not None and P_p is not None and x_p is not None
-        # G_{k-1} = P_f[k-1] F_k' P_p[k]^-1, through a solve (P_p is symmetric positive definite).
-        G[i - 1] = np.linalg.solve(P_p, F @ h.P_f[k - 1]).T
+        # G_{k-1} = P_f[k-1] F_k' P_p[k]^+: the pseudo-inverse, since a commanded filter's held input is
+        # known exactly (a zero row and column of P_p) and P_p is then singular.
+        G[i - 1] = h.P_f[k - 1] @ F.T @ np.linalg.pinv(P_p, rcond=1e-12, hermitian=True)
         d[i] = h.x_f[k] - x_p
     return G, d
 

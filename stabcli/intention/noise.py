@@ -243,6 +243,10 @@ def choose_model_noise(intention: IntentionEstimator,
 
 #: Fewer noise probes than this on a video say too little of the estimator's noise: full corrections.
 MIN_PROBES = 10
+#: A causal correction up to this many times the shake's power (twice its standard deviation) is taken as
+#: shake seen through the filter's own bandwidth; beyond it, the excess is the filter's lag
+#: (docs/decisions.md: LAG_POWER_FACTOR).
+LAG_POWER_FACTOR = 4.0
 
 
 def shake_gains(track: MotionTrack, probes: FloatArray, intended: FloatArray | None = None,
@@ -261,12 +265,12 @@ def shake_gains(track: MotionTrack, probes: FloatArray, intended: FloatArray | N
     least-squares (Wiener) share of shake is ``g = max(0, 1 - E / V)``.
 
     With the causal filter's ``intended`` path of the first pass (not with a
-    look-ahead, which does not lag), the gain is
-    also at most the shake's power over the corrections' (``g var(residual) /
-    var(M - N)``): a correction larger than the shake it is meant to remove is
-    mostly the filter's lag behind the camera's intended motion, which shown
-    would move the picture more than the shake did (smooth footage under a
-    pilot's manoeuvres).
+    look-ahead, which does not lag), the gain is also at most
+    :data:`LAG_POWER_FACTOR` times the shake's power over the corrections'
+    (``4 g var(residual) / var(M - N)``): a correction far larger than the
+    shake it is meant to remove is mostly the filter's lag behind the camera's
+    intended motion, which shown would move the picture more than the shake
+    did (smooth footage under a pilot's manoeuvres).
 
     Parameters
     ----------
@@ -305,8 +309,8 @@ def shake_gains(track: MotionTrack, probes: FloatArray, intended: FloatArray | N
             corr = (x - np.asarray(intended[:, i], dtype=np.float64))[ok]
             power = float(np.var(corr)) if len(corr) > 1 else 0.0
             shake_power = g * float(np.var(residual[ok]))
-            if power > shake_power > 0.0:
-                g = shake_power / power
+            if power > LAG_POWER_FACTOR * shake_power > 0.0:
+                g = LAG_POWER_FACTOR * shake_power / power
             entry["correction_sd"] = _unit(ch, math.sqrt(power))
         gains[ch] = g
         channels[ch] = {**entry, "gain": round(g, 4)}
