@@ -296,3 +296,28 @@ def test_video_named_like_a_url_is_stabilized_in_the_current_folder(tmp_path: Pa
         assert len(_player_pts(out)) == 6
     summary = json.loads((tmp_path / f"{stem}.summary.json").read_text())
     assert summary["frames"]["total"] == 6
+
+
+@pytest.mark.parametrize(("pix_fmt", "range_name"), [("yuvj420p", "full"), ("yuv420p", "unspecified")])
+def test_value_range_is_kept_and_tagged(tmp_path: Path, pix_fmt: str, range_name: str) -> None:
+    # Full-range footage (GoPro, phones, MJPEG) must come out full range and
+    # tagged so: written untagged, a decoder reads it as limited range and
+    # stretches its contrast by 255/219 (ITF -1.3 dB, sharpness +16 %).
+    src = tmp_path / f"in_{pix_fmt}.mp4"
+    make_video(src, n=12, pix_fmt=pix_fmt)
+    code, out = _stab(str(src), "-o", str(tmp_path / "out"), "--method", "none")
+    assert code == 0, out
+    dst = tmp_path / "out" / f"in_{pix_fmt}.stabilized.mp4"
+
+    def greys(path: Path) -> tuple[list[float], int]:
+        with av.open(str(path)) as c:
+            frames = list(c.decode(video=0))
+            return [float(f.to_ndarray(format="gray").std()) for f in frames], int(frames[0].color_range)
+
+    std_in, range_in = greys(src)
+    std_out, range_out = greys(dst)
+    assert range_out == range_in
+    summary = json.loads((tmp_path / "out" / f"in_{pix_fmt}.summary.json").read_text())
+    assert summary["video"]["color_range"].startswith(range_name)
+    # The same contrast as the input (a range mix-up changes it by 16 %).
+    assert np.median(std_out) == pytest.approx(np.median(std_in), rel=0.03)

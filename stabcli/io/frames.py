@@ -6,6 +6,13 @@ half of warping BGR. Odd widths or heights are padded by one replicated
 row/column to the even size yuv420p requires (as ``pad=ceil(iw/2)*2`` would);
 the padded size is the output size and is reported in the summary.
 
+The planes keep the input's value range: a full-range input (GoPro and
+phone footage, MJPEG: ``yuvj420p`` or a ``color_range`` of ``pc``) stays
+full range, and the writer tags its outputs with the input's
+:class:`ColorTags`, so players and decoders show them with the input's
+levels. (Untagged, a full-range output is read as limited range: its
+contrast stretched by 255/219 and its shadows and highlights clipped.)
+
 These are what the reader (:mod:`stabcli.io.videoreader`) and the writer
 (:mod:`stabcli.io.videowriter`) share.
 """
@@ -13,6 +20,7 @@ These are what the reader (:mod:`stabcli.io.videoreader`) and the writer
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,15 +41,72 @@ def ffmpeg_url(path: Path) -> str:
     return "file:" + os.path.abspath(path)
 
 
+#: AVColorRange values (FFmpeg's, as PyAV's ``ColorRange``).
+RANGE_UNSPECIFIED, RANGE_LIMITED, RANGE_FULL = 0, 1, 2
+_RANGE_NAMES = {RANGE_UNSPECIFIED: "unspecified", RANGE_LIMITED: "limited (tv)", RANGE_FULL: "full (pc)"}
+#: AVColorSpace/Primaries/TransferCharacteristic "unspecified".
+_UNSPECIFIED = 2
+
+
+@dataclass(frozen=True)
+class ColorTags:
+    """A video's colour description: value range and the matrix, primaries and transfer tags (FFmpeg's codes).
+
+    ``range`` is the range of the yuv420p planes stabcli works on (see
+    :func:`frame_planes`), which is what the outputs are tagged with.
+    """
+
+    range: int = RANGE_UNSPECIFIED
+    space: int = _UNSPECIFIED
+    primaries: int = _UNSPECIFIED
+    trc: int = _UNSPECIFIED
+
+    @classmethod
+    def of_frame(cls, frame: av.VideoFrame) -> ColorTags:
+        """The tags of a decoded frame, with the range its planes will have as yuv420p."""
+        # An RGB frame's matrix tag (RGB) does not describe the YUV it becomes.
+        space = int(frame.colorspace or _UNSPECIFIED) if _is_yuv(frame.format.name) else _UNSPECIFIED
+        return cls(_planes_range(frame), space,
+                   int(frame.color_primaries or _UNSPECIFIED), int(frame.color_trc or _UNSPECIFIED))
+
+    @property
+    def range_name(self) -> str:
+        return _RANGE_NAMES.get(self.range, str(self.range))
+
+
+def _is_yuv(name: str) -> bool:
+    return name.startswith(("yuv", "nv", "p0", "p2", "y2", "uyv", "yuyv"))
+
+
+def _planes_range(frame: av.VideoFrame) -> int:
+    """The value range of ``frame`` once it is yuv420p: a YUV frame keeps its own, anything else becomes limited."""
+    name = frame.format.name
+    if name.startswith("yuvj"):
+        return RANGE_FULL
+    if _is_yuv(name):
+        return int(frame.color_range or RANGE_UNSPECIFIED)
+    return RANGE_LIMITED
+
+
 def _plane_array(plane: Any) -> NDArray[np.uint8]:
     buf = np.frombuffer(memoryview(plane), dtype=np.uint8)
     return buf.reshape(plane.height, plane.line_size)[:, : plane.width]
 
 
 def frame_planes(frame: av.VideoFrame, out_w: int, out_h: int) -> Planes:
-    """yuv420p planes of ``frame``, padded to the even size ``out_w`` x ``out_h``."""
+    """yuv420p planes of ``frame``, padded to the even size ``out_w`` x ``out_h``.
+
+    A YUV frame keeps its value range (full stays full, limited stays
+    limited: no requantization); RGB and grey frames are converted to
+    limited-range yuv420p.
+    """
     if frame.format.name != "yuv420p":
-        frame = frame.reformat(format="yuv420p")
+        name = frame.format.name
+        if _is_yuv(name):
+            rng = _planes_range(frame)
+            frame = frame.reformat(format="yuv420p", src_color_range=rng, dst_color_range=rng)
+        else:
+            frame = frame.reformat(format="yuv420p", dst_color_range=RANGE_LIMITED)
     y = _plane_array(frame.planes[0])
     u = _plane_array(frame.planes[1])
     v = _plane_array(frame.planes[2])
@@ -54,11 +119,16 @@ def frame_planes(frame: av.VideoFrame, out_w: int, out_h: int) -> Planes:
     return (np.ascontiguousarray(y), u, v)
 
 
-def planes_frame(planes: Planes) -> av.VideoFrame:
-    """A yuv420p ``av.VideoFrame`` from three planes (even size)."""
+def planes_frame(planes: Planes, color: ColorTags | None = None) -> av.VideoFrame:
+    """A yuv420p ``av.VideoFrame`` from three planes (even size), tagged with ``color`` when given."""
     y, u, v = planes
     h, w = y.shape
     frame = av.VideoFrame(w, h, "yuv420p")
+    if color is not None:
+        frame.color_range = color.range
+        frame.colorspace = color.space
+        frame.color_primaries = color.primaries
+        frame.color_trc = color.trc
     for plane, arr in zip(frame.planes, (y, u, v)):
         ls = plane.line_size
         if arr.shape[1] != ls:

@@ -30,7 +30,7 @@ import av
 
 from stabcli.errors import VideoError
 from stabcli.io.files import describe_os_error
-from stabcli.io.frames import ffmpeg_url, frame_planes
+from stabcli.io.frames import ColorTags, ffmpeg_url, frame_planes
 from stabcli.io.threads import THREADS, prefetched
 from stabcli.types import Planes
 
@@ -55,6 +55,8 @@ class VideoInfo:
     duration_s : float or None
     codec, pix_fmt : str
     has_audio : bool
+    color : ColorTags
+        The first frame's value range and colour tags (the outputs carry them).
     """
 
     path: Path
@@ -71,6 +73,7 @@ class VideoInfo:
     has_audio: bool
     audio_codec: str | None
     rotation_deg: int = 0
+    color: ColorTags = ColorTags()
 
     @property
     def nominal_dt_s(self) -> float:
@@ -131,7 +134,7 @@ class VideoReader:
         #: Packets demuxed (with the frames they decoded to) while looking for
         #: the first frame: :meth:`items` hands them out before demuxing on.
         self._peeked: list[tuple[av.Packet[Any], list[Any]]] = []
-        rotation, first_pts = self._first_frame()
+        rotation, first_pts, color = self._first_frame()
         cc = self.stream.codec_context  # a new one if the container was opened again
         rate = self.stream.average_rate or self.stream.guessed_rate or Fraction(30, 1)
         tb = self.stream.time_base or Fraction(1, 90000)
@@ -145,7 +148,7 @@ class VideoReader:
             time_base=Fraction(tb), rate=Fraction(rate), frames=int(self.stream.frames or 0), duration_s=dur,
             codec=cc.name, pix_fmt=str(cc.pix_fmt), has_audio=self.audio is not None,
             audio_codec=self.audio.codec_context.name if self.audio is not None else None,
-            rotation_deg=rotation,
+            rotation_deg=rotation, color=color,
         )
         self.decode_error: str | None = None
         #: AVI stores no presentation times (FFmpeg's guesses come out of
@@ -182,8 +185,10 @@ class VideoReader:
         self._peeked.clear()
         self.container.close()
 
-    def _first_frame(self) -> tuple[int, int | None]:
-        """Display rotation (degrees counter-clockwise) and pts of the first frame; (0, None) if unreadable.
+    def _first_frame(self) -> tuple[int, int | None, ColorTags]:
+        """Display rotation (degrees counter-clockwise), pts and colour tags of the first frame.
+
+        ``(0, None, ColorTags())`` if it is unreadable.
 
         The first reader of a file decodes its first frame from its own
         container, and keeps what it demuxed and decoded on the way for
@@ -197,14 +202,14 @@ class VideoReader:
         if key is not None and key in _FIRST_FRAMES:
             return _FIRST_FRAMES[key]
         streams = [self.stream] + ([self.audio] if self.audio is not None else [])
-        answer: tuple[int, int | None] | None = None
+        answer: tuple[int, int | None, ColorTags] | None = None
         try:
             for packet in self.container.demux(*streams):
                 frames = list(packet.decode()) if packet.stream.type == "video" else []
                 self._peeked.append((packet, frames))
                 first = next((f for f in frames if isinstance(f, av.VideoFrame)), None)
                 if first is not None:
-                    answer = (round(first.rotation or 0), first.pts)
+                    answer = (round(first.rotation or 0), first.pts, ColorTags.of_frame(first))
                     break
         except (av.error.FFmpegError, ValueError, AttributeError):
             answer = None
@@ -213,7 +218,7 @@ class VideoReader:
             self._peeked.clear()
             self.container.close()
             self._open()
-            answer = (0, None)
+            answer = (0, None, ColorTags())
         if key is not None:
             if len(_FIRST_FRAMES) > 256:
                 _FIRST_FRAMES.clear()
@@ -344,7 +349,7 @@ def _file_key(path: Path) -> tuple[str, int, int, int] | None:
 #: each file read in this process ((0, None) if it could not be decoded),
 #: keyed by path, size, modification time and inode: a run opens its input up
 #: to three times (the probe, the fitted crop's first pass, the encoding pass).
-_FIRST_FRAMES: dict[tuple[str, int, int, int], tuple[int, int | None]] = {}
+_FIRST_FRAMES: dict[tuple[str, int, int, int], tuple[int, int | None, ColorTags]] = {}
 
 
 def probe_timestamps(path: Path) -> list[float]:

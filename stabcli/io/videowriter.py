@@ -18,7 +18,7 @@ import av
 
 from stabcli.errors import OutputError
 from stabcli.io.files import describe_os_error, temporary_path
-from stabcli.io.frames import ffmpeg_url, planes_frame
+from stabcli.io.frames import ColorTags, ffmpeg_url, planes_frame
 from stabcli.io.threads import THREADS
 from stabcli.types import Planes
 
@@ -72,6 +72,7 @@ class VideoWriter:
         audio_template: Any = None,
         metadata: dict[str, str] | None = None,
         rotation_deg: int = 0,
+        color: ColorTags | None = None,
     ) -> None:
         self.final_path = final_path
         self.tmp_path = temporary_path(final_path)
@@ -105,6 +106,13 @@ class VideoWriter:
             # Carry the input's display matrix over: players show the output
             # turned as they show the input (the pixels stay as coded).
             self.stream.set_display_rotation(rotation_deg)
+        self.color = color
+        if color is not None:
+            cc = self.stream.codec_context
+            cc.color_range = color.range
+            cc.colorspace = color.space
+            cc.color_primaries = color.primaries
+            cc.color_trc = color.trc
         self.time_base = time_base
         for key, value in (metadata or {}).items():
             self.container.metadata[key] = value
@@ -127,7 +135,7 @@ class VideoWriter:
             self.abort()
 
     def write(self, planes: Planes, pts: int) -> None:
-        frame = planes_frame(planes)
+        frame = planes_frame(planes, self.color)
         frame.pts = pts
         frame.time_base = self.time_base
         try:

@@ -92,15 +92,15 @@ class _Writers:
         meta = {"comment": f"stabilized by stabcli {__version__}"}
         self.all: list[VideoWriter] = []
         self.main = VideoWriter(paths.stabilized, w, h, info.time_base, info.rate, enc.codec, enc.crf, enc.preset,
-                                audio_template=reader.audio, metadata=meta, rotation_deg=info.rotation_deg)
+                                audio_template=reader.audio, metadata=meta, rotation_deg=info.rotation_deg,
+                                color=info.color)
         self.all.append(self.main)
         self.sbs: VideoWriter | None = None
         if enc.side_by_side:
             sw, sh = side_by_side_size(w, h, enc.side_by_side_scale)
             self.sbs = VideoWriter(paths.side_by_side, sw, sh, info.time_base, info.rate, enc.codec,
                                    enc.side_by_side_crf, enc.side_by_side_preset, audio_template=reader.audio,
-                                   metadata=meta,
-                                   rotation_deg=info.rotation_deg)
+                                   metadata=meta, rotation_deg=info.rotation_deg, color=info.color)
             self.all.append(self.sbs)
         self._scale = enc.side_by_side_scale
         self._tally = tally
@@ -307,7 +307,7 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
         video={
             "width": info.width, "height": info.height, "output_width": info.out_width,
             "output_height": info.out_height, "codec": info.codec, "pix_fmt": info.pix_fmt,
-            "output_pix_fmt": "yuv420p", "time_base": str(info.time_base), "average_rate": str(info.rate),
+            "output_pix_fmt": "yuv420p", "color_range": info.color.range_name, "time_base": str(info.time_base), "average_rate": str(info.rate),
             "frames_in_container": info.frames,
             "audio": writers.main.audio_note if info.has_audio else "none in input",
             "timestamps": reader.timestamps_note,

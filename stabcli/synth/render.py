@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from stabcli.errors import ConfigError, InputError
 from stabcli.geometry import Similarity, image_centre, invert_similarity, similarity_matrix
-from stabcli.io.frames import frame_planes
+from stabcli.io.frames import RANGE_LIMITED, ColorTags, frame_planes
 from stabcli.io.videowriter import VideoWriter
 from stabcli.synth.config import SynthConfig, random_streams
 from stabcli.synth.simulate import FlightTruth
@@ -282,13 +282,11 @@ def write_video(path: Path, cfg: SynthConfig, frames: Iterable[NDArray[np.uint8]
     """
     rate = cfg.frame_rate
     time_base = Fraction(rate.denominator, rate.numerator)
-    writer = VideoWriter(path, cfg.width, cfg.height, time_base, rate, codec="libx264", crf=cfg.crf, preset="veryfast")
+    # Limited range, SMPTE 170M (BT.601) matrix, primaries and transfer.
+    color = ColorTags(range=RANGE_LIMITED, space=6, primaries=6, trc=6)
+    writer = VideoWriter(path, cfg.width, cfg.height, time_base, rate, codec="libx264", crf=cfg.crf, preset="veryfast",
+                         color=color)
     with writer:
-        codec = writer.stream.codec_context
-        codec.color_range = 1  # MPEG (limited)
-        codec.colorspace = 6  # SMPTE 170M (BT.601)
-        codec.color_primaries = 6
-        codec.color_trc = 6
         for k, img in enumerate(frames):
             writer.write(_yuv420p_planes(img), k)
         writer.finish()
