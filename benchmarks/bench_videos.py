@@ -21,6 +21,10 @@ user sees, computed by the same code for every column:
 Methods, one group of columns each:
 
 * ``input``: the clip itself;
+* ``reencode``: the clip decoded and encoded again, unchanged (``-vf null``, the encoding below, which is
+  stabcli's: libx264, crf 18, preset medium). The score tool's figures move under a re-encode alone, by more
+  than the 0.01 the targets allow on some clips: this column is that floor, printed beside the targets as
+  information (``ss >= reencode-0.01``);
 * ``stabcli``: ``stabcli stabilize VIDEO -o DIR -q --no-side-by-side`` (defaults, no log: the causal
   filter), plus the options of ``--args``;
 * ``deshake``: ffmpeg's one-pass causal peer, ``-vf deshake``;
@@ -91,6 +95,7 @@ CRF = "18"
 #: which raises ITF and shifts the frame pairs of the zoom.
 ENCODE = ["-an", "-fps_mode", "passthrough", "-c:v", "libx264", "-crf", CRF]
 DESHAKE = "deshake"
+REENCODE = "null"
 VIDSTAB_DETECT = "vidstabdetect=shakiness=8:accuracy=15"
 VIDSTAB_TRANSFORM = "vidstabtransform=smoothing=10:zoom=0"  # input=<the .trf> is added
 
@@ -188,6 +193,12 @@ def run_deshake(video: Path, out: Path) -> tuple[Path, dict[str, Any]]:
     return dst, {}
 
 
+def run_reencode(video: Path, out: Path) -> tuple[Path, dict[str, Any]]:
+    dst = out / f"{video.stem}.reencode.mp4"
+    encode(video, REENCODE, dst)
+    return dst, {}
+
+
 def run_vidstab(video: Path, out: Path) -> tuple[Path, dict[str, Any]]:
     trf = out / f"{video.stem}.trf"
     run(["ffmpeg", "-y", "-v", "error", "-i", str(video), "-vf", f"{VIDSTAB_DETECT}:result={trf}", "-f", "null",
@@ -216,6 +227,8 @@ def produce(ctx: Context, method: Method, video: Path) -> tuple[Path, dict[str, 
         dst, info = run_stabcli(video, out, method.options)
     elif method.kind == "deshake":
         dst, info = run_deshake(video, out)
+    elif method.kind == "reencode":
+        dst, info = run_reencode(video, out)
     else:
         dst, info = run_vidstab(video, out)
     info["seconds"] = round(time.monotonic() - t0, 1)
@@ -292,6 +305,7 @@ def bench_clip(ctx: Context, methods: list[Method], video: Path) -> dict[str, An
 TARGETS = ("ss_trans >= in-0.01", "ss_rot >= in-0.01", "ITF >= in", "sharp >= 0.85 in", "ss >= deshake",
            "tripod zoom <= 1.01")
 INFO = "ss >= vidstab (info)"
+INFO_FLOOR = "ss >= reencode-0.01 (info)"
 
 
 def margins(clip: dict[str, Any], column: str) -> dict[str, Any]:
@@ -301,19 +315,20 @@ def margins(clip: dict[str, Any], column: str) -> dict[str, Any]:
     """
     m = clip["methods"]
     s, inp, d, v = m.get(column, {}), m.get("input", {}), m.get("deshake", {}), m.get("vidstab", {})
+    r = m.get("reencode", {})
 
     def diff(a: dict[str, Any], b: dict[str, Any], key: str, scale: float = 1.0, slack: float = 0.0) -> Any:
         if a.get(key) is None or b.get(key) is None:
             return "missing"
         return a[key] - (scale * b[key] - slack)
 
-    def pair(a: dict[str, Any], b: dict[str, Any]) -> Any:
-        t, r = diff(a, b, "ss_trans"), diff(a, b, "ss_rot")
+    def pair(a: dict[str, Any], b: dict[str, Any], slack: float = 0.0) -> Any:
+        t, r = diff(a, b, "ss_trans", slack=slack), diff(a, b, "ss_rot", slack=slack)
         return "missing" if "missing" in (t, r) else (t, r)
 
     out = {TARGETS[0]: diff(s, inp, "ss_trans", slack=0.01), TARGETS[1]: diff(s, inp, "ss_rot", slack=0.01),
            TARGETS[2]: diff(s, inp, "itf_db"), TARGETS[3]: diff(s, inp, "sharpness", scale=0.85),
-           TARGETS[4]: pair(s, d), TARGETS[5]: None, INFO: pair(s, v)}
+           TARGETS[4]: pair(s, d), TARGETS[5]: None, INFO: pair(s, v), INFO_FLOOR: pair(s, r, slack=0.01)}
     if clip["video"] == TRIPOD:
         out[TARGETS[5]] = "missing" if s.get("zoom") is None else 1.01 - s["zoom"]
     return out
@@ -336,7 +351,7 @@ def cell(margin: Any) -> str:
 
 def summarise(clips: list[dict[str, Any]], column: str, with_info: bool) -> tuple[list[str], dict[str, Any]]:
     """The targets table of ``column`` (markdown lines) and its record for the JSON."""
-    names = [*TARGETS, INFO] if with_info else list(TARGETS)
+    names = [*TARGETS, INFO_FLOOR, INFO] if with_info else [*TARGETS, INFO_FLOOR]
     lines = [f"| video | {' | '.join(names)} | all |", "|---" * (len(names) + 2) + "|"]
     record: dict[str, Any] = {"clips": {}, "met_all": [], "missed": {}}
     counts = {t: [0, 0] for t in TARGETS}
@@ -402,7 +417,7 @@ def parse_configs(items: list[str]) -> list[Method]:
         name, sep, options = item.partition("=")
         if not sep or not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
             raise SystemExit(f"--config {item!r}: expected NAME=\"OPTIONS\", NAME of letters, digits, _ . -")
-        if name in ("input", "stabcli", "deshake", "vidstab") or name in (m.name for m in out):
+        if name in ("input", "reencode", "stabcli", "deshake", "vidstab") or name in (m.name for m in out):
             raise SystemExit(f"--config {item!r}: the name {name!r} is taken")
         out.append(Method(name, "stabcli", tuple(shlex.split(options))))
     return out
@@ -432,7 +447,8 @@ def main() -> int:
               file=sys.stderr)
     ffmpeg, filters = ffmpeg_filters()
     methods = [Method("input", "input"), Method("stabcli", "stabcli", tuple(shlex.split(args.args)))]
-    for name, needs in (("deshake", {"deshake"}), ("vidstab", {"vidstabdetect", "vidstabtransform"})):
+    for name, needs in (("reencode", {"null"}), ("deshake", {"deshake"}),
+                        ("vidstab", {"vidstabdetect", "vidstabtransform"})):
         if needs <= filters:
             methods.append(Method(name, name))
         else:
@@ -448,6 +464,7 @@ def main() -> int:
     measures_sha = vm.sha256(Path(vm.__file__))
     ctx = Context(args.work, args.force, tool, {
         "stabcli": {"stabcli_sha256": source_sha256(ROOT / "stabcli")},
+        "reencode": {"ffmpeg": ffmpeg, "vf": REENCODE, "encode": ENCODE},
         "deshake": {"ffmpeg": ffmpeg, "vf": DESHAKE, "encode": ENCODE},
         "vidstab": {"ffmpeg": ffmpeg, "vf": [VIDSTAB_DETECT, VIDSTAB_TRANSFORM], "encode": ENCODE},
         "measures": {"score_tool_sha256": tool_record["sha256"], "measures_sha256": measures_sha},
@@ -460,7 +477,8 @@ def main() -> int:
     run_s = time.monotonic() - t_start
 
     out = [f"{args.label}: " * bool(args.label) + f"stabcli options: {args.args or '(defaults)'}"
-           + "".join(f"; {m.name}: {shlex.join(m.options)}" for m in methods[2:] if m.kind == "stabcli"), ""]
+           + "".join(f"; {m.name}: {shlex.join(m.options)}" for m in methods if m.kind == "stabcli"
+                     and m.name != "stabcli"), ""]
     out += table(clips, methods)
     notes = [f"{c['video']}: {n}" for c in clips for n in c["notes"]]
     notes += [f"{c['video']}: {name} failed: {r['error']}" for c in clips for name, r in c["methods"].items()

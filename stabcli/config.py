@@ -351,6 +351,12 @@ class CompensationConfig:
         How the warp resamples the frame: bilinear blurs a little on every
         frame (it averages neighbours at sub-pixel shifts); bicubic and Lanczos
         keep more of the input's sharpness at a higher cost per frame.
+    zoom_window_s : float
+        With a look-ahead and a fitted crop, the zoom is dynamic: per frame the
+        largest zoom any frame within this window (centred, seconds) needs,
+        eased over the window, so a fast pan crops its own stretch of the video
+        and not the whole clip. 0: one fixed zoom. The causal filter keeps one
+        fixed zoom (a zoom that widens ahead of a pan would be a look-ahead).
     """
 
     margin: float = 0.04
@@ -363,6 +369,7 @@ class CompensationConfig:
     fit_percentile: float = 99.0
     project: bool = True
     interpolation: Interpolation = "cubic"
+    zoom_window_s: float = 2.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.margin <= 0.3:
@@ -383,6 +390,8 @@ class CompensationConfig:
             raise ConfigError("fit percentile must be in [50, 100]")
         if self.interpolation not in INTERPOLATIONS:
             raise ConfigError(f"unknown interpolation {self.interpolation!r} (choose from {', '.join(INTERPOLATIONS)})")
+        if not (math.isfinite(self.zoom_window_s) and 0.0 <= self.zoom_window_s <= 600.0):
+            raise ConfigError("zoom window must be in [0, 600] s")
 
     def rotation_budget_deg(self, level: bool = False) -> float:
         """The largest rotation correction: ``max_rotation_deg`` when set; otherwise

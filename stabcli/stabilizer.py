@@ -279,7 +279,7 @@ class CausalStabilizer:
                     index=k, timestamp_us=timestamp_us, status=status, estimate=est, raw=IDENTITY,
                     accumulated=pose, intended=prev.result.intended, correction=prev.result.correction,
                     command=cmd.copy(), command_in_log=command_in_log, control_weight=self.intention.weights(),
-                    bounded=prev.result.bounded,
+                    bounded=prev.result.bounded, zoom=prev.result.zoom,
                 )
                 self._last = StepOutput(result, prev.matrix)
                 return self._last
@@ -342,6 +342,7 @@ class CausalStabilizer:
             command_in_log=command_in_log,
             control_weight=self.intention.weights(),
             bounded=bounded,
+            zoom=self.zoom,
         )
         self._last = StepOutput(result, output_matrix(corr, self.width, self.height, self.zoom))
         return self._last

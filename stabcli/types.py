@@ -175,6 +175,9 @@ class FrameResult:
         0 = fallen back to the no-input filter).
     bounded : bool
         True when the crop budget limited the correction.
+    zoom : float
+        The crop zoom applied to the frame about its centre after the correction
+        (1: none; the same on every frame unless the zoom is dynamic).
     """
 
     index: int
@@ -189,6 +192,7 @@ class FrameResult:
     command_in_log: bool
     control_weight: dict[str, float] = field(default_factory=dict)
     bounded: bool = False
+    zoom: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -49,7 +49,7 @@ def test_filter_defaults() -> None:
 def test_compensation_encoder_and_stabilizer_defaults() -> None:
     assert dataclasses.asdict(CompensationConfig()) == {
         "margin": 0.04, "max_shift_px": None, "max_rotation_deg": None, "max_zoom": 0.02, "border": "crop", "knee": 0.6, "crop": "fit", "fit_percentile": 99.0, "project": True,
-        "interpolation": "cubic",
+        "interpolation": "cubic", "zoom_window_s": 2.0,
     }
     assert dataclasses.asdict(EncoderConfig()) == {
         "codec": "libx264", "crf": 18, "preset": "medium", "side_by_side": True, "side_by_side_scale": 0.5,
@@ -306,7 +306,7 @@ def test_to_json_is_plain_json_with_every_field() -> None:
     assert doc["filter"]["jitter_xy"] == 0.01 and doc["filter"]["fallback"] is False
     assert doc["compensation"] == {"margin": 0.1, "max_shift_px": 12.0, "max_rotation_deg": 3.0, "max_zoom": 0.05,
                                    "border": "reflect", "knee": 0.5, "crop": "fit", "fit_percentile": 99.0,
-                                   "project": True, "interpolation": "cubic"}
+                                   "project": True, "interpolation": "cubic", "zoom_window_s": 2.0}
     assert (doc["on_failure"], doc["use_controls"]) == ("identity", True)
     assert StabilizerConfig().to_json()["estimation"]["analysis_scale"] is None
 

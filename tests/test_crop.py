@@ -13,7 +13,8 @@ import pytest
 from click.testing import CliRunner
 
 from stabcli.cli import cli
-from stabcli.compensation.warping import Bounds, bounded_correction, crop_zoom, fitted_bounds
+from stabcli.compensation.crop import Corrections, dynamic_zooms
+from stabcli.compensation.warping import Bounds, bounded_correction, crop_zoom, fitted_bounds, needed_zoom
 from stabcli.config import CompensationConfig
 from stabcli.errors import ConfigError
 from stabcli.geometry import IDENTITY, Similarity, apply_points, image_centre, similarity_matrix
@@ -199,3 +200,52 @@ def test_a_degenerate_correction_leaves_the_zoom_to_the_box_of_the_bounds(monkey
     monkeypatch.setattr(analysis, "needed_zoom", one_not_finite)
     bad = analysis.corrections_of(poses, intended, valid, StabilizerConfig(), 320, 180)
     assert bad.zoom == pytest.approx(box)
+
+
+def _one_pan(n: int = 300, at: int = 150) -> Corrections:
+    """Small corrections everywhere and one large stretch (a fast pan) in the middle."""
+    rng = np.random.default_rng(7)
+    values = np.column_stack([rng.normal(0, 0.0005, n), np.zeros(n), rng.normal(0, 1.0, n), rng.normal(0, 0.5, n)])
+    values[at - 5: at + 5, 2] = 12.0
+    zoom = float(np.max(needed_zoom(values, W, H)))
+    return Corrections(values, np.zeros(n, dtype=bool), BUDGET, zoom)
+
+
+def test_a_dynamic_zoom_hides_every_border_and_crops_one_pan_only_around_it() -> None:
+    corr = _one_pan()
+    time_s = np.arange(300) / 30.0
+    dyn = dynamic_zooms(corr, time_s, 2.0, W, H)
+    assert dyn.zooms is not None and dyn.zoom == pytest.approx(corr.zoom)
+    need = needed_zoom(corr.values, W, H)
+    assert np.all(dyn.zooms >= need - 1e-12)  # no frame shows a border
+    for k in range(0, 300, 7):
+        assert _covered(corr.values[k], float(dyn.zooms[k]), W, H)
+    # Away from the pan (more than the window), each frame's zoom is what its own stretch needs.
+    far = np.r_[0:100, 200:300]
+    assert np.max(dyn.zooms[far]) < 1.0 + 0.5 * (corr.zoom - 1.0)
+    assert np.median(dyn.zooms) < corr.zoom
+    # It eases: no step between frames larger than the rise spread over the window's half-width (30 frames).
+    assert np.max(np.abs(np.diff(dyn.zooms))) < (corr.zoom - 1.0) / 10
+    assert dynamic_zooms(corr, time_s, 0.0, W, H) is corr  # 0: one fixed zoom
+
+
+def test_the_look_ahead_gets_a_dynamic_zoom_and_the_causal_filter_one_fixed_zoom(tiny_flight: Path,
+                                                                                 tmp_path: Path) -> None:
+    runs = {}
+    for name, extra in (("causal", []), ("ahead", ["--lookahead", "0.5", "--zoom-window", "0.5"]),
+                        ("ahead_fixed", ["--lookahead", "0.5", "--zoom-window", "0"])):
+        r = CliRunner().invoke(cli, ["stabilize", str(tiny_flight / "flight.mp4"), "-o", str(tmp_path / name), "-q",
+                                     "--no-side-by-side", *extra])
+        assert r.exit_code == 0, r.output
+        summary = json.loads((tmp_path / name / "flight.summary.json").read_text())
+        zooms = [float(row["zoom"]) for row in _rows(tmp_path / name / "flight.params.csv")]
+        runs[name] = (summary, zooms)
+    for name in ("causal", "ahead_fixed"):
+        summary, zooms = runs[name]
+        assert "dynamic" not in summary["crop"]
+        assert zooms == [pytest.approx(summary["crop_factor"], abs=1e-6)] * len(zooms)
+    summary, zooms = runs["ahead"]
+    dyn = summary["crop"]["dynamic"]
+    assert dyn["max"] == pytest.approx(summary["crop_factor"], abs=1e-6) == pytest.approx(max(zooms), abs=1e-6)
+    assert dyn["min"] == pytest.approx(min(zooms), abs=1e-6) and dyn["min"] < dyn["max"]
+    assert summary["crop_factor"] <= runs["ahead_fixed"][0]["crop_factor"] + 1e-6

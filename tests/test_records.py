@@ -28,7 +28,7 @@ POSES = ("raw", "acc", "intended", "corr")
 EXPECTED_HEADER = [
     "frame", "time_s", "status", "features", "matches", "inliers", "cost",
     *[f"{p}_{q}" for p in POSES for q in ("angle_deg", "scale", "x_px", "y_px")],
-    "bounded", "cmd_roll", "cmd_pitch", "cmd_yaw", "cmd_altitude", "cmd_in_log",
+    "bounded", "zoom", "cmd_roll", "cmd_pitch", "cmd_yaw", "cmd_altitude", "cmd_in_log",
     "weight_angle", "weight_scale", "weight_x", "weight_y",
 ]
 
@@ -47,6 +47,7 @@ def _result(k: int = 7, **over: object) -> FrameResult:
         "command_in_log": True,
         "control_weight": {"scale": 1.0, "x": 0.25, "y": 0.0},
         "bounded": True,
+        "zoom": 1.0412345,
     }
     fields.update(over)
     return FrameResult(**fields)  # type: ignore[arg-type]
@@ -76,7 +77,7 @@ def test_params_row_known_values() -> None:
         "intended_angle_deg": "-1.7500", "intended_scale": "0.990000", "intended_x_px": "98.1235",
         "intended_y_px": "-48.0000",
         "corr_angle_deg": "-0.2500", "corr_scale": "1.010204", "corr_x_px": "1.8766", "corr_y_px": "-2.5000",
-        "bounded": 1, "cmd_roll": "0.5000", "cmd_pitch": "-0.2500", "cmd_yaw": "0.0000", "cmd_altitude": "1.0000",
+        "bounded": 1, "zoom": "1.041235", "cmd_roll": "0.5000", "cmd_pitch": "-0.2500", "cmd_yaw": "0.0000", "cmd_altitude": "1.0000",
         "cmd_in_log": 1, "weight_angle": "", "weight_scale": "1.000", "weight_x": "0.250", "weight_y": "0.000",
     }
 

@@ -119,7 +119,7 @@ class Replay:
     intended : array, shape (n, 4)
         The intended path.
     corrections : Corrections
-        The bounded corrections and the zoom.
+        The bounded corrections and the zoom (or each frame's).
     width, height : int
     fallback : dict
         The command model's fallback report of the first pass (empty without a model).
@@ -133,10 +133,11 @@ class Replay:
         self._outputs = [
             StepOutput(
                 replace(r, intended=Similarity.from_array(it), correction=Similarity.from_array(c),
-                        control_weight=r.control_weight if keep_weights else {}, bounded=bool(b)),
-                output_matrix(Similarity.from_array(c), width, height, corr.zoom),
+                        control_weight=r.control_weight if keep_weights else {}, bounded=bool(b),
+                        zoom=corr.zoom_at(k)),
+                output_matrix(Similarity.from_array(c), width, height, corr.zoom_at(k)),
             )
-            for r, it, c, b in zip(results, intended, corr.values, corr.limited)
+            for k, (r, it, c, b) in enumerate(zip(results, intended, corr.values, corr.limited))
         ]
         self._fallback = fallback
         self._k = 0

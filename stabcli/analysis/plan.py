@@ -52,7 +52,7 @@ from stabcli.analysis.decisions import (
     RunDecisions,
 )
 from stabcli.analysis.measure import Measurement, measure_motion
-from stabcli.compensation.crop import Corrections, corrections_of, jitter_bounds, tighter
+from stabcli.compensation.crop import Corrections, corrections_of, dynamic_zooms, jitter_bounds, tighter
 from stabcli.compensation.warping import Bounds, crop_zoom
 from stabcli.config import HorizonMode, StabilizerConfig
 from stabcli.errors import ConfigError, ControlLogError, VideoError
@@ -453,9 +453,14 @@ def fit_crop(state: PlanState) -> PlanState:
         first = _looked_ahead(state, tuned, tuning)
         first = replace(first, intended=_weighed(first.intended, poses, gains))
         corr = corrections_of(poses, first.intended, valid, tuned, width, height, bounds=budget)
+        reason = _zoom_reason(cfg)
+        if comp.fitted and comp.zoom_window_s > 0:
+            corr = dynamic_zooms(corr, time_s, comp.zoom_window_s, width, height)
+            if corr.zooms is not None:
+                reason = (f"dynamic (--zoom-window {comp.zoom_window_s:g}): per frame the largest any frame "
+                          f"within {comp.zoom_window_s / 2:g} s needs, eased; the largest is shown")
         state = replace(state, first_pass=first, corrections=corr)
-        return state.decide(bounds=Decided(corr.bounds, _bounds_reason(cfg)),
-                            zoom=Decided(corr.zoom, _zoom_reason(cfg)))
+        return state.decide(bounds=Decided(corr.bounds, _bounds_reason(cfg)), zoom=Decided(corr.zoom, reason))
     first = replace(first, intended=_weighed(first.intended, poses, gains))
     corr = corrections_of(poses, first.intended, valid, tuned, width, height, bounds=budget)
     if comp.project and comp.fitted:

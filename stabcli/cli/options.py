@@ -176,15 +176,16 @@ estimation_options = bundle("estimation", [
 
 
 def _compensation(margin: float, max_shift: float | None, max_rotation: float | None, max_zoom: float,
-                  border: str, crop_mode: str, window: str, interpolation: str) -> CompensationConfig:
+                  border: str, crop_mode: str, window: str, interpolation: str,
+                  zoom_window: float = CompensationConfig.zoom_window_s) -> CompensationConfig:
     return CompensationConfig(margin=margin, max_shift_px=max_shift, max_rotation_deg=max_rotation,
                               max_zoom=max_zoom, border=border, crop=crop_mode,  # type: ignore[arg-type]
-                              project=window == "project", interpolation=interpolation)  # type: ignore[arg-type]
+                              project=window == "project", interpolation=interpolation,  # type: ignore[arg-type]
+                              zoom_window_s=zoom_window)
 
 
 _d_comp = CompensationConfig()
-#: Options of the motion compensation (crop budget and borders): ``compensation``.
-compensation_options = bundle("compensation", [
+_COMPENSATION = [
     click.option("--margin", type=FiniteFloatRange(0.0, 0.3), default=_d_comp.margin, show_default=True,
                  help="Crop budget: largest shift correction as a fraction of the width (x) and height (y)."),
     click.option("--max-shift", type=FiniteFloatRange(0.0, 10000.0), default=None,
@@ -212,7 +213,18 @@ compensation_options = bundle("compensation", [
                  show_default=True,
                  help="How the warp resamples each frame: linear (bilinear: fastest, softens a little), cubic "
                       "(bicubic) or lanczos (Lanczos-4: sharpest, slowest)."),
-], lambda **v: _compensation(**v))
+]
+_ZOOM_WINDOW = click.option("--zoom-window", type=FiniteFloatRange(0.0, 600.0), default=_d_comp.zoom_window_s,
+                 show_default=True, metavar="SECONDS",
+                 help="With --lookahead and --crop fit: a dynamic zoom, per frame the largest any frame within "
+                      "this many seconds around it needs, eased over them (a fast pan crops its own stretch, "
+                      "not the whole clip; per frame in the params CSV's zoom column). 0: one fixed zoom. "
+                      "The causal default keeps one fixed zoom.")
+#: Options of the motion compensation (crop budget and borders): ``compensation``.
+compensation_options = bundle("compensation", _COMPENSATION, lambda **v: _compensation(**v))
+#: ``stabilize``'s: with the dynamic zoom of its look-ahead (``compare`` has no look-ahead).
+stabilize_compensation_options = bundle("compensation", [*_COMPENSATION, _ZOOM_WINDOW],
+                                        lambda **v: _compensation(**v))
 
 
 def _filter(fallback: bool, horizon: str, noise: str, model_noise: str, lookahead: float | str,

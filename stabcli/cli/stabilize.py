@@ -15,11 +15,11 @@ from stabcli.cli.options import (
     ModelOption,
     OutputOptions,
     commands_options,
-    compensation_options,
     encoder_options,
     estimation_options,
     filter_options,
     output_options,
+    stabilize_compensation_options,
 )
 from stabcli.cli.progress import frame_count, frames_bar, on_terminal
 from stabcli.cli.running import EXIT_INCOMPLETE, run
@@ -60,7 +60,7 @@ VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v", ".mkv", ".avi", ".webm", ".ts")
               help="Smoothing method [default: kalman-control with commands, kalman without]. The Kalman filters "
                    "run in one causal pass; the others (as in compare) read the whole motion first.")
 @estimation_options
-@compensation_options
+@stabilize_compensation_options
 @encoder_options
 @output_options
 def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | str | None, filter_config: FilterConfig,

@@ -9,7 +9,7 @@ hides the borders. :func:`jitter_bounds` is the window the shake alone needs
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -36,12 +36,20 @@ class Corrections:
         The fixed crop zoom: with a fitted crop the largest any frame's own correction needs
         (:func:`~stabcli.compensation.warping.needed_zoom`; the corrections are known), else
         the one that hides every correction within the bounds; 1 without ``border=crop``.
+        With a dynamic zoom, the largest of ``zooms``.
+    zooms : array, shape (n,), or None
+        A dynamic zoom (:func:`dynamic_zooms`): each frame's own; None: ``zoom`` on every frame.
     """
 
     values: FloatArray
     limited: BoolArray
     bounds: Bounds
     zoom: float
+    zooms: FloatArray | None = None
+
+    def zoom_at(self, k: int) -> float:
+        """The zoom of frame ``k``."""
+        return self.zoom if self.zooms is None else float(self.zooms[k])
 
 
 def corrections_of(poses: FloatArray, intended: FloatArray, valid: BoolArray, config: StabilizerConfig,
@@ -72,6 +80,40 @@ def corrections_of(poses: FloatArray, intended: FloatArray, valid: BoolArray, co
         if np.all(np.isfinite(need)):
             zoom = min(float(np.max(need)), zoom)
     return Corrections(values, limited, bounds, zoom)
+
+
+def dynamic_zooms(corrections: Corrections, time_s: FloatArray, window_s: float, width: int,
+                  height: int) -> Corrections:
+    """``corrections`` with a zoom per frame that follows the crop each stretch of the video needs.
+
+    Frame ``k``'s zoom is a raised-cosine average, over the frames within
+    ``window_s / 2`` of it, of the running maximum of :func:`needed_zoom` over
+    the same half-width. Every frame that average takes in has seen frame
+    ``k``'s own need in its maximum, so no frame shows a border; the zoom
+    rises ahead of a large correction and falls after it over about the
+    window, instead of one fast pan setting the crop of the whole clip (the
+    fixed zoom, ``corrections.zoom``, stays the ceiling). A frame whose need is
+    not finite (a degenerate correction) takes the fixed zoom.
+    """
+    n = len(corrections.values)
+    t = np.asarray(time_s, dtype=np.float64)
+    if n < 2 or window_s <= 0.0 or corrections.zoom <= 1.0:
+        return corrections
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    radius = int(round(0.5 * window_s / dt)) if dt > 0 else 0
+    if radius < 1:
+        return corrections
+    need = needed_zoom(corrections.values, width, height)
+    need = np.where(np.isfinite(need), need, corrections.zoom)
+    need = np.minimum(need, corrections.zoom)
+    width_frames = 2 * radius + 1
+    envelope = np.lib.stride_tricks.sliding_window_view(np.pad(need, radius, mode="edge"), width_frames).max(axis=1)
+    kernel = 0.5 + 0.5 * np.cos(np.pi * np.arange(-radius, radius + 1) / (radius + 1))
+    padded = np.pad(envelope, radius, mode="edge")
+    eased = np.convolve(padded, kernel / kernel.sum(), mode="valid")
+    # The average of values that are each >= need[k] is >= need[k]; the clip only removes rounding.
+    zooms = np.clip(np.maximum(eased, need), 1.0, corrections.zoom)
+    return replace(corrections, zoom=float(np.max(zooms)), zooms=zooms)
 
 
 def jitter_bounds(poses: FloatArray, valid: BoolArray, time_s: FloatArray, budget: Bounds,

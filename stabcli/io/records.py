@@ -65,6 +65,8 @@ PARAMS_COLUMNS: list[Column] = [
     *_sim_columns("intended", "intended pose (motion intention) in frame-0 pixels", lambda r: r.intended),
     *_sim_columns("corr", "correction applied to the frame (after the crop budget)", lambda r: r.correction),
     Column("bounded", "0/1", "1 when the crop budget limited the correction", lambda r: int(r.bounded)),
+    Column("zoom", "factor", "crop zoom applied to the frame about its centre after the correction (1 = none; "
+           "constant unless the zoom is dynamic)", lambda r: _f(r.zoom, 6)),
     Column("cmd_roll", "[-1,1]", "roll command used for this frame (zero-order hold)", lambda r: _f(float(r.command[0]))),
     Column("cmd_pitch", "[-1,1]", "pitch command used", lambda r: _f(float(r.command[1]))),
     Column("cmd_yaw", "[-1,1]", "yaw command used", lambda r: _f(float(r.command[2]))),

@@ -78,6 +78,8 @@ class _Tally:
     outside_log: int = 0
     bounded: int = 0
     frames: int = 0
+    #: Each frame's crop zoom (a dynamic zoom's spread goes to the summary).
+    zooms: list[float] = field(default_factory=list)
     last_us: int = 0
     timings: dict[str, float] = field(default_factory=lambda: {
         "decode_s": 0.0, "analysis_s": 0.0, "warp_s": 0.0, "encode_s": 0.0, "side_by_side_s": 0.0})
@@ -209,6 +211,7 @@ def _encode_frames(job: StabilizeJob, reader: VideoReader, stab: FrameStepper, w
         tally.statuses[r.status.value] += 1
         tally.outside_log += int(job.controls is not None and not r.command_in_log)
         tally.bounded += int(r.bounded)
+        tally.zooms.append(r.zoom)
         tally.frames += 1
         tally.last_us = item.timestamp_us
         if progress is not None:
@@ -320,7 +323,7 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
         model=model_report(decisions, job.plan.filter_model, fallback),
         method=job.method.name,
         crop_factor=round(decisions.zoom.value, 6),
-        crop=crop_report(job.config, decisions),
+        crop=crop_report(job.config, decisions, tally.zooms),
         warnings=(run_warnings(job.controls, tally.last_us / 1e6, tally.frames, fallback)
                   + log_warnings(job.controls, log_info) + list(decisions.warnings)),
         horizon={"mode": decisions.horizon.value, "how": decisions.horizon.reason},

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 import platform
+import statistics
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -80,7 +82,7 @@ class Summary:
         """The CLI's line for a finished input: frames, failures, the crop and ``--model auto``'s choice."""
         auto = self.model.get("auto")
         line = (f"{self.input}: {self.frames.total} frames, {self.frames.failed} failed, "
-                f"{zoom_words(self.crop_factor)} -> {self.outputs['stabilized']}")
+                f"{zoom_words(self.crop_factor, self.crop.get('dynamic'))} -> {self.outputs['stabilized']}")
         if auto:
             from stabcli.intention.auto import auto_line
 
@@ -99,10 +101,14 @@ class Summary:
         return out
 
 
-def zoom_words(zoom: float) -> str:
+def zoom_words(zoom: float, dynamic: dict[str, Any] | None = None) -> str:
     """The crop in plain words for the final line: ``zoom 1.050: 4.8 % of the width and height cropped``
-    (the summary's ``crop.cropped_fraction``)."""
+    (the summary's ``crop.cropped_fraction``); a dynamic zoom's spread: ``dynamic zoom 1.004-1.050 (median
+    1.021): at most 4.8 % ...``."""
     cropped = 100.0 * (1.0 - 1.0 / zoom) if zoom > 0 else 0.0
+    if dynamic:
+        return (f"dynamic zoom {dynamic['min']:.3f}-{dynamic['max']:.3f} (median {dynamic['median']:.3f}): at most "
+                f"{cropped:.1f} % of the width and height cropped")
     if cropped < 0.05:
         return f"zoom {zoom:.3f}: nothing cropped"
     return f"zoom {zoom:.3f}: {cropped:.1f} % of the width and height cropped"
@@ -151,8 +157,9 @@ def log_warnings(controls: ControlSeries | None, log_info: dict[str, Any]) -> li
             f"no commands"]
 
 
-def crop_report(config: StabilizerConfig, decisions: RunDecisions) -> dict[str, Any]:
-    """How the crop zoom was chosen, and the correction bounds it hides (the summary's ``crop``)."""
+def crop_report(config: StabilizerConfig, decisions: RunDecisions, zooms: Sequence[float] = ()) -> dict[str, Any]:
+    """How the crop zoom was chosen, and the correction bounds it hides (the summary's ``crop``);
+    with a dynamic zoom (``zooms``, each frame's, not all equal) also its spread."""
     comp = config.compensation
     assert decisions.bounds is not None
     bounds = decisions.bounds.value
@@ -165,7 +172,11 @@ def crop_report(config: StabilizerConfig, decisions: RunDecisions) -> dict[str, 
         "rotation_budget_deg": comp.rotation_budget_deg(level=decisions.horizon.value == "level"),
         "window": "project" if comp.project else "clamp",
         "zoom": round(zoom, 6),
+        "zoom_how": decisions.zoom.reason,
         "cropped_fraction": round(1.0 - 1.0 / zoom, 6),
+        **({"dynamic": {"window_s": comp.zoom_window_s, "min": round(min(zooms), 6),
+                        "median": round(statistics.median(zooms), 6), "max": round(max(zooms), 6)}}
+           if zooms and max(zooms) - min(zooms) > 1e-9 else {}),
         "bounds": {"angle_deg": round(math.degrees(bounds.angle_rad), 6), "scale": round(math.exp(bounds.log_scale), 6),
                    "x_px": round(bounds.shift_x_px, 4), "y_px": round(bounds.shift_y_px, 4)},
     }
