@@ -23,14 +23,19 @@ intended path, a fraction of the frame size, mean offset removed) from the run's
 the flight's ``truth.csv``. Prints a Markdown table, per configuration the mean ratio to the
 no-command run at 30 and at 10 fps, and writes every score to ``WORK/scores.jsonl``.
 Flights and training models are cached in the work folder; outputs are rewritten every run.
+``--args`` adds stabilize options to every configuration (for example a look-ahead); its runs go to
+their own folder.
 
     python benchmarks/bench_synth.py --configs none,auto,identified,true --work /tmp/synth
+    python benchmarks/bench_synth.py --configs none,identified --work /tmp/synth --args "--lookahead 1"
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -82,10 +87,11 @@ def identified(vehicle: str, work: Path) -> Path:
     return model
 
 
-def error(test: Path, config: str, vehicle: str, work: Path) -> float:
-    """Intended-path error of one configuration on one test flight."""
-    out = work / "runs" / f"{vehicle}_{test.name}_{config}"
-    cmd = ["stabilize", str(test / "flight.mp4"), "-o", str(out), "-q", "--no-side-by-side"]
+def error(test: Path, config: str, vehicle: str, work: Path, extra: tuple[str, ...] = ()) -> float:
+    """Intended-path error of one configuration on one test flight (``extra``: more stabilize options)."""
+    tag = "_" + re.sub(r"[^A-Za-z0-9.]+", "_", " ".join(extra)).strip("_") if extra else ""
+    out = work / "runs" / f"{vehicle}_{test.name}_{config}{tag}"
+    cmd = ["stabilize", str(test / "flight.mp4"), "-o", str(out), "-q", "--no-side-by-side", *extra]
     if config != "none":
         model = {"auto": "auto", "identified": str(identified(vehicle, work)),
                  "true": str(vehicle_file(vehicle, work))}[config]
@@ -101,7 +107,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--configs", default=",".join(CONFIGS), help=f"comma-separated subset of {','.join(CONFIGS)}")
     ap.add_argument("--work", type=Path, default=Path("bench_synth_work"), help="folder for flights and outputs")
+    ap.add_argument("--args", default="", help="more stabilize options for every configuration (one string)")
     args = ap.parse_args()
+    extra = tuple(shlex.split(args.args))
     configs = [c.strip() for c in args.configs.split(",") if c.strip()]
     if unknown := set(configs) - set(CONFIGS):
         ap.error(f"unknown configuration(s): {', '.join(sorted(unknown))}")
@@ -115,9 +123,10 @@ def main() -> int:
         for v, vehicle in enumerate(VEHICLES):
             for i, test in enumerate(TESTS):
                 path = flight(vehicle, test, 100 * (v + 1) + i, args.work)
-                by = {c: error(path, c, vehicle, args.work) for c in configs}
+                by = {c: error(path, c, vehicle, args.work, extra) for c in configs}
                 for c, value in by.items():
-                    log.write(json.dumps({"flight": f"{vehicle}/{test[0]}", "config": c, "error": value}) + "\n")
+                    log.write(json.dumps({"flight": f"{vehicle}/{test[0]}", "config": c, "args": args.args,
+                                          "error": value}) + "\n")
                     if c != "none":
                         ratios.setdefault((c, test[1]), []).append(value / by["none"])
                 print(f"| {vehicle}/{test[0]} | " + " | ".join(f"{by[c]:.5f}" for c in configs) + " |", flush=True)

@@ -12,8 +12,10 @@ from stabcli.intention.state_space import free_model
 DT = 1 / 30
 
 
-def _run(z: np.ndarray, valid: np.ndarray | None = None, cut: int | None = None) -> History:
-    """The no-input constant-velocity filter over ``z``, keeping its history (a restart at ``cut``)."""
+def _run(z: np.ndarray, valid: np.ndarray | None = None, cut: int | None = None,
+         moves: np.ndarray | None = None) -> History:
+    """The no-input constant-velocity filter over ``z``, keeping its history (a restart at ``cut``;
+    ``moves[k]``: a known shift of frame k's prediction, before its update)."""
     history = History()
     f = ChannelFilter(lambda dt: free_model(dt, accel=3.0, jitter=0.5), 0.5, DT, history=history)
     f.start(float(z[0]))
@@ -23,13 +25,16 @@ def _run(z: np.ndarray, valid: np.ndarray | None = None, cut: int | None = None)
             f.start(float(z[k]))
             continue
         f.predict(DT, np.zeros(0))
+        if moves is not None:
+            f.shift(float(moves[k]))
         if valid is None or valid[k]:
             f.update(float(z[k]))
     return history
 
 
-def _reference_rts(z: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
-    """A textbook Kalman filter and RTS smoother of the same model, whole arrays, written out here."""
+def _reference_rts(z: np.ndarray, valid: np.ndarray | None = None, moves: np.ndarray | None = None) -> np.ndarray:
+    """A textbook Kalman filter and RTS smoother of the same model, whole arrays, written out here
+    (``moves``: a known input of each step, on the position)."""
     m = free_model(DT, accel=3.0, jitter=0.5)
     F, Q, H, R = m.F, m.Q, m.H, m.R
     n = len(z)
@@ -38,7 +43,7 @@ def _reference_rts(z: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray
     P[0, 0] = R[0, 0]
     xf, Pf, xp, Pp = [x], [P], [None], [None]
     for k in range(1, n):
-        x_p, P_p = F @ x, F @ P @ F.T + Q
+        x_p, P_p = F @ x + np.array([0.0 if moves is None else moves[k], 0.0]), F @ P @ F.T + Q
         x, P = x_p, P_p
         if valid is None or valid[k]:
             S = float((H @ P @ H.T + R)[0, 0])
@@ -69,6 +74,21 @@ def test_fixed_interval_equals_a_textbook_rts_smoother(with_gaps: bool) -> None:
     h = _run(z, valid if with_gaps else None)
     got = smoothed_positions(h, h.H, ALL)
     np.testing.assert_allclose(got, _reference_rts(z, valid if with_gaps else None), rtol=0, atol=1e-9)
+
+
+def test_a_known_move_of_the_prediction_is_an_input_not_a_measurement() -> None:
+    """The commanded motion turned into frame 0's axes is a shift between predict and update: a
+    known input of the step. The smoother must equal the textbook one with that input (taken for
+    an innovation, it was carried back to the frames before it: look-ahead with commands was worse
+    than the causal filter on the bench flights)."""
+    z = _walk(120, seed=6)
+    moves = np.zeros(120)
+    moves[40:80] = 0.4  # a steady sideways motion leaking into this axis
+    z = z + np.cumsum(moves)
+    h = _run(z, moves=moves)
+    np.testing.assert_allclose(smoothed_positions(h, h.H, ALL), _reference_rts(z, moves=moves), rtol=0, atol=1e-9)
+    # The causal filter is not changed by it.
+    np.testing.assert_allclose(smoothed_positions(h, h.H, 0), [float((h.H @ x)[0]) for x in h.x_f], atol=0)
 
 
 def test_a_lag_as_long_as_the_video_is_the_fixed_interval_smoother() -> None:

@@ -128,6 +128,8 @@ class ChannelFilter:
         self.kf = LinearKalman(dim_x=n)
         self.n_inputs = len(self._model.delays)
         self._inputs = DelayedInputs(self._model.delays)
+        #: Between a predict and its update.
+        self._pending = False
         self._set_dt(nominal_dt_s)
 
     def _set_dt(self, dt_s: float) -> None:
@@ -146,6 +148,7 @@ class ChannelFilter:
         self.kf.x[0, 0] = z0
         self.kf.P = initial_covariance(self._model, self._jitter)
         self._inputs = DelayedInputs(self._model.delays)
+        self._pending = False
         if self._trace is not None:
             self._trace.append(("start", z0))
         if self._history is not None:
@@ -161,6 +164,7 @@ class ChannelFilter:
             self.kf.predict(u=w.reshape(-1, 1), Q=step_noise(self._model, before_start, self._jitter))
         else:
             self.kf.predict()
+        self._pending = True
         if self._trace is not None:
             self._trace.append(("predict", dt_s, u_prev))
         if self._history is not None:
@@ -182,6 +186,7 @@ class ChannelFilter:
                 self.kf.R = base
         else:
             self.kf.update(z)
+        self._pending = False
         if self._trace is not None:
             self._trace.append(("update", z) if extra_r <= 0.0 else ("update", z, extra_r))
         if self._history is not None:
@@ -198,12 +203,18 @@ class ChannelFilter:
 
     def shift(self, delta: float) -> None:
         """Move the filtered position (the state's first element, which every model measures
-        with weight 1) by ``delta``; velocities, inputs and covariance are kept."""
+        with weight 1) by ``delta``; velocities, inputs and covariance are kept.
+
+        Between a :meth:`predict` and its :meth:`update` (the commanded motion turned into frame
+        0's axes) the shift is a known input of the step: the look-ahead's history moves the
+        prediction with it, so the smoother does not take it for news of the frame's measurement.
+        After the update (the crop window's projection) it moves the filtered state only.
+        """
         self.kf.x[0, 0] += delta
         if self._trace is not None:
             self._trace.append(("shift", delta))
         if self._history is not None:
-            self._history.filtered(self.kf.x, self.kf.P)
+            self._history.filtered(self.kf.x, self.kf.P, shift_prediction=delta if self._pending else 0.0)
 
 
 class IntentionEstimator:

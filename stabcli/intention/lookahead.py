@@ -73,10 +73,18 @@ class History:
         self.x_f.append(np.zeros(0))
         self.P_f.append(np.zeros((0, 0)))
 
-    def filtered(self, x: Array, P: Array) -> None:
-        """The current frame's state after its update (and any shift): overwritten until the next frame."""
+    def filtered(self, x: Array, P: Array, shift_prediction: float = 0.0) -> None:
+        """The current frame's state after its update (and any shift): overwritten until the next frame.
+
+        ``shift_prediction``: a known move of the position made to the prediction itself (before the
+        update), added to the recorded prediction too: it is part of the step's transition, not
+        information from the frame (else the smoother would carry it back to the frames before).
+        """
         self.x_f[-1] = x.reshape(-1).copy()
         self.P_f[-1] = P.copy()
+        x_p = self.x_p[-1]
+        if shift_prediction and x_p is not None:
+            x_p[0] += shift_prediction
 
     def __len__(self) -> int:
         return len(self.x_f)
