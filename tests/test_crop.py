@@ -249,3 +249,13 @@ def test_the_look_ahead_gets_a_dynamic_zoom_and_the_causal_filter_one_fixed_zoom
     assert dyn["max"] == pytest.approx(summary["crop_factor"], abs=1e-6) == pytest.approx(max(zooms), abs=1e-6)
     assert dyn["min"] == pytest.approx(min(zooms), abs=1e-6) and dyn["min"] < dyn["max"]
     assert summary["crop_factor"] <= runs["ahead_fixed"][0]["crop_factor"] + 1e-6
+
+
+def test_the_final_line_says_a_dynamic_zoom_and_its_spread() -> None:
+    from stabcli.jobs.summary import zoom_words
+
+    assert zoom_words(1.05) == "zoom 1.050: 4.8 % of the width and height cropped"
+    assert zoom_words(1.0) == "zoom 1.000: nothing cropped"
+    dyn = {"window_s": 2.0, "min": 1.004, "median": 1.021, "max": 1.05}
+    assert zoom_words(1.05, dyn) == ("dynamic zoom 1.004-1.050 (median 1.021): at most 4.8 % of the width and "
+                                     "height cropped")
