@@ -118,6 +118,11 @@ class MotionEstimate:
         The estimate's own uncertainty: variances of ``similarity``'s
         ``(angle_rad, log_scale, tx_px, ty_px)`` from its inliers' residuals
         and spread (None when not measured).
+    shear : float or None
+        The angle between the images of the frame's two axes under the
+        homography (radians, the vertical axis's angle minus the horizontal's):
+        what a rolling shutter adds while the pan speed changes
+        (:mod:`stabcli.motion.rolling_shutter`).
     probe : tuple of 4 float, or None
         On the frames the noise probe ran (:attr:`~stabcli.config.EstimationConfig.noise_probe_every`):
         the similarity the RANSAC gives on the same matches with another seed,
@@ -135,6 +140,7 @@ class MotionEstimate:
     reason: str = ""
     variances: tuple[float, float, float, float] | None = None
     probe: tuple[float, float, float, float] | None = None
+    shear: float | None = None
 
     def __bool__(self) -> bool:
         return self.status is Status.OK

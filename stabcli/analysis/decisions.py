@@ -72,6 +72,9 @@ class RunDecisions:
         ``level``, ``follow`` or ``method's own``.
     shake : Decided[dict]
         Per channel, the factor on its correction (1: all of it); its details are the summary's ``shake``.
+    rolling_shutter : Decided[float]
+        The rolling shutter's readout the analysis pass found (0: none told apart, or no pass) and
+        whether the angles were corrected by it (:mod:`stabcli.motion.rolling_shutter`).
     bounds : Decided[Bounds]
         The correction bounds (the budget, or those fitted to the video).
     zoom : Decided[float]
@@ -88,6 +91,7 @@ class RunDecisions:
     noise: Decided[dict[str, Any]] = Decided({}, "not chosen yet")
     horizon: Decided[str] = Decided("follow", "not chosen yet")
     shake: Decided[dict[str, float]] = Decided({}, "not chosen yet")
+    rolling_shutter: Decided[float] = Decided(0.0, "not measured: one pass (no analysis pass to measure it on)")
     bounds: Decided[Bounds] | None = None
     zoom: Decided[float] = Decided(1.0, "not chosen yet")
     analysis_scale: float = 1.0

@@ -23,8 +23,12 @@ from stabcli.errors import InputError
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.videoreader import VideoReader
 from stabcli.motion.estimation import MotionEstimator
+from stabcli.motion.rolling_shutter import ReadoutFit, corrected, readout_fit
 from stabcli.stabilizer import CausalStabilizer, RecordingEstimator, ReplayEstimator
 from stabcli.types import FrameResult, MotionEstimate, MotionTrack, ProgressCallback
+
+#: What a replayed phase 1 is given for the picture (it does not look at it).
+_NO_PICTURE = np.zeros((2, 2), dtype=np.uint8)
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,9 @@ class Measurement:
         The video's nominal frame interval.
     decode_error : str or None
         Where decoding stopped early (a truncated or damaged file), else None.
+    rolling_shutter : ReadoutFit or None
+        The rolling shutter's readout fitted on the pass, and whether the
+        angles of ``estimates`` (and so the path) were corrected by it.
     """
 
     track: MotionTrack
@@ -62,6 +69,7 @@ class Measurement:
     estimates: tuple[MotionEstimate, ...] = ()
     nominal_dt_s: float = 0.0
     decode_error: str | None = None
+    rolling_shutter: ReadoutFit | None = None
 
     def replay_estimator(self) -> ReplayEstimator:
         """A phase 1 that hands out this pass's estimates again, frame by frame."""
@@ -122,9 +130,17 @@ def measure_motion(
             if progress is not None:
                 progress(1)
         decode_error = reader.decode_error
-    seconds = time.perf_counter() - t0
     if not results:
         raise InputError(f"{video}: no video frames could be decoded")
+    estimates = tuple(recorder.estimates)
+    shutter = readout_fit(estimates, info.out_height)
+    if shutter.applied:
+        # The path again from the corrected estimates (no decode: phase 1 replays them).
+        estimates = corrected(estimates, shutter)
+        replay = ReplayEstimator(estimates, stab.analysis_scale)
+        again = CausalStabilizer(cfg, info.out_width, info.out_height, info.nominal_dt_s, None, replay)
+        results = [again.step(_NO_PICTURE, t).result for t in times_us]
+    seconds = time.perf_counter() - t0
     t_us = np.array(times_us, dtype=np.int64)
     commands = log_times_s = log_commands = None
     if controls is not None:
@@ -142,8 +158,8 @@ def measure_motion(
         log_times_s=log_times_s,
         log_commands=log_commands,
     )
-    return Measurement(track, tuple(results), stab.zoom, stab.analysis_scale, seconds, tuple(recorder.estimates),
-                       info.nominal_dt_s, decode_error)
+    return Measurement(track, tuple(results), stab.zoom, stab.analysis_scale, seconds, estimates,
+                       info.nominal_dt_s, decode_error, shutter)
 
 
 def _tracks(greys: list[NDArray[np.uint8]]) -> NDArray[np.float32]:

@@ -212,7 +212,11 @@ def measure(state: PlanState) -> PlanState:
         return state
     controls = state.controls if in_run else (state.log.series if state.log is not None else None)
     m = measure_motion(state.video, state.config, controls=controls, with_tracks=tracks, progress=state.progress)
-    return replace(state, measurement=m)
+    state = replace(state, measurement=m)
+    if m.rolling_shutter is not None:
+        fit = m.rolling_shutter
+        state = state.decide(rolling_shutter=Decided(fit.readout if fit.applied else 0.0, fit.how, fit.report()))
+    return state
 
 
 def sync(state: PlanState) -> PlanState:

@@ -328,6 +328,7 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
                   + log_warnings(job.controls, log_info) + list(decisions.warnings)),
         horizon={"mode": decisions.horizon.value, "how": decisions.horizon.reason},
         shake={**dict(decisions.shake.details), "how": decisions.shake.reason},
+        rolling_shutter={**dict(decisions.rolling_shutter.details), "how": decisions.rolling_shutter.reason},
         noise=dict(decisions.noise.value),
         analysis_scale=round(decisions.analysis_scale, 6),
         settings=settings_report(job.config, enc),

@@ -59,6 +59,7 @@ class Summary:
     warnings: list[str]
     horizon: dict[str, str]
     shake: dict[str, Any]
+    rolling_shutter: dict[str, Any]
     noise: dict[str, Any]
     analysis_scale: float
     settings: dict[str, Any]

@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from stabcli.config import MAX_HYPOTHESES, EstimationConfig
 from stabcli.geometry import Similarity
 from stabcli.motion.features import COARSE_MIN_SIDE, half_size, make_matcher
-from stabcli.motion.homography import similarity_from_homography, similarity_variances
+from stabcli.motion.homography import axis_shear, similarity_from_homography, similarity_variances
 from stabcli.types import GreyImage, Matches, MotionEstimate, Status
 
 #: A frame whose grey standard deviation is below this is blank (black, fade, flat).
@@ -629,7 +629,7 @@ class MotionEstimator:
                 variances = (v[0], v[1], v[2] / (fx * fx), v[3] / (fy * fy))
         return MotionEstimate(Status.OK, similarity=full, homography=fit.homography, features=matches.n_features,
                               matches=len(matches), inliers=fit.inliers, cost=fit.cost, variances=variances,
-                              probe=probe)
+                              probe=probe, shear=axis_shear(fit.homography, aw, ah))
 
     def _probe(self, matches: Matches, prev: GreyImage, grey: GreyImage, pair: SmallPair | None,
                floor: float | None, full: Similarity, fx: float, fy: float) -> tuple[float, float, float, float] | None:

@@ -72,6 +72,24 @@ def similarity_from_homography(
     return Similarity(angle, math.log(scale), float(moved[0] - centre[0]), float(moved[1] - centre[1]))
 
 
+def axis_shear(homography: NDArray[np.float64], width: int, height: int,
+               triangle: tuple[tuple[float, float], ...] = REFERENCE_TRIANGLE) -> float:
+    """The angle between the images of the two axes (radians): ``atan2(-A12, A22) - atan2(A21, A11)`` of
+    the affine :func:`similarity_from_homography` builds, wrapped to (-pi, pi]."""
+    aff = _affine(np.asarray(homography, dtype=np.float64), width, height, triangle)
+    d = math.atan2(-aff[0, 1], aff[1, 1]) - math.atan2(aff[1, 0], aff[0, 0])
+    return math.atan2(math.sin(d), math.cos(d))
+
+
+def _affine(h: NDArray[np.float64], width: int, height: int,
+            triangle: tuple[tuple[float, float], ...]) -> NDArray[np.float64]:
+    """The affine through the reference triangle's three points and their images under ``h``."""
+    src = np.array([[fx * (width - 1), fy * (height - 1)] for fx, fy in triangle])
+    dst = apply_points(h, src)
+    design = np.hstack([src, np.ones((3, 1))])
+    return np.asarray(np.linalg.solve(design, dst).T, dtype=np.float64)
+
+
 def similarity_variances(ref_pts: NDArray[np.float32], cur_pts: NDArray[np.float32],
                          homography: NDArray[np.float64], width: int,
                          height: int) -> tuple[float, float, float, float] | None:
