@@ -355,41 +355,6 @@ def lookahead_margins(clip: dict[str, Any], column: str) -> dict[str, Any]:
                                         diff("itf_db", slack=0.3), diff("zoom", slack=0.02, sign=-1.0))))
 
 
-def summarise_lookahead(clips: list[dict[str, Any]], column: str) -> tuple[list[str], dict[str, Any]]:
-    """The look-ahead targets table of ``column`` (markdown lines) and its record for the JSON."""
-    names = list(LOOKAHEAD_TARGETS)
-    lines = [f"| video | {' | '.join(names)} | all |", "|---" * (len(names) + 2) + "|"]
-    record: dict[str, Any] = {"clips": {}, "met_all": [], "missed": {}}
-    counts = {t: [0, 0] for t in names}
-    judged = 0
-    for clip in clips:
-        name = clip["video"]
-        if name in EXCLUDED or name == TRIPOD:
-            continue
-        judged += 1
-        mg = lookahead_margins(clip, column)
-        if "error" in clip["methods"].get(column, {"error": ""}):
-            verdict, missed = "**NO** (failed)", ["failed"]
-        else:
-            missed = [t for t in names if met(mg[t]) is False]
-            verdict = "**NO**" if missed else ("?" if any(mg[t] == "missing" for t in names) else "yes")
-        for t in names:
-            if mg[t] != "missing":
-                counts[t][1] += 1
-                counts[t][0] += bool(met(mg[t]))
-        lines.append(f"| {name} | {' | '.join(cell(mg[t]) for t in names)} | {verdict} |")
-        record["clips"][name] = mg
-        if verdict == "yes":
-            record["met_all"].append(name)
-        elif missed:
-            record["missed"][name] = missed
-    lines.append("")
-    lines.append(f"{column} meets every look-ahead target on {len(record['met_all'])} of {judged} shaky clips. "
-                 "Per target: " + "; ".join(f"{t} {ok}/{n}" for t, (ok, n) in counts.items()) + ".")
-    record["per_target"] = {t: {"met": ok, "judged": n} for t, (ok, n) in counts.items()}
-    return lines, record
-
-
 def met(margin: Any) -> bool | None:
     if margin is None or margin == "missing":
         return None
@@ -405,27 +370,33 @@ def cell(margin: Any) -> str:
     return f"ok {text}" if met(margin) else f"**NO** {text}"
 
 
-def summarise(clips: list[dict[str, Any]], column: str, with_info: bool) -> tuple[list[str], dict[str, Any]]:
-    """The targets table of ``column`` (markdown lines) and its record for the JSON."""
-    names = [*TARGETS, INFO_FLOOR, INFO] if with_info else [*TARGETS, INFO_FLOOR]
+def _targets_table(clips: list[dict[str, Any]], column: str, names: list[str], judged_targets: tuple[str, ...],
+                   margins_of: Callable[[dict[str, Any], str], dict[str, Any]],
+                   skip: Callable[[str], str | None]) -> tuple[list[str], dict[str, Any], int]:
+    """A targets table of ``column``: markdown lines (header and one row per clip), its record for the
+    JSON and how many clips were judged. ``judged_targets`` decide the verdict and the counts (the rest
+    of ``names`` is information); ``skip(name)``: None to judge the clip, a reason to print it as
+    excluded, "" to leave it out."""
     lines = [f"| video | {' | '.join(names)} | all |", "|---" * (len(names) + 2) + "|"]
     record: dict[str, Any] = {"clips": {}, "met_all": [], "missed": {}}
-    counts = {t: [0, 0] for t in TARGETS}
+    counts = {t: [0, 0] for t in judged_targets}
     judged = 0
     for clip in clips:
         name = clip["video"]
-        if name in EXCLUDED:
-            lines.append(f"| {name} | excluded: {EXCLUDED[name]} |" + " |" * len(names))
+        reason = skip(name)
+        if reason is not None:
+            if reason:
+                lines.append(f"| {name} | excluded: {reason} |" + " |" * len(names))
             continue
         judged += 1
-        mg = margins(clip, column)
+        mg = margins_of(clip, column)
         if "error" in clip["methods"].get(column, {"error": ""}):
             verdict, missed = "**NO** (failed)", ["failed"]
         else:
-            missed = [t for t in TARGETS if met(mg[t]) is False]
-            unknown = [t for t in TARGETS if mg[t] == "missing"]
+            missed = [t for t in judged_targets if met(mg[t]) is False]
+            unknown = [t for t in judged_targets if mg[t] == "missing"]
             verdict = "**NO**" if missed else ("?" if unknown else "yes")
-        for t in TARGETS:
+        for t in judged_targets:
             if mg[t] is not None:
                 counts[t][1] += 1
                 counts[t][0] += bool(met(mg[t]))
@@ -435,11 +406,31 @@ def summarise(clips: list[dict[str, Any]], column: str, with_info: bool) -> tupl
             record["met_all"].append(name)
         elif missed:
             record["missed"][name] = missed
-    lines.append("")
-    lines.append(f"{column} meets every target on {len(record['met_all'])} of {judged} clips"
-                 f" ({', '.join(f'{n} excluded' for n in EXCLUDED)}). Per target: "
-                 + "; ".join(f"{t} {ok}/{n}" for t, (ok, n) in counts.items()) + ".")
     record["per_target"] = {t: {"met": ok, "judged": n} for t, (ok, n) in counts.items()}
+    return lines, record, judged
+
+
+def _per_target(record: dict[str, Any]) -> str:
+    return "; ".join(f"{t} {v['met']}/{v['judged']}" for t, v in record["per_target"].items())
+
+
+def summarise(clips: list[dict[str, Any]], column: str, with_info: bool) -> tuple[list[str], dict[str, Any]]:
+    """The causal targets table of ``column`` (markdown lines) and its record for the JSON."""
+    names = [*TARGETS, INFO_FLOOR, INFO] if with_info else [*TARGETS, INFO_FLOOR]
+    lines, record, judged = _targets_table(clips, column, names, TARGETS, margins, lambda n: EXCLUDED.get(n))
+    lines += ["", f"{column} meets every target on {len(record['met_all'])} of {judged} clips"
+                  f" ({', '.join(f'{n} excluded' for n in EXCLUDED)}). Per target: {_per_target(record)}."]
+    return lines, record
+
+
+def summarise_lookahead(clips: list[dict[str, Any]], column: str) -> tuple[list[str], dict[str, Any]]:
+    """The look-ahead targets table of ``column`` against vid.stab, on the shaky clips (all but the tripod
+    and the excluded)."""
+    lines, record, judged = _targets_table(clips, column, list(LOOKAHEAD_TARGETS), LOOKAHEAD_TARGETS,
+                                           lookahead_margins,
+                                           lambda n: "" if n in EXCLUDED or n == TRIPOD else None)
+    lines += ["", f"{column} meets every look-ahead target on {len(record['met_all'])} of {judged} shaky clips. "
+                  f"Per target: {_per_target(record)}."]
     return lines, record
 
 

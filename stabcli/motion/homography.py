@@ -55,11 +55,7 @@ def similarity_from_homography(
         that frame size.
     """
     h = np.asarray(homography, dtype=np.float64)
-    src = np.array([[fx * (width - 1), fy * (height - 1)] for fx, fy in triangle])
-    dst = apply_points(h, src)
-    # Exact affine through three correspondences: solve [x y 1] A^T = [x' y'].
-    design = np.hstack([src, np.ones((3, 1))])
-    aff = np.linalg.solve(design, dst).T  # shape (2, 3)
+    aff = _affine(h, width, height, triangle)
     a11, a12, a21, a22 = aff[0, 0], aff[0, 1], aff[1, 0], aff[1, 1]
     theta1 = math.atan2(a21, a11)
     theta2 = math.atan2(-a12, a22)
@@ -83,9 +79,10 @@ def axis_shear(homography: NDArray[np.float64], width: int, height: int,
 
 def _affine(h: NDArray[np.float64], width: int, height: int,
             triangle: tuple[tuple[float, float], ...]) -> NDArray[np.float64]:
-    """The affine through the reference triangle's three points and their images under ``h``."""
+    """The affine through the reference triangle's three points and their images under ``h``, shape (2, 3)."""
     src = np.array([[fx * (width - 1), fy * (height - 1)] for fx, fy in triangle])
     dst = apply_points(h, src)
+    # Exact affine through three correspondences: solve [x y 1] A^T = [x' y'].
     design = np.hstack([src, np.ones((3, 1))])
     return np.asarray(np.linalg.solve(design, dst).T, dtype=np.float64)
 
