@@ -99,3 +99,12 @@ def test_a_rolling_shutter_pan_is_not_measured_as_roll(tmp_path: Path) -> None:
     still = tmp_path / "gs.mp4"
     _rolling_shutter_clip(still, readout=0.0)
     assert not measure_motion(still).rolling_shutter.applied  # type: ignore[union-attr]
+
+
+def test_a_noise_free_readout_is_found_with_a_finite_t() -> None:
+    tx = 40.0 * np.sin(np.arange(100) / 5.0)  # speeds in whole pixels: the shear follows them exactly
+    change = np.r_[0.0, np.diff(tx)] / H
+    est = [MotionEstimate(Status.OK, Similarity(0.0, 0.0, float(t), 0.0), shear=float(s))
+           for s, t in zip(-0.5 * change, tx)]
+    fit = readout_fit(est, H)
+    assert fit.applied and math.isfinite(fit.t) and fit.t < -5

@@ -39,6 +39,8 @@ MIN_R2 = 0.2
 MAX_READOUT = 1.5
 #: Fewer frame pairs than this say too little.
 MIN_PAIRS = 20
+#: The largest |t| reported: a noise-free fit's (zero standard error) is this, not infinite.
+MAX_T = 1e6
 
 
 @dataclass(frozen=True)
@@ -89,7 +91,8 @@ def readout_fit(estimates: Sequence[MotionEstimate], height: int) -> ReadoutFit:
     var_s = float(np.var(s))
     r2 = 1.0 - float(np.var(residual)) / var_s if var_s > 0 else 0.0
     se = math.sqrt(float(np.var(residual)) / dd) if dd > 0 else math.inf
-    t = rho / se if se > 0 else 0.0
+    # A noise-free fit has no standard error: its t is capped (finite for the summary's JSON), not 0.
+    t = max(-MAX_T, min(MAX_T, rho / se)) if se > 0 else math.copysign(MAX_T, rho) if rho else 0.0
     applied = abs(t) >= MIN_T and r2 >= MIN_R2 and abs(rho) <= MAX_READOUT
     how = (f"the shear of the inter-frame motion follows the change of horizontal speed (slope {rho:+.3f} frame "
            f"intervals, t {t:+.1f}, R2 {r2:.2f}): a rolling shutter; each frame's angle is its horizontal axis's"
