@@ -109,3 +109,30 @@ def test_windows_that_disagree_are_refused_by_name() -> None:
 def test_the_confidence_is_one_half_at_three_standard_errors() -> None:
     assert confidence_of(3.0) == 0.5 and confidence_of(0.0) == 0.0 and confidence_of(-1.0) == 0.0
     assert confidence_of(9.0) == 0.75
+
+
+def test_frame_steps_are_the_steps_the_path_was_accumulated_from() -> None:
+    from stabcli.geometry import Similarity, accumulate, image_centre, matrix_similarity, similarity_matrix
+    from stabcli.intention.gyro import frame_steps
+
+    rng = np.random.default_rng(7)
+    c = image_centre(640, 360)
+    true = np.column_stack([rng.normal(0, 0.02, 50), rng.normal(0, 0.01, 50), rng.normal(0, 5, 50),
+                            rng.normal(0, 5, 50)])
+    mats = [np.eye(3)] + [similarity_matrix(Similarity.from_array(true[k]), c) for k in range(1, 50)]
+    poses = np.array([matrix_similarity(m, c).as_array() for m in accumulate(mats)])
+    valid = np.ones(50, dtype=bool)
+    valid[20] = False
+    steps, ok = frame_steps(poses, valid, 640, 360)
+    assert np.allclose(steps[1:], true[1:, [0, 2, 3]], atol=1e-9)
+    assert not ok[0] and not ok[20] and not ok[21] and ok[22]
+
+
+def test_the_final_line_names_the_offset_its_source_and_confidence() -> None:
+    from stabcli.jobs.summary import sync_words
+
+    gyro = {"offset_s": -14.9971, "offset_confidence": 0.934, "offset_source": "gyro", "drift_ms_per_min": 21.84,
+            "sync_windows": [{}, {}]}
+    assert sync_words(gyro) == "offset -14.997 s by gyro (confidence 0.93, drift +21.8 ms/min)"
+    assert sync_words({"offset_s": 2.5, "offset_confidence": 0.61}) == "offset +2.500 s by commands (confidence 0.61)"
+    assert sync_words({"offset_s": 2.5, "offset_method": "given"}) == ""

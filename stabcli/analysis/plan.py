@@ -98,6 +98,9 @@ class LogInput:
     info: Mapping[str, Any]
     offset: OffsetSpec = 0.0
     sync_window_s: float = 10.0
+    #: The log's gyro, when it has one: sample times on the log's clock (s, as ``series`` before any
+    #: offset) and rates (rad/s, shape (g, 3), the log's own axes). ``--controls-offset auto`` syncs by it.
+    gyro: tuple[FloatArray, FloatArray] | None = None
 
 
 @dataclass(frozen=True)
@@ -224,7 +227,9 @@ def sync(state: PlanState) -> PlanState:
     log = state.log
     if log is None:
         return state
-    if log.offset == "auto":
+    if log.offset == "auto" and log.gyro is not None:
+        offset, controls = _gyro_offset(state, log, log.gyro)
+    elif log.offset == "auto":
         from stabcli.intention.sync import estimate_offset  # scipy.optimize: only when asked for
 
         assert state.measurement is not None and state.given_model.value is not None
@@ -234,7 +239,8 @@ def sync(state: PlanState) -> PlanState:
                               state.given_model.value, window_s=(-log.sync_window_s, log.sync_window_s),
                               source=str(log.path), valid=track.valid)
         offset = Decided(res.offset_s, "auto (cross-correlation of predicted and measured motion)",
-                         {"offset_confidence": round(res.confidence, 4),
+                         {"offset_source": "commands",
+                          "offset_confidence": round(res.confidence, 4),
                           "offset_correlation": round(res.correlation, 4),
                           "offset_channels": list(res.channels), "sync_window_s": log.sync_window_s})
         controls = log.series.shifted(res.offset_s)
@@ -248,6 +254,32 @@ def sync(state: PlanState) -> PlanState:
     if state.measurement is not None:
         state = replace(state, measurement=state.measurement.with_controls(controls))
     return state.decide(offset=offset)
+
+
+def _gyro_offset(state: PlanState, log: LogInput,
+                 gyro: tuple[FloatArray, FloatArray]) -> tuple[Decided[float], ControlSeries]:
+    """``--controls-offset auto`` with a gyro in the log: offset and clock drift from the camera's rotation."""
+    from stabcli.intention.gyro import frame_steps, sync_by_gyro  # scipy: only when asked for
+
+    assert state.measurement is not None
+    track = state.measurement.track
+    steps, valid = frame_steps(track.poses, track.valid, track.width, track.height)
+    res = sync_by_gyro(track.time_s, steps, gyro[0], gyro[1], window_s=(-log.sync_window_s, log.sync_window_s),
+                       valid=valid, source=str(log.path))
+    details = {"offset_source": "gyro", "offset_confidence": round(res.confidence, 4),
+               "offset_correlation": round(res.correlation, 4), "drift_ms_per_min": round(res.drift_ms_per_min, 3),
+               "sync_margins": {"z_side": round(res.z_side, 2), "z_chance": round(res.z_chance, 2),
+                                "n_eff": round(res.n_eff, 1)},
+               "sync_windows": [{"start_s": round(w.start_s, 3), "end_s": round(w.end_s, 3),
+                                 "offset_s": round(w.offset_s, 6), "correlation": round(w.correlation, 4),
+                                 "residual_ms": round(w.residual_s * 1e3, 3)} for w in res.windows],
+               "camera_from_gyro": [[round(float(v), 5) for v in row] for row in res.mixing],
+               "focal_px": round(res.focal_px, 1), "sync_window_s": log.sync_window_s}
+    reason = (f"auto (gyro: {len(res.windows)} window(s), drift {res.drift_ms_per_min:+.1f} ms/min)"
+              if len(res.windows) > 1 else "auto (gyro, one window: drift not measured)")
+    times_s = log.series.times_us.astype(np.float64) / 1e6
+    moved = np.round(res.video_time(times_s) * 1e6).astype(np.int64)
+    return Decided(res.offset_s, reason, details), ControlSeries(moved, log.series.values, log.series.source)
 
 
 def _creation_time_offset(video: Path, log: LogInput) -> Decided[float]:

@@ -84,6 +84,7 @@ from numpy.typing import NDArray
 from scipy import optimize, signal
 
 from stabcli.errors import ConfigError, ControlLogError
+from stabcli.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
 
 __all__ = [
     "COARSE_LOWPASS_HZ",
@@ -93,6 +94,7 @@ __all__ = [
     "GyroSync",
     "SyncWindow",
     "confidence_of",
+    "frame_steps",
     "sync_by_gyro",
 ]
 
@@ -204,6 +206,39 @@ class GyroSync:
 def confidence_of(z: float) -> float:
     """Map a margin in standard errors to ``[0, 1)``: ``z / (z + 3)``, 0 for ``z <= 0``."""
     return 0.0 if not z > 0 else float(z / (z + Z_HALF))
+
+
+def frame_steps(poses: Array, valid: NDArray[np.bool_], width: int, height: int) -> tuple[Array, NDArray[np.bool_]]:
+    """Each frame's motion from the frame before, in its own axes, from the accumulated path.
+
+    Parameters
+    ----------
+    poses : array, shape (n, 4)
+        The accumulated path ``M_k`` (frame ``k`` -> frame 0) as ``[angle_rad, log_scale, tx_px, ty_px]``.
+    valid : array of bool, shape (n,)
+        False where a pose is a substitute.
+    width, height : int
+
+    Returns
+    -------
+    steps : array, shape (n, 3)
+        ``M_{k-1}^-1 M_k`` as angle (rad), ``x`` and ``y`` (px); row 0 is zero.
+    valid : array of bool, shape (n,)
+        Whether both poses of a step were measured (row 0 is False).
+    """
+    c = image_centre(width, height)
+    p = np.asarray(poses, dtype=np.float64)
+    ok = np.asarray(valid, dtype=bool)
+    steps = np.zeros((p.shape[0], 3))
+    prev = similarity_matrix(Similarity.from_array(p[0]), c)
+    for k in range(1, p.shape[0]):
+        cur = similarity_matrix(Similarity.from_array(p[k]), c)
+        s = matrix_similarity(invert_similarity(prev) @ cur, c)
+        steps[k] = (s.angle_rad, s.tx_px, s.ty_px)
+        prev = cur
+    out = np.zeros_like(ok)
+    out[1:] = ok[1:] & ok[:-1]
+    return steps, out
 
 
 # --------------------------------------------------------------------------- the two signals

@@ -84,6 +84,9 @@ class Summary:
         auto = self.model.get("auto")
         line = (f"{self.input}: {self.frames.total} frames, {self.frames.failed} failed, "
                 f"{zoom_words(self.crop_factor, self.crop.get('dynamic'))} -> {self.outputs['stabilized']}")
+        synced = sync_words(self.controls)
+        if synced:
+            line += f"; {synced}"
         if auto:
             from stabcli.intention.auto import auto_line
 
@@ -100,6 +103,18 @@ class Summary:
             out.append(f"warning: {self.frames.commands_outside_log} frames outside the control log used zero "
                        f"commands")
         return out
+
+
+def sync_words(controls: dict[str, Any] | None) -> str:
+    """The found offset for the final line: ``offset -14.997 s by gyro (confidence 0.93, drift +21.8 ms/min)``;
+    empty unless ``--controls-offset auto`` found it."""
+    if not controls or "offset_confidence" not in controls:
+        return ""
+    source = controls.get("offset_source", "commands")
+    drift = controls.get("drift_ms_per_min")
+    extra = f", drift {drift:+.1f} ms/min" if drift is not None and len(controls.get("sync_windows", ())) > 1 else ""
+    return (f"offset {controls['offset_s']:+.3f} s by {source} "
+            f"(confidence {controls['offset_confidence']:.2f}{extra})")
 
 
 def zoom_words(zoom: float, dynamic: dict[str, Any] | None = None) -> str:
