@@ -85,6 +85,8 @@ from scipy import optimize, signal
 
 from stabcli.errors import ConfigError, ControlLogError
 from stabcli.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
+from stabcli.intention.correlation import confidence_of, margins
+from stabcli.intention.correlation import n_eff as effective_samples
 
 __all__ = [
     "COARSE_LOWPASS_HZ",
@@ -111,8 +113,6 @@ MAX_WINDOWS = 8
 WINDOW_TARGET_S = 20.0
 #: Half-width around the peak where other peaks are ignored, s.
 SIDELOBE_EXCLUSION_S = 0.5
-#: Standard errors at which the confidence is one half.
-Z_HALF = 3.0
 #: Shortest video a gyro sync is tried on, s.
 MIN_SYNC_S = 3.0
 _GRID_HZ = 1000.0  # the gyro is resampled on this uniform grid (its running integral is exact on it)
@@ -201,11 +201,6 @@ class GyroSync:
     def focal_px(self) -> float:
         """The focal length the fit implies, px: the ``x`` and ``y`` rows' mean scale."""
         return float(0.5 * (np.linalg.norm(self.mixing[1]) + np.linalg.norm(self.mixing[2])))
-
-
-def confidence_of(z: float) -> float:
-    """Map a margin in standard errors to ``[0, 1)``: ``z / (z + 3)``, 0 for ``z <= 0``."""
-    return 0.0 if not z > 0 else float(z / (z + Z_HALF))
 
 
 def frame_steps(poses: Array, valid: NDArray[np.bool_], width: int, height: int) -> tuple[Array, NDArray[np.bool_]]:
@@ -369,24 +364,6 @@ def _band(video: _Video, gyro: _Gyro, offset: float, drift: float, band: str) ->
     return rho, fitted, v[covered]
 
 
-def _n_eff(v: Array, fitted: Array) -> float:
-    """Bartlett's effective sample size of the correlation of ``v`` with ``fitted``, averaged over channels."""
-    n = v.shape[0]
-    out = []
-    for j in range(v.shape[1]):
-        a = v[:, j] - v[:, j].mean()
-        b = fitted[:, j] - fitted[:, j].mean()
-        if not (np.any(a) and np.any(b)):
-            continue
-        fa = np.fft.rfft(a, 2 * n)
-        fb = np.fft.rfft(b, 2 * n)
-        ra = np.fft.irfft(fa * np.conj(fa))[:n] / float(np.dot(a, a))
-        rb = np.fft.irfft(fb * np.conj(fb))[:n] / float(np.dot(b, b))
-        k = max(1, n // 4)
-        out.append(n / max(1.0, 1.0 + 2.0 * float(np.sum(ra[1:k] * rb[1:k]))))
-    return float(np.mean(out)) if out else 0.0
-
-
 # --------------------------------------------------------------------------- the search
 
 
@@ -488,8 +465,8 @@ def sync_by_gyro(
     for band, independent in (("low", (hi - lo) * 2.0 * cutoff), ("high", (hi - lo) * fps)):
         r_top, fitted, v = _band(video, gyro, o0, d0, band)
         r_other = _band(video, gyro, other.offset, other.drift, band)[0] if other is not None else 0.0
-        n = _n_eff(v, fitted)
-        zs, zc = _margins(r_top, r_other, n, independent)
+        n = effective_samples(v, fitted)
+        zs, zc = margins(r_top, r_other, n, independent)
         if min(zs, zc) > min(z_side, z_chance):
             z_side, z_chance, n_eff = zs, zc, n
     conf = 0.0 if on_edge else confidence_of(min(z_side, z_chance))
@@ -578,14 +555,3 @@ def _refine(video: _Video, gyro: _Gyro, centre: float, reach: float, dt: float,
     res = optimize.minimize_scalar(lambda o: -_score(video, gyro, float(o), 0.0, sel, smooth=False)[0],
                                    bounds=(a, b), method="bounded", options={"xatol": _XATOL_S})
     return float(res.x) if res.success and -float(res.fun) >= vals[i] else float(grid[i])
-
-
-def _margins(peak: float, side: float, n_eff: float, independent: float) -> tuple[float, float]:
-    """The peak's margins over the next candidate and over chance, in standard errors."""
-    if n_eff <= 4 or peak <= 0:
-        return 0.0, 0.0
-    zp = math.atanh(min(peak, 0.999999))
-    zs = math.atanh(min(max(side, 0.0), 0.999999))
-    z_side = (zp - zs) * math.sqrt((n_eff - 3.0) / 2.0)
-    z_chance = zp * math.sqrt(n_eff - 3.0) - math.sqrt(2.0 * math.log(max(2.0, independent)))
-    return float(z_side), float(z_chance)

@@ -78,6 +78,7 @@ from numpy.typing import NDArray
 from scipy import optimize, signal
 
 from stabcli.errors import ConfigError, ControlLogError
+from stabcli.intention.correlation import confidence_of, margins, n_eff
 from stabcli.intention.vehicle import Fopdt, Static, VehicleModel, channel_unit
 from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN
 
@@ -327,7 +328,9 @@ def estimate_offset(
     if on_edge or peak <= 0.0:
         confidence = 0.0
     else:
-        confidence = peak * (1.0 - min(1.0, side / peak) ** 2)
+        measured, fitted = _fitted_at(channels, offset, float(t_uni[0]), dt, nv, tau0, h)
+        z_side, z_chance = margins(peak, side, n_eff(measured, fitted), (hi - lo) * 2.0 * cutoff)
+        confidence = confidence_of(min(z_side, z_chance))
     used = tuple(c.name for c in channels)
     logger.debug("sync: offset %.4f s, correlation %.3f, side peak %.3f at %.3f s, confidence %.3f, channels %s, "
                  "grid step %.4f s (%d offsets)", offset, peak, side, side_at, confidence, used, coarse_step, n_off)
@@ -583,6 +586,21 @@ def _exact_score(channels: list[_Channel], offset: float, t0: float, dt: float, 
         parts.append((r, energy, ch.var_m))
     rho, _ = _combine(parts)
     return float(rho[0])
+
+
+def _fitted_at(channels: list[_Channel], offset: float, t0: float, dt: float, nv: int, tau0: float,
+               h: float) -> tuple[Array, Array]:
+    """Each channel's measured velocity and its least-squares fit by its predictions at ``offset``: (nv, c) each."""
+    where = (t0 + dt * np.arange(nv) - offset - tau0) / h
+    measured, fitted = [], []
+    for ch in channels:
+        grid = np.arange(ch.predictions[0].shape[0], dtype=np.float64)
+        g = np.stack([np.interp(where, grid, p) for p in ch.predictions], axis=1)  # (nv, q)
+        g = g - g.mean(axis=0)
+        coef = np.linalg.lstsq(g, ch.measured, rcond=None)[0]
+        measured.append(ch.measured)
+        fitted.append(g @ coef)
+    return np.column_stack(measured), np.column_stack(fitted)
 
 
 def _sidelobe(offsets: Array, rho: Array, peak_at: float) -> tuple[float, float]:
