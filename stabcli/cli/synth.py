@@ -10,6 +10,21 @@ import click
 from stabcli.cli.options import FiniteFloatRange, VehicleOption
 from stabcli.cli.running import run
 from stabcli.synth.config import SHAKE_KINDS
+from stabcli.synth.fclog import (
+    FC_FORMATS,
+    GYRO_RATE_RANGE,
+    HFOV_RANGE,
+    HOVER_RANGE,
+    MAX_BIAS_DEG_S,
+    MAX_DRIFT_MS_PER_MIN,
+    MAX_IDLE_S,
+    MAX_NOISE_DEG_S,
+    MAX_OFFSET_S,
+    UPTILT_RANGE,
+)
+
+_FC_OPTIONS = ("fc_offset", "fc_idle", "fc_hover_throttle", "fc_drift", "fc_gyro_rate", "fc_gyro_noise", "fc_gyro_bias",
+               "fc_uptilt", "fc_hfov")
 
 
 @click.command(short_help="Render a synthetic flight with ground truth.")
@@ -34,17 +49,56 @@ from stabcli.synth.config import SHAKE_KINDS
               help="The vehicle flown: default (an angle-mode quadrotor with a forward camera), fpv (an acro FPV "
                    "quad with a hard-mounted camera: the roll stick rotates the image, pitch moves it vertically, "
                    "yaw horizontally) or a model JSON file [default: default].")
+@click.option("--fc-log", type=click.Choice(FC_FORMATS), default=None,
+              help="Also write the flight controller's log on its own clock: blackbox (fc_log.csv, as blackbox_decode "
+                   "writes it: rcCommand, setpoint, gyroADC), ulog (fc_log_manual_control_setpoint_0.csv and "
+                   "fc_log_sensor_combined_0.csv, as PX4's ulog2csv writes them) or both; synth.json's fc_log "
+                   "records its true offset, drift and conventions. Not written by default.")
+@click.option("--fc-offset", type=FiniteFloatRange(-MAX_OFFSET_S, MAX_OFFSET_S), default=-15.0, show_default=True,
+              metavar="SECONDS", help="The --controls-offset that puts the log on the video's clock at its start "
+                                      "(negative: the log starts first; positive: it starts in flight, during the "
+                                      "video, and needs --fc-idle 0).")
+@click.option("--fc-idle", type=FiniteFloatRange(0.0, MAX_IDLE_S), default=10.0, show_default=True, metavar="SECONDS",
+              help="Time idle on the ground at the log's start (sticks centred, idle throttle, gyro only noise); "
+                   "take-off is before the video starts, so at most -OFFSET.")
+@click.option("--fc-hover-throttle", type=FiniteFloatRange(*HOVER_RANGE), default=1350.0, show_default=True,
+              metavar="RC", help="Throttle (RC units, 1000-2000) at which the vehicle hovers; the altitude command "
+                                 "moves it by up to min(500, hover-1000, 2000-hover).")
+@click.option("--fc-drift", type=FiniteFloatRange(-MAX_DRIFT_MS_PER_MIN, MAX_DRIFT_MS_PER_MIN), default=0.0,
+              show_default=True, metavar="MS_PER_MIN", help="The flight controller's clock runs fast by this much.")
+@click.option("--fc-gyro-rate", type=FiniteFloatRange(*GYRO_RATE_RANGE), default=1000.0, show_default=True,
+              metavar="HZ", help="Log and gyro sample rate.")
+@click.option("--fc-gyro-noise", type=FiniteFloatRange(0.0, MAX_NOISE_DEG_S), default=0.5, show_default=True,
+              metavar="DEG_S", help="Gyro white noise per sample (standard deviation).")
+@click.option("--fc-gyro-bias", type=FiniteFloatRange(0.0, MAX_BIAS_DEG_S), default=0.5, show_default=True,
+              metavar="DEG_S", help="Largest gyro bias; each axis's is drawn in +-DEG_S.")
+@click.option("--fc-uptilt", type=FiniteFloatRange(*UPTILT_RANGE), default=0.0, show_default=True, metavar="DEG",
+              help="Camera tilted up relative to the flight controller (its yaw mixes into the camera's roll).")
+@click.option("--fc-hfov", type=FiniteFloatRange(*HFOV_RANGE), default=90.0, show_default=True, metavar="DEG",
+              help="The camera's horizontal field of view: the focal length that turns image speed into yaw and "
+                   "pitch rates.")
 @click.option("--force", is_flag=True, help="Write into OUTDIR even if it is not empty (replacing an earlier flight).")
 @click.option("-q", "--quiet", is_flag=True, help="No final line.")
 def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, seed: int, moving_objects: int,
-          jitter: float, shake: str, commands: str, crf: int, vehicle: Path | str | None, force: bool, quiet: bool) -> None:
+          jitter: float, shake: str, commands: str, crf: int, vehicle: Path | str | None, fc_log: str | None,
+          fc_offset: float, fc_idle: float, fc_hover_throttle: float, fc_drift: float, fc_gyro_rate: float,
+          fc_gyro_noise: float, fc_gyro_bias: float, fc_uptilt: float, fc_hfov: float, force: bool,
+          quiet: bool) -> None:
     """Render a synthetic flight with ground truth into OUTDIR.
 
     Writes flight.mp4, controls.csv, truth.csv (true and intended pose of every
-    frame) and synth.json.
+    frame) and synth.json; with --fc-log also the flight controller's log.
     """
     from stabcli.synth.config import SynthConfig
+    from stabcli.synth.fclog import FcLogConfig
     from stabcli.synth.flight import synthesize
+
+    ctx = click.get_current_context()
+    if fc_log is None:
+        given = [n for n in _FC_OPTIONS if ctx.get_parameter_source(n) is not click.core.ParameterSource.DEFAULT]
+        if given:
+            raise click.UsageError(f"--{given[0].replace('_', '-')} describes the flight controller's log: "
+                                   f"give --fc-log blackbox, ulog or both")
 
     if outdir.is_dir() and not force:
         present = sorted(p.name for p in outdir.iterdir())
@@ -58,8 +112,12 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
                           moving_objects=moving_objects, jitter=jitter, shake=shake,  # type: ignore[arg-type]
                           commands=commands,  # type: ignore[arg-type]
                           crf=crf)
-        return synthesize(outdir, cfg, vehicle)
+        fc = None if fc_log is None else FcLogConfig(
+            formats=("blackbox", "ulog") if fc_log == "both" else (fc_log,), offset_s=fc_offset, idle_s=fc_idle,
+            hover_throttle=fc_hover_throttle, drift_ms_per_min=fc_drift, gyro_rate_hz=fc_gyro_rate,
+            gyro_noise_deg_s=fc_gyro_noise, gyro_bias_deg_s=fc_gyro_bias, uptilt_deg=fc_uptilt, hfov_deg=fc_hfov)
+        return synthesize(outdir, cfg, vehicle, fc)
 
     out = run(job)
     if not quiet:
-        click.echo(f"wrote {out.video}, {out.controls}, {out.truth}", err=True)
+        click.echo(f"wrote {', '.join(str(p) for p in [out.video, out.controls, out.truth, *out.fc_logs])}", err=True)

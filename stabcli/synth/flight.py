@@ -40,6 +40,15 @@ from stabcli.io.files import describe_os_error, folder_lock, publish, temporary_
 from stabcli.io.models import synthetic_vehicle
 from stabcli.io.videowriter import VideoWriter
 from stabcli.synth.config import SynthConfig
+from stabcli.synth.fclog import FcLogConfig, check_fc_log, fc_log_json, simulate_fc_log
+from stabcli.synth.fclog_files import (
+    BLACKBOX_NAME,
+    ULOG_SENSOR_NAME,
+    ULOG_SETPOINT_NAME,
+    write_blackbox_csv,
+    write_ulog_sensor_csv,
+    write_ulog_setpoint_csv,
+)
 from stabcli.synth.render import SCENE_MARGIN, render_frames, write_video
 from stabcli.synth.simulate import FlightTruth, shake_spec, simulate_flight
 from stabcli.types import COMMAND_NAMES
@@ -70,19 +79,29 @@ class SynthOutputs:
         ``truth.csv``.
     metadata : Path
         ``synth.json`` (config and vehicle model used).
+    fc_logs : tuple of Path
+        The flight-controller log's files (:mod:`stabcli.synth.fclog_files`), when one was asked for.
     """
 
     video: Path
     controls: Path
     truth: Path
     metadata: Path
+    fc_logs: tuple[Path, ...] = ()
 
     @classmethod
-    def in_folder(cls, outdir: Path) -> SynthOutputs:
-        return cls(outdir / "flight.mp4", outdir / "controls.csv", outdir / "truth.csv", outdir / "synth.json")
+    def in_folder(cls, outdir: Path, fc_log: FcLogConfig | None = None) -> SynthOutputs:
+        names: list[str] = []
+        if fc_log is not None:
+            if "blackbox" in fc_log.formats:
+                names.append(BLACKBOX_NAME)
+            if "ulog" in fc_log.formats:
+                names += [ULOG_SETPOINT_NAME, ULOG_SENSOR_NAME]
+        return cls(outdir / "flight.mp4", outdir / "controls.csv", outdir / "truth.csv", outdir / "synth.json",
+                   tuple(outdir / n for n in names))
 
     def all(self) -> list[Path]:
-        return [self.video, self.controls, self.truth, self.metadata]
+        return [self.video, self.controls, self.truth, *self.fc_logs, self.metadata]
 
 
 def _fmt(value: float, decimals: int) -> str:
@@ -114,7 +133,7 @@ def _write_truth(path: Path, truth: FlightTruth) -> None:
             fh.write(",".join(cells) + "\n")
 
 
-def _write_metadata(path: Path, cfg: SynthConfig, model: VehicleModel) -> None:
+def _write_metadata(path: Path, cfg: SynthConfig, model: VehicleModel, fc_log: dict[str, Any] | None = None) -> None:
     spec = shake_spec(cfg)
     doc: dict[str, Any] = {
         "format": SYNTH_FORMAT,
@@ -133,11 +152,34 @@ def _write_metadata(path: Path, cfg: SynthConfig, model: VehicleModel) -> None:
         "scene": {"image": "stabcli/data/scene.jpg", "margin": SCENE_MARGIN},
         "model": model.to_json(),
     }
+    if fc_log is not None:
+        doc["fc_log"] = fc_log
     with text_output(path) as fh:
         fh.write(json.dumps(doc, indent=2) + "\n")
 
 
-def write_synthetic_flight(outdir: Path, cfg: SynthConfig, model: VehicleModel | None = None) -> SynthOutputs:
+def _fc_log_steps(cfg: SynthConfig, truth: FlightTruth, model: VehicleModel, fc_log: FcLogConfig | None,
+                  outputs: SynthOutputs) -> tuple[list[tuple[Path, Callable[[Path], None]]], dict[str, Any] | None]:
+    """The writers of the FC log's files and its ``synth.json`` entry (none without a log)."""
+    if fc_log is None:
+        return [], None
+    log = simulate_fc_log(cfg, truth, model, fc_log)
+    by_name = {p.name: p for p in outputs.fc_logs}
+    steps: list[tuple[Path, Callable[[Path], None]]] = []
+    files: dict[str, str] = {}
+    if BLACKBOX_NAME in by_name:
+        steps.append((by_name[BLACKBOX_NAME], lambda p: write_blackbox_csv(p, log)))
+        files["blackbox_csv"] = BLACKBOX_NAME
+    if ULOG_SETPOINT_NAME in by_name:
+        steps.append((by_name[ULOG_SETPOINT_NAME], lambda p: write_ulog_setpoint_csv(p, log, cfg.control_rate_hz)))
+        steps.append((by_name[ULOG_SENSOR_NAME], lambda p: write_ulog_sensor_csv(p, log)))
+        files["ulog_manual_control_setpoint"] = ULOG_SETPOINT_NAME
+        files["ulog_sensor_combined"] = ULOG_SENSOR_NAME
+    return steps, fc_log_json(fc_log, log, files)
+
+
+def write_synthetic_flight(outdir: Path, cfg: SynthConfig, model: VehicleModel | None = None,
+                           fc_log: FcLogConfig | None = None) -> SynthOutputs:
     """Simulate, render and write a synthetic flight into ``outdir``.
 
     Writes ``flight.mp4`` (see :func:`stabcli.synth.render.write_video`),
@@ -156,6 +198,9 @@ def write_synthetic_flight(outdir: Path, cfg: SynthConfig, model: VehicleModel |
     cfg : SynthConfig
     model : VehicleModel, optional
         Default :func:`stabcli.io.models.synthetic_vehicle`.
+    fc_log : FcLogConfig, optional
+        Also write the flight controller's log on its own clock
+        (:mod:`stabcli.synth.fclog`), its truth in ``synth.json``'s ``fc_log``.
 
     Returns
     -------
@@ -165,10 +210,15 @@ def write_synthetic_flight(outdir: Path, cfg: SynthConfig, model: VehicleModel |
     ------
     OutputError
         If the folder or a file cannot be written.
+    ConfigError
+        If the FC log would not overlap the video.
     """
     vehicle = synthetic_vehicle() if model is None else model
+    if fc_log is not None:
+        check_fc_log(cfg, fc_log)
     truth = simulate_flight(cfg, vehicle)
-    outputs = SynthOutputs.in_folder(outdir)
+    outputs = SynthOutputs.in_folder(outdir, fc_log)
+    fc_steps, fc_doc = _fc_log_steps(cfg, truth, vehicle, fc_log, outputs)
     video: VideoWriter | None = None
     temps: list[tuple[Path, Path]] = []
     try:
@@ -178,13 +228,14 @@ def write_synthetic_flight(outdir: Path, cfg: SynthConfig, model: VehicleModel |
             steps: list[tuple[Path, Callable[[Path], None]]] = [
                 (outputs.controls, lambda p: _write_controls(p, truth)),
                 (outputs.truth, lambda p: _write_truth(p, truth)),
-                (outputs.metadata, lambda p: _write_metadata(p, cfg, vehicle)),
+                *fc_steps,
+                (outputs.metadata, lambda p: _write_metadata(p, cfg, vehicle, **({} if fc_doc is None else {"fc_log": fc_doc}))),
             ]
             for final, write in steps:
                 tmp = temporary_path(final)
                 temps.append((tmp, final))
                 write(tmp)
-            # All four or none: synth.json (the description of the flight) last.
+            # All or none: synth.json (the description of the flight) last.
             publish([(video.tmp_path, outputs.video), *temps[:-1]], temps[-1])
             video = None
             temps.clear()
@@ -202,11 +253,13 @@ def write_synthetic_flight(outdir: Path, cfg: SynthConfig, model: VehicleModel |
     return outputs
 
 
-def synthesize(outdir: Path, cfg: SynthConfig, vehicle: Path | str | None = None) -> SynthOutputs:
+def synthesize(outdir: Path, cfg: SynthConfig, vehicle: Path | str | None = None,
+               fc_log: FcLogConfig | None = None) -> SynthOutputs:
     """``stabcli synth``: the vehicle flown and the flight written into ``outdir``.
 
     ``vehicle`` is a shipped vehicle's name (``default``, ``fpv``), a model
-    JSON file, or None (the default). Before any work, an output that names
+    JSON file, or None (the default); ``fc_log`` also writes a flight-controller
+    log (:mod:`stabcli.synth.fclog`). Before any work, an output that names
     the vehicle file, or a device, FIFO or folder at an output's name, is refused.
 
     Raises
@@ -217,8 +270,8 @@ def synthesize(outdir: Path, cfg: SynthConfig, vehicle: Path | str | None = None
     from stabcli.io.models import load_model
     from stabcli.jobs.prepare import refuse_overwriting_inputs
 
-    outputs = SynthOutputs.in_folder(outdir).all()
+    outputs = SynthOutputs.in_folder(outdir, fc_log).all()
     refuse_overwriting_inputs(outputs, [vehicle] if isinstance(vehicle, Path) else [])
     refuse_special(outputs)
     model = load_model(vehicle) if isinstance(vehicle, Path) else synthetic_vehicle(vehicle or "default")
-    return write_synthetic_flight(outdir, cfg, model)
+    return write_synthetic_flight(outdir, cfg, model, fc_log)
