@@ -15,7 +15,9 @@ A flight is built in three steps, one module each:
 
 :func:`write_synthetic_flight` (this module) runs them for a
 :class:`~stabcli.synth.config.SynthConfig` and writes ``flight.mp4``,
-``controls.csv``, ``truth.csv`` and ``synth.json`` atomically into a folder.
+``controls.csv``, ``truth.csv`` and ``synth.json`` atomically into a folder,
+and when asked the flight controller's log on its own clock
+(:mod:`stabcli.synth.fclog`, files of :mod:`stabcli.synth.fclog_files`).
 
 All randomness comes from ``numpy.random.default_rng(cfg.seed)``, split into
 independent streams (commands, jitter, moving objects, sensor noise) by
