@@ -281,18 +281,15 @@ def test_log_fields_are_consistent(flight: Path) -> None:
 
 
 def test_stabilize_with_the_log_at_its_true_offset_matches_the_on_clock_csv(flight: Path, tmp_path: Path) -> None:
-    """``stabcli stabilize --controls fc_log.csv --controls-offset <true>`` (and the ulog2csv file through the
-    generic CSV reader) gives the path error of the flight's own controls.csv; 0.5 s off, it does not."""
+    """``stabcli stabilize --controls fc_log.csv --controls-offset <true>`` gives the path error of the flight's
+    own controls.csv; 0.5 s off, it does not (the ulog2csv file reads back the same commands: test above)."""
     from stabcli.evaluate.path_error import intended_path_error
     from stabcli.io.records import read_params_poses, read_truth_csv
 
-    boot = json.loads((flight / "synth.json").read_text())["fc_log"]["boot_time_us"]
     hover_map = f"altitude=(rcCommand[3]-{HOVER:g})/{PER_UNIT:g}"
     runs = {
         "csv": ["--controls", str(flight / "controls.csv")],
         "blackbox": ["--controls", str(flight / "fc_log.csv"), "--controls-offset", str(OFFSET), "--map", hover_map],
-        "ulog": ["--controls", str(flight / "fc_log_manual_control_setpoint_0.csv"), "--controls-offset", str(OFFSET),
-                 "--map", f"time=(timestamp-{boot})/1000000,altitude=(throttle+0.3)/0.7"],
         "off": ["--controls", str(flight / "fc_log.csv"), "--controls-offset", str(OFFSET + 0.5), "--map", hover_map],
     }
     true, intended = read_truth_csv(flight / "truth.csv")
@@ -304,5 +301,4 @@ def test_stabilize_with_the_log_at_its_true_offset_matches_the_on_clock_csv(flig
         corr = read_params_poses(tmp_path / name / "flight.params.csv")
         error[name] = intended_path_error(true, intended, corr, 160, 96)
     assert error["blackbox"] == pytest.approx(error["csv"], rel=0.02), error
-    assert error["ulog"] == pytest.approx(error["csv"], rel=0.02), error
     assert error["off"] > 1.5 * error["csv"], error
