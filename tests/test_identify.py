@@ -374,3 +374,28 @@ def test_a_command_held_once_gets_a_held_out_error_not_a_blown_up_gain() -> None
     assert not fits["angle"].inputs
     assert "roll" in [f.command for f in fits["x"].inputs]
     assert fits["x"].validation_rmse < 0.7 * fits["x"].none_rmse
+
+
+def test_an_input_at_a_bound_or_undetermined_is_no_fit() -> None:
+    from stabcli.intention.identify.channel import InputFit, input_doubt
+
+    assert input_doubt(InputFit("roll", 0.4, 0.35, 0.1, tp_std=0.05)) == ""
+    assert "at the fit's bound" in input_doubt(InputFit("yaw", 0.4, 3.0, 0.1, tp_std=0.05))
+    assert "dead time" in input_doubt(InputFit("yaw", 0.4, 0.3, 0.6, tp_std=0.05))
+    assert "not determined" in input_doubt(InputFit("yaw", 0.4, 0.05, 0.3, tp_std=0.55))
+
+
+def test_another_flights_log_is_refused_by_model_auto() -> None:
+    """The path of one flight (with a slow wander) against the commands of another: before, ``--model auto``
+    used x <- roll+pitch here, at a time constant on the fit's 3 s bound."""
+    from stabcli.intention.auto import self_identify
+
+    log = _log(seconds=30.0, seed=6, commands="pilot")
+    other = _log(seconds=30.0, seed=13, commands="pilot")
+    rng = np.random.default_rng(6)
+    wander = np.cumsum(np.cumsum(rng.normal(0, 0.02, (len(log.time_s), 4)), axis=0), axis=0)
+    mixed = replace(log, poses=log.poses + wander * np.array([1e-4, 1e-4, 1.0, 1.0]),
+                    log_times_s=other.log_times_s, log_commands=other.log_commands)
+    auto = self_identify(mixed, "flight")
+    assert auto.model is None and all(not o["used"] for o in auto.channels.values())
+    assert auto.error is not None and "no credible fit" in auto.error and "bound" in auto.error

@@ -6,8 +6,11 @@ the causal filter runs: the measured path and the log go to
 screened by 5-fold held-out error over contiguous time blocks), and each
 channel keeps its fitted inputs only where that validation says the fit is
 good: the channel's held-out RMSE at least :data:`AUTO_IMPROVEMENT` below the
-error with no input (the same margin ``identify`` selects commands by). Every
-other channel runs the no-command filter. Only the model's parameters come
+error with no input (the same margin ``identify`` selects commands by), a
+held-out R^2 clearly positive and every input's dynamics determined and
+inside the fit's bounds (:func:`stabcli.intention.identify.channel.input_doubt`;
+an unrelated log's "fit" fails these). Every other channel runs the
+no-command filter. Only the model's parameters come
 from the whole flight; the filter that uses them stays causal.
 
 :func:`self_identify` returns the model and, per channel, what was used and
@@ -104,12 +107,15 @@ def _channel_outcome(cf: ChannelFit) -> dict[str, Any]:
     cmds = [f.command for f in cf.inputs]
     if cmds:
         if math.isfinite(held_out) and held_out < (1.0 - AUTO_IMPROVEMENT) * none:
-            return {"used": cmds, "status": USED, **errors,
+            return {"used": cmds, "status": USED, **errors, "validated_r2": round(cf.r2, 4),
                     "reason": f"held-out RMSE {held_out:.4g} against {none:.4g} with no input "
                               f"({100 * (1 - held_out / none):.0f} % lower)"}
         return {"used": [], "status": BAD_FIT, "fitted": cmds, **errors,
                 "reason": f"the fit of {'+'.join(cmds)} is not clearly better than no input on held-out data "
                           f"(RMSE {held_out:.4g} against {none:.4g}; needs {100 * AUTO_IMPROVEMENT:.0f} % lower)"}
+    if cf.rejected:
+        return {"used": [], "status": BAD_FIT, **errors, "validated_r2": round(cf.r2, 4),
+                "reason": f"the fit is no fit ({cf.rejected})"}
     tried = {c: r for c, r in cf.candidates.items() if isinstance(r, dict)}
     if not tried:
         return {"used": [], "status": LITTLE_EXCITATION, "no_input_rmse": _rmse(none),

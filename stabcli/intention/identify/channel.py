@@ -24,6 +24,8 @@ import numpy as np
 from stabcli.intention.identify.dynamics import (
     GRID,
     START_LIMIT,
+    TD_MAX_S,
+    TP_MAX_S,
     ValidatedFit,
     fit_and_validate,
     fit_grid_point,
@@ -46,6 +48,12 @@ MIN_EXPLAINED = 0.02
 #: (:func:`~stabcli.intention.identify.excitation.stalled_samples`; chosen on a synthetic flight
 #: held at a zoom limit, tests/test_identify.py).
 STALL_PASSES = 2
+#: A channel's fit is credible when its held-out R^2 is at least this (clearly positive: a held-out
+#: RMSE 10 % below no input can still be a negative R^2 when the measured velocity has a mean) ...
+MIN_VALIDATED_R2 = 0.1
+#: ... and each input's time constant and dead time are inside the fit's bounds (below this share of
+#: the upper bound) and its time constant is determined (standard error at most the value).
+AT_BOUND = 0.99
 
 
 @dataclass
@@ -112,6 +120,21 @@ class ChannelFit:
     measured_velocity: Array = field(default_factory=lambda: np.zeros(0))
     model_velocity: Array = field(default_factory=lambda: np.zeros(0))
     stalled_s: float = 0.0
+    #: Why the channel's fit was rejected (empty: it was not): an input at a bound of the fit or
+    #: undetermined, or a held-out R^2 below :data:`MIN_VALIDATED_R2`; ``inputs`` is then empty.
+    rejected: str = ""
+
+
+def input_doubt(f: InputFit) -> str:
+    """Why a fitted input is no fit (empty when it is one): a time constant or dead time at its bound,
+    or a time constant whose standard error exceeds it."""
+    if f.tp_s >= AT_BOUND * TP_MAX_S:
+        return f"{f.command}: its time constant {f.tp_s:.3f} s is at the fit's bound ({TP_MAX_S:g} s)"
+    if f.td_s >= AT_BOUND * TD_MAX_S:
+        return f"{f.command}: its dead time {f.td_s:.3f} s is at the fit's bound ({TD_MAX_S:g} s)"
+    if not (math.isfinite(f.tp_std) and f.tp_std <= f.tp_s):
+        return f"{f.command}: its time constant {f.tp_s:.3f} +- {f.tp_std:.3g} s is not determined"
+    return ""
 
 
 def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0,
@@ -149,7 +172,36 @@ def identify_channel(log: MotionTrack, channel: str, *, lowpass_hz: float = 2.0,
         prob.valid = measured_valid & ~stalled
         fit = _identify_pass(prob, log, commands, search, folds, grids, min_levels)
     fit.stalled_s = float(np.sum(np.diff(log.time_s)[excluded & measured_valid]))
+    return _credible(fit, prob, log, folds, grids, min_levels)
+
+
+def _credible(fit: ChannelFit, prob: ChannelProblem, log: MotionTrack, folds: int, grids: dict[str, Array],
+              min_levels: int) -> ChannelFit:
+    """The fit without its doubtful inputs (refitted on the others), or rejected (no inputs, with the reason)."""
+    reasons: list[str] = []
+    for _ in range(len(fit.inputs)):
+        doubts = {f.command: why for f in fit.inputs if (why := input_doubt(f))}
+        if not doubts:
+            break
+        reasons += doubts.values()
+        keep = tuple(f.command for f in fit.inputs if f.command not in doubts)
+        if not keep:
+            return _rejected(fit, "; ".join(reasons))
+        stalled = fit.stalled_s
+        fit = _identify_pass(prob, log, keep, False, folds, grids, min_levels)
+        fit.stalled_s = stalled
+    if fit.inputs and not fit.r2 >= MIN_VALIDATED_R2:
+        reasons.append(f"{'+'.join(f.command for f in fit.inputs)}: held-out R2 {fit.r2:.3f} is below "
+                       f"{MIN_VALIDATED_R2:g}")
+        return _rejected(fit, "; ".join(reasons))
     return fit
+
+
+def _rejected(fit: ChannelFit, reason: str) -> ChannelFit:
+    return ChannelFit(channel=fit.channel, inputs=[], r2=fit.r2, nrmse=math.nan, validation_rmse=fit.none_rmse,
+                      none_rmse=fit.none_rmse, candidates=fit.candidates, time_s=fit.time_s,
+                      measured_velocity=fit.measured_velocity, model_velocity=np.zeros_like(fit.measured_velocity),
+                      stalled_s=fit.stalled_s, rejected=reason)
 
 
 def _identify_pass(prob: ChannelProblem, log: MotionTrack, commands: tuple[str, ...] | None, search: bool,

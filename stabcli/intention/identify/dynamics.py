@@ -44,6 +44,9 @@ GRID_RIDGE = 1e-3
 #: drift of the measured path, not a response to it (docs/decisions.md: _LOWER, _UPPER).
 _LOWER = np.array([-np.inf, 0.005, 0.0, 0.2])
 _UPPER = np.array([np.inf, 3.0, 0.6, 5.0])
+#: The upper bounds of the time constant and the dead time, s (an input fitted at one is no fit).
+TP_MAX_S = float(_UPPER[1])
+TD_MAX_S = float(_UPPER[2])
 #: Time constants and dead times (s) of the starting grid and of the screening of candidates.
 GRID = [(tp, td) for tp in (0.05, 0.1, 0.2, 0.35, 0.6, 1.0, 1.6) for td in (0.0, 0.05, 0.1, 0.2, 0.35, 0.5)]
 #: The saturation limit every input's joint fit starts from.

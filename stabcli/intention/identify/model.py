@@ -91,9 +91,12 @@ def identify_model(log: MotionTrack, source: str = "flight",
                            for f in cf.inputs)
             channels[cf.channel] = ChannelModel(cf.channel, inputs)
     if not channels:
-        raise InputError(f"{source}: the commands explain none of the measured motion (no command lowers any "
-                         f"channel's held-out error by {100 * IMPROVEMENT:.0f} %): check the log (--map, "
-                         f"--controls-offset) or fly with more varied commands")
+        rejected = "; ".join(f"{cf.channel}: {cf.rejected}" for cf in fits if cf.rejected)
+        why = (f"no credible fit ({rejected})" if rejected else
+               f"no command lowers any channel's held-out error by {100 * IMPROVEMENT:.0f} %")
+        raise InputError(f"{source}: the commands explain none of the measured motion ({why}): is this the "
+                         f"flight's log? Check --controls-offset (or use --controls-offset auto) and --map, or fly "
+                         f"with more varied commands")
     found = {ch: tuple(i.command for i in cm.inputs) for ch, cm in channels.items()}
     kind = model_kind(found)
     extra = {"identification": fit_report(fits), "mapping": {ch: list(c) for ch, c in found.items()}, "kind": kind}
