@@ -173,3 +173,13 @@ def test_every_map_spec_error_is_a_usage_error(tiny_flight: Path, tmp_path: Path
                                  str(tiny_flight / "controls.csv"), "--map", spec, "-o", str(tmp_path / "o"), "-q"])
     assert r.exit_code == 2 and "--map" in r.output, r.output
     assert not (tmp_path / "o").exists()
+
+
+def test_log_options_without_a_log_are_warned_about(tiny_flight: Path, tmp_path: Path) -> None:
+    video = str(tiny_flight / "flight.mp4")
+    r = CliRunner().invoke(cli, ["stabilize", video, "-o", str(tmp_path / "a"), "-q", "--no-side-by-side",
+                                 "--model", "fpv", "--map", "x=roll"])
+    assert r.exit_code == 0, r.output
+    assert "warning: --model, --map have no effect without --controls" in r.output
+    r = CliRunner().invoke(cli, ["stabilize", video, "-o", str(tmp_path / "b"), "-q", "--no-side-by-side"])
+    assert r.exit_code == 0 and "no effect" not in r.output

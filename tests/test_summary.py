@@ -46,6 +46,9 @@ def test_a_model_dropped_for_much_of_the_flight_is_said() -> None:
                 "y": {"final_weight": 1.0, "frames_below_half": 0, "first_frame_below_half": None}}
     (w,) = run_warnings(_series(0.0, 10.0), 10.0, 300, fallback)
     assert "channel x for 50 %" in w
+    assert "time offset first (--controls-offset auto)" in w  # the first suspect of a given offset
+    (w,) = run_warnings(_series(0.0, 10.0), 10.0, 300, fallback, offset_found=True)
+    assert "--controls-offset" not in w and "stabcli identify" in w
 
 
 def test_the_cli_prints_the_millisecond_warning(tiny_flight: Path, tmp_path: Path) -> None:

@@ -79,6 +79,8 @@ def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | s
 
     out_dir, quiet, controls = output.output_dir, output.quiet, commands.controls
     _check_arguments(videos, controls.path, controls.pattern, out_dir)
+    if not controls.given:
+        _warn_unused_log_options()
     if controls.pattern is not None:
         try:
             pattern_path(controls.pattern, videos[0])
@@ -130,6 +132,21 @@ def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | s
         sys.exit(1)
     if any(r.summary is not None and r.summary.incomplete for r in results):
         sys.exit(EXIT_INCOMPLETE)
+
+
+#: The options that only mean something with a control log (the parameter names click gives them).
+_LOG_OPTIONS = {"model_path": "--model", "controls_offset": "--controls-offset", "sync_window": "--sync-window",
+                "topic": "--topic", "mapping": "--map"}
+
+
+def _warn_unused_log_options() -> None:
+    """A log option given without ``--controls`` is a mistake a user should hear about, not a silent no-op."""
+    ctx = click.get_current_context()
+    given = [flag for name, flag in _LOG_OPTIONS.items()
+             if ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE]
+    if given:
+        click.echo(f"warning: {', '.join(given)} {'has' if len(given) == 1 else 'have'} no effect without "
+                   f"--controls (or --controls-pattern): no control log is read", err=True)
 
 
 def _check_arguments(videos: tuple[Path, ...], controls: Path | None, pattern: str | None, out_dir: Path) -> None:

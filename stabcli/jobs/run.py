@@ -324,7 +324,9 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
         method=job.method.name,
         crop_factor=round(decisions.zoom.value, 6),
         crop=crop_report(job.config, decisions, tally.zooms),
-        warnings=(run_warnings(job.controls, tally.last_us / 1e6, tally.frames, fallback)
+        warnings=(run_warnings(job.controls, tally.last_us / 1e6, tally.frames, fallback,
+                               offset_found=decisions.offset is not None
+                               and decisions.offset.reason.startswith("auto"))
                   + log_warnings(job.controls, log_info) + list(decisions.warnings)),
         horizon={"mode": decisions.horizon.value, "how": decisions.horizon.reason},
         shake={**dict(decisions.shake.details), "how": decisions.shake.reason},

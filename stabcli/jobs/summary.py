@@ -131,7 +131,7 @@ def zoom_words(zoom: float, dynamic: dict[str, Any] | None = None) -> str:
 
 
 def run_warnings(controls: ControlSeries | None, video_span_s: float, frames: int,
-                 fallback: dict[str, dict[str, Any]]) -> list[str]:
+                 fallback: dict[str, dict[str, Any]], *, offset_found: bool = False) -> list[str]:
     """What a user should hear about a finished run (the summary's ``warnings``; the CLI prints them).
 
     * The log's time span does not fit the video's: times in milliseconds (the
@@ -140,6 +140,8 @@ def run_warnings(controls: ControlSeries | None, video_span_s: float, frames: in
     * The command model was dropped (weight below 0.5) on a channel for more
       than :data:`DROPPED_WARNING_SHARE` of the frames: its commands did not
       explain the measured motion, so that channel ran as the no-input filter.
+      The first suspect is the log's time offset, unless ``--controls-offset
+      auto`` found it (``offset_found``): then the model or ``--map``.
     """
     out: list[str] = []
     if controls is not None and len(controls.times_us) > 1 and video_span_s > 0:
@@ -158,9 +160,11 @@ def run_warnings(controls: ControlSeries | None, video_span_s: float, frames: in
     for channel, report in fallback.items():
         share = report.get("frames_below_half", 0) / max(1, frames)
         if share > DROPPED_WARNING_SHARE:
+            then = ("identify the vehicle (stabcli identify) or check --map" if offset_found else
+                    "check the log's time offset first (--controls-offset auto), then identify the vehicle "
+                    "(stabcli identify) or check --map")
             out.append(f"the command model was dropped on channel {channel} for {100 * share:.0f} % of the flight "
-                       f"(its commands did not explain the measured motion there): identify the vehicle "
-                       f"(stabcli identify) or check --map")
+                       f"(its commands did not explain the measured motion there): {then}")
     return out
 
 
