@@ -183,8 +183,11 @@ def _credible(fit: ChannelFit, prob: ChannelProblem, log: MotionTrack, folds: in
         doubts = {f.command: why for f in fit.inputs if (why := input_doubt(f))}
         if not doubts:
             break
-        reasons += doubts.values()
-        keep = tuple(f.command for f in fit.inputs if f.command not in doubts)
+        # One input at a time, the worst first (at a bound, else the least determined time constant):
+        # an input fitted to what another one explains blurs the other's fit too.
+        worst = max((f for f in fit.inputs if f.command in doubts), key=_doubt_rank)
+        reasons.append(doubts[worst.command])
+        keep = tuple(f.command for f in fit.inputs if f.command != worst.command)
         if not keep:
             return _rejected(fit, "; ".join(reasons))
         stalled = fit.stalled_s
@@ -195,6 +198,13 @@ def _credible(fit: ChannelFit, prob: ChannelProblem, log: MotionTrack, folds: in
                        f"{MIN_VALIDATED_R2:g}")
         return _rejected(fit, "; ".join(reasons))
     return fit
+
+
+def _doubt_rank(f: InputFit) -> float:
+    """How doubtful a doubtful input is: at a bound above all, else its time constant's relative error."""
+    if f.tp_s >= AT_BOUND * TP_MAX_S or f.td_s >= AT_BOUND * TD_MAX_S:
+        return math.inf
+    return f.tp_std / f.tp_s if math.isfinite(f.tp_std) and f.tp_s > 0 else math.inf
 
 
 def _rejected(fit: ChannelFit, reason: str) -> ChannelFit:
