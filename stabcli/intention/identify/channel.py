@@ -52,7 +52,7 @@ STALL_PASSES = 2
 #: RMSE 10 % below no input can still be a negative R^2 when the measured velocity has a mean) ...
 MIN_VALIDATED_R2 = 0.1
 #: ... and each input's time constant and dead time are inside the fit's bounds (below this share of
-#: the upper bound) and its time constant is determined (standard error at most the value).
+#: the upper bound).
 AT_BOUND = 0.99
 
 
@@ -126,14 +126,12 @@ class ChannelFit:
 
 
 def input_doubt(f: InputFit) -> str:
-    """Why a fitted input is no fit (empty when it is one): a time constant or dead time at its bound,
-    or a time constant whose standard error exceeds it."""
+    """Why a fitted input is no fit (empty when it is one): a time constant or dead time at its bound
+    (a command fitted to the slow drift of the path, not a response to it)."""
     if f.tp_s >= AT_BOUND * TP_MAX_S:
         return f"{f.command}: its time constant {f.tp_s:.3f} s is at the fit's bound ({TP_MAX_S:g} s)"
     if f.td_s >= AT_BOUND * TD_MAX_S:
         return f"{f.command}: its dead time {f.td_s:.3f} s is at the fit's bound ({TD_MAX_S:g} s)"
-    if not (math.isfinite(f.tp_std) and f.tp_std <= f.tp_s):
-        return f"{f.command}: its time constant {f.tp_s:.3f} +- {f.tp_std:.3g} s is not determined"
     return ""
 
 
@@ -183,31 +181,30 @@ def _credible(fit: ChannelFit, prob: ChannelProblem, log: MotionTrack, folds: in
         doubts = {f.command: why for f in fit.inputs if (why := input_doubt(f))}
         if not doubts:
             break
-        # One input at a time, the worst first (at a bound, else the least determined time constant):
-        # an input fitted to what another one explains blurs the other's fit too.
+        # One input at a time, the worst first (the time constant furthest beyond its bound, then the
+        # dead time): an input fitted to what another one explains blurs the other's fit too.
         worst = max((f for f in fit.inputs if f.command in doubts), key=_doubt_rank)
         reasons.append(doubts[worst.command])
         keep = tuple(f.command for f in fit.inputs if f.command != worst.command)
         if not keep:
-            return _rejected(fit, "; ".join(reasons))
+            return rejected_fit(fit, "; ".join(reasons))
         stalled = fit.stalled_s
         fit = _identify_pass(prob, log, keep, False, folds, grids, min_levels)
         fit.stalled_s = stalled
     if fit.inputs and not fit.r2 >= MIN_VALIDATED_R2:
         reasons.append(f"{'+'.join(f.command for f in fit.inputs)}: held-out R2 {fit.r2:.3f} is below "
                        f"{MIN_VALIDATED_R2:g}")
-        return _rejected(fit, "; ".join(reasons))
+        return rejected_fit(fit, "; ".join(reasons))
     return fit
 
 
 def _doubt_rank(f: InputFit) -> float:
-    """How doubtful a doubtful input is: at a bound above all, else its time constant's relative error."""
-    if f.tp_s >= AT_BOUND * TP_MAX_S or f.td_s >= AT_BOUND * TD_MAX_S:
-        return math.inf
-    return f.tp_std / f.tp_s if math.isfinite(f.tp_std) and f.tp_s > 0 else math.inf
+    """How doubtful a doubtful input is: its time constant's share of the bound, then its dead time's."""
+    return max(f.tp_s / TP_MAX_S, f.td_s / TD_MAX_S)
 
 
-def _rejected(fit: ChannelFit, reason: str) -> ChannelFit:
+def rejected_fit(fit: ChannelFit, reason: str) -> ChannelFit:
+    """``fit`` rejected: no inputs, the reason in ``rejected`` (the measured velocity and errors kept)."""
     return ChannelFit(channel=fit.channel, inputs=[], r2=fit.r2, nrmse=math.nan, validation_rmse=fit.none_rmse,
                       none_rmse=fit.none_rmse, candidates=fit.candidates, time_s=fit.time_s,
                       measured_velocity=fit.measured_velocity, model_velocity=np.zeros_like(fit.measured_velocity),

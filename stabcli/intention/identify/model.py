@@ -10,8 +10,10 @@ fit report; :func:`check_loadable` makes sure ``--model`` will read it back.
 
 from __future__ import annotations
 
-from stabcli.errors import InputError, ModelError
-from stabcli.intention.identify.channel import IMPROVEMENT, ChannelFit, identify_channel
+import numpy as np
+
+from stabcli.errors import ConfigError, ControlLogError, InputError, ModelError
+from stabcli.intention.identify.channel import IMPROVEMENT, ChannelFit, identify_channel, rejected_fit
 from stabcli.intention.identify.excitation import MIN_LEVELS, check_excitation, excitation, is_excited
 from stabcli.intention.identify.problem import Array, level_axes, log_samples
 from stabcli.intention.identify.report import fit_report, validation_json
@@ -22,6 +24,14 @@ from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, MotionTrack
 
 #: Minimum flight length accepted, seconds.
 MIN_SECONDS = 8.0
+#: A channel's fitted commands must explain its motion best at the log's own alignment: the sync
+#: (:func:`~stabcli.intention.sync.estimate_offset`) of the channel's model searches +- this (s) ...
+ALIGNMENT_WINDOW_S = 3.0
+#: ... and must peak within this many frame intervals of 0. The fit chose its dead time at the
+#: log's alignment, so a real response peaks there; a chance fit of another flight's commands to
+#: the path's wander peaks elsewhere (2-16 frames away on stabcli's own unrelated synthetic pairs,
+#: within one frame on their true logs: docs/decisions.md, ALIGNMENT_FRAMES).
+ALIGNMENT_FRAMES = 1.05
 
 
 def load_fitting_libraries() -> None:
@@ -80,16 +90,17 @@ def identify_model(log: MotionTrack, source: str = "flight",
         if channel in ("x", "y") and not levelled and not any(cf.inputs for cf in fits if cf.channel == "angle"):
             log, levelled = level_axes(log), True
         if mapping is None or channel not in mapping:
-            fits.append(identify_channel(log, channel, response_grids=grids, min_levels=min_levels))
+            cf = identify_channel(log, channel, response_grids=grids, min_levels=min_levels)
         elif mapping[channel]:
-            fits.append(identify_channel(log, channel, commands=mapping[channel], search=False,
-                                         response_grids=grids, min_levels=min_levels))
-    channels = {}
-    for cf in fits:
+            cf = identify_channel(log, channel, commands=mapping[channel], search=False,
+                                  response_grids=grids, min_levels=min_levels)
+        else:
+            continue
         if cf.inputs:
-            inputs = tuple(InputModel(f.command, f.static, Fopdt(f.kp, f.tp_s, f.td_s), validation_json(cf, f))
-                           for f in cf.inputs)
-            channels[cf.channel] = ChannelModel(cf.channel, inputs)
+            doubt = alignment_doubt(log, _channel_model(cf))
+            cf = rejected_fit(cf, doubt) if doubt else cf
+        fits.append(cf)
+    channels = {cf.channel: _channel_model(cf) for cf in fits if cf.inputs}
     if not channels:
         rejected = "; ".join(f"{cf.channel}: {cf.rejected}" for cf in fits if cf.rejected)
         why = (f"no credible fit ({rejected})" if rejected else
@@ -105,6 +116,33 @@ def identify_model(log: MotionTrack, source: str = "flight",
                          extra=extra)
     check_loadable(model, source)
     return model, fits
+
+
+def _channel_model(cf: ChannelFit) -> ChannelModel:
+    return ChannelModel(cf.channel, tuple(InputModel(f.command, f.static, Fopdt(f.kp, f.tp_s, f.td_s),
+                                                     validation_json(cf, f)) for f in cf.inputs))
+
+
+def alignment_doubt(log: MotionTrack, channel: ChannelModel) -> str:
+    """Why a channel's fitted commands look like a chance fit (empty when they do not): their sync
+    over +- :data:`ALIGNMENT_WINDOW_S` peaks more than :data:`ALIGNMENT_FRAMES` frame intervals away
+    from the log's alignment, or has no confidence at all."""
+    from stabcli.intention.sync import estimate_offset
+
+    t, commands = log_samples(log)
+    dt = float(np.median(np.diff(log.time_s)))
+    try:
+        res = estimate_offset(log.time_s, log.poses, log.width, t, commands,
+                              VehicleModel(channels={channel.name: channel}),
+                              window_s=(-ALIGNMENT_WINDOW_S, ALIGNMENT_WINDOW_S), min_confidence=0.0,
+                              valid=log.valid)
+    except (ControlLogError, ConfigError) as exc:
+        return f"its alignment with the motion could not be checked ({exc})"
+    used = "+".join(i.command for i in channel.inputs)
+    if abs(res.offset_s) > ALIGNMENT_FRAMES * dt or not res.confidence > 0.0:
+        return (f"{used}: the commands explain the motion best {res.offset_s:+.3f} s away from the log's alignment "
+                f"(confidence {res.confidence:.2f}): a chance fit (another flight's log, or a wrong offset)")
+    return ""
 
 
 def check_loadable(model: VehicleModel, source: str) -> None:
