@@ -67,12 +67,9 @@ def test_the_cli_prints_the_millisecond_warning(tiny_flight: Path, tmp_path: Pat
 def test_a_control_log_cut_short_is_said_and_exits_3(tiny_flight: Path, tmp_path: Path) -> None:
     """A .bbl without its end marker: the frames up to the cut are used, the summary's warnings say it,
     and the run ends with exit 3 (an input was incomplete), as a truncated video does."""
-    import pytest
 
-    from tests.test_flightlog import HAS_ORANGEBOX, bb_log, bb_rows, write_bbl
+    from tests.test_flightlog import bb_log, bb_rows, write_bbl
 
-    if not HAS_ORANGEBOX:
-        pytest.skip("orangebox is not installed (stabcli[blackbox])")
     rows = list(csv.DictReader((tiny_flight / "controls.csv").open()))
     cmds = [(float(r["roll"]), float(r["pitch"]), float(r["yaw"]), float(r["altitude"])) for r in rows]
     full = bb_log(bb_rows(cmds[: len(cmds) // 2]), end=False)

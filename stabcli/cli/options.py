@@ -340,7 +340,7 @@ class Commands:
 
 
 def _commands(controls: Path | None, controls_offset: float | str, sync_window: float, topic: str,
-              mapping: str | None, controls_pattern: str | None = None) -> Commands:
+              mapping: str | None, log: int | None = None, controls_pattern: str | None = None) -> Commands:
     from stabcli.io.logs.mapping import check_map_spec
     from stabcli.jobs.settings import ControlsOptions
 
@@ -349,11 +349,12 @@ def _commands(controls: Path | None, controls_offset: float | str, sync_window: 
     except ConfigError as exc:
         raise click.BadParameter(str(exc), param_hint="--map") from None
     return Commands(ControlsOptions(path=controls, pattern=controls_pattern, offset=controls_offset,  # type: ignore[arg-type]
-                                    sync_window_s=sync_window, topic=topic, mapping=log_map), channels)
+                                    sync_window_s=sync_window, topic=topic, mapping=log_map, log=log),
+                    channels)
 
 
 def commands_options(required: bool, pattern_help: str | None = None) -> Callable[[F], F]:
-    """--controls, --controls-offset, --sync-window, --topic, --map (and with ``pattern_help``,
+    """--controls, --controls-offset, --sync-window, --topic, --log, --map (and with ``pattern_help``,
     --controls-pattern): ``commands``."""
     opts = [
         click.option("--controls", type=ControlsPath, required=required, default=None,
@@ -374,9 +375,13 @@ def commands_options(required: bool, pattern_help: str | None = None) -> Callabl
         click.option("--topic", default="/cmd_vel", show_default=True,
                      help="Topic of the commands in an MCAP file or ROS bag (geometry_msgs Twist or TwistStamped). "
                           "In a flight-controller log the sticks unless given: blackbox rcCommand or setpoint "
-                          "(N or rcCommand:N: the N-th log of the file), ULog manual_control_setpoint, "
+                          "(N or rcCommand:N, the older spelling of --log N), ULog manual_control_setpoint, "
                           "vehicle_rates_setpoint, vehicle_attitude_setpoint or any topic with --map (NAME:I: "
                           "instance I), dataflash RCIN, ATT, RATE or any message with --map."),
+        click.option("--log", "log", type=click.IntRange(1, 1_000_000), default=None, metavar="N",
+                     help="The N-th log of a file holding several (a Betaflight/INAV blackbox file from the "
+                          "flash: one log per arming). Without it such a file is refused with the list of its "
+                          "logs, each with its duration and start time."),
         click.option("--map", "mapping", default=None, metavar="SPEC",
                      help="Where each command comes from: comma-separated NAME=SOURCE items. SOURCE is a "
                           "message field (ROS logs; default: roll=-linear.y, pitch=linear.x, yaw=-angular.z, "

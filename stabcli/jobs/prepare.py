@@ -65,7 +65,8 @@ def input_plan(settings: RunSettings, has_log: bool) -> InputPlan:
 
 def read_log(path: Path, options: ControlsOptions, offset_s: float = 0.0) -> tuple[ControlSeries, dict[str, Any]]:
     """Read a control log with the run's topic and mapping, shifted by ``offset_s``."""
-    return read_controls(path, topic=options.topic, mapping=options.mapping, offset_s=offset_s)
+    return read_controls(path, topic=options.topic, mapping=options.mapping, offset_s=offset_s,
+                         log_number=options.log)
 
 
 def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback | None = None) -> StabilizeJob:

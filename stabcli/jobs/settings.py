@@ -76,6 +76,8 @@ class ControlsOptions:
         With ``offset="auto"``: offsets searched within +- this.
     topic, mapping : str, str or None
         MCAP/bag topic and the ``--map`` spec (its log items).
+    log : int or None
+        The log of a file holding several (``--log N``, blackbox), from 1.
     """
 
     path: Path | None = None
@@ -84,6 +86,7 @@ class ControlsOptions:
     sync_window_s: float = 10.0
     topic: str = "/cmd_vel"
     mapping: str | None = None
+    log: int | None = None
 
     @property
     def given(self) -> bool:

@@ -30,9 +30,11 @@ Modules, each importing only those listed before it:
   whole record), ``padding_bytes`` and ``dropped_bad_times`` in its ``extra``.
 * :mod:`~stabcli.io.logs.blackbox`, :mod:`~stabcli.io.logs.ulog`,
   :mod:`~stabcli.io.logs.dataflash`, :mod:`~stabcli.io.logs.edgetx`: Betaflight/INAV
-  blackbox (binary with ``orangebox``, or ``blackbox_decode`` CSV), PX4 ULog
+  blackbox (binary with ``telemetry-parser``, or ``blackbox_decode`` CSV), PX4 ULog
   (``pyulog``), ArduPilot dataflash (``pymavlink``) and EdgeTX/OpenTX radio logs;
   the libraries are imported when a log of that format is read.
+  :mod:`~stabcli.io.logs.sticks`: the throttle centred on its hover point, and
+  the take-off time (after flightlog, before blackbox).
 * :mod:`~stabcli.io.logs.reader`: :func:`~stabcli.io.logs.reader.detect_format`
   and :func:`~stabcli.io.logs.reader.read_controls`, which reads a log of any
   of these formats.

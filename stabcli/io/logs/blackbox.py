@@ -2,16 +2,21 @@
 
 A blackbox log records, at hundreds of hertz, the main frame fields
 ``loopIteration, time, axisP[0..2], ..., rcCommand[0..3], setpoint[0..3],
-gyroADC[0..2], ...``. The binary form is decoded with ``orangebox`` (an
-optional package: ``pip install 'stabcli[blackbox]'``; GPL-3.0, so not in
-the default install); the CSV that ``blackbox_decode`` writes (header
-``loopIteration, time (us), axisP[0], ...``) is read with stabcli's own CSV
-parser (:mod:`stabcli.io.logs.csvlog`) and needs nothing.
+gyroADC[0..2], ...``. The binary form is decoded with ``telemetry-parser``
+(MIT/Apache-2.0, the parser behind Gyroflow; a default dependency), one log
+at a time, through its text output (``telemetry(human_readable=True)``: a
+fraction of the time and memory of its dicts, one per sample); the CSV that
+``blackbox_decode`` writes (header ``loopIteration, time (us), axisP[0], ...``)
+is read with stabcli's own CSV parser (:mod:`stabcli.io.logs.csvlog`).
+Both give the gyro, ``gyroADC`` (deg/s, x forward, y left, z up) in rad/s,
+as ``FcControls.gyro``; :func:`read_blackbox_gyro` reads it from a log
+without sticks (Gyroflow's blackbox preset turns RC logging off, and such a
+log is refused by :func:`read_blackbox` in one line saying so).
 
 Topics and default mappings
 ---------------------------
 ``--topic`` picks what the commands are taken from (the field names are
-orangebox's and ``blackbox_decode``'s):
+the log's and ``blackbox_decode``'s):
 
 * ``rcCommand`` (the default), the sticks after deadband and expo: roll and
   pitch ``-500..500`` (+ = stick right / forward), yaw ``-500..500`` with
@@ -26,7 +31,7 @@ orangebox's and ``blackbox_decode``'s):
   roll       ``rcCommand[0]/500``            +-500 full stick, + is right
   pitch      ``rcCommand[1]/500``            + is stick forward (nose down)
   yaw        ``-rcCommand[2]/500``           Betaflight/INAV yaw + is left
-  altitude   ``(rcCommand[3]-1500)/500``     throttle around mid-stick, + climbs
+  altitude   ``(rcCommand[3]-hover)/h``      throttle around its hover point, + climbs
   =========  ==============================  =====================================
 
 * ``setpoint``, the rate setpoints of the PID loop in deg/s (and throttle
@@ -35,12 +40,18 @@ orangebox's and ``blackbox_decode``'s):
   (4.3's "Actual" rates; 4.2's default rc_rate 1.0 / super rate 0.7 give
   667 deg/s), so on default rates full stick is about +-1 as for
   ``rcCommand``: ``roll=setpoint[0]/670, pitch=setpoint[1]/670,
-  yaw=-setpoint[2]/670, altitude=(setpoint[3]-500)/500``.
+  yaw=-setpoint[2]/670``, altitude around the hover point as for ``rcCommand``.
 
-A binary file may hold several logs (one per arming). ``--topic N`` (or
-``rcCommand:N``, ``setpoint:N``) reads the N-th, from 1; a file with several
-logs and no number is refused with the list of its logs, since the commands
-of the wrong flight would silently spoil the result.
+The altitude's hover point ``hover`` and scale ``h``, and the take-off time,
+follow the rule of :mod:`stabcli.io.logs.sticks` (a ``--map`` item for
+``altitude`` replaces them).
+
+A binary file may hold several logs (one per arming). ``--log N`` reads the
+N-th, from 1 (the older spellings ``--topic N``, ``rcCommand:N`` and
+``setpoint:N`` still work); a file with several logs and no number is
+refused with the list of its logs, each with its duration, the boot-clock
+time of its first frame and its UTC start when the header has one, since
+the commands of the wrong flight would silently spoil the result.
 
 Clock
 -----
@@ -53,28 +64,30 @@ A ``blackbox_decode`` CSV has no such header, so no absolute time.
 A log cut short (a battery pulled, a crash: no "End of log" marker) is read
 up to its last whole frame, with a warning (``complete`` false in the
 result); a log with no frame is an error. A zero/0xFF fill after the last
-frame (an SD card's unused space) is not given to orangebox, and where the
-frames stop being valid (no valid frame in 256 kB: random bytes, an older
-file's leftovers) the rest of the log is taken as padding, with a warning;
-``padding_bytes`` counts what was not read as frames.
+log (an SD card's unused space) is not given to the parser;
+``padding_bytes`` counts the bytes after the end marker (or the fill).
+telemetry-parser ends a log where its time or loop iteration goes back
+(damage, or the 32-bit clock's wrap after 71.6 minutes of power-on): the
+frames after it are not read.
 """
 
 from __future__ import annotations
 
-import array
 import contextlib
 import dataclasses
 import logging
 import math
 import mmap
 import os
+import re
+import tempfile
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from stabcli.errors import ControlLogError, StabcliError
+from stabcli.errors import ConfigError, ControlLogError, StabcliError
 from stabcli.io.logs.csvlog import MAX_LINE_BYTES, read_csv_log
 from stabcli.io.logs.flightlog import (
     FcControls,
@@ -87,13 +100,14 @@ from stabcli.io.logs.flightlog import (
     missing_package,
     needs_regular_file,
     no_topic,
-    quiet_library,
     split_topic,
     usable_times,
 )
 from stabcli.io.logs.mapping import Mapping, Source, parse_mapping
 from stabcli.io.logs.messages import format_s, format_size, read_error
-from stabcli.io.logs.padding import fill_start, noise_start, records_copy
+from stabcli.io.logs.padding import fill_start, noise_start
+from stabcli.io.logs.series import GyroSeries
+from stabcli.io.logs.sticks import THROTTLE, hover_source, sticks_mapping
 from stabcli.io.logs.stream import LogStream, is_stream
 from stabcli.types import COMMAND_NAMES
 
@@ -105,6 +119,7 @@ __all__ = [
     "is_blackbox_csv_header",
     "read_blackbox",
     "read_blackbox_csv",
+    "read_blackbox_gyro",
 ]
 
 log = logging.getLogger(__name__)
@@ -154,83 +169,106 @@ def _preset(name: str | None, where: str) -> Preset:
 
 
 def read_blackbox(path: Path, *, topic: str | None = None, mapping: Mapping | str | None = None,
-                  default_topic: str | None = None) -> FcControls:
-    """Read control commands from a binary blackbox log (``.bbl``, ``.bfl``, ``.txt``).
+                  default_topic: str | None = None, log_number: int | None = None) -> FcControls:
+    """Read control commands (and the gyro) from a binary blackbox log (``.bbl``, ``.bfl``, ``.txt``).
 
     Parameters
     ----------
     path : pathlib.Path
     topic : str or None, optional
         ``rcCommand`` (default), ``setpoint``, optionally ``:N`` for the N-th
-        log of the file, or ``N`` alone.
+        log of the file, or ``N`` alone (the older spelling of ``log_number``).
     mapping : Mapping or str or None, optional
         A ``--map`` spec overriding the topic's default mapping.
     default_topic : str or None, optional
         A topic value that means "the default" (the CLI's ROS default).
+    log_number : int or None, optional
+        The log of the file to read, from 1 (``--log N``).
 
     Returns
     -------
     FcControls
+        ``gyro`` holds ``gyroADC`` when the log has it; ``extra`` the log's
+        number and count, ``padding_bytes`` and the take-off facts of
+        :func:`ground_and_hover`.
 
     Raises
     ------
     ControlLogError
         If the file cannot be read, is not a blackbox log, holds several
-        logs and none was chosen, has no frames, lacks a mapped field or
-        holds a non-finite value. The message starts with the path.
+        logs and none was chosen, has no frames, lacks a mapped field (or
+        holds no sticks at all: RC logging off) or holds a non-finite value.
+        The message starts with the path.
     ConfigError
-        If ``orangebox`` is not installed or the mapping spec is bad.
+        If the mapping spec is bad, or the log is chosen twice differently.
     """
     name = str(path)
     tname, number = split_topic(topic, default_topic)
+    number = _one_number(name, number, log_number)
     preset = _preset(tname, name)
+    log_ = _open_log(path, name, number)
+    return _controls(log_, name, preset, mapping)
+
+
+def read_blackbox_gyro(path: Path, *, log_number: int | None = None) -> GyroSeries:
+    """The gyro of a binary blackbox log alone, on its boot clock (microseconds): a log without sticks too.
+
+    Raises
+    ------
+    ControlLogError
+        As :func:`read_blackbox`, and when the log has no ``gyroADC``.
+    """
+    name = str(path)
+    log_ = _open_log(path, name, log_number)
+    gyro = _gyro(log_)
+    if gyro is None:
+        raise ControlLogError(f"{log_.where}: no gyro (gyroADC) in the log")
+    return gyro
+
+
+def _one_number(name: str, number: int | None, log_number: int | None) -> int | None:
+    if log_number is not None and number is not None and log_number != number:
+        raise ConfigError(f"{name}: log {log_number} (--log) and log {number} (--topic) both chosen; give one")
+    return log_number if log_number is not None else number
+
+
+@dataclasses.dataclass
+class _Log:
+    """One log of a blackbox file as telemetry-parser decodes it: its tags as text, and where it is."""
+
+    tags: dict[str, Any]
+    index: int
+    count: int
+    where: str
+    complete: bool
+    padding: int
+    table: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+
+
+def _open_log(path: Path, name: str, number: int | None) -> _Log:
     if number is not None and number < 1:
-        raise ControlLogError(f"{name}: log numbers start at 1 (--topic {preset.topic}:1 is the first log)")
-    try:
-        from orangebox import Parser
-        from orangebox.reader import Reader
-    except ImportError as exc:
-        raise missing_package("Betaflight/INAV blackbox logs", "orangebox", "blackbox") from exc
+        raise ControlLogError(f"{name}: log numbers start at 1 (--log 1 is the first log)")
     _check_head(path, name)
     try:
         size = os.path.getsize(name)
-        with open(name, "rb") as fh:
-            fill = fill_start(fh, size)
-            noise = noise_start(fh, fill)
-        # The last frame may end in zero bytes: keep a frame's worth of the fill.
-        keep = min(size, fill + _MAX_FRAME_BYTES) if noise == fill else noise
-        copy = size - keep >= _COPY_FROM
-        with (records_copy(name, keep) if copy else contextlib.nullcontext(name)) as source, \
-                quiet_library(name, ("orangebox",)):
-            reader = Reader(source, None)
-            count = int(reader.log_count)
-            if count == 0:  # pragma: no cover - the magic check above finds at least one
-                raise ControlLogError(f"{name}: not a blackbox log (no 'H Product:Blackbox' header)")
-            index = _log_index(reader, number, count, name, preset, keep)
-            reader.set_log_index(index)
-            last = index == count
-            n_bytes = len(reader)
-            end = n_bytes - (0 if copy or not last else size - keep)  # the frames, before a fill
-            tail = (size - keep if copy else 0) if last else 0  # the fill bytes not in the frames read
-            facts: dict[str, Any] = {"fill": size - fill if last else 0, "total": n_bytes + tail,
-                                     "noisy": last and noise < fill}
-            if _FAST_BOUNDS and all(hasattr(reader, a) for a in _READER_STATE):
-                parser = Parser(reader)  # reads the log the reader stands at
-                return _decode(parser, _Bounds(reader, end), index, count, name, preset, mapping, **facts)
-            with open(source, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mapped, \
-                    memoryview(mapped) as whole:
-                start = _frame_start(reader, index, count, len(mapped))
-                with whole[start:start + n_bytes] as data:
-                    guard = _Guard(reader, data, end)
-                    return _decode(Parser(guard), guard, index, count, name, preset, mapping, **facts)
+        starts = _log_starts(name)
+        count = len(starts)
+        if number is not None and number > count:
+            raise ControlLogError(f"{name}: has {_logs(count)}; there is no log {number} "
+                                  f"({_log_list(name, starts, size)})")
+        if number is None and count > 1:
+            raise ControlLogError(
+                f"{name}: holds {count} logs ({_log_list(name, starts, size)}); choose one with --log N "
+                f"(N from 1 to {count})")
+        index = number or 1
+        where = f"{name}: log {index}" if count > 1 else name
+        return _parse_log(name, starts, index, size, where)
     except StabcliError:
         raise
     except MemoryError as exc:
         raise ControlLogError(f"{name}: not enough memory to read this blackbox log") from exc
     except OSError as exc:
         raise read_error(name, exc) from exc
-    except Exception as exc:  # orangebox raises many kinds on damaged headers
-        raise ControlLogError(f"{name}: corrupt blackbox log ({describe(exc)})") from exc
 
 
 def _check_head(path: Path, name: str) -> None:
@@ -247,270 +285,230 @@ def _check_head(path: Path, name: str) -> None:
         raise ControlLogError(f"{name}: not a blackbox log (it does not start with 'H Product:Blackbox')")
 
 
-def _log_index(reader: Any, number: int | None, count: int, name: str, preset: Preset, size: int) -> int:
-    if number is not None:
-        if number > count:
-            raise ControlLogError(f"{name}: has {_logs(count)}; there is no log {number} ({_log_list(reader, count, size)})")
-        return number
-    if count == 1:
-        return 1
-    raise ControlLogError(
-        f"{name}: holds {count} logs ({_log_list(reader, count, size)}); choose one with --topic N or "
-        f"--topic {preset.topic}:N (N from 1 to {count})"
-    )
+def _log_starts(name: str) -> list[int]:
+    """Where each log of the file begins: every ``H Product:Blackbox`` (the first at 0)."""
+    starts = []
+    with open(name, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
+        at = data.find(BLACKBOX_MAGIC)
+        while at >= 0:
+            starts.append(at)
+            at = data.find(BLACKBOX_MAGIC, at + len(BLACKBOX_MAGIC))
+    return starts
 
 
 def _logs(count: int) -> str:
     return "1 log" if count == 1 else f"{count} logs"
 
 
-def _log_list(reader: Any, count: int, size: int) -> str:
-    """``1: 25 kB, started 2022-02-05 21:40:10 UTC; 2: ...`` from each log's headers (no frame decoded)."""
-    pointers = list(reader.log_pointers)
+def _log_list(name: str, starts: list[int], size: int) -> str:
+    """``1: 65.9 s, frames from 220.2 s after boot, started 2022-02-05 21:36:29 UTC; 2: ...`` (each log decoded)."""
     items = []
+    count = len(starts)
     for i in range(1, count + 1):
-        end = pointers[i] if i < count else size
-        text = f"{i}: {format_size(max(0, end - pointers[i - 1]))}"
-        try:
-            reader.set_log_index(i)
-            start = _start_datetime(reader.headers.get("Log start datetime"))
-        except Exception:
-            start = None
-        if start is not None:
-            text += f", started {datetime.fromtimestamp(start / 1e6, UTC):%Y-%m-%d %H:%M:%S} UTC"
-        items.append(text)
-        if len(items) >= _LOGS_SHOWN and count > _LOGS_SHOWN:
+        if i > _LOGS_SHOWN:
             items.append(f"and {count - _LOGS_SHOWN} more")
             break
+        try:
+            one = _parse_log(name, starts, i, size, f"{name}: log {i}")
+            t = _time(one)[:, 1]
+            text = f"{i}: {(t[-1] - t[0]) / 1e6:.1f} s long, from {t[0] / 1e6:.1f} s after boot"
+            start = _start_datetime(_headers(one).get("Log start datetime"))
+            if start is not None:
+                text += f", started {datetime.fromtimestamp(start / 1e6, UTC):%Y-%m-%d %H:%M:%S} UTC"
+        except StabcliError:
+            text = f"{i}: unreadable"
+        items.append(text)
     return "; ".join(items)
 
 
 _LOGS_SHOWN = 12
+_END_OF_LOG = b"End of log\x00"
+_MAX_FRAME_BYTES = 256  # a frame's worth of a zero/0xFF fill kept: the last frame may end in zero bytes
+_TAIL = 4096  # bytes at a log's end searched for its end marker
 
 
-class _Guard:
-    """The bytes of one blackbox log as orangebox's parser reads them: they end at :attr:`limit`.
-
-    orangebox reads a log byte by byte and, where bytes are not frames,
-    retries one byte further on (seeking back): seconds per megabyte of
-    padding, and random bytes decode now and then to a frame of nonsense.
-    :func:`_decode` moves the limit on as frames prove valid, to at most
-    :data:`_STRETCH` bytes past the last valid frame, so a stretch without
-    one ends the log. :attr:`seeks` counts the parser's retries. The bytes
-    are those orangebox's reader holds (the log's frames, after its headers),
-    read from a map of the file (only the pages parsed are loaded);
-    everything else is asked of that reader.
-
-    Parameters
-    ----------
-    reader : orangebox.reader.Reader
-        Standing at the chosen log.
-    data : memoryview
-        The log's frame bytes (of a map of the file).
-    end : int
-        How many frame bytes there are (before a zero/0xFF fill).
-    """
-
-    __slots__ = ("_data", "_reader", "end", "limit", "pos", "seeks")
-
-    def __init__(self, reader: Any, data: memoryview, end: int) -> None:
-        self._reader = reader
-        self._data = data
-        self.pos = 0
-        self.end = end
-        self.limit = min(end, _STRETCH)
-        self.seeks = 0
-
-    def __iter__(self) -> _Guard:
-        return self
-
-    def __next__(self) -> int | None:
-        pos = self.pos
-        if pos >= self.limit:
-            return None  # what orangebox's reader returns at the end of its bytes
-        self.pos = pos + 1
-        return self._data[pos]
-
-    def seek(self, n: int) -> None:
-        self.seeks += 1
-        self.pos = n
-
-    def tell(self) -> int:
-        return self.pos
-
-    def value(self) -> int:
-        if self.pos >= self.end:
-            raise IndexError("no byte after the last frame")  # as orangebox's reader at its end
-        return self._data[self.pos]
-
-    def has_subsequent(self, data: bytes) -> bool:
-        return self._data[self.pos:self.pos + len(data)] == data
-
-    def __len__(self) -> int:
-        return self.end
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._reader, name)
+def _parse_log(name: str, starts: list[int], index: int, size: int, where: str) -> _Log:
+    """Decode log ``index`` of the file with telemetry-parser: only its bytes, without a trailing fill."""
+    start = starts[index - 1]
+    end = starts[index] if index < len(starts) else size
+    fill = 0
+    if index == len(starts):
+        with open(name, "rb") as fh:
+            fill_at = fill_start(fh, size, start)
+            noise = noise_start(fh, fill_at, start)
+        fill = size - fill_at
+        end = min(size, fill_at + _MAX_FRAME_BYTES)
+        if noise < fill_at:  # random bytes (an older file's leftovers) before the fill: not frames
+            fill, end = size - noise, noise
+    with open(name, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
+        marker = data.rfind(_END_OF_LOG, max(start, end - fill - _TAIL if fill else end - _TAIL), end)
+        whole = start == 0 and end == size
+        with tempfile.TemporaryDirectory(prefix="stabcli-log-") if not whole else contextlib.nullcontext("") as tmp:
+            source = name
+            if not whole:
+                source = os.path.join(tmp, "log.bbl")
+                with open(source, "wb") as out:
+                    for at in range(start, end, 1 << 24):
+                        out.write(data[at:min(end, at + (1 << 24))])
+            tags = _telemetry(source, where)
+    complete = marker >= 0
+    padding = (end - marker - len(_END_OF_LOG) + (fill - min(fill, _MAX_FRAME_BYTES))) if complete else fill
+    return _Log(tags, index, len(starts), where, complete, max(0, padding))
 
 
-class _Bounds:
-    """orangebox's reader itself, its end moved: what :class:`_Guard` does, without a call per byte.
-
-    orangebox's reader (every release: 0.4 and 0.5) keeps the position of
-    its next byte and the number of its bytes in ``_frame_data_ptr`` and
-    ``_frame_data_len`` and stops where they meet: :attr:`limit` sets the
-    latter. Its ``seek`` is wrapped to count the parser's retries. Used when
-    the reader has those attributes (else :class:`_Guard` is).
-    """
-
-    def __init__(self, reader: Any, end: int) -> None:
-        self._reader = reader
-        self.end = end
-        self.seeks = 0
-        seek = reader.seek
-
-        def counted(n: int) -> None:
-            self.seeks += 1
-            seek(n)
-
-        reader.seek = counted
-        self.limit = min(end, _STRETCH)
-
-    @property
-    def limit(self) -> int:
-        return int(self._reader._frame_data_len)
-
-    @limit.setter
-    def limit(self, n: int) -> None:
-        self._reader._frame_data_len = n
-
-    @property
-    def pos(self) -> int:
-        return int(self._reader._frame_data_ptr)
-
-
-_READER_STATE = ("_frame_data_len", "_frame_data_ptr")
-_FAST_BOUNDS = True  # False: always _Guard (tests check that it reads the same)
-
-
-def _frame_start(reader: Any, index: int, count: int, size: int) -> int:
-    """Offset of log ``index``'s first frame byte: ``len(reader)`` bytes before the next log (or the file's end)."""
-    end = int(reader.log_pointers[index]) if index < count else size
-    return end - len(reader)
-
-
-_END_OF_LOG = b"End of log\x00"  # after the end event's type byte
-_STRETCH = 256 << 10  # bytes without a valid frame after which the rest of a log is padding
-_MAX_FRAME_BYTES = 256  # orangebox's MAX_FRAME_SIZE
-_COPY_FROM = 64 << 10  # a zero/0xFF fill at least this long is left out of the copy orangebox reads
-_MAX_STEP_US = 10_000_000  # frames further apart than this (orangebox's MAX_TIME_JUMP) do not follow each other
-_RESYNC_FRAMES = 8  # frames in a row, no byte skipped between them, that are valid again after skipped bytes
-_WRAP = 1 << 32
-
-
-def _decode(parser: Any, guard: _Guard | _Bounds, index: int, count: int, name: str, preset: Preset,
-            spec: Mapping | str | None, *, fill: int, total: int, noisy: bool) -> FcControls:
-    """Decode the chosen log's frames and map them.
-
-    ``fill`` is the length of the zero/0xFF run that ends the file (for the
-    last log), ``total`` the number of bytes of the log's frames in the file
-    (the padding included), ``noisy`` true when random bytes were left out
-    before the fill: what is after the end marker or the last valid frame is
-    ``padding_bytes``.
-
-    A frame is *valid* when it continues the stream of the last valid one
-    (the parser skipped no byte since, and its time is not before it or more
-    than 10 s after it), or when it is the :data:`_RESYNC_FRAMES`-th frame
-    in a row so parsed since the parser last skipped bytes (damage inside a
-    log: the frames after it count again). Random bytes decode to a frame
-    now and then, but hardly ever to two in a row: orangebox keeps a frame
-    only if the byte after it starts one. The frames after the last valid
-    one are dropped when the log ends without its end marker.
-    """
-    fields = [str(f) for f in parser.field_names]
-    where = f"{name}: log {index}" if count > 1 else name
-    maps = choose_mapping(preset, spec, fields, f"{where}: topic '{preset.topic}'")
-    if _TIME_FIELD not in fields:
-        raise ControlLogError(f"{where}: no field 'time' in the main frames (fields: {', '.join(fields[:40])})")
-    check_fields(maps, fields, f"{where}: topic '{preset.topic}'")
-    wanted = [s.field for s in maps.commands() if s.field is not None]
-    cols = [_TIME_FIELD, *dict.fromkeys(wanted)]
-    idx = [fields.index(c) for c in cols]
-    k_time = fields.index(_TIME_FIELD)
-    data: list[array.array[float]] = [array.array("d") for _ in cols]
-    cut: str | None = None
-    good = 0  # frames up to the last valid one
-    good_pos = 0
-    good_seeks = 0
-    frames = parser.frames()
-    good_time = math.nan  # NaN: no valid frame yet (every comparison with it is false)
-    prev_time = math.nan
-    run = 0  # frames since the parser last skipped bytes, each following the one before
-    run_seeks = 0
-    end = guard.end
+def _telemetry(source: str, where: str) -> dict[str, Any]:
+    """telemetry-parser's tags of the one log in ``source``, as text (its cheapest output: no dict per sample)."""
     try:
-        for frame in frames:
-            row = frame.data
-            for store, k in zip(data, idx):
-                v = row[k]
-                store.append(float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else np.nan)
-            t = row[k_time]
-            if not isinstance(t, (int, float)):
-                run = 0
+        import telemetry_parser
+    except ImportError as exc:  # pragma: no cover - a default dependency
+        raise missing_package("Betaflight/INAV blackbox logs", "telemetry-parser", None) from exc
+    try:
+        logs = telemetry_parser.Parser(source).telemetry(human_readable=True)
+    except MemoryError:
+        raise
+    except BaseException as exc:  # the Rust library's panics are BaseException
+        if isinstance(exc, (KeyboardInterrupt, SystemExit, GeneratorExit)):
+            raise
+        raise ControlLogError(f"{where}: corrupt blackbox log ({describe(exc)})") from None
+    if not logs or _TIME_FIELD not in logs[0]:
+        raise ControlLogError(f"{where}: no frames (the log is empty, cut short before its first frame, "
+                              "or its headers are incomplete)")
+    return dict(logs[0])
+
+
+def _headers(one: _Log) -> dict[str, Any]:
+    meta = one.tags.get("Default", {}).get("Metadata", {})
+    if isinstance(meta, str):  # the text form: Object {"name": String("value"), ...}
+        return {k: v for k, v in re.findall(r'"([^"]*)": String\("((?:[^"\\]|\\.)*)"\)', meta)}
+    return dict(meta) if isinstance(meta, dict) else {}
+
+
+_KINDS = {"TimeScalar": 1, "TimeArray2": 2, "TimeVector3": 3, "TimeArray4": 4, "TimeArray8": 8}
+_DROP = str.maketrans("[]{}:,tvxyz", "           ")
+_GROUPS = {"gyroADC": ("Gyroscope", "Data"), "accSmooth": ("Accelerometer", "Data")}
+
+
+def _tag_text(one: _Log, base: str) -> str | None:
+    group, tag = _GROUPS.get(base, (base, base))
+    text = one.tags.get(group, {}).get(tag)
+    return text if isinstance(text, str) and text.startswith("[") and len(text) > 2 else None
+
+
+def _table(one: _Log, base: str) -> np.ndarray | None:
+    """Field ``base``'s samples as rows ``(t, v0, v1, ...)``, parsed from telemetry-parser's text."""
+    if base in one.table:
+        return one.table[base]
+    text = _tag_text(one, base)
+    if text is None:
+        return None
+    kind = text[1:text.find(" ")]
+    width = _KINDS.get(kind)
+    if width is None:
+        raise ControlLogError(f"{one.where}: field {base}: telemetry-parser gave {kind!r}, not a known sample type")
+    flat = np.array(text.replace(kind, " ").translate(_DROP).split(), dtype=np.float64)
+    if flat.size % (width + 1):
+        raise ControlLogError(f"{one.where}: field {base}: telemetry-parser's output did not parse")
+    rows = flat.reshape(-1, width + 1)
+    one.table[base] = rows
+    return rows
+
+
+def _fields(one: _Log) -> list[str]:
+    """The main-frame fields the log has, named as in the log (``rcCommand[0]``, ``gyroADC[2]``, ``time``)."""
+    names: list[str] = []
+    back = {v: k for k, v in _GROUPS.items()}
+    for group, tags in one.tags.items():
+        if group == "Default" or not isinstance(tags, dict):
+            continue
+        for tag, text in tags.items():
+            if not (isinstance(text, str) and text.startswith("[") and len(text) > 2):
                 continue
-            t = float(t)
-            if guard.seeks != run_seeks:
-                run, run_seeks = 0, guard.seeks
-            run = run + 1 if run == 0 or not (t - prev_time) % _WRAP > _MAX_STEP_US else 1
-            prev_time = t
-            if run >= _RESYNC_FRAMES or (guard.seeks == good_seeks and not (t - good_time) % _WRAP > _MAX_STEP_US):
-                good = len(data[0])
-                good_pos = guard.pos
-                good_seeks = guard.seeks
-                good_time = t
-                guard.limit = good_pos + _STRETCH if good_pos + _STRETCH < end else end
-    except (RuntimeError, TypeError, ValueError, IndexError, KeyError) as exc:
-        # orangebox raises when the bytes end inside a frame or before the
-        # end marker: a log cut short. The frames before it are good.
-        cut = describe(exc)
-    n_read = min(len(d) for d in data)  # the last frame may be half-read
-    n = good if cut is not None else n_read
-    data = [d[:n] for d in data]
-    stopped = guard.limit < guard.end and guard.pos >= guard.limit
-    if cut is None:  # after the end marker
-        padding = max(0, total - guard.pos - len(_END_OF_LOG))
-        if padding:
-            log.info("%s: %s after the end marker, not read", where, format_size(padding))
-    elif n < n_read or stopped or noisy or total - good_pos - fill > _MAX_FRAME_BYTES:
-        padding = total - good_pos  # more than a cut frame, and not a fill
-        log.warning("%s: after frame %d, the last %s of the log are not valid frames (padding or damage); "
-                    "not read", where, n, format_size(padding))
-    else:
-        padding = fill
-        if fill:
-            log.info("%s: %s of zero/0xFF padding after the last frame, not read", where, format_size(fill))
-    if n == 0:
-        raise ControlLogError(f"{where}: no frames (the log is empty or cut short before its first frame)")
-    columns = {c: np.frombuffer(d, dtype=np.float64) for c, d in zip(cols, data)}
-    headers = parser.headers
-    firmware = str(headers.get("Firmware revision", "") or "").strip()
-    if not np.all(np.isfinite(columns[_TIME_FIELD])):
-        raise ControlLogError(f"{where}: a frame has no time")
+            base = str(back.get((group, tag), tag))
+            width = _KINDS.get(text[1:text.find(" ")], 1)
+            names += [base] if width == 1 else [f"{base}[{i}]" for i in range(width)]
+    return names
+
+
+def _time(one: _Log) -> np.ndarray:
+    """The ``time`` field's rows: telemetry-parser's time in seconds, and the log's boot-clock microseconds."""
+    rows = _table(one, _TIME_FIELD)
+    if rows is None or not rows.shape[0]:
+        raise ControlLogError(f"{one.where}: no frames (the log is empty or cut short before its first frame)")
+    return rows
+
+
+def _column(one: _Log, field: str, t: np.ndarray) -> np.ndarray | None:
+    """One field on the frames of the ``time`` field (NaN where telemetry-parser left a frame's value out)."""
+    base, _, rest = field.partition("[")
+    i = int(rest.rstrip("]")) if rest else 0
+    rows = _table(one, base)
+    if rows is None or i + 1 >= rows.shape[1]:
+        return None
+    if rows.shape[0] == t.shape[0] and np.array_equal(rows[:, 0], t):
+        return rows[:, i + 1]
+    out = np.full(t.shape[0], np.nan)
+    k = np.clip(np.searchsorted(t, rows[:, 0]), 0, t.shape[0] - 1)
+    same = t[k] == rows[:, 0]
+    out[k[same]] = rows[same, i + 1]
+    return out
+
+
+def _gyro(one: _Log) -> GyroSeries | None:
+    """``gyroADC`` in rad/s (Betaflight logs deg/s times the ``gyro_scale`` header, 1.0 since 3.x), FLU axes."""
+    rows = _table(one, "gyroADC")
+    if rows is None or rows.shape[1] < 4 or not rows.shape[0]:
+        return None
+    t_us = np.round(rows[:, 0] * 1e6).astype(np.int64)
+    keep = np.concatenate([[True], np.diff(t_us) > 0])  # strictly increasing (the clock's wrap ends the log)
+    scale_text = one.tags.get("Gyroscope", {}).get("Scale", "1.0")
+    try:
+        scale = float(scale_text)
+    except (TypeError, ValueError):
+        scale = 1.0
+    rates = rows[keep, 1:4] * (scale * math.pi / 180.0)
+    return GyroSeries(t_us[keep], np.ascontiguousarray(rates), "FLU", "gyroADC (deg/s)")
+
+
+def _controls(one: _Log, name: str, preset: Preset, spec: Mapping | str | None) -> FcControls:
+    fields = _fields(one)
+    where = one.where
     topic_where = f"{where}: topic '{preset.topic}'"
-    times, columns, dropped = usable_times(columns[_TIME_FIELD], columns, topic_where, wrap_bits=32)
-    values, clipped = map_columns(columns, maps, int(times.shape[0]), topic_where)
+    if spec is None and not any(f.startswith(("rcCommand[", "setpoint[")) for f in fields):
+        gyro = " the gyro (gyroADC) but" if "gyroADC[0]" in fields else ""
+        raise ControlLogError(f"{where}: has{gyro} no sticks (no rcCommand or setpoint: RC logging is off, as in "
+                              "Gyroflow's blackbox preset); stabcli needs the commands")
+    maps = choose_mapping(preset, spec, fields, topic_where)
+    check_fields(maps, fields, topic_where)
+    rows = _time(one)
+    t = rows[:, 0]
+    times_raw = rows[:, 1]
+    cols = {_TIME_FIELD: times_raw}
+    for src in maps.commands():
+        if src.field is not None and src.field not in cols:
+            col = _column(one, src.field, t)
+            if col is None:  # pragma: no cover - check_fields found it
+                raise ControlLogError(f"{topic_where}: no field {src.field}")
+            cols[src.field] = col
+    times, cols, dropped = usable_times(times_raw, cols, topic_where, wrap_bits=32)
+    maps, ground = sticks_mapping(maps, preset, cols, times)
+    values, clipped = map_columns(cols, maps, int(times.shape[0]), topic_where)
+    headers = _headers(one)
+    firmware = str(headers.get("Firmware revision", "") or "").strip()
     start = _start_datetime(headers.get("Log start datetime"))
     utc_of_boot_us = None if start is None else start - float(times[0])
-    if cut is not None:
+    if not one.complete:
         log.warning("%s: the log ends without its end marker (cut short?); read %d frames, %s s",
-                    where, n, format_s(int(times.max() - times.min())))
+                    where, int(times.shape[0]), format_s(int(times.max() - times.min())))
+    elif one.padding:
+        log.info("%s: %s after the end marker, not read", where, format_size(one.padding))
     source = "boot clock (time, us)" + ("; UTC from the 'Log start datetime' header" if start is not None else "")
     return build_controls(
         times, values, clipped, name=name, where=topic_where,
         utc_of_boot_us=utc_of_boot_us, topic=preset.topic,
-        message_type=f"{firmware or 'blackbox'} blackbox main frames, log {index} of {count}",
-        time_source=source, mapping=maps, fmt="blackbox", dropped=dropped, complete=cut is None,
-        extra={"log_index": index, "log_count": count, "padding_bytes": padding},
+        message_type=f"{firmware or 'blackbox'} blackbox main frames, log {one.index} of {one.count}",
+        time_source=source, mapping=maps, fmt="blackbox", dropped=dropped, complete=one.complete,
+        extra={"log_index": one.index, "log_count": one.count, "padding_bytes": one.padding, **ground},
+        gyro=_gyro(one),
     )
 
 
@@ -581,16 +579,45 @@ def read_blackbox_csv(path: Path, *, topic: str | None = None, mapping: Mapping 
     if time_col is None:
         raise ControlLogError(f"{name}: no time column ('time (us)') in the blackbox_decode header")
     maps = choose_mapping(preset, mapping, names, f"{name}: topic '{preset.topic}'")
-    timed = dataclasses.replace(maps, time=Source(time_col, _TIME_COLUMNS[time_col]))
-    csv_log = read_csv_log(path, timed, 0.0, clip=True, stream=stream, allow_cut=True)
+    time_src = Source(time_col, _TIME_COLUMNS[time_col])
+    hover = preset.topic in THROTTLE and maps.altitude == preset.mappings[0].altitude
+    thr_field = THROTTLE[preset.topic][0] if hover else ""
+    # the throttle read raw (scaled into [-1, 1]), then centred on its hover point
+    wide = dataclasses.replace(maps, altitude=Source(thr_field, _WIDE)) if hover else maps
+    csv_log = read_csv_log(path, dataclasses.replace(wide, time=time_src), 0.0, clip=True, stream=stream,
+                           allow_cut=True)
     series = csv_log.series
+    values = np.array(series.values)
+    facts: dict[str, Any] = {}
+    if hover:
+        thr = np.round(values[:, 3] / _WIDE, 6)
+        maps, facts = hover_source(preset, thr, series.times_us, values[:, :3], maps)
+        values[:, 3] = maps.altitude.scale * (thr + maps.altitude.offset)
     clipped = np.array([csv_log.clipped_by_command[c] for c in COMMAND_NAMES], dtype=np.int64)
+    gyro = None
+    if all(f"gyroADC[{i}]" in names for i in range(3)):
+        if stream is None:
+            gyro = _csv_gyro(path, time_src)
+        else:
+            log.info("%s: the gyro of a blackbox_decode CSV read from a pipe is not read (one pass)", name)
     return build_controls(
-        series.times_us, np.array(series.values), clipped, name=name, where=f"{name}: topic '{preset.topic}'",
+        series.times_us, values, clipped, name=name, where=f"{name}: topic '{preset.topic}'",
         utc_of_boot_us=None, topic=preset.topic, message_type="blackbox_decode CSV",
         time_source=f"boot clock (column '{time_col}')", mapping=maps, fmt="blackbox-csv",
-        complete=csv_log.complete, extra={"padding_bytes": 0},
+        complete=csv_log.complete, extra={"padding_bytes": 0, **facts}, gyro=gyro,
     )
+
+
+_WIDE = 1e-4  # a factor that puts any raw throttle or gyro value (|v| < 10^4) inside [-1, 1]
+
+
+def _csv_gyro(path: Path, time_src: Source) -> GyroSeries:
+    """``gyroADC[0..2]`` (deg/s, FLU) of a blackbox_decode CSV in rad/s, on its boot clock."""
+    gmap = Mapping(Source("gyroADC[0]", _WIDE), Source("gyroADC[1]", _WIDE), Source("gyroADC[2]", _WIDE),
+                   Source(None, 0.0), time=time_src)
+    g = read_csv_log(path, gmap, 0.0, clip=True, allow_cut=True).series
+    rates = np.array(g.values)[:, :3] * (math.pi / 180.0 / _WIDE)
+    return GyroSeries(np.asarray(g.times_us, dtype=np.int64), rates, "FLU", "gyroADC (deg/s)")
 
 
 def _first_line(path: Path, name: str, stream: LogStream | None) -> str:

@@ -56,7 +56,7 @@ from stabcli.errors import ConfigError, ControlLogError
 from stabcli.io.logs.mapping import Mapping, Source, as_mapping, not_finite, number_text
 from stabcli.io.logs.messages import clip_text, format_s, format_size, show_name
 from stabcli.io.logs.padding import Extent
-from stabcli.io.logs.series import MAX_ABS_TIME_S, ControlSeries, clip_commands
+from stabcli.io.logs.series import MAX_ABS_TIME_S, ControlSeries, GyroSeries, clip_commands
 from stabcli.types import COMMAND_NAMES
 
 __all__ = [
@@ -135,6 +135,9 @@ class FcControls:
         ``"blackbox"``, ``"blackbox-csv"``, ``"ulog"``, ``"dataflash"`` or ``"edgetx"``.
     extra : dict
         Format-specific facts for the run summary (``log_index``, ...).
+    gyro : GyroSeries or None, optional
+        The log's rotation rates on the same time base as ``series``
+        (``None`` when the log has no gyro).
     """
 
     series: ControlSeries
@@ -147,6 +150,7 @@ class FcControls:
     mapping: Mapping
     format: str
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+    gyro: GyroSeries | None = None
 
     @property
     def clipped(self) -> int:
@@ -424,6 +428,7 @@ def build_controls(
     dropped: int = 0,
     complete: bool = True,
     extra: dict[str, Any] | None = None,
+    gyro: GyroSeries | None = None,
 ) -> FcControls:
     """The result of a read: a series whose time 0 is the first sample, and its clock.
 
@@ -447,6 +452,9 @@ def build_controls(
         record): ``extra["complete"]``.
     topic, message_type, time_source, mapping, fmt, extra
         Copied into the :class:`FcControls`.
+    gyro : GyroSeries or None, optional
+        The gyro on the boot clock of ``times_us``: shifted by the same
+        amount as the commands (its first sample may be before 0).
 
     Raises
     ------
@@ -487,6 +495,7 @@ def build_controls(
         mapping=mapping,
         format=fmt,
         extra={"complete": complete, "dropped_bad_times": dropped, **(extra or {})},
+        gyro=None if gyro is None else dataclasses.replace(gyro, t_us=gyro.t_us - np.int64(start_us)),
     )
 
 

@@ -22,7 +22,7 @@ memory scan, and the libraries are given only the records:
   is padding;
 * :class:`Window`: a file read only up to an offset (what pyulog reads);
   :func:`records_copy`: a file's first bytes copied to a temporary file, for
-  the libraries that open a path (pymavlink, orangebox).
+  the libraries that open a path (pymavlink).
 
 An :class:`Extent` says where the records end and whether the last record is
 cut (the file ends inside it: a log cut short).

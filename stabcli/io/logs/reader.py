@@ -235,6 +235,7 @@ def read_fc_controls(
     topic: str | None = None,
     mapping: Mapping | str | None = None,
     stream: LogStream | None = None,
+    log_number: int | None = None,
 ) -> FcControls:
     """Read control commands from a flight-controller log (blackbox, ULog, dataflash).
 
@@ -251,6 +252,9 @@ def read_fc_controls(
         A ``--map`` spec overriding the topic's default mapping.
     stream : LogStream or None, optional
         A ``blackbox_decode`` CSV or radio log already open as a stream.
+    log_number : int or None, optional
+        The log of a file holding several (binary blackbox), from 1
+        (``--log N``); any other format holds one log.
 
     Returns
     -------
@@ -269,7 +273,9 @@ def read_fc_controls(
     """
     kind = detect_format(path) if fmt is None else fmt
     if kind == "blackbox":
-        return read_blackbox(path, topic=topic, mapping=mapping, default_topic=DEFAULT_TOPIC)
+        return read_blackbox(path, topic=topic, mapping=mapping, default_topic=DEFAULT_TOPIC, log_number=log_number)
+    if log_number is not None and log_number != 1:
+        raise ControlLogError(f"{path}: a {kind} log holds one log; there is no log {log_number} (--log)")
     if kind == "blackbox-csv":
         return read_blackbox_csv(path, topic=topic, mapping=mapping, default_topic=DEFAULT_TOPIC, stream=stream)
     if kind == "ulog":
@@ -313,6 +319,7 @@ def read_controls(
     topic: str = DEFAULT_TOPIC,
     mapping: str | None = None,
     offset_s: float = 0.0,
+    log_number: int | None = None,
 ) -> tuple[ControlSeries, dict[str, Any]]:
     """Read a control log of any supported format (CSV, MCAP, ROS 1/2 bag, blackbox, ULog, dataflash).
 
@@ -363,8 +370,9 @@ def read_controls(
     with _interrupts_kept() as arrived:
         try:
             if is_stream(path):
-                return _read_stream(path, topic=topic, mapping=mapping, offset_s=offset_s)
-            return _read(path, detect_format(path), None, topic=topic, mapping=mapping, offset_s=offset_s)
+                return _read_stream(path, topic=topic, mapping=mapping, offset_s=offset_s, log_number=log_number)
+            return _read(path, detect_format(path), None, topic=topic, mapping=mapping, offset_s=offset_s,
+                         log_number=log_number)
         except Exception:
             if arrived:
                 # A library's C code turned the interruption into an error of its own (pymavlink:
@@ -416,16 +424,20 @@ def _interrupts_kept() -> Iterator[list[BaseException]]:
 _KEPT_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
 
 
-def _read_stream(path: Path, *, topic: str, mapping: str | None, offset_s: float) -> tuple[ControlSeries, dict[str, Any]]:
+def _read_stream(path: Path, *, topic: str, mapping: str | None, offset_s: float,
+                 log_number: int | None = None) -> tuple[ControlSeries, dict[str, Any]]:
     """:func:`read_controls` for a FIFO, pipe or device: opened once, told by its first bytes, read once."""
     with _opened_stream(path) as (fmt, stream):
-        return _read(path, fmt, stream, topic=topic, mapping=mapping, offset_s=offset_s)
+        return _read(path, fmt, stream, topic=topic, mapping=mapping, offset_s=offset_s, log_number=log_number)
 
 
 def _read(
-    path: Path, fmt: LogFormat, stream: LogStream | None, *, topic: str, mapping: str | None, offset_s: float
+    path: Path, fmt: LogFormat, stream: LogStream | None, *, topic: str, mapping: str | None, offset_s: float,
+    log_number: int | None = None,
 ) -> tuple[ControlSeries, dict[str, Any]]:
     """Read a log of a known format (from ``stream`` when it is not a regular file)."""
+    if fmt not in FC_FORMATS and log_number is not None and log_number != 1:
+        raise ControlLogError(f"{path}: a {fmt} log holds one log; there is no log {log_number} (--log)")
     info: dict[str, Any] = {"format": fmt, "path": str(path), "offset_s": float(offset_s)}
     if fmt == "csv":
         if mapping is None:
@@ -444,7 +456,7 @@ def _read(
         )
         return csv_log.series, info
     if fmt in FC_FORMATS:
-        fc = read_fc_controls(path, fmt, topic=topic, mapping=mapping, stream=stream)
+        fc = read_fc_controls(path, fmt, topic=topic, mapping=mapping, stream=stream, log_number=log_number)
         info.update(
             topic=fc.topic,
             message_type=fc.message_type,

@@ -38,6 +38,7 @@ __all__ = [
     "Command",
     "CommandSample",
     "ControlSeries",
+    "GyroSeries",
     "clip_commands",
     "coverage",
     "offset_to_us",
@@ -49,6 +50,33 @@ MAX_ABS_TIME_S = 1e7
 """Largest accepted ``|time|`` of a log (or offset), in seconds (about 116 days)."""
 
 _US_PER_S = 1_000_000
+
+
+@dataclass(frozen=True)
+class GyroSeries:
+    """Body rotation rates of the flight controller, on the same clock as the log's :class:`ControlSeries`.
+
+    Parameters
+    ----------
+    t_us : numpy.ndarray
+        Shape ``(n,)``, int64, strictly increasing; the same time base as
+        ``FcControls.series`` (the log shifted so that its first command
+        sample is 0; the gyro is shifted by the same amount).
+    rates : numpy.ndarray
+        Shape ``(n, 3)``, float64, rad/s, the log's own axes in the order
+        roll, pitch, yaw.
+    frame : str
+        ``"FLU"`` (Betaflight/INAV: x forward, y left, z up; roll + right
+        side down, pitch + nose down, yaw + counter-clockwise seen from
+        above) or ``"FRD"`` (PX4/ArduPilot).
+    source : str
+        What was read, e.g. ``"gyroADC (deg/s)"``.
+    """
+
+    t_us: npt.NDArray[np.int64]
+    rates: npt.NDArray[np.float64]
+    frame: str
+    source: str
 
 
 @dataclass(frozen=True)
