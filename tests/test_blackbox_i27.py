@@ -1,0 +1,140 @@
+"""Issue 27's blackbox points: the gyro, logs listed by duration, ``--log N``, sticks as pilots fly them,
+a log without sticks. The logs are written by the writers of :mod:`tests.test_flightlog`; the real logs
+of ``../shared/logs`` are read in tests that skip when the folder is absent."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from stabcli.cli import cli
+from stabcli.errors import ControlLogError
+from stabcli.io.logs.blackbox import read_blackbox, read_blackbox_gyro
+from stabcli.io.logs.reader import read_controls, read_fc_controls
+from stabcli.io.logs.sticks import ground_and_hover
+from tests.test_flightlog import BB_FIELDS, COMMANDS, LOGS, STEP_US, bb_log, bb_rows, write_bb_csv, write_bbl
+
+
+def _flight(idle_n: int = 100, air_n: int = 200, hover: int = 1350) -> list[tuple[float, float, float, float]]:
+    """Commands (stabcli's conventions, throttle as (rc-1500)/500): idle on the ground, then a hover."""
+    ground = [(0.0, 0.0, 0.0, -1.0)] * idle_n
+    air = [(0.1 * math.sin(i / 7), 0.0, 0.0, (hover + 30 * math.sin(i / 5) - 1500) / 500) for i in range(air_n)]
+    return ground + air
+
+
+def test_gyro_of_a_binary_log_in_rad_s_on_the_commands_clock(tmp_path: Path) -> None:
+    fc = read_fc_controls(write_bbl(tmp_path / "a.bbl"))
+    assert fc.gyro is not None and fc.gyro.frame == "FLU" and fc.gyro.source == "gyroADC (deg/s)"
+    np.testing.assert_array_equal(fc.gyro.t_us, fc.series.times_us)  # same clock: first frame at 0
+    deg = [7 * i - 3 for i in range(len(COMMANDS))]  # gyroADC[0] as the writer logs it
+    np.testing.assert_allclose(fc.gyro.rates[:, 0], np.radians(deg))
+    g = read_blackbox_gyro(tmp_path / "a.bbl")
+    np.testing.assert_allclose(g.rates, fc.gyro.rates)
+
+
+def test_gyro_of_a_blackbox_decode_csv(tmp_path: Path) -> None:
+    fc = read_fc_controls(write_bb_csv(tmp_path / "a.csv"))
+    assert "gyroADC[0]" in BB_FIELDS
+    # the writer's CSV has gyroADC[0] only: no gyro (three axes needed)
+    assert fc.gyro is None
+    text = (tmp_path / "a.csv").read_text().splitlines()
+    text[0] = text[0].replace("gyroADC[0]", "gyroADC[0], gyroADC[1], gyroADC[2]")
+    text[1:] = [_three_axes(line, i) for i, line in enumerate(text[1:])]
+    (tmp_path / "b.csv").write_text("\n".join(text) + "\n")
+    fc = read_fc_controls(tmp_path / "b.csv")
+    assert fc.gyro is not None and fc.gyro.frame == "FLU"
+    np.testing.assert_array_equal(fc.gyro.t_us, fc.series.times_us)
+    np.testing.assert_allclose(np.degrees(fc.gyro.rates[:, 1]), [10 * i for i in range(len(COMMANDS))], atol=1e-9)
+    np.testing.assert_allclose(np.degrees(fc.gyro.rates[:, 2]), [-20 * i for i in range(len(COMMANDS))], atol=1e-9)
+
+
+def _three_axes(line: str, i: int) -> str:
+    cells = line.split(", ")
+    k = 2 + 8  # loopIteration, time, rcCommand[0..3], setpoint[0..3] -> gyroADC[0]
+    return ", ".join([*cells[:k + 1], str(10 * i), str(-20 * i), *cells[k + 1:]])
+
+
+def test_several_logs_are_listed_by_duration_and_chosen_with_log(tmp_path: Path) -> None:
+    second = COMMANDS * 3
+    path = write_bbl(tmp_path / "two.bbl", bb_log(bb_rows(COMMANDS)),
+                     bb_log(bb_rows(second, start_us=90_000_000), datetime="0000-01-01T00:00:00.000+00:00"))
+    with pytest.raises(ControlLogError) as err:
+        read_blackbox(path)
+    text = str(err.value)
+    assert text.startswith(str(path)) and "\n" not in text
+    assert "1: 0.1 s long, from 5.0 s after boot, started 2024-05-01 10:00:00 UTC; 2: 0.3 s long, from 90.0 s" in text
+    assert "choose one with --log N" in text
+    assert len(read_blackbox(path, log_number=2).series) == len(second)
+    assert len(read_controls(path, topic="2")[0]) == len(second)  # the older spelling still works
+    with pytest.raises(ControlLogError, match="there is no log 3"):
+        read_controls(path, log_number=3)
+
+
+def test_log_option_on_the_command_line(tmp_path: Path) -> None:
+    path = write_bbl(tmp_path / "two.bbl", bb_log(bb_rows(COMMANDS)), bb_log(bb_rows(COMMANDS, 90_000_000)))
+    video = tmp_path / "none.mp4"
+    video.write_bytes(b"")
+    res = CliRunner().invoke(cli, ["stabilize", str(video), "--controls", str(path), "--log", "0"])
+    assert res.exit_code != 0 and "--log" in res.output
+    help_text = CliRunner().invoke(cli, ["stabilize", "--help"]).output
+    assert "--log N" in help_text
+
+
+def test_throttle_centred_on_hover_and_take_off_found(tmp_path: Path) -> None:
+    cmds = _flight(idle_n=100, air_n=200, hover=1350)  # 2 s idle at 50 Hz, then 4 s in the air
+    rows = bb_rows(cmds)
+    for r in rows[100:]:
+        r[5] = round(r[5])
+    rows[150][5] = 2007  # a real radio's overshoot past 2000
+    fc = read_fc_controls(write_bbl(tmp_path / "f.bbl", bb_log(rows)))
+    assert fc.clipped_by_command["altitude"] == 0
+    assert fc.extra["airborne_from_s"] == pytest.approx(100 * STEP_US / 1e6)
+    assert fc.extra["hover_throttle"] == pytest.approx(1350, abs=5)
+    assert fc.extra["ground_idle_s"] == pytest.approx(100 * STEP_US / 1e6, abs=0.03)
+    alt = fc.series.values[:, 3]
+    assert abs(float(np.median(alt[100:]))) < 0.02  # hovering reads "hold altitude", not "descend"
+    assert alt.min() >= -1 and alt.max() <= 1
+
+
+def test_a_blip_on_the_ground_is_not_a_take_off() -> None:
+    t = np.arange(300) * 20_000
+    thr = np.full(300, 1000.0)
+    thr[20:30] = 1600  # 0.2 s
+    thr[200:] = 1400
+    facts = ground_and_hover(t, thr, 1000, 2000)
+    assert facts["airborne_from_s"] == pytest.approx(4.0) and facts["hover_throttle"] == 1400
+
+
+def test_a_log_with_gyro_and_no_sticks_says_so(tmp_path: Path) -> None:
+    text = bb_log(bb_rows(COMMANDS))
+    for name in ("rcCommand", "setpoint"):
+        text = text.replace(f"{name}[".encode(), f"motorx{name[:2]}[".encode())
+    path = tmp_path / "gyro_only.bbl"
+    path.write_bytes(text)
+    with pytest.raises(ControlLogError) as err:
+        read_controls(path)
+    msg = str(err.value)
+    assert msg.startswith(str(path)) and "\n" not in msg
+    assert "gyro (gyroADC) but no sticks" in msg and "Gyroflow" in msg
+    assert read_blackbox_gyro(path).rates.shape == (len(COMMANDS), 3)
+
+
+REAL = sorted(LOGS.glob("btfl_00*.bbl")) if LOGS.is_dir() else []
+
+
+@pytest.mark.skipif(not REAL, reason="../shared/logs is absent")
+def test_real_betaflight_logs_all_six_listed_and_read() -> None:
+    durations = {"btfl_001.bbl": (65.9, 89.0, 130.0), "btfl_002.bbl": (4.5, 0.1, 46.6)}
+    for path in REAL:
+        with pytest.raises(ControlLogError) as err:
+            read_blackbox(path)
+        for i, d in enumerate(durations[path.name], 1):
+            assert f"{i}: {d:.1f} s long" in str(err.value)
+        for i in (1, 2, 3):
+            fc = read_blackbox(path, log_number=i)
+            assert fc.gyro is not None and len(fc.gyro.t_us) > 10
+            assert fc.clipped_by_command["altitude"] == 0
