@@ -137,4 +137,24 @@ def test_real_betaflight_logs_all_six_listed_and_read() -> None:
         for i in (1, 2, 3):
             fc = read_blackbox(path, log_number=i)
             assert fc.gyro is not None and len(fc.gyro.t_us) > 10
-            assert fc.clipped_by_command["altitude"] == 0
+            assert fc.clipped == 0  # throttle to 2007 and pitch to 504 on these logs
+
+
+def test_frames_past_35_8_min_of_power_on_are_said_not_read(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """telemetry-parser 0.3 reads the time as signed 32 bits: the reader says where it stopped."""
+    rows = bb_rows(COMMANDS * 3, start_us=(1 << 31) - 2 * STEP_US)
+    with caplog.at_level("WARNING"):
+        series, info = read_controls(write_bbl(tmp_path / "late.bbl", bb_log(rows)))
+    assert len(series) == 2 and "35.8 min after power-on" in caplog.text and str(tmp_path) in caplog.text
+    late = bb_rows(COMMANDS, start_us=3_000_000_000)
+    with pytest.raises(ControlLogError, match=r"late2.bbl: no frames .*35.8 min"):
+        read_controls(write_bbl(tmp_path / "late2.bbl", bb_log(late)))
+
+
+def test_a_stick_just_past_full_scale_is_full_stick_not_clipped(tmp_path: Path) -> None:
+    rows = bb_rows(COMMANDS)
+    rows[1][3] = 504  # pitch: a radio's endpoint overshoot
+    rows[2][3] = -560  # 12 % past: out of range, clipped and counted
+    fc = read_fc_controls(write_bbl(tmp_path / "o.bbl", bb_log(rows)))
+    assert fc.series.values[1, 1] == 1.0 and fc.series.values[2, 1] == -1.0
+    assert fc.clipped_by_command["pitch"] == 1 and fc.extra["stick_endpoint_values"] == 1

@@ -419,8 +419,8 @@ def test_blackbox_cut_short_keeps_its_frames(tmp_path: Path, caplog: pytest.LogC
 
 
 _WRAP_NOT_READ = pytest.mark.xfail(strict=True, raises=ControlLogError,
-                                   reason="telemetry-parser reads the 32-bit time as signed and ends a log where it "
-                                          "goes back: a log across the wrap (71.6 min after power-on) is not read")
+                                   reason="telemetry-parser 0.3 reads the 32-bit time as signed: no frame after "
+                                          "2**31 us (35.8 min after power-on) is read")
 
 
 @_WRAP_NOT_READ

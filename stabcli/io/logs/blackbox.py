@@ -67,8 +67,11 @@ result); a log with no frame is an error. A zero/0xFF fill after the last
 log (an SD card's unused space) is not given to the parser;
 ``padding_bytes`` counts the bytes after the end marker (or the fill).
 telemetry-parser ends a log where its time or loop iteration goes back
-(damage, or the 32-bit clock's wrap after 71.6 minutes of power-on): the
-frames after it are not read.
+(damage): the frames after it are not read. Its 0.3 release (the latest)
+reads the time as a signed 32-bit number, so it reads no frame timed after
+2^31 us, 35.8 minutes after the flight controller's power-on: a log that
+reaches it is read up to it, with a warning; one that starts after it has
+no frames (an error that says so).
 """
 
 from __future__ import annotations
@@ -97,7 +100,6 @@ from stabcli.io.logs.flightlog import (
     choose_mapping,
     describe,
     map_columns,
-    missing_package,
     needs_regular_file,
     no_topic,
     split_topic,
@@ -107,7 +109,7 @@ from stabcli.io.logs.mapping import Mapping, Source, parse_mapping
 from stabcli.io.logs.messages import format_s, format_size, read_error
 from stabcli.io.logs.padding import fill_start, noise_start
 from stabcli.io.logs.series import GyroSeries
-from stabcli.io.logs.sticks import THROTTLE, hover_source, sticks_mapping
+from stabcli.io.logs.sticks import THROTTLE, clamp_endpoints, hover_source, sticks_mapping
 from stabcli.io.logs.stream import LogStream, is_stream
 from stabcli.types import COMMAND_NAMES
 
@@ -322,6 +324,8 @@ def _log_list(name: str, starts: list[int], size: int) -> str:
 
 
 _LOGS_SHOWN = 12
+_I32_US = 1 << 31  # telemetry-parser 0.3 (fc-blackbox before its July 2024 fix) reads times as 32-bit signed
+_NEAR_I32_US = 2_000_000  # frames ending this close to it were cut there
 _END_OF_LOG = b"End of log\x00"
 _MAX_FRAME_BYTES = 256  # a frame's worth of a zero/0xFF fill kept: the last frame may end in zero bytes
 _TAIL = 4096  # bytes at a log's end searched for its end marker
@@ -360,8 +364,10 @@ def _telemetry(source: str, where: str) -> dict[str, Any]:
     """telemetry-parser's tags of the one log in ``source``, as text (its cheapest output: no dict per sample)."""
     try:
         import telemetry_parser
-    except ImportError as exc:  # pragma: no cover - a default dependency
-        raise missing_package("Betaflight/INAV blackbox logs", "telemetry-parser", None) from exc
+    except ImportError as exc:  # a default dependency, but with wheels for CPython 3.10-3.12 only
+        raise ConfigError(f"{where}: reading binary blackbox logs needs the package telemetry-parser (wheels for "
+                          "Python 3.10-3.12): pip install telemetry-parser, or convert the log with "
+                          "blackbox_decode and give its CSV") from exc
     try:
         logs = telemetry_parser.Parser(source).telemetry(human_readable=True)
     except MemoryError:
@@ -371,8 +377,9 @@ def _telemetry(source: str, where: str) -> dict[str, Any]:
             raise
         raise ControlLogError(f"{where}: corrupt blackbox log ({describe(exc)})") from None
     if not logs or _TIME_FIELD not in logs[0]:
-        raise ControlLogError(f"{where}: no frames (the log is empty, cut short before its first frame, "
-                              "or its headers are incomplete)")
+        raise ControlLogError(f"{where}: no frames (the log is empty, cut short before its first frame, or its "
+                              "headers are incomplete; telemetry-parser 0.3 also reads no frame timed after 35.8 "
+                              "min of the flight controller's power-on)")
     return dict(logs[0])
 
 
@@ -491,11 +498,15 @@ def _controls(one: _Log, name: str, preset: Preset, spec: Mapping | str | None) 
             cols[src.field] = col
     times, cols, dropped = usable_times(times_raw, cols, topic_where, wrap_bits=32)
     maps, ground = sticks_mapping(maps, preset, cols, times)
+    ground["stick_endpoint_values"] = clamp_endpoints(maps, preset, cols)
     values, clipped = map_columns(cols, maps, int(times.shape[0]), topic_where)
     headers = _headers(one)
     firmware = str(headers.get("Firmware revision", "") or "").strip()
     start = _start_datetime(headers.get("Log start datetime"))
     utc_of_boot_us = None if start is None else start - float(times[0])
+    if float(times_raw[-1]) >= _I32_US - _NEAR_I32_US:
+        log.warning("%s: the frames stop at %s s of the boot clock, where telemetry-parser 0.3 stops reading "
+                    "(35.8 min after power-on): the rest of the log is not read", where, format_s(int(times_raw[-1])))
     if not one.complete:
         log.warning("%s: the log ends without its end marker (cut short?); read %d frames, %s s",
                     where, int(times.shape[0]), format_s(int(times.max() - times.min())))

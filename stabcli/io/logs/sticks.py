@@ -23,6 +23,11 @@ when the altitude comes from the topic's default throttle (not from a
   ``h`` the larger distance from the hover point to either end of the range
   (widened to the values logged), so every logged value maps inside
   ``[-1, 1]`` and none is clipped. Without a take-off the centre is mid-stick.
+* **Endpoints**: a radio's sticks overshoot full scale a little (``rcCommand``
+  pitch reaches 504 on a real log): roll, pitch and yaw values of the
+  default mapping up to :data:`OVERSHOOT` (5 %) past full stick are full stick,
+  counted in ``stick_endpoint_values`` and not warned about; beyond that they
+  are clipped and counted as any other.
 """
 
 from __future__ import annotations
@@ -35,7 +40,8 @@ import numpy as np
 from stabcli.io.logs.flightlog import Preset
 from stabcli.io.logs.mapping import Mapping, Source
 
-__all__ = ["CENTRED", "IDLE_FRACTION", "TAKEOFF_S", "THROTTLE", "ground_and_hover", "hover_source", "sticks_mapping"]
+__all__ = ["CENTRED", "IDLE_FRACTION", "OVERSHOOT", "TAKEOFF_S", "THROTTLE", "clamp_endpoints", "ground_and_hover",
+           "hover_source", "sticks_mapping"]
 
 THROTTLE = {"rcCommand": ("rcCommand[3]", 1000.0, 2000.0), "setpoint": ("setpoint[3]", 0.0, 1000.0)}
 """Each topic's throttle field and its nominal range (stick down, stick up)."""
@@ -132,3 +138,29 @@ def hover_source(preset: Preset, thr: np.ndarray, times_us: np.ndarray, sticks: 
     hi = max(high, float(finite.max())) if finite.size else high
     half = max(centre - lo, hi - centre, 1e-9)
     return dataclasses.replace(maps, altitude=Source(field, 1.0 / half, -centre)), facts
+
+
+OVERSHOOT = 0.05
+"""Fraction past full stick that is a radio's endpoint overshoot, not a value out of range."""
+
+
+def clamp_endpoints(maps: Mapping, preset: Preset, columns: dict[str, np.ndarray]) -> int:
+    """Set roll, pitch and yaw values just past full stick (at most :data:`OVERSHOOT`) to full stick, in place.
+
+    Only for the sources of the topic's default mapping. Returns how many values were set.
+    """
+    n = 0
+    for src, default in zip(maps.commands()[:3], preset.mappings[0].commands()[:3]):
+        if src != default or src.field is None or src.field not in columns or not src.scale:
+            continue
+        raw = np.asarray(columns[src.field], dtype=np.float64)
+        with np.errstate(all="ignore"):
+            mapped = src.scale * (raw + src.offset)
+        over = (np.abs(mapped) > 1.0) & (np.abs(mapped) <= 1.0 + OVERSHOOT)
+        k = int(np.count_nonzero(over))
+        if k:
+            fixed = raw.copy()
+            fixed[over] = np.sign(mapped[over]) / src.scale - src.offset
+            columns[src.field] = fixed
+            n += k
+    return n
