@@ -158,3 +158,40 @@ def test_a_stick_just_past_full_scale_is_full_stick_not_clipped(tmp_path: Path) 
     fc = read_fc_controls(write_bbl(tmp_path / "o.bbl", bb_log(rows)))
     assert fc.series.values[1, 1] == 1.0 and fc.series.values[2, 1] == -1.0
     assert fc.clipped_by_command["pitch"] == 1 and fc.extra["stick_endpoint_values"] == 1
+
+
+def test_gyro_of_a_ulog_from_vehicle_angular_velocity(tmp_path: Path) -> None:
+    from tests.test_flightlog import BOOT_US, MANUAL_FIELDS, times_us, ulog_bytes
+
+    ts = times_us(len(COMMANDS))
+    fields = [("uint64_t", "timestamp"), ("uint64_t", "timestamp_sample"),
+              *[("float", f"xyz[{i}]") for i in range(3)]]
+    topics = {
+        "manual_control_setpoint": (MANUAL_FIELDS, [(t, r, p, y, a, 1) for t, (r, p, y, a) in zip(ts, COMMANDS)]),
+        "vehicle_angular_velocity": (fields, [(t + 500, t - 1000, 0.1 * i, -0.2 * i, 0.3) for i, t in enumerate(ts)]),
+    }
+    path = tmp_path / "g.ulg"
+    path.write_bytes(ulog_bytes(topics))
+    fc = read_fc_controls(path)
+    assert fc.gyro is not None and fc.gyro.frame == "FRD" and fc.gyro.source == "vehicle_angular_velocity.xyz"
+    assert fc.gyro.t_us.tolist() == [t - 1000 - BOOT_US for t in ts]  # timestamp_sample, on the commands' clock
+    np.testing.assert_allclose(fc.gyro.rates[:, 1], [-0.2 * i for i in range(len(ts))], rtol=1e-6)
+
+
+def test_gyro_of_a_dataflash_log_from_imu(tmp_path: Path) -> None:
+    pytest.importorskip("pymavlink")
+    from tests.test_flightlog import BOOT_US, _df_fmt, _df_msg, dataflash_bytes, times_us
+
+    ts = times_us(len(COMMANDS))
+    data = bytearray(dataflash_bytes(gps=False, att=False))
+    data += _df_fmt(70, "IMU", "QBfff", "TimeUS,I,GyrX,GyrY,GyrZ")
+    for i, t in enumerate(ts):
+        data += _df_msg(70, "QBfff", t + 300, 0, 0.5 * i, -0.25, 0.125 * i)
+        data += _df_msg(70, "QBfff", t + 400, 1, 9.0, 9.0, 9.0)  # a second IMU: not read
+    path = tmp_path / "g.bin"
+    path.write_bytes(bytes(data))
+    fc = read_fc_controls(path)
+    assert fc.gyro is not None and fc.gyro.frame == "FRD" and fc.gyro.source == "IMU.GyrX/GyrY/GyrZ"
+    assert fc.gyro.t_us.tolist() == [t + 300 - BOOT_US for t in ts]
+    np.testing.assert_allclose(fc.gyro.rates[:, 0], [0.5 * i for i in range(len(ts))])
+    np.testing.assert_allclose(fc.gyro.rates[:, 1], -0.25)

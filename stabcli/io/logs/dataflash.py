@@ -50,6 +50,10 @@ DFReader. Padding after the last message (zeros, 0xFF or other bytes:
 :mod:`stabcli.io.logs.padding`; for a text log a zero/0xFF fill) is not
 given to pymavlink, and what pymavlink prints, from Python or its compiled
 indexer, never reaches the terminal.
+
+``FcControls.gyro`` holds the first IMU's gyro (``IMU`` messages with
+``I`` = 0: ``GyrX, GyrY, GyrZ``, rad/s, FRD) on the boot clock ``TimeUS``;
+``None`` when the log has no ``IMU`` messages.
 """
 
 from __future__ import annotations
@@ -85,6 +89,7 @@ from stabcli.io.logs.flightlog import (
 from stabcli.io.logs.mapping import Mapping, Source, parse_mapping
 from stabcli.io.logs.messages import read_error
 from stabcli.io.logs.padding import Extent, dataflash_extent, fill_start, records_copy
+from stabcli.io.logs.series import GyroSeries
 from stabcli.io.logs.stream import is_stream
 
 __all__ = ["DATAFLASH_MAGIC", "DEFAULT_TOPIC", "PRESETS", "is_text_dataflash", "read_dataflash"]
@@ -179,7 +184,7 @@ def read_dataflash(path: Path, *, topic: str | None = None, mapping: Mapping | s
                 present = _present_types(reader)
                 if tname not in present:
                     raise no_topic(name, tname, sorted(present)[:_MAX_TOPICS_SHOWN])
-                fields, columns, gps = _collect(reader, tname)
+                fields, columns, gps, imu = _collect(reader, tname)
             finally:
                 _close(reader)
         clock = next((c for c in ("TimeUS", "TimeMS") if c in columns), None)
@@ -199,6 +204,7 @@ def read_dataflash(path: Path, *, topic: str | None = None, mapping: Mapping | s
             raise ControlLogError(f"{where}: no messages (the log is empty or cut short)")
         values, clipped = map_columns(columns, maps, n, where)
         utc = _utc_of_boot_us(gps)
+        gyro = _gyro(imu)
     except StabcliError:
         raise
     except MemoryError as exc:
@@ -213,7 +219,7 @@ def read_dataflash(path: Path, *, topic: str | None = None, mapping: Mapping | s
         times, values, clipped, name=name, where=where, utc_of_boot_us=utc, topic=tname,
         message_type=f"dataflash {tname}" + (" (text log)" if text else ""), time_source=clock_source,
         mapping=maps, fmt="dataflash", dropped=dropped, complete=not extent.cut,
-        extra={"padding_bytes": extent.padding},
+        extra={"padding_bytes": extent.padding}, gyro=gyro,
     )
 
 
@@ -258,17 +264,25 @@ def _present_types(reader: Any) -> set[str]:
     return {str(id_to_name[i]) for i, c in enumerate(counts) if c and i in id_to_name}
 
 
-def _collect(reader: Any, tname: str) -> tuple[list[str], dict[str, npt.NDArray[np.float64]], dict[str, Any]]:
-    """The fields and columns of every ``tname`` message, and the GPS columns (for the clock)."""
+def _collect(reader: Any, tname: str) -> tuple[list[str], dict[str, npt.NDArray[np.float64]], dict[str, Any],
+                                              dict[str, npt.NDArray[np.float64]]]:
+    """The fields and columns of every ``tname`` message, the GPS columns (for the clock) and the first
+    IMU's ``TimeUS, GyrX, GyrY, GyrZ`` (the gyro)."""
     fields: list[str] = []
     store: dict[str, array.array[float]] = {}
     gps: dict[str, array.array[float]] = {k: array.array("d") for k in ("TimeUS", "GWk", "GMS", "Status")}
-    wanted = [tname] if tname == _GPS else [tname, _GPS]
+    imu: dict[str, array.array[float]] = {k: array.array("d") for k in _IMU_FIELDS}
+    wanted = list(dict.fromkeys([tname, _GPS, _IMU]))
     while True:
         m = reader.recv_match(type=wanted)
         if m is None:
             break
         mtype = m.get_type()
+        if mtype == _IMU and getattr(m, "I", 0) == 0:
+            row = [getattr(m, k, None) for k in _IMU_FIELDS]
+            if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in row):
+                for k, x in zip(_IMU_FIELDS, row):
+                    imu[k].append(float(x))  # type: ignore[arg-type]
         if mtype == _GPS:
             row = [getattr(m, k, None) for k in gps]
             numbers = [float(v) for v in row if isinstance(v, (int, float))]
@@ -284,7 +298,26 @@ def _collect(reader: Any, tname: str) -> tuple[list[str], dict[str, npt.NDArray[
             v = getattr(m, f, math.nan)
             store[f].append(float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan)
     columns = {f: np.frombuffer(a, dtype=np.float64) for f, a in store.items()}
-    return fields, columns, {k: np.frombuffer(a, dtype=np.float64) for k, a in gps.items()}
+    return (fields, columns, {k: np.frombuffer(a, dtype=np.float64) for k, a in gps.items()},
+            {k: np.frombuffer(a, dtype=np.float64) for k, a in imu.items()})
+
+
+_IMU = "IMU"
+_IMU_FIELDS = ("TimeUS", "GyrX", "GyrY", "GyrZ")
+
+
+def _gyro(imu: dict[str, npt.NDArray[np.float64]]) -> GyroSeries | None:
+    """The first IMU's gyro (``IMU`` GyrX/GyrY/GyrZ, rad/s, FRD) on the boot clock; ``None`` without IMU messages."""
+    t = np.round(imu["TimeUS"]).astype(np.int64)
+    rates = np.stack([imu[k] for k in _IMU_FIELDS[1:]], axis=1)
+    good = np.all(np.isfinite(rates), axis=1)
+    t, rates = t[good], rates[good]
+    if not t.shape[0]:
+        return None
+    order = np.argsort(t, kind="stable")
+    t, rates = t[order], rates[order]
+    keep = np.concatenate([[True], np.diff(t) > 0])
+    return GyroSeries(t[keep], np.ascontiguousarray(rates[keep]), "FRD", "IMU.GyrX/GyrY/GyrZ")
 
 
 def _close(reader: Any) -> None:

@@ -44,6 +44,12 @@ topic (``vehicle_gps_position`` or ``sensor_gps``) with ``time_utc_usec``,
 the boot clock's UTC offset is the median of ``time_utc_usec - timestamp``
 (within the receiver's latency, about 0.1 s), and ``start_ns`` is set.
 
+Gyro
+----
+``FcControls.gyro`` holds the body rates (rad/s, FRD) of
+``vehicle_angular_velocity.xyz`` (timed by its ``timestamp_sample`` when
+logged), else of ``sensor_combined.gyro_rad``; ``None`` when neither is logged.
+
 A file cut short is read up to its last whole message (``complete`` false in
 the result); damaged messages are skipped, with a warning. Padding after the
 last message (zeros, 0xFF or other bytes: :mod:`stabcli.io.logs.padding`) is
@@ -81,6 +87,7 @@ from stabcli.io.logs.flightlog import (
 from stabcli.io.logs.mapping import Mapping, Source, parse_mapping
 from stabcli.io.logs.messages import read_error
 from stabcli.io.logs.padding import Extent, Window, ulog_extent
+from stabcli.io.logs.series import GyroSeries
 from stabcli.io.logs.stream import is_stream
 
 __all__ = ["DEFAULT_TOPIC", "PRESETS", "ULOG_MAGIC", "read_ulog"]
@@ -178,7 +185,7 @@ def read_ulog(path: Path, *, topic: str | None = None, mapping: Mapping | str | 
     try:
         extent = _extent(name)
         with quiet_library(name):
-            ulog = _load(ULog, name, extent, [tname, *_GPS_TOPICS])
+            ulog = _load(ULog, name, extent, [tname, *_GPS_TOPICS, *_GYRO_TOPICS])
         datasets = {(d.name, d.multi_id): d for d in ulog.data_list}
         data = datasets.get((tname, instance))
         if data is None:
@@ -199,6 +206,7 @@ def read_ulog(path: Path, *, topic: str | None = None, mapping: Mapping | str | 
         if ulog.file_corruption:
             log.warning("%s: the file is damaged; the messages pyulog could not read were skipped", name)
         utc = _utc_of_boot_us(datasets)
+        gyro = _gyro(datasets)
     except StabcliError:
         raise
     except MemoryError as exc:
@@ -212,8 +220,34 @@ def read_ulog(path: Path, *, topic: str | None = None, mapping: Mapping | str | 
     return build_controls(
         times, values, clipped, name=name, where=where, utc_of_boot_us=utc, topic=shown,
         message_type=f"uORB {tname}", time_source=source, mapping=maps, fmt="ulog", dropped=dropped,
-        complete=not extent.cut, extra={"instance": instance, "padding_bytes": extent.padding},
+        complete=not extent.cut, extra={"instance": instance, "padding_bytes": extent.padding}, gyro=gyro,
     )
+
+
+_GYRO_TOPICS = ("vehicle_angular_velocity", "sensor_combined")
+_GYRO_FIELDS = {"vehicle_angular_velocity": "xyz", "sensor_combined": "gyro_rad"}
+
+
+def _gyro(datasets: dict[tuple[str, int], Any]) -> GyroSeries | None:
+    """The body rates (rad/s, FRD): ``vehicle_angular_velocity.xyz`` (the rate controller's input, timed by
+    ``timestamp_sample`` when logged), else ``sensor_combined.gyro_rad``; ``None`` when neither is logged."""
+    for topic in _GYRO_TOPICS:
+        data = datasets.get((topic, 0))
+        field = _GYRO_FIELDS[topic]
+        if data is None or any(f"{field}[{i}]" not in data.data for i in range(3)):
+            continue
+        cols = data.data
+        t = np.asarray(cols.get("timestamp_sample", cols["timestamp"]), dtype=np.int64)
+        rates = np.stack([np.asarray(cols[f"{field}[{i}]"], dtype=np.float64) for i in range(3)], axis=1)
+        good = np.all(np.isfinite(rates), axis=1)
+        t, rates = t[good], rates[good]
+        if t.shape[0] == 0:
+            continue
+        order = np.argsort(t, kind="stable")
+        t, rates = t[order], rates[order]
+        keep = np.concatenate([[True], np.diff(t) > 0])
+        return GyroSeries(t[keep], np.ascontiguousarray(rates[keep]), "FRD", f"{topic}.{field}")
+    return None
 
 
 def _extent(name: str) -> Extent:
