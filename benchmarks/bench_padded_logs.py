@@ -25,7 +25,10 @@ It is a benchmark, not a test: it asserts nothing about time.
 Measured on the development machine (2 shared cores), 20000 records: with 200 MB of
 zeros, 0xFF, random or 7-bit bytes every read takes 0.4-2.8 s (the records alone 0.05-0.7 s)
 and the peak RSS stays at 39-48 MB, but 435 MB for a blackbox log padded with 7-bit bytes
-(orangebox holds the whole file, briefly twice). Before, per MB of padding: blackbox 2.1 s
+(orangebox held the whole file, briefly twice). With telemetry-parser (issue 27; `--formats bbl
+--csv-mb 0`): 0.4-0.5 s and 50 MB peak RSS with 200 MB of zeros, 0xFF or random bytes, 247 MB with
+7-bit bytes (not told from frames, so the whole file is handed to the parser, which holds it).
+Before, per MB of padding: blackbox 2.1 s
 (zeros, 0xFF; random bytes decoded to frames of nonsense), ULog 0.7 s (zeros) and 6.3 s
 (0xFF), dataflash 1.8 s and a line on stderr per byte. Radio logs of 95 MB: 78 MB peak RSS
 for a radio's rows, 299 MB for the shortest rows (were 670 and 988 MB); a 95 MB
@@ -118,8 +121,11 @@ def blackbox(n: int) -> bytes:
     head = ["Product:Blackbox flight data recorder by Nicholas Sherlock", "Data version:2", "I interval:1",
             "P interval:1/1", f"Field I name:{','.join(fields)}", f"Field I signed:{','.join(map(str, signed))}",
             f"Field I predictor:{','.join(['0'] * len(fields))}",
-            f"Field I encoding:{','.join('0' if s else '1' for s in signed)}", "Firmware type:Cleanflight",
-            "Firmware revision:Betaflight 4.4.0 (bench) STM32F7X2", "Log start datetime:2024-05-01T10:00:00.000+00:00"]
+            f"Field I encoding:{','.join('0' if s else '1' for s in signed)}",
+            f"Field P predictor:{','.join(['0'] * len(fields))}",
+            f"Field P encoding:{','.join('0' if s else '1' for s in signed)}", "Firmware type:Cleanflight",
+            "Firmware revision:Betaflight 4.4.0 (bench) STM32F7X2", "Log start datetime:2024-05-01T10:00:00.000+00:00",
+            "gyro_scale:0x3f800000", "looptime:125"]
     out = bytearray("".join(f"H {h}\n" for h in head).encode())
     cmds = _commands(n)
     for i in range(n):

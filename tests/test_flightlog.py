@@ -914,14 +914,21 @@ def _stabilize(video: Path, out: Path, log: Path, *extra: str) -> list[dict[str,
     return list(csv.DictReader((out / f"{video.stem}.params.csv").open()))
 
 
-def _same_run(a: list[dict[str, str]], b: list[dict[str, str]], cmd_tol: float) -> None:
+def _same_run(a: list[dict[str, str]], b: list[dict[str, str]], cmd_tol: float, hover: bool = False) -> None:
+    """The same motion and commands; ``hover``: the altitude is a blackbox throttle centred on its hover point
+    (:mod:`stabcli.io.logs.sticks`), the CSV's altitude up to a shift and a scale."""
     assert len(a) == len(b)
     for col in ("acc_x_px", "acc_y_px", "intended_x_px", "intended_y_px", "intended_angle_deg", "corr_x_px",
                 "corr_y_px"):
         da = np.array([float(r[col]) for r in a])
         db = np.array([float(r[col]) for r in b])
         assert np.max(np.abs(da - db)) < 0.5, col
-    cmds = ("cmd_roll", "cmd_pitch", "cmd_yaw", "cmd_altitude")
+    cmds: tuple[str, ...] = ("cmd_roll", "cmd_pitch", "cmd_yaw", "cmd_altitude")
+    if hover:
+        cmds = cmds[:3]
+        alt_a = np.array([float(r["cmd_altitude"]) for r in a])
+        alt_b = np.array([float(r["cmd_altitude"]) for r in b])
+        assert np.corrcoef(alt_a, alt_b)[0, 1] > 0.999
     same = np.mean([all(abs(float(ra[c]) - float(rb[c])) <= cmd_tol for c in cmds) for ra, rb in zip(a, b)])
     assert same > 0.9
 
@@ -958,7 +965,7 @@ def test_each_format_stabilizes_like_the_csv_on_a_longer_flight(small_flight: Pa
     video = small_flight / "flight.mp4"
     base = _stabilize(video, tmp_path / "csv", small_flight / "controls.csv")
     rows = _stabilize(video, tmp_path / kind, write_flight_log(small_flight, tmp_path, kind))
-    _same_run(base, rows, RESOLUTION[kind])
+    _same_run(base, rows, RESOLUTION[kind], hover=kind in ("bbl", "bbcsv"))
 
 
 def _with_creation_time(video: Path, out: Path, tag: str) -> Path:

@@ -84,6 +84,7 @@ import mmap
 import os
 import re
 import tempfile
+import warnings
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -290,12 +291,22 @@ def _check_head(path: Path, name: str) -> None:
 def _log_starts(name: str) -> list[int]:
     """Where each log of the file begins: every ``H Product:Blackbox`` (the first at 0)."""
     starts = []
-    with open(name, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
-        at = data.find(BLACKBOX_MAGIC)
-        while at >= 0:
-            starts.append(at)
-            at = data.find(BLACKBOX_MAGIC, at + len(BLACKBOX_MAGIC))
+    keep = len(BLACKBOX_MAGIC) - 1  # a magic across two blocks: its first bytes kept from the last
+    with open(name, "rb") as fh:
+        tail = b""
+        offset = 0  # the file offset of the block's first byte
+        while block := fh.read(_SCAN_BYTES):
+            buf = tail + block
+            at = buf.find(BLACKBOX_MAGIC)
+            while at >= 0:
+                starts.append(offset - len(tail) + at)
+                at = buf.find(BLACKBOX_MAGIC, at + 1)
+            tail = buf[-keep:]
+            offset += len(block)
     return starts
+
+
+_SCAN_BYTES = 1 << 22  # bytes read at a time looking for the logs' starts
 
 
 def _logs(count: int) -> str:
@@ -412,11 +423,19 @@ def _table(one: _Log, base: str) -> np.ndarray | None:
     width = _KINDS.get(kind)
     if width is None:
         raise ControlLogError(f"{one.where}: field {base}: telemetry-parser gave {kind!r}, not a known sample type")
-    flat = np.array(text.replace(kind, " ").translate(_DROP).split(), dtype=np.float64)
-    if flat.size % (width + 1):
+    n = text.count(kind)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy warns, and stops, where the text is not numbers
+        try:
+            flat = np.fromstring(text.replace(kind, " ").translate(_DROP), dtype=np.float64, sep=" ")
+        except (DeprecationWarning, ValueError):
+            flat = np.zeros(0)
+    if flat.size != n * (width + 1):
         raise ControlLogError(f"{one.where}: field {base}: telemetry-parser's output did not parse")
-    rows = flat.reshape(-1, width + 1)
+    rows = flat.reshape(n, width + 1)
     one.table[base] = rows
+    group, tag = _GROUPS.get(base, (base, base))
+    one.tags[group][tag] = f"[{kind} (parsed)]"  # the text freed; its kind kept for the field list
     return rows
 
 
