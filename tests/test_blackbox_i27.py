@@ -66,7 +66,7 @@ def test_several_logs_are_listed_by_duration_and_chosen_with_log(tmp_path: Path)
         read_blackbox(path)
     text = str(err.value)
     assert text.startswith(str(path)) and "\n" not in text
-    assert "1: 0.1 s long, from 5.0 s after boot, started 2024-05-01 10:00:00 UTC; 2: 0.3 s long, from 90.0 s" in text
+    assert "1: 0.08 s long, from 5.0 s after boot, started 2024-05-01 10:00:00 UTC; 2: 0.28 s long, from 90.0 s" in text
     assert "choose one with --log N" in text
     assert len(read_blackbox(path, log_number=2).series) == len(second)
     assert len(read_controls(path, topic="2")[0]) == len(second)  # the older spelling still works
@@ -128,12 +128,12 @@ REAL = sorted(LOGS.glob("btfl_00*.bbl")) if LOGS.is_dir() else []
 
 @pytest.mark.skipif(not REAL, reason="../shared/logs is absent")
 def test_real_betaflight_logs_all_six_listed_and_read() -> None:
-    durations = {"btfl_001.bbl": (65.9, 89.0, 130.0), "btfl_002.bbl": (4.5, 0.1, 46.6)}
+    durations = {"btfl_001.bbl": ("65.9", "89.0", "130.0"), "btfl_002.bbl": ("4.5", "0.15", "46.6")}
     for path in REAL:
         with pytest.raises(ControlLogError) as err:
             read_blackbox(path)
         for i, d in enumerate(durations[path.name], 1):
-            assert f"{i}: {d:.1f} s long" in str(err.value)
+            assert f"{i}: {d} s long" in str(err.value)
         for i in (1, 2, 3):
             fc = read_blackbox(path, log_number=i)
             assert fc.gyro is not None and len(fc.gyro.t_us) > 10

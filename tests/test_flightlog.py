@@ -391,8 +391,8 @@ def test_blackbox_several_logs_in_one_file(tmp_path: Path) -> None:
     path = write_bbl(tmp_path / "two.bbl", bb_log(bb_rows(COMMANDS)),
                      bb_log(bb_rows(second, start_us=90_000_000), datetime="2024-05-01T10:01:25.000+00:00"))
     text = one_line_error(path)
-    assert ("holds 2 logs (1: 0.1 s long, from 5.0 s after boot, started 2024-05-01 10:00:00 UTC; "
-            "2: 0.1 s long, from 90.0 s after boot, started 2024-05-01 10:01:25 UTC)") in text
+    assert ("holds 2 logs (1: 0.08 s long, from 5.0 s after boot, started 2024-05-01 10:00:00 UTC; "
+            "2: 0.08 s long, from 90.0 s after boot, started 2024-05-01 10:01:25 UTC)") in text
     assert "choose one with --log N (N from 1 to 2)" in text
     s2, i2 = read_controls(path, topic="2")
     np.testing.assert_allclose(s2.values, expected(second, 0.002))

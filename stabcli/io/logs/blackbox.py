@@ -324,7 +324,8 @@ def _log_list(name: str, starts: list[int], size: int) -> str:
         try:
             one = _parse_log(name, starts, i, size, f"{name}: log {i}")
             t = _time(one)[:, 1]
-            text = f"{i}: {(t[-1] - t[0]) / 1e6:.1f} s long, from {t[0] / 1e6:.1f} s after boot"
+            span = (t[-1] - t[0]) / 1e6
+            text = f"{i}: {span:.{1 if span >= 1 else 2}f} s long, from {t[0] / 1e6:.1f} s after boot"
             start = _start_datetime(_headers(one).get("Log start datetime"))
             if start is not None:
                 text += f", started {datetime.fromtimestamp(start / 1e6, UTC):%Y-%m-%d %H:%M:%S} UTC"
