@@ -84,6 +84,9 @@ class Summary:
         auto = self.model.get("auto")
         line = (f"{self.input}: {self.frames.total} frames, {self.frames.failed} failed, "
                 f"{zoom_words(self.crop_factor, self.crop.get('dynamic'))} -> {self.outputs['stabilized']}")
+        synced = sync_words(self.controls)
+        if synced:
+            line += f"; {synced}"
         if auto:
             from stabcli.intention.auto import auto_line
 
@@ -102,6 +105,18 @@ class Summary:
         return out
 
 
+def sync_words(controls: dict[str, Any] | None) -> str:
+    """The found offset for the final line: ``offset -14.997 s by gyro (confidence 0.93, drift +21.8 ms/min)``;
+    empty unless ``--controls-offset auto`` found it."""
+    if not controls or "offset_confidence" not in controls:
+        return ""
+    source = controls.get("offset_source", "commands")
+    drift = controls.get("drift_ms_per_min")
+    extra = f", drift {drift:+.1f} ms/min" if drift is not None and len(controls.get("sync_windows", ())) > 1 else ""
+    return (f"offset {controls['offset_s']:+.3f} s by {source} "
+            f"(confidence {controls['offset_confidence']:.2f}{extra})")
+
+
 def zoom_words(zoom: float, dynamic: dict[str, Any] | None = None) -> str:
     """The crop in plain words for the final line: ``zoom 1.050: 4.8 % of the width and height cropped``
     (the summary's ``crop.cropped_fraction``); a dynamic zoom's spread: ``dynamic zoom 1.004-1.050 (median
@@ -116,7 +131,7 @@ def zoom_words(zoom: float, dynamic: dict[str, Any] | None = None) -> str:
 
 
 def run_warnings(controls: ControlSeries | None, video_span_s: float, frames: int,
-                 fallback: dict[str, dict[str, Any]]) -> list[str]:
+                 fallback: dict[str, dict[str, Any]], *, offset_found: bool = False) -> list[str]:
     """What a user should hear about a finished run (the summary's ``warnings``; the CLI prints them).
 
     * The log's time span does not fit the video's: times in milliseconds (the
@@ -125,6 +140,8 @@ def run_warnings(controls: ControlSeries | None, video_span_s: float, frames: in
     * The command model was dropped (weight below 0.5) on a channel for more
       than :data:`DROPPED_WARNING_SHARE` of the frames: its commands did not
       explain the measured motion, so that channel ran as the no-input filter.
+      The first suspect is the log's time offset, unless ``--controls-offset
+      auto`` found it (``offset_found``): then the model or ``--map``.
     """
     out: list[str] = []
     if controls is not None and len(controls.times_us) > 1 and video_span_s > 0:
@@ -143,9 +160,11 @@ def run_warnings(controls: ControlSeries | None, video_span_s: float, frames: in
     for channel, report in fallback.items():
         share = report.get("frames_below_half", 0) / max(1, frames)
         if share > DROPPED_WARNING_SHARE:
+            then = ("identify the vehicle (stabcli identify) or check --map" if offset_found else
+                    "check the log's time offset first (--controls-offset auto), then identify the vehicle "
+                    "(stabcli identify) or check --map")
             out.append(f"the command model was dropped on channel {channel} for {100 * share:.0f} % of the flight "
-                       f"(its commands did not explain the measured motion there): identify the vehicle "
-                       f"(stabcli identify) or check --map")
+                       f"(its commands did not explain the measured motion there): {then}")
     return out
 
 
