@@ -195,3 +195,20 @@ def test_gyro_of_a_dataflash_log_from_imu(tmp_path: Path) -> None:
     assert fc.gyro.t_us.tolist() == [t + 300 - BOOT_US for t in ts]
     np.testing.assert_allclose(fc.gyro.rates[:, 0], [0.5 * i for i in range(len(ts))])
     np.testing.assert_allclose(fc.gyro.rates[:, 1], -0.25)
+
+
+def test_take_off_and_hover_of_a_synthetic_fc_log(tmp_path: Path) -> None:
+    """stabcli synth --fc-log's blackbox_decode CSV: the idle time and hover throttle it recorded are found."""
+    import json
+
+    from stabcli.synth.config import SynthConfig
+    from stabcli.synth.fclog import FcLogConfig
+    from stabcli.synth.flight import write_synthetic_flight
+
+    fc_cfg = FcLogConfig(formats=("blackbox",), offset_s=-6.0, idle_s=4.0, hover_throttle=1300.0)
+    write_synthetic_flight(tmp_path, SynthConfig(seconds=4.0, fps=30.0, width=96, height=64, seed=5), fc_log=fc_cfg)
+    truth = json.loads((tmp_path / "synth.json").read_text())["fc_log"]
+    fc = read_fc_controls(tmp_path / "fc_log.csv")
+    assert fc.extra["airborne_from_s"] == pytest.approx(truth["idle_s"], abs=0.01)
+    assert fc.extra["hover_throttle"] == pytest.approx(truth["hover_throttle"], abs=10)
+    assert fc.clipped == 0 and fc.gyro is not None and fc.gyro.t_us[0] == 0

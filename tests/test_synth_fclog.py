@@ -229,10 +229,13 @@ def test_stabclis_reader_gives_the_flights_commands_back(flight: Path) -> None:
         assert info["clipped"] == 0 and np.all(in_log), name
         for i, step in enumerate(steps):
             assert np.max(np.abs(got[:, i] - cmd[:, i])) <= 0.5 * step + 1e-9, (name, i)
-    # Without the hover mapping the default reads throttle around mid-stick: the hover is a descent command.
-    series, _ = read_controls(flight / "fc_log.csv", offset_s=OFFSET)
+    # Without --map the default centres the throttle on its hover point (stabcli.io.logs.sticks): the hover
+    # reads "hold altitude", not a descent, scaled by the larger side of the stick's range around it.
+    series, info = read_controls(flight / "fc_log.csv", offset_s=OFFSET)
     got, _ = series.values_at(at_us)
-    assert np.median(got[:, 3] - cmd[:, 3]) == pytest.approx((HOVER - 1500) / 500)
+    assert info["clipped"] == 0 and info["hover_throttle"] == pytest.approx(HOVER, abs=15)
+    np.testing.assert_allclose(got[:, 3], (cmd[:, 3] * PER_UNIT + HOVER - info["hover_throttle"]) / (2000 - info["hover_throttle"]),
+                               atol=0.5 / 650 + 1e-9)
 
 
 # ------------------------------------------------------------------ the command line
