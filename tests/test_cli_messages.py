@@ -181,5 +181,7 @@ def test_log_options_without_a_log_are_warned_about(tiny_flight: Path, tmp_path:
                                  "--model", "fpv", "--map", "x=roll"])
     assert r.exit_code == 0, r.output
     assert "warning: --model, --map have no effect without --controls" in r.output
+    r = CliRunner().invoke(cli, ["stabilize", video, "-o", str(tmp_path / "c"), "-q", "--no-side-by-side", "--log", "2"])
+    assert r.exit_code == 0 and "warning: --log has no effect without --controls" in r.output, r.output
     r = CliRunner().invoke(cli, ["stabilize", video, "-o", str(tmp_path / "b"), "-q", "--no-side-by-side"])
     assert r.exit_code == 0 and "no effect" not in r.output

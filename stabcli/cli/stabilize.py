@@ -136,7 +136,7 @@ def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | s
 
 #: The options that only mean something with a control log (the parameter names click gives them).
 _LOG_OPTIONS = {"model_path": "--model", "controls_offset": "--controls-offset", "sync_window": "--sync-window",
-                "topic": "--topic", "mapping": "--map"}
+                "topic": "--topic", "log": "--log", "mapping": "--map"}
 
 
 def _warn_unused_log_options() -> None:
