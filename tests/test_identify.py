@@ -376,13 +376,25 @@ def test_a_command_held_once_gets_a_held_out_error_not_a_blown_up_gain() -> None
     assert fits["x"].validation_rmse < 0.7 * fits["x"].none_rmse
 
 
-def test_an_input_at_a_bound_or_undetermined_is_no_fit() -> None:
+def test_an_input_at_a_bound_is_no_fit() -> None:
     from stabcli.intention.identify.channel import InputFit, input_doubt
 
     assert input_doubt(InputFit("roll", 0.4, 0.35, 0.1, tp_std=0.05)) == ""
     assert "at the fit's bound" in input_doubt(InputFit("yaw", 0.4, 3.0, 0.1, tp_std=0.05))
     assert "dead time" in input_doubt(InputFit("yaw", 0.4, 0.3, 0.6, tp_std=0.05))
-    assert "not determined" in input_doubt(InputFit("yaw", 0.4, 0.05, 0.3, tp_std=0.55))
+    # a short flight's real response often has a time constant known to no better than +-100 %: still a fit
+    assert input_doubt(InputFit("yaw", 0.4, 0.3, 0.15, tp_std=0.4)) == ""
+
+
+def test_commands_that_explain_the_motion_best_elsewhere_are_a_chance_fit() -> None:
+    from stabcli.intention.identify.model import alignment_doubt
+
+    log = _log(seconds=20.0, seed=5, commands="pilot")
+    x = TRUE.channels["x"]
+    assert alignment_doubt(log, x) == ""
+    late = ChannelModel("x", tuple(replace(i, dynamics=Fopdt(i.dynamics.kp, i.dynamics.tp_s, i.dynamics.td_s + 0.4))
+                                   for i in x.inputs))
+    assert "away from the log's alignment" in alignment_doubt(log, late)
 
 
 def test_another_flights_log_is_refused_by_model_auto() -> None:

@@ -58,6 +58,7 @@ from stabcli.config import HorizonMode, StabilizerConfig
 from stabcli.errors import ConfigError, ControlLogError, VideoError
 from stabcli.intention.horizon import horizon_mode, level_horizon
 from stabcli.intention.lookahead import blended_path, lag_frames
+from stabcli.intention.model_choice import DEFAULT_MODEL_SOURCE
 from stabcli.intention.noise import MIN_PROBES, shake_gains
 from stabcli.intention.tuning import FilterTuning, tune_filter
 from stabcli.intention.vehicle import VehicleModel
@@ -235,9 +236,17 @@ def sync(state: PlanState) -> PlanState:
         assert state.measurement is not None and state.given_model.value is not None
         track = state.measurement.track
         assert track.log_times_s is not None and track.log_commands is not None
-        res = estimate_offset(track.time_s, track.poses, track.width, track.log_times_s, track.log_commands,
-                              state.given_model.value, window_s=(-log.sync_window_s, log.sync_window_s),
-                              source=str(log.path), valid=track.valid)
+        try:
+            res = estimate_offset(track.time_s, track.poses, track.width, track.log_times_s, track.log_commands,
+                                  state.given_model.value, window_s=(-log.sync_window_s, log.sync_window_s),
+                                  source=str(log.path), valid=track.valid)
+        except ControlLogError as exc:
+            fpv_log = log.info.get("format") in ("blackbox", "blackbox-csv")
+            if fpv_log and state.given_model.reason == DEFAULT_MODEL_SOURCE:
+                raise ControlLogError(f"{exc}; a Betaflight/INAV log is usually an acro FPV quad's: the sync "
+                                      f"predicts its motion with the generic angle-mode model unless you give "
+                                      f"--model fpv") from None
+            raise
         offset = Decided(res.offset_s, "auto (cross-correlation of predicted and measured motion)",
                          {"offset_source": "commands",
                           "offset_confidence": round(res.confidence, 4),

@@ -343,7 +343,7 @@ def estimate_offset(
         second = f", next peak {side:.2f} at {side_at:+.3f} s" if math.isfinite(side_at) else ""
         raise ControlLogError(
             f"{prefix} correlation {peak:.2f} too weak (confidence {confidence:.2f} < {min_confidence:g}; best "
-            f"at {offset:+.3f} s{second}); {_HINT}")
+            f"at {offset:+.3f} s{second}); to accept the best candidate, give --controls-offset {offset:.3f}")
     return SyncResult(offset_s=offset, confidence=float(confidence), correlation=peak,
                       method="cross-correlation", channels=used, curve=(offsets, rho))
 

@@ -12,13 +12,15 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from stabcli.analysis.decisions import Decided
 from stabcli.analysis.plan import LogInput, PlanState, prepare
 from stabcli.config import AUTO_MODEL
 from stabcli.errors import ConfigError, OverwriteError
 from stabcli.intention.model_choice import ModelChoice, ModelSpec, model_file, resolve_model
 from stabcli.io.files import same_file
-from stabcli.io.logs.reader import read_controls
+from stabcli.io.logs.reader import read_controls, read_controls_and_gyro
 from stabcli.io.logs.series import ControlSeries
 from stabcli.jobs.processes import IdentifyProcess
 from stabcli.jobs.settings import ControlsOptions, OutputPaths, RunSettings, StabilizeJob
@@ -69,6 +71,15 @@ def read_log(path: Path, options: ControlsOptions, offset_s: float = 0.0) -> tup
                          log_number=options.log)
 
 
+def _log_input(log: Path, options: ControlsOptions) -> LogInput:
+    offset = options.offset
+    series, info, gyro = read_controls_and_gyro(log, topic=options.topic, mapping=options.mapping,
+                                                offset_s=offset if isinstance(offset, float) else 0.0,
+                                                log_number=options.log)
+    rates = None if gyro is None else (gyro.t_us.astype(np.float64) / 1e6, gyro.rates)
+    return LogInput(log, series, info, offset, options.sync_window_s, gyro=rates)
+
+
 def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback | None = None) -> StabilizeJob:
     """The job of one input: its log read and aligned (``--controls-offset``), its model and method.
 
@@ -100,10 +111,6 @@ def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback |
                         encoder=settings.encoder, other_inputs=other_inputs(log, settings), plot=settings.plot)
 
 
-def _log_input(log: Path, options: ControlsOptions) -> LogInput:
-    offset = options.offset
-    series, info = read_log(log, options, offset if isinstance(offset, float) else 0.0)
-    return LogInput(log, series, info, offset, options.sync_window_s)
 
 
 def _given_model(spec: ModelSpec, auto: bool) -> Decided[Any]:

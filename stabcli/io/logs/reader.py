@@ -55,11 +55,12 @@ from stabcli.io.logs.messages import read_error
 from stabcli.io.logs.ros import DEFAULT_TOPIC, needs_regular_file, read_ros_log, ros_mapping
 from stabcli.io.logs.rosbag import BAG1_MAGIC
 from stabcli.io.logs.roscollect import RosControls
-from stabcli.io.logs.series import ControlSeries, offset_to_us
+from stabcli.io.logs.series import ControlSeries, GyroSeries, offset_to_us
 from stabcli.io.logs.stream import LogStream, is_stream
 from stabcli.io.logs.ulog import ULOG_MAGIC, read_ulog
 
-__all__ = ["FC_FORMATS", "LogFormat", "detect_format", "read_controls", "read_fc_controls", "read_ros_controls"]
+__all__ = ["FC_FORMATS", "LogFormat", "detect_format", "read_controls", "read_controls_and_gyro", "read_fc_controls",
+           "read_ros_controls"]
 
 LogFormat = Literal["csv", "mcap", "rosbag1", "rosbag2", "blackbox", "blackbox-csv", "ulog", "dataflash", "edgetx"]
 """The kinds of control log :func:`detect_format` tells apart."""
@@ -366,6 +367,25 @@ def read_controls(
         If ``mapping`` or ``offset_s`` is invalid, or an optional package is
         missing.
     """
+    series, info, _ = read_controls_and_gyro(path, topic=topic, mapping=mapping, offset_s=offset_s,
+                                             log_number=log_number)
+    return series, info
+
+
+def read_controls_and_gyro(
+    path: Path,
+    *,
+    topic: str = DEFAULT_TOPIC,
+    mapping: str | None = None,
+    offset_s: float = 0.0,
+    log_number: int | None = None,
+) -> tuple[ControlSeries, dict[str, Any], GyroSeries | None]:
+    """:func:`read_controls`, and the log's gyro when it has one (flight-controller logs).
+
+    The gyro's times are on the log's own clock, as the series' before ``offset_s`` (a
+    ``--controls-offset auto`` run reads with offset 0 and syncs by the gyro); ``info["gyro"]``
+    says what it is (source, axes, samples, rate).
+    """
     offset_to_us(offset_s)  # bad options fail before a long read
     with _interrupts_kept() as arrived:
         try:
@@ -425,7 +445,7 @@ _KEPT_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "S
 
 
 def _read_stream(path: Path, *, topic: str, mapping: str | None, offset_s: float,
-                 log_number: int | None = None) -> tuple[ControlSeries, dict[str, Any]]:
+                 log_number: int | None = None) -> tuple[ControlSeries, dict[str, Any], GyroSeries | None]:
     """:func:`read_controls` for a FIFO, pipe or device: opened once, told by its first bytes, read once."""
     with _opened_stream(path) as (fmt, stream):
         return _read(path, fmt, stream, topic=topic, mapping=mapping, offset_s=offset_s, log_number=log_number)
@@ -434,7 +454,7 @@ def _read_stream(path: Path, *, topic: str, mapping: str | None, offset_s: float
 def _read(
     path: Path, fmt: LogFormat, stream: LogStream | None, *, topic: str, mapping: str | None, offset_s: float,
     log_number: int | None = None,
-) -> tuple[ControlSeries, dict[str, Any]]:
+) -> tuple[ControlSeries, dict[str, Any], GyroSeries | None]:
     """Read a log of a known format (from ``stream`` when it is not a regular file)."""
     if fmt not in FC_FORMATS and log_number is not None and log_number != 1:
         raise ControlLogError(f"{path}: a {fmt} log holds one log; there is no log {log_number} (--log)")
@@ -454,7 +474,7 @@ def _read(
             clipped_by_command=dict(csv_log.clipped_by_command),
             mapping=csv_log.mapping.spec(),
         )
-        return csv_log.series, info
+        return csv_log.series, info, None
     if fmt in FC_FORMATS:
         fc = read_fc_controls(path, fmt, topic=topic, mapping=mapping, stream=stream, log_number=log_number)
         info.update(
@@ -468,7 +488,12 @@ def _read(
             mapping=fc.mapping.spec(),
             **fc.extra,
         )
-        return (fc.series.shifted(offset_s) if offset_s else fc.series), info
+        if fc.gyro is not None:
+            g = fc.gyro
+            span = float(g.t_us[-1] - g.t_us[0]) / 1e6 if len(g.t_us) > 1 else 0.0
+            info["gyro"] = {"source": g.source, "frame": g.frame, "samples": len(g.t_us),
+                            "rate_hz": round((len(g.t_us) - 1) / span, 1) if span > 0 else None}
+        return (fc.series.shifted(offset_s) if offset_s else fc.series), info, fc.gyro
     if stream is None:
         ros = read_ros_controls(path, topic=topic, mapping=mapping)
     else:
@@ -484,4 +509,4 @@ def _read(
         mapping=ros.mapping.spec(),
     )
     series = ros.series.shifted(offset_s) if offset_s else ros.series
-    return series, info
+    return series, info, None
