@@ -27,6 +27,8 @@ def test_a_log_in_milliseconds_is_said() -> None:
 
 def test_the_log_of_a_longer_flight_is_said() -> None:
     (w,) = run_warnings(_series(0.0, 120.0), 10.0, 300, {})
+    # found by --controls-offset auto: the video lies in the longer log, nothing to check
+    assert run_warnings(_series(-40.0, 21.0), 10.0, 300, {}, offset_found=True) == []
     assert "longer or another flight" in w
 
 

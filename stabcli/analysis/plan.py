@@ -74,6 +74,8 @@ if TYPE_CHECKING:
 
 T = TypeVar("T")
 OffsetSpec = float | Literal["auto", "creation-time"]
+#: ``--sync-window``'s default for the command sync, s (the gyro sync searches the whole log).
+SYNC_WINDOW_S = 10.0
 #: ``--model auto``'s identification: ``(track, source, --map channel items) -> AutoModel``
 #: (in a child process when the job can fork one).
 Identifier = Callable[[MotionTrack, str, "Mapping[str, tuple[str, ...]] | None"], "AutoModel"]
@@ -90,15 +92,16 @@ class LogInput:
     info : mapping
         What the reader reports of the log (the summary's ``controls``).
     offset : float or "auto" or "creation-time"
-    sync_window_s : float
-        With ``offset="auto"``: offsets searched within +- this.
+    sync_window_s : float or None
+        With ``offset="auto"``: offsets searched within +- this; None: :data:`SYNC_WINDOW_S` for the
+        command sync, every offset at which the log covers the video for the gyro sync.
     """
 
     path: Path
     series: ControlSeries
     info: Mapping[str, Any]
     offset: OffsetSpec = 0.0
-    sync_window_s: float = 10.0
+    sync_window_s: float | None = None
     #: The log's gyro, when it has one: sample times on the log's clock (s, as ``series`` before any
     #: offset) and rates (rad/s, shape (g, 3), the log's own axes). ``--controls-offset auto`` syncs by it.
     gyro: tuple[FloatArray, FloatArray] | None = None
@@ -229,16 +232,18 @@ def sync(state: PlanState) -> PlanState:
     if log is None:
         return state
     if log.offset == "auto" and log.gyro is not None:
-        offset, controls = _gyro_offset(state, log, log.gyro)
+        assert state.measurement is not None
+        offset, controls = gyro_offset(state.measurement.track, log, log.gyro)
     elif log.offset == "auto":
         from stabcli.intention.sync import estimate_offset  # scipy.optimize: only when asked for
 
         assert state.measurement is not None and state.given_model.value is not None
         track = state.measurement.track
         assert track.log_times_s is not None and track.log_commands is not None
+        window = SYNC_WINDOW_S if log.sync_window_s is None else log.sync_window_s
         try:
             res = estimate_offset(track.time_s, track.poses, track.width, track.log_times_s, track.log_commands,
-                                  state.given_model.value, window_s=(-log.sync_window_s, log.sync_window_s),
+                                  state.given_model.value, window_s=(-window, window),
                                   source=str(log.path), valid=track.valid)
         except ControlLogError as exc:
             fpv_log = log.info.get("format") in ("blackbox", "blackbox-csv")
@@ -251,7 +256,7 @@ def sync(state: PlanState) -> PlanState:
                          {"offset_source": "commands",
                           "offset_confidence": round(res.confidence, 4),
                           "offset_correlation": round(res.correlation, 4),
-                          "offset_channels": list(res.channels), "sync_window_s": log.sync_window_s})
+                          "offset_channels": list(res.channels), "sync_window_s": [-window, window]})
         controls = log.series.shifted(res.offset_s)
     elif log.offset == "creation-time":
         offset = _creation_time_offset(state.video, log)
@@ -265,16 +270,19 @@ def sync(state: PlanState) -> PlanState:
     return state.decide(offset=offset)
 
 
-def _gyro_offset(state: PlanState, log: LogInput,
-                 gyro: tuple[FloatArray, FloatArray]) -> tuple[Decided[float], ControlSeries]:
-    """``--controls-offset auto`` with a gyro in the log: offset and clock drift from the camera's rotation."""
+def gyro_offset(track: MotionTrack, log: LogInput,
+                gyro: tuple[FloatArray, FloatArray]) -> tuple[Decided[float], ControlSeries]:
+    """``--controls-offset auto`` with a gyro in the log: offset and clock drift from the camera's
+    rotation (``track``, the measured motion); the log's series moved onto the video's clock."""
     from stabcli.intention.gyro import frame_steps, sync_by_gyro  # scipy: only when asked for
 
-    assert state.measurement is not None
-    track = state.measurement.track
     steps, valid = frame_steps(track.poses, track.valid, track.width, track.height)
-    res = sync_by_gyro(track.time_s, steps, gyro[0], gyro[1], window_s=(-log.sync_window_s, log.sync_window_s),
-                       valid=valid, source=str(log.path))
+    if log.sync_window_s is None:  # every offset at which the log meets the video
+        span = float(gyro[0][-1] - gyro[0][0]) if len(gyro[0]) else 0.0
+        window = (-span - 1.0, float(track.time_s[-1] - track.time_s[0]) + 1.0)
+    else:
+        window = (-log.sync_window_s, log.sync_window_s)
+    res = sync_by_gyro(track.time_s, steps, gyro[0], gyro[1], window_s=window, valid=valid, source=str(log.path))
     details = {"offset_source": "gyro", "offset_confidence": round(res.confidence, 4),
                "offset_correlation": round(res.correlation, 4), "drift_ms_per_min": round(res.drift_ms_per_min, 3),
                "sync_margins": {"z_side": round(res.z_side, 2), "z_chance": round(res.z_chance, 2),
@@ -283,7 +291,7 @@ def _gyro_offset(state: PlanState, log: LogInput,
                                  "offset_s": round(w.offset_s, 6), "correlation": round(w.correlation, 4),
                                  "residual_ms": round(w.residual_s * 1e3, 3)} for w in res.windows],
                "camera_from_gyro": [[round(float(v), 5) for v in row] for row in res.mixing],
-               "focal_px": round(res.focal_px, 1), "sync_window_s": log.sync_window_s}
+               "focal_px": round(res.focal_px, 1), "sync_window_s": [round(window[0], 3), round(window[1], 3)]}
     reason = (f"auto (gyro: {len(res.windows)} window(s), drift {res.drift_ms_per_min:+.1f} ms/min)"
               if len(res.windows) > 1 else "auto (gyro, one window: drift not measured)")
     times_s = log.series.times_us.astype(np.float64) / 1e6

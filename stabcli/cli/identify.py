@@ -40,9 +40,10 @@ def identify(video: Path, commands: Commands, output: Path, plot_dir: Path | Non
     from stabcli.jobs.identify import identify_file
 
     controls = commands.controls
-    if not isinstance(controls.offset, float):
-        raise click.UsageError("identify needs --controls-offset SECONDS (find it once with stabilize "
-                               "--controls-offset auto; its summary has controls.offset_s)")
+    if controls.offset == "creation-time":
+        raise click.UsageError("identify needs --controls-offset SECONDS, or auto with a log that has a gyro "
+                               "(find it once with stabilize --controls-offset auto; its summary has "
+                               "controls.offset_s)")
     log = controls.path
     assert log is not None  # --controls is required
 
@@ -51,7 +52,9 @@ def identify(video: Path, commands: Commands, output: Path, plot_dir: Path | Non
             return identify_file(video, log, output, controls=controls, estimation=estimation,
                                  channels=commands.channels or None, plot_dir=plot_dir, progress=bar)
 
-    fits = run(job)
+    from stabcli.jobs.summary import sync_words
+
+    fits, synced = run(job)
     if not quiet:
         click.echo(format_report(fits), err=True)
-        click.echo(f"wrote {output}", err=True)
+        click.echo(f"wrote {output}" + (f"; {sync_words(synced)}" if synced else ""), err=True)

@@ -339,7 +339,7 @@ class Commands:
         return ModelChoice(spec, self.channels)
 
 
-def _commands(controls: Path | None, controls_offset: float | str, sync_window: float, topic: str,
+def _commands(controls: Path | None, controls_offset: float | str, sync_window: float | None, topic: str,
               mapping: str | None, log: int | None = None, controls_pattern: str | None = None) -> Commands:
     from stabcli.io.logs.mapping import check_map_spec
     from stabcli.jobs.settings import ControlsOptions
@@ -370,8 +370,9 @@ def commands_options(required: bool, pattern_help: str | None = None) -> Callabl
                           "motion the model predicts from the commands with the motion measured in the video "
                           "(refused when the correlation is too weak); 'creation-time': from the MP4's "
                           "creation_time and the log's absolute clock (MCAP, bags, flight-controller logs with GPS/RTC time)."),
-        click.option("--sync-window", type=FiniteFloatRange(0.1, 3600.0), default=10.0, show_default=True,
-                     help="With --controls-offset auto: search offsets within +-this many seconds."),
+        click.option("--sync-window", type=FiniteFloatRange(0.1, 3600.0), default=None,
+                     help="With --controls-offset auto: search offsets within +-this many seconds [default: 10; "
+                          "a log with gyro: every offset at which the log covers the video]."),
         click.option("--topic", default="/cmd_vel", show_default=True,
                      help="Topic of the commands in an MCAP file or ROS bag (geometry_msgs Twist or TwistStamped). "
                           "In a flight-controller log the sticks unless given: blackbox rcCommand or setpoint "

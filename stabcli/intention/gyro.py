@@ -104,8 +104,8 @@ Array = NDArray[np.float64]
 
 #: Cut-off of the low-pass applied to both sides for the coarse search, Hz.
 COARSE_LOWPASS_HZ = 4.0
-#: Shortest sync window, s.
-MIN_WINDOW_S = 10.0
+#: Shortest sync window, s (a few seconds of shake fix an offset to a fraction of a millisecond).
+MIN_WINDOW_S = 5.0
 #: Most sync windows over one video.
 MAX_WINDOWS = 8
 #: Length a window aims at, s (a long flight gets more windows, up to MAX_WINDOWS; a video of

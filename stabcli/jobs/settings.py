@@ -72,7 +72,7 @@ class ControlsOptions:
         The log of each input from its name (``--controls-pattern``).
     offset : float or "auto" or "creation-time"
         Seconds added to the log's times, or how to find them.
-    sync_window_s : float
+    sync_window_s : float or None
         With ``offset="auto"``: offsets searched within +- this.
     topic, mapping : str, str or None
         MCAP/bag topic and the ``--map`` spec (its log items).
@@ -83,7 +83,7 @@ class ControlsOptions:
     path: Path | None = None
     pattern: str | None = None
     offset: OffsetSpec = 0.0
-    sync_window_s: float = 10.0
+    sync_window_s: float | None = None
     topic: str = "/cmd_vel"
     mapping: str | None = None
     log: int | None = None

@@ -136,7 +136,8 @@ def run_warnings(controls: ControlSeries | None, video_span_s: float, frames: in
 
     * The log's time span does not fit the video's: times in milliseconds (the
       span is about a thousand times the video's), or the log of a longer (or
-      another) flight, or a log that covers little of the video.
+      another) flight (unless ``--controls-offset auto`` found where the video lies in it), or a log
+      that covers little of the video.
     * The command model was dropped (weight below 0.5) on a channel for more
       than :data:`DROPPED_WARNING_SHARE` of the frames: its commands did not
       explain the measured motion, so that channel ran as the no-input filter.
@@ -151,7 +152,7 @@ def run_warnings(controls: ControlSeries | None, video_span_s: float, frames: in
         if 300.0 <= span / video_span_s <= 3000.0:
             out.append(f"the control log spans {span:.0f} s against the video's {video_span_s:.1f} s: are its times "
                        f"in milliseconds? (--map 'time=0.001*t' reads them as seconds)")
-        elif span > 3.0 * video_span_s:
+        elif span > 3.0 * video_span_s and not (offset_found and overlap >= 0.5 * video_span_s):
             out.append(f"the control log spans {span:.1f} s, the video {video_span_s:.1f} s: the log of a longer or "
                        f"another flight? Check --controls-offset (or use --controls-offset auto)")
         elif overlap < 0.5 * video_span_s:

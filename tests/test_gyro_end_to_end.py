@@ -1,0 +1,68 @@
+"""Issue 27 end to end: a flight controller's log on its own clock, synced by its gyro or its sticks."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from stabcli.cli import cli
+from stabcli.synth.config import SynthConfig
+from stabcli.synth.fclog import FcLogConfig
+from stabcli.synth.flight import synthesize
+
+OFFSET, DRIFT = -40.0, 30.0
+
+
+@pytest.fixture(scope="module")
+def fpv_flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """20 s of an acro quad, its log started 40 s before the video (12.5 s of it on the ground), its clock
+    running 30 ms/min fast, the camera tilted up 25 degrees; and the same log without its gyro."""
+    d = tmp_path_factory.mktemp("fpvlog")
+    synthesize(d, SynthConfig(seconds=20.0, fps=30.0, width=320, height=180, seed=3), "fpv",
+               FcLogConfig(offset_s=OFFSET, idle_s=12.5, drift_ms_per_min=DRIFT, uptilt_deg=25.0))
+    rows = list(csv.reader((d / "fc_log.csv").open(), skipinitialspace=True))
+    keep = [i for i, h in enumerate(rows[0]) if not h.startswith("gyroADC")]
+    (d / "sticks_only.csv").write_text("".join(", ".join(r[i] for i in keep) + "\n" for r in rows))
+    return d
+
+
+def _stabilize(flight: Path, out: Path, log: str, *extra: str) -> tuple[dict, str]:
+    r = CliRunner().invoke(cli, ["stabilize", str(flight / "flight.mp4"), "--controls", str(flight / log),
+                                 "--controls-offset", "auto", "-o", str(out), "--no-side-by-side", *extra])
+    assert r.exit_code == 0, r.output
+    return json.loads((out / "flight.summary.json").read_text())["controls"], r.output
+
+
+def test_the_gyro_syncs_offset_and_drift_without_a_window_or_a_model(fpv_flight: Path, tmp_path: Path) -> None:
+    controls, output = _stabilize(fpv_flight, tmp_path / "g", "fc_log.csv")
+    assert controls["offset_source"] == "gyro"
+    assert abs(controls["offset_s"] - OFFSET) < 0.002  # the whole log searched: no --sync-window needed
+    assert abs(controls["drift_ms_per_min"] - DRIFT) < 2.0
+    assert controls["airborne_from_s"] == pytest.approx(12.5, abs=0.01)
+    assert "by gyro (confidence" in output and "drift +" in output  # on the final line
+
+
+def test_without_gyro_the_sticks_sync_within_a_frame(fpv_flight: Path, tmp_path: Path) -> None:
+    controls, output = _stabilize(fpv_flight, tmp_path / "c", "sticks_only.csv", "--model", "fpv",
+                                  "--sync-window", "45")
+    assert controls["offset_source"] == "commands"
+    centre = OFFSET - DRIFT / 60_000.0 * 10.0  # one offset fits the drifting clock best at the video's centre
+    assert abs(controls["offset_s"] - centre) < 1.0 / 30.0
+    assert "by commands (confidence" in output
+
+
+def test_identify_syncs_by_the_gyro(fpv_flight: Path, tmp_path: Path) -> None:
+    out = tmp_path / "quad.json"
+    r = CliRunner().invoke(cli, ["identify", str(fpv_flight / "flight.mp4"), "--controls",
+                                 str(fpv_flight / "fc_log.csv"), "--controls-offset", "auto", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    synced = json.loads(out.read_text())["extra"]["controls_offset"]
+    assert abs(synced["offset_s"] - OFFSET) < 0.002 and "by gyro" in r.output
+    r = CliRunner().invoke(cli, ["identify", str(fpv_flight / "flight.mp4"), "--controls",
+                                 str(fpv_flight / "sticks_only.csv"), "--controls-offset", "auto", "-o",
+                                 str(tmp_path / "no.json")])
+    assert r.exit_code != 0 and "has none" in r.output and not (tmp_path / "no.json").exists()
