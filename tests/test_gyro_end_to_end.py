@@ -66,3 +66,16 @@ def test_identify_syncs_by_the_gyro(fpv_flight: Path, tmp_path: Path) -> None:
                                  str(fpv_flight / "sticks_only.csv"), "--controls-offset", "auto", "-o",
                                  str(tmp_path / "no.json")])
     assert r.exit_code != 0 and "has none" in r.output and not (tmp_path / "no.json").exists()
+
+
+def test_the_ground_idle_before_take_off_commands_nothing(fpv_flight: Path) -> None:
+    """Throttle at idle centred on the hover point reads as a hard descent; on the ground it moves nothing."""
+    import numpy as np
+
+    from stabcli.io.logs.reader import read_controls
+
+    series, info = read_controls(fpv_flight / "fc_log.csv")
+    t = series.times_us / 1e6
+    assert info["airborne_from_s"] == pytest.approx(12.5, abs=0.01) and info["ground_commands_zeroed_s"]
+    assert np.all(series.values[t < 12.4] == 0.0)
+    assert np.any(series.values[t > 12.6, 3] != 0.0)  # in the air the altitude command is the throttle's

@@ -36,11 +36,14 @@ that says so.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import signal
 import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal
+
+import numpy as np
 
 from stabcli.errors import ConfigError, ControlLogError
 from stabcli.io.logs.blackbox import BLACKBOX_MAGIC, is_blackbox_csv_header, read_blackbox, read_blackbox_csv
@@ -444,6 +447,20 @@ def _interrupts_kept() -> Iterator[list[BaseException]]:
 _KEPT_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
 
 
+def on_the_ground_still(series: ControlSeries, airborne_from_s: float | None) -> ControlSeries:
+    """The series with every command before take-off at 0: on the ground the sticks move nothing (the
+    throttle at idle would read as a hard descent), so the idle before take-off is neither followed nor
+    fitted. Unchanged without a take-off time."""
+    if not airborne_from_s or not len(series.times_us):
+        return series
+    ground = series.times_us < series.times_us[0] + round(airborne_from_s * 1e6)
+    if not ground.any():
+        return series
+    values = np.array(series.values, dtype=np.float64, copy=True)
+    values[ground] = 0.0
+    return ControlSeries(series.times_us, values, series.source)
+
+
 def _read_stream(path: Path, *, topic: str, mapping: str | None, offset_s: float,
                  log_number: int | None = None) -> tuple[ControlSeries, dict[str, Any], GyroSeries | None]:
     """:func:`read_controls` for a FIFO, pipe or device: opened once, told by its first bytes, read once."""
@@ -488,6 +505,10 @@ def _read(
             mapping=fc.mapping.spec(),
             **fc.extra,
         )
+        series = on_the_ground_still(fc.series, fc.extra.get("airborne_from_s"))
+        if series is not fc.series:
+            info["ground_commands_zeroed_s"] = fc.extra.get("airborne_from_s")
+        fc = dataclasses.replace(fc, series=series)
         if fc.gyro is not None:
             g = fc.gyro
             span = float(g.t_us[-1] - g.t_us[0]) / 1e6 if len(g.t_us) > 1 else 0.0
