@@ -136,3 +136,13 @@ def test_the_final_line_names_the_offset_its_source_and_confidence() -> None:
     assert sync_words(gyro) == "offset -14.997 s by gyro (confidence 0.93, drift +21.8 ms/min)"
     assert sync_words({"offset_s": 2.5, "offset_confidence": 0.61}) == "offset +2.500 s by commands (confidence 0.61)"
     assert sync_words({"offset_s": 2.5, "offset_method": "given"}) == ""
+
+
+def test_a_log_started_after_the_video_is_synced_on_the_part_it_covers() -> None:
+    """The log begins 12 s into the video (a positive offset): the windows cut what it covers."""
+    tk, steps, gt, gr, true = flight(6, seconds=40.0, offset=22.0, drift_ms_min=20.0)
+    late = gt > gt[0] + 22.0 * (1 + 20.0 / 60_000)  # the log starts at video time 12 s
+    gt2, gr2 = gt[late] - gt[late][0], gr[late]
+    true2 = true + (gt[late][0] - gt[0])
+    r = sync_by_gyro(tk, steps, gt2, gr2, window_s=(true2 - 20, true2 + 20))
+    assert abs(r.offset_s - true2) < 0.002 and all(w.start_s >= 11.9 for w in r.windows)

@@ -105,6 +105,9 @@ class LogInput:
     #: The log's gyro, when it has one: sample times on the log's clock (s, as ``series`` before any
     #: offset) and rates (rad/s, shape (g, 3), the log's own axes). ``--controls-offset auto`` syncs by it.
     gyro: tuple[FloatArray, FloatArray] | None = None
+    #: The file's other logs (a multi-log blackbox read without ``--log`` under ``--controls-offset
+    #: auto``): the sync chooses the one whose motion matches the video.
+    alternatives: tuple[LogInput, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -231,33 +234,11 @@ def sync(state: PlanState) -> PlanState:
     log = state.log
     if log is None:
         return state
-    if log.offset == "auto" and log.gyro is not None:
-        assert state.measurement is not None
-        offset, controls = gyro_offset(state.measurement.track, log, log.gyro)
+    if log.offset == "auto" and log.alternatives:
+        offset, controls, log = _choose_log(state, log)
+        state = replace(state, log=log)
     elif log.offset == "auto":
-        from stabcli.intention.sync import estimate_offset  # scipy.optimize: only when asked for
-
-        assert state.measurement is not None and state.given_model.value is not None
-        track = state.measurement.track
-        assert track.log_times_s is not None and track.log_commands is not None
-        window = SYNC_WINDOW_S if log.sync_window_s is None else log.sync_window_s
-        try:
-            res = estimate_offset(track.time_s, track.poses, track.width, track.log_times_s, track.log_commands,
-                                  state.given_model.value, window_s=(-window, window),
-                                  source=str(log.path), valid=track.valid)
-        except ControlLogError as exc:
-            fpv_log = log.info.get("format") in ("blackbox", "blackbox-csv")
-            if fpv_log and state.given_model.reason == DEFAULT_MODEL_SOURCE:
-                raise ControlLogError(f"{exc}; a Betaflight/INAV log is usually an acro FPV quad's: the sync "
-                                      f"predicts its motion with the generic angle-mode model unless you give "
-                                      f"--model fpv") from None
-            raise
-        offset = Decided(res.offset_s, "auto (cross-correlation of predicted and measured motion)",
-                         {"offset_source": "commands",
-                          "offset_confidence": round(res.confidence, 4),
-                          "offset_correlation": round(res.correlation, 4),
-                          "offset_channels": list(res.channels), "sync_window_s": [-window, window]})
-        controls = log.series.shifted(res.offset_s)
+        offset, controls = _auto_offset(state, log)
     elif log.offset == "creation-time":
         offset = _creation_time_offset(state.video, log)
         controls = log.series.shifted(offset.value)
@@ -270,8 +251,59 @@ def sync(state: PlanState) -> PlanState:
     return state.decide(offset=offset)
 
 
-def gyro_offset(track: MotionTrack, log: LogInput,
-                gyro: tuple[FloatArray, FloatArray]) -> tuple[Decided[float], ControlSeries]:
+def _auto_offset(state: PlanState, log: LogInput, min_confidence: float = 0.5) -> tuple[Decided[float], ControlSeries]:
+    """``--controls-offset auto`` for one log: by its gyro when it has one, else by the command model."""
+    from stabcli.intention.sync import estimate_offset  # scipy.optimize: only when asked for
+
+    assert state.measurement is not None and state.given_model.value is not None
+    track = state.measurement.track
+    if log.gyro is not None:
+        return gyro_offset(track, log, log.gyro, min_confidence)
+    window = SYNC_WINDOW_S if log.sync_window_s is None else log.sync_window_s
+    try:
+        res = estimate_offset(track.time_s, track.poses, track.width, log.series.times_us / 1e6, log.series.values,
+                              state.given_model.value, window_s=(-window, window), min_confidence=min_confidence,
+                              source=str(log.path), valid=track.valid)
+    except ControlLogError as exc:
+        fpv_log = log.info.get("format") in ("blackbox", "blackbox-csv")
+        if fpv_log and state.given_model.reason == DEFAULT_MODEL_SOURCE:
+            raise ControlLogError(f"{exc}; a Betaflight/INAV log is usually an acro FPV quad's: the sync "
+                                  f"predicts its motion with the generic angle-mode model unless you give "
+                                  f"--model fpv") from None
+        raise
+    offset = Decided(res.offset_s, "auto (cross-correlation of predicted and measured motion)",
+                     {"offset_source": "commands",
+                      "offset_confidence": round(res.confidence, 4),
+                      "offset_correlation": round(res.correlation, 4),
+                      "offset_channels": list(res.channels), "sync_window_s": [-window, window]})
+    return offset, log.series.shifted(res.offset_s)
+
+
+def _choose_log(state: PlanState, log: LogInput) -> tuple[Decided[float], ControlSeries, LogInput]:
+    """``--controls-offset auto`` on a file of several logs and no ``--log``: the log whose motion
+    matches the video (the most confident sync, if confident enough)."""
+    tried: list[tuple[float, LogInput, tuple[Decided[float], ControlSeries] | None, str]] = []
+    for candidate in (log, *log.alternatives):
+        try:
+            one = _auto_offset(state, candidate, min_confidence=0.0)
+            tried.append((float(one[0].details["offset_confidence"]), candidate, one, ""))
+        except ControlLogError as exc:
+            tried.append((0.0, candidate, None, str(exc).split(": ")[-1]))
+    listed = [{"log": c.info.get("log_index"), "confidence": conf,
+               **({"offset_s": round(f[0].value, 6)} if f else {"refused": why})} for conf, c, f, why in tried]
+    conf, chosen, best, _ = max(tried, key=lambda x: x[0])
+    if best is None or conf < 0.5:
+        shown = "; ".join(f"log {d['log']}: confidence {d['confidence']:.2f}" for d in listed)
+        raise ControlLogError(f"{log.path}: no log of the file matches the video ({shown}; needs 0.5): choose one "
+                              f"with --log N and give --controls-offset SECONDS")
+    offset, controls = best
+    details = {**dict(offset.details), "log_chosen": chosen.info.get("log_index"), "log_candidates": listed}
+    reason = f"{offset.reason}, log {chosen.info.get('log_index')} of {chosen.info.get('log_count')} chosen"
+    return Decided(offset.value, reason, details), controls, chosen
+
+
+def gyro_offset(track: MotionTrack, log: LogInput, gyro: tuple[FloatArray, FloatArray],
+                min_confidence: float = 0.5) -> tuple[Decided[float], ControlSeries]:
     """``--controls-offset auto`` with a gyro in the log: offset and clock drift from the camera's
     rotation (``track``, the measured motion); the log's series moved onto the video's clock."""
     from stabcli.intention.gyro import frame_steps, sync_by_gyro  # scipy: only when asked for
@@ -282,7 +314,8 @@ def gyro_offset(track: MotionTrack, log: LogInput,
         window = (-span - 1.0, float(track.time_s[-1] - track.time_s[0]) + 1.0)
     else:
         window = (-log.sync_window_s, log.sync_window_s)
-    res = sync_by_gyro(track.time_s, steps, gyro[0], gyro[1], window_s=window, valid=valid, source=str(log.path))
+    res = sync_by_gyro(track.time_s, steps, gyro[0], gyro[1], window_s=window, valid=valid, source=str(log.path),
+                       min_confidence=min_confidence)
     details = {"offset_source": "gyro", "offset_confidence": round(res.confidence, 4),
                "offset_correlation": round(res.correlation, 4), "drift_ms_per_min": round(res.drift_ms_per_min, 3),
                "sync_margins": {"z_side": round(res.z_side, 2), "z_chance": round(res.z_chance, 2),

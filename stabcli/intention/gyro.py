@@ -445,9 +445,7 @@ def sync_by_gyro(
                               f"the video for every offset in [{lo:g}, {hi:g}] s; {_HINT}")
     # 2-3. Each of the coarse curve's highest peaks solved in full (windows, line, joint refine) on
     # the unfiltered rates: a slow, repeated manoeuvre gives several coarse peaks; the shake tells them apart.
-    fit = max(1, math.floor(duration / MIN_WINDOW_S))
-    count = 1 if not drift else int(min(MAX_WINDOWS, fit, max(2, round(duration / WINDOW_TARGET_S))))
-    solved = [_solve(video, gyro, float(c), count, dt, duration) for c in _candidates(offsets, rho)]
+    solved = [_solve(video, gyro, float(c), drift, dt, duration) for c in _candidates(offsets, rho)]
     solved.sort(key=lambda x: -x.rho)
     top = solved[0]
     on_edge = not (lo + dt < top.offset < hi - dt)
@@ -513,10 +511,15 @@ def _candidates(offsets: Array, rho: Array, count: int = 4) -> list[float]:
     return out
 
 
-def _solve(video: _Video, gyro: _Gyro, centre: float, count: int, dt: float, duration: float) -> _Solved:
+def _solve(video: _Video, gyro: _Gyro, centre: float, drift: bool, dt: float, duration: float) -> _Solved:
     """Offset and drift near one coarse peak: the windows' own offsets, the line through them, then a
-    joint refine of offset and drift on the whole video (unfiltered rates)."""
-    t_first, t_last = float(video.t0[0]), float(video.t1[-1])
+    joint refine of offset and drift on the whole video (unfiltered rates). The windows cut the part
+    of the video the log covers at that offset (a log started after the video covers its end only)."""
+    t_first = max(float(video.t0[0]), gyro.start + centre)
+    t_last = min(float(video.t1[-1]), gyro.end + centre)
+    covered = max(0.0, t_last - t_first)
+    fit = max(1, math.floor(covered / MIN_WINDOW_S))
+    count = 1 if not drift else int(min(MAX_WINDOWS, fit, max(2, round(covered / WINDOW_TARGET_S))))
     edges = np.linspace(t_first, t_last, count + 1)
     reach = max(_WINDOW_SEARCH_S * duration / 300.0, 0.1, 3 * dt)  # 50 ms/min over 300 s moves 125 ms
     found: list[tuple[float, float, float, float]] = []  # start, end, offset at centre, rho

@@ -8,6 +8,7 @@ the input's log, resolves ``--model`` and runs the plan's first stage
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -17,11 +18,12 @@ import numpy as np
 from stabcli.analysis.decisions import Decided
 from stabcli.analysis.plan import LogInput, PlanState, prepare
 from stabcli.config import AUTO_MODEL
-from stabcli.errors import ConfigError, OverwriteError
+from stabcli.errors import ConfigError, ControlLogError, OverwriteError
 from stabcli.intention.model_choice import ModelChoice, ModelSpec, model_file, resolve_model
 from stabcli.io.files import same_file
-from stabcli.io.logs.reader import read_controls, read_controls_and_gyro
+from stabcli.io.logs.reader import detect_format, read_controls, read_controls_and_gyro
 from stabcli.io.logs.series import ControlSeries
+from stabcli.io.logs.stream import is_stream
 from stabcli.jobs.processes import IdentifyProcess
 from stabcli.jobs.settings import ControlsOptions, OutputPaths, RunSettings, StabilizeJob
 from stabcli.smoothers.registry import MethodSpec, default_method, method
@@ -49,6 +51,8 @@ class InputPlan:
     passes: int
 
 
+logger = logging.getLogger(__name__)
+
 def is_auto_model(spec: ModelSpec) -> bool:
     """Whether a run's ``--model`` means self-identification: ``auto``, or not given (the default with a log)."""
     if isinstance(spec, ModelChoice):
@@ -72,10 +76,27 @@ def read_log(path: Path, options: ControlsOptions, offset_s: float = 0.0) -> tup
 
 
 def _log_input(log: Path, options: ControlsOptions) -> LogInput:
+    """The run's log. A file of several logs (a blackbox flash) without ``--log`` under
+    ``--controls-offset auto``: its first log, with the others as alternatives the sync chooses from."""
+    if (options.offset == "auto" and options.log is None and ":" not in options.topic
+            and not options.topic.isdigit() and not is_stream(log) and detect_format(log) == "blackbox"):
+        first = _one_log(log, options, 1)
+        count = int(first.info.get("log_count") or 1)
+        others = []
+        for n in range(2, count + 1):
+            try:
+                others.append(_one_log(log, options, n))
+            except ControlLogError as exc:  # a log without sticks or frames is no candidate
+                logger.info("%s", exc)
+        return replace(first, alternatives=tuple(others)) if count > 1 else first
+    return _one_log(log, options, options.log)
+
+
+def _one_log(log: Path, options: ControlsOptions, number: int | None) -> LogInput:
     offset = options.offset
     series, info, gyro = read_controls_and_gyro(log, topic=options.topic, mapping=options.mapping,
                                                 offset_s=offset if isinstance(offset, float) else 0.0,
-                                                log_number=options.log)
+                                                log_number=number)
     rates = None if gyro is None else (gyro.t_us.astype(np.float64) / 1e6, gyro.rates)
     return LogInput(log, series, info, offset, options.sync_window_s, gyro=rates)
 
