@@ -96,25 +96,25 @@ def bb_rows(cmds: Sequence[tuple[float, float, float, float]], start_us: int = B
 
 
 def bb_log(rows: Sequence[Sequence[int]], *, datetime: str = "2024-05-01T10:00:00.000+00:00",
-           end: bool = True) -> bytes:
+           end: bool = True, fields: Sequence[str] = BB_FIELDS, signed: Sequence[int] = BB_SIGNED) -> bytes:
     """One binary blackbox log: the headers, one intra (I) frame per row, the end marker.
 
     Only I frames (predictor 0, variable-byte encodings 0 signed / 1 unsigned)
     are written: a valid subset of the format that telemetry-parser decodes like any
     Betaflight log.
     """
-    n = len(BB_FIELDS)
+    n = len(fields)
     head = [
         "Product:Blackbox flight data recorder by Nicholas Sherlock",
         "Data version:2",
         "I interval:1",
         "P interval:1/1",
-        f"Field I name:{','.join(BB_FIELDS)}",
-        f"Field I signed:{','.join(map(str, BB_SIGNED))}",
+        f"Field I name:{','.join(fields)}",
+        f"Field I signed:{','.join(map(str, signed))}",
         f"Field I predictor:{','.join(['0'] * n)}",
-        f"Field I encoding:{','.join('0' if s else '1' for s in BB_SIGNED)}",
+        f"Field I encoding:{','.join('0' if s else '1' for s in signed)}",
         f"Field P predictor:{','.join(['0'] * n)}",
-        f"Field P encoding:{','.join('0' if s else '1' for s in BB_SIGNED)}",
+        f"Field P encoding:{','.join('0' if s else '1' for s in signed)}",
         "Firmware type:Cleanflight",
         "Firmware revision:Betaflight 4.4.0 (stabcli-tests) STM32F7X2",
         f"Log start datetime:{datetime}",
@@ -123,7 +123,7 @@ def bb_log(rows: Sequence[Sequence[int]], *, datetime: str = "2024-05-01T10:00:0
     ]
     out = bytearray("".join(f"H {h}\n" for h in head).encode())
     for row in rows:
-        out += b"I" + b"".join(_svb(v) if s else _uvb(v) for v, s in zip(row, BB_SIGNED))
+        out += b"I" + b"".join(_svb(v) if s else _uvb(v) for v, s in zip(row, signed))
     if end:
         out += b"E\xffEnd of log\x00"
     return bytes(out)

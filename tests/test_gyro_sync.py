@@ -146,3 +146,12 @@ def test_a_log_started_after_the_video_is_synced_on_the_part_it_covers() -> None
     true2 = true + (gt[late][0] - gt[0])
     r = sync_by_gyro(tk, steps, gt2, gr2, window_s=(true2 - 20, true2 + 20))
     assert abs(r.offset_s - true2) < 0.002 and all(w.start_s >= 11.9 for w in r.windows)
+
+
+def test_two_correlations_of_one_signal_differ_by_more_standard_errors_when_they_share_it() -> None:
+    from stabcli.intention.correlation import MAX_SHARED, margins
+
+    alone = margins(0.95, 0.5, 15.0, 100.0)[0]
+    shared = margins(0.95, 0.5, 15.0, 100.0, between=0.6)[0]
+    assert alone < shared <= alone / (1.0 - MAX_SHARED) ** 0.5 + 1e-9
+    assert margins(0.95, 0.5, 15.0, 100.0, between=-0.5)[0] == alone  # never less than two independent ones

@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Z_HALF", "confidence_of", "margins", "n_eff"]
+__all__ = ["MAX_SHARED", "Z_HALF", "confidence_of", "margins", "n_eff", "shared_correlation"]
 
 Array = NDArray[np.float64]
 
@@ -51,15 +51,42 @@ def n_eff(v: Array, fitted: Array) -> float:
     return float(np.mean(out)) if out else 0.0
 
 
-def margins(peak: float, side: float, n_eff: float, independent: float) -> tuple[float, float]:
-    """The peak's margins over the next candidate and over chance, in standard errors."""
+#: The largest correlation between the two estimates that :func:`margins` credits (Steiger's ``c``):
+#: it halves the difference's variance at most, so its z grows by sqrt(2) at most.
+MAX_SHARED = 0.5
+
+
+def margins(peak: float, side: float, n_eff: float, independent: float,
+            between: float = 0.0) -> tuple[float, float]:
+    """The peak's margins over the next candidate and over chance, in standard errors.
+
+    ``between`` is the correlation of the two candidates' predictions with each other: both
+    correlations are of the same measured signal, so their errors are correlated and their
+    difference is known better than two independent ones' (Steiger 1980, the Z test of two
+    dependent correlations sharing one variable; credited up to :data:`MAX_SHARED`).
+    """
     if n_eff <= 4 or peak <= 0:
         return 0.0, 0.0
     zp = math.atanh(min(peak, 0.999999))
     zs = math.atanh(min(max(side, 0.0), 0.999999))
-    z_side = (zp - zs) * math.sqrt((n_eff - 3.0) / 2.0)
+    r = 0.5 * (min(peak, 0.999999) + max(side, 0.0))
+    r23 = min(max(between, -1.0), 1.0)
+    psi = r23 * (1 - 2 * r * r) - 0.5 * r * r * (1 - 2 * r * r - r23 * r23)
+    shared = min(MAX_SHARED, max(0.0, psi / (1 - r * r) ** 2))
+    z_side = (zp - zs) * math.sqrt((n_eff - 3.0) / (2.0 * (1.0 - shared)))
     # Bonferroni over the independent offsets searched: P(peak) m, back in standard errors
     # (for a normal tail, z'^2 = z^2 - 2 ln m).
     z = zp * math.sqrt(n_eff - 3.0)
     z_chance = math.sqrt(max(0.0, z * z - 2.0 * math.log(max(2.0, independent))))
     return float(z_side), float(z_chance)
+
+
+def shared_correlation(a: Array, b: Array) -> float:
+    """Mean over channels (columns) of the correlation of two candidates' predictions."""
+    out = []
+    for j in range(a.shape[1]):
+        x, y = a[:, j] - a[:, j].mean(), b[:, j] - b[:, j].mean()
+        d = math.sqrt(float(x @ x) * float(y @ y))
+        if d > 0:
+            out.append(float(x @ y) / d)
+    return float(np.mean(out)) if out else 0.0

@@ -85,7 +85,7 @@ from scipy import optimize, signal
 
 from stabcli.errors import ConfigError, ControlLogError
 from stabcli.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
-from stabcli.intention.correlation import confidence_of, margins
+from stabcli.intention.correlation import confidence_of, margins, shared_correlation
 from stabcli.intention.correlation import n_eff as effective_samples
 
 __all__ = [
@@ -462,9 +462,13 @@ def sync_by_gyro(
     z_side, z_chance, n_eff = 0.0, 0.0, 0.0
     for band, independent in (("low", (hi - lo) * 2.0 * cutoff), ("high", (hi - lo) * fps)):
         r_top, fitted, v = _band(video, gyro, o0, d0, band)
-        r_other = _band(video, gyro, other.offset, other.drift, band)[0] if other is not None else 0.0
+        r_other, between = 0.0, 0.0
+        if other is not None:
+            r_other, fitted_other, _ = _band(video, gyro, other.offset, other.drift, band)
+            if fitted_other.shape == fitted.shape:
+                between = shared_correlation(fitted, fitted_other)
         n = effective_samples(v, fitted)
-        zs, zc = margins(r_top, r_other, n, independent)
+        zs, zc = margins(r_top, r_other, n, independent, between)
         if min(zs, zc) > min(z_side, z_chance):
             z_side, z_chance, n_eff = zs, zc, n
     conf = 0.0 if on_edge else confidence_of(min(z_side, z_chance))

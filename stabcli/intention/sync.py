@@ -78,7 +78,7 @@ from numpy.typing import NDArray
 from scipy import optimize, signal
 
 from stabcli.errors import ConfigError, ControlLogError
-from stabcli.intention.correlation import confidence_of, margins, n_eff
+from stabcli.intention.correlation import confidence_of, margins, n_eff, shared_correlation
 from stabcli.intention.vehicle import Fopdt, Static, VehicleModel, channel_unit
 from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS, POSE_COLUMN
 
@@ -329,7 +329,9 @@ def estimate_offset(
         confidence = 0.0
     else:
         measured, fitted = _fitted_at(channels, offset, float(t_uni[0]), dt, nv, tau0, h)
-        z_side, z_chance = margins(peak, side, n_eff(measured, fitted), (hi - lo) * 2.0 * cutoff)
+        between = (shared_correlation(fitted, _fitted_at(channels, side_at, float(t_uni[0]), dt, nv, tau0, h)[1])
+                   if math.isfinite(side_at) else 0.0)
+        z_side, z_chance = margins(peak, side, n_eff(measured, fitted), (hi - lo) * 2.0 * cutoff, between)
         confidence = confidence_of(min(z_side, z_chance))
     used = tuple(c.name for c in channels)
     logger.debug("sync: offset %.4f s, correlation %.3f, side peak %.3f at %.3f s, confidence %.3f, channels %s, "
