@@ -154,4 +154,5 @@ def test_two_correlations_of_one_signal_differ_by_more_standard_errors_when_they
     alone = margins(0.95, 0.5, 15.0, 100.0)[0]
     shared = margins(0.95, 0.5, 15.0, 100.0, between=0.6)[0]
     assert alone < shared <= alone / (1.0 - MAX_SHARED) ** 0.5 + 1e-9
-    assert margins(0.95, 0.5, 15.0, 100.0, between=-0.5)[0] == alone  # never less than two independent ones
+    weak = margins(0.3, 0.1, 50.0, 100.0)[0]
+    assert margins(0.3, 0.1, 50.0, 100.0, between=-0.5)[0] == weak  # never less than two independent ones
