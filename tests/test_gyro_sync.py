@@ -81,7 +81,7 @@ def test_the_orientation_and_focal_length_come_out_of_the_fit() -> None:
 
 def test_an_unrelated_gyro_is_refused_naming_the_best_candidate_and_the_option() -> None:
     tk, steps, gt, gr, true = flight(2, gyro_seed=99)
-    with pytest.raises(ControlLogError, match=r"too weakly.*best candidate .*--controls-offset"):
+    with pytest.raises(ControlLogError, match=r"explains only .* of the video.s rotation.*best candidate .*--controls-offset"):
         sync_by_gyro(tk, steps, gt, gr, window_s=(true - 30, true + 30))
 
 

@@ -68,7 +68,8 @@ it, apart, and the band with the larger smaller margin counts: a slow,
 repeated manoeuvre leaves few independent samples below the cut-off, the
 shake many above it; footage whose shake was removed in the camera (EIS,
 HyperSmooth) has none above it. ``confidence = z / (z + 3)`` with ``z`` the
-smaller margin: 0.5 when the answer stands 3 standard errors clear, 0.75 at
+smaller margin (0 below :data:`MIN_CORRELATION`, the share of the video's rotation a rigidly
+mounted camera's gyro must explain): 0.5 when the answer stands 3 standard errors clear, 0.75 at
 9, 0.9 at 27. A periodic manoeuvre whose next candidate correlates at 0.98
 beside the answer's 1.00 is refused by the older rule ``rho (1 - (side /
 rho)^2)`` (0.04) and accepted by this one when the shake separates them.
@@ -91,6 +92,7 @@ from stabcli.intention.correlation import n_eff as effective_samples
 __all__ = [
     "COARSE_LOWPASS_HZ",
     "MAX_WINDOWS",
+    "MIN_CORRELATION",
     "MIN_WINDOW_S",
     "SIDELOBE_EXCLUSION_S",
     "GyroSync",
@@ -113,6 +115,12 @@ MAX_WINDOWS = 8
 WINDOW_TARGET_S = 20.0
 #: Half-width around the peak where other peaks are ignored, s.
 SIDELOBE_EXCLUSION_S = 0.5
+#: A camera fixed to the flight controller shows the rotation its gyro measures: the gyro must
+#: explain at least half the variance of the video's rotation (R^2 0.5). Below it the camera is not
+#: rigid with the gyro (a gimbal, in-camera stabilisation) or the log is another flight's, and the
+#: margins in standard errors, which assume the two signals' relation is the only one, are not to
+#: be trusted (an unrelated real log reached 0.48 at z 8.5 on a blurred, spiky phone clip).
+MIN_CORRELATION = 0.7
 #: Shortest video a gyro sync is tried on, s.
 MIN_SYNC_S = 3.0
 _GRID_HZ = 1000.0  # the gyro is resampled on this uniform grid (its running integral is exact on it)
@@ -394,7 +402,8 @@ def sync_by_gyro(
     window_s : (float, float)
         Offsets searched, s.
     min_confidence : float
-        Below it :class:`~stabcli.errors.ControlLogError` is raised (0: always return).
+        Below it :class:`~stabcli.errors.ControlLogError` is raised (0: always return). Windows that
+        disagree with the fitted line by more than a frame give confidence 0.
     valid : array of bool, shape (n,), optional
         False for frames whose step was not measured.
     source : str
@@ -471,9 +480,23 @@ def sync_by_gyro(
         zs, zc = margins(r_top, r_other, n, independent, between)
         if min(zs, zc) > min(z_side, z_chance):
             z_side, z_chance, n_eff = zs, zc, n
-    conf = 0.0 if on_edge else confidence_of(min(z_side, z_chance))
+    far = [w for w in top.windows if abs(w.residual_s) > dt]
+    weak = peak < MIN_CORRELATION
+    conf = 0.0 if on_edge or far or weak else confidence_of(min(z_side, z_chance))
     side = other.rho if other is not None else 0.0
     out = GyroSync(o0, d0 * 60_000.0, peak, conf, z_side, z_chance, n_eff, top.windows, mixing, (offsets, rho))
+    if conf < min_confidence and far:
+        names = ", ".join(f"{w.start_s:.0f}-{w.end_s:.0f} s ({w.offset_s:+.3f} s, {w.residual_s * 1e3:+.0f} ms)"
+                          for w in far)
+        raise ControlLogError(
+            f"{prefix} the sync windows disagree by more than a frame ({dt * 1e3:.0f} ms) with one offset and "
+            f"drift: {names}; the log may hold a gap or another flight; best candidate {o0:+.3f} s: to accept it, "
+            f"give --controls-offset {o0:.3f}")
+    if conf < min_confidence and weak:
+        raise ControlLogError(
+            f"{prefix} the gyro explains only {100 * peak * peak:.0f} % of the video's rotation at best (needs "
+            f"{100 * MIN_CORRELATION ** 2:.0f} %: a camera on a gimbal or with in-camera stabilisation, or "
+            f"another flight's log); best candidate {o0:+.3f} s: to accept it, give --controls-offset {o0:.3f}")
     if conf < min_confidence:
         where = ("on the edge of the search window, so the offset may lie outside it; widen --sync-window"
                  if on_edge else f"z {min(z_side, z_chance):.1f} standard errors, next candidate {side:.2f}")
@@ -481,14 +504,6 @@ def sync_by_gyro(
             f"{prefix} the gyro explains the video's rotation too weakly (correlation {peak:.2f}, confidence "
             f"{conf:.2f} < {min_confidence:g}, {where}); best candidate {o0:+.3f} s: to accept it, give "
             f"--controls-offset {o0:.3f}")
-    far = [w for w in top.windows if abs(w.residual_s) > dt]
-    if far:
-        names = ", ".join(f"{w.start_s:.0f}-{w.end_s:.0f} s ({w.offset_s:+.3f} s, {w.residual_s * 1e3:+.0f} ms)"
-                          for w in far)
-        raise ControlLogError(
-            f"{prefix} the sync windows disagree by more than a frame ({dt * 1e3:.0f} ms) with one offset and "
-            f"drift: {names}; the log may hold a gap or another flight; best candidate {o0:+.3f} s: to accept it, "
-            f"give --controls-offset {o0:.3f}")
     return out
 
 
