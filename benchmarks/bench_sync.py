@@ -2,7 +2,7 @@
 
 Issue 27's figures. Each pair is one ``stabcli synth --fc-log`` flight of a random length (20-300 s
 by default), with its log written on the flight controller's clock: a random offset in +-60 s
-(the log starting before or after the video), ground idle before take-off, a hover throttle, a
+(the log starting before or after the video; one started after it still covers half of it), ground idle before take-off, a hover throttle, a
 clock drift in +-50 ms per minute and a camera uptilt. Each pair is synced twice, from what
 ``stabilize`` measures of the video (its analysis pass):
 
@@ -27,6 +27,7 @@ import argparse
 import csv
 import json
 import math
+import shutil
 import sys
 import time
 from dataclasses import replace
@@ -53,7 +54,9 @@ def draw(vehicle: str, i: int, lo_s: float, hi_s: float, seed: int) -> tuple[Syn
     """The i-th random pair of a vehicle: flight length, offset, idle, hover, drift, uptilt."""
     rng = np.random.default_rng([seed, i, 0 if vehicle == "default" else 1])
     seconds = float(np.exp(rng.uniform(math.log(lo_s), math.log(hi_s))))
-    offset = float(rng.uniform(-60.0, min(60.0, seconds - 2.0)))
+    # A positive offset is a log started after the video: it must still cover half of it, as any
+    # sync needs (and as the synth allows: the log runs to 1 s past the last frame).
+    offset = float(rng.uniform(-60.0, min(60.0, seconds / 2.0 - 1.0)))
     idle = float(rng.uniform(0.0, min(15.0, -offset))) if offset < 0 else 0.0
     fc = FcLogConfig(offset_s=round(offset, 3), idle_s=round(idle, 2),
                      hover_throttle=float(round(rng.uniform(1250, 1500))),
@@ -78,7 +81,9 @@ def gyro_columns(path: Path) -> tuple[np.ndarray, np.ndarray]:
 def one(vehicle: str, i: int, args: argparse.Namespace) -> dict[str, object]:
     cfg, fc = draw(vehicle, i, args.min_seconds, args.max_seconds, args.seed)
     folder = args.work / f"{vehicle}_{i:02d}"
-    if not (folder / "synth.json").exists():
+    cached = json.loads((folder / "synth.json").read_text()).get("fc_log", {}) if (folder / "synth.json").exists() else {}
+    if cached.get("offset_s") != fc.offset_s or cached.get("drift_ms_per_min") != fc.drift_ms_per_min:
+        shutil.rmtree(folder, ignore_errors=True)  # drawn anew (another seed or draw): render it again
         synthesize(folder, cfg, vehicle, fc)
     truth = json.loads((folder / "synth.json").read_text())["fc_log"]
     row: dict[str, object] = {"pair": folder.name, "seconds": cfg.seconds, "offset_s": truth["offset_s"],
