@@ -11,6 +11,12 @@ clock drift in +-50 ms per minute and a camera uptilt. Each pair is synced twice
   the vehicle's shipped model (what a log without gyro has), on the commands stabcli's reader
   reads from the log.
 
+With ``--rmse N`` the first N pairs per vehicle are also stabilized with ``--model auto`` twice:
+from the flight-controller log with ``--controls-offset auto`` (synced by its gyro) and from the
+flight's own ``controls.csv`` (the log on the video's clock), and both are scored by
+:func:`stabcli.evaluate.path_error.intended_path_error` against ``truth.csv`` (issue 27: within
+5 %).
+
 The truth is the flight's ``synth.json`` (``fc_log.offset_s``, ``fc_log.drift_ms_per_min``). The
 command sync finds one offset, which holds at the video's centre under a drift: it is scored
 there. A sync that refuses (too weak) is counted as refused; one that accepts a wrong offset
@@ -28,6 +34,7 @@ import csv
 import json
 import math
 import shutil
+import subprocess
 import sys
 import time
 from dataclasses import replace
@@ -41,10 +48,12 @@ sys.path.insert(0, str(ROOT))
 from stabcli.analysis.measure import measure_motion  # noqa: E402
 from stabcli.config import StabilizerConfig  # noqa: E402
 from stabcli.errors import ControlLogError  # noqa: E402
+from stabcli.evaluate.path_error import intended_path_error  # noqa: E402
 from stabcli.intention.gyro import frame_steps, sync_by_gyro  # noqa: E402
 from stabcli.intention.sync import estimate_offset  # noqa: E402
 from stabcli.io.logs.reader import read_controls  # noqa: E402
 from stabcli.io.models import builtin_model  # noqa: E402
+from stabcli.io.records import read_params_poses, read_truth_csv  # noqa: E402
 from stabcli.synth.config import SynthConfig  # noqa: E402
 from stabcli.synth.fclog import FcLogConfig  # noqa: E402
 from stabcli.synth.flight import synthesize  # noqa: E402
@@ -76,6 +85,17 @@ def gyro_columns(path: Path) -> tuple[np.ndarray, np.ndarray]:
         it, ig = head.index("time (us)"), [head.index(f"gyroADC[{k}]") for k in range(3)]
         data = np.array([[float(r[it])] + [float(r[k]) for k in ig] for r in rows])
     return (data[:, 0] - data[0, 0]) / 1e6, np.radians(data[:, 1:])
+
+
+def path_error(folder: Path, name: str, *options: str) -> float:
+    """``stabilize --model auto`` with ``options`` (the log and its offset), scored against the truth."""
+    out = folder / "runs" / name
+    subprocess.run([sys.executable, "-m", "stabcli", "stabilize", str(folder / "flight.mp4"), "-o", str(out), "-q",
+                    "--no-side-by-side", "--model", "auto", *options], check=True, capture_output=True)
+    true, intended = read_truth_csv(folder / "truth.csv")
+    cfg = json.loads((folder / "synth.json").read_text())["config"]
+    return intended_path_error(true, intended, read_params_poses(out / "flight.params.csv"), int(cfg["width"]),
+                               int(cfg["height"]))
 
 
 def one(vehicle: str, i: int, args: argparse.Namespace) -> dict[str, object]:
@@ -116,6 +136,10 @@ def one(vehicle: str, i: int, args: argparse.Namespace) -> dict[str, object]:
                    cmd_confidence=c.confidence)
     except ControlLogError as exc:
         row.update(cmd_refused=str(exc))
+    if i < args.rmse:
+        synced = path_error(folder, "synced", "--controls", str(folder / "fc_log.csv"), "--controls-offset", "auto")
+        on_clock = path_error(folder, "on_clock", "--controls", str(folder / "controls.csv"))
+        row.update(rmse_synced=synced, rmse_on_clock=on_clock, rmse_ratio=synced / on_clock)
     return row
 
 
@@ -128,6 +152,7 @@ def main() -> int:
     ap.add_argument("--window", type=float, default=61.0, help="offsets searched within +- this, s [61]")
     ap.add_argument("--seed", type=int, default=27)
     ap.add_argument("--work", type=Path, default=Path("/tmp/bench_sync"))
+    ap.add_argument("--rmse", type=int, default=0, help="also score --model auto on the first N pairs [0]")
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     out = (args.work / "sync.jsonl").open("w")
@@ -159,6 +184,12 @@ def main() -> int:
     for vehicle, t in totals.items():
         print(f"{vehicle}: gyro within 2 ms and 2 ms/min on {t['gyro_ok']}/{t['pairs']}; commands within one frame "
               f"on {t['cmd_ok']}/{t['pairs']}, refused {t['cmd_refused']}, false syncs {t['cmd_false']}")
+    rows = [json.loads(line) for line in (args.work / "sync.jsonl").read_text().splitlines()]
+    ratios = [r["rmse_ratio"] for r in rows if "rmse_ratio" in r]
+    if ratios:
+        print(f"--model auto, synced log over the log on the video's clock (rmse_center-style path error): "
+              f"mean {np.mean(ratios):.4f}, max {max(ratios):.4f} over {len(ratios)} pairs; "
+              f"within 5 % on {sum(abs(x - 1) <= 0.05 for x in ratios)}")
     return 0
 
 
