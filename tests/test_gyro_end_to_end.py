@@ -37,8 +37,9 @@ def _stabilize(flight: Path, out: Path, log: str, *extra: str) -> tuple[dict, st
     return json.loads((out / "flight.summary.json").read_text())["controls"], r.output
 
 
-def test_the_gyro_syncs_offset_and_drift_without_a_window_or_a_model(fpv_flight: Path, tmp_path: Path) -> None:
-    controls, output = _stabilize(fpv_flight, tmp_path / "g", "fc_log.csv")
+def test_the_gyro_syncs_offset_and_drift_without_a_window(fpv_flight: Path, tmp_path: Path) -> None:
+    controls, output = _stabilize(fpv_flight, tmp_path / "g", "fc_log.csv", "--model", "default")
+    # the generic angle-mode model: the gyro sync needs no model (the command sync would need fpv's)
     assert controls["offset_source"] == "gyro"
     assert abs(controls["offset_s"] - OFFSET) < 0.002  # the whole log searched: no --sync-window needed
     assert abs(controls["drift_ms_per_min"] - DRIFT) < 2.0

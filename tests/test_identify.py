@@ -397,17 +397,23 @@ def test_commands_that_explain_the_motion_best_elsewhere_are_a_chance_fit() -> N
     assert "away from the log's alignment" in alignment_doubt(log, late)
 
 
-def test_another_flights_log_is_refused_by_model_auto() -> None:
+@pytest.mark.parametrize("seed, other_seed, seconds, level, why", [
+    pytest.param(6, 13, 30.0, 0.02, "bound", marks=pytest.mark.slow),
+    (108, 109, 20.0, None, "away from the log's alignment")])
+def test_another_flights_log_is_refused_by_model_auto(seed: int, other_seed: int, seconds: float,
+                                                      level: float | None, why: str) -> None:
     """The path of one flight (with a slow wander) against the commands of another: before, ``--model auto``
-    used x <- roll+pitch here, at a time constant on the fit's 3 s bound."""
+    used x <- roll+pitch on the first (a time constant on the fit's 3 s bound) and x <- roll on the second
+    (held-out R2 0.34, its best alignment 2 frames away)."""
     from stabcli.intention.auto import self_identify
 
-    log = _log(seconds=30.0, seed=6, commands="pilot")
-    other = _log(seconds=30.0, seed=13, commands="pilot")
-    rng = np.random.default_rng(6)
-    wander = np.cumsum(np.cumsum(rng.normal(0, 0.02, (len(log.time_s), 4)), axis=0), axis=0)
+    log = _log(seconds=seconds, seed=seed, commands="pilot")
+    other = _log(seconds=seconds, seed=other_seed, commands="pilot")
+    rng = np.random.default_rng(seed)
+    sd = level if level is not None else rng.uniform(0.005, 0.04)
+    wander = np.cumsum(np.cumsum(rng.normal(0, sd, (len(log.time_s), 4)), axis=0), axis=0)
     mixed = replace(log, poses=log.poses + wander * np.array([1e-4, 1e-4, 1.0, 1.0]),
                     log_times_s=other.log_times_s, log_commands=other.log_commands)
     auto = self_identify(mixed, "flight")
     assert auto.model is None and all(not o["used"] for o in auto.channels.values())
-    assert auto.error is not None and "no credible fit" in auto.error and "bound" in auto.error
+    assert auto.error is not None and "no credible fit" in auto.error and why in auto.error

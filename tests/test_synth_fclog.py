@@ -283,6 +283,7 @@ def test_log_fields_are_consistent(flight: Path) -> None:
                                            - 1500) / 500)
 
 
+@pytest.mark.slow
 def test_stabilize_with_the_log_at_its_true_offset_matches_the_on_clock_csv(flight: Path, tmp_path: Path) -> None:
     """``stabcli stabilize --controls fc_log.csv --controls-offset <true>`` gives the path error of the flight's
     own controls.csv; 0.5 s off, it does not (the ulog2csv file reads back the same commands: test above)."""
