@@ -156,3 +156,9 @@ def test_two_correlations_of_one_signal_differ_by_more_standard_errors_when_they
     assert alone < shared <= alone / (1.0 - MAX_SHARED) ** 0.5 + 1e-9
     weak = margins(0.3, 0.1, 50.0, 100.0)[0]
     assert margins(0.3, 0.1, 50.0, 100.0, between=-0.5)[0] == weak  # never less than two independent ones
+
+
+def test_each_window_has_its_own_confidence() -> None:
+    tk, steps, gt, gr, true = flight(0)
+    r = sync_by_gyro(tk, steps, gt, gr, window_s=(true - 30, true + 30))
+    assert all(0.75 < w.confidence < 1.0 for w in r.windows)

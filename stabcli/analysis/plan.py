@@ -322,6 +322,7 @@ def gyro_offset(track: MotionTrack, log: LogInput, gyro: tuple[FloatArray, Float
                                 "n_eff": round(res.n_eff, 1)},
                "sync_windows": [{"start_s": round(w.start_s, 3), "end_s": round(w.end_s, 3),
                                  "offset_s": round(w.offset_s, 6), "correlation": round(w.correlation, 4),
+                                 "confidence": round(w.confidence, 4),
                                  "residual_ms": round(w.residual_s * 1e3, 3)} for w in res.windows],
                "camera_from_gyro": [[round(float(v), 5) for v in row] for row in res.mixing],
                "focal_px": round(res.focal_px, 1), "sync_window_s": [round(window[0], 3), round(window[1], 3)]}

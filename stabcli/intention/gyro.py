@@ -78,7 +78,7 @@ rho)^2)`` (0.04) and accepted by this one when the shake separates them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -143,6 +143,8 @@ class SyncWindow:
         The multiple correlation there, in ``[0, 1]``.
     residual_s : float
         Its distance from the fitted line (offset and drift), s.
+    confidence : float
+        Its own correlation's margin over chance within the window's search, as ``z / (z + 3)``.
     """
 
     start_s: float
@@ -150,6 +152,7 @@ class SyncWindow:
     offset_s: float
     correlation: float
     residual_s: float
+    confidence: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -480,11 +483,17 @@ def sync_by_gyro(
         zs, zc = margins(r_top, r_other, n, independent, between)
         if min(zs, zc) > min(z_side, z_chance):
             z_side, z_chance, n_eff = zs, zc, n
+    top = replace(top, windows=tuple(_window_confidence(video, gyro, w, dt, duration) for w in top.windows))
     far = [w for w in top.windows if abs(w.residual_s) > dt]
     weak = peak < MIN_CORRELATION
     conf = 0.0 if on_edge or far or weak else confidence_of(min(z_side, z_chance))
     side = other.rho if other is not None else 0.0
     out = GyroSync(o0, d0 * 60_000.0, peak, conf, z_side, z_chance, n_eff, top.windows, mixing, (offsets, rho))
+    if conf < min_confidence and weak:
+        raise ControlLogError(
+            f"{prefix} the gyro explains only {100 * peak * peak:.0f} % of the video's rotation at best (needs "
+            f"{100 * MIN_CORRELATION ** 2:.0f} %: a camera on a gimbal or with in-camera stabilisation, or "
+            f"another flight's log); best candidate {o0:+.3f} s: to accept it, give --controls-offset {o0:.3f}")
     if conf < min_confidence and far:
         names = ", ".join(f"{w.start_s:.0f}-{w.end_s:.0f} s ({w.offset_s:+.3f} s, {w.residual_s * 1e3:+.0f} ms)"
                           for w in far)
@@ -492,11 +501,6 @@ def sync_by_gyro(
             f"{prefix} the sync windows disagree by more than a frame ({dt * 1e3:.0f} ms) with one offset and "
             f"drift: {names}; the log may hold a gap or another flight; best candidate {o0:+.3f} s: to accept it, "
             f"give --controls-offset {o0:.3f}")
-    if conf < min_confidence and weak:
-        raise ControlLogError(
-            f"{prefix} the gyro explains only {100 * peak * peak:.0f} % of the video's rotation at best (needs "
-            f"{100 * MIN_CORRELATION ** 2:.0f} %: a camera on a gimbal or with in-camera stabilisation, or "
-            f"another flight's log); best candidate {o0:+.3f} s: to accept it, give --controls-offset {o0:.3f}")
     if conf < min_confidence:
         where = ("on the edge of the search window, so the offset may lie outside it; widen --sync-window"
                  if on_edge else f"z {min(z_side, z_chance):.1f} standard errors, next candidate {side:.2f}")
@@ -513,6 +517,20 @@ class _Solved:
     drift: float
     rho: float
     windows: tuple[SyncWindow, ...]
+
+
+def _window_confidence(video: _Video, gyro: _Gyro, w: SyncWindow, dt: float, duration: float) -> SyncWindow:
+    """The window with its own confidence: its correlation's margin over chance among the offsets its
+    refinement searched, in its own effective samples."""
+    sel = (video.t1 > w.start_s) & (video.t0 < w.end_s)
+    g, covered = gyro.mean_rates(video.t0 - w.offset_s, video.t1 - w.offset_s, smooth=False)
+    use = sel & covered
+    if np.count_nonzero(use) < 10:
+        return w
+    rho, _, fitted = _fit(video.rates[use], g[use])
+    reach = max(_WINDOW_SEARCH_S * duration / 300.0, 0.1, 3 * dt)
+    _, z = margins(rho, 0.0, effective_samples(video.rates[use], fitted), 2.0 * reach / dt)
+    return replace(w, confidence=confidence_of(z))
 
 
 def _candidates(offsets: Array, rho: Array, count: int = 4) -> list[float]:
