@@ -88,6 +88,7 @@ from stabcli.errors import ConfigError, ControlLogError
 from stabcli.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
 from stabcli.intention.correlation import confidence_of, margins, shared_correlation
 from stabcli.intention.correlation import n_eff as effective_samples
+from stabcli.intention.sync import MIN_OVERLAP
 
 __all__ = [
     "COARSE_LOWPASS_HZ",
@@ -348,7 +349,7 @@ def _fit(v: Array, g: Array) -> tuple[float, Array, Array]:
 
 
 def _score(video: _Video, gyro: _Gyro, offset: float, drift: float, sel: NDArray[np.bool_] | None, *,
-           smooth: bool, min_share: float = 0.5) -> tuple[float, int]:
+           smooth: bool, min_share: float = MIN_OVERLAP) -> tuple[float, int]:
     a = (1.0 + drift) * video.t0 - offset
     b = (1.0 + drift) * video.t1 - offset
     g, covered = gyro.mean_rates(a, b, smooth=smooth)
