@@ -31,7 +31,7 @@ def _rates(rng: np.random.Generator, t: np.ndarray, *, periodic: bool = False) -
 
 def flight(seed: int, *, seconds: float = 40.0, offset: float = -15.0, drift_ms_min: float = 30.0,
            uptilt_deg: float = 30.0, noise_px: float = 0.3, periodic: bool = False,
-           gyro_seed: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+           gyro_seed: int | None = None, bend_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
     """Frame times, frame steps, gyro times (from the log's first sample), gyro rates, and the true offset.
 
     The log starts 10 s before the video; its clock runs fast by ``drift_ms_min``. The gyro is in
@@ -55,9 +55,29 @@ def flight(seed: int, *, seconds: float = 40.0, offset: float = -15.0, drift_ms_
     to_fc = np.array([[math.cos(up), -math.sin(up), 0.0], [0.0, 0.0, -1.0], [math.sin(up), math.cos(up), 0.0]])
     tau0 = -10.0 * (1 + d) - offset  # log time at video time -10 s
     tau = np.arange(tau0, (seconds + 10.0) * (1 + d) - offset, 1.0 / 1000.0)
-    om = np.column_stack([np.interp((tau + offset) / (1 + d), tt, omega[:, i]) for i in range(3)])
+    om = np.column_stack([np.interp(_video_time(tau, offset, d, seconds, bend_s), tt, omega[:, i]) for i in range(3)])
     gyro = om @ to_fc.T + rng.normal(0, 0.02, om.shape) + np.array([0.01, -0.02, 0.005])
     return tk, steps, tau - tau0, gyro, offset + tau0  # log time from its first sample: the offset grows by tau0
+
+
+def _video_time(tau: np.ndarray, offset: float, d: float, seconds: float, bend_s: float) -> np.ndarray:
+    """The video time a log sample shows: the drift's line, bent by ``bend_s`` at the video's middle
+    (a drift that changes over the flight, as a warming crystal's does)."""
+    t = (tau + offset) / (1 + d)
+    return np.asarray(t + bend_s * (1.0 - ((t - seconds / 2) / (seconds / 2)) ** 2))
+
+
+def test_a_drift_that_changes_is_followed_piecewise_through_the_windows() -> None:
+    """A clock whose offset bends 10 ms away from any straight line: the windows' offsets follow it."""
+    seconds, offset, d = 120.0, -15.0, 20.0 / 60_000
+    tk, steps, gt, gr, true = flight(7, seconds=seconds, offset=offset, drift_ms_min=20.0, bend_s=0.010)
+    r = sync_by_gyro(tk, steps, gt, gr, window_s=(true - 10, true + 10))
+    tau0 = -10.0 * (1 + d) - offset  # the log's first sample (flight() starts it 10 s before the video)
+    tau = gt[(gt > 12.0) & (gt < gt[-1] - 12.0)] + tau0  # log samples within the video
+    truth = _video_time(tau, offset, d, seconds, 0.010)
+    piecewise = np.max(np.abs(r.video_time(tau - tau0) - truth))
+    line = np.max(np.abs((tau - tau0 + r.offset_s) / (1 + r.drift) - truth))
+    assert piecewise < 0.002 < line
 
 
 def test_the_offset_and_drift_are_found_to_well_under_2_ms() -> None:

@@ -326,8 +326,8 @@ def gyro_offset(track: MotionTrack, log: LogInput, gyro: tuple[FloatArray, Float
                                  "residual_ms": round(w.residual_s * 1e3, 3)} for w in res.windows],
                "camera_from_gyro": [[round(float(v), 5) for v in row] for row in res.mixing],
                "focal_px": round(res.focal_px, 1), "sync_window_s": [round(window[0], 3), round(window[1], 3)]}
-    reason = (f"auto (gyro: {len(res.windows)} window(s), drift {res.drift_ms_per_min:+.1f} ms/min)"
-              if len(res.windows) > 1 else "auto (gyro, one window: drift not measured)")
+    reason = (f"auto (gyro: drift {res.drift_ms_per_min:+.1f} ms/min, piecewise linear through {len(res.windows)} "
+              f"windows)" if len(res.windows) > 1 else "auto (gyro, one window: drift not measured)")
     times_s = log.series.times_us.astype(np.float64) / 1e6
     moved = np.round(res.video_time(times_s) * 1e6).astype(np.int64)
     return Decided(res.offset_s, reason, details), ControlSeries(moved, log.series.values, log.series.source)

@@ -46,6 +46,9 @@ Search
    a frame, then a bounded Brent search) to well under a millisecond.
 3. **Drift.** A straight line through the windows' offsets gives ``o`` and
    ``d``; both are then refined together on the whole video (Nelder-Mead).
+   The log is put on the video's clock piecewise linearly through the
+   windows (:meth:`GyroSync.offset_at`: the line plus each window's own
+   departure from it), so a drift that changes over a flight is followed.
    The candidate with the highest unfiltered score is the answer. A window
    further than one frame interval from its line is refused by name (a gap
    in the log, or another flight).
@@ -198,16 +201,36 @@ class GyroSync:
         return self.drift_ms_per_min / 60_000.0
 
     def offset_at(self, t_video_s: float | Array) -> float | Array:
-        """The offset at video time ``t`` (s): ``o - d t``."""
-        return self.offset_s - self.drift * t_video_s
+        """The offset at video time ``t`` (s): the drift's line ``o - d t``, plus the windows' own
+        departures from it, linear between their centres and continued by the end segments beyond
+        the first and the last: piecewise linear through the windows, so a drift that changes over a
+        long flight is followed.
+        """
+        t = np.asarray(t_video_s, dtype=np.float64)
+        line = self.offset_s - self.drift * t
+        if len(self.windows) >= 2:
+            c = np.array([0.5 * (w.start_s + w.end_s) for w in self.windows])
+            r = np.array([w.residual_s for w in self.windows])
+            bend = np.interp(t, c, r)
+            bend = np.where(t < c[0], r[0] + (t - c[0]) * (r[1] - r[0]) / (c[1] - c[0]), bend)
+            bend = np.where(t > c[-1], r[-1] + (t - c[-1]) * (r[-1] - r[-2]) / (c[-1] - c[-2]), bend)
+            line = line + bend
+        return float(line) if line.ndim == 0 else np.asarray(line)
 
     def log_time(self, t_video_s: Array) -> Array:
-        """The log time of video times ``t`` (s): ``(1 + d) t - o``."""
-        return np.asarray((1.0 + self.drift) * np.asarray(t_video_s, dtype=np.float64) - self.offset_s)
+        """The log time of video times ``t`` (s): ``t - offset_at(t)``."""
+        t = np.asarray(t_video_s, dtype=np.float64)
+        return np.asarray(t - self.offset_at(t))
 
     def video_time(self, t_log_s: Array) -> Array:
-        """The video time of log times ``tau`` (s), the inverse of :meth:`log_time`."""
-        return np.asarray((np.asarray(t_log_s, dtype=np.float64) + self.offset_s) / (1.0 + self.drift))
+        """The video time of log times ``tau`` (s), the inverse of :meth:`log_time`: the line's inverse,
+        then a few fixed-point steps ``t = tau + offset_at(t)`` for the windows' departures (their
+        slope is far below one, so each step shrinks the error by it)."""
+        tau = np.asarray(t_log_s, dtype=np.float64)
+        t = (tau + self.offset_s) / (1.0 + self.drift)
+        for _ in range(3 if len(self.windows) >= 2 else 0):
+            t = tau + np.asarray(self.offset_at(t))
+        return np.asarray(t)
 
     @property
     def focal_px(self) -> float:
