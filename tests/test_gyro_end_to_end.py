@@ -37,6 +37,7 @@ def _stabilize(flight: Path, out: Path, log: str, *extra: str) -> tuple[dict, st
     return json.loads((out / "flight.summary.json").read_text())["controls"], r.output
 
 
+@pytest.mark.slow
 def test_the_gyro_syncs_offset_and_drift_without_a_window(fpv_flight: Path, tmp_path: Path) -> None:
     controls, output = _stabilize(fpv_flight, tmp_path / "g", "fc_log.csv", "--model", "default")
     # the generic angle-mode model: the gyro sync needs no model (the command sync would need fpv's)
@@ -47,6 +48,7 @@ def test_the_gyro_syncs_offset_and_drift_without_a_window(fpv_flight: Path, tmp_
     assert "by gyro (confidence" in output and "drift +" in output  # on the final line
 
 
+@pytest.mark.slow
 def test_without_gyro_the_sticks_sync_within_a_frame(fpv_flight: Path, tmp_path: Path) -> None:
     controls, output = _stabilize(fpv_flight, tmp_path / "c", "sticks_only.csv", "--model", "fpv",
                                   "--sync-window", "30")

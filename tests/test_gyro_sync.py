@@ -67,6 +67,7 @@ def _video_time(tau: np.ndarray, offset: float, d: float, seconds: float, bend_s
     return np.asarray(t + bend_s * (1.0 - ((t - seconds / 2) / (seconds / 2)) ** 2))
 
 
+@pytest.mark.slow
 def test_a_drift_that_changes_is_followed_piecewise_through_the_windows() -> None:
     """A clock whose offset bends 10 ms away from any straight line: the windows' offsets follow it."""
     seconds, offset, d = 120.0, -15.0, 20.0 / 60_000
@@ -115,6 +116,7 @@ def test_a_periodic_pattern_does_not_refuse_a_clear_peak() -> None:
     assert r.confidence >= 0.5 and abs(r.offset_s - true) < 0.002
 
 
+@pytest.mark.slow
 def test_windows_that_disagree_are_refused_by_name() -> None:
     """A log whose second half jumped by 0.2 s (a gap) fits no single offset and drift."""
     tk, steps, gt, gr, true = flight(4, seconds=60.0, drift_ms_min=0.0)
@@ -158,6 +160,7 @@ def test_the_final_line_names_the_offset_its_source_and_confidence() -> None:
     assert sync_words({"offset_s": 2.5, "offset_method": "given"}) == ""
 
 
+@pytest.mark.slow
 def test_a_log_started_after_the_video_is_synced_on_the_part_it_covers() -> None:
     """The log begins 12 s into the video (a positive offset): the windows cut what it covers."""
     tk, steps, gt, gr, true = flight(6, seconds=40.0, offset=22.0, drift_ms_min=20.0)

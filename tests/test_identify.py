@@ -399,7 +399,7 @@ def test_commands_that_explain_the_motion_best_elsewhere_are_a_chance_fit() -> N
 
 @pytest.mark.parametrize("seed, other_seed, seconds, level, why", [
     pytest.param(6, 13, 30.0, 0.02, "bound", marks=pytest.mark.slow),
-    (108, 109, 20.0, None, "away from the log's alignment")])
+    pytest.param(108, 109, 20.0, None, "away from the log's alignment", marks=pytest.mark.slow)])
 def test_another_flights_log_is_refused_by_model_auto(seed: int, other_seed: int, seconds: float,
                                                       level: float | None, why: str) -> None:
     """The path of one flight (with a slow wander) against the commands of another: before, ``--model auto``
