@@ -91,7 +91,7 @@ from stabcli.errors import ConfigError, ControlLogError
 from stabcli.geometry import Similarity, image_centre, invert_similarity, matrix_similarity, similarity_matrix
 from stabcli.intention.correlation import confidence_of, margins, shared_correlation
 from stabcli.intention.correlation import n_eff as effective_samples
-from stabcli.intention.sync import MIN_OVERLAP
+from stabcli.intention.sync import MIN_OVERLAP, OFFSET_HINT
 
 __all__ = [
     "COARSE_LOWPASS_HZ",
@@ -130,7 +130,6 @@ MIN_SYNC_S = 3.0
 _GRID_HZ = 1000.0  # the gyro is resampled on this uniform grid (its running integral is exact on it)
 _WINDOW_SEARCH_S = 0.5  # each window searches this far (s) either side of the coarse peak, at least 3 frames
 _XATOL_S = 2e-5
-_HINT = "give --controls-offset SECONDS"
 
 
 @dataclass(frozen=True)
@@ -303,14 +302,12 @@ class _Gyro:
         covered = (a >= self.start) & (b <= self.end)
         ia = np.clip((a - self.start) / self.step, 0.0, c.shape[0] - 1.000001)
         ib = np.clip((b - self.start) / self.step, 0.0, c.shape[0] - 1.000001)
-        out = np.empty((a.shape[0], 3))
         ja, jb = ia.astype(np.int64), ib.astype(np.int64)
         fa, fb = (ia - ja)[:, None], (ib - jb)[:, None]
         ca = c[ja] * (1 - fa) + c[ja + 1] * fa
         cb = c[jb] * (1 - fb) + c[jb + 1] * fb
         span = np.maximum(b - a, 1e-12)[:, None]
-        out[:] = (cb - ca) / span
-        return out, covered
+        return np.asarray((cb - ca) / span), covered
 
 
 def _video(time_s: Array, steps: Array, valid: NDArray[np.bool_]) -> _Video:
@@ -464,10 +461,10 @@ def sync_by_gyro(
         raise ValueError("gyro_time_s must be increasing, shape (g,), and gyro_rates (g, 3), g >= 10")
     duration = float(t[-1] - t[0]) if t.shape[0] else 0.0
     if t.shape[0] < 12 or duration < MIN_SYNC_S:
-        raise ControlLogError(f"{prefix} the video is too short ({duration:.1f} s; needs {MIN_SYNC_S:g} s); {_HINT}")
+        raise ControlLogError(f"{prefix} the video is too short ({duration:.1f} s; needs {MIN_SYNC_S:g} s); {OFFSET_HINT}")
     video = _video(t, steps, ok)
     if video.t0.shape[0] < 10:
-        raise ControlLogError(f"{prefix} fewer than 10 frames measured; {_HINT}")
+        raise ControlLogError(f"{prefix} fewer than 10 frames measured; {OFFSET_HINT}")
     dt = float(np.median(video.t1 - video.t0))
     fps = 1.0 / dt
     cutoff = min(COARSE_LOWPASS_HZ, 0.4 * fps)
@@ -478,7 +475,7 @@ def sync_by_gyro(
     rho = np.array([_score(video, gyro, float(o), 0.0, None, smooth=True)[0] for o in offsets])
     if not np.any(rho > 0):
         raise ControlLogError(f"{prefix} the log's gyro ({float(gt[-1] - gt[0]):.1f} s) covers less than half "
-                              f"the video for every offset in [{lo:g}, {hi:g}] s; {_HINT}")
+                              f"the video for every offset in [{lo:g}, {hi:g}] s; {OFFSET_HINT}")
     # 2-3. Each of the coarse curve's highest peaks solved in full (windows, line, joint refine) on
     # the unfiltered rates: a slow, repeated manoeuvre gives several coarse peaks; the shake tells them apart.
     solved = [_solve(video, gyro, float(c), drift, dt, duration) for c in _candidates(offsets, rho)]
@@ -552,9 +549,15 @@ def _window_confidence(video: _Video, gyro: _Gyro, w: SyncWindow, dt: float, dur
     if np.count_nonzero(use) < 10:
         return w
     rho, _, fitted = _fit(video.rates[use], g[use])
-    reach = max(_WINDOW_SEARCH_S * duration / 300.0, 0.1, 3 * dt)
+    reach = _window_reach(duration, dt)
     _, z = margins(rho, 0.0, effective_samples(video.rates[use], fitted), 2.0 * reach / dt)
     return replace(w, confidence=confidence_of(z))
+
+
+def _window_reach(duration: float, dt: float) -> float:
+    """How far (s) each window searches either side of its candidate: a drift of 50 ms/min moves the
+    offset 125 ms over a 300 s video; at least 0.1 s and three frames."""
+    return max(_WINDOW_SEARCH_S * duration / 300.0, 0.1, 3 * dt)
 
 
 def _candidates(offsets: Array, rho: Array, count: int = 4) -> list[float]:
@@ -582,7 +585,7 @@ def _solve(video: _Video, gyro: _Gyro, centre: float, drift: bool, dt: float, du
     fit = max(1, math.floor(covered / MIN_WINDOW_S))
     count = 1 if not drift else int(min(MAX_WINDOWS, fit, max(2, round(covered / WINDOW_TARGET_S))))
     edges = np.linspace(t_first, t_last, count + 1)
-    reach = max(_WINDOW_SEARCH_S * duration / 300.0, 0.1, 3 * dt)  # 50 ms/min over 300 s moves 125 ms
+    reach = _window_reach(duration, dt)
     found: list[tuple[float, float, float, float]] = []  # start, end, offset at centre, rho
     for w in range(count):
         sel = (video.t1 > edges[w]) & (video.t0 < edges[w + 1])

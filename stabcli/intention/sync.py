@@ -110,7 +110,8 @@ _FINE_STEP_S = 0.002  # largest step of the fine prediction grid
 _MARGIN_S = 2.0  # fine grid beyond the searched range (filter edge transients)
 _MAX_GRID = 20_000_000  # largest fine grid, samples (memory guard)
 _REFINE_XATOL_S = 1e-4
-_HINT = "give --controls-offset SECONDS"
+#: The option a refusal points at.
+OFFSET_HINT = "give --controls-offset SECONDS"
 
 
 @dataclass(frozen=True)
@@ -237,13 +238,13 @@ def estimate_offset(
     if t.shape[0] < 3 or duration < MIN_SYNC_SECONDS:
         raise ControlLogError(
             f"{prefix} the video is too short ({duration:.1f} s, {t.shape[0]} frames; "
-            f"needs at least {MIN_SYNC_SECONDS:g} s); {_HINT}")
+            f"needs at least {MIN_SYNC_SECONDS:g} s); {OFFSET_HINT}")
 
     inputs = _active_inputs(model, cv)
     if not inputs:
         raise ControlLogError(
             f"{prefix} the log has no command activity on the model's channels (every roll, pitch, yaw and "
-            f"altitude command that drives one stays below {ACTIVITY_THRESHOLD:g} in magnitude); {_HINT}")
+            f"altitude command that drives one stays below {ACTIVITY_THRESHOLD:g} in magnitude); {OFFSET_HINT}")
 
     # Uniform frame grid and measured velocities.
     dt = float(np.median(np.diff(t)))
@@ -288,7 +289,7 @@ def estimate_offset(
     if not channels:
         raise ControlLogError(
             f"{prefix} the video shows no motion on the commanded channel(s) "
-            f"{', '.join(inputs)}; {_HINT}")
+            f"{', '.join(inputs)}; {OFFSET_HINT}")
 
     # Coarse search (FFT), offsets o_s = hi - s * coarse_step.
     starts = margin + step_ratio * np.arange(n_off)
@@ -296,7 +297,7 @@ def estimate_offset(
     if not np.any(energy_desc > 0):
         raise ControlLogError(
             f"{prefix} no command activity falls within the video ({duration:.1f} s) for any offset in "
-            f"[{lo:g}, {hi:g}] s; widen the window or {_HINT}")
+            f"[{lo:g}, {hi:g}] s; widen the window or {OFFSET_HINT}")
     offsets = np.asarray((hi - coarse_step * np.arange(n_off))[::-1], dtype=np.float64)
     rho = rho_desc[::-1].copy()
     # An offset where the log covers little of the video correlates a few seconds
@@ -306,7 +307,7 @@ def estimate_offset(
     if not np.any(overlap >= MIN_OVERLAP):
         raise ControlLogError(
             f"{prefix} the log ({float(ct[-1] - ct[0]):.1f} s) covers less than {MIN_OVERLAP:.0%} of the video "
-            f"({duration:.1f} s) for every offset in [{lo:g}, {hi:g}] s; {_HINT}")
+            f"({duration:.1f} s) for every offset in [{lo:g}, {hi:g}] s; {OFFSET_HINT}")
     rho = np.where(overlap >= MIN_OVERLAP, rho * overlap, 0.0)
     best = int(np.argmax(rho))
     on_edge = best == 0 or best == n_off - 1
@@ -341,7 +342,7 @@ def estimate_offset(
             raise ControlLogError(
                 f"{prefix} the best correlation ({peak:.2f}) is on the edge of the search window "
                 f"[{lo:g}, {hi:g}] s at {offset:+.3f} s, so the offset may lie outside it (confidence 0.00 < "
-                f"{min_confidence:g}); widen the window or {_HINT}")
+                f"{min_confidence:g}); widen the window or {OFFSET_HINT}")
         second = f", next peak {side:.2f} at {side_at:+.3f} s" if math.isfinite(side_at) else ""
         raise ControlLogError(
             f"{prefix} correlation {peak:.2f} too weak (confidence {confidence:.2f} < {min_confidence:g}; best "

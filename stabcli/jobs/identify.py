@@ -8,15 +8,12 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from stabcli.analysis.measure import measure_motion
-from stabcli.analysis.plan import LogInput, gyro_offset
+from stabcli.analysis.plan import gyro_offset
 from stabcli.config import EstimationConfig, StabilizerConfig
 from stabcli.errors import ConfigError
 from stabcli.io.files import make_folder, refuse_special
-from stabcli.io.logs.reader import read_controls_and_gyro
-from stabcli.jobs.prepare import refuse_overwriting_inputs
+from stabcli.jobs.prepare import log_input, refuse_overwriting_inputs
 from stabcli.jobs.settings import ControlsOptions
 from stabcli.types import ProgressCallback
 
@@ -53,18 +50,16 @@ def identify_file(video: Path, log: Path, output: Path, *, controls: ControlsOpt
     outputs = [output, *(identification_plot_paths(plot_dir) if plot_dir is not None else [])]
     refuse_overwriting_inputs(outputs, [video, log])
     refuse_special(outputs)
-    series, info, gyro = read_controls_and_gyro(log, topic=controls.topic, mapping=controls.mapping,
-                                                offset_s=offset if isinstance(offset, float) else 0.0,
-                                                log_number=controls.log)
-    if offset == "auto" and gyro is None:
+    read = log_input(log, controls, controls.log)
+    series = read.series
+    if offset == "auto" and read.gyro is None:
         raise ConfigError(f"{log}: identify syncs by the log's gyro, and this log has none: give --controls-offset "
                           f"SECONDS (find it once with stabilize --controls-offset auto; its summary has "
                           f"controls.offset_s)")
     config = StabilizerConfig(estimation=estimation or EstimationConfig())
     measurement = measure_motion(video, config, controls=series, progress=progress)
-    if offset == "auto" and gyro is not None:
-        found, series = gyro_offset(measurement.track, LogInput(log, series, info, "auto", controls.sync_window_s),
-                                    (gyro.t_us.astype(np.float64) / 1e6, gyro.rates))
+    if offset == "auto" and read.gyro is not None:
+        found, series = gyro_offset(measurement.track, read, read.gyro)
         synced: dict[str, Any] | None = {"offset_s": found.value, "offset_method": found.reason,
                                          **dict(found.details)}
         measurement = measurement.with_controls(series)

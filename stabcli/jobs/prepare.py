@@ -21,7 +21,9 @@ from stabcli.config import AUTO_MODEL
 from stabcli.errors import ConfigError, ControlLogError, OverwriteError
 from stabcli.intention.model_choice import ModelChoice, ModelSpec, model_file, resolve_model
 from stabcli.io.files import same_file
+from stabcli.io.logs.flightlog import split_topic
 from stabcli.io.logs.reader import detect_format, read_controls, read_controls_and_gyro
+from stabcli.io.logs.ros import DEFAULT_TOPIC
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.logs.stream import is_stream
 from stabcli.jobs.processes import IdentifyProcess
@@ -78,21 +80,24 @@ def read_log(path: Path, options: ControlsOptions, offset_s: float = 0.0) -> tup
 def _log_input(log: Path, options: ControlsOptions) -> LogInput:
     """The run's log. A file of several logs (a blackbox flash) without ``--log`` under
     ``--controls-offset auto``: its first log, with the others as alternatives the sync chooses from."""
-    if (options.offset == "auto" and options.log is None and ":" not in options.topic
-            and not options.topic.isdigit() and not is_stream(log) and detect_format(log) == "blackbox"):
-        first = _one_log(log, options, 1)
+    numbered = split_topic(options.topic, DEFAULT_TOPIC)[1] is not None  # --topic N, the older --log N
+    if (options.offset == "auto" and options.log is None and not numbered and not is_stream(log)
+            and detect_format(log) == "blackbox"):
+        first = log_input(log, options, 1)
         count = int(first.info.get("log_count") or 1)
         others = []
         for n in range(2, count + 1):
             try:
-                others.append(_one_log(log, options, n))
+                others.append(log_input(log, options, n))
             except ControlLogError as exc:  # a log without sticks or frames is no candidate
                 logger.info("%s", exc)
         return replace(first, alternatives=tuple(others)) if count > 1 else first
-    return _one_log(log, options, options.log)
+    return log_input(log, options, options.log)
 
 
-def _one_log(log: Path, options: ControlsOptions, number: int | None) -> LogInput:
+def log_input(log: Path, options: ControlsOptions, number: int | None) -> LogInput:
+    """One log of a file (``number``; None: the file's only one) read with the run's topic, mapping and
+    a given offset, and its gyro when it has one."""
     offset = options.offset
     series, info, gyro = read_controls_and_gyro(log, topic=options.topic, mapping=options.mapping,
                                                 offset_s=offset if isinstance(offset, float) else 0.0,

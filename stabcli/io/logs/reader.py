@@ -43,8 +43,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal
 
-import numpy as np
-
 from stabcli.errors import ConfigError, ControlLogError
 from stabcli.io.logs.blackbox import BLACKBOX_MAGIC, is_blackbox_csv_header, read_blackbox, read_blackbox_csv
 from stabcli.io.logs.csvlog import read_csv_log
@@ -59,6 +57,7 @@ from stabcli.io.logs.ros import DEFAULT_TOPIC, needs_regular_file, read_ros_log,
 from stabcli.io.logs.rosbag import BAG1_MAGIC
 from stabcli.io.logs.roscollect import RosControls
 from stabcli.io.logs.series import ControlSeries, GyroSeries, offset_to_us
+from stabcli.io.logs.sticks import on_the_ground_still
 from stabcli.io.logs.stream import LogStream, is_stream
 from stabcli.io.logs.ulog import ULOG_MAGIC, read_ulog
 
@@ -445,20 +444,6 @@ def _interrupts_kept() -> Iterator[list[BaseException]]:
 
 #: Signals whose interruption a reader must not turn into "a corrupt log".
 _KEPT_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
-
-
-def on_the_ground_still(series: ControlSeries, airborne_from_s: float | None) -> ControlSeries:
-    """The series with every command before take-off at 0: on the ground the sticks move nothing (the
-    throttle at idle would read as a hard descent), so the idle before take-off is neither followed nor
-    fitted. Unchanged without a take-off time."""
-    if not airborne_from_s or not len(series.times_us):
-        return series
-    ground = series.times_us < series.times_us[0] + round(airborne_from_s * 1e6)
-    if not ground.any():
-        return series
-    values = np.array(series.values, dtype=np.float64, copy=True)
-    values[ground] = 0.0
-    return ControlSeries(series.times_us, values, series.source)
 
 
 def _read_stream(path: Path, *, topic: str, mapping: str | None, offset_s: float,

@@ -16,6 +16,8 @@ when the altitude comes from the topic's default throttle (not from a
   stays above idle for at least :data:`TAKEOFF_S` (1 s), the first sustained
   rise; a shorter blip on the ground is not one. ``None`` when there is none
   (a log of a quad that never flew).
+* **On the ground** (:func:`on_the_ground_still`, applied by the reader): every command before
+  take-off reads 0, so the idle is neither followed nor fitted.
 * ``ground_idle_s``: the seconds before take-off with the throttle at idle and
   roll, pitch and yaw centred (each below :data:`CENTRED`, 5 %).
 * **Hover** (``hover_throttle``): the median throttle after take-off over the
@@ -39,9 +41,10 @@ import numpy as np
 
 from stabcli.io.logs.flightlog import Preset
 from stabcli.io.logs.mapping import Mapping, Source
+from stabcli.io.logs.series import ControlSeries
 
 __all__ = ["CENTRED", "IDLE_FRACTION", "OVERSHOOT", "TAKEOFF_S", "THROTTLE", "clamp_endpoints", "ground_and_hover",
-           "hover_source", "sticks_mapping"]
+           "hover_source", "on_the_ground_still", "sticks_mapping"]
 
 THROTTLE = {"rcCommand": ("rcCommand[3]", 1000.0, 2000.0), "setpoint": ("setpoint[3]", 0.0, 1000.0)}
 """Each topic's throttle field and its nominal range (stick down, stick up)."""
@@ -164,3 +167,17 @@ def clamp_endpoints(maps: Mapping, preset: Preset, columns: dict[str, np.ndarray
             columns[src.field] = fixed
             n += k
     return n
+
+
+def on_the_ground_still(series: ControlSeries, airborne_from_s: float | None) -> ControlSeries:
+    """The series with every command before take-off at 0: on the ground the sticks move nothing (the
+    throttle at idle would read as a hard descent), so the idle before take-off is neither followed nor
+    fitted. Unchanged without a take-off time."""
+    if not airborne_from_s or not len(series.times_us):
+        return series
+    ground = series.times_us < series.times_us[0] + round(airborne_from_s * 1e6)
+    if not ground.any():
+        return series
+    values = np.array(series.values, dtype=np.float64, copy=True)
+    values[ground] = 0.0
+    return ControlSeries(series.times_us, values, series.source)
