@@ -139,3 +139,17 @@ def test_compare_on_a_full_disk_says_so_in_one_line_and_keeps_the_earlier_report
     assert r.output.strip() == f"Error: {out}: cannot write the reports ({NO_SPACE})"
     assert _snapshot(out) == before
     assert _leftovers(out) == []
+
+
+def test_the_summary_json_is_strict(tmp_path: Path) -> None:
+    """JSON has no NaN: a value that could not be computed is null (Python's json would write NaN)."""
+    import json
+    import math
+
+    from stabcli.io.reports import write_json
+
+    out = tmp_path / "s.json"
+    write_json(out, {"a": math.nan, "b": [1.0, math.inf], "c": {"d": -math.inf, "e": 2}})
+    text = out.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text) == {"a": None, "b": [1.0, None], "c": {"d": None, "e": 2}}

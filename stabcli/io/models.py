@@ -36,6 +36,7 @@ from stabcli.intention.vehicle import (
     VehicleModel,
 )
 from stabcli.io.files import atomic_write, describe_os_error
+from stabcli.io.reports import finite_or_null
 from stabcli.types import COMMAND_NAMES, COMMANDED_CHANNELS
 
 #: Limits of the numbers in a model file, far beyond what a real vehicle needs
@@ -272,22 +273,7 @@ def _reject_constant(name: str) -> float:
 def save_model(model: VehicleModel, path: Path) -> None:
     """Write ``model`` as indented JSON (whole or not at all: a temporary file, then a rename)."""
     with atomic_write(path) as fh:
-        fh.write(json.dumps(_finite_or_null(model.to_json()), indent=2, allow_nan=False) + "\n")
-
-
-def _finite_or_null(obj: Any) -> Any:
-    """``obj`` with every NaN or infinite float replaced by None (JSON has no NaN; the loader refuses it).
-
-    Only the fit report in ``extra`` can hold such values (a standard error that
-    could not be computed); the model's own numbers are validated finite.
-    """
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _finite_or_null(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite_or_null(v) for v in obj]
-    return obj
+        fh.write(json.dumps(finite_or_null(model.to_json()), indent=2, allow_nan=False) + "\n")
 
 
 #: The models shipped with stabcli, by the name ``--model`` takes: ``default`` (a quadrotor in

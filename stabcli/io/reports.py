@@ -10,6 +10,7 @@ and renames them into place together only once every one is written
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -69,10 +70,23 @@ def write_reports(folder: Path, reports: Sequence[tuple[str, str]]) -> list[Path
     return finals
 
 
+def finite_or_null(obj: Any) -> Any:
+    """``obj`` with every NaN or infinite float replaced by None: strict JSON has no NaN (a value that
+    could not be computed, such as a fit's error with no fit, is ``null``)."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_or_null(v) for v in obj]
+    return obj
+
+
 def write_json(path: Path, document: Any) -> None:
-    """Write a JSON document whole to ``path`` (indented, a final newline; values JSON cannot hold as text).
+    """Write a JSON document whole to ``path``: strict JSON (non-finite numbers as ``null``), indented,
+    a final newline; other values JSON cannot hold as text.
 
     ``path`` is a temporary that the caller publishes with the other outputs of its set.
     """
     with text_output(path) as fh:
-        fh.write(json.dumps(document, indent=2, default=str) + "\n")
+        fh.write(json.dumps(finite_or_null(document), indent=2, default=str, allow_nan=False) + "\n")
