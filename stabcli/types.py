@@ -66,11 +66,14 @@ class Status(str, Enum):
     #: The same picture as the previous frame (a repeated frame from the
     #: camera or a frame-rate conversion): shown with the previous correction.
     DUPLICATE = "duplicate"
+    #: The picture gave no motion (blank, textureless, too few matches) but a fused gyro did: the
+    #: frame's rotation is the gyro's (:mod:`stabcli.motion.gyro_fusion`); not a failure.
+    GYRO = "gyro"
 
     @property
     def failed(self) -> bool:
         """True when no inter-frame motion was measured for this frame."""
-        return self not in (Status.OK, Status.REFERENCE, Status.DUPLICATE)
+        return self not in (Status.OK, Status.REFERENCE, Status.DUPLICATE, Status.GYRO)
 
 
 @dataclass(frozen=True)

@@ -75,6 +75,8 @@ class RunDecisions:
     rolling_shutter : Decided[float]
         The rolling shutter's readout the analysis pass found (0: none told apart, or no pass) and
         whether the angles were corrected by it (:mod:`stabcli.motion.rolling_shutter`).
+    gyro : Decided[dict]
+        ``--gyro``: the summary's ``gyro`` (``used`` None: no gyro given).
     bounds : Decided[Bounds]
         The correction bounds (the budget, or those fitted to the video).
     zoom : Decided[float]
@@ -92,6 +94,7 @@ class RunDecisions:
     horizon: Decided[str] = Decided("follow", "not chosen yet")
     shake: Decided[dict[str, float]] = Decided({}, "not chosen yet")
     rolling_shutter: Decided[float] = Decided(0.0, "not measured: one pass (no analysis pass to measure it on)")
+    gyro: Decided[dict[str, Any]] = Decided({"used": None}, "off")
     bounds: Decided[Bounds] | None = None
     zoom: Decided[float] = Decided(1.0, "not chosen yet")
     analysis_scale: float = 1.0

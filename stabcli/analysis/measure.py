@@ -162,6 +162,18 @@ def measure_motion(
                        info.nominal_dt_s, decode_error, shutter)
 
 
+def replayed(m: Measurement, estimates: tuple[MotionEstimate, ...], config: StabilizerConfig | None = None) -> Measurement:
+    """The same pass with other estimates (fused with a gyro): the path accumulated again from them
+    (no decode: phase 1 replays them)."""
+    cfg = replace(config or StabilizerConfig(), use_controls=False)
+    t = m.track
+    again = CausalStabilizer(cfg, t.width, t.height, m.nominal_dt_s, None, ReplayEstimator(estimates, m.analysis_scale))
+    results = tuple(again.step(_NO_PICTURE, r.timestamp_us).result for r in m.results)
+    track = replace(t, poses=np.array([r.accumulated.as_array() for r in results]),
+                    valid=np.array([not r.status.failed for r in results], dtype=bool))
+    return replace(m, track=track, results=results, estimates=estimates)
+
+
 def _tracks(greys: list[NDArray[np.uint8]]) -> NDArray[np.float32]:
     from stabcli.smoothers.subspace import track_features  # scipy.linalg: only for the subspace method
 

@@ -62,6 +62,7 @@ from stabcli.intention.model_choice import DEFAULT_MODEL_SOURCE
 from stabcli.intention.noise import MIN_PROBES, shake_gains
 from stabcli.intention.tuning import FilterTuning, tune_filter
 from stabcli.intention.vehicle import VehicleModel
+from stabcli.io.logs.gyro import GyroSource
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.videoreader import creation_time_tag
 from stabcli.smoothers.base import Smoother
@@ -154,6 +155,8 @@ class PlanState:
     identifier: Identifier | None = None
     progress: ProgressCallback | None = None
     two_pass: bool | None = None
+    #: ``--gyro``'s source (None: no gyro); fused into the first pass by ``fuse gyro``.
+    gyro: GyroSource | None = None
     decisions: RunDecisions = field(default_factory=RunDecisions)
     #: The log aligned by ``sync``.
     controls: ControlSeries | None = None
@@ -174,8 +177,8 @@ class PlanState:
         the whole video, then a replay; ``offline``: a whole-path smoother, then a replay."""
         if not self.method.streaming:
             return "offline"
-        two = self.config.compensation.fitted or self.config.filter.looks_ahead if self.two_pass is None \
-            else self.two_pass
+        two = (self.config.compensation.fitted or self.config.filter.looks_ahead or self.gyro is not None) \
+            if self.two_pass is None else self.two_pass
         return "causal" if two else "stream"
 
     @property
@@ -214,8 +217,8 @@ def measure(state: PlanState) -> PlanState:
                                                            compensation=state.config.compensation))
     if in_run and state.smoother is not None and state.smoother.needs_commands and state.controls is None:
         raise ConfigError(f"method {state.method.name} needs --controls")
-    needed = (state.mode != "stream") if in_run else (
-        state.log is not None and (state.log.offset == "auto" or state.auto_model))
+    needed = (state.mode != "stream") if in_run else (state.gyro is not None or (
+        state.log is not None and (state.log.offset == "auto" or state.auto_model)))
     tracks = state.smoother is not None and state.smoother.needs_tracks
     m = state.measurement
     if not needed or (m is not None and (not tracks or m.track.tracks is not None)):
@@ -331,6 +334,24 @@ def gyro_offset(track: MotionTrack, log: LogInput, gyro: tuple[FloatArray, Float
     times_s = log.series.times_us.astype(np.float64) / 1e6
     moved = np.round(res.video_time(times_s) * 1e6).astype(np.int64)
     return Decided(res.offset_s, reason, details), ControlSeries(moved, log.series.values, log.series.source)
+
+
+def fuse_gyro(state: PlanState) -> PlanState:
+    """``fuse gyro``: with ``--gyro``, the first pass's estimates fused with the gyro
+    (:mod:`stabcli.analysis.fusion`): synced, calibrated on the flight and validated, or refused
+    with its reason (a warning; the run goes on with the image alone)."""
+    from stabcli.analysis.fusion import fuse_measurement, gyro_refusal  # scipy: only with --gyro
+
+    gyro, m = state.gyro, state.measurement
+    if gyro is None or m is None or state.decisions.gyro.value.get("used") is not None:
+        return state
+    offset: float | None = None
+    if gyro.kind == "log" and state.log is not None and gyro.path == state.log.path:
+        offset = state.decisions.offset.value if state.decisions.offset is not None else 0.0
+    fused, run = fuse_measurement(m, gyro, state.config, offset_s=offset)
+    report = run.report()
+    warnings = state.decisions.warnings if run.used else state.decisions.warnings + (gyro_refusal(run),)
+    return replace(state, measurement=fused).decide(gyro=Decided(report, run.reason), warnings=warnings)
 
 
 def _creation_time_offset(video: Path, log: LogInput) -> Decided[float]:
@@ -629,13 +650,14 @@ class Step:
 
 
 #: Before the outputs are checked: the log and the model (inputs; their errors come first).
-PREPARE_STEPS: tuple[Step, ...] = (Step("measure", measure), Step("sync", sync), Step("identify", identify))
+PREPARE_STEPS: tuple[Step, ...] = (Step("measure", measure), Step("sync", sync), Step("fuse gyro", fuse_gyro),
+                                   Step("identify", identify))
 #: Inside the output folder's lock, once the frame size is known.
 RUN_STEPS: tuple[Step, ...] = (Step("measure", measure), Step("tune noise", tune_noise),
                                Step("choose horizon", choose_horizon), Step("weigh shake", weigh_shake),
                                Step("fit crop", fit_crop), Step("replay", replay))
 #: The plan, in order (``measure`` runs in the stage whose steps first need it).
-STEPS: tuple[str, ...] = ("measure", "sync", "identify", "tune noise", "choose horizon", "weigh shake", "fit crop",
+STEPS: tuple[str, ...] = ("measure", "sync", "fuse gyro", "identify", "tune noise", "choose horizon", "weigh shake", "fit crop",
                           "replay")
 
 

@@ -56,6 +56,13 @@ VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v", ".mkv", ".avi", ".webm", ".ts")
 @click.option("--on-failure", type=click.Choice(FAILURE_POLICIES), default="predict", show_default=True,
               help="Policy for frames whose motion cannot be estimated: predict (use the filter's prediction) or "
                    "identity (assume no motion). Either way the frame's status is in the params CSV.")
+@click.option("--gyro", "gyro", default="off", show_default=True, metavar="auto|off|FILE",
+              help="Fuse a gyro with the image's motion (the camera's rotation between frames): auto uses the "
+                   "video's own (GoPro GPMF, DJI, Insta360, Sony: telemetry-parser), else the --controls log's "
+                   "(blackbox gyroADC, ULog sensor_combined, dataflash IMU); FILE names another source. It is "
+                   "synced, and its orientation, uptilt, focal length and bias are fitted on the flight; a gyro "
+                   "that does not explain the image (in-camera stabilisation) is refused with a warning. The "
+                   "summary's gyro says what was used.")
 @click.option("--method", type=click.Choice(METHOD_NAMES), default=None,
               help="Smoothing method [default: kalman-control with commands, kalman without]. The Kalman filters "
                    "run in one causal pass; the others (as in compare) read the whole motion first.")
@@ -64,7 +71,7 @@ VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v", ".mkv", ".avi", ".webm", ".ts")
 @encoder_options
 @output_options
 def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | str | None, filter_config: FilterConfig,
-              on_failure: str, method: str | None, estimation: EstimationConfig, compensation: CompensationConfig,
+              on_failure: str, gyro: str, method: str | None, estimation: EstimationConfig, compensation: CompensationConfig,
               encoder: EncoderConfig, output: OutputOptions) -> None:
     """Stabilize each VIDEO, using the pilot's commands when --controls (or --controls-pattern) is given.
 
@@ -92,7 +99,8 @@ def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | s
     except ConfigError as exc:
         raise click.UsageError(str(exc)) from None
     settings = RunSettings(output_dir=out_dir, config=config, encoder=encoder, controls=controls,
-                           model_path=commands.model(model_path), method=method, plot=output.plot)
+                           model_path=commands.model(model_path), method=method, plot=output.plot,
+                           gyro=_gyro_spec(gyro))
     earlier = {str(v) for v in videos if OutputPaths.for_input(v, out_dir).summary.exists()}
     stdout = StdoutLines()
     results: list[InputResult] = []
@@ -137,6 +145,16 @@ def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | s
 #: The options that only mean something with a control log (the parameter names click gives them).
 _LOG_OPTIONS = {"model_path": "--model", "controls_offset": "--controls-offset", "sync_window": "--sync-window",
                 "topic": "--topic", "log": "--log", "mapping": "--map"}
+
+
+def _gyro_spec(value: str) -> str | Path:
+    """``--gyro``: auto, off or an existing file."""
+    if value in ("auto", "off"):
+        return value
+    path = Path(value)
+    if not path.is_file():
+        raise click.BadParameter(f"{value}: no such file (give auto, off or a file with a gyro)", param_hint="--gyro")
+    return path
 
 
 def _warn_unused_log_options() -> None:

@@ -327,20 +327,32 @@ def _video(time_s: Array, steps: Array, valid: NDArray[np.bool_]) -> _Video:
     return _Video(t0, t1, rates, np.asarray(smooth, dtype=np.float64))
 
 
-def _gyro(t_s: Array, rates: Array, cutoff: float) -> _Gyro:
+def _gyro(t_s: Array, rates: Array, cutoff: float | None) -> _Gyro:
     t = np.asarray(t_s, dtype=np.float64)
     r = np.asarray(rates, dtype=np.float64)
     step = 1.0 / _GRID_HZ
     n = math.floor((t[-1] - t[0]) / step) + 1
     grid = t[0] + step * np.arange(n)
     uni = np.column_stack([np.interp(grid, t, r[:, i]) for i in range(3)])
-    sos = signal.butter(2, cutoff / (0.5 * _GRID_HZ), output="sos")
-    smooth = signal.sosfiltfilt(sos, uni, axis=0) if n > 30 else uni
+    if cutoff is None:
+        smooth = uni
+    else:
+        sos = signal.butter(2, cutoff / (0.5 * _GRID_HZ), output="sos")
+        smooth = signal.sosfiltfilt(sos, uni, axis=0) if n > 30 else uni
     def integrate(x: Array) -> Array:
         c = np.zeros_like(x)
         c[1:] = np.cumsum(0.5 * (x[1:] + x[:-1]) * step, axis=0)
         return c
     return _Gyro(float(t[0]), step, integrate(uni), integrate(np.asarray(smooth)))
+
+
+def interval_means(gyro_time_s: Array, gyro_rates: Array, start_s: Array, end_s: Array) -> tuple[Array, NDArray[np.bool_]]:
+    """The gyro's mean rate over each interval ``[start_s, end_s]`` of its own clock (the difference
+    of its running integral, as the sync scores it) and whether the gyro covers the interval."""
+    g = _gyro(gyro_time_s, gyro_rates, None)
+    a = np.asarray(start_s, dtype=np.float64)
+    b = np.maximum(np.asarray(end_s, dtype=np.float64), a)
+    return g.mean_rates(a, b, smooth=False)
 
 
 # --------------------------------------------------------------------------- the score

@@ -22,9 +22,10 @@ from stabcli.errors import ConfigError, ControlLogError, OverwriteError
 from stabcli.intention.model_choice import ModelChoice, ModelSpec, model_file, resolve_model
 from stabcli.io.files import same_file
 from stabcli.io.logs.flightlog import split_topic
+from stabcli.io.logs.gyro import GyroSource, read_camera_gyro, read_gyro
 from stabcli.io.logs.reader import detect_format, read_controls, read_controls_and_gyro
 from stabcli.io.logs.ros import DEFAULT_TOPIC
-from stabcli.io.logs.series import ControlSeries
+from stabcli.io.logs.series import ControlSeries, GyroSeries
 from stabcli.io.logs.stream import is_stream
 from stabcli.jobs.processes import IdentifyProcess
 from stabcli.jobs.settings import ControlsOptions, OutputPaths, RunSettings, StabilizeJob
@@ -67,7 +68,7 @@ def input_plan(settings: RunSettings, has_log: bool) -> InputPlan:
     spec = method(settings.method) if settings.method is not None else default_method(has_log)
     auto = has_log and spec.uses_commands and is_auto_model(settings.model_path)
     analysis = (not spec.streaming or settings.config.compensation.fitted or settings.config.filter.looks_ahead
-                or (has_log and (auto or settings.controls.offset == "auto")))
+                or settings.gyro != "off" or (has_log and (auto or settings.controls.offset == "auto")))
     return InputPlan(spec, auto, 2 if analysis else 1)
 
 
@@ -129,6 +130,7 @@ def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback |
                           identifier=None if identifier is None else identifier.identify)
         if log is not None:
             state = replace(state, log=_log_input(log, settings.controls), given_model=_given_model(spec, plan.auto))
+        state = _with_gyro(state, video, settings.gyro)
         state = prepare(state)
     finally:
         if identifier is not None:
@@ -137,6 +139,34 @@ def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback |
                         encoder=settings.encoder, other_inputs=other_inputs(log, settings), plot=settings.plot)
 
 
+
+
+def _with_gyro(state: PlanState, video: Path, spec: str | Path) -> PlanState:
+    """``--gyro``: the source, read before any pass (a bad file fails first). ``auto``: the video's own
+    gyro, else the log's; with neither, a warning and no gyro. A ``FILE`` that is the ``--controls``
+    log is its gyro, on the clock the sync gives the log."""
+    if spec == "off":
+        return state
+    if spec == "auto":
+        source = read_camera_gyro(video) or _log_gyro(state.log)
+        if source is None:
+            where = f"{video}" + ("" if state.log is None else f" or {state.log.path}")
+            return state.decide(warnings=state.decisions.warnings + (f"--gyro auto: no gyro in {where}; ran without",))
+        return replace(state, gyro=source)
+    path = Path(spec)
+    own = _log_gyro(state.log) if state.log is not None and same_file(path, state.log.path) else None
+    return replace(state, gyro=own or read_gyro(path))
+
+
+def _log_gyro(log: LogInput | None) -> GyroSource | None:
+    """The gyro of the run's control log, when it has one."""
+    if log is None or log.gyro is None:
+        return None
+    t, rates = log.gyro
+    info = dict(log.info.get("gyro") or {})
+    series = GyroSeries(np.round(t * 1e6).astype(np.int64), rates, str(info.get("frame", "FLU")),
+                        str(info.get("source", "gyro")))
+    return GyroSource(series, log.path, "log", series.source)
 
 
 def _given_model(spec: ModelSpec, auto: bool) -> Decided[Any]:

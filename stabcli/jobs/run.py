@@ -332,6 +332,7 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
         shake={**dict(decisions.shake.details), "how": decisions.shake.reason},
         rolling_shutter={**dict(decisions.rolling_shutter.details), "how": decisions.rolling_shutter.reason},
         noise=dict(decisions.noise.value),
+        gyro=dict(decisions.gyro.value) if decisions.gyro.value.get("used") is not None else None,
         analysis_scale=round(decisions.analysis_scale, 6),
         settings=settings_report(job.config, enc),
         versions=versions(),

@@ -121,6 +121,8 @@ class RunSettings:
     #: ``--method`` (None: the registry's default with or without commands).
     method: str | None = None
     plot: bool = False
+    #: ``--gyro``: "off", "auto" (the video's own gyro, else the log's) or a file's path.
+    gyro: str | Path = "off"
 
 
 @dataclass(frozen=True)

@@ -65,6 +65,8 @@ class Summary:
     settings: dict[str, Any]
     versions: dict[str, str]
     timings: dict[str, float]
+    #: ``--gyro``: source, sync, calibration and fusion (None: no gyro asked for).
+    gyro: dict[str, Any] | None = None
     output_bytes: dict[str, int | None] | None = None
 
     def to_json(self) -> dict[str, Any]:
@@ -87,6 +89,10 @@ class Summary:
         synced = sync_words(self.controls)
         if synced:
             line += f"; {synced}"
+        if self.gyro and self.gyro.get("used"):
+            cal = self.gyro.get("calibration") or {}
+            line += (f"; gyro fused ({cal.get('orientation')}, uptilt {cal.get('uptilt_deg')} deg, "
+                     f"focal {cal.get('focal_px')} px, validated correlation {cal.get('correlation')})")
         if auto:
             from stabcli.intention.auto import auto_line
 
