@@ -73,8 +73,9 @@ def fuse_measurement(m: Measurement, gyro: GyroSource, config: StabilizerConfig,
         span = float(gt[-1] - gt[0])
         window, min_conf = (-span - 1.0, float(track.time_s[-1] - track.time_s[0]) + 1.0), 0.5
     try:
+        # A camera's gyro runs on the camera's clock: an offset, no drift.
         sync = sync_by_gyro(track.time_s, steps, gt, rates, window_s=window, valid=valid, source=str(gyro.path),
-                            min_confidence=min_conf)
+                            min_confidence=min_conf, drift=gyro.kind != "camera")
     except ControlLogError as exc:
         return m, GyroRun(False, f"not synced: {str(exc).split(': ', 2)[-1]}", source)
     sync_report = {"offset_s": round(sync.offset_s, 6), "drift_ms_per_min": round(sync.drift_ms_per_min, 3),

@@ -35,10 +35,11 @@ image channel). The rigid model is then read from ``M``: ``f`` from the
 all 48) that with one uptilt comes nearest to the normalised ``M``, the
 uptilt by its angle, the bias from the intercept. The errors come from a
 block bootstrap. The applied model is fitted on all frames. A gyro whose
-validated correlation is below :data:`MIN_VALIDATED_CORRELATION`, or whose
-``M`` is not near a rotation (:data:`MAX_RIGID_MISFIT`), is refused, and
-:attr:`GyroCalibration.reason` says why (in-camera stabilisation: the pixels
-no longer move with the body).
+validated correlation is below :data:`MIN_VALIDATED_CORRELATION` is refused,
+and :attr:`GyroCalibration.reason` says why (in-camera stabilisation: the
+pixels no longer move with the body). A validated ``M`` that is not near a
+rotation (:data:`MAX_RIGID_MISFIT`: a reprojected picture, such as a 360
+camera's hero mode) is applied as fitted, and said to be (``rigid`` False).
 
 Fusion (:func:`fuse`)
 ---------------------
@@ -147,7 +148,8 @@ class GyroCalibration:
     Attributes
     ----------
     mixing : array, shape (3, 3)
-        The applied ``M`` (the rigid model's): image rates from the gyro's columns, rad/s.
+        The applied ``M``: image rates from the gyro's columns, rad/s; the rigid model's, or the free
+        fit's when the free fit is validated but is no rotation (``rigid`` False).
     bias_rad_s : array, shape (3,)
         The gyro's bias per column, rad/s.
     orientation : str
@@ -169,6 +171,8 @@ class GyroCalibration:
     accepted : bool
     reason : str
         Why it was refused ("" when accepted).
+    rigid : bool
+        Whether ``mixing`` is the rigid model (else the free fit: misfit above :data:`MAX_RIGID_MISFIT`).
     """
 
     mixing: Array
@@ -187,13 +191,14 @@ class GyroCalibration:
     frames: int
     accepted: bool
     reason: str = ""
+    rigid: bool = True
 
     def report(self) -> dict[str, Any]:
         """The summary's ``gyro.calibration``."""
         def r(v: float, n: int = 4) -> float | None:
             return round(float(v), n) if math.isfinite(v) else None
         return {
-            "accepted": self.accepted, "reason": self.reason, "orientation": self.orientation,
+            "accepted": self.accepted, "reason": self.reason, "rigid": self.rigid, "orientation": self.orientation,
             "orientation_share": r(self.orientation_share, 3),
             "uptilt_deg": r(self.uptilt_deg, 2), "uptilt_se_deg": r(self.uptilt_se_deg, 2),
             "focal_px": r(self.focal_px, 1), "focal_se_px": r(self.focal_se_px, 1),
@@ -312,8 +317,9 @@ def calibrate(time_s: Array, video_rates: Array, gyro_rates: Array, valid: NDArr
             f"the gyro does not explain the image's motion (validated correlation {corr:.2f} < "
             f"{MIN_VALIDATED_CORRELATION:g}: in-camera stabilisation, or not this camera's gyro)"))
     if misfit > MAX_RIGID_MISFIT:
-        return replace(cal, accepted=False, reason=(
-            f"the gyro-to-image fit is no camera rotation (misfit {misfit:.2f} > {MAX_RIGID_MISFIT:g})"))
+        # Validated, but no rotation and focal length (a reprojected or in-camera stabilised image):
+        # the free linear map is applied, and said to be.
+        return replace(cal, mixing=m_all, bias_rad_s=-np.linalg.lstsq(m_all, c_all, rcond=None)[0], rigid=False)
     return cal
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -70,6 +71,7 @@ def read_camera_gyro(path: Path) -> GyroSource | None:
         parser = telemetry_parser.Parser(str(path))
         if not parser.camera:
             return None
+        shown = _image_orientation(parser.telemetry(human_readable=False))
         imu = parser.normalized_imu()
     except MemoryError:
         raise
@@ -87,8 +89,60 @@ def read_camera_gyro(path: Path) -> GyroSource | None:
     if not np.all(np.isfinite(rates)):
         raise ControlLogError(f"{path}: its {parser.camera} gyro holds non-finite samples")
     name = f"{parser.camera} {parser.model}".strip() if parser.model else str(parser.camera)
+    if shown is not None:
+        # The camera stabilised its pixels (its image orientation moves against the body): what the
+        # pixels show is the camera's orientation composed with the image's, not the raw gyro.
+        return GyroSource(GyroSeries(shown[0], shown[1], "camera", "CORI x IORI"), path, "camera",
+                          f"{name} camera x image orientation (CORI x IORI)")
     return GyroSource(GyroSeries(t_us, np.ascontiguousarray(rates), "camera", "telemetry-parser normalized_imu"),
                       path, "camera", f"{name} gyro")
+
+
+def _quaternions(tag: dict[str, Any]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
+    """One block's quaternions (w, x, y, z) and the block's start, us."""
+    data, start = tag.get("Data"), tag.get("TimestampUs")
+    if not isinstance(data, list) or not data or start is None:
+        return None
+    q = np.array([[d["w"], d["x"], d["y"], d["z"]] for d in data], dtype=np.float64)
+    return np.full(1, float(start)), q
+
+
+def _image_orientation(blocks: list[dict[str, Any]]) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None:
+    """The rotation rates of what a GoPro's pixels show: its camera orientation (CORI) composed with
+    its image orientation (IORI, the in-camera stabilisation), from telemetry-parser's tags; None
+    without both. Each block's samples are spread evenly to the next block's start."""
+    from scipy.spatial.transform import Rotation  # scipy: only for such a camera
+
+    starts, cam, img = [], [], []
+    for blk in blocks:
+        c, i = blk.get("CameraOrientation"), blk.get("ImageOrientation")
+        if not isinstance(c, dict) or not isinstance(i, dict):
+            continue
+        qc, qi = _quaternions(c), _quaternions(i)
+        if qc is None or qi is None or len(qc[1]) != len(qi[1]):
+            continue
+        starts.append(float(qc[0][0]))
+        cam.append(qc[1])
+        img.append(qi[1])
+    if len(starts) < 2 or sum(len(c) for c in cam) < MIN_SAMPLES:
+        return None
+    times = []
+    for k, (start, q) in enumerate(zip(starts, cam)):
+        end = starts[k + 1] if k + 1 < len(starts) else start + (starts[k] - starts[k - 1]) * len(q) / len(cam[k - 1])
+        times.append(start + (end - start) * np.arange(len(q)) / len(q))
+    t = np.concatenate(times)
+    qc_all, qi_all = np.concatenate(cam), np.concatenate(img)
+    ok = np.linalg.norm(qc_all, axis=1) > 0
+    ok &= np.linalg.norm(qi_all, axis=1) > 0
+    t, qc_all, qi_all = t[ok], qc_all[ok], qi_all[ok]
+    shown = Rotation.from_quat(qc_all[:, [1, 2, 3, 0]]) * Rotation.from_quat(qi_all[:, [1, 2, 3, 0]])
+    steps = (shown[:-1].inv() * shown[1:]).as_rotvec()
+    dt = np.diff(t) / 1e6
+    keep = dt > 0
+    rates = steps[keep] / dt[keep, None]
+    mid = 0.5 * (t[:-1] + t[1:])[keep]
+    t_us, inc = _increasing(np.round(mid).astype(np.int64))
+    return t_us, np.ascontiguousarray(rates[inc])
 
 
 def _increasing(t_us: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
