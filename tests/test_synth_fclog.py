@@ -15,8 +15,9 @@ from stabcli.cli import cli
 from stabcli.errors import ConfigError
 from stabcli.io.logs.reader import read_controls
 from stabcli.io.models import synthetic_vehicle
+from stabcli.motion.gyro_fusion import uptilt_matrix
 from stabcli.synth.config import SynthConfig
-from stabcli.synth.fclog import FcLogConfig, simulate_fc_log, uptilt_matrix
+from stabcli.synth.fclog import FcLogConfig, simulate_fc_log
 from stabcli.synth.fclog_files import BLACKBOX_FIELDS, write_blackbox_csv
 from stabcli.synth.flight import write_synthetic_flight
 from stabcli.synth.simulate import FlightTruth, simulate_flight

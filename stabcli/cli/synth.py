@@ -9,6 +9,7 @@ import click
 
 from stabcli.cli.options import FiniteFloatRange, VehicleOption
 from stabcli.cli.running import run
+from stabcli.motion.gyro_fusion import ORIENTATIONS
 from stabcli.synth.config import SHAKE_KINDS
 from stabcli.synth.fclog import (
     FC_FORMATS,
@@ -24,7 +25,7 @@ from stabcli.synth.fclog import (
 )
 
 _FC_OPTIONS = ("fc_offset", "fc_idle", "fc_hover_throttle", "fc_drift", "fc_gyro_rate", "fc_gyro_noise", "fc_gyro_bias",
-               "fc_uptilt", "fc_hfov")
+               "fc_uptilt", "fc_hfov", "fc_gyro_orientation")
 
 
 @click.command(short_help="Render a synthetic flight with ground truth.")
@@ -77,12 +78,16 @@ _FC_OPTIONS = ("fc_offset", "fc_idle", "fc_hover_throttle", "fc_drift", "fc_gyro
 @click.option("--fc-hfov", type=FiniteFloatRange(*HFOV_RANGE), default=90.0, show_default=True, metavar="DEG",
               help="The camera's horizontal field of view: the focal length that turns image speed into yaw and "
                    "pitch rates.")
+@click.option("--fc-gyro-orientation", type=click.Choice(ORIENTATIONS), default="XYZ", show_default=True,
+              metavar="XYZ", help="Which flight-controller axis (X roll, Y pitch, Z yaw; FLU) each gyroADC column "
+                                  "reads, lower case when negated: a gyro mounted turned or flipped.")
 @click.option("--force", is_flag=True, help="Write into OUTDIR even if it is not empty (replacing an earlier flight).")
 @click.option("-q", "--quiet", is_flag=True, help="No final line.")
 def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, seed: int, moving_objects: int,
           jitter: float, shake: str, commands: str, crf: int, vehicle: Path | str | None, fc_log: str | None,
           fc_offset: float, fc_idle: float, fc_hover_throttle: float, fc_drift: float, fc_gyro_rate: float,
-          fc_gyro_noise: float, fc_gyro_bias: float, fc_uptilt: float, fc_hfov: float, force: bool,
+          fc_gyro_noise: float, fc_gyro_bias: float, fc_uptilt: float, fc_hfov: float, fc_gyro_orientation: str,
+          force: bool,
           quiet: bool) -> None:
     """Render a synthetic flight with ground truth into OUTDIR.
 
@@ -115,7 +120,8 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
         fc = None if fc_log is None else FcLogConfig(
             formats=("blackbox", "ulog") if fc_log == "both" else (fc_log,), offset_s=fc_offset, idle_s=fc_idle,
             hover_throttle=fc_hover_throttle, drift_ms_per_min=fc_drift, gyro_rate_hz=fc_gyro_rate,
-            gyro_noise_deg_s=fc_gyro_noise, gyro_bias_deg_s=fc_gyro_bias, uptilt_deg=fc_uptilt, hfov_deg=fc_hfov)
+            gyro_noise_deg_s=fc_gyro_noise, gyro_bias_deg_s=fc_gyro_bias, uptilt_deg=fc_uptilt, hfov_deg=fc_hfov,
+            gyro_orientation=fc_gyro_orientation)
         return synthesize(outdir, cfg, vehicle, fc)
 
     out = run(job)

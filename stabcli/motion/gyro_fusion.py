@@ -35,7 +35,9 @@ image channel). The rigid model is then read from ``M``: ``f`` from the
 all 48) that with one uptilt comes nearest to the normalised ``M``, the
 uptilt by its angle, the bias from the intercept. The errors come from a
 block bootstrap. The applied model is fitted on all frames. A gyro whose
-validated correlation is below :data:`MIN_VALIDATED_CORRELATION` is refused,
+validated correlation is below :data:`MIN_VALIDATED_CORRELATION`, on the
+whole motion or on its shake alone (two slow motions can correlate by
+chance, two independent shakes do not), is refused,
 and :attr:`GyroCalibration.reason` says why (in-camera stabilisation: the
 pixels no longer move with the body). A validated ``M`` that is not near a
 rotation (:data:`MAX_RIGID_MISFIT`: a reprojected picture, such as a 360
@@ -96,6 +98,8 @@ MAX_RIGID_MISFIT = 0.35
 #: orientation's x and z swapped, so one turn of the y axis is split into four equal orientations;
 #: this quarter (cameras tilted up to 60 degrees, or down to 30) names each rotation once.
 UPTILT_RANGE_DEG = (-30.0, 60.0)
+#: The shake's test (:func:`calibrate`): each rate minus its running mean over this many seconds.
+SHAKE_WINDOW_S = 0.5
 #: Frames needed for a calibration.
 MIN_FRAMES = 30
 #: Bootstrap resamples of the blocks for the errors.
@@ -173,6 +177,9 @@ class GyroCalibration:
         Why it was refused ("" when accepted).
     rigid : bool
         Whether ``mixing`` is the rigid model (else the free fit: misfit above :data:`MAX_RIGID_MISFIT`).
+    shake_correlation : float
+        The validated correlation of the shake alone (the rates minus their running mean over
+        :data:`SHAKE_WINDOW_S`); it must pass :data:`MIN_VALIDATED_CORRELATION` too.
     """
 
     mixing: Array
@@ -192,6 +199,7 @@ class GyroCalibration:
     accepted: bool
     reason: str = ""
     rigid: bool = True
+    shake_correlation: float = math.nan
 
     def report(self) -> dict[str, Any]:
         """The summary's ``gyro.calibration``."""
@@ -206,6 +214,7 @@ class GyroCalibration:
             "bias_se_deg_s": [r(math.degrees(b), 3) for b in self.bias_se_rad_s],
             "misfit": r(self.misfit, 3), "fit_r2": [r(v, 3) for v in self.fit_r2],
             "validated_r2": [r(v, 3) for v in self.validated_r2], "correlation": r(self.correlation, 3),
+            "shake_correlation": r(self.shake_correlation, 3),
             "frames": self.frames,
         }
 
@@ -223,6 +232,21 @@ def _r2(v: Array, fitted: Array) -> tuple[float, float, float]:
         var = float(np.sum((v[:, j] - v[:, j].mean()) ** 2))
         out.append(1.0 - float(np.sum((v[:, j] - fitted[:, j]) ** 2)) / var if var > 1e-30 else math.nan)
     return out[0], out[1], out[2]
+
+
+def _root_mean(r2: tuple[float, float, float]) -> float:
+    """Root mean of the moving channels' R^2 (each clipped to [0, 1])."""
+    moving = [x for x in r2 if math.isfinite(x)]
+    return math.sqrt(max(0.0, float(np.mean(np.clip(moving, 0.0, 1.0))))) if moving else 0.0
+
+
+def _high_passed(t: Array, x: Array) -> Array:
+    """``x`` minus its running mean over :data:`SHAKE_WINDOW_S` (the frames' own spacing)."""
+    from scipy.ndimage import uniform_filter1d  # scipy: only when a gyro is fused
+
+    dt = float(np.median(np.diff(t))) if t.shape[0] > 1 else 1.0
+    size = max(3, int(round(SHAKE_WINDOW_S / max(dt, 1e-6))) | 1)
+    return np.asarray(x - uniform_filter1d(x, size=size, axis=0, mode="nearest"), dtype=np.float64)
 
 
 def rigid_fit(m: Array) -> tuple[str, float, float, float]:
@@ -282,8 +306,11 @@ def calibrate(time_s: Array, video_rates: Array, gyro_rates: Array, valid: NDArr
     m_fit, c_fit = _lstsq(v[fit_sel], g[fit_sel])
     fit_r2 = _r2(v[fit_sel], g[fit_sel] @ m_fit.T + c_fit)
     val_r2 = _r2(v[val_sel], g[val_sel] @ m_fit.T + c_fit)
-    moving = [x for x in val_r2 if math.isfinite(x)]
-    corr = math.sqrt(max(0.0, float(np.mean(np.clip(moving, 0.0, 1.0))))) if moving else 0.0
+    corr = _root_mean(val_r2)
+    # The shake alone (each rate minus its running mean over SHAKE_WINDOW_S): two slow motions can
+    # correlate by chance, an independent shake does not.
+    v_hp, g_hp = _high_passed(t, v), _high_passed(t, g)
+    shake_corr = _root_mean(_r2(v_hp[val_sel], g_hp[val_sel] @ m_fit.T))
     m_all, c_all = _lstsq(v, g)
     orientation, uptilt, focal, misfit = rigid_fit(m_all)
     rigid = rigid_mixing(orientation, uptilt, focal) if math.isfinite(misfit) else m_all
@@ -311,15 +338,20 @@ def calibrate(time_s: Array, video_rates: Array, gyro_rates: Array, valid: NDArr
         focal_se_px=float(np.std(foc, ddof=1)) if len(foc) > 2 else math.nan,
         bias_se_rad_s=np.std(np.array(biases), axis=0, ddof=1) if len(biases) > 2 else np.full(3, math.nan),
         orientation_share=same / n_boot if n_boot else math.nan, misfit=misfit, fit_r2=fit_r2,
-        validated_r2=val_r2, correlation=corr, frames=int(t.shape[0]), accepted=True)
-    if corr < MIN_VALIDATED_CORRELATION:
+        validated_r2=val_r2, correlation=corr, frames=int(t.shape[0]), accepted=True,
+        rigid=misfit <= MAX_RIGID_MISFIT)
+    cal = replace(cal, shake_correlation=shake_corr)
+    if corr < MIN_VALIDATED_CORRELATION or shake_corr < MIN_VALIDATED_CORRELATION:
+        which = (f"validated correlation {corr:.2f}" if corr < MIN_VALIDATED_CORRELATION
+                 else f"validated correlation of the shake {shake_corr:.2f}")
         return replace(cal, accepted=False, reason=(
-            f"the gyro does not explain the image's motion (validated correlation {corr:.2f} < "
-            f"{MIN_VALIDATED_CORRELATION:g}: in-camera stabilisation, or not this camera's gyro)"))
+            f"the gyro does not explain the image's motion ({which} < {MIN_VALIDATED_CORRELATION:g}: in-camera "
+            "stabilisation, or not this camera's gyro)"))
     if misfit > MAX_RIGID_MISFIT:
         # Validated, but no rotation and focal length (a reprojected or in-camera stabilised image):
         # the free linear map is applied, and said to be.
-        return replace(cal, mixing=m_all, bias_rad_s=-np.linalg.lstsq(m_all, c_all, rcond=None)[0], rigid=False)
+        free_bias = np.asarray(-np.linalg.lstsq(m_all, c_all, rcond=None)[0], dtype=np.float64)
+        return replace(cal, mixing=m_all, bias_rad_s=free_bias, rigid=False)
     return cal
 
 
@@ -329,11 +361,13 @@ def calibrate(time_s: Array, video_rates: Array, gyro_rates: Array, valid: NDArr
 @dataclass(frozen=True)
 class FusionChannel:
     """One channel's fitted fusion: ``q`` (random walk of ``beta``, units^2/s^3), ``kappa`` (vision
-    variance scale) and what the fused steps' variance is of the image's, on the median frame."""
+    variance scale), ``p0`` (the initial variance of ``beta``: the spread of the rate differences)
+    and what the fused steps' variance is of the image's, on the median frame."""
 
     q: float
     kappa: float
-    variance_ratio: float
+    p0: float
+    variance_ratio: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -421,7 +455,8 @@ def step_references(statuses: Sequence[Status]) -> tuple[NDArray[np.intp], NDArr
 
 def fuse(estimates: Sequence[MotionEstimate], time_s: Array, gyro_steps: Array, gyro_var: Array,
          covered: NDArray[np.bool_], *, gyro_noise_scale: float = 1.0,
-         vision_var_floor: Sequence[float] = (0.0, 0.0, 0.0)) -> Fusion:
+         vision_var_floor: Sequence[float] = (0.0, 0.0, 0.0),
+         fitted: dict[str, FusionChannel] | None = None) -> Fusion:
     """Fuse each frame's image step with the gyro's (module docstring).
 
     Parameters
@@ -441,6 +476,10 @@ def fuse(estimates: Sequence[MotionEstimate], time_s: Array, gyro_steps: Array, 
         Multiplies the gyro's standard deviations (``inf``: the image alone, the estimates unchanged).
     vision_var_floor : sequence of 3 float
         The image's per-channel variance where an estimate has none (the noise probes').
+    fitted : dict of FusionChannel, optional
+        Per channel ``q``, ``kappa`` and ``p0`` to use instead of fitting them (a :class:`Fusion`'s
+        ``channels``). The fit is the only part that reads the whole pass; with them given, frame
+        ``k``'s step depends on frames ``0..k`` and the gyro up to ``t_k`` only.
 
     Returns
     -------
@@ -475,9 +514,12 @@ def fuse(estimates: Sequence[MotionEstimate], time_s: Array, gyro_steps: Array, 
         rg = np.asarray(gyro_var[:, row], dtype=np.float64) * gyro_noise_scale**2
         d = s - g
         use = measured & cov
-        rate_sd = float(np.std(d[use] / dt[use])) if np.count_nonzero(use) > 2 else 1.0
-        p0 = max(rate_sd * rate_sd, 1e-12)
-        q, kappa = _fit_channel(d, dt, rv0, rg, use, p0)
+        if fitted is not None and c in fitted:
+            q, kappa, p0 = fitted[c].q, fitted[c].kappa, fitted[c].p0
+        else:
+            rate_sd = float(np.std(d[use] / dt[use])) if np.count_nonzero(use) > 2 else 1.0
+            p0 = max(rate_sd * rate_sd, 1e-12)
+            q, kappa = _fit_channel(d, dt, rv0, rg, use, p0)
         rv = kappa * rv0
         prior_b, prior_p, _ = _run(d, dt, rv, rg, use, q, p0)
         ratio_all = []
@@ -494,7 +536,7 @@ def fuse(estimates: Sequence[MotionEstimate], time_s: Array, gyro_steps: Array, 
             elif fillable[k]:
                 new[k][attr] = g[k] + prior_b[k] * dt[k]
                 new[k][c + "_var"] = rg[k] + dt[k] * dt[k] * prior_p[k]
-        channels[c] = FusionChannel(q, kappa, float(np.median(ratio_all)) if ratio_all else math.nan)
+        channels[c] = FusionChannel(q, kappa, p0, float(np.median(ratio_all)) if ratio_all else math.nan)
     out: list[MotionEstimate] = []
     filled = 0
     for k, e in enumerate(est):

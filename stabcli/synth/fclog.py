@@ -71,7 +71,9 @@ The camera is tilted up by ``uptilt_deg`` (``a``) about the flight
 controller's y axis, so the flight controller's rates are
 ``roll_fc = cos a roll_cam - sin a yaw_cam``, ``pitch_fc = pitch_cam``,
 ``yaw_fc = sin a roll_cam + cos a yaw_cam`` (a left turn of the vehicle rolls
-the uptilted camera right side down). ``gyroADC`` adds a bias per axis (drawn
+the uptilted camera right side down). The gyro's columns read those axes in
+its ``gyro_orientation`` (a signed permutation; ``XYZ``: as they are).
+``gyroADC`` adds a bias per axis (drawn
 uniformly in ``+-gyro_bias_deg_s``) and white Gaussian noise of
 ``gyro_noise_deg_s`` per sample, in deg/s rounded to integers (one LSB per
 deg/s); rates are per second of the video's (true) clock. PX4's
@@ -93,6 +95,7 @@ import numpy as np
 
 from stabcli.errors import ConfigError
 from stabcli.intention.vehicle import VehicleModel, hold_samples
+from stabcli.motion.gyro_fusion import ORIENTATIONS, orientation_matrix, uptilt_matrix
 from stabcli.synth.config import SynthConfig, random_streams
 from stabcli.synth.simulate import FlightTruth, _fine_step, compose_poses, intended_pose, jitter_pose
 from stabcli.types import FloatArray
@@ -167,6 +170,9 @@ class FcLogConfig:
         Camera tilted up relative to the flight controller, degrees, in ``[-30, 70]``.
     hfov_deg : float
         The camera's horizontal field of view, degrees (gives ``focal_px``).
+    gyro_orientation : str
+        Which flight-controller axis each gyro column reads (:func:`~stabcli.motion.gyro_fusion.orientation_matrix`:
+        ``"XYZ"`` FLU; lower case negated): a sensor mounted turned or flipped.
     """
 
     formats: tuple[str, ...] = ("blackbox",)
@@ -179,8 +185,12 @@ class FcLogConfig:
     gyro_bias_deg_s: float = 0.5
     uptilt_deg: float = 0.0
     hfov_deg: float = 90.0
+    gyro_orientation: str = "XYZ"
 
     def __post_init__(self) -> None:
+        if self.gyro_orientation not in ORIENTATIONS:
+            raise ConfigError(f"synthetic FC log: gyro_orientation must name X, Y and Z once each (lower case: "
+                              f"negated), got {self.gyro_orientation!r}")
         if not self.formats or any(f not in ("blackbox", "ulog") for f in self.formats):
             raise ConfigError(f"synthetic FC log: formats must be among blackbox, ulog, got {self.formats!r}")
         for name, low, high in (
@@ -236,7 +246,8 @@ class FcLog:
     fc_rates : array, shape (n, 3)
         The flight controller's true rates (uptilt applied), FLU, rad/s, no bias or noise.
     gyro_rates : array, shape (n, 3)
-        What the gyro measured: ``fc_rates`` plus bias and noise, rad/s.
+        What the gyro measured: ``fc_rates`` in the gyro's orientation, plus bias and noise (per gyro
+        column), rad/s.
     bias_deg_s : array, shape (3,)
     idle_throttle : int
     focal_px : float
@@ -291,12 +302,6 @@ def _camera_rates(cfg: SynthConfig, truth: FlightTruth, model: VehicleModel, v: 
     return np.stack([roll, u.imag / focal, -u.real / focal], axis=1).astype(np.float64)
 
 
-def uptilt_matrix(uptilt_deg: float) -> FloatArray:
-    """Maps camera FLU rates to flight-controller FLU rates for a camera tilted up by ``uptilt_deg``."""
-    a = math.radians(uptilt_deg)
-    return np.array([[math.cos(a), 0.0, -math.sin(a)], [0.0, 1.0, 0.0], [math.sin(a), 0.0, math.cos(a)]])
-
-
 def simulate_fc_log(cfg: SynthConfig, truth: FlightTruth, model: VehicleModel, fc: FcLogConfig) -> FcLog:
     """The flight controller's log of a flight (timeline, sticks and gyro: module docstring).
 
@@ -336,7 +341,7 @@ def simulate_fc_log(cfg: SynthConfig, truth: FlightTruth, model: VehicleModel, f
     cam[fly] = _camera_rates(cfg, truth, model, v[fly], focal)
     fc_rates = cam @ uptilt_matrix(fc.uptilt_deg).T
     noise = rng.standard_normal((n, 3)) * fc.gyro_noise_deg_s
-    gyro = fc_rates + np.radians(bias[None, :] + noise)
+    gyro = fc_rates @ orientation_matrix(fc.gyro_orientation).T + np.radians(bias[None, :] + noise)
     # Sticks: held commands in the video (and its tail), centred before it and on the ground.
     cmd = hold_samples(truth.control_times_s, truth.controls, np.maximum(v, 0.0), tolerance_s=1e-9)
     cmd[(v < 0.0) | ground] = 0.0
@@ -371,6 +376,7 @@ def fc_log_json(fc: FcLogConfig, log: FcLog, files: dict[str, str]) -> dict[str,
         "gyro_bias_deg_s": [float(b) for b in log.bias_deg_s],
         "gyro_bias_max_deg_s": fc.gyro_bias_deg_s,
         "uptilt_deg": fc.uptilt_deg,
+        "gyro_orientation": fc.gyro_orientation,
         "hfov_deg": fc.hfov_deg,
         "focal_px": log.focal_px,
         "gyro_frame": "FLU",
