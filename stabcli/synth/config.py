@@ -73,8 +73,14 @@ class SynthConfig:
     crf: int = 18
     noise: float = 2.0
     shake: ShakeKind = "nominal"
+    #: ``(start_s, seconds)``: frames in that stretch show a textureless sky (a faint gradient, no
+    #: noise: the estimator's blank test), as when the camera turns to a clear sky or over water.
+    textureless: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.textureless is not None:
+            _check_real("textureless start", self.textureless[0], 0.0, _MAX_SECONDS)
+            _check_real("textureless seconds", self.textureless[1], 0.0, _MAX_SECONDS, low_open=True)
         _check_real("seconds", self.seconds, 0.0, _MAX_SECONDS, low_open=True)
         _check_real("fps", self.fps, 0.0, _MAX_RATE_HZ, low_open=True)
         _check_real("control_rate_hz", self.control_rate_hz, 0.0, _MAX_RATE_HZ, low_open=True)

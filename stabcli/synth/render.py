@@ -227,6 +227,7 @@ def render_frames(cfg: SynthConfig, truth: FlightTruth) -> Iterator[NDArray[np.u
     centre = image_centre(cfg.width, cfg.height)
     size = (cfg.width, cfg.height)
     n_bytes = cfg.width * cfg.height * 3
+    sky = _sky(cfg.width, cfg.height) if cfg.textureless is not None else None
     for k in range(n):
         pose = base @ similarity_matrix(Similarity.from_array(truth.true[k]), centre)
         frame = np.asarray(
@@ -251,7 +252,20 @@ def render_frames(cfg: SynthConfig, truth: FlightTruth) -> Iterator[NDArray[np.u
             raw = np.frombuffer(rng_noise.bytes(n_bytes), dtype=np.uint8).reshape(cfg.height, cfg.width, 3)
             noise = cv2.LUT(raw, table)
             frame = np.asarray(cv2.add(frame, noise, dtype=cv2.CV_8U), dtype=np.uint8)
+        if sky is not None and cfg.textureless is not None:
+            start, length = cfg.textureless
+            if start <= float(truth.time_s[k]) < start + length:
+                # The noise was drawn all the same: the frames after the stretch are those without it.
+                frame = sky.copy()
         yield frame
+
+
+def _sky(width: int, height: int) -> NDArray[np.uint8]:
+    """A clear sky: a faint vertical gradient of blue-grey, no texture."""
+    ramp = np.linspace(0.0, 1.0, height, dtype=np.float32)[:, None, None]
+    top, bottom = np.array([200.0, 170.0, 140.0], np.float32), np.array([206.0, 178.0, 150.0], np.float32)
+    return np.ascontiguousarray(np.broadcast_to(top + (bottom - top) * ramp, (height, width, 3)).round()
+                                .astype(np.uint8))
 
 
 
