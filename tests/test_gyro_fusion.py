@@ -208,6 +208,7 @@ def test_stabilize_with_a_gyro_file_finds_its_mounting(gyro_flight: Path, tmp_pa
     assert summary["gyro"]["sync"]["offset_s"] == pytest.approx(-2.0, abs=1e-3)
 
 
+@pytest.mark.slow
 def test_a_gyro_that_is_refused_leaves_the_output_as_without_it(gyro_flight: Path, tmp_path: Path) -> None:
     other = tmp_path / "other"
     res = CliRunner().invoke(cli, ["synth", str(other), "--seconds", "5", "--width", "320", "--height", "180",

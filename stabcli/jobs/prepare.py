@@ -179,8 +179,9 @@ def _given_model(spec: ModelSpec, auto: bool) -> Decided[Any]:
 
 
 def other_inputs(log: Path | None, settings: RunSettings) -> tuple[Path, ...]:
-    """The files a run reads besides the video: its log and its model file."""
-    return tuple(p for p in (log, model_file(settings.model_path)) if p is not None)
+    """The files a run reads besides the video: its log, its model file and its ``--gyro`` file."""
+    gyro = settings.gyro if isinstance(settings.gyro, Path) else None
+    return tuple(p for p in (log, model_file(settings.model_path), gyro) if p is not None)
 
 
 def refuse_overwriting_inputs(outputs: list[Path], inputs: list[Path]) -> None:
