@@ -25,7 +25,12 @@ of ``--repeat`` runs is kept: the machine is shared and noisy. Also measured:
 * peak memory (the child's own ``VmHWM``) at 720p for 10 s and for the long
   flight, and at 3840x2160 (``--uhd-seconds``).
 
-Usage: ``python benchmarks/bench_stabilize.py [--workdir DIR] [--repeat N]``.
+With ``--gyro`` only the cost of ``--gyro`` is measured (issue 28): a 720p 10 s flight with a
+2 kHz flight-controller gyro (``synth --fc-log blackbox --fc-gyro-rate 2000``), stabilized with
+``--no-side-by-side`` with and without ``--gyro fc_log.csv``, alternating, the median of
+``--repeat`` runs each; the ratio is the figure.
+
+Usage: ``python benchmarks/bench_stabilize.py [--workdir DIR] [--repeat N] [--gyro]``.
 Prints a table and writes ``bench_stabilize.json`` in the work dir.
 """
 
@@ -144,11 +149,28 @@ def analysis_fps(flight: Path) -> float:
     return len(frames) / (time.perf_counter() - t)
 
 
-def synth(d: Path, seconds: float, width: int = 1280, height: int = 720, seed: int = 11) -> Path:
+def synth(d: Path, seconds: float, width: int = 1280, height: int = 720, seed: int = 11, *extra: str) -> Path:
     if not (d / "flight.mp4").exists():
         subprocess.run([PY, "-m", "stabcli", "synth", str(d), "--seconds", str(seconds), "--width", str(width),
-                        "--height", str(height), "--fps", "30", "--seed", str(seed), "-q"], check=True)
+                        "--height", str(height), "--fps", "30", "--seed", str(seed), "-q", *extra], check=True)
     return d
+
+
+def gyro_cost(work: Path, repeat: int) -> dict[str, object]:
+    """Wall time of a 720p run with and without ``--gyro`` (a 2 kHz flight-controller gyro)."""
+    flight = synth(work / "flight10_gyro", 10.0, 1280, 720, 11, "--fc-log", "blackbox", "--fc-gyro-rate", "2000",
+                   "--fc-offset", "-5", "--fc-idle", "2")
+    runs: dict[str, list[float]] = {"without": [], "with_gyro": []}
+    for _ in range(repeat):
+        runs["without"].append(timed(stabilize_cmd(flight, work / "out_nogyro", "--no-side-by-side")))
+        runs["with_gyro"].append(timed(stabilize_cmd(flight, work / "out_gyro", "--no-side-by-side", "--gyro",
+                                                     str(flight / "fc_log.csv"))))
+    med = {k: statistics.median(v) for k, v in runs.items()}
+    summary = json.loads((work / "out_gyro" / "flight.summary.json").read_text())
+    return {"without_s": round(med["without"], 3), "with_gyro_s": round(med["with_gyro"], 3),
+            "ratio": round(med["with_gyro"] / med["without"], 4), "gyro_used": summary["gyro"]["used"],
+            "gyro_rate_hz": summary["gyro"]["source"]["rate_hz"],
+            "runs_s": {k: [round(x, 3) for x in v] for k, v in runs.items()}}
 
 
 CONFIGS: dict[str, tuple[str, ...]] = {
@@ -183,9 +205,15 @@ def main() -> None:
     ap.add_argument("--long-repeat", type=int, default=1)
     ap.add_argument("--uhd-seconds", type=float, default=3.0, help="length of the 3840x2160 flight (0: skip)")
     ap.add_argument("--skip-jobs", action="store_true", help="skip the --jobs 1/2 throughput runs")
+    ap.add_argument("--gyro", action="store_true", help="measure only what --gyro adds to a 720p run")
     args = ap.parse_args()
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench_stabilize_"))
     work.mkdir(parents=True, exist_ok=True)
+    if args.gyro:
+        out = gyro_cost(work, args.repeat)
+        print(json.dumps(out, indent=2))
+        (work / "bench_stabilize_gyro.json").write_text(json.dumps(out, indent=2) + "\n")
+        return
     short = synth(work / "flight10", 10.0)
     long_ = synth(work / f"flight{int(args.long_seconds)}", args.long_seconds)
     res: dict[str, object] = {

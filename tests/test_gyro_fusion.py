@@ -232,3 +232,18 @@ def test_a_gyro_file_without_a_gyro_is_a_clear_error(tmp_path: Path, gyro_flight
     assert res.exit_code != 0
     assert "controls.csv" in res.output and "gyro" in res.output
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_the_gyro_noise_is_its_white_floor_not_its_vibration_or_motion() -> None:
+    from stabcli.analysis.fusion import white_noise_variance
+
+    rng = np.random.default_rng(0)
+    t = np.arange(20000) / 1000.0
+    motion = 5.0 * np.sin(2 * np.pi * 1.0 * t) + 2.0 * np.sin(2 * np.pi * 150.0 * t)  # a turn and a motor line
+    lsb = 1.0 / 57.3
+    x = np.column_stack([motion + rng.standard_normal(t.size) * 0.3, rng.standard_normal(t.size) * 0.1,
+                         np.round(rng.standard_normal(t.size) * 0.1 / lsb) * lsb])
+    sd = np.sqrt(white_noise_variance(x, 1000.0))
+    assert sd == pytest.approx([0.3, 0.1, math.sqrt(0.01 + lsb**2 / 12)], rel=0.05)
+    # Successive differences would count the line as noise.
+    assert math.sqrt(0.5 * np.var(np.diff(x[:, 0]))) > 2 * sd[0]

@@ -101,10 +101,8 @@ def fuse_measurement(m: Measurement, gyro: GyroSource, config: StabilizerConfig,
     if not cal.accepted:
         return m, GyroRun(False, f"refused: {cal.reason}", source, sync_report, cal)
     gyro_steps = ((means - cal.bias_rad_s) @ cal.mixing.T) * dt[:, None]
-    # The gyro's own noise: half the variance of successive samples (an upper bound: it holds
-    # the vibration too), per column, over the samples in each interval.
-    sample_var = 0.5 * np.var(np.diff(rates, axis=0), axis=0)
     rate = gyro.rate_hz if gyro.rate_hz > 0 else 1.0
+    sample_var = white_noise_variance(rates, rate)
     step_var = (dt[:, None] / rate) * (sample_var @ (cal.mixing.T ** 2))
     rel = cal.focal_se_px / cal.focal_px if math.isfinite(cal.focal_se_px) and cal.focal_px > 0 else 0.0
     step_var[:, 1:] += (rel * gyro_steps[:, 1:]) ** 2
@@ -118,6 +116,22 @@ def fuse_measurement(m: Measurement, gyro: GyroSource, config: StabilizerConfig,
     report = fused.report()
     report["channels_fused"] = [c for c, _, _ in CHANNELS]
     return out, GyroRun(True, "fused", source, sync_report, cal, report)
+
+
+def white_noise_variance(rates: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Per column, the variance of a gyro's white noise per sample: the median of its power spectrum
+    over the upper half of the band, times the band. A white noise (the sensor's, its rounding) is
+    flat there; the motion lies below, and the motors' vibration is in narrow lines the median
+    passes over (successive differences would count both as noise)."""
+    from scipy.signal import welch  # scipy: only with --gyro
+
+    x = np.asarray(rates, dtype=np.float64)
+    n = x.shape[0]
+    if n < 16:
+        return np.asarray(0.5 * np.var(np.diff(x, axis=0), axis=0), dtype=np.float64)
+    f, p = welch(x, fs=rate_hz, nperseg=min(256, n), axis=0, detrend="linear")
+    band = f >= 0.25 * rate_hz
+    return np.asarray(np.median(p[band], axis=0) * 0.5 * rate_hz, dtype=np.float64)
 
 
 def gyro_refusal(gyro_run: GyroRun) -> str:
