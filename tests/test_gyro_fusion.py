@@ -226,6 +226,14 @@ def test_a_gyro_that_is_refused_leaves_the_output_as_without_it(gyro_flight: Pat
     assert (with_gyro / "flight.params.csv").read_bytes() == (without / "flight.params.csv").read_bytes()
 
 
+def test_gyro_auto_without_any_gyro_warns_and_runs_without(gyro_flight: Path, tmp_path: Path) -> None:
+    res = CliRunner().invoke(cli, ["stabilize", str(gyro_flight / "flight.mp4"), "--gyro", "auto", "-o",
+                                   str(tmp_path), "--no-side-by-side", "--crop", "fixed"])
+    assert res.exit_code == 0, res.output
+    assert f"--gyro auto: no gyro in {gyro_flight / 'flight.mp4'}; ran without" in res.output
+    assert json.loads((tmp_path / "flight.summary.json").read_text())["gyro"] is None
+
+
 def test_a_gyro_file_without_a_gyro_is_a_clear_error(tmp_path: Path, gyro_flight: Path) -> None:
     res = CliRunner().invoke(cli, ["stabilize", str(gyro_flight / "flight.mp4"), "--gyro",
                                    str(gyro_flight / "controls.csv"), "-o", str(tmp_path / "o")])
