@@ -156,8 +156,9 @@ def main() -> int:
     found = sum(r["found"] for r in rows)
     focal = max(abs(r["focal_err_pct"]) for r in rows)
     print(f"\norientation found on {found} of {len(rows)}; largest focal error {focal:.2f} %\n")
-    print("| seed | rmse cmd | rmse cmd+gyro | rmse cmd, true path | rot vision | rot vision+gyro | rot, true path | "
-          "step err vision (deg, px, px) | step err vision+gyro |\n|---|---|---|---|---|---|---|---|---|", flush=True)
+    print("| seed | rmse cmd | rmse cmd+gyro | rmse cmd, true model: image / true path | rot vision | rot vision+gyro | "
+          "rot, true path | step err vision (deg, px, px) | step err vision+gyro |\n|---|---|---|---|---|---|---|---|---|",
+          flush=True)
     for row in rows[:args.scored]:
         test = args.work / f"flight_{row['seed']}"
         row["rmse_commands"], _, _ = run(test, "commands", True, False)
@@ -167,7 +168,8 @@ def main() -> int:
         row["step_error_vision"], row["step_error_vision_gyro"] = ev.tolist(), eg.tolist()
         row["oracle"] = oracle(test)
         print(f"| {row['seed']} | {row['rmse_commands']:.5f} | {row['rmse_commands_gyro']:.5f} | "
-              f"{row['oracle']['truth+commands'][0]:.5f} | {row['rot_vision_deg']:.3f} | {row['rot_vision_gyro_deg']:.3f} | "
+              f"{row['oracle']['image+commands'][0]:.5f} / {row['oracle']['truth+commands'][0]:.5f} | "
+              f"{row['rot_vision_deg']:.3f} | {row['rot_vision_gyro_deg']:.3f} | "
               f"{row['oracle']['truth'][1]:.3f} | {ev[0]:.4f}, {ev[1]:.4f}, {ev[2]:.4f} | "
               f"{eg[0]:.4f}, {eg[1]:.4f}, {eg[2]:.4f} |", flush=True)
     scored = rows[:args.scored]
