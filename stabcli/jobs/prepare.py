@@ -8,7 +8,9 @@ the input's log, resolves ``--model`` and runs the plan's first stage
 
 from __future__ import annotations
 
+import importlib
 import logging
+import threading
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -131,6 +133,8 @@ def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback |
         if log is not None:
             state = replace(state, log=_log_input(log, settings.controls), given_model=_given_model(spec, plan.auto))
         state = _with_gyro(state, video, settings.gyro)
+        if state.gyro is not None:
+            preload_modules(GYRO_MODULES)
         state = prepare(state)
     finally:
         if identifier is not None:
@@ -156,6 +160,24 @@ def _with_gyro(state: PlanState, video: Path, spec: str | Path) -> PlanState:
     path = Path(spec)
     own = _log_gyro(state.log) if state.log is not None and same_file(path, state.log.path) else None
     return replace(state, gyro=own or read_gyro(path))
+
+
+#: What ``fuse gyro`` imports: about 1.5 s of imports, loaded while the analysis pass decodes.
+GYRO_MODULES = ("scipy.signal", "scipy.optimize", "scipy.ndimage", "scipy.spatial.transform")
+
+
+def preload_modules(names: tuple[str, ...]) -> threading.Thread:
+    """Import ``names`` on a daemon thread (the analysis pass's decoding and OpenCV release the GIL,
+    so the imports mostly overlap it); a later ``import`` of one waits for it to finish."""
+    def load() -> None:
+        for name in names:
+            try:
+                importlib.import_module(name)
+            except ImportError:  # the step that needs it raises its own error
+                logger.info("preloading %s failed", name)
+    thread = threading.Thread(target=load, name="stabcli-preload", daemon=True)
+    thread.start()
+    return thread
 
 
 def _log_gyro(log: LogInput | None) -> GyroSource | None:
