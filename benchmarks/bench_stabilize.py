@@ -156,10 +156,10 @@ def synth(d: Path, seconds: float, width: int = 1280, height: int = 720, seed: i
     return d
 
 
-def gyro_cost(work: Path, repeat: int) -> dict[str, object]:
+def gyro_cost(work: Path, repeat: int, seconds: float = 10.0) -> dict[str, object]:
     """Wall time of a 720p run with and without ``--gyro`` (a 2 kHz flight-controller gyro)."""
-    flight = synth(work / "flight10_gyro", 10.0, 1280, 720, 11, "--fc-log", "blackbox", "--fc-gyro-rate", "2000",
-                   "--fc-offset", "-5", "--fc-idle", "2")
+    flight = synth(work / f"flight{int(seconds)}_gyro", seconds, 1280, 720, 11, "--fc-log", "blackbox",
+                   "--fc-gyro-rate", "2000", "--fc-offset", "-5", "--fc-idle", "2")
     runs: dict[str, list[float]] = {"without": [], "with_gyro": []}
     for _ in range(repeat):
         runs["without"].append(timed(stabilize_cmd(flight, work / "out_nogyro", "--no-side-by-side")))
@@ -206,11 +206,12 @@ def main() -> None:
     ap.add_argument("--uhd-seconds", type=float, default=3.0, help="length of the 3840x2160 flight (0: skip)")
     ap.add_argument("--skip-jobs", action="store_true", help="skip the --jobs 1/2 throughput runs")
     ap.add_argument("--gyro", action="store_true", help="measure only what --gyro adds to a 720p run")
+    ap.add_argument("--gyro-seconds", type=float, default=10.0, help="length of --gyro's flight")
     args = ap.parse_args()
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench_stabilize_"))
     work.mkdir(parents=True, exist_ok=True)
     if args.gyro:
-        out = gyro_cost(work, args.repeat)
+        out = gyro_cost(work, args.repeat, args.gyro_seconds)
         print(json.dumps(out, indent=2))
         (work / "bench_stabilize_gyro.json").write_text(json.dumps(out, indent=2) + "\n")
         return

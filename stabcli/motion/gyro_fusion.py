@@ -73,6 +73,7 @@ by maximum likelihood of the innovations over the first pass.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Sequence
@@ -116,6 +117,17 @@ def uptilt_matrix(uptilt_deg: float) -> Array:
     return np.array([[math.cos(a), 0.0, -math.sin(a)], [0.0, 1.0, 0.0], [math.sin(a), 0.0, math.cos(a)]])
 
 
+@functools.lru_cache(maxsize=64)
+def _orientation_matrix(orientation: str) -> Array:
+    if len(orientation) != 3 or sorted(orientation.upper()) != list(_AXES):
+        raise ValueError(f"orientation must name X, Y and Z once each (lower case: negated), got {orientation!r}")
+    p = np.zeros((3, 3))
+    for i, ch in enumerate(orientation):
+        p[i, _AXES.index(ch.upper())] = 1.0 if ch.isupper() else -1.0
+    p.setflags(write=False)
+    return p
+
+
 def orientation_matrix(orientation: str) -> Array:
     """The signed permutation ``P`` of an orientation: gyro columns ``= P`` flight-controller FLU rates.
 
@@ -123,12 +135,7 @@ def orientation_matrix(orientation: str) -> Array:
     (``X`` roll, ``Y`` pitch, ``Z`` yaw, FLU), lower case when negated. ``"XYZ"``: the
     columns are FLU; ``"Xyz"``: FRD (PX4, ArduPilot).
     """
-    if len(orientation) != 3 or sorted(orientation.upper()) != list(_AXES):
-        raise ValueError(f"orientation must name X, Y and Z once each (lower case: negated), got {orientation!r}")
-    p = np.zeros((3, 3))
-    for i, ch in enumerate(orientation):
-        p[i, _AXES.index(ch.upper())] = 1.0 if ch.isupper() else -1.0
-    return p
+    return _orientation_matrix(orientation).copy()
 
 
 ORIENTATIONS: tuple[str, ...] = tuple(
@@ -257,7 +264,7 @@ def rigid_fit(m: Array) -> tuple[str, float, float, float]:
     r = _PI.T @ np.diag([1.0, 1.0 / f, 1.0 / f]) @ m  # ~ U(a)^T P^T
     best = ("XYZ", 0.0, math.inf)
     for o in ORIENTATIONS:
-        q = r @ orientation_matrix(o)  # ~ U(a)^T = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+        q = r @ _orientation_matrix(o)  # ~ U(a)^T = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
         a = math.degrees(math.atan2(q[0, 2] - q[2, 0], q[0, 0] + q[2, 2]))
         if not UPTILT_RANGE_DEG[0] < a <= UPTILT_RANGE_DEG[1]:
             continue  # the same rotation as another orientation's uptilt in the range (module docstring)
