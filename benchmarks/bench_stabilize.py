@@ -25,10 +25,12 @@ of ``--repeat`` runs is kept: the machine is shared and noisy. Also measured:
 * peak memory (the child's own ``VmHWM``) at 720p for 10 s and for the long
   flight, and at 3840x2160 (``--uhd-seconds``).
 
-With ``--gyro`` only the cost of ``--gyro`` is measured (issue 28): a 720p 10 s flight with a
-2 kHz flight-controller gyro (``synth --fc-log blackbox --fc-gyro-rate 2000``), stabilized with
-``--no-side-by-side`` with and without ``--gyro fc_log.csv``, alternating, the median of
-``--repeat`` runs each; the ratio is the figure.
+With ``--gyro`` only the cost of ``--gyro`` is measured (issue 28): a 720p flight
+(``--gyro-seconds``, 10 by default) with a 2 kHz flight-controller gyro (``synth --fc-log
+blackbox --fc-gyro-rate 2000``), stabilized with ``--no-side-by-side``, alternating, the median
+of ``--repeat`` runs each: with ``controls.csv``, without and with ``--gyro fc_log.csv`` (the
+file read and synced over the whole log), and with the log itself as ``--controls``
+(``--controls-offset auto``, synced by its gyro), without and with ``--gyro auto`` (the FPV case).
 
 Usage: ``python benchmarks/bench_stabilize.py [--workdir DIR] [--repeat N] [--gyro]``.
 Prints a table and writes ``bench_stabilize.json`` in the work dir.
@@ -160,17 +162,27 @@ def gyro_cost(work: Path, repeat: int, seconds: float = 10.0) -> dict[str, objec
     """Wall time of a 720p run with and without ``--gyro`` (a 2 kHz flight-controller gyro)."""
     flight = synth(work / f"flight{int(seconds)}_gyro", seconds, 1280, 720, 11, "--fc-log", "blackbox",
                    "--fc-gyro-rate", "2000", "--fc-offset", "-5", "--fc-idle", "2")
-    runs: dict[str, list[float]] = {"without": [], "with_gyro": []}
+    log = str(flight / "fc_log.csv")
+    # controls.csv with the log as --gyro FILE (read and synced over the whole log), and the FPV case:
+    # the blackbox log as --controls (synced by its gyro), with and without fusing that gyro.
+    cases = {"without": ("--no-side-by-side",), "with_gyro_file": ("--no-side-by-side", "--gyro", log)}
+    log_cases = {"log_without": ("--controls-offset", "auto", "--no-side-by-side"),
+                 "log_with_gyro": ("--controls-offset", "auto", "--no-side-by-side", "--gyro", "auto")}
+    runs: dict[str, list[float]] = {k: [] for k in (*cases, *log_cases)}
     for _ in range(repeat):
-        runs["without"].append(timed(stabilize_cmd(flight, work / "out_nogyro", "--no-side-by-side")))
-        runs["with_gyro"].append(timed(stabilize_cmd(flight, work / "out_gyro", "--no-side-by-side", "--gyro",
-                                                     str(flight / "fc_log.csv"))))
+        for name, extra in cases.items():
+            runs[name].append(timed(stabilize_cmd(flight, work / f"out_{name}", *extra)))
+        for name, extra in log_cases.items():
+            cmd = [PY, "-m", "stabcli", "stabilize", str(flight / "flight.mp4"), "--controls", log, "-o",
+                   str(work / f"out_{name}"), "-q", *extra]
+            runs[name].append(timed(cmd))
     med = {k: statistics.median(v) for k, v in runs.items()}
-    summary = json.loads((work / "out_gyro" / "flight.summary.json").read_text())
-    return {"without_s": round(med["without"], 3), "with_gyro_s": round(med["with_gyro"], 3),
-            "ratio": round(med["with_gyro"] / med["without"], 4), "gyro_used": summary["gyro"]["used"],
-            "gyro_rate_hz": summary["gyro"]["source"]["rate_hz"],
-            "runs_s": {k: [round(x, 3) for x in v] for k, v in runs.items()}}
+    used = {n: json.loads((work / f"out_{n}" / "flight.summary.json").read_text())["gyro"]["used"]
+            for n in ("with_gyro_file", "log_with_gyro")}
+    return {**{f"{k}_s": round(v, 3) for k, v in med.items()},
+            "ratio_gyro_file": round(med["with_gyro_file"] / med["without"], 4),
+            "ratio_log_gyro": round(med["log_with_gyro"] / med["log_without"], 4), "gyro_used": used,
+            "seconds": seconds, "runs_s": {k: [round(x, 3) for x in v] for k, v in runs.items()}}
 
 
 CONFIGS: dict[str, tuple[str, ...]] = {
