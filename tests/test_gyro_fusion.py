@@ -226,6 +226,19 @@ def test_a_gyro_that_is_refused_leaves_the_output_as_without_it(gyro_flight: Pat
     assert (with_gyro / "flight.params.csv").read_bytes() == (without / "flight.params.csv").read_bytes()
 
 
+def test_gyro_auto_uses_the_control_logs_gyro_on_its_synced_clock(gyro_flight: Path, tmp_path: Path) -> None:
+    res = CliRunner().invoke(cli, ["stabilize", str(gyro_flight / "flight.mp4"), "--controls",
+                                   str(gyro_flight / "fc_log.csv"), "--controls-offset", "auto", "--model", "default",
+                                   "--gyro", "auto", "-o", str(tmp_path), "--no-side-by-side"])
+    assert res.exit_code == 0, res.output
+    gyro = json.loads((tmp_path / "flight.summary.json").read_text())["gyro"]
+    assert gyro["used"] and gyro["source"]["kind"] == "log"
+    # Searched near the offset the command log's sync found, not over the whole log.
+    assert gyro["sync"]["window_s"][1] - gyro["sync"]["window_s"][0] == pytest.approx(1.0)
+    assert gyro["sync"]["offset_s"] == pytest.approx(-2.0, abs=1e-3)
+    assert gyro["calibration"]["orientation"] == "Yxz"
+
+
 def test_gyro_auto_without_any_gyro_warns_and_runs_without(gyro_flight: Path, tmp_path: Path) -> None:
     res = CliRunner().invoke(cli, ["stabilize", str(gyro_flight / "flight.mp4"), "--gyro", "auto", "-o",
                                    str(tmp_path), "--no-side-by-side", "--crop", "fixed"])
