@@ -226,6 +226,7 @@ def test_a_gyro_that_is_refused_leaves_the_output_as_without_it(gyro_flight: Pat
     assert (with_gyro / "flight.params.csv").read_bytes() == (without / "flight.params.csv").read_bytes()
 
 
+@pytest.mark.slow
 def test_gyro_auto_uses_the_control_logs_gyro_on_its_synced_clock(gyro_flight: Path, tmp_path: Path) -> None:
     res = CliRunner().invoke(cli, ["stabilize", str(gyro_flight / "flight.mp4"), "--controls",
                                    str(gyro_flight / "fc_log.csv"), "--controls-offset", "auto", "--model", "default",
@@ -239,6 +240,7 @@ def test_gyro_auto_uses_the_control_logs_gyro_on_its_synced_clock(gyro_flight: P
     assert gyro["calibration"]["orientation"] == "Yxz"
 
 
+@pytest.mark.slow
 def test_gyro_auto_without_any_gyro_warns_and_runs_without(gyro_flight: Path, tmp_path: Path) -> None:
     res = CliRunner().invoke(cli, ["stabilize", str(gyro_flight / "flight.mp4"), "--gyro", "auto", "-o",
                                    str(tmp_path), "--no-side-by-side", "--crop", "fixed"])
