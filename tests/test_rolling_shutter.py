@@ -108,3 +108,20 @@ def test_a_noise_free_readout_is_found_with_a_finite_t() -> None:
            for s, t in zip(-0.5 * change, tx)]
     fit = readout_fit(est, H)
     assert fit.applied and math.isfinite(fit.t) and fit.t < -5
+
+
+def test_the_synthetic_rolling_shutter_is_found_and_a_global_shutter_is_not(tmp_path: Path) -> None:
+    from stabcli.synth.config import SynthConfig
+    from stabcli.synth.flight import synthesize
+
+    found = {}
+    for readout in (0.0, 0.6):
+        out = tmp_path / f"r{readout}"
+        synthesize(out, SynthConfig(seconds=5, width=320, height=180, seed=3, readout=readout))
+        found[readout] = measure_motion(out / "flight.mp4").rolling_shutter
+    assert found[0.0] is not None and not found[0.0].applied
+    rs = found[0.6]
+    assert rs is not None and rs.applied and abs(rs.t) >= 5
+    # The fit's slope is about 0.58 of the readout on these flights (its speed change is a backward
+    # difference, the shear follows the central one): found, not measured exactly.
+    assert 0.2 * 0.6 < abs(rs.readout) < 1.2 * 0.6

@@ -84,13 +84,16 @@ _FC_OPTIONS = ("fc_offset", "fc_idle", "fc_hover_throttle", "fc_drift", "fc_gyro
 @click.option("--textureless", nargs=2, type=FiniteFloatRange(0.0, 3600.0), default=None, metavar="START SECONDS",
               help="A stretch of frames showing a textureless sky (no feature to track) from START for SECONDS: "
                    "what a gyro (--fc-log) bridges.")
+@click.option("--readout", type=FiniteFloatRange(0.0, 1.0), default=0.0, show_default=True, metavar="FRACTION",
+              help="A rolling shutter: the rows are read top to bottom over this share of the frame interval "
+                   "(0: a global shutter). Each row's pose lies between the frames around it.")
 @click.option("--force", is_flag=True, help="Write into OUTDIR even if it is not empty (replacing an earlier flight).")
 @click.option("-q", "--quiet", is_flag=True, help="No final line.")
 def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, seed: int, moving_objects: int,
           jitter: float, shake: str, commands: str, crf: int, vehicle: Path | str | None, fc_log: str | None,
           fc_offset: float, fc_idle: float, fc_hover_throttle: float, fc_drift: float, fc_gyro_rate: float,
           fc_gyro_noise: float, fc_gyro_bias: float, fc_uptilt: float, fc_hfov: float, fc_gyro_orientation: str,
-          textureless: tuple[float, float] | None, force: bool,
+          textureless: tuple[float, float] | None, readout: float, force: bool,
           quiet: bool) -> None:
     """Render a synthetic flight with ground truth into OUTDIR.
 
@@ -119,7 +122,8 @@ def synth(outdir: Path, seconds: float, fps: float, width: int, height: int, see
         cfg = SynthConfig(seconds=seconds, fps=fps, width=width, height=height, seed=seed,
                           moving_objects=moving_objects, jitter=jitter, shake=shake,  # type: ignore[arg-type]
                           commands=commands,  # type: ignore[arg-type]
-                          crf=crf, textureless=tuple(textureless) if textureless else None)  # type: ignore[arg-type]
+                          crf=crf, textureless=tuple(textureless) if textureless else None,  # type: ignore[arg-type]
+                          readout=readout)
         fc = None if fc_log is None else FcLogConfig(
             formats=("blackbox", "ulog") if fc_log == "both" else (fc_log,), offset_s=fc_offset, idle_s=fc_idle,
             hover_throttle=fc_hover_throttle, drift_ms_per_min=fc_drift, gyro_rate_hz=fc_gyro_rate,

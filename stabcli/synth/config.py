@@ -76,6 +76,9 @@ class SynthConfig:
     #: ``(start_s, seconds)``: frames in that stretch show a textureless sky (a faint gradient, no
     #: noise: the estimator's blank test), as when the camera turns to a clear sky or over water.
     textureless: tuple[float, float] | None = None
+    #: A rolling shutter: the sensor reads its rows top to bottom over this share of the frame
+    #: interval (0: a global shutter, every row at the frame's instant).
+    readout: float = 0.0
 
     def __post_init__(self) -> None:
         if self.textureless is not None:
@@ -86,6 +89,7 @@ class SynthConfig:
         _check_real("control_rate_hz", self.control_rate_hz, 0.0, _MAX_RATE_HZ, low_open=True)
         _check_real("jitter", self.jitter, 0.0, 50.0)
         _check_real("noise", self.noise, 0.0, 64.0)
+        _check_real("readout", self.readout, 0.0, 1.0)
         for name, value in (("width", self.width), ("height", self.height)):
             _check_int(name, value, 32, _MAX_SIDE)
             if value % 2:

@@ -230,16 +230,19 @@ def render_frames(cfg: SynthConfig, truth: FlightTruth) -> Iterator[NDArray[np.u
     sky = _sky(cfg.width, cfg.height) if cfg.textureless is not None else None
     for k in range(n):
         pose = base @ similarity_matrix(Similarity.from_array(truth.true[k]), centre)
-        frame = np.asarray(
-            cv2.warpAffine(
-                scene,
-                pose[:2],
-                size,
-                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                borderMode=cv2.BORDER_WRAP,
-            ),
-            dtype=np.uint8,
-        )
+        if cfg.readout > 0:
+            frame = _rolling(scene, base, _row_poses(truth.true, k, cfg.readout, cfg.height), centre, size)
+        else:
+            frame = np.asarray(
+                cv2.warpAffine(
+                    scene,
+                    pose[:2],
+                    size,
+                    flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                    borderMode=cv2.BORDER_WRAP,
+                ),
+                dtype=np.uint8,
+            )
         if objects:
             to_frame = invert_similarity(pose)
             t = float(truth.time_s[k])
@@ -258,6 +261,44 @@ def render_frames(cfg: SynthConfig, truth: FlightTruth) -> Iterator[NDArray[np.u
                 # The noise was drawn all the same: the frames after the stretch are those without it.
                 frame = sky.copy()
         yield frame
+
+
+def _row_poses(true: NDArray[np.float64], k: int, readout: float, height: int) -> NDArray[np.float64]:
+    """Each row's pose ``[angle, log_scale, tx, ty]`` for a rolling shutter: row ``y`` is read at
+    ``u = (y / (H - 1) - 1/2) * readout`` frame intervals from the frame's instant (the middle row at
+    it, so the frame's truth is its middle row's), on the parabola through the poses of frames
+    ``k - 1``, ``k`` and ``k + 1`` (a smooth path: its speed at the frame is the central difference)."""
+    n = true.shape[0]
+    u = (np.arange(height, dtype=np.float64) / max(1, height - 1) - 0.5) * readout
+    here = true[k]
+    before = true[k - 1] if k > 0 else 2 * here - true[min(k + 1, n - 1)]
+    after = true[k + 1] if k + 1 < n else 2 * here - before
+    speed = 0.5 * (after - before)
+    bend = after - 2 * here + before
+    return np.asarray(here[None, :] + u[:, None] * speed[None, :] + 0.5 * (u * u)[:, None] * bend[None, :],
+                      dtype=np.float64)
+
+
+def _rolling(scene: NDArray[np.uint8], base: Matrix, rows: NDArray[np.float64], centre: tuple[float, float],
+             size: tuple[int, int]) -> NDArray[np.uint8]:
+    """The frame of a rolling shutter: row ``y`` shows the scene through ``base @ M(rows[y])``."""
+    w, h = size
+    cx, cy = centre
+    s = np.exp(rows[:, 1])
+    c, sn = s * np.cos(rows[:, 0]), s * np.sin(rows[:, 0])
+    ox = cx + rows[:, 2] - (c * cx - sn * cy)
+    oy = cy + rows[:, 3] - (sn * cx + c * cy)
+    # The row's similarity, then the frame-0 placement: scene = base @ [[c, -sn, ox], [sn, c, oy]] @ p.
+    m = np.zeros((h, 3, 3))
+    m[:, 0, 0], m[:, 0, 1], m[:, 0, 2] = c, -sn, ox
+    m[:, 1, 0], m[:, 1, 1], m[:, 1, 2] = sn, c, oy
+    m[:, 2, 2] = 1.0
+    a = np.einsum("ij,yjk->yik", np.asarray(base, dtype=np.float64), m)
+    xs = np.arange(w, dtype=np.float64)[None, :]
+    ys = np.arange(h, dtype=np.float64)[:, None]
+    map_x = (a[:, 0, 0, None] * xs + a[:, 0, 1, None] * ys + a[:, 0, 2, None]).astype(np.float32)
+    map_y = (a[:, 1, 0, None] * xs + a[:, 1, 1, None] * ys + a[:, 1, 2, None]).astype(np.float32)
+    return np.asarray(cv2.remap(scene, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP), dtype=np.uint8)
 
 
 def _sky(width: int, height: int) -> NDArray[np.uint8]:
