@@ -52,8 +52,8 @@ class GyroRun:
         return out
 
 
-def fuse_measurement(m: Measurement, gyro: GyroSource, config: StabilizerConfig, *, offset_s: float | None,
-                     noise_scale: float = 1.0) -> tuple[Measurement, GyroRun]:
+def fuse_measurement(m: Measurement, gyro: GyroSource, config: StabilizerConfig, *,
+                     offset_s: float | None) -> tuple[Measurement, GyroRun]:
     """The first pass with the gyro fused in (or unchanged, with the reason, when it is refused).
 
     ``offset_s``: the clock already known for a log's gyro (video time = log time + offset); None
@@ -111,7 +111,7 @@ def fuse_measurement(m: Measurement, gyro: GyroSource, config: StabilizerConfig,
         step_var[:, 0] += (math.radians(cal.uptilt_se_deg) * gyro_steps[:, 1] / cal.focal_px) ** 2
     probes = np.array([e.probe for e in m.estimates if e.probe is not None], dtype=np.float64).reshape(-1, 4)
     floor = tuple(float(np.mean(probes[:, i] ** 2) / 2.0) if len(probes) >= 3 else 0.0 for i in (0, 2, 3))
-    fused = fuse(m.estimates, t, gyro_steps, step_var, covered, gyro_noise_scale=noise_scale, vision_var_floor=floor)
+    fused = fuse(m.estimates, t, gyro_steps, step_var, covered, vision_var_floor=floor)
     out = replayed(m, fused.estimates, config)
     report = fused.report()
     report["channels_fused"] = [c for c, _, _ in CHANNELS]

@@ -63,7 +63,7 @@ from stabcli.intention.noise import MIN_PROBES, shake_gains
 from stabcli.intention.tuning import FilterTuning, tune_filter
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.logs.gyro import GyroSource
-from stabcli.io.logs.series import ControlSeries
+from stabcli.io.logs.series import ControlSeries, GyroSeries
 from stabcli.io.videoreader import creation_time_tag
 from stabcli.smoothers.base import Smoother
 from stabcli.smoothers.registry import MethodSpec
@@ -103,9 +103,9 @@ class LogInput:
     info: Mapping[str, Any]
     offset: OffsetSpec = 0.0
     sync_window_s: float | None = None
-    #: The log's gyro, when it has one: sample times on the log's clock (s, as ``series`` before any
-    #: offset) and rates (rad/s, shape (g, 3), the log's own axes). ``--controls-offset auto`` syncs by it.
-    gyro: tuple[FloatArray, FloatArray] | None = None
+    #: The log's gyro, when it has one: on the log's clock (as ``series`` before any offset), rad/s in
+    #: the log's own axes. ``--controls-offset auto`` syncs by it; ``--gyro auto`` fuses it.
+    gyro: GyroSeries | None = None
     #: The file's other logs (a multi-log blackbox read without ``--log`` under ``--controls-offset
     #: auto``): the sync chooses the one whose motion matches the video.
     alternatives: tuple[LogInput, ...] = ()
@@ -305,19 +305,20 @@ def _choose_log(state: PlanState, log: LogInput) -> tuple[Decided[float], Contro
     return Decided(offset.value, reason, details), controls, chosen
 
 
-def gyro_offset(track: MotionTrack, log: LogInput, gyro: tuple[FloatArray, FloatArray],
+def gyro_offset(track: MotionTrack, log: LogInput, gyro: GyroSeries,
                 min_confidence: float = 0.5) -> tuple[Decided[float], ControlSeries]:
     """``--controls-offset auto`` with a gyro in the log: offset and clock drift from the camera's
     rotation (``track``, the measured motion); the log's series moved onto the video's clock."""
     from stabcli.intention.gyro import frame_steps, sync_by_gyro  # scipy: only when asked for
 
     steps, valid = frame_steps(track.poses, track.valid, track.width, track.height)
+    gt = gyro.t_us.astype(np.float64) / 1e6
     if log.sync_window_s is None:  # every offset at which the log meets the video
-        span = float(gyro[0][-1] - gyro[0][0]) if len(gyro[0]) else 0.0
+        span = float(gt[-1] - gt[0]) if len(gt) else 0.0
         window = (-span - 1.0, float(track.time_s[-1] - track.time_s[0]) + 1.0)
     else:
         window = (-log.sync_window_s, log.sync_window_s)
-    res = sync_by_gyro(track.time_s, steps, gyro[0], gyro[1], window_s=window, valid=valid, source=str(log.path),
+    res = sync_by_gyro(track.time_s, steps, gt, gyro.rates, window_s=window, valid=valid, source=str(log.path),
                        min_confidence=min_confidence)
     details = {"offset_source": "gyro", "offset_confidence": round(res.confidence, 4),
                "offset_correlation": round(res.correlation, 4), "drift_ms_per_min": round(res.drift_ms_per_min, 3),

@@ -15,8 +15,6 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from stabcli.analysis.decisions import Decided
 from stabcli.analysis.plan import LogInput, PlanState, prepare
 from stabcli.config import AUTO_MODEL
@@ -27,7 +25,7 @@ from stabcli.io.logs.flightlog import split_topic
 from stabcli.io.logs.gyro import GyroSource, read_camera_gyro, read_gyro
 from stabcli.io.logs.reader import detect_format, read_controls, read_controls_and_gyro
 from stabcli.io.logs.ros import DEFAULT_TOPIC
-from stabcli.io.logs.series import ControlSeries, GyroSeries
+from stabcli.io.logs.series import ControlSeries
 from stabcli.io.logs.stream import is_stream
 from stabcli.jobs.processes import IdentifyProcess
 from stabcli.jobs.settings import ControlsOptions, OutputPaths, RunSettings, StabilizeJob
@@ -105,8 +103,7 @@ def log_input(log: Path, options: ControlsOptions, number: int | None) -> LogInp
     series, info, gyro = read_controls_and_gyro(log, topic=options.topic, mapping=options.mapping,
                                                 offset_s=offset if isinstance(offset, float) else 0.0,
                                                 log_number=number)
-    rates = None if gyro is None else (gyro.t_us.astype(np.float64) / 1e6, gyro.rates)
-    return LogInput(log, series, info, offset, options.sync_window_s, gyro=rates)
+    return LogInput(log, series, info, offset, options.sync_window_s, gyro=gyro)
 
 
 def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback | None = None) -> StabilizeJob:
@@ -184,11 +181,7 @@ def _log_gyro(log: LogInput | None) -> GyroSource | None:
     """The gyro of the run's control log, when it has one."""
     if log is None or log.gyro is None:
         return None
-    t, rates = log.gyro
-    info = dict(log.info.get("gyro") or {})
-    series = GyroSeries(np.round(t * 1e6).astype(np.int64), rates, str(info.get("frame", "FLU")),
-                        str(info.get("source", "gyro")))
-    return GyroSource(series, log.path, "log", series.source)
+    return GyroSource(log.gyro, log.path, "log", log.gyro.source)
 
 
 def _given_model(spec: ModelSpec, auto: bool) -> Decided[Any]:

@@ -98,13 +98,12 @@ def read_camera_gyro(path: Path) -> GyroSource | None:
                       path, "camera", f"{name} gyro")
 
 
-def _quaternions(tag: dict[str, Any]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
-    """One block's quaternions (w, x, y, z) and the block's start, us."""
+def _quaternions(tag: dict[str, Any]) -> tuple[float, npt.NDArray[np.float64]] | None:
+    """One block's start (us) and its quaternions (w, x, y, z)."""
     data, start = tag.get("Data"), tag.get("TimestampUs")
     if not isinstance(data, list) or not data or start is None:
         return None
-    q = np.array([[d["w"], d["x"], d["y"], d["z"]] for d in data], dtype=np.float64)
-    return np.full(1, float(start)), q
+    return float(start), np.array([[d["w"], d["x"], d["y"], d["z"]] for d in data], dtype=np.float64)
 
 
 def _image_orientation(blocks: list[dict[str, Any]]) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None:
@@ -121,7 +120,7 @@ def _image_orientation(blocks: list[dict[str, Any]]) -> tuple[npt.NDArray[np.int
         qc, qi = _quaternions(c), _quaternions(i)
         if qc is None or qi is None or len(qc[1]) != len(qi[1]):
             continue
-        starts.append(float(qc[0][0]))
+        starts.append(qc[0])
         cam.append(qc[1])
         img.append(qi[1])
     if len(starts) < 2 or sum(len(c) for c in cam) < MIN_SAMPLES:
@@ -148,12 +147,7 @@ def _image_orientation(blocks: list[dict[str, Any]]) -> tuple[npt.NDArray[np.int
 def _increasing(t_us: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
     """Drop samples that do not advance the clock (repeated timestamps across payloads)."""
     keep = np.ones(t_us.shape[0], dtype=bool)
-    last = None
-    for i, v in enumerate(t_us):
-        if last is not None and v <= last:
-            keep[i] = False
-        else:
-            last = v
+    keep[1:] = t_us[1:] > np.maximum.accumulate(t_us)[:-1]
     return t_us[keep], keep
 
 

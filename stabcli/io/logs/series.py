@@ -68,7 +68,8 @@ class GyroSeries:
     frame : str
         ``"FLU"`` (Betaflight/INAV: x forward, y left, z up; roll + right
         side down, pitch + nose down, yaw + counter-clockwise seen from
-        above) or ``"FRD"`` (PX4/ArduPilot).
+        above), ``"FRD"`` (PX4/ArduPilot) or ``"camera"`` (a camera's own,
+        :mod:`stabcli.io.logs.gyro`: its axes are fitted, not assumed).
     source : str
         What was read, e.g. ``"gyroADC (deg/s)"``.
     """
