@@ -451,6 +451,13 @@ class EncoderConfig:
         a fast preset keeps its cost small, see the speed section of docs/results.md).
     side_by_side_crf : int
         Constant rate factor of the side-by-side video.
+    output_format : str
+        Container of the videos: mp4, mov (ProRes, DNxHR) or mkv.
+    pix_fmt : str or None
+        Pixel format of the stabilized video (None: the input's depth, in a
+        format the encoder takes: :func:`stabcli.io.containers.output_pix_fmt`).
+    data_streams : bool
+        Copy the input's data streams (GoPro GPMF, ...) into the stabilized video.
     """
 
     codec: str = "libx264"
@@ -460,8 +467,13 @@ class EncoderConfig:
     side_by_side_scale: float = 0.5
     side_by_side_preset: str = "superfast"
     side_by_side_crf: int = 20
+    output_format: str = "mp4"
+    pix_fmt: str | None = None
+    data_streams: bool = True
 
     def __post_init__(self) -> None:
+        if self.output_format not in ("mp4", "mov", "mkv"):
+            raise ConfigError(f"output format must be mp4, mov or mkv, not {self.output_format!r}")
         if not 0 <= self.crf <= 63:
             raise ConfigError("crf must be in [0, 63]")
         if not 0 <= self.side_by_side_crf <= 63:

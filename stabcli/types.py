@@ -18,8 +18,9 @@ from stabcli.geometry import Similarity
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 GreyImage = NDArray[np.uint8]  # shape (H, W)
-#: A yuv420p frame's Y, U and V planes: shapes (H, W), (H/2, W/2), (H/2, W/2).
-Planes = tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]]
+#: A yuv420p frame's Y, U and V planes: shapes (H, W), (H/2, W/2), (H/2, W/2); uint8, or uint16 holding
+#: 10-bit values (yuv420p10le) when a deeper input is encoded at its depth.
+Planes = tuple[NDArray[Any], NDArray[Any], NDArray[Any]]
 Points = NDArray[np.float32]  # shape (n, 2), pixel coordinates (x, y)
 #: Called with the number of frames just done (a progress bar's ``update``).
 ProgressCallback = Callable[[int], None]

@@ -104,7 +104,11 @@ def test_high_bit_depth_and_chroma_formats(tmp_path: Path, pix_fmt: str) -> None
     code, out = _stab(str(src), "-o", str(tmp_path / "o"))
     assert code == 0, out
     summary = json.loads((tmp_path / "o" / f"{pix_fmt}.summary.json").read_text())
-    assert summary["video"]["pix_fmt"] == pix_fmt and summary["video"]["output_pix_fmt"] == "yuv420p"
+    # A 10-bit input stays 10-bit (libx264 takes it); the pipeline is 4:2:0, so 4:2:2 and 4:4:4 become 4:2:0.
+    expected = "yuv420p10le" if pix_fmt == "yuv420p10le" else "yuv420p"
+    assert summary["video"]["pix_fmt"] == pix_fmt and summary["video"]["output_pix_fmt"] == expected
+    with av.open(str(tmp_path / "o" / f"{pix_fmt}.stabilized.mp4")) as c:
+        assert c.streams.video[0].codec_context.pix_fmt == expected
 
 
 def test_file_size_limit_is_a_clear_error_and_leaves_nothing(tiny_flight: Path, tmp_path: Path) -> None:

@@ -8,6 +8,7 @@ import re
 import shutil
 from pathlib import Path
 
+import av
 import pytest
 from click.testing import CliRunner
 
@@ -19,10 +20,22 @@ def _run(*args: str) -> tuple[int, str]:
     return r.exit_code, r.output
 
 
-def test_an_output_folder_named_like_a_video_is_refused(tiny_flight: Path, tmp_path: Path) -> None:
-    code, out = _run("stabilize", str(tiny_flight / "flight.mp4"), "-o", str(tmp_path / "out.mp4"), "-q")
-    assert code == 2 and "looks like a video file name" in out, out
-    assert not (tmp_path / "out.mp4").exists()
+def test_an_output_named_like_a_video_is_that_video_for_one_input(tiny_flight: Path, tmp_path: Path) -> None:
+    video = str(tiny_flight / "flight.mp4")
+    code, out = _run("stabilize", video, video, "-o", str(tmp_path / "out.mp4"), "-q")
+    assert code == 2 and "names one video file, and there are 2 inputs" in out, out
+    code, out = _run("stabilize", video, "-o", str(tmp_path / "out.avi"), "-q")
+    assert code == 2 and "writes .mp4, .mov or .mkv files, not .avi" in out, out
+    code, out = _run("stabilize", video, "-o", str(tmp_path / "out.mkv"), "--output-format", "mov", "-q")
+    assert code == 2 and "is a mkv file name and --output-format is mov" in out, out
+    assert list(tmp_path.iterdir()) == []
+    code, out = _run("stabilize", video, "-o", str(tmp_path / "out.mkv"), "-q")
+    assert code == 0, out
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "out.mkv", "out.params.csv", "out.side_by_side.mkv", "out.summary.json"]
+    with av.open(str(tmp_path / "out.mkv")) as c, av.open(video) as src:
+        assert c.format.name == "matroska,webm"
+        assert sum(1 for _ in c.decode(video=0)) == sum(1 for _ in src.decode(video=0))
     (tmp_path / "really.mp4").mkdir()  # an existing folder of that name is the user's choice
     code, out = _run("stabilize", str(tiny_flight / "flight.mp4"), "-o", str(tmp_path / "really.mp4"), "-q",
                      "--no-side-by-side")

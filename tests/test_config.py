@@ -53,7 +53,8 @@ def test_compensation_encoder_and_stabilizer_defaults() -> None:
     }
     assert dataclasses.asdict(EncoderConfig()) == {
         "codec": "libx264", "crf": 18, "preset": "medium", "side_by_side": True, "side_by_side_scale": 0.5,
-        "side_by_side_preset": "superfast", "side_by_side_crf": 20,
+        "side_by_side_preset": "superfast", "side_by_side_crf": 20, "output_format": "mp4", "pix_fmt": None,
+        "data_streams": True,
     }
     s = StabilizerConfig()
     assert (s.estimation, s.filter, s.compensation) == (EstimationConfig(), FilterConfig(), CompensationConfig())

@@ -294,7 +294,7 @@ filter_options = bundle("filter_config", [
 
 
 def _check_codec(ctx: click.Context, param: click.Parameter, value: str) -> str:
-    from stabcli.io.videowriter import video_encoder_problem
+    from stabcli.io.containers import video_encoder_problem
 
     problem = video_encoder_problem(value)
     if problem is not None:
@@ -307,9 +307,25 @@ _d_enc = EncoderConfig()
 #: Options of the video encoder: ``encoder``.
 encoder_options = bundle("encoder", [
     click.option("--codec", default=_d_enc.codec, show_default=True, callback=_check_codec,
-                 help="Video encoder of the PyAV/FFmpeg build (libx264, libx265, libvpx-vp9, mpeg4, ...)."),
+                 help="Video encoder of the PyAV/FFmpeg build: libx264, libx265, libvpx-vp9, libsvtav1, "
+                      "prores_ks and dnxhd (DNxHR; both in --output-format mov), a hardware encoder "
+                      "(h264_nvenc, hevc_qsv, ...) or any other `stabcli --list-codecs` shows as usable. It is "
+                      "opened once on a frame of the output's size before any work."),
+    click.option("--output-format", type=click.Choice(["mp4", "mov", "mkv"]), default=None,
+                 help="Container of the videos [default: the suffix of -o NAME.mp4|.mov|.mkv, else mp4]. "
+                      "mov takes ProRes and DNxHR and every data stream of a GoPro file."),
+    click.option("--pix-fmt", default=None, metavar="FORMAT",
+                 help="Pixel format of the stabilized video (yuv420p, yuv420p10le, yuv422p10le, ...) "
+                      "[default: the input's depth (a 10-bit input stays 10-bit) in a format the encoder takes: "
+                      "4:2:0, or 4:2:2 for ProRes and DNxHR]."),
+    click.option("--data-streams/--no-data-streams", default=_d_enc.data_streams, show_default=True,
+                 help="Copy the input's data streams (GoPro's GPMF telemetry and other metadata tracks) into "
+                      "the stabilized video, as ffmpeg -map 0 -c:d copy does; a stream the container cannot "
+                      "hold is left out (the summary's video.data_streams says which). The copied gyro "
+                      "describes the camera before stabilization."),
     click.option("--crf", type=click.IntRange(0, 63), default=_d_enc.crf, show_default=True,
-                 help="Constant rate factor (lower is better quality)."),
+                 help="Constant rate factor (lower is better quality; the constant quality of nvenc/qsv/vaapi; "
+                      "ProRes and DNxHR have fixed profiles: HQ)."),
     click.option("--preset", default=_d_enc.preset, show_default=True, help="Encoder preset (x264/x265)."),
     click.option("--side-by-side/--no-side-by-side", default=_d_enc.side_by_side, show_default=True,
                  help="Also write <stem>.side_by_side.mp4 (original | stabilized)."),
@@ -319,7 +335,7 @@ encoder_options = bundle("encoder", [
                  help="Encoder preset of the side-by-side video (a fast one keeps its cost small)."),
     click.option("--side-by-side-crf", type=click.IntRange(0, 63), default=_d_enc.side_by_side_crf,
                  show_default=True, help="Constant rate factor of the side-by-side video."),
-], lambda **v: EncoderConfig(**v))
+], lambda output_format, **v: EncoderConfig(output_format=output_format or "mp4", **v))
 
 
 @dataclass(frozen=True)
@@ -412,8 +428,10 @@ class OutputOptions:
 
 #: ``stabilize``'s -o, -j, --skip-existing, --json-lines, --plot, -q: ``output``.
 output_options = bundle("output", [
-    click.option("-o", "--output-dir", type=click.Path(file_okay=False, path_type=Path), default=Path("stabilized"),
-              show_default=True, help="Folder for <stem>.stabilized.mp4, .side_by_side.mp4, .params.csv, .summary.json."),
+    click.option("-o", "--output-dir", type=click.Path(path_type=Path), default=Path("stabilized"),
+              show_default=True, help="Folder for <stem>.stabilized.mp4, .side_by_side.mp4, .params.csv, "
+                                      ".summary.json; with one input also a video file name (NAME.mp4, .mov, "
+                                      ".mkv): the stabilized video, the others beside it as NAME.params.csv, ..."),
     click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, show_default=True,
               help="Inputs processed in parallel (processes)."),
     click.option("--skip-existing", is_flag=True,

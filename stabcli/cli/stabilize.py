@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 from contextlib import AbstractContextManager
+from dataclasses import replace
 from pathlib import Path
 
 import click
@@ -82,9 +83,10 @@ def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | s
     """
     from stabcli.io.stdout import StdoutLines
     from stabcli.jobs.batch import InputResult, stabilize_batch
-    from stabcli.jobs.settings import OutputPaths, RunSettings, pattern_path
+    from stabcli.jobs.settings import RunSettings, pattern_path
 
-    out_dir, quiet, controls = output.output_dir, output.quiet, commands.controls
+    quiet, controls = output.quiet, commands.controls
+    out_dir, output_file, encoder = _output_names(videos, output.output_dir, encoder)
     _check_arguments(videos, controls.path, controls.pattern, out_dir)
     if not controls.given:
         _warn_unused_log_options()
@@ -100,8 +102,9 @@ def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | s
         raise click.UsageError(str(exc)) from None
     settings = RunSettings(output_dir=out_dir, config=config, encoder=encoder, controls=controls,
                            model_path=commands.model(model_path), method=method, plot=output.plot,
-                           gyro=_gyro_spec(gyro))
-    earlier = {str(v) for v in videos if OutputPaths.for_input(v, out_dir).summary.exists()}
+                           gyro=_gyro_spec(gyro), output_file=output_file)
+    _check_encoder(videos[0], encoder)
+    earlier = {str(v) for v in videos if settings.paths(v).summary.exists()}
     stdout = StdoutLines()
     results: list[InputResult] = []
 
@@ -167,12 +170,78 @@ def _warn_unused_log_options() -> None:
                    f"--controls (or --controls-pattern): no control log is read", err=True)
 
 
+def _output_names(videos: tuple[Path, ...], out: Path, encoder: EncoderConfig) -> tuple[Path, Path | None, EncoderConfig]:
+    """``-o``: the output folder, or with one input a video file name (NAME.mp4, .mov, .mkv) whose suffix is
+    the container unless ``--output-format`` says otherwise. Returns the folder, the file (or None) and the
+    encoder settings with the container decided."""
+    from stabcli.io.containers import SUFFIX_FORMATS
+
+    ctx = click.get_current_context()
+    given = ctx.get_parameter_source("output_format") == click.core.ParameterSource.COMMANDLINE
+    ext = out.suffix.lower()
+    if out.is_dir() or ext not in VIDEO_SUFFIXES:
+        if out.exists() and not out.is_dir():
+            raise click.UsageError(f"-o {out}: exists and is not a folder")
+        return out, None, encoder
+    if ext not in SUFFIX_FORMATS:
+        raise click.UsageError(f"-o {out}: stabcli writes .mp4, .mov or .mkv files, not {ext}")
+    if len(videos) > 1:
+        raise click.UsageError(f"-o {out}: names one video file, and there are {len(videos)} inputs: give a folder")
+    fmt = SUFFIX_FORMATS[ext]
+    if given and encoder.output_format != fmt:
+        raise click.UsageError(f"-o {out} is a {fmt} file name and --output-format is {encoder.output_format}: "
+                               f"give one of them")
+    return out.parent, out, replace(encoder, output_format=fmt)
+
+
+def _check_encoder(video: Path, encoder: EncoderConfig) -> None:
+    """Open the encoder once on a frame of the first input's size, in the run's container and pixel format:
+    an encoder, container and pixel format that do not work together fail here, before any work."""
+    import stat
+
+    import av
+
+    from stabcli.io.containers import check_encoder, encoder_options, output_pix_fmt, pix_fmt_depth
+
+    try:
+        if not stat.S_ISREG(video.stat().st_mode):
+            return  # a pipe or device: the run refuses it without opening it
+    except OSError:
+        return
+    try:
+        with av.open(str(video)) as c:
+            s = c.streams.video[0]
+            w, h = int(s.codec_context.width), int(s.codec_context.height)
+            depth = pix_fmt_depth(str(s.codec_context.pix_fmt)) if s.codec_context.pix_fmt else 8
+    except (av.error.FFmpegError, IndexError, OSError, ValueError):
+        return  # the run reports the unreadable video itself
+    if w <= 0 or h <= 0:
+        return
+    try:
+        pix_fmt = output_pix_fmt(encoder.codec, depth, encoder.pix_fmt)
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from None
+    w, h = w + w % 2, h + h % 2
+    problem = check_encoder(encoder.codec, encoder.output_format, pix_fmt, w, h,
+                            encoder_options(encoder.codec, encoder.crf, encoder.preset, pix_fmt))
+    if problem is not None:
+        raise click.UsageError(problem)
+    if encoder.side_by_side:
+        from stabcli.compensation.compositing import side_by_side_size
+
+        sw, sh = side_by_side_size(w, h, encoder.side_by_side_scale)
+        sbs_fmt = output_pix_fmt(encoder.codec, 8)
+        problem = check_encoder(encoder.codec, encoder.output_format, sbs_fmt, sw, sh,
+                                encoder_options(encoder.codec, encoder.side_by_side_crf, encoder.side_by_side_preset,
+                                                sbs_fmt))
+        if problem is not None:
+            raise click.UsageError(f"the side-by-side video ({sw}x{sh}): {problem.split('; use ')[0]}; "
+                                   f"use --no-side-by-side or a larger --side-by-side-scale")
+
+
 def _check_arguments(videos: tuple[Path, ...], controls: Path | None, pattern: str | None, out_dir: Path) -> None:
-    """Usage errors a run would only find later: an output folder named like a video, two ways to the
-    logs, one log for several videos, two inputs writing the same outputs."""
-    if out_dir.suffix.lower() in VIDEO_SUFFIXES and not out_dir.is_dir():
-        raise click.UsageError(f"-o {out_dir}: names the output folder, and this looks like a video file name "
-                               f"(stabcli writes <stem>.stabilized.mp4 and the other outputs into the folder)")
+    """Usage errors a run would only find later: two ways to the logs, one log for several videos, two
+    inputs writing the same outputs."""
     if controls is not None and pattern is not None:
         raise click.UsageError("give --controls or --controls-pattern, not both")
     if controls is not None and len(videos) > 1:

@@ -18,8 +18,17 @@ def side_by_side_size(width: int, height: int, scale: float) -> tuple[int, int]:
     return 2 * half_w, half_h
 
 
+def planes_8bit(planes: Planes) -> Planes:
+    """8-bit planes of 10-bit ones (the top 8 bits); 8-bit planes as they are."""
+    if planes[0].dtype == np.uint8:
+        return planes
+    y, u, v = ((p >> 2).astype(np.uint8) for p in planes)
+    return (y, u, v)
+
+
 def side_by_side_planes(original: Planes, stabilized: Planes, scale: float) -> Planes:
-    """``original | stabilized`` at ``scale`` each, labelled, as yuv420p planes."""
+    """``original | stabilized`` at ``scale`` each, labelled, as 8-bit yuv420p planes."""
+    original, stabilized = planes_8bit(original), planes_8bit(stabilized)
     h, w = original[0].shape
     sw, hh = side_by_side_size(w, h, scale)
     hw = sw // 2

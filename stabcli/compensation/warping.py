@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -24,7 +25,7 @@ from stabcli.geometry import (
     matrix_similarity,
     similarity_matrix,
 )
-from stabcli.types import BoolArray, FloatArray
+from stabcli.types import BoolArray, FloatArray, Planes
 
 _BORDER_MODES = {
     "black": cv2.BORDER_CONSTANT,
@@ -252,16 +253,16 @@ INTERPOLATION_FLAGS = {"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC, "la
 
 
 def warp_plane(
-    plane: NDArray[np.uint8], matrix: NDArray[np.float64], border: str, fill: int = 0,
+    plane: NDArray[Any], matrix: NDArray[np.float64], border: str, fill: int = 0,
     interpolation: str = "linear",
-) -> NDArray[np.uint8]:
-    """Warp one image plane with a 3x3 affine matrix (source -> destination)."""
+) -> NDArray[Any]:
+    """Warp one image plane (uint8, or uint16 for 10 bits) with a 3x3 affine matrix (source -> destination)."""
     h, w = plane.shape[:2]
     out = cv2.warpAffine(
         plane, matrix[:2], (w, h), flags=INTERPOLATION_FLAGS[interpolation], borderMode=_BORDER_MODES[border],
         borderValue=fill,
     )
-    return np.asarray(out, dtype=np.uint8)
+    return np.asarray(out, dtype=plane.dtype)
 
 
 def chroma_matrix(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -275,13 +276,14 @@ def chroma_matrix(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def warp_yuv420(
-    planes: tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]],
+    planes: Planes,
     matrix: NDArray[np.float64],
     border: str,
     interpolation: str = "linear",
-) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]]:
-    """Warp the Y, U, V planes of a yuv420p frame (black = Y 16, U = V = 128)."""
+) -> Planes:
+    """Warp the Y, U, V planes of a yuv420p frame (black = Y 16, U = V = 128; times 4 in 10-bit planes)."""
     y, u, v = planes
     cm = chroma_matrix(matrix)
-    return (warp_plane(y, matrix, border, 16, interpolation), warp_plane(u, cm, border, 128, interpolation),
-            warp_plane(v, cm, border, 128, interpolation))
+    k = 1 if y.dtype == np.uint8 else 4
+    return (warp_plane(y, matrix, border, 16 * k, interpolation), warp_plane(u, cm, border, 128 * k, interpolation),
+            warp_plane(v, cm, border, 128 * k, interpolation))

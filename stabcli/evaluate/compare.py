@@ -41,6 +41,7 @@ from stabcli.evaluate.fidelity import itf, itf_masked
 from stabcli.evaluate.latency import latency_frames
 from stabcli.evaluate.path_error import intended_path_error, output_poses, rmse_eq10, view_centres
 from stabcli.evaluate.transform_metrics import cropping_ratio, distortion_score, stability_score
+from stabcli.evaluate.video_stability import video_stability
 from stabcli.geometry import Similarity
 from stabcli.intention.model_choice import ModelSpec, model_file, resolve_model
 from stabcli.intention.vehicle import VehicleModel
@@ -436,9 +437,12 @@ def _recorded_zoom(summary_path: Path) -> float:
 def video_metrics(video: Path, truth: tuple[Array, Array] | None = None, truth_source: str = "truth") -> dict[str, Any]:
     """``stabcli metrics`` of one video.
 
-    ITF (eq. 8-9) and its border-masked variant; for a stabcli output
+    ITF (eq. 8-9) and its border-masked variant, and the stability scores
+    of the video's own inter-frame motion (``ss_trans``, ``ss_rot``; NaN for
+    a video of fewer than 13 frames) and its sharpness
+    (:func:`stabcli.evaluate.video_stability.video_stability`); for a stabcli output
     (``<stem>.stabilized.mp4`` next to its ``.params.csv`` and ``.summary.json``)
-    also Liu et al.'s stability, cropping and distortion from the recorded
+    also Liu et al.'s stability of the output path, cropping and distortion from the recorded
     corrections; with ``truth`` (true and intended poses of a ``stabcli synth``
     flight) the RMSE against the intended path (eq. 10 and view centre).
     """
@@ -454,6 +458,8 @@ def video_metrics(video: Path, truth: tuple[Array, Array] | None = None, truth_s
                                "itf_masked_db": round(itf_masked(_input_greys(video)), 3)}
     except ValueError as exc:  # fewer than two frames
         raise InputError(f"{video}: {exc} (it has {frames[0]})") from None
+    own = video_stability(video)
+    row.update(ss_trans=round(own.ss_trans, 4), ss_rot=round(own.ss_rot, 4), sharpness=round(own.sharpness, 2))
     with VideoReader(video) as r:
         w, h = r.info.out_width, r.info.out_height
     stem = video.name[: -len(".stabilized.mp4")] if video.name.endswith(".stabilized.mp4") else None
@@ -485,7 +491,10 @@ def video_metrics(video: Path, truth: tuple[Array, Array] | None = None, truth_s
     return row
 
 
-#: Columns of the ``stabcli metrics`` table (``--json`` also has ``stability``, Liu et al.'s
-#: low-frequency energy share of the output path, which barely separates stabilizers on
-#: short clips and so is left out of the table).
-METRICS_COLUMNS = ["itf_db", "itf_masked_db", "rmse_eq10", "rmse_centre", "cropping", "distortion"]
+#: Columns of the ``stabcli metrics`` table. ``ss_trans``, ``ss_rot`` and ``sharpness`` are
+#: measured on every video's pictures (:mod:`stabcli.evaluate.video_stability`); ``--json``
+#: also has ``stability``, Liu et al.'s low-frequency energy share of a stabcli output's
+#: path from its corrections, which barely separates stabilizers on short clips and so is
+#: left out of the table.
+METRICS_COLUMNS = ["itf_db", "itf_masked_db", "ss_trans", "ss_rot", "sharpness", "rmse_eq10", "rmse_centre",
+                   "cropping", "distortion"]

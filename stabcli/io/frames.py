@@ -88,28 +88,51 @@ def _planes_range(frame: av.VideoFrame) -> int:
     return RANGE_LIMITED
 
 
-def _plane_array(plane: Any) -> NDArray[np.uint8]:
-    buf = np.frombuffer(memoryview(plane), dtype=np.uint8)
-    return buf.reshape(plane.height, plane.line_size)[:, : plane.width]
+def _plane_array(plane: Any, dtype: type[np.unsignedinteger[Any]] = np.uint8) -> NDArray[Any]:
+    buf = np.frombuffer(memoryview(plane), dtype=dtype)
+    return buf.reshape(plane.height, plane.line_size // buf.itemsize)[:, : plane.width]
 
 
-def frame_planes(frame: av.VideoFrame, out_w: int, out_h: int) -> Planes:
-    """yuv420p planes of ``frame``, padded to the even size ``out_w`` x ``out_h``.
+#: The planes' format at each working depth: 8 bits, or 10 (in uint16) for a deeper input.
+PLANES_FORMATS = {8: "yuv420p", 10: "yuv420p10le"}
+
+
+def frame_depth(frame: av.VideoFrame) -> int:
+    """The working depth of a frame's planes: 10 for a 9- to 16-bit input, else 8."""
+    try:
+        bits = int(frame.format.components[0].bits)
+    except (IndexError, AttributeError):
+        bits = 8
+    return 10 if bits > 8 else 8
+
+
+def frame_planes(frame: av.VideoFrame, out_w: int, out_h: int, depth: int = 8) -> Planes:
+    """yuv420p planes of ``frame`` (``depth`` 10: yuv420p10le in uint16), padded to the even size
+    ``out_w`` x ``out_h``.
 
     A YUV frame keeps its value range (full stays full, limited stays
     limited: no requantization); RGB and grey frames are converted to
     limited-range yuv420p.
     """
-    if frame.format.name != "yuv420p":
+    fmt = PLANES_FORMATS[depth]
+    if frame.format.name != fmt:
         name = frame.format.name
         if _is_yuv(name):
             rng = _planes_range(frame)
-            frame = frame.reformat(format="yuv420p", src_color_range=rng, dst_color_range=rng)
+            frame = frame.reformat(format=fmt, src_color_range=rng, dst_color_range=rng)
         else:
-            frame = frame.reformat(format="yuv420p", dst_color_range=RANGE_LIMITED)
-    y = _plane_array(frame.planes[0])
-    u = _plane_array(frame.planes[1])
-    v = _plane_array(frame.planes[2])
+            frame = frame.reformat(format=fmt, dst_color_range=RANGE_LIMITED)
+    if depth != 8:
+        dtype: type[np.unsignedinteger[Any]] = np.uint16
+        y16 = _plane_array(frame.planes[0], dtype)
+        u16 = _plane_array(frame.planes[1], dtype)
+        v16 = _plane_array(frame.planes[2], dtype)
+        return _padded(y16, u16, v16, out_w, out_h)
+    return _padded(_plane_array(frame.planes[0]), _plane_array(frame.planes[1]), _plane_array(frame.planes[2]),
+                   out_w, out_h)
+
+
+def _padded(y: NDArray[Any], u: NDArray[Any], v: NDArray[Any], out_w: int, out_h: int) -> Planes:
     if y.shape != (out_h, out_w):
         y = np.pad(y, ((0, out_h - y.shape[0]), (0, out_w - y.shape[1])), mode="edge")
     cu = (out_h // 2, out_w // 2)
@@ -120,17 +143,18 @@ def frame_planes(frame: av.VideoFrame, out_w: int, out_h: int) -> Planes:
 
 
 def planes_frame(planes: Planes, color: ColorTags | None = None) -> av.VideoFrame:
-    """A yuv420p ``av.VideoFrame`` from three planes (even size), tagged with ``color`` when given."""
+    """A yuv420p (uint16 planes: yuv420p10le) ``av.VideoFrame`` from three planes (even size), tagged with
+    ``color`` when given."""
     y, u, v = planes
     h, w = y.shape
-    frame = av.VideoFrame(w, h, "yuv420p")
+    frame = av.VideoFrame(w, h, "yuv420p" if y.dtype == np.uint8 else "yuv420p10le")
     if color is not None:
         frame.color_range = color.range
         frame.colorspace = color.space
         frame.color_primaries = color.primaries
         frame.color_trc = color.trc
     for plane, arr in zip(frame.planes, (y, u, v)):
-        ls = plane.line_size
+        ls = plane.line_size // arr.itemsize
         if arr.shape[1] != ls:
             arr = np.pad(arr, ((0, 0), (0, ls - arr.shape[1])))
         plane.update(np.ascontiguousarray(arr).tobytes())

@@ -27,12 +27,14 @@ from pathlib import Path
 from typing import Any, Self
 
 import av
+import numpy as np
 
 from stabcli.errors import VideoError
+from stabcli.io.containers import pix_fmt_depth
 from stabcli.io.files import describe_os_error
 from stabcli.io.frames import ColorTags, ffmpeg_url, frame_planes
 from stabcli.io.threads import THREADS, prefetched
-from stabcli.types import Planes
+from stabcli.types import GreyImage, Planes
 
 logger = logging.getLogger(__name__)
 
@@ -74,6 +76,8 @@ class VideoInfo:
     audio_codec: str | None
     rotation_deg: int = 0
     color: ColorTags = ColorTags()
+    #: Bits per component of the input's pixel format (8, 10, 12).
+    bit_depth: int = 8
 
     @property
     def nominal_dt_s(self) -> float:
@@ -82,12 +86,19 @@ class VideoInfo:
 
 @dataclass(frozen=True)
 class DecodedFrame:
-    """One decoded frame: its pts and its yuv420p planes (even size)."""
+    """One decoded frame: its pts and its yuv420p planes (even size; 10-bit in uint16 when the reader's
+    ``depth`` is 10)."""
 
     index: int
     pts: int
     timestamp_us: int
     planes: Planes
+
+    @property
+    def grey(self) -> GreyImage:
+        """The 8-bit luma the analysis works on (a 10-bit plane's top 8 bits)."""
+        y = self.planes[0]
+        return y if y.dtype == np.uint8 else (y >> 2).astype(np.uint8)
 
 
 def check_video_file(path: Path) -> None:
@@ -148,8 +159,11 @@ class VideoReader:
             time_base=Fraction(tb), rate=Fraction(rate), frames=int(self.stream.frames or 0), duration_s=dur,
             codec=cc.name, pix_fmt=str(cc.pix_fmt), has_audio=self.audio is not None,
             audio_codec=self.audio.codec_context.name if self.audio is not None else None,
-            rotation_deg=rotation, color=color,
+            rotation_deg=rotation, color=color, bit_depth=pix_fmt_depth(str(cc.pix_fmt)) if cc.pix_fmt else 8,
         )
+        #: Bits of the planes :meth:`items` yields: 8, or 10 (uint16; set by the encoding pass of a deeper
+        #: input encoded at its depth).
+        self.depth = 8
         self.decode_error: str | None = None
         #: AVI stores no presentation times (FFmpeg's guesses come out of
         #: order with B-frames): frame times are rebuilt from the frame rate.
@@ -174,6 +188,8 @@ class VideoReader:
         if THREADS.per_codec:
             self.stream.codec_context.thread_count = THREADS.per_codec
         self.audio = self.container.streams.audio[0] if self.container.streams.audio else None
+        #: Data streams (GPMF and other telemetry, timecode): copied into the stabilized video.
+        self.data = list(self.container.streams.data)
 
     def __enter__(self) -> Self:
         return self
@@ -201,7 +217,7 @@ class VideoReader:
         key = _file_key(self.path)
         if key is not None and key in _FIRST_FRAMES:
             return _FIRST_FRAMES[key]
-        streams = [self.stream] + ([self.audio] if self.audio is not None else [])
+        streams = [self.stream] + ([self.audio] if self.audio is not None else []) + self.data
         answer: tuple[int, int | None, ColorTags] | None = None
         try:
             for packet in self.container.demux(*streams):
@@ -254,34 +270,36 @@ class VideoReader:
                      f"so the first frame, at a negative time in the input, is at 0")
         return note
 
-    def items(self, audio: bool = True) -> Iterator[DecodedFrame | av.Packet[Any]]:
-        """Decoded video frames and (optionally) audio packets, in demux order.
+    def items(self, audio: bool = True, data: bool = False) -> Iterator[DecodedFrame | av.Packet[Any]]:
+        """Decoded video frames and (optionally) audio and data packets, in demux order.
 
-        Frame pts (and audio packet times) include :attr:`pts_offset`. Decoding
+        Frame pts (and audio and data packet times) include :attr:`pts_offset`. Decoding
         stops, with :attr:`decode_error` set, at damaged data and at a change of
         the frame size (stabcli does not follow one: the frames before it are
         kept, as for a truncated file).
         """
-        streams = [self.stream] + ([self.audio] if (audio and self.audio is not None) else [])
+        streams = ([self.stream] + ([self.audio] if (audio and self.audio is not None) else [])
+                   + (self.data if data else []))
         index = 0
         first_pts: int | None = None
         last_pts: int | None = None
         default_step = max(1, round(1 / (self.info.rate * self.info.time_base))) if self.info.rate else 1
         info = self.info
         offset = self.pts_offset
-        audio_offset = 0
-        if offset and self.audio is not None and self.audio.time_base:
-            audio_offset = round(offset * info.time_base / self.audio.time_base)
+        #: The offset in each passed-through stream's time base.
+        shifts = {s.index: round(offset * info.time_base / s.time_base) if offset and s.time_base else 0
+                  for s in streams[1:]}
         #: Video packets with data, and those an edit list hides (decoded, not shown).
         packets = hidden = 0
         try:
             for packet, decoded in self._packets(streams):
-                if packet.stream.type == "audio":
+                if packet.stream.type != "video":
                     if packet.dts is not None:
-                        if audio_offset:
-                            packet.dts += audio_offset
+                        shift = shifts[packet.stream.index]
+                        if shift:
+                            packet.dts += shift
                             if packet.pts is not None:
-                                packet.pts += audio_offset
+                                packet.pts += shift
                         yield packet
                     continue
                 if packet.size:
@@ -308,7 +326,7 @@ class VideoReader:
                         first_pts = pts
                     last_pts = pts
                     yield DecodedFrame(index, pts + offset, self._to_us(pts, first_pts),
-                                       frame_planes(frame, info.out_width, info.out_height))
+                                       frame_planes(frame, info.out_width, info.out_height, self.depth))
                     index += 1
         except av.error.FFmpegError as exc:
             # Damaged data: keep what was decoded, report where it stopped.

@@ -1,15 +1,18 @@
-"""Video out with PyAV: yuv420p planes encoded, audio remuxed, into a temporary file renamed once complete.
+"""Video out with PyAV: planes encoded, audio and data streams remuxed, into a temporary file renamed once complete.
 
 :class:`VideoWriter` keeps every frame's pts as given (and so variable frame
-rates) and carries a display rotation over as the output's display matrix;
-:func:`encoder_options` turns a quality/speed request into each encoder
-family's options.
+rates), carries a display rotation over as the output's display matrix, and
+copies what :class:`Passthrough` names (audio, data streams such as GoPro's
+GPMF, container metadata and the video's tags: see
+:mod:`stabcli.io.containers`). Frames are converted to the encoder's pixel
+format (4:2:2 for ProRes and DNxHR, 10 bits) with their levels kept.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, Self
@@ -17,25 +20,13 @@ from typing import Any, Self
 import av
 
 from stabcli.errors import OutputError
+from stabcli.io.containers import encoder_options, muxer, muxer_options, quiet_encoder_libraries, video_encoder_problem
 from stabcli.io.files import describe_os_error, temporary_path
 from stabcli.io.frames import ColorTags, ffmpeg_url, planes_frame
 from stabcli.io.threads import THREADS
 from stabcli.types import Planes
 
 logger = logging.getLogger(__name__)
-
-
-def encoder_options(codec: str, crf: int, preset: str) -> dict[str, str]:
-    """Encoder options for a quality/speed request, per encoder family."""
-    if codec in ("libx264", "libx265"):
-        return {"crf": str(crf), "preset": preset}
-    if codec in ("libvpx-vp9", "libvpx"):
-        return {"crf": str(crf), "b": "0", "row-mt": "1"}
-    if codec in ("libaom-av1", "libsvtav1"):
-        return {"crf": str(crf)}
-    if codec == "mpeg4":
-        return {"qscale": str(max(1, min(31, round(crf / 2))))}
-    return {}
 
 
 def available_encoders() -> set[str]:
@@ -49,6 +40,17 @@ def available_encoders() -> set[str]:
         if codec.type == "video":
             out.add(name)
     return out
+
+
+@dataclass(frozen=True)
+class Passthrough:
+    """What a writer copies from the input besides the pictures: its audio stream's template, its data
+    streams' templates (GPMF, ...), the container's metadata and the video stream's tags."""
+
+    audio: Any = None
+    data: tuple[Any, ...] = ()
+    metadata: dict[str, str] = field(default_factory=dict)
+    video_metadata: dict[str, str] = field(default_factory=dict)
 
 
 class VideoWriter:
@@ -69,25 +71,27 @@ class VideoWriter:
         codec: str = "libx264",
         crf: int = 18,
         preset: str = "medium",
-        audio_template: Any = None,
-        metadata: dict[str, str] | None = None,
+        passthrough: Passthrough | None = None,
         rotation_deg: int = 0,
         color: ColorTags | None = None,
+        output_format: str = "mp4",
+        pix_fmt: str = "yuv420p",
     ) -> None:
         self.final_path = final_path
         self.tmp_path = temporary_path(final_path)
-        fmt = "mp4" if final_path.suffix.lower() in (".mp4", ".m4v", ".mov") else None
+        keep = passthrough or Passthrough()
         try:
-            self.container = av.open(ffmpeg_url(self.tmp_path), mode="w", format=fmt or final_path.suffix.lstrip(".") or "mp4",
-                                     options={"movflags": "+faststart"} if fmt == "mp4" else {})
+            self.container = av.open(ffmpeg_url(self.tmp_path), mode="w", format=muxer(output_format),
+                                     options=muxer_options(output_format))
         except (av.error.FFmpegError, ValueError, OSError) as exc:
             raise OutputError(f"{final_path}: cannot create output ({describe_os_error(exc)})") from None
         problem = video_encoder_problem(codec)
         if problem is not None:
             self._discard()
             raise OutputError(f"{final_path}: {problem}")
+        quiet_encoder_libraries()
         try:
-            stream = self.container.add_stream(codec, rate=rate, options=encoder_options(codec, crf, preset))
+            stream = self.container.add_stream(codec, rate=rate, options=encoder_options(codec, crf, preset, pix_fmt))
         except (av.error.FFmpegError, ValueError) as exc:
             self._discard()
             raise OutputError(f"{final_path}: encoder {codec!r} not available ({describe_os_error(exc)})") from None
@@ -99,7 +103,8 @@ class VideoWriter:
             self.stream.codec_context.thread_count = THREADS.per_codec
         self.stream.width = width
         self.stream.height = height
-        self.stream.pix_fmt = "yuv420p"
+        self.stream.pix_fmt = pix_fmt
+        self.pix_fmt = pix_fmt
         self.stream.time_base = time_base
         self.stream.codec_context.time_base = time_base
         if rotation_deg:
@@ -114,16 +119,27 @@ class VideoWriter:
             cc.color_primaries = color.primaries
             cc.color_trc = color.trc
         self.time_base = time_base
-        for key, value in (metadata or {}).items():
+        for key, value in keep.metadata.items():
             self.container.metadata[key] = value
+        for key, value in keep.video_metadata.items():
+            self.stream.metadata[key] = value
         self.audio_out = None
-        self.audio_note = "none in input" if audio_template is None else "remuxed"
-        if audio_template is not None:
+        self.audio_note = "none in input" if keep.audio is None else "remuxed"
+        if keep.audio is not None:
             try:
-                self.audio_out = self.container.add_stream_from_template(audio_template)
+                self.audio_out = self.container.add_stream_from_template(keep.audio)
+                for key, value in keep.audio.metadata.items():
+                    self.audio_out.metadata[key] = value
             except (av.error.FFmpegError, ValueError) as exc:
                 self.audio_note = f"dropped: {describe_os_error(exc)}"
                 logger.warning("%s: audio not copied (%s)", final_path, self.audio_note)
+        #: Output data stream of each copied input data stream, by the input's index.
+        self.data_out: dict[int, Any] = {}
+        for template in keep.data:
+            out = self.container.add_stream_from_template(template)
+            for key, value in template.metadata.items():
+                out.metadata[key] = value
+            self.data_out[template.index] = out
         self.frames_written = 0
         self._closed = False
 
@@ -136,6 +152,10 @@ class VideoWriter:
 
     def write(self, planes: Planes, pts: int) -> None:
         frame = planes_frame(planes, self.color)
+        if frame.format.name != self.pix_fmt:
+            # ProRes, DNxHR (4:2:2), a deeper or shallower --pix-fmt: the same levels, converted.
+            rng = self.color.range if self.color is not None else None
+            frame = frame.reformat(format=self.pix_fmt, src_color_range=rng, dst_color_range=rng)
         frame.pts = pts
         frame.time_base = self.time_base
         try:
@@ -156,6 +176,19 @@ class VideoWriter:
                 self.audio_note = f"dropped: {describe_os_error(exc)}"
                 logger.warning("%s: audio packet not muxed (%s)", self.final_path, self.audio_note)
             self.audio_out = None
+
+    def mux_data(self, packet: av.Packet[Any]) -> None:
+        """A packet of a copied data stream (GPMF, ...); packets of streams not copied are ignored."""
+        index = packet.stream.index
+        out = self.data_out.get(index)
+        if out is None:
+            return
+        packet.stream = out
+        try:
+            self.container.mux(packet)
+        except av.error.FFmpegError as exc:
+            logger.warning("%s: data stream not copied further (%s)", self.final_path, describe_os_error(exc))
+            self.data_out.pop(index, None)
 
     def finish(self) -> None:
         """Flush the encoder and close the temporary file (not yet renamed)."""
@@ -186,17 +219,6 @@ class VideoWriter:
             self._discard()
         else:
             self.tmp_path.unlink(missing_ok=True)
-
-
-def video_encoder_problem(codec: str) -> str | None:
-    """Why ``codec`` cannot encode video in this PyAV build, or None when it can."""
-    try:
-        kind = av.Codec(codec, "w").type
-    except (ValueError, av.error.FFmpegError):
-        return f"encoder {codec!r} is not available in this FFmpeg build"
-    if kind != "video":
-        return f"{codec!r} is not a video encoder (it encodes {kind})"
-    return None
 
 
 def copy_packet(packet: av.Packet[Any]) -> av.Packet[Any]:

@@ -25,7 +25,7 @@ from stabcli.io.files import clean_stale_temporaries, read_small_text
 from stabcli.jobs.prepare import check_batch, input_plan, prepare_job
 from stabcli.jobs.processes import TERMINATING_SIGNALS, frozen_for_fork, worker_init
 from stabcli.jobs.run import stabilize_file
-from stabcli.jobs.settings import OutputPaths, RunSettings
+from stabcli.jobs.settings import RunSettings
 from stabcli.jobs.summary import Summary
 from stabcli.types import ProgressCallback
 
@@ -86,7 +86,7 @@ def skipped_result(video: Path, settings: RunSettings) -> InputResult | None:
     Complete means the summary (written last) parses and every output it lists
     exists with the size it records; anything less is run again.
     """
-    path = OutputPaths.for_input(video, settings.output_dir).summary
+    path = settings.paths(video).summary
     if not _complete_set(path):
         return None
     return InputResult(str(video), True, skipped_summary=path)

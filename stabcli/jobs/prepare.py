@@ -28,7 +28,7 @@ from stabcli.io.logs.ros import DEFAULT_TOPIC
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.logs.stream import is_stream
 from stabcli.jobs.processes import IdentifyProcess
-from stabcli.jobs.settings import ControlsOptions, OutputPaths, RunSettings, StabilizeJob
+from stabcli.jobs.settings import ControlsOptions, RunSettings, StabilizeJob
 from stabcli.smoothers.registry import MethodSpec, default_method, method
 from stabcli.types import ProgressCallback
 
@@ -137,7 +137,8 @@ def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback |
         if identifier is not None:
             identifier.close()
     return StabilizeJob(video=video, output_dir=settings.output_dir, plan=replace(state, identifier=None),
-                        encoder=settings.encoder, other_inputs=other_inputs(log, settings), plot=settings.plot)
+                        encoder=settings.encoder, other_inputs=other_inputs(log, settings), plot=settings.plot,
+                        output_file=settings.output_file)
 
 
 
@@ -214,5 +215,5 @@ def check_batch(videos: list[Path], settings: RunSettings) -> None:
         inputs += [v, *other_inputs(settings.controls.log_path(v), settings)]
     for v in videos:
         refuse_overwriting_inputs(
-            OutputPaths.for_input(v, settings.output_dir).written(settings.encoder.side_by_side, settings.plot), inputs)
+            settings.paths(v).written(settings.encoder.side_by_side, settings.plot), inputs)
 

@@ -28,6 +28,13 @@ from stabcli.analysis.plan import finish
 from stabcli.compensation.compositing import side_by_side_planes, side_by_side_size
 from stabcli.compensation.warping import warp_yuv420
 from stabcli.errors import InputError, OutputError
+from stabcli.io.containers import (
+    choose_data_streams,
+    container_metadata,
+    output_pix_fmt,
+    pix_fmt_depth,
+    stream_metadata,
+)
 from stabcli.io.files import (
     clean_stale_temporaries,
     describe_os_error,
@@ -42,7 +49,7 @@ from stabcli.io.records import ParamsWriter, read_params_csv, read_params_poses
 from stabcli.io.reports import write_json
 from stabcli.io.threads import THREADS, EncodeThread, prefetched
 from stabcli.io.videoreader import DecodedFrame, VideoReader
-from stabcli.io.videowriter import VideoWriter, copy_packet
+from stabcli.io.videowriter import Passthrough, VideoWriter, copy_packet
 from stabcli.jobs.prepare import refuse_overwriting_inputs
 from stabcli.jobs.settings import OutputPaths, StabilizeJob
 from stabcli.jobs.summary import (
@@ -91,18 +98,29 @@ class _Writers:
     def __init__(self, job: StabilizeJob, paths: OutputPaths, reader: VideoReader, tally: _Tally) -> None:
         enc, info = job.encoder, reader.info
         w, h = info.out_width, info.out_height
-        meta = {"comment": f"stabilized by stabcli {__version__}"}
+        note = f"stabilized by stabcli {__version__}"
+        source = reader.container
+        self.data = choose_data_streams(reader.data, enc.output_format, enc.data_streams)
+        #: The stabilized video: everything the input carries (audio, data streams, metadata, tags).
+        keep = Passthrough(reader.audio, self.data.copied, container_metadata(source.metadata, note),
+                           stream_metadata(reader.stream.metadata, reencoded=True))
+        self.pix_fmt = output_pix_fmt(enc.codec, info.bit_depth, enc.pix_fmt)
+        # A deeper input encoded at its depth is read and warped in 10 bits.
+        reader.depth = 10 if pix_fmt_depth(self.pix_fmt) > 8 and info.bit_depth > 8 else 8
         self.all: list[VideoWriter] = []
         self.main = VideoWriter(paths.stabilized, w, h, info.time_base, info.rate, enc.codec, enc.crf, enc.preset,
-                                audio_template=reader.audio, metadata=meta, rotation_deg=info.rotation_deg,
-                                color=info.color)
+                                passthrough=keep, rotation_deg=info.rotation_deg, color=info.color,
+                                output_format=enc.output_format, pix_fmt=self.pix_fmt)
         self.all.append(self.main)
         self.sbs: VideoWriter | None = None
         if enc.side_by_side:
             sw, sh = side_by_side_size(w, h, enc.side_by_side_scale)
+            # The comparison: audio and metadata, no telemetry (it shows two cameras), 8 bits.
             self.sbs = VideoWriter(paths.side_by_side, sw, sh, info.time_base, info.rate, enc.codec,
-                                   enc.side_by_side_crf, enc.side_by_side_preset, audio_template=reader.audio,
-                                   metadata=meta, rotation_deg=info.rotation_deg, color=info.color)
+                                   enc.side_by_side_crf, enc.side_by_side_preset,
+                                   passthrough=Passthrough(reader.audio, (), keep.metadata),
+                                   rotation_deg=info.rotation_deg, color=info.color,
+                                   output_format=enc.output_format, pix_fmt=output_pix_fmt(enc.codec, 8))
             self.all.append(self.sbs)
         self._scale = enc.side_by_side_scale
         self._tally = tally
@@ -112,7 +130,11 @@ class _Writers:
         self.main_thread = EncodeThread(self._encode_main)
         self.sbs_thread = EncodeThread(self._encode_sbs) if self.sbs is not None else None
 
-    def put_audio(self, packet: Any) -> None:
+    def put_packet(self, packet: Any) -> None:
+        """An audio packet (to both videos) or a data stream's (to the stabilized video only)."""
+        if packet.stream.type != "audio":
+            self.main_thread.put("data", packet)
+            return
         if self.sbs_thread is not None:
             self.sbs_thread.put("audio", copy_packet(packet))
         self.main_thread.put("audio", packet)
@@ -125,6 +147,9 @@ class _Writers:
     def _encode_main(self, kind: str, payload: Any, pts: int = 0) -> None:
         if kind == "audio":
             self.main.mux_audio(payload)
+            return
+        if kind == "data":
+            self.main.mux_data(payload)
             return
         t = time.perf_counter()
         self.main.write(payload, pts)
@@ -186,9 +211,9 @@ def _encode_frames(job: StabilizeJob, reader: VideoReader, stab: FrameStepper, w
     """The per-frame loop: decode, step, warp, queue for encoding, record."""
     timings = tally.timings
     t0 = time.perf_counter()
-    for item in prefetched(reader.items(audio=True)):
+    for item in prefetched(reader.items(audio=True, data=bool(writers.data.copied))):
         if not isinstance(item, DecodedFrame):
-            writers.put_audio(item)
+            writers.put_packet(item)
             continue
         t1 = time.perf_counter()
         timings["decode_s"] += t1 - t0
@@ -198,7 +223,7 @@ def _encode_frames(job: StabilizeJob, reader: VideoReader, stab: FrameStepper, w
             in_log = sample.in_log
         else:
             cmd, in_log = np.zeros(4), False
-        out = stab.step(item.planes[0], item.timestamp_us, cmd, in_log)
+        out = stab.step(item.grey, item.timestamp_us, cmd, in_log)
         t2 = time.perf_counter()
         comp = job.config.compensation
         warped = warp_yuv420(item.planes, out.matrix, comp.border, comp.interpolation)
@@ -229,7 +254,7 @@ def stabilize_file(job: StabilizeJob, progress: ProgressCallback | None = None) 
     KeyboardInterrupt
         Re-raised after the temporaries were removed.
     """
-    paths = OutputPaths.for_input(job.video, job.output_dir)
+    paths = job.paths
     check_outputs(job, paths)
     with folder_lock(job.output_dir):
         clean_stale_temporaries(job.output_dir, keep=job.inputs)
@@ -310,11 +335,12 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
         video={
             "width": info.width, "height": info.height, "output_width": info.out_width,
             "output_height": info.out_height, "codec": info.codec, "pix_fmt": info.pix_fmt,
-            "output_pix_fmt": "yuv420p", "color_range": info.color.range_name, "time_base": str(info.time_base), "average_rate": str(info.rate),
+            "output_pix_fmt": writers.pix_fmt, "container": enc.output_format, "color_range": info.color.range_name, "time_base": str(info.time_base), "average_rate": str(info.rate),
             "frames_in_container": info.frames,
             "audio": writers.main.audio_note if info.has_audio else "none in input",
             "timestamps": reader.timestamps_note,
             "display_rotation_deg": info.rotation_deg,
+            "data_streams": writers.data.report(),
         },
         frames=FrameCounts(total=n, failed=failed, by_status=dict(sorted(tally.statuses.items())),
                            bounded_by_crop_budget=tally.bounded,

@@ -16,6 +16,7 @@ from stabcli.analysis.plan import OffsetSpec, PlanState
 from stabcli.config import EncoderConfig, StabilizerConfig
 from stabcli.errors import ConfigError, ControlLogError
 from stabcli.intention.model_choice import ModelSpec
+from stabcli.io.containers import suffix
 from stabcli.io.logs.series import ControlSeries
 from stabcli.smoothers.registry import MethodSpec
 
@@ -31,14 +32,22 @@ class OutputPaths:
     plot: Path
 
     @classmethod
-    def for_input(cls, video: Path, output_dir: Path) -> OutputPaths:
-        stem = video.stem
+    def for_input(cls, video: Path, output_dir: Path, output_format: str = "mp4",
+                  output_file: Path | None = None) -> OutputPaths:
+        """``<stem>.stabilized.<format>`` and the others in ``output_dir``; with ``output_file`` (``-o
+        NAME.mov`` for one input) the stabilized video is that file and the others are named after it."""
+        if output_file is not None:
+            folder, stem, ext = output_file.parent, output_file.stem, output_file.suffix
+            stabilized = output_file
+        else:
+            folder, stem, ext = output_dir, video.stem, suffix(output_format)
+            stabilized = folder / f"{stem}.stabilized{ext}"
         return cls(
-            output_dir / f"{stem}.stabilized.mp4",
-            output_dir / f"{stem}.side_by_side.mp4",
-            output_dir / f"{stem}.params.csv",
-            output_dir / f"{stem}.summary.json",
-            output_dir / f"{stem}.paths.png",
+            stabilized,
+            folder / f"{stem}.side_by_side{ext}",
+            folder / f"{stem}.params.csv",
+            folder / f"{stem}.summary.json",
+            folder / f"{stem}.paths.png",
         )
 
     def all(self) -> list[Path]:
@@ -123,6 +132,12 @@ class RunSettings:
     plot: bool = False
     #: ``--gyro``: "off", "auto" (the video's own gyro, else the log's) or a file's path.
     gyro: str | Path = "off"
+    #: ``-o NAME.mp4|.mov|.mkv`` for one input: the stabilized video's name (None: ``output_dir``'s naming).
+    output_file: Path | None = None
+
+    def paths(self, video: Path) -> OutputPaths:
+        """The outputs of ``video`` in this run."""
+        return OutputPaths.for_input(video, self.output_dir, self.encoder.output_format, self.output_file)
 
 
 @dataclass(frozen=True)
@@ -149,6 +164,13 @@ class StabilizeJob:
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     other_inputs: tuple[Path, ...] = ()
     plot: bool = False
+    #: ``-o NAME.mov`` for one input (see :meth:`OutputPaths.for_input`).
+    output_file: Path | None = None
+
+    @property
+    def paths(self) -> OutputPaths:
+        """This job's outputs."""
+        return OutputPaths.for_input(self.video, self.output_dir, self.encoder.output_format, self.output_file)
 
     @property
     def config(self) -> StabilizerConfig:
