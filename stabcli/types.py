@@ -22,8 +22,17 @@ GreyImage = NDArray[np.uint8]  # shape (H, W)
 #: 10-bit values (yuv420p10le) when a deeper input is encoded at its depth.
 Planes = tuple[NDArray[Any], NDArray[Any], NDArray[Any]]
 Points = NDArray[np.float32]  # shape (n, 2), pixel coordinates (x, y)
-#: Called with the number of frames just done (a progress bar's ``update``).
+#: Called with the number of frames just done (a progress bar's ``update``). A bar that counts each pass
+#: over the frames on its own also has ``begin(label)`` (see :func:`begin_pass`).
 ProgressCallback = Callable[[int], None]
+
+
+def begin_pass(progress: ProgressCallback | None, label: str) -> None:
+    """Tell ``progress`` that a pass over the frames begins (``analysis``, ``encoding``): a bar with a
+    ``begin`` method starts counting again under that label; a plain callback just keeps counting."""
+    begin = getattr(progress, "begin", None)
+    if begin is not None:
+        begin(label)
 
 CommandName = Literal["roll", "pitch", "yaw", "altitude"]
 #: The pilot's commands, in the column order of every command array (n, 4).

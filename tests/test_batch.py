@@ -65,6 +65,18 @@ def test_usage_errors(flights: Path, tmp_path: Path) -> None:
 
 
 def test_missing_log_from_pattern(flights: Path, tmp_path: Path) -> None:
+    # A clip of a batch without its log is stabilized without commands, with a warning.
     r = CliRunner().invoke(cli, ["stabilize", str(flights / "a.mp4"), "--controls-pattern", "{stem}.mcap",
-                                 "-o", str(tmp_path), "-q"])
+                                 "--model", "default", "-o", str(tmp_path / "o"), "--no-side-by-side"])
+    assert r.exit_code == 0, r.output
+    assert "a.mcap (from --controls-pattern): stabilized without commands (--model not applied)" in r.output
+    assert "; no commands" in r.output
+    summary = json.loads((tmp_path / "o" / "a.summary.json").read_text())
+    assert summary["controls"] is None and any("a.mcap" in w for w in summary["warnings"])
+    # --require-controls restores the error, before any output.
+    r = CliRunner().invoke(cli, ["stabilize", str(flights / "a.mp4"), "--controls-pattern", "{stem}.mcap",
+                                 "--require-controls", "-o", str(tmp_path / "r"), "-q"])
     assert r.exit_code == 1 and "a.mcap: no such control log" in r.output
+    assert not list((tmp_path / "r").glob("a.*"))
+    r = CliRunner().invoke(cli, ["stabilize", str(flights / "a.mp4"), "--require-controls", "-q"])
+    assert r.exit_code == 2 and "--require-controls goes with --controls-pattern" in r.output

@@ -25,7 +25,7 @@ from stabcli.io.videoreader import VideoReader
 from stabcli.motion.estimation import MotionEstimator
 from stabcli.motion.rolling_shutter import ReadoutFit, corrected, readout_fit
 from stabcli.stabilizer import CausalStabilizer, RecordingEstimator, ReplayEstimator
-from stabcli.types import FrameResult, MotionEstimate, MotionTrack, ProgressCallback
+from stabcli.types import FrameResult, MotionEstimate, MotionTrack, ProgressCallback, begin_pass
 
 #: What a replayed phase 1 is given for the picture (it does not look at it).
 _NO_PICTURE = np.zeros((2, 2), dtype=np.uint8)
@@ -122,6 +122,7 @@ def measure_motion(
         info = reader.info
         recorder = RecordingEstimator(MotionEstimator(cfg.estimation, info.out_width, info.out_height))
         stab = CausalStabilizer(cfg, info.out_width, info.out_height, info.nominal_dt_s, None, recorder)
+        begin_pass(progress, "analysis")
         for frame in reader.frames():
             results.append(stab.step(frame.planes[0], frame.timestamp_us).result)
             times_us.append(frame.timestamp_us)

@@ -45,6 +45,9 @@ VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v", ".mkv", ".avi", ".webm", ".ts")
 @commands_options(required=False, pattern_help=(
     "Control log of each input from its name, e.g. '{stem}.mcap' or 'logs/{stem}.csv' "
     "(relative to the video's folder; {stem}, {name}, {dir} are replaced). For batch runs."))
+@click.option("--require-controls", is_flag=True,
+              help="With --controls-pattern: an input whose log is missing fails [default: it is stabilized "
+                   "without commands, with a warning].")
 @click.option("--model", "model_path", type=ModelOption, default=None, metavar=MODEL_METAVAR,
               help="Vehicle model: auto (identified on this flight by an analysis pass, as stabcli identify does; "
                    "each channel uses its fitted commands only where their held-out error is clearly below no "
@@ -71,7 +74,8 @@ VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v", ".mkv", ".avi", ".webm", ".ts")
 @stabilize_compensation_options
 @encoder_options
 @output_options
-def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | str | None, filter_config: FilterConfig,
+def stabilize(videos: tuple[Path, ...], commands: Commands, require_controls: bool, model_path: Path | str | None,
+              filter_config: FilterConfig,
               on_failure: str, gyro: str, method: str | None, estimation: EstimationConfig, compensation: CompensationConfig,
               encoder: EncoderConfig, output: OutputOptions) -> None:
     """Stabilize each VIDEO, using the pilot's commands when --controls (or --controls-pattern) is given.
@@ -85,7 +89,9 @@ def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | s
     from stabcli.jobs.batch import InputResult, stabilize_batch
     from stabcli.jobs.settings import RunSettings, pattern_path
 
-    quiet, controls = output.quiet, commands.controls
+    quiet, controls = output.quiet, replace(commands.controls, require=require_controls)
+    if require_controls and controls.pattern is None:
+        raise click.UsageError("--require-controls goes with --controls-pattern")
     out_dir, output_file, encoder = _output_names(videos, output.output_dir, encoder)
     _check_arguments(videos, controls.path, controls.pattern, out_dir)
     if not controls.given:
@@ -128,7 +134,7 @@ def stabilize(videos: tuple[Path, ...], commands: Commands, model_path: Path | s
 
     def bar(video: Path, passes: int) -> AbstractContextManager[ProgressCallback | None]:
         frames = frame_count(video) if on_terminal(quiet) else None
-        return frames_bar(video.name, quiet, frames * passes if frames else None)
+        return frames_bar(video.name, quiet, frames, passes)
 
     def run_all() -> None:
         for res in stabilize_batch(list(videos), settings, workers=output.jobs, skip_existing=output.skip_existing,

@@ -48,7 +48,7 @@ from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.files import make_folder, refuse_special
 from stabcli.io.logs.series import ControlSeries
 from stabcli.io.records import read_params_poses, read_truth_csv
-from stabcli.io.reports import write_reports
+from stabcli.io.reports import strict_json, write_reports
 from stabcli.io.videoreader import VideoReader
 from stabcli.jobs.prepare import read_log, refuse_overwriting_inputs
 from stabcli.jobs.run import stabilize_file
@@ -266,13 +266,13 @@ def render_json(results: list[MethodResult], facts: list[dict[str, Any]]) -> str
     str
         The whole file (indented JSON and a final newline).
     """
-    return json.dumps({
+    return strict_json({
         "videos": facts,
         "results": [{"video": r.video, "method": r.method, "causal": r.causal,
                      "latency_frames_by_design": None if r.latency_frames == WHOLE_SEQUENCE else r.latency_frames,
                      "look_ahead": _look_ahead(r.latency_frames)[1], "metrics": r.metrics, "error": r.error}
                     for r in results],
-    }, indent=2, default=float) + "\n"
+    }, indent=2) + "\n"
 
 
 def render_markdown(results: list[MethodResult], facts: list[dict[str, Any]]) -> str:
@@ -386,7 +386,7 @@ def compare_videos(
     all_results: list[MethodResult] = []
     facts: list[dict[str, Any]] = []
     for video in videos:
-        log = controls.log_for(video)
+        log = replace(controls, require=True).log_for(video)  # compare compares with each log
         series = read_log(log, controls, offset)[0] if log is not None else None
         tpath = truth if truth is not None else (pattern_path(truth_pattern, video) if truth_pattern else None)
         tr = read_truth_csv(tpath) if tpath is not None else None

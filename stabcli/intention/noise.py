@@ -41,7 +41,7 @@ import numpy as np
 from stabcli.config import FilterConfig
 from stabcli.intention.kalman import IntentionEstimator
 from stabcli.intention.replay import likelihoods
-from stabcli.types import COMMANDED_CHANNELS, POSE_COLUMN, FloatArray, MotionTrack
+from stabcli.types import COMMANDED_CHANNELS, POSE_COLUMN, BoolArray, FloatArray, MotionTrack
 
 #: Standard deviation (s) of the Gaussian whose smoothing is taken as the slow (intended) path.
 HIGH_PASS_S = 0.15
@@ -130,6 +130,25 @@ def estimate_jitter(track: MotionTrack, high_pass_s: float = HIGH_PASS_S) -> Jit
         levels[channel] = robust_rms((p - gaussian_smooth(p, sigma))[valid])
     return JitterEstimate(xy=math.sqrt(0.5 * (levels["x"] ** 2 + levels["y"] ** 2)), angle_deg=levels["angle"],
                           log_scale=levels["scale"], frames=int(valid.sum()))
+
+
+def path_shake(x_px: FloatArray, y_px: FloatArray, angle_deg: FloatArray, fps: float,
+               valid: BoolArray | None = None, high_pass_s: float = HIGH_PASS_S) -> tuple[float, float]:
+    """The shake of a camera path: the robust RMS of its high-pass residual (the path minus its
+    ``high_pass_s`` Gaussian smoothing, as :func:`estimate_jitter` measures it), as (pixels, the
+    shift's length; degrees). ``valid`` leaves out frames whose motion was not measured."""
+    n = len(x_px)
+    if n < 3 or fps <= 0:
+        return 0.0, 0.0
+    keep = np.ones(n, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    sigma = high_pass_s * fps
+
+    def residual(p: FloatArray) -> FloatArray:
+        q = np.asarray(p, dtype=np.float64)
+        return np.asarray((q - gaussian_smooth(q, sigma))[keep], dtype=np.float64)
+
+    xy = math.hypot(robust_rms(residual(x_px)), robust_rms(residual(y_px)))
+    return xy, robust_rms(residual(angle_deg))
 
 
 def _bounded(measured: float, configured: float) -> float:

@@ -15,6 +15,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from stabcli.errors import OutputError
 from stabcli.io.files import describe_os_error, folder_lock, publish, refuse_special, temporary_path, text_output
 
@@ -73,13 +75,25 @@ def write_reports(folder: Path, reports: Sequence[tuple[str, str]]) -> list[Path
 def finite_or_null(obj: Any) -> Any:
     """``obj`` with every NaN or infinite float replaced by None: strict JSON has no NaN (a value that
     could not be computed, such as a fit's error with no fit, is ``null``)."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.ndarray):
+        return finite_or_null(obj.tolist())
     if isinstance(obj, dict):
         return {k: finite_or_null(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [finite_or_null(v) for v in obj]
     return obj
+
+
+def strict_json(document: Any, indent: int | None = None) -> str:
+    """``document`` as strict JSON text: non-finite numbers as ``null`` (``JSON.parse`` and
+    ``json.loads(..., parse_constant=...)`` refuse NaN), other values JSON cannot hold as text."""
+    return json.dumps(finite_or_null(document), indent=indent, default=str, allow_nan=False)
 
 
 def write_json(path: Path, document: Any) -> None:

@@ -22,6 +22,7 @@ import cv2
 
 from stabcli.errors import StabcliError, Terminated
 from stabcli.io.files import clean_stale_temporaries, read_small_text
+from stabcli.io.reports import strict_json
 from stabcli.jobs.prepare import check_batch, input_plan, prepare_job
 from stabcli.jobs.processes import TERMINATING_SIGNALS, frozen_for_fork, worker_init
 from stabcli.jobs.run import stabilize_file
@@ -51,12 +52,12 @@ class InputResult:
     def json_line(self) -> str:
         """The ``--json-lines`` record of this input."""
         if not self.ok:
-            return json.dumps({"input": self.input, "ok": False, "error": self.error})
+            return strict_json({"input": self.input, "ok": False, "error": self.error})
         if self.skipped_summary is not None:
-            return json.dumps({"input": self.input, "ok": True, "skipped": True, "summary": str(self.skipped_summary)})
+            return strict_json({"input": self.input, "ok": True, "skipped": True, "summary": str(self.skipped_summary)})
         s = self.summary
         assert s is not None
-        return json.dumps({
+        return strict_json({
             "input": self.input, "ok": True, "complete": s.complete, "frames": s.frames.total,
             "failed_frames": s.frames.failed, "crop_factor": s.crop_factor,
             "stabilized": s.outputs["stabilized"], "summary": s.outputs["summary"],

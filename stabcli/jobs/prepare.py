@@ -129,6 +129,8 @@ def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback |
                           identifier=None if identifier is None else identifier.identify)
         if log is not None:
             state = replace(state, log=_log_input(log, settings.controls), given_model=_given_model(spec, plan.auto))
+        if log is None and settings.controls.missing_log(video):
+            state = state.decide(warnings=state.decisions.warnings + (_missing_log_warning(video, settings),))
         state = _with_gyro(state, video, settings.gyro)
         if state.gyro is not None:
             preload_modules(GYRO_MODULES)
@@ -141,6 +143,17 @@ def prepare_job(video: Path, settings: RunSettings, progress: ProgressCallback |
                         output_file=settings.output_file)
 
 
+
+
+def _missing_log_warning(video: Path, settings: RunSettings) -> str:
+    """An input of a ``--controls-pattern`` batch without its log runs without commands; the log
+    options then do nothing, and the warning says which were given."""
+    unused = [flag for flag, given in (("--model", settings.model_path is not None and not is_auto_model(
+        settings.model_path)), ("--controls-offset", settings.controls.offset != 0.0),
+        ("--map", settings.controls.mapping is not None)) if given]
+    note = f" ({', '.join(unused)} not applied)" if unused else ""
+    return (f"no control log {settings.controls.log_path(video)} (from --controls-pattern): stabilized without "
+            f"commands{note}; --require-controls makes this an error")
 
 
 def _with_gyro(state: PlanState, video: Path, spec: str | Path) -> PlanState:

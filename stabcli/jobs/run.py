@@ -11,6 +11,7 @@ folder, renaming them all only when everything succeeded.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import time
 from collections import Counter
@@ -61,9 +62,10 @@ from stabcli.jobs.summary import (
     model_report,
     run_warnings,
     settings_report,
+    shake_before_after,
     versions,
 )
-from stabcli.types import Planes, ProgressCallback, Status
+from stabcli.types import Planes, ProgressCallback, Status, begin_pass
 
 
 def check_outputs(job: StabilizeJob, paths: OutputPaths) -> None:
@@ -87,6 +89,11 @@ class _Tally:
     frames: int = 0
     #: Each frame's crop zoom (a dynamic zoom's spread goes to the summary).
     zooms: list[float] = field(default_factory=list)
+    #: Each frame's measured path and the path shown (measured minus the correction): x, y px, angle deg;
+    #: and whether its motion was measured (the final line's shake before and after).
+    measured: list[tuple[float, float, float]] = field(default_factory=list)
+    shown: list[tuple[float, float, float]] = field(default_factory=list)
+    valid: list[bool] = field(default_factory=list)
     last_us: int = 0
     timings: dict[str, float] = field(default_factory=lambda: {
         "decode_s": 0.0, "analysis_s": 0.0, "warp_s": 0.0, "encode_s": 0.0, "side_by_side_s": 0.0})
@@ -210,6 +217,7 @@ def _encode_frames(job: StabilizeJob, reader: VideoReader, stab: FrameStepper, w
                    params: ParamsWriter, tally: _Tally, progress: ProgressCallback | None) -> None:
     """The per-frame loop: decode, step, warp, queue for encoding, record."""
     timings = tally.timings
+    begin_pass(progress, "encoding")
     t0 = time.perf_counter()
     for item in prefetched(reader.items(audio=True, data=bool(writers.data.copied))):
         if not isinstance(item, DecodedFrame):
@@ -237,6 +245,11 @@ def _encode_frames(job: StabilizeJob, reader: VideoReader, stab: FrameStepper, w
         tally.outside_log += int(job.controls is not None and not r.command_in_log)
         tally.bounded += int(r.bounded)
         tally.zooms.append(r.zoom)
+        acc, corr = r.accumulated, r.correction
+        tally.measured.append((acc.tx_px, acc.ty_px, math.degrees(acc.angle_rad)))
+        tally.shown.append((acc.tx_px - corr.tx_px, acc.ty_px - corr.ty_px,
+                            math.degrees(acc.angle_rad - corr.angle_rad)))
+        tally.valid.append(not r.status.failed)
         tally.frames += 1
         tally.last_us = item.timestamp_us
         if progress is not None:
@@ -356,6 +369,7 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
                   + log_warnings(job.controls, log_info) + list(decisions.warnings)),
         horizon={"mode": decisions.horizon.value, "how": decisions.horizon.reason},
         shake={**dict(decisions.shake.details), "how": decisions.shake.reason},
+        shake_before_after=shake_before_after(tally.measured, tally.shown, tally.valid, float(info.rate or 30)),
         rolling_shutter={**dict(decisions.rolling_shutter.details), "how": decisions.rolling_shutter.reason},
         noise=dict(decisions.noise.value),
         gyro=dict(decisions.gyro.value) if decisions.gyro.value.get("used") is not None else None,

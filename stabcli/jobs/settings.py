@@ -87,6 +87,9 @@ class ControlsOptions:
         MCAP/bag topic and the ``--map`` spec (its log items).
     log : int or None
         The log of a file holding several (``--log N``, blackbox), from 1.
+    require : bool
+        ``--require-controls``: an input whose pattern log is missing fails (else it runs without
+        commands, with a warning).
     """
 
     path: Path | None = None
@@ -96,6 +99,7 @@ class ControlsOptions:
     topic: str = "/cmd_vel"
     mapping: str | None = None
     log: int | None = None
+    require: bool = False
 
     @property
     def given(self) -> bool:
@@ -107,11 +111,20 @@ class ControlsOptions:
         return self.path if self.pattern is None else pattern_path(self.pattern, video)
 
     def log_for(self, video: Path) -> Path | None:
-        """The control log of ``video`` (None: no commands)."""
+        """The control log of ``video`` (None: no commands, also when the pattern's log is missing and
+        logs are not required: :meth:`missing_log` says so)."""
         log = self.log_path(video)
-        if self.pattern is not None and log is not None and not log.exists():
-            raise ControlLogError(f"{log}: no such control log (from --controls-pattern for {video})")
+        if self.missing_log(video):
+            if self.require:
+                raise ControlLogError(f"{log}: no such control log (from --controls-pattern for {video}; "
+                                      f"--require-controls)")
+            return None
         return log
+
+    def missing_log(self, video: Path) -> bool:
+        """Whether ``--controls-pattern`` names a log for ``video`` that does not exist."""
+        log = self.log_path(video)
+        return self.pattern is not None and log is not None and not log.exists()
 
 
 @dataclass(frozen=True)

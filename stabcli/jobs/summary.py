@@ -67,6 +67,8 @@ class Summary:
     timings: dict[str, float]
     #: ``--gyro``: source, sync, calibration and fusion (None: no gyro asked for).
     gyro: dict[str, Any] | None = None
+    #: The shake of the measured path and of the path shown (:func:`shake_before_after`).
+    shake_before_after: dict[str, Any] | None = None
     output_bytes: dict[str, int | None] | None = None
 
     def to_json(self) -> dict[str, Any]:
@@ -82,21 +84,22 @@ class Summary:
         return not self.complete or (self.controls or {}).get("complete") is False
 
     def final_line(self) -> str:
-        """The CLI's line for a finished input: frames, failures, the crop and ``--model auto``'s choice."""
-        auto = self.model.get("auto")
-        line = (f"{self.input}: {self.frames.total} frames, {self.frames.failed} failed, "
-                f"{zoom_words(self.crop_factor, self.crop.get('dynamic'))} -> {self.outputs['stabilized']}")
-        synced = sync_words(self.controls)
+        """The CLI's line for a finished input: frames, failures, the shake before and after, the crop, the
+        model used (``--model auto``'s choice), the offset and its source, the gyro."""
+        line = f"{self.input}: {self.frames.total} frames, {self.frames.failed} failed, "
+        if self.shake_before_after:
+            b, a = self.shake_before_after["input"], self.shake_before_after["output"]
+            line += (f"shake {b['xy_px']:.2f} px {b['angle_deg']:.2f} deg -> "
+                     f"{a['xy_px']:.2f} px {a['angle_deg']:.2f} deg, ")
+        line += f"{zoom_words(self.crop_factor, self.crop.get('dynamic'))} -> {self.outputs['stabilized']}"
+        line += f"; {model_words(self.model, self.controls)}"
+        synced = sync_words(self.controls) or offset_words(self.controls)
         if synced:
             line += f"; {synced}"
         if self.gyro and self.gyro.get("used"):
             cal = self.gyro.get("calibration") or {}
             line += (f"; gyro fused ({cal.get('orientation')}, uptilt {cal.get('uptilt_deg')} deg, "
                      f"focal {cal.get('focal_px')} px, validated correlation {cal.get('correlation')})")
-        if auto:
-            from stabcli.intention.auto import auto_line
-
-            line += f"; {auto_line(auto)}"
         return line
 
     def warning_lines(self) -> list[str]:
@@ -109,6 +112,44 @@ class Summary:
             out.append(f"warning: {self.frames.commands_outside_log} frames outside the control log used zero "
                        f"commands")
         return out
+
+
+def model_words(model: dict[str, Any], controls: dict[str, Any] | None) -> str:
+    """The model for the final line: ``--model auto``'s choice per channel, ``model fpv (generic acro FPV,
+    not identified)``, ``model my_quad.json``, or ``no commands``."""
+    if controls is None:
+        return "no commands"
+    auto = model.get("auto")
+    if auto:
+        from stabcli.intention.auto import auto_line
+
+        return auto_line(auto)
+    return f"model {model.get('source')}"
+
+
+def offset_words(controls: dict[str, Any] | None) -> str:
+    """An offset that was not searched for, for the final line: ``offset +0.000 s (given)``."""
+    if not controls or controls.get("offset_s") is None:
+        return ""
+    return f"offset {controls['offset_s']:+.3f} s ({controls.get('offset_method', 'given')})"
+
+
+def shake_before_after(measured: list[tuple[float, float, float]], shown: list[tuple[float, float, float]],
+                       valid: list[bool], fps: float) -> dict[str, Any]:
+    """The summary's ``shake_before_after``: the shake (:func:`~stabcli.intention.noise.path_shake`: the
+    high-passed path's robust RMS, px and degrees) of the measured camera path and of the path the output
+    shows (measured minus the correction), over the frames whose motion was measured."""
+    from stabcli.intention.noise import HIGH_PASS_S, path_shake
+
+    m, o = np.asarray(measured, dtype=np.float64).reshape(-1, 3), np.asarray(shown, dtype=np.float64).reshape(-1, 3)
+    ok = np.asarray(valid, dtype=bool)
+    before = path_shake(m[:, 0], m[:, 1], m[:, 2], fps, ok)
+    after = path_shake(o[:, 0], o[:, 1], o[:, 2], fps, ok)
+    return {"input": {"xy_px": round(before[0], 4), "angle_deg": round(before[1], 4)},
+            "output": {"xy_px": round(after[0], 4), "angle_deg": round(after[1], 4)},
+            "how": f"robust RMS of the path minus its {HIGH_PASS_S:.2f} s Gaussian smoothing (x and y together, "
+                   f"px; roll, degrees), measured path (input) and path shown (output: measured minus the "
+                   f"correction), frames whose motion was measured"}
 
 
 def sync_words(controls: dict[str, Any] | None) -> str:

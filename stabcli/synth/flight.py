@@ -28,7 +28,6 @@ same jitter whatever the commands are.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
 from collections.abc import Callable
@@ -40,6 +39,7 @@ from stabcli.errors import OutputError
 from stabcli.intention.vehicle import VehicleModel
 from stabcli.io.files import describe_os_error, folder_lock, publish, temporary_path, text_output
 from stabcli.io.models import synthetic_vehicle
+from stabcli.io.reports import strict_json
 from stabcli.io.videowriter import VideoWriter
 from stabcli.synth.config import SynthConfig
 from stabcli.synth.fclog import FcLogConfig, check_fc_log, fc_log_json, simulate_fc_log
@@ -157,7 +157,7 @@ def _write_metadata(path: Path, cfg: SynthConfig, model: VehicleModel, fc_log: d
     if fc_log is not None:
         doc["fc_log"] = fc_log
     with text_output(path) as fh:
-        fh.write(json.dumps(doc, indent=2) + "\n")
+        fh.write(strict_json(doc, indent=2) + "\n")
 
 
 def _fc_log_steps(cfg: SynthConfig, truth: FlightTruth, model: VehicleModel, fc_log: FcLogConfig | None,
