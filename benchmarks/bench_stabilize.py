@@ -32,7 +32,13 @@ of ``--repeat`` runs each: with ``controls.csv``, without and with ``--gyro fc_l
 file read and synced over the whole log), and with the log itself as ``--controls``
 (``--controls-offset auto``, synced by its gyro), without and with ``--gyro auto`` (the FPV case).
 
-Usage: ``python benchmarks/bench_stabilize.py [--workdir DIR] [--repeat N] [--gyro]``.
+With ``--resolutions 720p30,1080p60,2160p30`` only issue 31's ratios are measured, at each of those
+sizes and rates (10, 5 and 3 s flights unless ``NAME=SECONDS``): one pass (``--crop fixed --model
+default --no-side-by-side``: no analysis pass, no identification), the defaults without and with the
+side-by-side video, against their limits 1.15, 1.30 and 1.40; ``--model auto``'s identification
+(``timings.model_auto_s``) over the transcode; and seconds per second of video.
+
+Usage: ``python benchmarks/bench_stabilize.py [--workdir DIR] [--repeat N] [--gyro] [--resolutions ...]``.
 Prints a table and writes ``bench_stabilize.json`` in the work dir.
 """
 
@@ -151,10 +157,11 @@ def analysis_fps(flight: Path) -> float:
     return len(frames) / (time.perf_counter() - t)
 
 
-def synth(d: Path, seconds: float, width: int = 1280, height: int = 720, seed: int = 11, *extra: str) -> Path:
+def synth(d: Path, seconds: float, width: int = 1280, height: int = 720, seed: int = 11, *extra: str,
+          fps: float = 30.0) -> Path:
     if not (d / "flight.mp4").exists():
         subprocess.run([PY, "-m", "stabcli", "synth", str(d), "--seconds", str(seconds), "--width", str(width),
-                        "--height", str(height), "--fps", "30", "--seed", str(seed), "-q", *extra], check=True)
+                        "--height", str(height), "--fps", str(fps), "--seed", str(seed), "-q", *extra], check=True)
     return d
 
 
@@ -209,6 +216,56 @@ def ratios(flight: Path, work: Path, repeat: int) -> dict[str, object]:
     return out
 
 
+#: ``--resolutions``: name -> (width, height, fps, default seconds).
+RESOLUTIONS = {"720p30": (1280, 720, 30.0, 10.0), "1080p60": (1920, 1080, 60.0, 5.0), "2160p30": (3840, 2160, 30.0, 3.0)}
+#: Issue 31's three configurations: one pass (a fixed crop, a model file: no identification, no
+#: analysis pass), the defaults without and with the side-by-side video.
+TARGETS: dict[str, tuple[str, ...]] = {
+    "one_pass": ("--crop", "fixed", "--model", "default", "--no-side-by-side"),
+    "defaults_no_side_by_side": ("--no-side-by-side",),
+    "defaults": (),
+}
+LIMITS = {"one_pass": 1.15, "defaults_no_side_by_side": 1.30, "defaults": 1.40}
+
+
+def resolution_ratios(work: Path, names: list[str], repeat: int, seconds: dict[str, float]) -> dict[str, object]:
+    """Issue 31's ratios at each resolution: wall time over the transcode's, alternating, medians of
+    ``repeat``; and ``--model auto``'s identification (``timings.model_auto_s``) over the transcode."""
+    out: dict[str, object] = {}
+    for name in names:
+        w, h, fps, default_s = RESOLUTIONS[name]
+        secs = seconds.get(name, default_s)
+        flight = synth(work / f"flight_{name}_{secs:g}s", secs, w, h, 11, fps=fps)
+        runs: dict[str, list[float]] = {"reference": [], **{k: [] for k in TARGETS}}
+        identify: list[float] = []
+        analysis: list[float] = []
+        for _ in range(repeat):
+            runs["reference"].append(timed(reference_cmd(flight / "flight.mp4", work / f"reference_{name}.mp4")))
+            for config, extra in TARGETS.items():
+                dst = work / f"out_{name}_{config}"
+                runs[config].append(timed(stabilize_cmd(flight, dst, *extra)))
+                timings = json.loads((dst / "flight.summary.json").read_text())["timings"]
+                if "model_auto_s" in timings:
+                    identify.append(float(timings["model_auto_s"]))
+                    analysis.append(float(timings.get("analysis_pass_s", float("nan"))))
+        med = {k: statistics.median(v) for k, v in runs.items()}
+        ref = med["reference"]
+        row: dict[str, object] = {"seconds": secs, "size": f"{w}x{h}", "fps": fps, "reference_s": round(ref, 3)}
+        for config in TARGETS:
+            row[f"{config}_s"] = round(med[config], 3)
+            row[f"ratio_{config}"] = round(med[config] / ref, 3)
+            row[f"met_{config}"] = med[config] / ref <= LIMITS[config]
+        if identify:
+            row["model_auto_s"] = round(statistics.median(identify), 3)
+            row["ratio_model_auto"] = round(statistics.median(identify) / ref, 3)
+            row["analysis_pass_s"] = round(statistics.median(analysis), 3)
+        row["seconds_per_video_second"] = {k: round(med[k] / secs, 2) for k in ("reference", *TARGETS)}
+        row["runs_s"] = {k: [round(x, 3) for x in v] for k, v in runs.items()}
+        out[name] = row
+        print(json.dumps({name: row}), flush=True)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--workdir", type=Path, default=None)
@@ -219,9 +276,24 @@ def main() -> None:
     ap.add_argument("--skip-jobs", action="store_true", help="skip the --jobs 1/2 throughput runs")
     ap.add_argument("--gyro", action="store_true", help="measure only what --gyro adds to a 720p run")
     ap.add_argument("--gyro-seconds", type=float, default=10.0, help="length of --gyro's flight")
+    ap.add_argument("--resolutions", default=None,
+                    help="measure only issue 31's ratios at these resolutions (comma-separated: "
+                         f"{', '.join(RESOLUTIONS)}; NAME=SECONDS for another length)")
     args = ap.parse_args()
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench_stabilize_"))
     work.mkdir(parents=True, exist_ok=True)
+    if args.resolutions:
+        names, secs = [], {}
+        for item in args.resolutions.split(","):
+            name, _, length = item.partition("=")
+            names.append(name)
+            if length:
+                secs[name] = float(length)
+        res31 = {"cpus": os.cpu_count(), "reference": "ffmpeg CLI" if shutil.which("ffmpeg") else "PyAV transcode",
+                 "limits": LIMITS, **resolution_ratios(work, names, args.repeat, secs)}
+        print(json.dumps(res31, indent=2))
+        (work / "bench_stabilize_resolutions.json").write_text(json.dumps(res31, indent=2) + "\n")
+        return
     if args.gyro:
         out = gyro_cost(work, args.repeat, args.gyro_seconds)
         print(json.dumps(out, indent=2))

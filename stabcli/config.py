@@ -431,6 +431,10 @@ class StabilizerConfig:
         return asdict(self)
 
 
+#: The widest half of the default side-by-side video, pixels (:meth:`EncoderConfig.side_by_side_scale_for`).
+SIDE_BY_SIDE_HALF_WIDTH = 640
+
+
 @dataclass(frozen=True)
 class EncoderConfig:
     """Video output settings.
@@ -444,8 +448,10 @@ class EncoderConfig:
     preset : str
         Encoder preset (x264/x265).
     side_by_side : bool
-    side_by_side_scale : float
-        Size of each half of the comparison video relative to the input.
+    side_by_side_scale : float or None
+        Size of each half of the comparison video relative to the input
+        (None: :meth:`side_by_side_scale_for`'s 0.5, at most
+        :data:`SIDE_BY_SIDE_HALF_WIDTH` pixels wide).
     side_by_side_preset : str
         Encoder preset of the side-by-side video (a comparison to look at:
         a fast preset keeps its cost small, see the speed section of docs/results.md).
@@ -464,7 +470,7 @@ class EncoderConfig:
     crf: int = 18
     preset: str = "medium"
     side_by_side: bool = True
-    side_by_side_scale: float = 0.5
+    side_by_side_scale: float | None = None
     side_by_side_preset: str = "superfast"
     side_by_side_crf: int = 20
     output_format: str = "mp4"
@@ -478,5 +484,13 @@ class EncoderConfig:
             raise ConfigError("crf must be in [0, 63]")
         if not 0 <= self.side_by_side_crf <= 63:
             raise ConfigError("side-by-side crf must be in [0, 63]")
-        if not 0.1 <= self.side_by_side_scale <= 1.0:
+        if self.side_by_side_scale is not None and not 0.1 <= self.side_by_side_scale <= 1.0:
             raise ConfigError("side-by-side scale must be in [0.1, 1]")
+
+    def side_by_side_scale_for(self, width: int) -> float:
+        """Each half's scale for an input ``width`` pixels wide: the one given, else 0.5 but at most
+        :data:`SIDE_BY_SIDE_HALF_WIDTH` pixels per half (a comparison at 1080p or 4K need not cost more
+        than at 720p: it is a preview, encoded on the cores the stabilized video needs)."""
+        if self.side_by_side_scale is not None:
+            return self.side_by_side_scale
+        return max(0.1, min(0.5, SIDE_BY_SIDE_HALF_WIDTH / max(1, width)))

@@ -52,7 +52,7 @@ def test_compensation_encoder_and_stabilizer_defaults() -> None:
         "interpolation": "cubic", "zoom_window_s": 2.0,
     }
     assert dataclasses.asdict(EncoderConfig()) == {
-        "codec": "libx264", "crf": 18, "preset": "medium", "side_by_side": True, "side_by_side_scale": 0.5,
+        "codec": "libx264", "crf": 18, "preset": "medium", "side_by_side": True, "side_by_side_scale": None,
         "side_by_side_preset": "superfast", "side_by_side_crf": 20, "output_format": "mp4", "pix_fmt": None,
         "data_streams": True,
     }
@@ -236,6 +236,9 @@ def test_encoder_errors(kwargs: dict[str, object], message: str) -> None:
 def test_encoder_limits_are_inclusive() -> None:
     assert [EncoderConfig(crf=c).crf for c in (0, 63)] == [0, 63]
     assert [EncoderConfig(side_by_side_scale=s).side_by_side_scale for s in (0.1, 1.0)] == [0.1, 1.0]
+    # The default: half size, at most 640 px per half; a given scale is kept at any size.
+    assert [EncoderConfig().side_by_side_scale_for(w) for w in (640, 1280, 1920, 3840)] == [0.5, 0.5, 1 / 3, 1 / 6]
+    assert EncoderConfig(side_by_side_scale=0.5).side_by_side_scale_for(3840) == 0.5
 
 
 def test_stabilizer_failure_policy_error() -> None:

@@ -390,7 +390,9 @@ def identify(state: PlanState) -> PlanState:
         from stabcli.intention.auto import self_identify  # scipy.optimize: only when asked for
 
         auto = self_identify(track, str(state.video), mapping=dict(state.channels) if state.channels else None)
-    seconds = time.perf_counter() - t0 + state.measurement.seconds
+    # The identification's own time: the analysis pass it reads is shared with sync, noise, horizon and
+    # the fitted crop (summary timings.analysis_pass_s).
+    seconds = time.perf_counter() - t0
     warnings = () if not auto.error else (
         f"--model auto: the flight could not be identified ({auto.error}); every channel ran the no-command filter",)
     model = Decided(auto.model, AUTO_SOURCE if auto.model is not None else AUTO_NONE_SOURCE)

@@ -330,7 +330,8 @@ encoder_options = bundle("encoder", [
     click.option("--side-by-side/--no-side-by-side", default=_d_enc.side_by_side, show_default=True,
                  help="Also write <stem>.side_by_side.mp4 (original | stabilized)."),
     click.option("--side-by-side-scale", type=FiniteFloatRange(0.1, 1.0), default=_d_enc.side_by_side_scale,
-                 show_default=True, help="Size of each half of the side-by-side video relative to the input."),
+                 help="Size of each half of the side-by-side video relative to the input [default: 0.5, at most "
+                      "640 px wide per half: a 1080p or 4K comparison costs what a 720p one does]."),
     click.option("--side-by-side-preset", default=_d_enc.side_by_side_preset, show_default=True,
                  help="Encoder preset of the side-by-side video (a fast one keeps its cost small)."),
     click.option("--side-by-side-crf", type=click.IntRange(0, 63), default=_d_enc.side_by_side_crf,

@@ -235,7 +235,7 @@ def _check_encoder(video: Path, encoder: EncoderConfig) -> None:
     if encoder.side_by_side:
         from stabcli.compensation.compositing import side_by_side_size
 
-        sw, sh = side_by_side_size(w, h, encoder.side_by_side_scale)
+        sw, sh = side_by_side_size(w, h, encoder.side_by_side_scale_for(w))
         sbs_fmt = output_pix_fmt(encoder.codec, 8)
         problem = check_encoder(encoder.codec, encoder.output_format, sbs_fmt, sw, sh,
                                 encoder_options(encoder.codec, encoder.side_by_side_crf, encoder.side_by_side_preset,

@@ -121,7 +121,7 @@ class _Writers:
         self.all.append(self.main)
         self.sbs: VideoWriter | None = None
         if enc.side_by_side:
-            sw, sh = side_by_side_size(w, h, enc.side_by_side_scale)
+            sw, sh = side_by_side_size(w, h, enc.side_by_side_scale_for(w))
             # The comparison: audio and metadata, no telemetry (it shows two cameras), 8 bits.
             self.sbs = VideoWriter(paths.side_by_side, sw, sh, info.time_base, info.rate, enc.codec,
                                    enc.side_by_side_crf, enc.side_by_side_preset,
@@ -129,7 +129,7 @@ class _Writers:
                                    rotation_deg=info.rotation_deg, color=info.color,
                                    output_format=enc.output_format, pix_fmt=output_pix_fmt(enc.codec, 8))
             self.all.append(self.sbs)
-        self._scale = enc.side_by_side_scale
+        self._scale = enc.side_by_side_scale_for(w)
         self._tally = tally
         # One thread per encoder: the side-by-side (its compositing and its
         # encoder) never holds up the stabilized video's encoder, and each
@@ -283,8 +283,10 @@ def _run_job(job: StabilizeJob, paths: OutputPaths, progress: ProgressCallback |
     try:
         with VideoReader(job.video) as reader:
             info = reader.info
+            t_plan = time.perf_counter()
             decisions, stepper = finish(replace(job.plan, progress=progress), info.out_width, info.out_height,
                                         info.nominal_dt_s)
+            tally.timings["plan_s"] = time.perf_counter() - t_plan
             writers = _Writers(job, paths, reader, tally)
             offset = decisions.offset
             with text_output(tmp_params) as fh:
@@ -379,7 +381,8 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
         timings={k: round(v, 3) for k, v in tally.timings.items()} | {
             "total_s": round(elapsed, 3),
             "frames_per_s": round(n / max(1e-9, elapsed), 2),
-        } | ({"model_auto_s": round(job.plan.model_auto_s, 3)} if decisions.auto is not None else {}),
+        } | ({"model_auto_s": round(job.plan.model_auto_s, 3)} if decisions.auto is not None else {})
+          | ({"analysis_pass_s": round(job.plan.measurement.seconds, 3)} if job.plan.measurement is not None else {}),
     )
 
 
