@@ -33,7 +33,8 @@ file read and synced over the whole log), and with the log itself as ``--control
 (``--controls-offset auto``, synced by its gyro), without and with ``--gyro auto`` (the FPV case).
 
 With ``--resolutions 720p30,1080p60,2160p30`` only issue 31's ratios are measured, at each of those
-sizes and rates (10, 5 and 3 s flights unless ``NAME=SECONDS``): one pass (``--crop fixed --model
+sizes and rates (10, 5 and 3 s flights unless ``NAME=SECONDS``; identification needs 8 s), against
+the ffmpeg CLI's transcode and the same transcode through PyAV (stabcli's own libx264 build): one pass (``--crop fixed --model
 default --no-side-by-side``: no analysis pass, no identification), the defaults without and with the
 side-by-side video, against their limits 1.15, 1.30 and 1.40; ``--model auto``'s identification
 (``timings.model_auto_s``) over the transcode; and seconds per second of video.
@@ -236,11 +237,14 @@ def resolution_ratios(work: Path, names: list[str], repeat: int, seconds: dict[s
         w, h, fps, default_s = RESOLUTIONS[name]
         secs = seconds.get(name, default_s)
         flight = synth(work / f"flight_{name}_{secs:g}s", secs, w, h, 11, fps=fps)
-        runs: dict[str, list[float]] = {"reference": [], **{k: [] for k in TARGETS}}
+        runs: dict[str, list[float]] = {"reference": [], "reference_pyav": [], **{k: [] for k in TARGETS}}
         identify: list[float] = []
         analysis: list[float] = []
         for _ in range(repeat):
             runs["reference"].append(timed(reference_cmd(flight / "flight.mp4", work / f"reference_{name}.mp4")))
+            # The same transcode through PyAV: the libx264 build stabcli itself encodes with.
+            runs["reference_pyav"].append(timed([PY, "-c", _PYAV_TRANSCODE, str(flight / "flight.mp4"),
+                                                 str(work / f"reference_pyav_{name}.mp4")]))
             for config, extra in TARGETS.items():
                 dst = work / f"out_{name}_{config}"
                 runs[config].append(timed(stabilize_cmd(flight, dst, *extra)))
@@ -250,16 +254,18 @@ def resolution_ratios(work: Path, names: list[str], repeat: int, seconds: dict[s
                     analysis.append(float(timings.get("analysis_pass_s", float("nan"))))
         med = {k: statistics.median(v) for k, v in runs.items()}
         ref = med["reference"]
-        row: dict[str, object] = {"seconds": secs, "size": f"{w}x{h}", "fps": fps, "reference_s": round(ref, 3)}
+        row: dict[str, object] = {"seconds": secs, "size": f"{w}x{h}", "fps": fps, "reference_s": round(ref, 3),
+                                  "reference_pyav_s": round(med["reference_pyav"], 3)}
         for config in TARGETS:
             row[f"{config}_s"] = round(med[config], 3)
             row[f"ratio_{config}"] = round(med[config] / ref, 3)
+            row[f"ratio_pyav_{config}"] = round(med[config] / med["reference_pyav"], 3)
             row[f"met_{config}"] = med[config] / ref <= LIMITS[config]
         if identify:
             row["model_auto_s"] = round(statistics.median(identify), 3)
             row["ratio_model_auto"] = round(statistics.median(identify) / ref, 3)
             row["analysis_pass_s"] = round(statistics.median(analysis), 3)
-        row["seconds_per_video_second"] = {k: round(med[k] / secs, 2) for k in ("reference", *TARGETS)}
+        row["seconds_per_video_second"] = {k: round(med[k] / secs, 2) for k in ("reference", "reference_pyav", *TARGETS)}
         row["runs_s"] = {k: [round(x, 3) for x in v] for k, v in runs.items()}
         out[name] = row
         print(json.dumps({name: row}), flush=True)

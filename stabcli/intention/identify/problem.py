@@ -42,20 +42,38 @@ def log_samples(log: MotionTrack) -> tuple[Array, Array]:
 
 
 @functools.lru_cache(maxsize=32)
-def _butter2(cutoff_hz: float, fps: float) -> tuple[Array, Array]:
-    """The second-order Butterworth low-pass of :func:`lowpass` (designed once per rate: a fit filters thousands of times)."""
+def _butter2(cutoff_hz: float, fps: float) -> tuple[Array, Array, Array]:
+    """The second-order Butterworth low-pass of :func:`lowpass` and its steady-state initial conditions
+    (designed once per rate: a fit filters thousands of times, and ``filtfilt`` solves for the initial
+    conditions on every call: a fifth of an identification's time)."""
     from scipy import signal  # scipy on first use: a parent that only reads the results need not import it
 
     b, a = signal.butter(2, min(cutoff_hz, 0.4 * fps) / (0.5 * fps))
-    return np.asarray(b, dtype=np.float64), np.asarray(a, dtype=np.float64)
+    zi = signal.lfilter_zi(b, a)
+    return (np.asarray(b, dtype=np.float64), np.asarray(a, dtype=np.float64), np.asarray(zi, dtype=np.float64))
+
+
+#: ``scipy.signal.filtfilt``'s default padding for a second-order filter: ``3 * max(len(a), len(b))``.
+_PADLEN = 9
 
 
 def lowpass(x: Array, fps: float, cutoff_hz: float = 2.0) -> Array:
-    """``x`` through the zero-phase (forward and backward) second-order Butterworth low-pass at ``cutoff_hz``."""
-    b, a = _butter2(float(cutoff_hz), float(fps))
+    """``x`` through the zero-phase (forward and backward) second-order Butterworth low-pass at ``cutoff_hz``.
+
+    The same result as ``scipy.signal.filtfilt(b, a, x)`` (odd extension by its default pad length, each
+    direction started in the steady state of its first sample), with the initial conditions computed
+    once per filter.
+    """
+    b, a, zi = _butter2(float(cutoff_hz), float(fps))
     from scipy import signal
 
-    return np.asarray(signal.filtfilt(b, a, x), dtype=np.float64)
+    x = np.asarray(x, dtype=np.float64)
+    if len(x) <= _PADLEN:
+        return np.asarray(signal.filtfilt(b, a, x), dtype=np.float64)  # filtfilt's own short-signal handling
+    ext = np.concatenate([2.0 * x[0] - x[_PADLEN:0:-1], x, 2.0 * x[-1] - x[-2:-_PADLEN - 2:-1]])
+    forward, _ = signal.lfilter(b, a, ext, zi=zi * ext[0])
+    backward, _ = signal.lfilter(b, a, forward[::-1], zi=zi * forward[-1])
+    return np.asarray(backward[::-1][_PADLEN:-_PADLEN], dtype=np.float64)
 
 
 class Packed:
