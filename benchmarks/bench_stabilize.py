@@ -229,15 +229,20 @@ TARGETS: dict[str, tuple[str, ...]] = {
 LIMITS = {"one_pass": 1.15, "defaults_no_side_by_side": 1.30, "defaults": 1.40}
 
 
-def resolution_ratios(work: Path, names: list[str], repeat: int, seconds: dict[str, float]) -> dict[str, object]:
+def resolution_ratios(work: Path, names: list[str], repeat: int, seconds: dict[str, float],
+                      linear: bool = False) -> dict[str, object]:
     """Issue 31's ratios at each resolution: wall time over the transcode's, alternating, medians of
-    ``repeat``; and ``--model auto``'s identification (``timings.model_auto_s``) over the transcode."""
+    ``repeat``; and ``--model auto``'s identification (``timings.model_auto_s``) over the transcode.
+    ``linear``: also the one pass with ``--interpolation linear`` (the bilinear warp's saving)."""
     out: dict[str, object] = {}
+    configs = dict(TARGETS)
+    if linear:
+        configs["one_pass_linear"] = (*TARGETS["one_pass"], "--interpolation", "linear")
     for name in names:
         w, h, fps, default_s = RESOLUTIONS[name]
         secs = seconds.get(name, default_s)
         flight = synth(work / f"flight_{name}_{secs:g}s", secs, w, h, 11, fps=fps)
-        runs: dict[str, list[float]] = {"reference": [], "reference_pyav": [], **{k: [] for k in TARGETS}}
+        runs: dict[str, list[float]] = {"reference": [], "reference_pyav": [], **{k: [] for k in configs}}
         identify: list[float] = []
         analysis: list[float] = []
         for _ in range(repeat):
@@ -245,7 +250,7 @@ def resolution_ratios(work: Path, names: list[str], repeat: int, seconds: dict[s
             # The same transcode through PyAV: the libx264 build stabcli itself encodes with.
             runs["reference_pyav"].append(timed([PY, "-c", _PYAV_TRANSCODE, str(flight / "flight.mp4"),
                                                  str(work / f"reference_pyav_{name}.mp4")]))
-            for config, extra in TARGETS.items():
+            for config, extra in configs.items():
                 dst = work / f"out_{name}_{config}"
                 runs[config].append(timed(stabilize_cmd(flight, dst, *extra)))
                 timings = json.loads((dst / "flight.summary.json").read_text())["timings"]
@@ -256,16 +261,16 @@ def resolution_ratios(work: Path, names: list[str], repeat: int, seconds: dict[s
         ref = med["reference"]
         row: dict[str, object] = {"seconds": secs, "size": f"{w}x{h}", "fps": fps, "reference_s": round(ref, 3),
                                   "reference_pyav_s": round(med["reference_pyav"], 3)}
-        for config in TARGETS:
+        for config in configs:
             row[f"{config}_s"] = round(med[config], 3)
             row[f"ratio_{config}"] = round(med[config] / ref, 3)
             row[f"ratio_pyav_{config}"] = round(med[config] / med["reference_pyav"], 3)
-            row[f"met_{config}"] = med[config] / ref <= LIMITS[config]
+            row[f"met_{config}"] = med[config] / ref <= LIMITS[config.removesuffix("_linear")]
         if identify:
             row["model_auto_s"] = round(statistics.median(identify), 3)
             row["ratio_model_auto"] = round(statistics.median(identify) / ref, 3)
             row["analysis_pass_s"] = round(statistics.median(analysis), 3)
-        row["seconds_per_video_second"] = {k: round(med[k] / secs, 2) for k in ("reference", "reference_pyav", *TARGETS)}
+        row["seconds_per_video_second"] = {k: round(med[k] / secs, 2) for k in ("reference", "reference_pyav", *configs)}
         row["runs_s"] = {k: [round(x, 3) for x in v] for k, v in runs.items()}
         out[name] = row
         print(json.dumps({name: row}), flush=True)
@@ -282,6 +287,8 @@ def main() -> None:
     ap.add_argument("--skip-jobs", action="store_true", help="skip the --jobs 1/2 throughput runs")
     ap.add_argument("--gyro", action="store_true", help="measure only what --gyro adds to a 720p run")
     ap.add_argument("--gyro-seconds", type=float, default=10.0, help="length of --gyro's flight")
+    ap.add_argument("--linear", action="store_true",
+                    help="with --resolutions: also the one pass with --interpolation linear")
     ap.add_argument("--resolutions", default=None,
                     help="measure only issue 31's ratios at these resolutions (comma-separated: "
                          f"{', '.join(RESOLUTIONS)}; NAME=SECONDS for another length)")
@@ -296,7 +303,7 @@ def main() -> None:
             if length:
                 secs[name] = float(length)
         res31 = {"cpus": os.cpu_count(), "reference": "ffmpeg CLI" if shutil.which("ffmpeg") else "PyAV transcode",
-                 "limits": LIMITS, **resolution_ratios(work, names, args.repeat, secs)}
+                 "limits": LIMITS, **resolution_ratios(work, names, args.repeat, secs, args.linear)}
         print(json.dumps(res31, indent=2))
         (work / "bench_stabilize_resolutions.json").write_text(json.dumps(res31, indent=2) + "\n")
         return

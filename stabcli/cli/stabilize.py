@@ -80,10 +80,12 @@ def stabilize(videos: tuple[Path, ...], commands: Commands, require_controls: bo
               encoder: EncoderConfig, output: OutputOptions) -> None:
     """Stabilize each VIDEO, using the pilot's commands when --controls (or --controls-pattern) is given.
 
-    Writes <stem>.stabilized.mp4 (same frame count and timestamps, audio
-    copied), <stem>.side_by_side.mp4, <stem>.params.csv (one row per frame) and
-    <stem>.summary.json into --output-dir. With several inputs, a failing one
-    does not stop the others; the exit code is 1 if any failed.
+    Writes <stem>.stabilized.mp4 (same frame count and timestamps; audio, data
+    streams such as GoPro's GPMF, metadata and colour tags copied),
+    <stem>.side_by_side.mp4, <stem>.params.csv (one row per frame) and
+    <stem>.summary.json into --output-dir (or, for one input, -o NAME.mov: the
+    video NAME.mov and NAME.params.csv, ... beside it). With several inputs, a
+    failing one does not stop the others; the exit code is 1 if any failed.
     """
     from stabcli.io.stdout import StdoutLines
     from stabcli.jobs.batch import InputResult, stabilize_batch
