@@ -211,3 +211,18 @@ def test_encoder_logs_stay_off_the_terminal_unless_asked(tmp_path: Path) -> None
                           timeout=120)
     assert loud.returncode == 0, loud.stderr
     assert "x265 [info]" in loud.stderr
+
+
+class _Stream:
+    def __init__(self, index: int, handler: str) -> None:
+        self.index, self.name, self.type, self.metadata = index, "bin_data", "data", {"handler_name": handler}
+
+
+def test_a_data_stream_without_packets_is_reported_left_out() -> None:
+    from stabcli.io.containers import DataStreamChoice
+
+    met, sos = _Stream(3, "GoPro MET"), _Stream(4, "GoPro SOS")
+    choice = DataStreamChoice((met, sos), ())
+    assert choice.report({3: 11}) == {"copied": ["#3 GoPro MET"], "left_out": [
+        {"stream": "#4 GoPro SOS", "why": "no packet to copy (FFmpeg reads none from it)"}]}
+    assert choice.report()["copied"] == ["#3 GoPro MET", "#4 GoPro SOS"]

@@ -293,10 +293,16 @@ class DataStreamChoice:
     copied: tuple[Any, ...]
     left_out: tuple[tuple[str, str], ...]
 
-    def report(self) -> dict[str, Any]:
-        """The summary's ``video.data_streams``."""
-        return {"copied": [describe_stream(s) for s in self.copied],
-                "left_out": [{"stream": name, "why": why} for name, why in self.left_out]}
+    def report(self, packets: dict[int, int] | None = None) -> dict[str, Any]:
+        """The summary's ``video.data_streams``; with ``packets`` (the packets muxed per input stream
+        index), a stream FFmpeg read no packet from is left out, not copied (GoPro's ``SOS`` track:
+        its samples have no codec FFmpeg knows, so only its header would be written)."""
+        copied = [s for s in self.copied if packets is None or packets.get(s.index, 0) > 0]
+        empty = [s for s in self.copied if s not in copied]
+        return {"copied": [describe_stream(s) for s in copied],
+                "left_out": [{"stream": name, "why": why} for name, why in self.left_out]
+                + [{"stream": describe_stream(s), "why": "no packet to copy (FFmpeg reads none from it)"}
+                   for s in empty]}
 
 
 def describe_stream(stream: Any) -> str:

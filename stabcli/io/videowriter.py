@@ -133,8 +133,10 @@ class VideoWriter:
             except (av.error.FFmpegError, ValueError) as exc:
                 self.audio_note = f"dropped: {describe_os_error(exc)}"
                 logger.warning("%s: audio not copied (%s)", final_path, self.audio_note)
-        #: Output data stream of each copied input data stream, by the input's index.
+        #: Output data stream of each copied input data stream, by the input's index, and the packets
+        #: muxed into each.
         self.data_out: dict[int, Any] = {}
+        self.data_packets: dict[int, int] = {}
         for template in keep.data:
             out = self.container.add_stream_from_template(template)
             for key, value in template.metadata.items():
@@ -189,6 +191,8 @@ class VideoWriter:
         except av.error.FFmpegError as exc:
             logger.warning("%s: data stream not copied further (%s)", self.final_path, describe_os_error(exc))
             self.data_out.pop(index, None)
+            return
+        self.data_packets[index] = self.data_packets.get(index, 0) + 1
 
     def finish(self) -> None:
         """Flush the encoder and close the temporary file (not yet renamed)."""

@@ -355,7 +355,7 @@ def build_summary(job: StabilizeJob, paths: OutputPaths, reader: VideoReader, wr
             "audio": writers.main.audio_note if info.has_audio else "none in input",
             "timestamps": reader.timestamps_note,
             "display_rotation_deg": info.rotation_deg,
-            "data_streams": writers.data.report(),
+            "data_streams": writers.data.report(writers.main.data_packets),
         },
         frames=FrameCounts(total=n, failed=failed, by_status=dict(sorted(tally.statuses.items())),
                            bounded_by_crop_budget=tally.bounded,
