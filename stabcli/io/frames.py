@@ -13,6 +13,9 @@ full range, and the writer tags its outputs with the input's
 levels. (Untagged, a full-range output is read as limited range: its
 contrast stretched by 255/219 and its shadows and highlights clipped.)
 
+A deeper input (10 or 12 bits) encoded at its depth travels as yuv420p10le
+planes in uint16 (:data:`PLANES_FORMATS`); the analysis reads their top 8 bits.
+
 These are what the reader (:mod:`stabcli.io.videoreader`) and the writer
 (:mod:`stabcli.io.videowriter`) share.
 """
