@@ -11,8 +11,8 @@ import pytest
 
 from stabcli.config import EncoderConfig
 from stabcli.errors import OutputError, VideoError
+from stabcli.io.containers import available_encoders
 from stabcli.io.videoreader import VideoReader, probe_timestamps
-from stabcli.io.videowriter import available_encoders
 from stabcli.jobs.prepare import prepare_job
 from stabcli.jobs.run import stabilize_file
 from stabcli.jobs.settings import RunSettings, StabilizeJob

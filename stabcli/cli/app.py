@@ -40,10 +40,8 @@ def _log_level(ctx: click.Context, param: click.Parameter, value: str) -> str:
 
     import av.logging
 
-    from stabcli.io.containers import ENCODER_LOG
-
+    # stabcli's messages, and with them the encoders' own logs (stabcli.io.containers.encoder_log_level).
     logging.getLogger().setLevel(LOG_LEVELS[value])
-    ENCODER_LOG["level"] = value
     if value in ("info", "debug"):
         # FFmpeg's messages through Python's logging (PyAV keeps them quiet otherwise).
         av.logging.set_level(av.logging.INFO if value == "info" else av.logging.DEBUG)

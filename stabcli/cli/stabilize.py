@@ -203,48 +203,21 @@ def _output_names(videos: tuple[Path, ...], out: Path, encoder: EncoderConfig) -
 
 
 def _check_encoder(video: Path, encoder: EncoderConfig) -> None:
-    """Open the encoder once on a frame of the first input's size, in the run's container and pixel format:
-    an encoder, container and pixel format that do not work together fail here, before any work."""
-    import stat
-
-    import av
-
-    from stabcli.io.containers import check_encoder, encoder_options, output_pix_fmt, pix_fmt_depth
+    """Open the encoder once on a frame of the first input's size, in the run's container and pixel format
+    (:func:`~stabcli.jobs.run.encoder_problem`): an encoder, container and pixel format that do not work
+    together fail here, before any work."""
+    from stabcli.errors import StabcliError
+    from stabcli.io.videoreader import VideoReader
+    from stabcli.jobs.run import encoder_problem
 
     try:
-        if not stat.S_ISREG(video.stat().st_mode):
-            return  # a pipe or device: the run refuses it without opening it
-    except OSError:
-        return
-    try:
-        with av.open(str(video)) as c:
-            s = c.streams.video[0]
-            w, h = int(s.codec_context.width), int(s.codec_context.height)
-            depth = pix_fmt_depth(str(s.codec_context.pix_fmt)) if s.codec_context.pix_fmt else 8
-    except (av.error.FFmpegError, IndexError, OSError, ValueError):
-        return  # the run reports the unreadable video itself
-    if w <= 0 or h <= 0:
-        return
-    try:
-        pix_fmt = output_pix_fmt(encoder.codec, depth, encoder.pix_fmt)
-    except ValueError as exc:
-        raise click.UsageError(str(exc)) from None
-    w, h = w + w % 2, h + h % 2
-    problem = check_encoder(encoder.codec, encoder.output_format, pix_fmt, w, h,
-                            encoder_options(encoder.codec, encoder.crf, encoder.preset, pix_fmt))
+        with VideoReader(video) as reader:  # its first frame is looked at once per file: the run reuses it
+            info = reader.info
+    except StabcliError:
+        return  # the run reports the unreadable video (or the pipe) itself
+    problem = encoder_problem(encoder, info)
     if problem is not None:
         raise click.UsageError(problem)
-    if encoder.side_by_side:
-        from stabcli.compensation.compositing import side_by_side_size
-
-        sw, sh = side_by_side_size(w, h, encoder.side_by_side_scale_for(w))
-        sbs_fmt = output_pix_fmt(encoder.codec, 8)
-        problem = check_encoder(encoder.codec, encoder.output_format, sbs_fmt, sw, sh,
-                                encoder_options(encoder.codec, encoder.side_by_side_crf, encoder.side_by_side_preset,
-                                                sbs_fmt))
-        if problem is not None:
-            raise click.UsageError(f"the side-by-side video ({sw}x{sh}): {problem.split('; use ')[0]}; "
-                                   f"use --no-side-by-side or a larger --side-by-side-scale")
 
 
 def _check_arguments(videos: tuple[Path, ...], controls: Path | None, pattern: str | None, out_dir: Path) -> None:

@@ -50,9 +50,13 @@ REENCODED_STREAM_KEYS = frozenset({"encoder", "handler_name", "vendor_id", "dura
 HARDWARE_WORDS = ("nvenc", "qsv", "vaapi", "amf", "videotoolbox", "v4l2m2m", "mediacodec", "vulkan", "omx", "rkmpp",
                   "mf")
 
-#: How loud the encoder libraries' own logs are (x265 and SVT-AV1 print to the terminal themselves):
-#: ``stabcli --log-level`` sets it. One of error, warning, info, debug.
-ENCODER_LOG = {"level": "error"}
+
+
+def encoder_log_level() -> str:
+    """How loud the encoder libraries' own logs are (x265 and SVT-AV1 print to the terminal themselves):
+    ``debug`` or ``info`` when stabcli's logger is at that level (``stabcli --log-level``), else ``error``."""
+    level = logging.getLogger("stabcli").getEffectiveLevel()
+    return "debug" if level <= logging.DEBUG else "info" if level <= logging.INFO else "error"
 
 
 def muxer(output_format: str) -> str:
@@ -121,7 +125,7 @@ def output_pix_fmt(codec: str, input_depth: int, requested: str | None = None) -
 
 def encoder_options(codec: str, crf: int, preset: str, pix_fmt: str = "yuv420p") -> dict[str, str]:
     """Encoder options for a quality/speed request, per encoder family (and its log level)."""
-    log = ENCODER_LOG["level"]
+    log = encoder_log_level()
     if codec == "libx264":
         return {"crf": str(crf), "preset": preset}
     if codec == "libx265":
@@ -149,8 +153,14 @@ def encoder_options(codec: str, crf: int, preset: str, pix_fmt: str = "yuv420p")
 
 def quiet_encoder_libraries() -> None:
     """SVT-AV1 prints its banner unless told otherwise (x265 is told through its options)."""
-    levels = {"error": "1", "warning": "2", "info": "3", "debug": "4"}
-    os.environ.setdefault("SVT_LOG", levels.get(ENCODER_LOG["level"], "1"))
+    levels = {"error": "1", "info": "3", "debug": "4"}
+    os.environ.setdefault("SVT_LOG", levels[encoder_log_level()])
+
+
+def available_encoders() -> set[str]:
+    """The software video encoders stabcli names options for that this PyAV build has."""
+    return {name for name in ("libx264", "libx265", "libvpx-vp9", "libaom-av1", "libsvtav1", "mpeg4", "libopenh264")
+            if video_encoder_problem(name) is None}
 
 
 def video_encoder_problem(codec: str) -> str | None:

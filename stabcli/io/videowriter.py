@@ -29,19 +29,6 @@ from stabcli.types import Planes
 logger = logging.getLogger(__name__)
 
 
-def available_encoders() -> set[str]:
-    """Video encoders of the PyAV build that stabcli can drive."""
-    out = set()
-    for name in ("libx264", "libx265", "libvpx-vp9", "libaom-av1", "libsvtav1", "mpeg4", "libopenh264"):
-        try:
-            codec = av.Codec(name, "w")
-        except (av.error.FFmpegError, ValueError):
-            continue
-        if codec.type == "video":
-            out.add(name)
-    return out
-
-
 @dataclass(frozen=True)
 class Passthrough:
     """What a writer copies from the input besides the pictures: its audio stream's template, its data

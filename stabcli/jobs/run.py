@@ -28,10 +28,13 @@ from stabcli.analysis.decisions import FrameStepper, RunDecisions
 from stabcli.analysis.plan import finish
 from stabcli.compensation.compositing import side_by_side_planes, side_by_side_size
 from stabcli.compensation.warping import warp_yuv420
+from stabcli.config import EncoderConfig
 from stabcli.errors import InputError, OutputError
 from stabcli.io.containers import (
+    check_encoder,
     choose_data_streams,
     container_metadata,
+    encoder_options,
     output_pix_fmt,
     pix_fmt_depth,
     stream_metadata,
@@ -49,7 +52,7 @@ from stabcli.io.files import (
 from stabcli.io.records import ParamsWriter, read_params_csv, read_params_poses
 from stabcli.io.reports import write_json
 from stabcli.io.threads import THREADS, EncodeThread, prefetched
-from stabcli.io.videoreader import DecodedFrame, VideoReader
+from stabcli.io.videoreader import DecodedFrame, VideoInfo, VideoReader
 from stabcli.io.videowriter import Passthrough, VideoWriter, copy_packet
 from stabcli.jobs.prepare import refuse_overwriting_inputs
 from stabcli.jobs.settings import OutputPaths, StabilizeJob
@@ -99,6 +102,44 @@ class _Tally:
         "decode_s": 0.0, "analysis_s": 0.0, "warp_s": 0.0, "encode_s": 0.0, "side_by_side_s": 0.0})
 
 
+@dataclass(frozen=True)
+class VideoFormats:
+    """The pixel format of the stabilized video and the size and pixel format of the side-by-side one
+    (None: not written): what the writers use and what :func:`encoder_problem` tries first."""
+
+    pix_fmt: str
+    side_by_side: tuple[int, int, str] | None
+
+
+def video_formats(enc: EncoderConfig, info: VideoInfo) -> VideoFormats:
+    """The formats of a job's videos for its input (``ValueError``: a ``--pix-fmt`` the encoder cannot take)."""
+    pix_fmt = output_pix_fmt(enc.codec, info.bit_depth, enc.pix_fmt)
+    if not enc.side_by_side:
+        return VideoFormats(pix_fmt, None)
+    sw, sh = side_by_side_size(info.out_width, info.out_height, enc.side_by_side_scale_for(info.out_width))
+    return VideoFormats(pix_fmt, (sw, sh, output_pix_fmt(enc.codec, 8)))
+
+
+def encoder_problem(enc: EncoderConfig, info: VideoInfo) -> str | None:
+    """Why a job's videos cannot be encoded as asked for this input (one line that names a working choice),
+    or None: the encoder is opened once on a frame of each video's size, container and pixel format."""
+    try:
+        formats = video_formats(enc, info)
+    except ValueError as exc:
+        return str(exc)
+    problem = check_encoder(enc.codec, enc.output_format, formats.pix_fmt, info.out_width, info.out_height,
+                            encoder_options(enc.codec, enc.crf, enc.preset, formats.pix_fmt))
+    if problem is not None or formats.side_by_side is None:
+        return problem
+    sw, sh, sbs_fmt = formats.side_by_side
+    problem = check_encoder(enc.codec, enc.output_format, sbs_fmt, sw, sh,
+                            encoder_options(enc.codec, enc.side_by_side_crf, enc.side_by_side_preset, sbs_fmt))
+    if problem is None:
+        return None
+    return (f"the side-by-side video ({sw}x{sh}): {problem.split('; use ')[0]}; use --no-side-by-side or a larger "
+            f"--side-by-side-scale")
+
+
 class _Writers:
     """The two video writers of a job and the encode thread that feeds them."""
 
@@ -111,7 +152,8 @@ class _Writers:
         #: The stabilized video: everything the input carries (audio, data streams, metadata, tags).
         keep = Passthrough(reader.audio, self.data.copied, container_metadata(source.metadata, note),
                            stream_metadata(reader.stream.metadata, reencoded=True))
-        self.pix_fmt = output_pix_fmt(enc.codec, info.bit_depth, enc.pix_fmt)
+        formats = video_formats(enc, info)
+        self.pix_fmt = formats.pix_fmt
         # A deeper input encoded at its depth is read and warped in 10 bits.
         reader.depth = 10 if pix_fmt_depth(self.pix_fmt) > 8 and info.bit_depth > 8 else 8
         self.all: list[VideoWriter] = []
@@ -120,14 +162,14 @@ class _Writers:
                                 output_format=enc.output_format, pix_fmt=self.pix_fmt)
         self.all.append(self.main)
         self.sbs: VideoWriter | None = None
-        if enc.side_by_side:
-            sw, sh = side_by_side_size(w, h, enc.side_by_side_scale_for(w))
+        if formats.side_by_side is not None:
+            sw, sh, sbs_fmt = formats.side_by_side
             # The comparison: audio and metadata, no telemetry (it shows two cameras), 8 bits.
             self.sbs = VideoWriter(paths.side_by_side, sw, sh, info.time_base, info.rate, enc.codec,
                                    enc.side_by_side_crf, enc.side_by_side_preset,
                                    passthrough=Passthrough(reader.audio, (), keep.metadata),
                                    rotation_deg=info.rotation_deg, color=info.color,
-                                   output_format=enc.output_format, pix_fmt=output_pix_fmt(enc.codec, 8))
+                                   output_format=enc.output_format, pix_fmt=sbs_fmt)
             self.all.append(self.sbs)
         self._scale = enc.side_by_side_scale_for(w)
         self._tally = tally
